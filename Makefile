@@ -1,0 +1,129 @@
+# samara: make demo | make test | make all [LOGS=dir] | make smoke | make bench | make lint | make clean
+#
+# `make all` reprocesses every raw log in $(LOGS) into $(BUILD)/<flight>/ with one rule per
+# stage. It is incremental: each artifact depends on its input, its stage's source module and
+# a parameter stamp, so touching one raw log rebuilds only that flight's chain and changing one
+# stage's parameters (e.g. `make all POSE_ARGS="--max-gap-frames 5"`) rebuilds only that stage
+# and those after it. Every stage writes atomically, so `make -j` is safe.
+
+SHELL := bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DELETE_ON_ERROR:
+.SECONDARY:
+.SUFFIXES:
+
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+SAMARA := $(VENV)/bin/samara
+INSTALLED := $(VENV)/.installed
+
+LOGS ?= sample_logs
+BUILD ?= build
+VEHICLE ?= $(LOGS)/vehicle.toml
+
+INGEST_ARGS ?=
+POSE_ARGS ?=
+VELOCITY_ARGS ?=
+FLAP_ARGS ?=
+TRIM_ARGS ?=
+SYSID_ARGS ?=
+
+# raw logs: every marker file in $(LOGS) except the θ0 input logs beside them
+RAW := $(sort $(filter-out %.inputs.csv,$(wildcard $(LOGS)/*.csv $(LOGS)/*.c3d $(LOGS)/*.trc $(LOGS)/*.mcap)))
+FLIGHTS := $(basename $(notdir $(RAW)))
+MODELS := $(foreach f,$(FLIGHTS),$(BUILD)/$(f)/model.json)
+
+CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard samara_cli/artifacts/*.py) samara_cli/commands/_common.py
+FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/ingest.py samara_cli/vehicle.py
+SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
+
+.PHONY: help install demo test smoke all bench lint clean sample-logs
+help:
+	@sed -n '1,8p' Makefile
+
+# -- install -------------------------------------------------------------------
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(INSTALLED): pyproject.toml | $(VENV)/bin/python
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $@
+
+install: $(INSTALLED)
+
+# -- parameter stamps: rewritten only when the arguments change --------------------
+define stamp
+$(shell mkdir -p $(BUILD)/.params; f=$(BUILD)/.params/$(1); printf '%s\n' '$(2)' | cmp -s - $$f 2>/dev/null || printf '%s\n' '$(2)' > $$f)
+endef
+ifneq ($(filter all demo smoke $(BUILD)/%,$(MAKECMDGOALS) $(if $(MAKECMDGOALS),,all)),)
+$(call stamp,ingest,$(INGEST_ARGS))
+$(call stamp,pose,$(POSE_ARGS))
+$(call stamp,velocity,$(VELOCITY_ARGS))
+$(call stamp,flap,$(FLAP_ARGS))
+$(call stamp,trim,$(TRIM_ARGS))
+$(call stamp,sysid,$(SYSID_ARGS))
+endif
+P := $(BUILD)/.params
+
+# -- the pipeline, one rule per stage ----------------------------------------------
+inputs_of = $(wildcard $(basename $(1)).inputs.csv)
+
+define ingest_rule
+$(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1)) $(VEHICLE) $(P)/ingest $(FORMATS_SRC) $(CORE) | $(INSTALLED)
+	@mkdir -p $$(@D)
+	$(SAMARA) ingest $(1) $(if $(call inputs_of,$(1)),--inputs $(call inputs_of,$(1))) --vehicle $(VEHICLE) $(INGEST_ARGS) -o $$@
+endef
+$(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
+
+$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py $(CORE) | $(INSTALLED)
+	$(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
+
+$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py $(CORE) | $(INSTALLED)
+	$(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
+
+$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py $(CORE) | $(INSTALLED)
+	$(SAMARA) flap $< $(FLAP_ARGS) -o $@
+
+$(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/turn.py $(CORE) | $(INSTALLED)
+	$(SAMARA) trim $< $(TRIM_ARGS) -o $@
+
+$(BUILD)/%/model.json: $(BUILD)/%/trim.parquet $(P)/sysid $(SYSID_SRC) $(CORE) | $(INSTALLED)
+	$(SAMARA) sysid $< $(SYSID_ARGS) -o $@
+
+all: $(MODELS)
+
+# -- the two commands of the README -------------------------------------------------
+DEMO_LOG := $(firstword $(RAW))
+demo: $(INSTALLED)
+	@test -n "$(DEMO_LOG)" || { echo "no raw logs in $(LOGS)/"; exit 1; }
+	$(MAKE) --no-print-directory -j2 all
+	$(SAMARA) run $(DEMO_LOG) $(if $(call inputs_of,$(DEMO_LOG)),--inputs $(call inputs_of,$(DEMO_LOG))) --vehicle $(VEHICLE) -o $(BUILD)/demo
+	$(SAMARA) report $(BUILD)/demo
+	@echo
+	@echo "Every flight of $(LOGS)/ is in $(BUILD)/<flight>/; the demo report is $(BUILD)/demo/report.html"
+
+test: $(INSTALLED)
+	$(PY) -m pytest -n 2 tests
+	$(MAKE) --no-print-directory smoke
+
+# the whole pipeline on every sample log, checked against its truth file
+smoke: $(INSTALLED)
+	@set -e; for f in $(RAW); do \
+	  b=$${f%.*}; in=""; [ -f "$$b.inputs.csv" ] && in="--inputs $$b.inputs.csv"; \
+	  echo "smoke: $$f"; \
+	  $(SAMARA) run "$$f" $$in --vehicle $(VEHICLE) -o $(BUILD)/smoke/$$(basename $$b) --check "$$b.truth.json" --quiet; \
+	done
+
+sample-logs: $(INSTALLED)
+	$(PY) -m samara_cli.simulate.samples $(LOGS)
+
+bench: $(INSTALLED)
+	$(PY) benchmarks/bench.py
+
+lint: $(INSTALLED)
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf $(BUILD) .pytest_cache .ruff_cache

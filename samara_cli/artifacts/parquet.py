@@ -1,0 +1,72 @@
+"""Parquet artifacts: zstd, float64/int64/bool columns, ``unit`` in field metadata and the
+provenance as one JSON string under the schema metadata key ``samara``."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from samara_cli.atomic import atomic_path
+from samara_cli.errors import FormatError
+from samara_cli.table import Table, canonical_json
+
+META_KEY = b"samara"
+
+
+def to_arrow(table: Table) -> pa.Table:
+    fields, arrays = [], []
+    for name in table.names:
+        col = table.columns[name]
+        arr = pa.array(col, from_pandas=False)  # NaN stays NaN (not null) for floats
+        fields.append(pa.field(name, arr.type, nullable=False, metadata={b"unit": table.units[name].encode()}))
+        arrays.append(arr)
+    schema = pa.schema(fields, metadata={META_KEY: canonical_json(table.meta).encode()})
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def write_parquet(table: Table, path: str | os.PathLike) -> None:
+    """Write atomically with zstd; same table -> same bytes."""
+    at = to_arrow(table)
+    with atomic_path(path) as tmp:
+        pq.write_table(at, tmp, compression="zstd", use_dictionary=False, write_statistics=True,
+                       row_group_size=1 << 20, store_schema=True)
+
+
+def from_arrow(at: pa.Table, path: str) -> Table:
+    meta_raw = (at.schema.metadata or {}).get(META_KEY)
+    if meta_raw is None:
+        raise FormatError("Parquet file has no 'samara' metadata: not a samara artifact", path)
+    try:
+        meta = json.loads(meta_raw)
+    except ValueError:
+        raise FormatError("corrupt 'samara' metadata (not JSON)", path) from None
+    cols, units = {}, {}
+    for i, field in enumerate(at.schema):
+        chunked = at.column(i)
+        t = field.type
+        if pa.types.is_floating(t):
+            col = chunked.to_numpy().astype(np.float64, copy=False)
+            if chunked.null_count:
+                col = chunked.fill_null(np.nan).to_numpy()
+        elif pa.types.is_integer(t) or pa.types.is_boolean(t):
+            if chunked.null_count:
+                raise FormatError(f"column {field.name!r} has nulls", path)
+            col = chunked.to_numpy()
+        else:
+            raise FormatError(f"column {field.name!r} has unsupported type {t}", path)
+        cols[field.name] = col
+        units[field.name] = (field.metadata or {}).get(b"unit", b"").decode()
+    return Table(cols, units, meta)
+
+
+def read_parquet(path: str | os.PathLike) -> Table:
+    p = os.fspath(path)
+    try:
+        at = pq.read_table(p)
+    except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as e:
+        raise FormatError(f"not a readable Parquet file ({' '.join(str(e).split())[:160]})", p) from None
+    return from_arrow(at, p)

@@ -1,0 +1,103 @@
+"""What every command shares: reading inputs, writing outputs with provenance,
+printing results (stdout) and warnings/progress (stderr). Imports stay light here;
+numpy/pyarrow come in through the functions that need them."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import TYPE_CHECKING, Any, Iterable
+
+import click
+
+if TYPE_CHECKING:  # pragma: no cover
+    from samara_cli.table import Table
+
+#: the options every stage shares
+output_option = click.option(
+    "-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
+    help="Output file; the format follows the extension (.parquet or .mcap).")
+json_option = click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
+
+
+def load_table(path: str) -> "Table":
+    """Read a Parquet or MCAP artifact (errors name the file)."""
+    from samara_cli.artifacts import read_table
+
+    return read_table(path)
+
+
+def save_table(table: "Table", output: str, inputs: Iterable[str]) -> "Table":
+    """Add input records and versions to the provenance, write atomically by extension."""
+    from samara_cli.artifacts import write_table
+    from samara_cli.table import with_inputs
+
+    table = with_inputs(table, list(inputs))
+    write_table(table, output)
+    return table
+
+
+def warn(message: str) -> None:
+    """One warning line on stderr."""
+    click.echo(f"samara: warning: {message}", err=True)
+
+
+def emit_warnings(summary: dict) -> None:
+    for w in summary.get("warnings", []) or []:
+        warn(str(w))
+
+
+def stderr_is_tty() -> bool:
+    return sys.stderr.isatty()
+
+
+def print_json(obj: Any) -> None:
+    from samara_cli.table import jsonable
+
+    click.echo(json.dumps(jsonable(obj), indent=2, sort_keys=False, allow_nan=False))
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)) and len(v) > 8:
+        return f"[{len(v)} items]"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items())
+    return str(v)
+
+
+def print_summary(title: str, summary: dict, as_json: bool, output: str | None = None) -> None:
+    """The stage summary: a two-column rich table on stdout, or JSON with ``--json``."""
+    if as_json:
+        print_json({"output": output, "summary": summary} if output else summary)
+        return
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    console = Console(soft_wrap=False)
+    t = RichTable(title=title + (f" → {output}" if output else ""), show_header=False, title_justify="left")
+    t.add_column("key", style="bold")
+    t.add_column("value")
+    for k, v in summary.items():
+        if k == "warnings":
+            continue
+        t.add_row(str(k), _fmt(v))
+    console.print(t)
+
+
+def check_output_path(output: str, inputs: Iterable[str] = ()) -> None:
+    """Refuse to overwrite an input and check the extension before doing any work."""
+    from samara_cli.errors import InputError
+
+    ext = os.path.splitext(output)[1].lower()
+    if ext not in (".parquet", ".mcap"):
+        raise InputError(f"output extension {ext or '(none)'} not supported: use .parquet or .mcap", output)
+    out = os.path.abspath(output)
+    for p in inputs:
+        if os.path.abspath(p) == out:
+            raise InputError("output would overwrite an input", output)
+    parent = os.path.dirname(out)
+    if not os.path.isdir(parent):
+        raise InputError("output folder does not exist", output)

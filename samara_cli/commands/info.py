@@ -1,0 +1,107 @@
+"""``samara info FILE``: schema, row count, units, time span and rate, provenance, summary."""
+
+from __future__ import annotations
+
+import click
+
+from samara_cli.commands._common import json_option, print_json
+
+
+def describe(path: str) -> dict:
+    """Everything ``info`` shows, as plain data. ``model.json`` files are described too."""
+    import os
+
+    import numpy as np
+
+    if path.lower().endswith(".json"):
+        import json
+
+        from samara_cli.errors import FormatError, InputError
+
+        if not os.path.exists(path):
+            raise InputError("file not found", path)
+        try:
+            with open(path, encoding="utf-8") as f:
+                doc = json.load(f)
+        except (ValueError, UnicodeDecodeError) as e:
+            raise FormatError(f"not valid JSON ({e})", path) from None
+        if not isinstance(doc, dict):
+            raise FormatError("not a samara model file (top level is not an object)", path)
+        return {"file": path, "kind": "json", "stage": doc.get("stage", "sysid"), "keys": sorted(doc),
+                "provenance": {k: doc.get(k) for k in ("inputs", "versions", "parameters") if k in doc}}
+
+    from samara_cli.artifacts import read_table
+
+    table = read_table(path)
+    out: dict = {"file": path, "kind": os.path.splitext(path)[1].lstrip(".").lower(),
+                 "stage": table.stage, "rows": table.n_rows}
+    cols = []
+    for n in table.names:
+        c = table.columns[n]
+        entry = {"name": n, "dtype": str(c.dtype), "unit": table.units[n]}
+        if c.dtype.kind == "f" and len(c):
+            entry["missing"] = float(np.mean(~np.isfinite(c)))
+        cols.append(entry)
+    out["columns"] = cols
+    if "t" in table and table.n_rows:
+        t = table["t"]
+        finite = t[np.isfinite(t)]
+        if finite.size:
+            out["t_start_s"] = float(finite[0])
+            out["t_end_s"] = float(finite[-1])
+            out["duration_s"] = float(finite[-1] - finite[0])
+            if finite.size > 1:
+                dt = np.diff(finite)
+                med = float(np.median(dt))
+                out["rate_hz"] = (1.0 / med) if med > 0 else None
+    meta = dict(table.meta)
+    out["summary"] = meta.pop("summary", {})
+    out["provenance"] = meta
+    return out
+
+
+@click.command("info")
+@click.argument("file", type=click.Path(dir_okay=False))
+@json_option
+def cmd(file: str, as_json: bool) -> None:
+    """Describe an artifact FILE (.parquet, .mcap or model .json)."""
+    d = describe(file)
+    if as_json:
+        print_json(d)
+        return
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    from samara_cli.commands._common import _fmt
+
+    console = Console(soft_wrap=False)
+    head = RichTable(title=f"{file}", show_header=False, title_justify="left")
+    head.add_column("key", style="bold")
+    head.add_column("value")
+    for k in ("stage", "rows", "t_start_s", "t_end_s", "duration_s", "rate_hz"):
+        if k in d and d[k] is not None:
+            head.add_row(k, _fmt(d[k]))
+    prov = d.get("provenance", {})
+    for rec in prov.get("inputs", []) or []:
+        head.add_row("input", f"{rec.get('name')}  sha256 {str(rec.get('sha256'))[:16]}…")
+    if prov.get("versions"):
+        head.add_row("versions", _fmt(prov["versions"]))
+    if prov.get("parameters"):
+        head.add_row("parameters", _fmt(prov["parameters"]))
+    console.print(head)
+    if "columns" in d:
+        ct = RichTable(title="columns", title_justify="left")
+        for h in ("name", "dtype", "unit", "missing"):
+            ct.add_column(h)
+        for c in d["columns"]:
+            miss = c.get("missing")
+            ct.add_row(c["name"], c["dtype"], c["unit"], "" if miss is None else f"{100 * miss:.1f} %")
+        console.print(ct)
+    summ = d.get("summary") or {}
+    if summ:
+        st = RichTable(title="summary", show_header=False, title_justify="left")
+        st.add_column("key", style="bold")
+        st.add_column("value")
+        for k, v in summ.items():
+            st.add_row(str(k), _fmt(v))
+        console.print(st)
