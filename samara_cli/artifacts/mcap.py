@@ -41,23 +41,28 @@ def table_schema(table: Table, stage: str) -> dict[str, Any]:
             "type": "object", "properties": props, "required": table.names, "additionalProperties": False}
 
 
-def _row_messages(table: Table) -> Iterable[bytes]:
-    names = table.names
-    # Python lists of native values: repr(float) round-trips exactly, NaN -> None -> null
-    lists = []
-    for n in names:
+def _row_messages(table: Table) -> list[bytes]:
+    """One compact JSON object per row, built column-wise by Arrow (no per-row Python
+    formatting): floats in their shortest round-trip form, NaN and ±inf as null."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if table.n_rows == 0:
+        return []
+    parts: list = []
+    for i, n in enumerate(table.names):
         c = table.columns[n]
+        arr = pa.array(c)
+        text = pc.cast(arr, pa.string())
         if c.dtype.kind == "f":
-            vals = c.tolist()
-            if np.isnan(c).any():
-                vals = [None if v != v else v for v in vals]
-            lists.append(vals)
-        else:
-            lists.append(c.tolist())
-    keys = [json.dumps(n) for n in names]
-    dumps = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
-    for row in zip(*lists):
-        yield ("{" + ",".join(f"{k}:{dumps(v)}" for k, v in zip(keys, row)) + "}").encode()
+            text = pc.if_else(pa.array(~np.isfinite(c)), pa.scalar("null"), text)
+        parts.append(pa.scalar(("{" if i == 0 else ",") + json.dumps(n) + ":"))
+        parts.append(text)
+    parts.append(pa.scalar("}"))
+    if len(table.names) == 0:
+        return [b"{}"] * table.n_rows
+    joined = pc.binary_join_element_wise(*parts, "")
+    return [s.encode() for s in joined.to_pylist()]
 
 
 def log_times_ns(table: Table) -> np.ndarray:
@@ -125,31 +130,45 @@ def read_mcap(path: str | os.PathLike, channel: str | None = None) -> Table:
             columns = json.loads(meta_rec["columns"])
             stage = str(meta.get("stage") or "table")
             topic = channel or f"/samara/{stage}"
-            names = [c[0] for c in columns]
-            rows: list[dict] = []
-            for _schema, ch, message in reader.iter_messages(topics=[topic], log_time_order=False):
-                rows.append(json.loads(message.data))
+            data: list[bytes] = [message.data for _s, _c, message in
+                                 reader.iter_messages(topics=[topic], log_time_order=False)]
     except FormatError:
         raise
     except (McapError, *_DECODE_ERRORS) as e:
         raise FormatError(f"corrupt or truncated MCAP ({type(e).__name__}: {' '.join(str(e).split())[:120]})", p) from None
+    if not all(isinstance(c, list) and len(c) == 3 for c in columns):
+        raise FormatError("MCAP column list is malformed", p)
+    return Table(*_decode_rows(data, columns, p), meta)
 
+
+def _decode_rows(data: list[bytes], columns: list, path: str) -> tuple[dict, dict]:
+    """Parse the row messages column-wise with Arrow's JSON reader (null -> NaN)."""
+    import pyarrow as pa
+    import pyarrow.json as pj
+
+    types = {"float64": pa.float64(), "int64": pa.int64(), "bool": pa.bool_()}
+    for name, dtype, _unit in columns:
+        if dtype not in types:
+            raise FormatError(f"column {name!r} has unknown dtype {dtype!r}", path)
+    schema = pa.schema([(name, types[dtype]) for name, dtype, _ in columns])
     cols: dict[str, np.ndarray] = {}
-    units: dict[str, str] = {}
+    units = {name: unit for name, _, unit in columns}
+    if not data:
+        return {name: np.zeros(0, dtype=types[d].to_pandas_dtype()) for name, d, _ in columns}, units
     try:
-        for name, dtype, unit in columns:
-            vals = [r[name] for r in rows]
-            if dtype == "float64":
-                cols[name] = np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
-            elif dtype == "int64":
-                cols[name] = np.array(vals, dtype=np.int64)
-            elif dtype == "bool":
-                cols[name] = np.array(vals, dtype=np.bool_)
-            else:
-                raise FormatError(f"column {name!r} has unknown dtype {dtype!r}", p)
-            units[name] = unit
-    except (KeyError, TypeError, ValueError) as e:
-        raise FormatError(f"MCAP rows do not match the column list ({type(e).__name__}: {e})", p) from None
-    if not names and rows:
-        raise FormatError("MCAP column list is empty", p)
-    return Table(cols, units, meta)
+        at = pj.read_json(pa.py_buffer(b"\n".join(data)),
+                          read_options=pj.ReadOptions(block_size=1 << 26, use_threads=True),
+                          parse_options=pj.ParseOptions(explicit_schema=schema, unexpected_field_behavior="error"))
+    except (pa.ArrowInvalid, ValueError) as e:
+        raise FormatError(f"MCAP rows do not match the column list ({' '.join(str(e).split())[:120]})", path) from None
+    if at.num_rows != len(data):
+        raise FormatError("MCAP rows could not all be decoded", path)
+    for name, dtype, _unit in columns:
+        col = at.column(name)
+        if dtype == "float64":
+            cols[name] = col.fill_null(np.nan).to_numpy() if col.null_count else col.to_numpy()
+        else:
+            if col.null_count:
+                raise FormatError(f"column {name!r} has nulls", path)
+            cols[name] = col.to_numpy()
+    return cols, units

@@ -1,0 +1,104 @@
+"""Collective-input shapes for simulated manoeuvres (perturbation dθ0 about trim, rad).
+
+Every shape starts at ``start_s`` and is zero before it. ``pulse_s`` is the shape's time
+unit: the pulse width of an impulse, each half of a doublet, the unit of a 3-2-1-1.
+
+=========  ==============================================================
+shape      dθ0(τ), τ = t − start_s
+=========  ==============================================================
+none       0
+step       a for τ ≥ 0
+impulse    a for 0 ≤ τ < p                       (p default 0.1 s)
+doublet    +a on [0, p), −a on [p, 2p)             (p default 0.4 s)
+3211       +a 3p, −a 2p, +a p, −a p                (p default 0.25 s)
+multisine  Schroeder-phased sum of the harmonics k/T in [f_min, f_max] over
+           the manoeuvre length T, scaled to peak |a|, zero after T
+=========  ==============================================================
+
+References
+----------
+.. [1] M. R. Schroeder, "Synthesis of low-peak-factor signals and binary sequences with low
+   autocorrelation", IEEE Trans. Information Theory 16(1), 1970.
+.. [2] E. A. Morelli, V. Klein, *Aircraft System Identification*, 2nd ed., ch. 9 (input design).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SHAPES = ("none", "step", "impulse", "doublet", "3211", "multisine")
+DEFAULT_PULSE_S = {"none": 0.0, "step": 0.0, "impulse": 0.1, "doublet": 0.4, "3211": 0.25, "multisine": 0.0}
+
+
+def multisine_frequencies(length_s: float, f_min_hz: float, f_max_hz: float) -> np.ndarray:
+    """Harmonics k/length_s inside [f_min_hz, f_max_hz], Hz (at least one)."""
+    k0 = max(1, int(np.ceil(f_min_hz * length_s - 1e-9)))
+    k1 = max(k0, int(np.floor(f_max_hz * length_s + 1e-9)))
+    return np.arange(k0, k1 + 1) / length_s
+
+
+def input_shape(t_s: np.ndarray, shape: str, amplitude_rad: float, start_s: float, pulse_s: float | None = None,
+                length_s: float = 4.0, f_min_hz: float = 0.2, f_max_hz: float = 2.0) -> np.ndarray:
+    """Perturbation input dθ0 at times ``t_s``.
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (k,)
+        Sample times, s (the controller grid).
+    shape : {"none", "step", "impulse", "doublet", "3211", "multisine"}
+    amplitude_rad : float
+        a, rad (peak for the multisine).
+    start_s : float
+        Start of the manoeuvre, s.
+    pulse_s : float, optional
+        Time unit p of the shape, s; None for the shape's default.
+    length_s : float
+        Manoeuvre length T, s (the multisine period).
+    f_min_hz, f_max_hz : float
+        Multisine band, Hz.
+
+    Returns
+    -------
+    dtheta0 : ndarray, shape (k,), rad
+    """
+    if shape not in SHAPES:
+        raise ValueError(f"unknown input shape {shape!r} (one of {', '.join(SHAPES)})")
+    t = np.asarray(t_s, dtype=np.float64)
+    tau = t - start_s
+    a = float(amplitude_rad)
+    p = DEFAULT_PULSE_S[shape] if pulse_s is None else float(pulse_s)
+    out = np.zeros_like(t)
+    eps = 1e-9  # grid times are exact multiples; keep edges on the intended side
+    if shape == "none" or a == 0.0:
+        return out
+    if shape == "step":
+        out[tau >= -eps] = a
+    elif shape == "impulse":
+        out[(tau >= -eps) & (tau < p - eps)] = a
+    elif shape == "doublet":
+        out[(tau >= -eps) & (tau < p - eps)] = a
+        out[(tau >= p - eps) & (tau < 2 * p - eps)] = -a
+    elif shape == "3211":
+        edges = np.array([0, 3, 5, 6, 7]) * p
+        signs = (1.0, -1.0, 1.0, -1.0)
+        for k, s in enumerate(signs):
+            out[(tau >= edges[k] - eps) & (tau < edges[k + 1] - eps)] = s * a
+    elif shape == "multisine":
+        f = multisine_frequencies(length_s, f_min_hz, f_max_hz)
+        K = f.size
+        k = np.arange(1, K + 1)
+        phase = -np.pi * k * (k - 1) / K
+        inside = (tau >= -eps) & (tau < length_s - eps)
+        # peak normalisation on a fine grid of one period (independent of the sample grid)
+        tg = np.linspace(0.0, length_s, 4096, endpoint=False)
+        peak = np.max(np.abs(np.cos(2 * np.pi * f[None] * tg[:, None] + phase).sum(axis=1)))
+        ti = np.clip(tau[inside], 0.0, None)
+        out[inside] = a * np.cos(2 * np.pi * f[None] * ti[:, None] + phase).sum(axis=1) / peak
+    return out
+
+
+def shape_duration_s(shape: str, pulse_s: float | None, length_s: float) -> float:
+    """How long the shape is non-zero after its start (inf for a step), s."""
+    p = DEFAULT_PULSE_S[shape] if pulse_s is None else float(pulse_s)
+    return {"none": 0.0, "step": np.inf, "impulse": p, "doublet": 2 * p, "3211": 7 * p,
+            "multisine": length_s}[shape]
