@@ -69,11 +69,14 @@ P := $(BUILD)/.params
 
 # -- the pipeline, one rule per stage ----------------------------------------------
 inputs_of = $(wildcard $(basename $(1)).inputs.csv)
+# <flight>.args beside a log: extra ingest options for that flight (e.g. --input-delay 0.02)
+args_file = $(wildcard $(basename $(1)).args)
+args_of = $(if $(call args_file,$(1)),$(shell cat $(call args_file,$(1))))
 
 define ingest_rule
-$(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1)) $(VEHICLE) $(P)/ingest $(FORMATS_SRC) $(CORE) | $(INSTALLED)
+$(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1)) $(call args_file,$(1)) $(VEHICLE) $(P)/ingest $(FORMATS_SRC) $(CORE) | $(INSTALLED)
 	@mkdir -p $$(@D)
-	$(SAMARA) ingest $(1) $(if $(call inputs_of,$(1)),--inputs $(call inputs_of,$(1))) --vehicle $(VEHICLE) $(INGEST_ARGS) -o $$@
+	$(SAMARA) ingest $(1) $(if $(call inputs_of,$(1)),--inputs $(call inputs_of,$(1))) $(call args_of,$(1)) --vehicle $(VEHICLE) $(INGEST_ARGS) -o $$@
 endef
 $(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
 
@@ -99,7 +102,7 @@ DEMO_LOG := $(firstword $(RAW))
 demo: $(INSTALLED)
 	@test -n "$(DEMO_LOG)" || { echo "no raw logs in $(LOGS)/"; exit 1; }
 	$(MAKE) --no-print-directory -j2 all
-	$(SAMARA) run $(DEMO_LOG) $(if $(call inputs_of,$(DEMO_LOG)),--inputs $(call inputs_of,$(DEMO_LOG))) --vehicle $(VEHICLE) -o $(BUILD)/demo
+	$(SAMARA) run $(DEMO_LOG) $(if $(call inputs_of,$(DEMO_LOG)),--inputs $(call inputs_of,$(DEMO_LOG))) $(call args_of,$(DEMO_LOG)) --vehicle $(VEHICLE) -o $(BUILD)/demo
 	$(SAMARA) report $(BUILD)/demo
 	@echo
 	@echo "Every flight of $(LOGS)/ is in $(BUILD)/<flight>/; the demo report is $(BUILD)/demo/report.html"
@@ -112,6 +115,7 @@ test: $(INSTALLED)
 smoke: $(INSTALLED)
 	@set -e; for f in $(RAW); do \
 	  b=$${f%.*}; in=""; [ -f "$$b.inputs.csv" ] && in="--inputs $$b.inputs.csv"; \
+	  [ -f "$$b.args" ] && in="$$in $$(cat $$b.args)"; \
 	  echo "smoke: $$f"; \
 	  $(SAMARA) run "$$f" $$in --vehicle $(VEHICLE) -o $(BUILD)/smoke/$$(basename $$b) --check "$$b.truth.json" --quiet; \
 	done

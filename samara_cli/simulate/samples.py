@@ -92,6 +92,12 @@ def write_samples(folder: str) -> list[str]:
         W.write_inputs_csv(flight.inputs_t_s, flight.theta0_rad, inputs_path)
         W.write_truth_json(flight, truth_path)
         written += [log_path, inputs_path, truth_path]
+        delay = s.spec.measurement.input_delay_s
+        if delay:
+            # extra `samara ingest` arguments for this flight, read by `make all` and `make smoke`
+            args_path = os.path.join(folder, s.name + ".args")
+            write_text_atomic(args_path, f"--input-delay {delay!r}\n")
+            written.append(args_path)
         tr = flight.truth
         seg = tr["trim"]["segment"]
         sp = s.spec
@@ -128,7 +134,9 @@ The model, conventions and per-revolution definitions are stated in each `*.trut
 
 Per flight: `<name>.<ext>` the marker log, `<name>.inputs.csv` θ0 as the flight computer logged it
 (`t,theta0_deg`, its own clock: add `spec.measurement.input_delay_s` to align), `<name>.truth.json`
-the truth (spec, A, B, trim, per-revolution true states and harmonics).
+the truth (spec, A, B, trim, per-revolution true states and harmonics), and where the flight needs
+them `<name>.args`: extra `samara ingest` arguments (here the input delay), which `make all` and
+`make smoke` pass on.
 
 | log | format | spin | turn | input | rev/s | s | revs | steady trim | notes |
 |---|---|---|---|---|---|---|---|---|---|
