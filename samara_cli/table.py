@@ -39,6 +39,7 @@ def _as_column(name: str, values: Any) -> np.ndarray:
     if kind not in _KINDS:
         raise ValueError(f"column {name!r} has unsupported dtype {arr.dtype}")
     arr = arr.astype(_KINDS[kind], copy=False)
+    arr = arr.view()  # a read-only view: the caller's own array stays writable
     arr.setflags(write=False)
     return arr
 

@@ -69,4 +69,7 @@ def read_parquet(path: str | os.PathLike) -> Table:
         at = pq.read_table(p)
     except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as e:
         raise FormatError(f"not a readable Parquet file ({' '.join(str(e).split())[:160]})", p) from None
-    return from_arrow(at, p)
+    table = from_arrow(at, p)
+    del at
+    pa.default_memory_pool().release_unused()  # give the read buffers back (~200 MB for a one-hour log)
+    return table

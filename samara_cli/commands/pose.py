@@ -1,0 +1,52 @@
+"""``samara pose MARKERS --vehicle V -o pose.parquet``: least-squares rigid fit per frame."""
+
+from __future__ import annotations
+
+import click
+
+from samara_cli.commands._common import json_option, output_option
+
+
+@click.command("pose")
+@click.argument("markers", type=click.Path(dir_okay=False))
+@click.option("--vehicle", required=True, type=click.Path(dir_okay=False), help="vehicle.toml (marker model, CG).")
+@click.option("--residual-threshold-mm", type=float, default=None,
+              help="Frames with an RMS marker residual above this are invalid, mm [default 2.0].")
+@click.option("--max-gap-frames", type=int, default=None,
+              help="Fill gaps of at most this many invalid frames (0: never) [default 3].")
+@click.option("--swap-check-mm", type=float, default=None,
+              help="Try permuted marker labels where the residual or a distance error exceeds this, mm [default 1.0].")
+@click.option("--no-swap-repair", is_flag=True, help="Do not try to repair swapped marker labels.")
+@output_option
+@json_option
+def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, no_swap_repair, output, as_json) -> None:
+    """Fit the vehicle's marker model to every frame of MARKERS: CG position, orientation
+    (quaternion body→inertial), residuals, swaps repaired, short gaps filled."""
+    import dataclasses
+
+    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
+    from samara_cli.errors import InputError, SamaraError
+    from samara_cli.pose import PoseParams, pose_stage
+    from samara_cli.vehicle import load_vehicle
+
+    check_output_path(output, [markers, vehicle])
+    changes = {k: v for k, v in (("residual_threshold_mm", residual_threshold_mm), ("max_gap_frames", max_gap_frames),
+                                 ("swap_check_mm", swap_check_mm)) if v is not None}
+    if no_swap_repair:
+        changes["repair_swaps"] = False
+    params = dataclasses.replace(PoseParams(), **changes)
+    try:
+        params.validate()
+    except InputError as e:
+        raise click.BadParameter(e.message) from None
+    veh = load_vehicle(vehicle)
+    table = load_table(markers)
+    try:
+        result = pose_stage(table, veh, params)
+    except SamaraError as e:
+        raise e.with_path(markers) from None
+    result = save_table(result, output, [markers, vehicle])
+    summary = result.summary
+    emit_warnings(summary)
+    print_summary("pose", summary, as_json, output)
+

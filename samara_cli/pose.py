@@ -1,0 +1,457 @@
+"""The pose stage: markers table -> pose table (CG position, orientation, quality).
+
+Per frame (DESIGN.md §3.2, issue 5):
+
+1. the weighted least-squares rigid fit of the vehicle's marker model
+   (:func:`samara_cli.posefit.fit_rigid_columns`, all frames at once); a frame needs 3 valid,
+   non-collinear markers;
+2. label swaps: frames whose RMS residual, or whose worst inter-marker distance error against the
+   model, exceeds ``swap_check_mm`` are refitted with every permutation of the marker labels
+   (m <= 4; the transpositions for more markers) — only those frames. The best permutation is kept
+   (``swapped``) when its RMS is at most half the original and within ``residual_threshold_mm``;
+3. frames whose RMS residual still exceeds ``residual_threshold_mm`` are invalid;
+4. gaps of at most ``max_gap_frames`` invalid frames, inside one segment and with valid frames on
+   both sides, are filled (``filled``, ``valid``): CG linearly in time, orientation by slerp;
+   longer gaps stay NaN. A gap is never filled across a segment change.
+
+The CG is ``R c + t`` with ``c`` the vehicle's ``cg`` (body frame). Quaternions are body ->
+inertial, sign-continuous along the valid frames. Markers have unit weights (a source's
+``<name>.residual`` columns are not used).
+
+Noise model (reported in the summary and used by the velocity stage): with independent marker
+noise of standard deviation ``σ`` per axis and unit weights, the linearised rigid fit leaves
+``3m - 6`` degrees of freedom in the residuals, so ``E[Σ_i |r_i|²] = (3m - 6) σ²`` and, with
+``rms² = Σ|r_i|²/m``, ``E[rms²] = σ² (3m - 6)/m`` (= σ² for 3 markers). The pooled estimate over
+the fitted frames is ``σ̂² = Σ_k m_k rms_k² / Σ_k (3 m_k - 6)``. The small-angle rotation error
+(body frame) has covariance ``σ² M⁻¹``, ``M = Σ_i (|r_i|² I - r_i r_iᵀ)`` with ``r_i = b_i - b̄``
+(centred body points); the CG error ``σ² (I/m + [d]ₓ M⁻¹ [d]ₓᵀ)`` with ``d = c - b̄``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli import posefit
+from samara_cli.errors import InputError, StageError
+from samara_cli.table import Table, stage_table
+from samara_cli.vehicle import Vehicle
+
+REASON_RESIDUAL = 3
+_REASON_NAMES = {posefit.REASON_MISSING: "missing_markers", posefit.REASON_COLLINEAR: "collinear",
+                 REASON_RESIDUAL: "residual"}
+
+
+@dataclass(frozen=True)
+class PoseParams:
+    """Parameters of the pose stage.
+
+    Attributes
+    ----------
+    residual_threshold_mm : float
+        Frames whose RMS marker residual exceeds this (after swap repair) are invalid, mm.
+    max_gap_frames : int
+        Longest run of invalid frames that is filled by interpolation (0: never fill).
+    swap_check_mm : float
+        Frames whose RMS residual or worst inter-marker distance error exceeds this are tried
+        with permuted marker labels, mm.
+    repair_swaps : bool
+        Try label permutations at all.
+    min_spread_mm : float
+        Valid markers closer than this to a common line make a frame collinear (no pose), mm.
+    """
+
+    residual_threshold_mm: float = 2.0
+    max_gap_frames: int = 3
+    swap_check_mm: float = 1.0
+    repair_swaps: bool = True
+    min_spread_mm: float = 1.0
+
+    def validate(self) -> None:
+        """Raise :class:`InputError` for a nonsensical value."""
+        for name in ("residual_threshold_mm", "swap_check_mm", "min_spread_mm"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise InputError(f"pose parameter {name} must be a positive number, not {v!r}")
+        if int(self.max_gap_frames) != self.max_gap_frames or self.max_gap_frames < 0:
+            raise InputError(f"pose parameter max_gap_frames must be an integer >= 0, not {self.max_gap_frames!r}")
+
+
+# -- inputs -------------------------------------------------------------------------------------
+
+
+def marker_columns(markers: Table, names: tuple[str, ...]) -> list[list[np.ndarray]]:
+    """``[[x_i, y_i, z_i], ...]`` of the vehicle's markers; InputError naming a missing column."""
+    cols = []
+    for n in names:
+        trip = []
+        for c in "xyz":
+            key = f"{n}.{c}"
+            if key not in markers:
+                have = sorted({k.rsplit(".", 1)[0] for k in markers.names if k.endswith(".x")})
+                raise InputError(f"markers table has no column {key!r}: the vehicle's markers are "
+                                 f"{', '.join(names)}; the table has {', '.join(have) or 'none'}")
+            trip.append(np.asarray(markers[key], dtype=np.float64))
+        cols.append(trip)
+    return cols
+
+
+# -- geometry helpers ---------------------------------------------------------------------------
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Spherical linear interpolation of unit quaternions, vectorised.
+
+    Parameters
+    ----------
+    q0, q1 : ndarray, shape (n, 4)
+    u : ndarray, shape (n,)
+        Fraction from ``q0`` (0) to ``q1`` (1).
+
+    Returns
+    -------
+    ndarray, shape (n, 4)
+        Unit quaternions on the shorter arc (``q1`` is sign-aligned with ``q0`` first).
+    """
+    d = np.einsum("ij,ij->i", q0, q1)
+    q1 = np.where((d < 0)[:, None], -q1, q1)
+    d = np.clip(np.abs(d), -1.0, 1.0)
+    th = np.arccos(d)
+    s = np.sin(th)
+    small = s < 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.where(small, 1.0 - u, np.sin((1.0 - u) * th) / s)
+        b = np.where(small, u, np.sin(u * th) / s)
+    q = a[:, None] * q0 + b[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def marker_pairs(m: int) -> list[tuple[int, int]]:
+    return [(i, j) for i in range(m) for j in range(i + 1, m)]
+
+
+def distance_errors(body_m: np.ndarray, columns: list, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
+    """Measured minus model inter-marker distances, m.
+
+    Returns
+    -------
+    err : ndarray of float32, shape (n, m(m-1)/2)
+        Per pair (:func:`marker_pairs`); NaN where either marker is missing (float32: ample for
+        quality statistics, half the memory).
+    worst : ndarray, shape (n,)
+        Largest absolute error over the measured pairs; NaN where none is measured.
+    """
+    B = np.asarray(body_m, dtype=np.float64)
+    pairs = marker_pairs(B.shape[0])
+    model = np.array([np.linalg.norm(B[i] - B[j]) for i, j in pairs])
+    n = columns[0][0].shape[0]
+    out = np.empty((len(pairs), n), dtype=np.float32)
+    worst = np.full(n, np.nan)
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        w = worst[s:e]
+        for p, (i, j) in enumerate(pairs):
+            d2 = (columns[i][0][s:e] - columns[j][0][s:e]) ** 2
+            d2 += (columns[i][1][s:e] - columns[j][1][s:e]) ** 2
+            d2 += (columns[i][2][s:e] - columns[j][2][s:e]) ** 2
+            d = np.sqrt(d2) - model[p]
+            out[p, s:e] = d
+            np.fmax(w, np.abs(d), out=w)
+    return out.T, worst
+
+
+def noise_model(vehicle: Vehicle) -> dict:
+    """Error propagation of the rigid fit (unit weights, every marker) for this vehicle.
+
+    Returns
+    -------
+    dict
+        ``markers`` m, ``dof_per_frame`` 3m - 6; ``cg_gain``: sqrt(tr Σ_cg / 3) / σ (per-axis CG
+        position noise per unit marker noise, dimensionless) and ``cg_gain_body_xyz``;
+        ``rotation_gain_body_xyz_per_m``: sqrt(diag M⁻¹), rad of rotation error about each body
+        axis per metre of marker noise; ``psi_gain_per_m`` (body z: azimuth ψ_w for a near-flat
+        wing) and ``beta_gain_per_m`` (body y: flap β).
+    """
+    B = np.asarray(vehicle.markers_body_m, dtype=np.float64)
+    m = B.shape[0]
+    bbar = B.mean(axis=0)
+    r = B - bbar
+    M = np.sum(r * r) * np.eye(3) - r.T @ r
+    Minv = np.linalg.inv(M)
+    d = np.asarray(vehicle.cg_body_m, dtype=np.float64) - bbar
+    D = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+    cov_cg = np.eye(3) / m + D @ Minv @ D.T
+    rot = np.sqrt(np.diag(Minv))
+    return {
+        "markers": m,
+        "dof_per_frame": 3 * m - 6,
+        "cg_gain": float(np.sqrt(np.trace(cov_cg) / 3.0)),
+        "cg_gain_body_xyz": [float(x) for x in np.sqrt(np.diag(cov_cg))],
+        "rotation_gain_body_xyz_per_m": [float(x) for x in rot],
+        "psi_gain_per_m": float(rot[2]),
+        "beta_gain_per_m": float(rot[1]),
+    }
+
+
+def marker_noise_estimate(rms_m: np.ndarray, n_markers: np.ndarray) -> float:
+    """Pooled per-axis marker noise σ̂ from the fit residuals, m (see module docstring).
+
+    ``σ̂² = Σ_k n_k rms_k² / Σ_k (3 n_k - 6)`` over frames with a finite rms and n_k >= 3.
+    """
+    rms = np.asarray(rms_m, dtype=np.float64)
+    nk = np.asarray(n_markers, dtype=np.float64)
+    ok = np.isfinite(rms) & (nk >= 3)
+    dof = np.sum(3.0 * nk[ok] - 6.0)
+    if dof <= 0:
+        return float("nan")
+    return float(np.sqrt(np.sum(nk[ok] * rms[ok] ** 2) / dof))
+
+
+# -- swaps and gaps -----------------------------------------------------------------------------
+
+
+def _permutations(m: int) -> list[tuple[int, ...]]:
+    ident = tuple(range(m))
+    if m <= 4:
+        return [p for p in itertools.permutations(range(m)) if p != ident]
+    out = []
+    for i, j in marker_pairs(m):
+        p = list(ident)
+        p[i], p[j] = j, i
+        out.append(tuple(p))
+    return out
+
+
+def repair_swaps(body_m, columns, fit: posefit.RigidFit, suspect: np.ndarray, threshold_m: float,
+                 min_spread_m: float, track_m: np.ndarray | None = None):
+    """Refit the ``suspect`` frames with permuted marker labels; keep improvements.
+
+    Returns
+    -------
+    perm : ndarray of int64, shape (k, m)
+        The label permutation applied to each repaired frame (measured column ``perm[j]`` is model
+        marker ``j``).
+    frames : ndarray of int64, shape (k,)
+        Repaired frame indices.
+    sub : posefit.RigidFit
+        The fits of those frames (with the permutation applied; ``track_m`` carried).
+    """
+    idx = np.flatnonzero(suspect)
+    m = len(columns)
+    if idx.size == 0:
+        return np.empty((0, m), np.int64), idx, None
+    sub_cols = [[c[idx] for c in trip] for trip in columns]
+    best_rms = fit.rms_m[idx].copy()
+    best_rms[~np.isfinite(best_rms)] = np.inf
+    best_perm = np.full(idx.size, -1)
+    perms = _permutations(m)
+    fits = []
+    for pi, p in enumerate(perms):
+        f = posefit.fit_rigid_columns(body_m, [sub_cols[p[j]] for j in range(m)],
+                                      min_spread_m=min_spread_m, continuous=False, track_m=track_m)
+        fits.append(f)
+        better = np.isfinite(f.rms_m) & (f.rms_m <= 0.5 * best_rms) & (f.rms_m <= threshold_m)
+        better &= (best_perm < 0) | (f.rms_m < best_rms)
+        best_rms = np.where(better, f.rms_m, best_rms)
+        best_perm = np.where(better, pi, best_perm)
+    keep = best_perm >= 0
+    frames = idx[keep]
+    bp = best_perm[keep]
+    if frames.size == 0:
+        return np.empty((0, m), np.int64), frames, None
+    sel = np.flatnonzero(keep)
+    q = np.empty((frames.size, 4))
+    t = np.empty((frames.size, 3))
+    res = np.empty((frames.size, m))
+    rms = np.empty(frames.size)
+    nmk = np.empty(frames.size, np.int64)
+    trk = None if track_m is None else np.empty((frames.size,) + fits[0].track_m.shape[1:])
+    for pi in np.unique(bp):
+        here = bp == pi
+        f = fits[pi]
+        rows = sel[here]
+        q[here], t[here], res[here] = f.quat_wxyz[rows], f.translation_m[rows], f.residual_m[rows]
+        rms[here], nmk[here] = f.rms_m[rows], f.n_markers[rows]
+        if trk is not None:
+            trk[here] = f.track_m[rows]
+    sub = posefit.RigidFit(q, t, res, rms, nmk, np.ones(frames.size, bool),
+                           np.zeros(frames.size, np.int8), trk)
+    return np.array([perms[i] for i in bp], dtype=np.int64).reshape(-1, m), frames, sub
+
+
+def gap_fill_plan(valid: np.ndarray, segment: np.ndarray, max_gap_frames: int):
+    """Which invalid frames can be filled, and from which neighbours.
+
+    A frame is filled when it lies in a run of at most ``max_gap_frames`` invalid frames with a
+    valid frame on each side, all in one segment.
+
+    Returns
+    -------
+    frames, prev, nxt : ndarray of int64, shape (k,)
+        The frames to fill, and the valid frame before / after each.
+    """
+    empty = np.empty(0, np.int64)
+    inv = np.flatnonzero(~valid)
+    if inv.size == 0 or max_gap_frames <= 0:
+        return empty, empty, empty
+    vidx = np.flatnonzero(valid)
+    if vidx.size == 0:
+        return empty, empty, empty
+    pos = np.searchsorted(vidx, inv)
+    p = vidx[np.clip(pos - 1, 0, None)]
+    q = vidx[np.clip(pos, None, vidx.size - 1)]
+    ok = (pos > 0) & (pos < vidx.size) & (q - p - 1 <= max_gap_frames)
+    ok &= (segment[p] == segment[q]) & (segment[inv] == segment[p])
+    return inv[ok], p[ok], q[ok]
+
+
+# -- the stage ------------------------------------------------------------------------------------
+
+
+def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = None) -> Table:
+    """Markers table -> pose table (see module docstring).
+
+    Parameters
+    ----------
+    markers : Table
+        ``t`` (s), ``frame``, optional ``segment``, ``<name>.x/.y/.z`` (m, z-up; NaN missing) for
+        every vehicle marker, optional ``theta0`` (rad).
+    vehicle : Vehicle
+    params : PoseParams
+
+    Returns
+    -------
+    Table
+        Stage ``pose``: ``t, frame, segment, x, y, z`` (CG, m), ``qw, qx, qy, qz``, ``rms`` (m),
+        ``n_markers``, ``valid``, ``filled``, ``swapped``, ``theta0`` (if given), ``<name>.res``
+        (m). The summary counts frames dropped by reason, swaps repaired, gaps filled, the RMS
+        distribution, distance errors, the marker-noise estimate and the noise model.
+
+    Raises
+    ------
+    InputError
+        Missing columns, time not increasing within a segment.
+    StageError
+        Not one frame could be fitted.
+    """
+    params = params or PoseParams()
+    params.validate()
+    t = np.asarray(markers["t"], dtype=np.float64)
+    n = t.shape[0]
+    frame = np.asarray(markers["frame"], dtype=np.int64)
+    segment = (np.asarray(markers["segment"], dtype=np.int64) if "segment" in markers
+               else np.zeros(n, np.int64))
+    finite = np.isfinite(t)
+    if finite.all():
+        bad_t = np.flatnonzero((segment[1:] == segment[:-1]) & ~(np.diff(t) > 0)) + 1
+    else:
+        bad_t = np.flatnonzero(~finite)
+    if bad_t.size:
+        k = int(bad_t[0])
+        raise InputError("time is not finite and increasing within the segment", where=f"frame {frame[k]}")
+    names = tuple(vehicle.marker_names)
+    B = np.asarray(vehicle.markers_body_m, dtype=np.float64)
+    cols = marker_columns(markers, names)
+    thr = params.residual_threshold_mm * 1e-3
+    spread = params.min_spread_mm * 1e-3
+    cgb = np.asarray(vehicle.cg_body_m, dtype=np.float64)[None, :]
+    fit = posefit.fit_rigid_columns(B, cols, min_spread_m=spread, track_m=cgb)
+    # work on the fit's own contiguous per-component rows, in place
+    qs = fit.quat_wxyz.T                                      # (4, n)
+    cgs = fit.track_m.transpose(1, 2, 0)[0]                   # (3, n)
+    res, rms, nmk, reason = fit.residual_m, fit.rms_m, fit.n_markers, fit.reason
+
+    derr, worst = distance_errors(B, cols)
+    swapped = np.zeros(n, bool)
+    if params.repair_swaps:
+        check = params.swap_check_mm * 1e-3
+        with np.errstate(invalid="ignore"):
+            suspect = (nmk >= 3) & ((rms > check) | (worst > check) | (reason == posefit.REASON_COLLINEAR))
+        _, rep, sub = repair_swaps(B, cols, fit, suspect, thr, spread, cgb)
+        if rep.size:
+            qs[:, rep], cgs[:, rep], res[rep] = sub.quat_wxyz.T, sub.track_m[:, 0].T, sub.residual_m
+            rms[rep], nmk[rep], reason[rep] = sub.rms_m, sub.n_markers, posefit.REASON_OK
+            swapped[rep] = True
+    with np.errstate(invalid="ignore"):
+        over = np.flatnonzero((reason == posefit.REASON_OK) & ~(rms <= thr))
+    reason[over] = REASON_RESIDUAL
+    qs[:, over] = np.nan
+    cgs[:, over] = np.nan
+    fitted = reason == posefit.REASON_OK
+    if not fitted.any():
+        counts = {v: int(np.sum(reason == k)) for k, v in _REASON_NAMES.items()}
+        raise StageError(f"no frame could be fitted (frames without a pose: {counts})")
+    dropped = {v: int(np.sum(reason == k)) for k, v in _REASON_NAMES.items()}
+    if swapped.any() or over.size:   # the fit's chain of signs was broken: chain again
+        posefit.sign_continuous_soa(qs, fitted)
+
+    f, p, nx = gap_fill_plan(fitted, segment, int(params.max_gap_frames))
+    fill = np.zeros(n, bool)
+    if f.size:   # slerp keeps the sign of the frame before: the chain stays continuous
+        fill[f] = True
+        u = (t[f] - t[p]) / (t[nx] - t[p])
+        cgs[:, f] = cgs[:, p] + u * (cgs[:, nx] - cgs[:, p])
+        qs[:, f] = slerp(qs[:, p].T, qs[:, nx].T, u).T
+    valid = fitted | fill
+    n_gaps = int(np.sum(fill[1:] & ~fill[:-1]) + (fill[0] if n else 0))
+
+    columns = {"t": t, "frame": frame, "segment": segment,
+               "x": cgs[0], "y": cgs[1], "z": cgs[2],
+               "qw": qs[0], "qx": qs[1], "qy": qs[2], "qz": qs[3],
+               "rms": rms, "n_markers": nmk, "valid": valid, "filled": fill, "swapped": swapped}
+    units = {"t": "s", "x": "m", "y": "m", "z": "m", "rms": "m"}
+    if "theta0" in markers:
+        columns["theta0"] = np.asarray(markers["theta0"], dtype=np.float64)
+        units["theta0"] = markers.units.get("theta0", "rad") or "rad"
+    for i, name in enumerate(names):
+        columns[f"{name}.res"] = res[:, i]
+        units[f"{name}.res"] = "m"
+    summary = _summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dropped, derr, vehicle, params)
+    return stage_table("pose", columns, units, parameters=params, summary=summary)
+
+
+def _pct(x: np.ndarray, p) -> list | float:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan")
+    return np.percentile(x, p)
+
+
+def _summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dropped, derr, vehicle, params) -> dict:
+    n = fitted.shape[0]
+    r = rms[fitted]
+    med, p95 = (_pct(r, [50, 95]) if r.size else (float("nan"),) * 2)
+    pairs = marker_pairs(len(names))
+    dist = {}
+    for p, (i, j) in enumerate(pairs):
+        a = np.abs(derr[:, p])
+        m50, m95 = _pct(a, [50, 95]) if np.isfinite(a).any() else (float("nan"),) * 2
+        dist[f"{names[i]}-{names[j]}"] = {"median_mm": float(m50) * 1e3, "p95_mm": float(m95) * 1e3}
+    sigma = marker_noise_estimate(rms[fitted], nmk[fitted])
+    nm = noise_model(vehicle)
+    warnings = []
+    lost = n - int(valid.sum())
+    if lost > 0.05 * n:
+        warnings.append(f"{lost} of {n} frames ({100.0 * lost / n:.1f} %) have no pose")
+    if swapped.any():
+        warnings.append(f"{int(swapped.sum())} frames had swapped marker labels (repaired)")
+    if np.isfinite(sigma) and sigma > 0.25 * params.residual_threshold_mm * 1e-3:
+        warnings.append(f"marker noise {sigma * 1e3:.2f} mm is large against the residual threshold "
+                        f"{params.residual_threshold_mm} mm: check the vehicle's marker model")
+    return {
+        "frames": n,
+        "valid": int(valid.sum()),
+        "fitted": int(fitted.sum()),
+        "dropped": dropped,
+        "swaps_repaired": int(swapped.sum()),
+        "gaps_filled": {"gaps": n_gaps, "frames": int(fill.sum())},
+        "invalid_after_fill": lost,
+        "rms_mm": {"median": float(med) * 1e3, "p95": float(p95) * 1e3},
+        "distance_error_mm": dist,
+        "marker_noise_mm": sigma * 1e3,
+        "noise_model": nm,
+        "vehicle": {"name": vehicle.name, "spin": vehicle.spin, "markers": list(names)},
+        "warnings": warnings,
+    }

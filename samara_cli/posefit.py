@@ -1,0 +1,460 @@
+"""Batched weighted least-squares rigid fit of a marker model: every frame at once.
+
+For each frame the fit finds the rotation ``R`` (body -> inertial) and translation ``t``
+minimising ``Σ_i w_i |R b_i + t - p_i|²`` over the markers ``i`` (body points ``b_i``,
+measured points ``p_i``, weights ``w_i``; a missing marker has weight 0). It is Horn's
+closed-form unit-quaternion solution [1]_ computed the way Theobald's QCP method [2]_ does,
+with elementwise array operations only, so a log of millions of frames needs no Python loop
+over frames:
+
+1. weighted centroids ``b̄``, ``p̄`` and the cross-covariance ``S = Σ w_i (b_i - b̄)(p_i - p̄)ᵀ``,
+   scaled by ``G = (Σw|b-b̄|² + Σw|p-p̄|²)/2`` so that the largest eigenvalue is ``<= 1``;
+2. Horn's symmetric traceless 4x4 key matrix ``N(S)``; its largest eigenvalue ``λ`` is the largest
+   root of ``λ⁴ + c₂λ² + c₁λ + c₀`` (``c₂ = -2‖S‖²_F``, ``c₁ = -8 det S``, ``c₀ = det N``), found
+   by Newton's method started at the upper bound 1. The quartic is increasing and convex right of
+   its largest root, so Newton converges monotonically from above (quadratically for a simple
+   root; a perfect fit starts *at* the root). Frames still moving after 3 steps (near-double
+   roots) are iterated on their own;
+3. the eigenvector, the optimal quaternion, is any non-zero column of
+   ``adj(N - λI) = Π_{j≠1}(λ_j - λ) v vᵀ``; the column with the largest diagonal entry has the
+   largest norm (at least half the largest possible), which keeps it well conditioned;
+4. frames whose eigen-gap is too small for the cofactors (adjugate column norm² below 1e-6 in
+   scaled units: the orientation is nearly undetermined) are recomputed with LAPACK ``eigh`` on
+   that subset only.
+
+A unit quaternion is always a proper rotation, so ``det R = +1`` whatever the data (no reflection
+can come out, unlike an SVD without the determinant guard). The work is done in chunks of frames
+(default 16384) so that the temporary vectors stay in cache; this is what makes the method about
+10x faster than a batched LAPACK SVD of the (n, 3, 3) stack.
+
+References
+----------
+.. [1] B. K. P. Horn, "Closed-form solution of absolute orientation using unit quaternions",
+       J. Opt. Soc. Am. A 4(4), 629-642, 1987.
+.. [2] D. L. Theobald, "Rapid calculation of RMSDs using a quaternion-based characteristic
+       polynomial", Acta Cryst. A61, 478-480, 2005.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.quaternion import _chain_signs, _matrix_t_soa, quat_to_matrix, sign_continuous, sign_continuous_soa  # noqa: F401 (re-exported)
+
+#: reasons a frame has no pose (``RigidFit.reason``); the pose stage adds its own after these
+REASON_OK = 0
+REASON_MISSING = 1      # fewer than 3 valid markers
+REASON_COLLINEAR = 2    # valid markers (nearly) on a line: rotation about it undetermined
+
+DEFAULT_CHUNK_FRAMES = 16384
+#: squared norm (scaled units) of the chosen adjugate column below which eigh is used instead
+_ADJ_FALLBACK = 1e-6
+#: a Newton step below this (root <= 1 in scaled units) leaves an error ~ its square: converged
+_NEWTON_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class RigidFit:
+    """Per-frame result of :func:`fit_rigid`.
+
+    Attributes
+    ----------
+    quat_wxyz : ndarray, shape (n, 4)
+        Unit quaternion (w, x, y, z), body -> inertial (``p = R b + t``), sign-continuous from one
+        valid frame to the next (the first has ``w >= 0``); NaN where ``valid`` is false.
+    translation_m : ndarray, shape (n, 3)
+        Body-frame origin in the inertial frame, m; NaN where not valid.
+    residual_m : ndarray, shape (n, m)
+        ``|R b_i + t - p_i|`` per marker, m; NaN for missing markers and invalid frames.
+    rms_m : ndarray, shape (n,)
+        Weighted RMS residual ``sqrt(Σ w_i |r_i|² / Σ w_i)``, m (with unit weights: the RMS over
+        the valid markers); NaN where not valid.
+    n_markers : ndarray of int64, shape (n,)
+        Markers used (finite and weight > 0).
+    valid : ndarray of bool, shape (n,)
+    reason : ndarray of int8, shape (n,)
+        ``REASON_OK``, ``REASON_MISSING`` or ``REASON_COLLINEAR``.
+    track_m : ndarray, shape (n, j, 3), or None
+        The ``track_m`` body points (e.g. the CG) in the inertial frame, ``R c + t``, m.
+
+    Arrays are transposed views of contiguous per-component rows (``quat_wxyz.T[0]`` is the
+    contiguous w column, ``track_m.transpose(1, 2, 0)`` the (j, 3, n) rows).
+    """
+
+    quat_wxyz: np.ndarray
+    translation_m: np.ndarray
+    residual_m: np.ndarray
+    rms_m: np.ndarray
+    n_markers: np.ndarray
+    valid: np.ndarray
+    reason: np.ndarray
+    track_m: np.ndarray | None = None
+
+
+# -- quaternion helpers ((..., 4) arrays in w, x, y, z order) -----------------------------------
+
+
+def fit_rigid(
+    body_m: np.ndarray,
+    points_m: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    min_spread_m: float = 1e-3,
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+    continuous: bool = True,
+    track_m: np.ndarray | None = None,
+) -> RigidFit:
+    """Weighted least-squares rigid fit of a body marker model to every frame.
+
+    Parameters
+    ----------
+    body_m : array_like, shape (m, 3)
+        Marker positions in the body frame, m (m >= 3).
+    points_m : array_like, shape (n, m, 3)
+        Measured marker positions per frame, m (inertial); NaN where a marker is missing.
+    weights : array_like, shape (n, m) or (m,), optional
+        Non-negative weights (e.g. ``1/σ_i²``); default 1. Missing markers get 0.
+    min_spread_m : float
+        A frame is ``REASON_COLLINEAR`` when the spread of its valid body points about their
+        best-fit line, ``sqrt(e₂/tr)`` of their weighted normalised second-moment matrix (within a
+        factor √3 of its second principal RMS radius), is below this, m.
+    chunk_frames : int
+        Frames per chunk (cache blocking; the result does not depend on it).
+    continuous : bool
+        Make quaternion signs continuous along the valid frames.
+    track_m : array_like, shape (j, 3), optional
+        Body points to carry to the inertial frame per frame (``RigidFit.track_m``), m.
+
+    Returns
+    -------
+    RigidFit
+
+    See Also
+    --------
+    fit_rigid_columns : the same on per-marker coordinate columns (no (n, m, 3) array needed).
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 3:
+        raise ValueError(f"points must have shape (n, m, 3), got {p.shape}")
+    cols = [[p[:, i, c] for c in range(3)] for i in range(p.shape[1])]
+    wcols = None
+    if weights is not None:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.ndim == 1:
+            w = np.broadcast_to(w, (p.shape[0], w.shape[0]))
+        wcols = [w[:, i] for i in range(w.shape[1])]
+    return fit_rigid_columns(body_m, cols, wcols, min_spread_m=min_spread_m,
+                             chunk_frames=chunk_frames, continuous=continuous, track_m=track_m)
+
+
+def fit_rigid_columns(
+    body_m: np.ndarray,
+    columns: Sequence[Sequence[np.ndarray]],
+    weights: Sequence[np.ndarray] | None = None,
+    *,
+    min_spread_m: float = 1e-3,
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+    continuous: bool = True,
+    track_m: np.ndarray | None = None,
+) -> RigidFit:
+    """:func:`fit_rigid` on columns: ``columns[i] = (x_i, y_i, z_i)``, each shape (n,), m.
+
+    ``weights[i]`` (shape (n,)) optional. This is the form the markers table has; it avoids
+    building an (n, m, 3) copy of a long log.
+    """
+    B = np.asarray(body_m, dtype=np.float64)
+    m = B.shape[0]
+    if B.ndim != 2 or B.shape[1] != 3 or m < 3:
+        raise ValueError(f"body model must have shape (m >= 3, 3), got {B.shape}")
+    if len(columns) != m or any(len(c) != 3 for c in columns):
+        raise ValueError(f"expected {m} markers x 3 coordinate columns")
+    n = int(np.shape(columns[0][0])[0])
+    T = None if track_m is None else np.asarray(track_m, dtype=np.float64).reshape(-1, 3)
+    quat, trans, res = np.empty((4, n)), np.empty((3, n)), np.empty((m, n))
+    track = np.empty((0 if T is None else T.shape[0], 3, n))
+    rms = np.empty(n)
+    nmk = np.empty(n, dtype=np.int64)
+    reason = np.empty(n, dtype=np.int8)
+    chunk = max(int(chunk_frames), 1)
+    X = np.empty((m, 3, min(chunk, max(n, 1))))
+    Wt = np.empty((m, X.shape[2])) if weights is not None else None
+    prev = None
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        Xc = X[:, :, : e - s]
+        for i in range(m):
+            for c in range(3):
+                Xc[i, c] = columns[i][c][s:e]
+        Wc = None
+        if Wt is not None:
+            Wc = Wt[:, : e - s]
+            for i in range(m):
+                Wc[i] = weights[i][s:e]
+        outs = (quat[:, s:e], trans[:, s:e], res[:, s:e], rms[s:e], track[:, :, s:e], T)
+        prev = _fit_chunk(B, Xc, Wc, min_spread_m, outs, nmk[s:e], reason[s:e], prev, continuous)
+    return RigidFit(quat.T, trans.T, res.T, rms, nmk, reason == REASON_OK, reason,
+                    None if T is None else track.transpose(2, 0, 1))
+
+
+def _fit_chunk(B, X, W, min_spread, outs, n_out, reason_out, prev, continuous):
+    """Fit one chunk, writing ``outs`` (quat, trans, res, rms, track views; track points) in
+    place; return the last valid quaternion (or prev).
+
+    X (m, 3, k) is overwritten. Unit-weight frames with every marker (the usual case) take the
+    fast path with constant centred body points; the others (weights, missing markers) the
+    general one; a chunk with both is split.
+    """
+    q_out = outs[0]
+    valid = np.isfinite(X).all(axis=1)                        # (m, k)
+    if W is not None:
+        valid &= W > 0
+    n_out[:] = valid.sum(axis=0)
+    if W is None:
+        full = valid.all(axis=0)
+        n_full = int(np.count_nonzero(full))
+    else:
+        n_full = 0
+    k = X.shape[2]
+    if n_full == k:
+        ok = _fit_group(B, X, None, None, min_spread, True, outs)
+    elif 2 * n_full >= k:
+        # mostly complete: the fast path on the whole chunk, then the incomplete frames again,
+        # properly, on their own. For the first pass their missing markers are stand-ins at the
+        # centroid of the present ones plus the unrotated body offset: finite, and a benign
+        # eigenproblem (zeros would put the root far below Newton's start).
+        rest = np.flatnonzero(~full)
+        Xr = X[:, :, rest]
+        vr = valid[:, rest]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            centre = np.where(vr[:, None, :], Xr, 0.0).sum(axis=0) / vr.sum(axis=0)
+        centre[~np.isfinite(centre)] = 0.0
+        X[:, :, rest] = np.where(vr[:, None, :], Xr, centre + (B - B.mean(axis=0))[:, :, None])
+        _fit_group(B, X, None, None, min_spread, True, outs)
+        ok = np.ones(k, bool)
+        ok[rest] = _fit_group(B, Xr, None, valid[:, rest], min_spread, False, outs, rest)
+    else:
+        ok = _fit_group(B, X, W, valid, min_spread, False, outs)
+    if ok.all():
+        reason_out[:] = REASON_OK
+        if continuous:
+            prev = _chain_signs(q_out, prev)
+    else:
+        reason_out[:] = np.where(n_out >= 3, np.where(ok, REASON_OK, REASON_COLLINEAR), REASON_MISSING)
+        bad = np.flatnonzero(~ok)
+        for out in outs[:5]:
+            out[..., bad] = np.nan
+        if continuous and ok.any():
+            sel = np.flatnonzero(ok)
+            qv = q_out[:, sel]
+            prev = _chain_signs(qv, prev)
+            q_out[:, sel] = qv
+    return prev
+
+
+def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None):
+    """Fit frames X (m, 3, j) and write them to the outputs at ``where`` (None: all); return ok."""
+    q_out, t_out, r_out, rms_out, tr_out, T = outs
+    m = X.shape[0]
+    if unit:
+        S, inv_scale, ok, pbar, bbar, bc, w, inv_w = _prepare_unit(B, X, min_spread)
+    else:
+        S, inv_scale, ok, pbar, bbar, bc, w, inv_w = _prepare_weighted(B, X, W, valid, min_spread)
+    if not ok.any():
+        return ok
+    if not ok.all():   # compute on the fitted frames only
+        sel = np.flatnonzero(ok)
+        where = sel if where is None else where[sel]
+        X = X[:, :, sel]
+        S, inv_scale, pbar = S[:, :, sel], inv_scale[sel], pbar[:, sel]
+        if bbar.ndim == 2:
+            bbar, bc, w, inv_w = bbar[:, sel], bc[:, :, sel], w[:, sel], inv_w[sel]
+    S *= inv_scale                                            # scaled: λ_max <= 1
+    qv = _horn_quaternion(S)                                  # (4, j), unit
+    RT = _matrix_t_soa(qv)                                    # RT[b, a] = R[a, b]
+    if bc.ndim == 2:   # constant centred body points (unit weights, all markers): one BLAS call
+        pts = np.vstack([bc, bbar] + ([] if T is None else [T]))
+        Rb = np.tensordot(pts, RT, axes=(1, 0))                       # (m + 1 + j, 3, k)
+        tv = pbar - Rb[m]
+        tracked = Rb[m + 1:] + tv if T is not None else None
+        Rb = Rb[:m]
+    else:
+        Rb = np.einsum("bak,mbk->mak", RT, bc)
+        tv = pbar - np.einsum("bak,bk->ak", RT, bbar)
+        tracked = np.tensordot(T, RT, axes=(1, 0)) + tv if T is not None else None
+    Rb -= X                                                   # r_i = R (b_i - b̄) - (p_i - p̄)
+    r2 = np.einsum("mck,mck->mk", Rb, Rb)
+    if w is None:
+        rms = np.sqrt(r2.sum(axis=0) * (1.0 / m))
+    else:
+        rms = np.sqrt(np.einsum("mk,mk->k", w, r2) * inv_w)
+    r = np.sqrt(r2)
+    if w is not None:
+        r[w == 0] = np.nan
+    if where is None:
+        q_out[:], t_out[:], rms_out[:], r_out[:] = qv, tv, rms, r
+        if T is not None:
+            tr_out[:] = tracked
+    else:
+        q_out[:, where], t_out[:, where], rms_out[where], r_out[:, where] = qv, tv, rms, r
+        if T is not None:
+            tr_out[:, :, where] = tracked
+    return ok
+
+
+def _prepare_unit(B, X, min_spread):
+    """Unit weights and every marker present: the centred body points are constants."""
+    m, _, k = X.shape
+    bbar = B.mean(axis=0)
+    bc = B - bbar
+    pbar = X.sum(axis=0) * (1.0 / m)
+    X -= pbar
+    S = np.tensordot(bc, X, axes=(0, 0))                      # (3, 3, k)
+    ga = float(np.sum(bc * bc))
+    gb = np.einsum("mck,mck->k", X, X)
+    inv_scale = 2.0 / (ga + gb)
+    spread2 = _spread2((bc.T @ bc / m)[:, :, None])[0]
+    ok = np.full(k, bool(spread2 >= min_spread * min_spread))
+    return S, inv_scale, ok, pbar, bbar, bc, None, None
+
+
+def _prepare_weighted(B, X, W, valid, min_spread):
+    """General case: per-frame weights (missing markers weight 0)."""
+    w = valid.astype(np.float64) if W is None else np.where(valid, W, 0.0)
+    if not valid.all():
+        np.copyto(X, 0.0, where=~valid[:, None, :])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_w = 1.0 / w.sum(axis=0)
+        pbar = np.einsum("mk,mck->ck", w, X) * inv_w          # (3, k)
+        bbar = (B.T @ w) * inv_w                              # (3, k)
+        X -= pbar
+        X *= valid[:, None, :]                                # missing markers: exactly 0
+        bc = B[:, :, None] - bbar                             # (m, 3, k) centred body points
+        bc *= valid[:, None, :]
+        wbc = bc * w[:, None, :]
+        S = np.einsum("mak,mbk->abk", wbc, X)                 # (3, 3, k) cross-covariance
+        ga = np.einsum("mck,mck->k", wbc, bc)
+        gb = np.einsum("mck,mck->k", X * w[:, None, :], X)
+        inv_scale = 2.0 / (ga + gb)
+        spread2 = _spread2(np.einsum("mak,mbk->abk", wbc, bc) * inv_w)
+    ok = (valid.sum(axis=0) >= 3) & (spread2 >= min_spread * min_spread) & np.isfinite(inv_scale)
+    return S, inv_scale, ok, pbar, bbar, bc, w, inv_w
+
+
+def _spread2(C):
+    """e₂/tr of symmetric PSD (3, 3, k): within [σ₂/3, 3σ₂] of the second eigenvalue σ₂."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    e2 = (C[0, 0] * C[1, 1] - C[0, 1] ** 2 + C[0, 0] * C[2, 2] - C[0, 2] ** 2
+          + C[1, 1] * C[2, 2] - C[1, 2] ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return e2 / tr
+
+
+def _key_matrix(S: np.ndarray) -> list[list[np.ndarray]]:
+    """Horn's symmetric 4x4 matrix N from S[a, b] = Σ w b'_a p'_b, as nested lists of (k,)."""
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = S
+    n01, n02, n03 = syz - szy, szx - sxz, sxy - syx
+    n12, n13, n23 = sxy + syx, szx + sxz, syz + szy
+    return [[sxx + syy + szz, n01, n02, n03],
+            [n01, sxx - syy - szz, n12, n13],
+            [n02, n12, syy - sxx - szz, n23],
+            [n03, n13, n23, szz - sxx - syy]]
+
+
+def _newton_step(lam, c2, c1, c0):
+    l2 = lam * lam
+    f = (l2 + c2) * l2 + c1 * lam + c0
+    fp = (4.0 * l2 + 2.0 * c2) * lam + c1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return lam - f / fp
+
+
+def _largest_root(S: np.ndarray, N: list) -> np.ndarray:
+    """Largest eigenvalue of N(S) by Newton on the characteristic quartic (scaled S: root <= 1)."""
+    c2 = -2.0 * np.einsum("abk,abk->k", S, S)
+    c1 = -8.0 * (S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
+                 - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
+                 + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]))
+    s0, s1, s2, s3, s4, s5, m0, m1, m2, m3, m4, m5 = _minors(N)
+    c0 = s0 * m5 - s1 * m4 + s2 * m3 + s3 * m2 - s4 * m1 + s5 * m0      # det N (Laplace, 2x2 minors)
+    lam = _newton_step(np.ones_like(c2), c2, c1, c0)
+    lam = _newton_step(lam, c2, c1, c0)
+    nxt = _newton_step(lam, c2, c1, c0)
+    slow = np.flatnonzero(~(np.abs(nxt - lam) <= _NEWTON_TOL))
+    lam = nxt
+    if slow.size:   # near-double roots converge linearly: iterate on those frames only
+        ls, a2, a1, a0 = lam[slow], c2[slow], c1[slow], c0[slow]
+        for _ in range(200):
+            nxt = _newton_step(ls, a2, a1, a0)
+            done = not np.any(np.abs(nxt - ls) > _NEWTON_TOL)
+            ls = nxt
+            if done:
+                break
+        lam[slow] = ls
+    return lam
+
+
+def _minors(a: list) -> tuple:
+    """2x2 minors of rows (0, 1) (s0..s5) and rows (2, 3) (c0..c5) of a symmetric 4x4."""
+    s0 = a[0][0] * a[1][1] - a[0][1] * a[0][1]
+    s1 = a[0][0] * a[1][2] - a[0][1] * a[0][2]
+    s2 = a[0][0] * a[1][3] - a[0][1] * a[0][3]
+    s3 = a[0][1] * a[1][2] - a[1][1] * a[0][2]
+    s4 = a[0][1] * a[1][3] - a[1][1] * a[0][3]
+    s5 = a[0][2] * a[1][3] - a[1][2] * a[0][3]
+    c5 = a[2][2] * a[3][3] - a[2][3] * a[2][3]
+    c4 = a[1][2] * a[3][3] - a[1][3] * a[2][3]
+    c3 = a[1][2] * a[2][3] - a[1][3] * a[2][2]
+    c2 = a[0][2] * a[3][3] - a[0][3] * a[2][3]
+    c1 = a[0][2] * a[2][3] - a[0][3] * a[2][2]
+    c0 = a[0][2] * a[1][3] - a[0][3] * a[1][2]
+    return s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5
+
+
+def _horn_quaternion(S: np.ndarray) -> np.ndarray:
+    """Optimal unit quaternions (4, k) for scaled cross-covariances S (3, 3, k)."""
+    N = _key_matrix(S)
+    lam = _largest_root(S, N)
+    a = [row[:] for row in N]
+    for i in range(4):
+        a[i][i] = N[i][i] - lam
+    s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5 = _minors(a)
+    # adjugate of the symmetric A = N - λI (10 distinct cofactors)
+    d0 = a[1][1] * c5 - a[1][2] * c4 + a[1][3] * c3
+    d1 = a[0][0] * c5 - a[0][2] * c2 + a[0][3] * c1
+    d2 = a[0][3] * s4 - a[1][3] * s2 + a[3][3] * s0
+    d3 = a[0][2] * s3 - a[1][2] * s1 + a[2][2] * s0
+    o01 = -a[0][1] * c5 + a[0][2] * c4 - a[0][3] * c3
+    o02 = a[1][3] * s5 - a[2][3] * s4 + a[3][3] * s3
+    o03 = -a[1][2] * s5 + a[2][2] * s4 - a[2][3] * s3
+    o12 = -a[0][3] * s5 + a[2][3] * s2 - a[3][3] * s1
+    o13 = a[0][2] * s5 - a[2][2] * s2 + a[2][3] * s1
+    o23 = -a[0][2] * s4 + a[1][2] * s2 - a[2][3] * s0
+    # the column with the largest |diagonal| (adj = P v vᵀ with P < 0: the diagonal is <= 0),
+    # picked by a one-hot blend: elementwise arithmetic is much faster than argmax + gather
+    h1 = (d1 < d0).astype(np.float64)
+    h3 = (d3 < d2).astype(np.float64)
+    g = (np.minimum(d2, d3) < np.minimum(d0, d1)).astype(np.float64)
+    e1 = h1 - g * h1
+    e0 = 1.0 - g - e1
+    e3 = g * h3
+    e2 = g - e3
+    q = np.empty((4,) + lam.shape)
+    q[0] = d0 * e0 + o01 * e1 + o02 * e2 + o03 * e3
+    q[1] = o01 * e0 + d1 * e1 + o12 * e2 + o13 * e3
+    q[2] = o02 * e0 + o12 * e1 + d2 * e2 + o23 * e3
+    q[3] = o03 * e0 + o13 * e1 + o23 * e2 + d3 * e3
+    nrm2 = np.einsum("ik,ik->k", q, q)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q *= 1.0 / np.sqrt(nrm2)
+    weak = np.flatnonzero(~(nrm2 >= _ADJ_FALLBACK))
+    if weak.size:   # eigen-gap too small for cofactors: LAPACK on these frames only
+        Nw = np.empty((weak.size, 4, 4))
+        for i in range(4):
+            for j in range(4):
+                Nw[:, i, j] = N[i][j][weak]
+        Nw[~np.isfinite(Nw)] = 0.0
+        q[:, weak] = np.linalg.eigh(Nw)[1][:, :, -1].T
+    return q

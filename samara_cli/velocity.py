@@ -1,0 +1,429 @@
+"""The velocity stage: pose table -> kinematics table (CG velocity and acceleration, ψ_w, β, Ω).
+
+Derivatives are taken within *runs*: maximal stretches of consecutive valid frames in one
+segment (frames the pose stage filled are valid, and flagged ``filled``). Nothing is
+differentiated across an invalid frame or a segment change; the first and last sample of a run
+have no central difference and get NaN (no one-sided formula).
+
+``method="central"`` (the note's, default): the three-point formula on the recorded times, exact
+for non-uniform steps ``h₁ = t_k - t_{k-1}``, ``h₂ = t_{k+1} - t_k``::
+
+    x'(t_k)  ≈ (h₂ s₋ + h₁ s₊)/(h₁ + h₂),      s₋ = (x_k - x_{k-1})/h₁,  s₊ = (x_{k+1} - x_k)/h₂
+    x''(t_k) ≈ 2 (s₊ - s₋)/(h₁ + h₂)
+
+The first is second order (error ``-h₁h₂ x'''/6 + …``; ``h²x'''/6`` for uniform steps), the second
+is second order for uniform steps (first order otherwise, error ``(h₂ - h₁) x'''/3``).
+
+``method="savgol"``: Savitzky–Golay derivatives (polynomial of order ``savgol_order`` fitted by
+least squares to ``savgol_window`` samples), applied per run: interior samples by correlation with
+the fixed coefficients, scaled by the mean step of their window; the first/last
+``savgol_window // 2`` samples of a run by the same polynomial fitted to the run's first/last
+window evaluated off-centre; runs shorter than the window fall back to central differences.
+
+Angles (DESIGN.md §4): span ``e_s = R[:, 0]``; ``ψ_w = atan2(e_s,y, e_s,x)`` unwrapped, ``β =
+asin(e_s,z)``, ``Ω = |dψ_w/dt|`` (same derivative method). Unwrapping: within a run, each step is
+taken as the smallest angle (|Δψ| < π per frame: up to 125 Hz spin at 500 Hz). Across a gap
+inside a segment the step is ``ω̂ Δt + wrap(Δψ - ω̂ Δt)``, where ``ω̂`` is the rate over up to
+``stitch_samples`` steps on each side of the gap, so ψ_w stays continuous within a segment (the flap
+stage needs that) as long as the rate is known to better than ``π/Δt``. Across a segment change the
+smallest step is used. The spin sense is ``sign(mean dψ_w/dt)``.
+
+Noise (summary): from the marker noise ``σ`` (estimated from the pose residuals, see
+:mod:`samara_cli.pose`) and the pose stage's noise model, the CG position noise is
+``σ_p = g_cg σ`` per axis and the expected derivative noise for uniform steps ``h`` is
+``σ_v = σ_p ‖c₁‖/h``, ``σ_a = σ_p ‖c₂‖/h²`` with the derivative filter coefficients ``c``
+(central: ``σ_v = σ_p/(√2 h)``, ``σ_a = √6 σ_p/h²``, white position noise). Measured figures come
+from the series themselves: the fourth difference Δ⁴ (removes any cubic) of a series ``y = F x``
+has noise variance ``σ_p² ‖Δ⁴ * F‖²``, so ``σ_y = std(Δ⁴y) ‖F‖/‖Δ⁴ * F‖``, with ``std`` the robust
+``median(|Δ⁴y|)/0.6745``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.errors import InputError, StageError
+from samara_cli.table import Table, stage_table
+
+_D4 = np.array([1.0, -4.0, 6.0, -4.0, 1.0])
+_MAD = 0.6744897501960817
+
+
+@dataclass(frozen=True)
+class VelocityParams:
+    """Parameters of the velocity stage.
+
+    Attributes
+    ----------
+    method : {"central", "savgol"}
+        Derivative method (module docstring).
+    savgol_window : int
+        Savitzky–Golay window, samples (odd, > savgol_order).
+    savgol_order : int
+        Savitzky–Golay polynomial order (>= 2 for the acceleration).
+    stitch_samples : int
+        Steps on each side of a gap used to estimate the spin rate when unwrapping ψ_w across it.
+    """
+
+    method: str = "central"
+    savgol_window: int = 15
+    savgol_order: int = 3
+    stitch_samples: int = 10
+
+    def validate(self) -> None:
+        if self.method not in ("central", "savgol"):
+            raise InputError(f"velocity method must be 'central' or 'savgol', not {self.method!r}")
+        w, o = self.savgol_window, self.savgol_order
+        if self.method == "savgol":
+            if int(w) != w or w < 3 or w % 2 == 0:
+                raise InputError(f"savgol_window must be an odd integer >= 3, not {w!r}")
+            if int(o) != o or not 2 <= o < w:
+                raise InputError(f"savgol_order must be an integer in [2, window), not {o!r}")
+        if int(self.stitch_samples) != self.stitch_samples or self.stitch_samples < 1:
+            raise InputError(f"stitch_samples must be an integer >= 1, not {self.stitch_samples!r}")
+
+
+# -- runs and derivatives ---------------------------------------------------------------------
+
+
+def run_ids(valid: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    """Run number per sample (consecutive valid samples in one segment); -1 where not valid."""
+    valid = np.asarray(valid, dtype=bool)
+    n = valid.shape[0]
+    start = valid.copy()
+    if n > 1:
+        start[1:] &= ~valid[:-1] | (segment[1:] != segment[:-1])
+    rid = np.cumsum(start) - 1
+    return np.where(valid, rid, -1)
+
+
+def central_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First and second derivatives by the non-uniform three-point formulas (module docstring).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Time, s (increasing within a run).
+    x : ndarray, shape (n,) or (n, j)
+        Values; several series at once along axis 1.
+    rid : ndarray of int64, shape (n,)
+        Run ids (:func:`run_ids`); a sample gets a value only when both neighbours are in its run.
+
+    Returns
+    -------
+    d1, d2 : ndarray, shape of ``x``
+        NaN where not defined.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 2:
+        pairs = [central_derivatives(t, np.ascontiguousarray(x[:, j]), rid) for j in range(x.shape[1])]
+        return np.column_stack([p[0] for p in pairs]), np.column_stack([p[1] for p in pairs])
+    n = t.shape[0]
+    d1 = np.full(n, np.nan)
+    d2 = np.full(n, np.nan)
+    if n < 3:
+        return d1, d2
+    h = np.diff(t)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.diff(x) / h
+    h1, h2 = h[:-1], h[1:]
+    hs = h1 + h2
+    inner = (rid[1:-1] >= 0) & (rid[:-2] == rid[1:-1]) & (rid[2:] == rid[1:-1])
+    with np.errstate(invalid="ignore"):
+        a = (h2 * s[:-1] + h1 * s[1:]) / hs
+        b = (s[1:] - s[:-1]) * (2.0 / hs)
+    if inner.all():
+        d1[1:-1], d2[1:-1] = a, b
+    else:
+        np.copyto(d1[1:-1], a, where=inner)
+        np.copyto(d2[1:-1], b, where=inner)
+    return d1, d2
+
+
+def savgol_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray, window: int, order: int):
+    """Savitzky–Golay first and second derivatives per run (module docstring).
+
+    Same signature and return as :func:`central_derivatives`, plus the window and polynomial order.
+    """
+    from scipy.signal import savgol_coeffs
+
+    x = np.asarray(x, dtype=np.float64)
+    xs = x if x.ndim == 2 else x[:, None]
+    n, nc = xs.shape
+    half = window // 2
+    valid = rid >= 0
+    starts = np.flatnonzero(valid & np.r_[True, rid[1:] != rid[:-1]])
+    ends = np.flatnonzero(valid & np.r_[rid[1:] != rid[:-1], True])
+    long = (ends - starts + 1) >= window
+    if n < window or not long.all():                  # central differences for the short runs
+        d1, d2 = central_derivatives(t, xs, rid)
+    else:
+        d1, d2 = np.full(xs.shape, np.nan), np.full(xs.shape, np.nan)
+    if n < window:
+        return (d1, d2) if x.ndim == 2 else (d1[:, 0], d2[:, 0])
+    c1 = savgol_coeffs(window, order, deriv=1, use="dot")
+    c2 = savgol_coeffs(window, order, deriv=2, use="dot")
+    x0 = np.where(np.isfinite(xs), xs, 0.0)
+    # interior samples: the whole window in the sample's run
+    k = np.arange(half, n - half)
+    inner = (rid[k] >= 0) & (rid[k - half] == rid[k]) & (rid[k + half] == rid[k])
+    step = (t[k + half] - t[k - half]) / (2 * half)
+    inv1 = 1.0 / step
+    inv2 = inv1 * inv1
+    for j in range(nc):
+        xj = np.ascontiguousarray(x0[:, j])
+        np.copyto(d1[half:n - half, j], np.correlate(xj, c1, mode="valid") * inv1, where=inner)
+        np.copyto(d2[half:n - half, j], np.correlate(xj, c2, mode="valid") * inv2, where=inner)
+    # run edges: the polynomial of the run's first / last window, evaluated off-centre
+    starts, ends = starts[long], ends[long]
+    if starts.size and half:
+        pos = np.arange(half)
+        e1 = np.stack([savgol_coeffs(window, order, deriv=1, pos=p, use="dot") for p in pos])
+        e2 = np.stack([savgol_coeffs(window, order, deriv=2, pos=p, use="dot") for p in pos])
+        r1 = np.stack([savgol_coeffs(window, order, deriv=1, pos=window - 1 - p, use="dot") for p in pos])
+        r2 = np.stack([savgol_coeffs(window, order, deriv=2, pos=window - 1 - p, use="dot") for p in pos])
+        for first, c_1, c_2, off in ((starts, e1, e2, 0), (ends - window + 1, r1, r2, 1)):
+            idx = first[:, None] + np.arange(window)              # (runs, window)
+            stp = (t[idx[:, -1]] - t[idx[:, 0]]) / (window - 1)
+            rows = (first[:, None] + (pos if off == 0 else window - 1 - pos)).ravel()
+            for j in range(nc):
+                seg = x0[idx, j]
+                d1[rows, j] = (seg @ c_1.T / stp[:, None]).ravel()
+                d2[rows, j] = (seg @ c_2.T / stp[:, None] ** 2).ravel()
+    return (d1, d2) if x.ndim == 2 else (d1[:, 0], d2[:, 0])
+
+
+# -- angles -------------------------------------------------------------------------------------
+
+
+def span_angles(qw, qx, qy, qz) -> tuple[np.ndarray, np.ndarray]:
+    """Raw wing azimuth atan2(e_s,y, e_s,x) in (-π, π] and flap β = asin(e_s,z), e_s = R[:, 0]."""
+    ex = 1.0 - 2.0 * (qy * qy + qz * qz)
+    ey = 2.0 * (qx * qy + qw * qz)
+    ez = 2.0 * (qx * qz - qw * qy)
+    nrm = np.sqrt(ex * ex + ey * ey + ez * ez)
+    return np.arctan2(ey, ex), np.arcsin(np.clip(ez / nrm, -1.0, 1.0))
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def unwrap_azimuth(t: np.ndarray, psi_raw: np.ndarray, rid: np.ndarray, segment: np.ndarray,
+                   stitch_samples: int = 10) -> tuple[np.ndarray, dict]:
+    """Unwrap ψ_w within runs and stitch it across gaps inside a segment (module docstring).
+
+    Returns
+    -------
+    psi : ndarray, shape (n,)
+        Unwrapped azimuth, rad; NaN where ``rid < 0``.
+    info : dict
+        ``stitched_gaps`` (count), ``longest_stitched_gap_s``.
+    """
+    psi = np.full(t.shape, np.nan)
+    idx = np.flatnonzero(rid >= 0)
+    info = {"stitched_gaps": 0, "longest_stitched_gap_s": 0.0}
+    if idx.size == 0:
+        return psi, info
+    a = psi_raw[idx]
+    tv = t[idx]
+    d = _wrap(np.diff(a))
+    dt = np.diff(tv)
+    consecutive = rid[idx[1:]] == rid[idx[:-1]]
+    gap = ~consecutive & (segment[idx[1:]] == segment[idx[:-1]])
+    if gap.any():
+        dc = np.where(consecutive, d, 0.0)
+        tc = np.where(consecutive, dt, 0.0)
+        W = np.r_[0.0, np.cumsum(dc)]
+        T = np.r_[0.0, np.cumsum(tc)]
+        g = np.flatnonzero(gap)               # step g goes from compressed sample g to g + 1
+        L = int(stitch_samples)
+        lo = np.clip(g - L, 0, None)
+        hi = np.clip(g + 1 + L, None, dc.size)
+        dW = (W[g] - W[lo]) + (W[hi] - W[g + 1])
+        dT = (T[g] - T[lo]) + (T[hi] - T[g + 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rate = np.where(dT > 0, dW / dT, 0.0)
+        pred = rate * dt[g]
+        d[g] = pred + _wrap(d[g] - pred)
+        info = {"stitched_gaps": int(g.size), "longest_stitched_gap_s": float(dt[g].max())}
+    out = np.empty(idx.size)
+    out[0] = a[0]
+    np.cumsum(d, out=out[1:])
+    out[1:] += a[0]
+    psi[idx] = out
+    return psi, info
+
+
+# -- noise --------------------------------------------------------------------------------------
+
+
+def _measured_noise(y, F: np.ndarray, rid: np.ndarray, max_windows: int = 1 << 17) -> float:
+    """Robust noise std of a series y = F * x (x white) from its fourth differences in runs,
+    on at most ``max_windows`` windows evenly spread over the log."""
+    cols = [np.asarray(c, dtype=np.float64) for c in (y if isinstance(y, (list, tuple)) else [y])]
+    n = cols[0].shape[0]
+    if n < 5:
+        return float("nan")
+    k = np.arange(0, n - 4, max(1, (n - 4) // max_windows))
+    k = k[(rid[k] >= 0) & (rid[k] == rid[k + 4])]
+    h = np.concatenate([c[k] - 4 * c[k + 1] + 6 * c[k + 2] - 4 * c[k + 3] + c[k + 4] for c in cols])
+    h = h[np.isfinite(h)]
+    if h.size < 10:
+        return float("nan")
+    s = np.median(np.abs(h)) / _MAD
+    return float(s * np.linalg.norm(F) / np.linalg.norm(np.convolve(_D4, F)))
+
+
+def _filters(params: VelocityParams) -> tuple[np.ndarray, np.ndarray]:
+    """Derivative filter coefficients for unit step (first, second derivative)."""
+    if params.method == "central":
+        return np.array([-0.5, 0.0, 0.5]), np.array([1.0, -2.0, 1.0])
+    from scipy.signal import savgol_coeffs
+
+    return (savgol_coeffs(params.savgol_window, params.savgol_order, deriv=1, use="dot"),
+            savgol_coeffs(params.savgol_window, params.savgol_order, deriv=2, use="dot"))
+
+
+def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, rid: np.ndarray,
+                  rid_fitted: np.ndarray | None = None) -> dict:
+    """Expected (from the marker noise and rate) and measured noise of each output (module doc)."""
+    from samara_cli.pose import marker_noise_estimate
+
+    valid = np.asarray(pose["valid"], dtype=bool)
+    filled = np.asarray(pose["filled"], dtype=bool) if "filled" in pose else np.zeros_like(valid)
+    use = valid & ~filled
+    sigma = marker_noise_estimate(np.asarray(pose["rms"])[use], np.asarray(pose["n_markers"])[use]) \
+        if "rms" in pose and "n_markers" in pose else float("nan")
+    nm = pose.summary.get("noise_model") or {}
+    F1, F2 = _filters(params)
+    one = np.array([1.0])
+    g_cg, g_psi, g_beta = nm.get("cg_gain"), nm.get("psi_gain_per_m"), nm.get("beta_gain_per_m")
+
+    def exp(gain, F, p):
+        if gain is None or not np.isfinite(sigma):
+            return None
+        return float(gain * sigma * np.linalg.norm(F) / h**p)
+
+    rows = {
+        "position_m": (exp(g_cg, one, 0), _measured_noise(series["pos"], one, rid if rid_fitted is None else rid_fitted)),
+        "velocity_m_s": (exp(g_cg, F1, 1), _measured_noise(series["vel"], F1, rid)),
+        "acceleration_m_s2": (exp(g_cg, F2, 2), _measured_noise(series["acc"], F2, rid)),
+        "psi_w_rad": (exp(g_psi, one, 0), _measured_noise(series["psi"], one, rid)),
+        "omega_rad_s": (exp(g_psi, F1, 1), _measured_noise(series["dpsi"], F1, rid)),
+        "beta_rad": (exp(g_beta, one, 0), _measured_noise(series["beta"], one, rid)),
+    }
+    out = {"marker_noise_m": sigma, "step_s": h}
+    for k, (e, m) in rows.items():
+        out[k] = {"expected": e, "measured": m}
+    return out
+
+
+# -- the stage ------------------------------------------------------------------------------------
+
+
+def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_spin: str = "auto") -> Table:
+    """Pose table -> kinematics table (module docstring).
+
+    Parameters
+    ----------
+    pose : Table
+        The pose stage's table (``t, frame, segment, x, y, z, qw..qz, valid`` at least).
+    params : VelocityParams
+    expected_spin : {"auto", "ccw", "cw"}
+        The vehicle's stated spin; a different measured sense gives a warning.
+
+    Returns
+    -------
+    Table
+        Stage ``kinematics``: the pose columns + ``vx, vy, vz`` (m/s), ``ax, ay, az`` (m/s²),
+        ``psi_w`` (rad, unwrapped), ``beta`` (rad), ``omega`` (rad/s).
+
+    Raises
+    ------
+    InputError
+        Missing columns or time not increasing within a segment.
+    StageError
+        No run of three valid frames.
+    """
+    params = params or VelocityParams()
+    params.validate()
+    for c in ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid"):
+        if c not in pose:
+            raise InputError(f"pose table has no column {c!r} (is it a pose table?)")
+    t = np.asarray(pose["t"], dtype=np.float64)
+    n = t.shape[0]
+    segment = np.asarray(pose["segment"], dtype=np.int64) if "segment" in pose else np.zeros(n, np.int64)
+    pos = [np.asarray(pose[c], dtype=np.float64) for c in ("x", "y", "z")]
+    qw, qx, qy, qz = (np.asarray(pose[c], dtype=np.float64) for c in ("qw", "qx", "qy", "qz"))
+    valid = np.asarray(pose["valid"], dtype=bool) & np.isfinite(pos[0] + pos[1] + pos[2] + qw)
+    rid = run_ids(valid, segment)
+    same = (rid[1:] >= 0) & (rid[1:] == rid[:-1])
+    bad = np.flatnonzero(same & ~(np.diff(t) > 0))
+    if bad.size:
+        where = f"frame {int(pose['frame'][bad[0] + 1])}" if "frame" in pose else f"row {bad[0] + 1}"
+        raise InputError("time is not increasing within the segment", where=where)
+
+    psi_raw, beta = span_angles(qw, qx, qy, qz)
+    beta = np.where(valid, beta, np.nan)
+    psi, stitch = unwrap_azimuth(t, psi_raw, rid, segment, params.stitch_samples)
+    series = [pos[0], pos[1], pos[2], psi]
+    if params.method == "central":
+        out = [central_derivatives(t, x, rid) for x in series]
+    else:
+        out = [savgol_derivatives(t, x, rid, int(params.savgol_window), int(params.savgol_order)) for x in series]
+    vel = [o[0] for o in out[:3]]
+    acc = [o[1] for o in out[:3]]
+    dpsi = out[3][0]
+    have = np.isfinite(vel[0])
+    if not have.any():
+        raise StageError("no run of 3 consecutive valid frames: nothing to differentiate")
+    omega = np.abs(dpsi)
+
+    # spin sense and rate summary
+    mean_rate = float(np.mean(dpsi[have]))
+    sense = "ccw" if mean_rate > 0 else "cw"
+    warnings = []
+    if expected_spin in ("ccw", "cw") and expected_spin != sense:
+        warnings.append(f"measured spin is {sense} (mean dψ_w/dt = {mean_rate:.3g} rad/s) but the vehicle "
+                        f"says {expected_spin}")
+    steps = np.diff(t)[same]
+    h = float(np.median(steps)) if steps.size else float("nan")
+    if steps.size and (steps.max() > 1.01 * h or steps.min() < 0.99 * h):
+        note = "central differences use each step exactly" if params.method == "central" else \
+            "Savitzky–Golay uses each window's mean step"
+        warnings.append(f"time steps vary from {steps.min():.6g} to {steps.max():.6g} s within runs ({note})")
+    fitted = valid & ~(np.asarray(pose["filled"], dtype=bool) if "filled" in pose else False)
+    rid_fit = np.where(fitted, rid, -1)
+    noise = noise_figures(pose, params, h, {"pos": pos, "vel": vel, "acc": acc, "psi": psi, "dpsi": dpsi,
+                                             "beta": beta}, rid, rid_fit)
+    columns = dict(pose.columns)
+    units = dict(pose.units)
+    new = {"vx": vel[0], "vy": vel[1], "vz": vel[2], "ax": acc[0], "ay": acc[1], "az": acc[2],
+           "psi_w": psi, "beta": beta, "omega": omega}
+    columns.update(new)
+    units.update({"vx": "m/s", "vy": "m/s", "vz": "m/s", "ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2",
+                  "psi_w": "rad", "beta": "rad", "omega": "rad/s"})
+    n_runs = int(rid.max()) + 1 if (rid >= 0).any() else 0
+    summary = {
+        "frames": n,
+        "valid": int(valid.sum()),
+        "with_velocity": int(have.sum()),
+        "runs": n_runs,
+        "method": params.method,
+        "savgol": ({"window": int(params.savgol_window), "order": int(params.savgol_order)}
+                   if params.method == "savgol" else None),
+        "step_s": {"median": h, "min": float(steps.min()) if steps.size else None,
+                   "max": float(steps.max()) if steps.size else None},
+        "spin": sense,
+        "mean_dpsi_dt_rad_s": mean_rate,
+        "omega_rad_s": {"median": float(np.median(omega[have])), "mean": float(np.mean(omega[have]))},
+        "psi_stitching": stitch,
+        "noise": noise,
+        "vehicle": pose.summary.get("vehicle"),
+        "warnings": warnings,
+    }
+    return stage_table("kinematics", columns, units, parameters=params, summary=summary)
