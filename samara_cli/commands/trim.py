@@ -1,0 +1,71 @@
+"""``samara trim REVOLUTIONS -o trim.parquet``: virtual body, helical turn, steady segments, trim."""
+
+from __future__ import annotations
+
+import click
+
+from samara_cli.commands._common import json_option, output_option
+
+
+@click.command("trim")
+@click.argument("revolutions", type=click.Path(dir_okay=False))
+@output_option
+@json_option
+@click.option("--min-revs", type=click.IntRange(4), default=10, show_default=True,
+              help="Shortest steady segment, revolutions.")
+@click.option("--turn-window", type=click.IntRange(3), default=11, show_default=True,
+              help="Revolutions in the circle-fit window (turn radius).")
+@click.option("--rate-window", type=click.IntRange(2), default=3, show_default=True,
+              help="Revolutions in the heading-rate window.")
+@click.option("--n-sigma", type=click.FloatRange(0, min_open=True), default=4.0, show_default=True,
+              help="Steady: largest trend across a window, in multiples of what noise gives.")
+@click.option("--scatter-sigma", type=click.FloatRange(0, min_open=True), default=2.5, show_default=True,
+              help="Steady: largest scatter about the trend, in noise standard deviations.")
+@click.option("--trim-from", "trim_from", type=float, default=None, help="Use this steady segment: start, s.")
+@click.option("--trim-to", "trim_to", type=float, default=None, help="Use this steady segment: end, s.")
+def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigma, scatter_sigma, trim_from,
+        trim_to) -> None:
+    """From the revolutions table REVOLUTIONS: virtual-body u, w, V, γ (Eq. 1), turn radius and
+    rate, body rates p, q, r (Eqs. 14-16), specific forces X, Y, Z (Eqs. 17-19), the steady
+    segments with their trim (± standard errors) and the perturbations d_* for sysid."""
+    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
+    from samara_cli.errors import SamaraError
+    from samara_cli.trim import TrimParams, trim_table
+
+    check_output_path(output, [revolutions])
+    if (trim_from is None) != (trim_to is None):
+        raise click.UsageError("give both --trim-from and --trim-to, or neither")
+    if trim_from is not None and not trim_to > trim_from:
+        raise click.BadParameter("--trim-to must be after --trim-from")
+    params = TrimParams(min_revs=min_revs, turn_window_revs=turn_window, rate_window_revs=rate_window,
+                        n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_t_start_s=trim_from, trim_t_end_s=trim_to)
+    table = load_table(revolutions)
+    try:
+        result = trim_table(table, params)
+    except SamaraError as e:
+        raise e.with_path(revolutions) from None
+    result = save_table(result, output, [revolutions])
+    emit_warnings(result.summary)
+    print_summary("trim", result.summary if as_json else _display(result.summary), as_json, output)
+
+
+def _display(summary: dict) -> dict:
+    """The summary with the segments' trim values in one line each (degrees for angles)."""
+    import math
+
+    out = {k: v for k, v in summary.items() if k not in ("segments", "relationships", "checks", "noise")}
+    deg = {"gamma", "beta0", "beta1s", "beta1c", "theta0"}
+    for s in summary["segments"]:
+        parts = []
+        for k, v in s["trim"].items():
+            f = math.degrees if k in deg else float
+            se = v.get("se")
+            parts.append(f"{k}={f(v['value']):.5g}" + (f"±{f(se):.2g}" if se is not None and se == se else ""))
+        out[f"segment {s['index']}"] = (f"revs {s['rev_start']}-{s['rev_end']}, t {s['t_start']:.3f}-"
+                                        f"{s['t_end']:.3f} s: " + ", ".join(parts) + " (angles deg)")
+    for k in ("relationships", "checks"):
+        for name, v in (summary.get(k) or {}).items():
+            if isinstance(v, dict):
+                v = {kk: vv for kk, vv in v.items() if kk not in ("definition", "unit")}
+            out[name] = v if v is not None else "n/a"
+    return out

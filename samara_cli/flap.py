@@ -1,0 +1,463 @@
+"""``flap`` stage: kinematics -> revolutions (per-revolution flap harmonics, Eq. 11).
+
+A revolution is one complete 2π turn of the wing azimuth ψ_w (DESIGN.md §4), found per data
+segment for either spin sense by :mod:`samara_cli.revolutions` (crossings of the 2π
+multiples timed by a local least-squares cubic of ψ_w(t), so the period is not quantised to
+the frame interval). The first and last (partial) turns of every segment are not revolutions.
+
+Per revolution (all from per-revolution sums, ``np.add.reduceat``; no loop over
+revolutions or samples):
+
+* Ω = 2π / period, the mean rotation rate over the revolution (rad/s). The crossings are
+  timed by a least-squares cubic of φ(t) over ``crossing_half_window`` samples either
+  side, so this uses about as many samples as a least-squares slope over one revolution
+  (same noise) without its bias in a manoeuvre (a slope over one revolution weights Ω(t)
+  parabolically, off the mean by about Ω̈T²/60);
+* mean CG position and mean central-difference velocity: time averages over exactly
+  ``[t_start, t_end]`` (trapezoid rule between samples, linear interpolation at the two
+  crossings), so any once-per-revolution motion of the CG about the spin axis averages
+  out and, on a circular path, ``v̄ = displacement / period`` exactly;
+* heading ψ_cg = atan2(v̄_y, v̄_x) (the chord direction), unwrapped over the revolutions,
+  stored per revolution. The reference heading inside a revolution (the ψ_cg of
+  ψ = ψ_w − ψ_cg) is the direction of the velocity itself, not of the chord: the velocity
+  at the mid-time is ``v̄_k − (v̄_{k+1} − 2v̄_k + v̄_{k−1})/24`` (exact for v(t) quadratic
+  in time; the same direction as the chord in a steady turn, ``u̇ψ̇T²/12u`` off it when the
+  speed changes in a turn), and ψ_cg(t) is the quadratic in time through the mid-time
+  headings of the revolution and its two neighbours (linear between neighbours where one
+  is missing, linear extrapolation at the ends) -- see :func:`reference_heading`;
+* β on [1, sin ψ, cos ψ] with ψ = ψ_w − ψ_cg (Eq. 11) by least squares, batched 3x3
+  normal equations; fit RMS, sample count, azimuth coverage (2π − largest azimuth gap);
+* an independent tip-path-plane check: the plane z' = a + b x' + c y' fitted to the
+  span-vector tips e_s = R[:, 0] in the heading frame (x' forward, y' left, z up);
+  ``tpp_pitch = atan b`` (nose up +) and ``tpp_roll = atan c`` (right side down +)
+  agree with β1c and β1s up to third-order terms in the flap angles (β1³, β0²β1) in a
+  steady turn; their largest difference is in the summary.
+
+Revolutions are dropped, reason counted in the summary, when they contain an invalid or
+non-finite sample or a time step over ``max_step_factor`` frame intervals (``gap``),
+fewer than ``min_samples`` samples, coverage under ``min_coverage_deg``, or a fit RMS over
+``max_fit_rms_deg``.
+
+References
+----------
+The note, Eqs. 1, 11 and Fig. 7; W. Johnson, "Helicopter Theory", Dover 1994, §5.1
+(tip-path plane and flapping harmonics).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from samara_cli.errors import InputError, StageError
+from samara_cli.revolutions import TWO_PI, find_revolutions, run_starts, solve_batched
+
+#: output columns and their units
+REVOLUTION_UNITS = {
+    "rev": "", "t": "s", "t_start": "s", "t_end": "s", "period": "s", "omega": "rad/s",
+    "beta0": "rad", "beta1s": "rad", "beta1c": "rad", "fit_rms": "rad", "n": "", "coverage": "rad",
+    "x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz": "m/s", "psi_cg": "rad",
+    "theta0": "rad", "segment": "", "tpp_pitch": "rad", "tpp_roll": "rad",
+}
+DROP_REASONS = ("gap", "few_samples", "low_coverage", "bad_fit")
+
+
+@dataclass(frozen=True)
+class FlapParams:
+    """Parameters of the flap stage.
+
+    Attributes
+    ----------
+    min_samples : int
+        Fewest samples in a revolution (DESIGN.md §4: 20).
+    min_coverage_deg : float
+        Smallest azimuth coverage, degrees: 360 minus the largest azimuth step (300).
+    max_fit_rms_deg : float
+        Largest RMS residual of the harmonic fit, degrees (1.0; marker noise of 0.2 mm
+        gives about 0.2°, 2/rev flapping adds to it).
+    max_step_factor : float
+        A time step longer than this many median frame intervals is a gap (1.5).
+    tpp_warn_deg : float
+        Warn when the tip-path-plane check differs from β1c/β1s by more, degrees (0.5).
+    spin : {"auto", "ccw", "cw"}
+        Expected spin sense; the data decides, a disagreement is a warning.
+    crossing_half_window : int
+        Samples each side of a 2π crossing in the local quadratic fit that times it (10).
+    """
+
+    min_samples: int = 20
+    min_coverage_deg: float = 300.0
+    max_fit_rms_deg: float = 1.0
+    max_step_factor: float = 1.5
+    tpp_warn_deg: float = 0.5
+    spin: str = "auto"
+    crossing_half_window: int = 10
+
+    def __post_init__(self) -> None:
+        if self.min_samples < 3:
+            raise ValueError("min_samples must be at least 3 (three harmonic coefficients)")
+        if not 0 < self.min_coverage_deg <= 360:
+            raise ValueError("min_coverage_deg must be in (0, 360]")
+        if not self.max_fit_rms_deg > 0 or not self.max_step_factor > 1 or not self.tpp_warn_deg > 0:
+            raise ValueError("max_fit_rms_deg, tpp_warn_deg must be > 0 and max_step_factor > 1")
+        if self.spin not in ("auto", "ccw", "cw"):
+            raise ValueError("spin must be 'auto', 'ccw' or 'cw'")
+
+
+def _time_means(t, cols, a, b, ts, te, starts, sel, inside):
+    """Time averages over [ts, te] of each 1-D array in ``cols`` for the selected groups
+    (first/last samples a, b): trapezoid rule between samples, linear interpolation at the
+    two crossings. ``inside[i]`` is True when samples i and i+1 are in the same group."""
+    n = len(t)
+    dt = np.diff(t)
+    bn = np.minimum(b + 1, n - 1)
+    fs = (ts - t[a - 1]) / (t[a] - t[a - 1])
+    fe = (te - t[b]) / (t[bn] - t[b])
+    out = []
+    for f in cols:  # a handful of columns, each fully vectorised
+        trap = np.empty(n)
+        np.multiply(0.5 * (f[:-1] + f[1:]), dt, out=trap[:-1])
+        trap[-1] = 0.0
+        trap[:-1][~inside] = 0.0
+        interior = np.add.reduceat(trap, starts)[sel]
+        f_ts = f[a - 1] + fs * (f[a] - f[a - 1])
+        f_te = f[b] + fe * (f[bn] - f[b])
+        total = interior + (t[a] - ts) * 0.5 * (f_ts + f[a]) + (te - t[b]) * 0.5 * (f[b] + f_te)
+        out.append(total / (te - ts))
+    return out
+
+
+def _group_sums(arrays, starts, sel) -> np.ndarray:
+    """(k, len(arrays)) per-group sums of 1-D arrays (1-D reduceat each: contiguous, fast)."""
+    return np.stack([np.add.reduceat(x, starts)[sel] for x in arrays], -1)
+
+
+def _normal3(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(k, 9) sums [1, a, b, aa, ab, bb, y, ya, yb] -> 3x3 normal matrix and right side."""
+    m = np.stack([np.stack([s[:, 0], s[:, 1], s[:, 2]], -1),
+                  np.stack([s[:, 1], s[:, 3], s[:, 4]], -1),
+                  np.stack([s[:, 2], s[:, 4], s[:, 5]], -1)], -2)
+    return m, s[:, 6:9]
+
+
+def heading_at(t: np.ndarray, t_rev: np.ndarray, psi_rev: np.ndarray) -> np.ndarray:
+    """Heading at times ``t``: linear in time between revolution headings, linear
+    extrapolation beyond the first and last (constant if there is only one)."""
+    if len(t_rev) == 1:
+        return np.full(len(t), psi_rev[0])
+    out = np.interp(t, t_rev, psi_rev)
+    lo = t < t_rev[0]
+    hi = t > t_rev[-1]
+    s0 = (psi_rev[1] - psi_rev[0]) / (t_rev[1] - t_rev[0])
+    s1 = (psi_rev[-1] - psi_rev[-2]) / (t_rev[-1] - t_rev[-2])
+    out[lo] = psi_rev[0] + s0 * (t[lo] - t_rev[0])
+    out[hi] = psi_rev[-1] + s1 * (t[hi] - t_rev[-1])
+    return out
+
+
+def reference_heading(t, group, cand, usable, tmid, vbar_xy, psi_chord) -> np.ndarray:
+    """Heading ψ_cg(t) at every sample: the reference of ψ = ψ_w − ψ_cg in Eq. 11.
+
+    A revolution's mean velocity v̄ is the average of v(t) over it; for v(t) quadratic in
+    time the velocity at the mid-time is ``v̄_k − (v̄_{k+1} − 2 v̄_k + v̄_{k−1})/24``, whose
+    direction differs from the chord's by ``u̇ ψ̇ T²/(12 u)`` in an accelerating turn (and not
+    at all in a steady one). Inside revolution k the heading is the quadratic in time through
+    the mid-time headings of k−1, k, k+1 (contiguous usable neighbours), else the straight
+    line between neighbouring revolutions (:func:`heading_at`).
+    """
+    k = np.flatnonzero(usable)
+    tm, v, psi = tmid[k], vbar_xy[k], psi_chord[k]
+    cont = np.diff(cand[k]) == 1  # consecutive complete revolutions share their crossing
+    both = np.zeros(len(k), bool)
+    both[1:-1] = cont[:-1] & cont[1:]
+    vi = v.copy()
+    vi[both] = v[both] - (v[2:][both[1:-1]] - 2 * v[both] + v[:-2][both[1:-1]]) / 24.0
+    ang = np.arctan2(vi[:, 1], vi[:, 0])
+    psi_i = psi + np.angle(np.exp(1j * (ang - psi)))  # same unwrapping as the chord headings
+    out = heading_at(t, tm, psi_i)
+    # quadratic through the three mid-time headings for samples of revolutions with both neighbours
+    pos = np.full(len(cand), -1)
+    pos[k] = np.arange(len(k))
+    gi = np.full(group.max() + 1, -1)
+    gi[cand] = pos
+    j = gi[group]
+    sel = j >= 0
+    sel[sel] = both[j[sel]]
+    if sel.any():
+        # per revolution: the quadratic through the three mid-time headings, in powers of t − t_k
+        r = np.flatnonzero(both)
+        h0, h1 = tm[r - 1] - tm[r], tm[r + 1] - tm[r]
+        d0, d1 = psi_i[r - 1] - psi_i[r], psi_i[r + 1] - psi_i[r]
+        c2 = (d1 / h1 - d0 / h0) / (h1 - h0)
+        c1 = d0 / h0 - c2 * h0
+        q1 = np.zeros(len(k))
+        q2 = np.zeros(len(k))
+        q1[r], q2[r] = c1, c2
+        jj = j[sel]
+        tau = t[sel] - tm[jj]
+        out[sel] = psi_i[jj] + tau * (q1[jj] + tau * q2[jj])
+    return out
+
+
+def span_vector(qw, qx, qy, qz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Components of e_s = R[:, 0] of the body->inertial quaternion (x, y, z arrays)."""
+    return 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)
+
+
+def _col(cols: Mapping[str, Any], name: str, n: int | None = None, default: float | None = None) -> np.ndarray:
+    if name not in cols:
+        if default is None:
+            raise InputError(f"kinematics table has no column {name!r}")
+        return np.full(n, default)
+    return np.asarray(cols[name], float)
+
+
+def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams()) -> tuple[dict, dict]:
+    """Per-revolution harmonics and CG motion from a kinematics table's columns.
+
+    Parameters
+    ----------
+    cols : mapping of str to ndarray
+        Kinematics columns (DESIGN.md §3.2): ``t, x, y, z, vx, vy, vz, psi_w, beta`` and
+        optionally ``valid, segment, theta0, qw, qx, qy, qz`` (the last four for the
+        tip-path-plane check).
+    params : FlapParams
+
+    Returns
+    -------
+    columns : dict
+        The revolutions table's columns (:data:`REVOLUTION_UNITS`), kept revolutions only.
+    summary : dict
+        Counts (kept, dropped by reason), spin sense, typical Ω, samples per revolution,
+        fit RMS, the tip-path-plane check and warnings.
+
+    Raises
+    ------
+    InputError
+        Missing columns, time not increasing.
+    StageError
+        No complete revolution, or none survives the checks.
+    """
+    t = _col(cols, "t")
+    n = len(t)
+    if n < 3:
+        raise InputError(f"kinematics table has {n} rows: too short for a revolution")
+    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        raise InputError("kinematics time column t is not finite and strictly increasing")
+    psi_w, beta = _col(cols, "psi_w"), _col(cols, "beta")
+    px, py, pz = (_col(cols, k) for k in ("x", "y", "z"))
+    vx, vy, vz = (_col(cols, k) for k in ("vx", "vy", "vz"))
+    valid = np.asarray(cols["valid"], bool) if "valid" in cols else np.ones(n, bool)
+    seg = np.asarray(cols["segment"], np.int64) if "segment" in cols else np.zeros(n, np.int64)
+    theta0 = _col(cols, "theta0", n, np.nan)
+    warnings: list[str] = []
+
+    idx = find_revolutions(t, psi_w, seg, valid, params.crossing_half_window)
+    g, phi = idx.group, idx.phi
+    good = valid & np.isfinite(psi_w) & np.isfinite(beta)
+    for arr in (px, py, pz, vx, vy, vz):
+        good &= np.isfinite(arr)
+    dt = np.diff(t)
+    same = seg[1:] == seg[:-1]
+    med_dt = float(np.median(dt[same])) if same.any() else float(np.median(dt))
+    big = np.concatenate([dt > params.max_step_factor * med_dt, [False]])
+    starts = idx.start
+    cand = np.flatnonzero(idx.candidate)
+    if cand.size == 0:
+        raise StageError("no complete revolution of the wing in the log")
+    a, stop = starts[cand], idx.stop[cand]
+    b = stop - 1
+    bad = (~good).astype(np.int64)
+    n_bad = np.add.reduceat(bad, starts)[cand] + bad[a - 1] + bad[np.minimum(stop, n - 1)]
+    n_big = np.add.reduceat(big.astype(np.int64), starts)[cand] + big[a - 1]
+    ts, te = idx.t_start[cand], idx.t_end[cand]
+    gap = (n_bad > 0) | (n_big > 0) | ~idx.step_ok[cand] | ~np.isfinite(ts) | ~np.isfinite(te)
+    nsamp = (stop - a).astype(np.int64)
+    inside = g[1:] == g[:-1]
+
+    # time means of position, velocity, theta0 over [t_start, t_end]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx, my, mz, mvx, mvy, mvz, th0 = _time_means(t, (px, py, pz, vx, vy, vz, theta0), a, b, ts, te, starts,
+                                                     cand, inside)
+    vbar = np.column_stack([mvx, mvy, mvz])
+    # Ω: mean rate over the revolution, 2π / period (crossings timed by local fits)
+    tmid = 0.5 * (ts + te)
+    omega = TWO_PI / (te - ts)
+    # heading of each usable revolution, unwrapped, then per sample
+    hv = ~gap & np.isfinite(mvx) & np.isfinite(mvy)
+    if not hv.any():
+        raise StageError("no complete revolution without a gap: cannot form a heading")
+    psi_rev = np.full(len(cand), np.nan)
+    psi_rev[hv] = np.unwrap(np.arctan2(mvy[hv], mvx[hv]))
+    psi_cg_t = reference_heading(t, g, cand, hv, tmid, vbar[:, :2], psi_rev)
+    # harmonic fit beta ~ [1, sin psi, cos psi]
+    psi = psi_w - psi_cg_t
+    s_, c_ = np.sin(psi), np.cos(psi)
+    one = np.ones(n)
+    hs = _group_sums((one, s_, c_, s_ * s_, s_ * c_, c_ * c_, beta, beta * s_, beta * c_), starts, cand)
+    fit = hv & (nsamp >= 3)
+    coef = np.full((len(cand), 3), np.nan)
+    m, rhs = _normal3(hs[fit])
+    sol, ok = solve_batched(m, rhs)
+    coef[fit] = sol
+    fit[np.flatnonzero(fit)[~ok]] = False
+    coef_g = np.full((len(starts), 3), np.nan)
+    coef_g[cand] = coef
+    resid = beta - (coef_g[g, 0] + coef_g[g, 1] * s_ + coef_g[g, 2] * c_)
+    ssr = np.add.reduceat(np.where(np.isfinite(resid), resid * resid, 0.0), starts)[cand]
+    fit_rms = np.where(fit, np.sqrt(ssr / np.maximum(nsamp - 3, 1)), np.nan)
+    # azimuth coverage: 2π − largest gap (inside the revolution, or across its two ends)
+    dphi = np.empty(n)
+    dphi[:-1] = np.where(inside, np.diff(phi), -np.inf)
+    dphi[-1] = -np.inf
+    dphi[np.isnan(dphi)] = np.inf
+    gin = np.maximum.reduceat(dphi, starts)[cand]
+    wrap = TWO_PI - (phi[b] - phi[a])
+    coverage = TWO_PI - np.fmax(gin, np.maximum(wrap, 0.0))
+    # independent tip-path-plane check
+    tpp_pitch = tpp_roll = np.full(len(cand), np.nan)
+    if all(k in cols for k in ("qw", "qx", "qy", "qz")):
+        ex, ey, ez = span_vector(*(np.asarray(cols[k], float) for k in ("qw", "qx", "qy", "qz")))
+        ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
+        xp = ex * ch + ey * sh
+        yp = ey * ch - ex * sh
+        ps = _group_sums((one, xp, yp, xp * xp, xp * yp, yp * yp, ez, ez * xp, ez * yp), starts, cand)
+        pl = np.full((len(cand), 3), np.nan)
+        m, rhs = _normal3(ps[fit])
+        pl[fit] = solve_batched(m, rhs)[0]
+        tpp_pitch, tpp_roll = np.arctan(pl[:, 1]), np.arctan(pl[:, 2])
+
+    # drop reasons, first one wins
+    reason = np.full(len(cand), "", dtype=object)
+    few = nsamp < params.min_samples
+    low = coverage < math.radians(params.min_coverage_deg)
+    badfit = ~fit | ~(fit_rms <= math.radians(params.max_fit_rms_deg))
+    for name, flag in zip(DROP_REASONS, (gap, few, low, badfit), strict=True):
+        reason[(reason == "") & flag] = name
+    keep = reason == ""
+    dropped = {name: int(np.sum(reason == name)) for name in DROP_REASONS}
+    if not keep.any():
+        raise StageError(f"no revolution passed the checks ({len(cand)} complete, dropped: "
+                         + ", ".join(f"{k} {v}" for k, v in dropped.items() if v) + ")")
+    k = keep
+    out = {
+        "rev": np.searchsorted(cand, cand[k]).astype(np.int64), "t": tmid[k], "t_start": ts[k], "t_end": te[k], "period": (te - ts)[k],
+        "omega": omega[k], "beta0": coef[k, 0], "beta1s": coef[k, 1], "beta1c": coef[k, 2],
+        "fit_rms": fit_rms[k], "n": nsamp[k], "coverage": coverage[k],
+        "x": mx[k], "y": my[k], "z": mz[k], "vx": mvx[k], "vy": mvy[k], "vz": mvz[k],
+        "psi_cg": psi_rev[k], "theta0": th0[k], "segment": seg[a[k]].astype(np.int64),
+        "tpp_pitch": tpp_pitch[k], "tpp_roll": tpp_roll[k],
+    }
+    spin = "ccw" if idx.spin > 0 else "cw"
+    if params.spin != "auto" and params.spin != spin:
+        warnings.append(f"the wing spins {spin} seen from above, the vehicle file says {params.spin}")
+    dp = np.abs(out["tpp_pitch"] - out["beta1c"])
+    dr = np.abs(out["tpp_roll"] - out["beta1s"])
+    tpp = {}
+    if np.isfinite(dp).any():
+        tpp = {"max_pitch_diff_deg": math.degrees(float(np.nanmax(dp))),
+               "max_roll_diff_deg": math.degrees(float(np.nanmax(dr)))}
+        tpp["max_diff_deg"] = max(tpp.values())
+        if tpp["max_diff_deg"] > params.tpp_warn_deg:
+            warnings.append(f"tip-path plane differs from beta1c/beta1s by up to {tpp['max_diff_deg']:.2f} deg")
+    speed = np.hypot(out["vx"], out["vy"])
+    if np.median(speed) < 0.05:
+        warnings.append(f"median horizontal speed {np.median(speed):.3f} m/s: heading, hence beta1s/beta1c, "
+                        "is poorly defined near hover")
+    frac_drop = 1.0 - keep.mean()
+    if frac_drop > 0.2:
+        warnings.append(f"{100 * frac_drop:.0f}% of the complete revolutions were dropped")
+    summary = {
+        "revolutions": int(keep.sum()),
+        "complete_revolutions": int(len(cand)),
+        "dropped": dropped,
+        "partial_turns_at_segment_ends": int(np.sum(~idx.candidate)),
+        "spin": spin,
+        "rotation_rate_hz": float(np.median(out["omega"]) / TWO_PI),
+        "samples_per_revolution": float(np.median(out["n"])),
+        "fit_rms_median_deg": math.degrees(float(np.median(out["fit_rms"]))),
+        "beta0_mean_deg": math.degrees(float(np.mean(out["beta0"]))),
+        "tpp_check": tpp or "no quaternion columns",
+        "warnings": warnings,
+    }
+    return out, summary
+
+
+def revolutions_table(kin, params: FlapParams = FlapParams()):
+    """The ``flap`` stage on a kinematics :class:`~samara_cli.table.Table`.
+
+    Returns
+    -------
+    Table
+        Stage ``revolutions`` (the table name, like ``kinematics``), columns :data:`REVOLUTION_UNITS`, summary of
+        :func:`compute_revolutions`.
+    """
+    from samara_cli.table import stage_table
+
+    if kin.stage not in (None, "velocity", "kinematics"):
+        raise InputError(f"this is a {kin.stage} table; flap reads a kinematics table (from samara velocity)")
+    cols, summary = compute_revolutions(kin.columns, params)
+    return stage_table("revolutions", cols, REVOLUTION_UNITS, parameters=params, summary=summary)
+
+
+def smooth_harmonics(
+    t: np.ndarray,
+    psi_w: np.ndarray,
+    beta: np.ndarray,
+    t_rev: np.ndarray,
+    psi_cg_rev: np.ndarray,
+    segment: np.ndarray | None = None,
+    usable: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """Per-sample β0, β1s, β1c from a sliding one-revolution window (for plots).
+
+    For each sample, the least-squares fit of Eq. 11 to the samples whose azimuth lies
+    within ±π of its own, in the same segment, by cumulative sums and ``searchsorted``.
+    Samples whose window reaches a segment end or holds an unusable sample are NaN.
+
+    Parameters
+    ----------
+    t, psi_w, beta : ndarray, shape (n,)
+        Kinematics columns.
+    t_rev, psi_cg_rev : ndarray, shape (k,)
+        Revolution mid-times and headings (a revolutions table's ``t``, ``psi_cg``).
+    segment, usable : ndarray, shape (n,), optional
+
+    Returns
+    -------
+    dict with ``beta0, beta1s, beta1c`` (rad), shape (n,).
+    """
+    t = np.asarray(t, float)
+    n = len(t)
+    seg = np.zeros(n, np.int64) if segment is None else np.asarray(segment)
+    use = np.isfinite(psi_w) & np.isfinite(beta) & (True if usable is None else np.asarray(usable, bool))
+    spin = 1.0 if np.nansum(np.diff(psi_w)) >= 0 else -1.0
+    phi = spin * np.where(use, psi_w, np.nan)
+    new, starts, run = run_starts(seg)
+    # a globally increasing key: runs stacked one after another with a 4π margin
+    p0 = np.fmin.reduceat(phi, starts)
+    p1 = np.fmax.reduceat(phi, starts)
+    span = np.where(np.isfinite(p1 - p0), p1 - p0, 0.0) + 4 * math.pi
+    base = np.concatenate([[0.0], np.cumsum(span)[:-1]])
+    key = np.maximum.accumulate(np.where(use, phi - p0[run] + base[run], -np.inf))
+    lo = np.searchsorted(key, key - math.pi, side="left")
+    hi = np.searchsorted(key, key + math.pi, side="left")
+    psi = psi_w - heading_at(t, np.asarray(t_rev, float), np.asarray(psi_cg_rev, float))
+    s_, c_ = np.sin(psi), np.cos(psi)
+    bz = np.where(use, beta, 0.0)
+    w = use.astype(float)
+    cols = np.column_stack([w, w * s_, w * c_, w * s_ * s_, w * s_ * c_, w * c_ * c_, bz, bz * s_, bz * c_])
+    cols = np.where(np.isfinite(cols), cols, 0.0)
+    cum = np.vstack([np.zeros((1, 9)), np.cumsum(cols, axis=0)])
+    sums = cum[hi] - cum[lo]
+    nbad = np.concatenate([[0], np.cumsum(~use)])
+    ok = use & (hi - lo >= 3) & (nbad[hi] == nbad[lo]) & (run[np.maximum(lo, 0)] == run) & (run[np.maximum(hi - 1, 0)] == run)
+    ok &= (key - math.pi >= base[run]) & (key + math.pi <= base[run] + span[run] - 4 * math.pi)
+    out = np.full((n, 3), np.nan)
+    m, rhs = _normal3(sums[ok])
+    out[ok] = solve_batched(m, rhs)[0]
+    return {"beta0": out[:, 0], "beta1s": out[:, 1], "beta1c": out[:, 2]}

@@ -1,0 +1,219 @@
+"""Revolutions of a spinning wing: samples grouped into complete 2π turns of ψ_w, and the
+times of the 2π crossings (part of the ``flap`` stage, :mod:`samara_cli.flap`).
+
+With the spin sense ``s = sign(mean dψ_w/dt)``, revolution k of a data segment holds the
+samples whose ``φ = s ψ_w`` lies in ``[2πk, 2π(k+1))`` (a running maximum of the turn index
+keeps noise from splitting a turn); the first and last, partial, turns of a segment are
+not revolutions. A crossing of ``φ = 2πk`` is timed by linear interpolation between the two
+samples around it, then by the root of a least-squares cubic of φ(t) over ``half_window``
+samples on each side (exact for a cubic phase, and averaging the azimuth noise of 2m
+samples); samples then belong to the revolution whose start crossing precedes them.
+Everything is vectorised: integer running maxima with per-segment offsets, ``searchsorted``
+for the sample boundaries, batched 4x4 solves for the crossings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.errors import StageError
+
+TWO_PI = 2.0 * math.pi
+
+__all__ = ["RevolutionIndex", "find_revolutions", "run_starts", "solve_batched", "TWO_PI"]
+
+
+@dataclass(frozen=True)
+class RevolutionIndex:
+    """Samples grouped into turns of the wing (see :func:`find_revolutions`).
+
+    Attributes
+    ----------
+    start, stop : ndarray of int64, shape (g,)
+        First sample and one past the last sample of each turn (group).
+    level : ndarray of int64, shape (g,)
+        k such that the group's samples have φ in [2πk, 2π(k+1)).
+    candidate : ndarray of bool, shape (g,)
+        Not the first or last (partial) group of its segment.
+    step_ok : ndarray of bool, shape (g,)
+        Entered from level k−1 and left to level k+1 (no skipped turn).
+    t_start, t_end : ndarray, shape (g,)
+        Interpolated crossing times, s (NaN where a neighbour sample is unusable).
+    group : ndarray of int64, shape (n,)
+        Group of each sample.
+    phi : ndarray, shape (n,)
+        ``s * psi_w`` (NaN where unusable).
+    spin : int
+        +1 counter-clockwise seen from above, −1 clockwise.
+    """
+
+    start: np.ndarray
+    stop: np.ndarray
+    level: np.ndarray
+    candidate: np.ndarray
+    step_ok: np.ndarray
+    t_start: np.ndarray
+    t_end: np.ndarray
+    group: np.ndarray
+    phi: np.ndarray
+    spin: int
+
+
+def run_starts(segment: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(new-run flag per sample, index of each run's first sample, run of each sample)."""
+    n = len(segment)
+    new = np.ones(n, bool)
+    new[1:] = segment[1:] != segment[:-1]
+    starts = np.flatnonzero(new)
+    return new, starts, np.cumsum(new) - 1
+
+
+def find_revolutions(
+    t: np.ndarray, psi_w: np.ndarray, segment: np.ndarray | None = None, usable: np.ndarray | None = None,
+    half_window: int = 10,
+) -> RevolutionIndex:
+    """Group samples into complete turns of ψ_w, per data segment, both spin senses.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Time, s, increasing.
+    psi_w : ndarray, shape (n,)
+        Unwrapped wing azimuth, rad (counter-clockwise from above, any spin sense).
+    segment : ndarray of int, shape (n,), optional
+        Data segment label; a revolution never spans a change. Default one segment.
+    usable : ndarray of bool, shape (n,), optional
+        Samples whose ψ_w may be used (default: finite ψ_w). Unusable samples take the
+        turn index of the last usable one before them.
+    half_window : int
+        Samples each side of a crossing used to time it (local least-squares cubic of
+        φ in time); 0 or 1 = linear interpolation between the two samples around it.
+
+    Returns
+    -------
+    RevolutionIndex
+
+    Raises
+    ------
+    StageError
+        If ψ_w has no net rotation.
+    """
+    t = np.asarray(t, float)
+    psi_w = np.asarray(psi_w, float)
+    n = len(t)
+    seg = np.zeros(n, np.int64) if segment is None else np.asarray(segment)
+    use = np.isfinite(psi_w) if usable is None else (np.asarray(usable, bool) & np.isfinite(psi_w))
+    new_run, rstarts, run = run_starts(seg)
+    run_ends = np.concatenate([rstarts[1:], [n]]) - 1
+    idx = np.arange(n)
+    if use.all():
+        ff = bf = fill = idx
+    else:
+        ff = np.maximum.accumulate(np.where(use, idx, -1))
+        bf = np.minimum.accumulate(np.where(use, idx, n)[::-1])[::-1]
+        fill = np.where(ff >= rstarts[run], ff, np.where(bf <= run_ends[run], bf, -1))
+    first, last = bf[rstarts], ff[run_ends]
+    ok = (first <= run_ends) & (last >= rstarts) & (last > first)
+    total = float(np.sum(psi_w[last[ok]] - psi_w[first[ok]])) if ok.any() else 0.0
+    if not (np.isfinite(total) and total != 0.0):
+        raise StageError("the wing azimuth psi_w has no net rotation: no revolution to find")
+    spin = 1 if total > 0 else -1
+    phi = np.where(use, spin * psi_w, np.nan)
+    phi_fill = np.where(fill >= 0, spin * psi_w[np.maximum(fill, 0)], 0.0)
+    raw = np.floor(phi_fill / TWO_PI).astype(np.int64)
+    # running maximum of the turn index inside each run, exact in integers
+    lmin = np.minimum.reduceat(raw, rstarts)
+    lmax = np.maximum.reduceat(raw, rstarts)
+    base = np.concatenate([[0], np.cumsum(lmax - lmin + 1)[:-1]])
+    key = np.maximum.accumulate(raw - lmin[run] + base[run])
+    level = key - base[run] + lmin[run]
+    new_g = new_run.copy()
+    new_g[1:] |= level[1:] != level[:-1]
+    start = np.flatnonzero(new_g)
+    stop = np.concatenate([start[1:], [n]])
+    first_in_run = new_run[start]
+    last_in_run = np.concatenate([new_run[start[1:]], [True]])
+    candidate = ~first_in_run & ~last_in_run
+    glev = level[start]
+    entry = np.concatenate([[0], np.diff(glev)])
+    exit_ = np.concatenate([np.diff(glev), [0]])
+    step_ok = candidate & (entry == 1) & (exit_ == 1)
+    # crossing times of phi = 2π level at each group start (not first in run): linear
+    # interpolation, then a local quadratic over 2m samples around it where possible
+    a = np.maximum(start, 1)
+    p0, p1 = phi[a - 1], phi[a]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.clip((TWO_PI * glev - p0) / (p1 - p0), 0.0, 1.0)
+    tc = np.where(first_in_run, np.nan, t[a - 1] + frac * (t[a] - t[a - 1]))
+    if half_window > 1:
+        tc = np.where(first_in_run, tc, _refine_crossings(t, phi, run, a, glev, tc, half_window))
+        # samples belong to the revolution whose (refined) crossing precedes them
+        moved = np.searchsorted(t, tc, side="left")
+        rs, re = rstarts[run[start]], run_ends[run[start]]
+        new_start = np.where(first_in_run | ~np.isfinite(tc), start, np.clip(moved, rs + 1, re))
+        if np.all(np.diff(new_start) > 0):  # else (two crossings within a frame) keep the phi split
+            start = new_start
+            stop = np.concatenate([start[1:], [n]])
+    t_end = np.concatenate([tc[1:], [np.nan]])
+    t_end = np.where(last_in_run, np.nan, t_end)
+    mark = np.zeros(n, np.int64)
+    mark[start] = 1
+    group = np.cumsum(mark) - 1
+    return RevolutionIndex(start, stop, glev, candidate, step_ok, tc, t_end, group, phi, spin)
+
+
+def _refine_crossings(t, phi, run, a, level, t_lin, m):
+    """Crossing times of ``phi = 2π level`` from a least-squares cubic in time over the
+    2m samples around each linear-interpolation estimate ``t_lin`` (the sample ``a`` is the
+    first one past it). Falls back to ``t_lin`` where the window leaves the run, holds an
+    unusable sample, or the root is not within two frame intervals."""
+    n = len(t)
+    off = np.arange(-m, m)
+    idx = a[:, None] + off[None, :]
+    inb = ((idx >= 0) & (idx < n)).all(1)
+    idx = np.clip(idx, 0, n - 1)
+    ok = inb & (run[idx] == run[a][:, None]).all(1) & np.isfinite(phi[idx]).all(1) & np.isfinite(t_lin)
+    h = np.maximum(t[np.minimum(a, n - 1)] - t[np.maximum(a - 1, 0)], 1e-300)
+    s = (t[idx] - np.where(np.isfinite(t_lin), t_lin, 0.0)[:, None]) / h[:, None]
+    y = phi[idx] - TWO_PI * level[:, None]
+    s = np.where(ok[:, None], s, 0.0)
+    y = np.where(ok[:, None], y, 0.0)
+    pw = [np.ones_like(s), s]
+    for _ in range(5):
+        pw.append(pw[-1] * s)
+    p = [x.sum(1) for x in pw]
+    m4 = np.stack([np.stack(p[i:i + 4], -1) for i in range(4)], -2)
+    rhs = np.stack([(y * pw[k]).sum(1) for k in range(4)], -1)
+    c, good = solve_batched(m4[ok], rhs[ok])
+    # root of the cubic nearest 0 by Newton from the root of its linear part
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        r = -c[:, 0] / c[:, 1]
+        for _ in range(4):
+            val = c[:, 0] + r * (c[:, 1] + r * (c[:, 2] + r * c[:, 3]))
+            der = c[:, 1] + r * (2 * c[:, 2] + 3 * r * c[:, 3])
+            r = r - val / der
+    root = np.full(len(a), np.nan)
+    root[ok] = r
+    good_all = np.zeros(len(a), bool)
+    good_all[np.flatnonzero(ok)[good]] = True
+    good_all &= np.abs(root) < 2.0
+    return np.where(good_all, t_lin + root * h, t_lin)
+
+
+def solve_batched(m: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched solve of (k, p, p) systems; singular or non-finite ones give NaN, ok False."""
+    out = np.full(rhs.shape, np.nan)
+    ok = np.isfinite(m).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
+    if ok.any():
+        det = np.linalg.det(m[ok])
+        scale = np.abs(m[ok]).max(axis=(1, 2))
+        good = np.abs(det) > 1e-12 * scale ** m.shape[1]
+        idx = np.flatnonzero(ok)[good]
+        ok[:] = False
+        ok[idx] = True
+        if idx.size:
+            out[idx] = np.linalg.solve(m[idx], rhs[idx][..., None])[..., 0]
+    return out, ok

@@ -1,0 +1,304 @@
+"""Steady segments, trim statistics and regressions for the ``trim`` stage.
+
+Steadiness (DESIGN.md §4): a window of ``N`` consecutive revolutions is steady when,
+for every tested variable, over the window
+
+* the change of its least-squares line across the window, ``D = slope · (t_last − t_first)``,
+  is within ``max(n_sigma · sd(D), floor)``, and
+* its scatter about that line (RMS, ``N − 2`` degrees of freedom) is within
+  ``max(scatter_sigma · σ, floor)``,
+
+where ``σ`` is the variable's per-revolution noise, estimated robustly from the whole
+flight from the 25th percentile of ``|Δ²x|`` (second differences remove slow trends, the
+low quantile ignores manoeuvres that fill up to three quarters of the flight), and ``sd(D) = σ (t_last − t_first) / √Σ(t − t̄)²`` is what
+white noise alone would give. The heading is tested for a constant *rate*: the change
+of its local slope across the window from a quadratic fit, ``D = 2 c (t_last − t_first)``.
+Floors (absolute, SI) keep a noiseless flight from being split by round-off.
+Steady segments are the maximal runs of revolutions covered by steady windows.
+
+Standard errors of segment means (and of the heading slope) account for the serial
+correlation of per-revolution values (:func:`estimate_se`): revolutions that share their
+boundary samples have errors of opposite sign (mean velocities, crossing times: the
+variance of a mean then falls like 1/n²), smoothed series have positively correlated
+errors (Newey–West).
+
+References
+----------
+W. K. Newey and K. D. West, "A simple, positive semi-definite, heteroskedasticity and
+    autocorrelation consistent covariance matrix", Econometrica 55(3), 703–708, 1987.
+V. Klein and E. A. Morelli, "Aircraft System Identification", AIAA 2006, §5.2 (data
+    compatibility, trim).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+__all__ = ["noise_scale", "window_steady", "steady_segments", "newey_west_se", "estimate_se", "linear_fit",
+           "segment_index"]
+
+
+#: quantile of |Δ²x| used for the noise scale, and the matching quantile of |N(0, 1)|
+NOISE_QUANTILE = 0.25
+_ABS_NORMAL_Q25 = 0.31863936396437514
+
+
+def noise_scale(y: np.ndarray, run: np.ndarray) -> float:
+    """Robust per-sample noise of a series from its second differences within runs:
+    ``q25(|Δ²y|) / (0.3186 √6)``, the 25th percentile of |Δ²y| scaled to a Gaussian σ
+    (a quarter of the flight without manoeuvre is enough for it to be the noise). A series
+    held exactly constant over at least a tenth of the flight (a logged input, θ0) has no
+    noise: 0, so only the floors allow it to change in a steady window.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n,)
+    run : ndarray of int, shape (n,)
+
+    Returns
+    -------
+    sigma : float
+        0 when there are fewer than three usable second differences.
+    """
+    y = np.asarray(y, float)
+    if len(y) < 3:
+        return 0.0
+    d2 = y[2:] - 2 * y[1:-1] + y[:-2]
+    same = (run[2:] == run[:-2])
+    d2 = d2[same & np.isfinite(d2)]
+    if d2.size < 3:
+        return 0.0
+    a = np.abs(d2)
+    scale = float(np.max(np.abs(y[np.isfinite(y)]))) if np.isfinite(y).any() else 0.0
+    if np.mean(a <= 1e-12 * scale) >= 0.1:
+        return 0.0
+    return float(np.quantile(a, NOISE_QUANTILE) / (_ABS_NORMAL_Q25 * np.sqrt(6.0)))
+
+
+def _line_stats(tw: np.ndarray, yw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of (k, N) windows: trend change D, residual RMS, sd(D) per unit noise."""
+    tc = tw - tw.mean(1, keepdims=True)
+    yc = yw - yw.mean(1, keepdims=True)
+    stt = (tc * tc).sum(1)
+    slope = (tc * yc).sum(1) / stt
+    span = tw[:, -1] - tw[:, 0]
+    res = yc - slope[:, None] * tc
+    rms = np.sqrt((res * res).sum(1) / max(tw.shape[1] - 2, 1))
+    return slope * span, rms, span / np.sqrt(stt)
+
+
+def _rate_stats(tw: np.ndarray, yw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row: change of the local rate across the window from a quadratic fit,
+    residual RMS, sd of that change per unit noise."""
+    tc = tw - tw.mean(1, keepdims=True)
+    h = np.abs(tc).max(1, keepdims=True)
+    s = tc / h
+    basis = np.stack([np.ones_like(s), s, s * s], -1)  # (k, N, 3)
+    m = np.einsum("kni,knj->kij", basis, basis)
+    rhs = np.einsum("kni,kn->ki", basis, yw - yw.mean(1, keepdims=True))
+    minv = np.linalg.inv(m)
+    c = np.einsum("kij,kj->ki", minv, rhs)
+    res = yw - yw.mean(1, keepdims=True) - np.einsum("kni,ki->kn", basis, c)
+    rms = np.sqrt((res * res).sum(1) / max(tw.shape[1] - 3, 1))
+    # slope(t) = (c1 + 2 c2 s)/h, change across the window (s from s0 to s1)
+    ds = (s[:, -1] - s[:, 0])
+    change = 2 * c[:, 2] * ds / h[:, 0]
+    sd_unit = 2 * np.sqrt(minv[:, 2, 2]) * ds / h[:, 0]
+    return change, rms, sd_unit
+
+
+def window_steady(
+    t: np.ndarray,
+    run: np.ndarray,
+    levels: dict[str, tuple[np.ndarray, float]],
+    rates: dict[str, tuple[np.ndarray, float, float]],
+    n_revs: int,
+    n_sigma: float,
+    scatter_sigma: float,
+) -> tuple[np.ndarray, dict[str, float]]:
+    """Which windows of ``n_revs`` consecutive revolutions are steady.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Revolution mid-times, s.
+    run : ndarray of int, shape (n,)
+        Run index (windows never cross a run change).
+    levels : dict name -> (values, floor)
+        Variables that must stay constant; ``floor`` in the variable's unit.
+    rates : dict name -> (values, rate_floor, scatter_floor)
+        Variables whose *rate* must stay constant (the heading).
+    n_revs : int
+    n_sigma, scatter_sigma : float
+
+    Returns
+    -------
+    steady : ndarray of bool, shape (n - n_revs + 1,)
+        Steady windows by first revolution (empty if n < n_revs).
+    sigma : dict
+        The noise scale used per variable.
+    """
+    n = len(t)
+    nw = n - n_revs + 1
+    if nw <= 0:
+        return np.zeros(0, bool), {}
+    tw = sliding_window_view(t, n_revs)
+    ok = run[: nw] == run[n_revs - 1:]
+    sigma: dict[str, float] = {}
+    for name, (y, floor) in levels.items():
+        y = np.asarray(y, float)
+        if not np.isfinite(y).any():
+            continue
+        sig = noise_scale(y, run)
+        sigma[name] = sig
+        yw = sliding_window_view(y, n_revs)
+        fin = np.isfinite(yw).all(1)
+        d, rms, sd = _line_stats(tw, np.where(np.isfinite(yw), yw, 0.0))
+        ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, floor)) & (rms <= max(scatter_sigma * sig, floor))
+    for name, (y, rate_floor, scatter_floor) in rates.items():
+        y = np.asarray(y, float)
+        if not np.isfinite(y).any() or n_revs < 4:
+            continue
+        sig = noise_scale(y, run)
+        sigma[name] = sig
+        yw = sliding_window_view(y, n_revs)
+        fin = np.isfinite(yw).all(1)
+        d, rms, sd = _rate_stats(tw, np.where(np.isfinite(yw), yw, 0.0))
+        ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, rate_floor)) & (rms <= max(scatter_sigma * sig, scatter_floor))
+    return ok, sigma
+
+
+def steady_segments(steady: np.ndarray, n: int, n_revs: int, run: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs of revolutions covered by steady windows.
+
+    Parameters
+    ----------
+    steady : ndarray of bool, shape (n - n_revs + 1,)
+    n, n_revs : int
+    run : ndarray of int, shape (n,)
+
+    Returns
+    -------
+    list of (first_row, last_row), inclusive, in time order.
+    """
+    if steady.size == 0 or not steady.any():
+        return []
+    c = np.concatenate([[0], np.cumsum(steady.astype(np.int64))])
+    rows = np.arange(n)
+    lo = np.clip(rows - n_revs + 1, 0, len(steady))
+    hi = np.clip(rows + 1, 0, len(steady))
+    covered = (c[hi] - c[lo]) > 0
+    brk = np.concatenate([[True], (~covered[:-1]) | (run[1:] != run[:-1])])
+    start = np.flatnonzero(covered & brk)
+    ends = np.flatnonzero(covered & np.concatenate([(~covered[1:]) | (run[1:] != run[:-1]), [True]]))
+    return [(int(a), int(b)) for a, b in zip(start, ends, strict=True)]
+
+
+def segment_index(n: int, segments: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: index of the nearest preceding (or containing) segment (−1 before the
+    first), and the segment it lies inside (−1 outside every segment)."""
+    if not segments:
+        return np.full(n, -1, np.int64), np.full(n, -1, np.int64)
+    s = np.array([a for a, _ in segments])
+    e = np.array([b for _, b in segments])
+    rows = np.arange(n)
+    prev = np.searchsorted(s, rows, side="right") - 1
+    inside = np.where((prev >= 0) & (rows <= e[np.maximum(prev, 0)]), prev, -1)
+    return prev.astype(np.int64), inside.astype(np.int64)
+
+
+def newey_west_se(y: np.ndarray, max_lag: int) -> float:
+    """Standard error of the mean of a serially correlated series (Newey–West,
+    Bartlett weights ``1 − k/(L+1)``, ``L = min(max_lag, n−1)``). NaN values ignored."""
+    y = np.asarray(y, float)
+    y = y[np.isfinite(y)]
+    n = y.size
+    if n < 2:
+        return float("nan")
+    e = y - y.mean()
+    lags = int(min(max_lag, n - 1))
+    var = float(e @ e) / n
+    for k in range(1, lags + 1):  # a handful of lags, not a loop over data
+        var += 2.0 * (1.0 - k / (lags + 1.0)) * float(e[k:] @ e[:-k]) / n
+    return float(np.sqrt(max(var, 0.0) / n))
+
+
+def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 1) -> float:
+    """Standard error of a linear estimate ``Σ c_k x_k`` from a serially correlated series.
+
+    ``var = cᵀ Γ c`` with Γ the Toeplitz matrix of the residuals' autocovariances:
+
+    * lag-1 autocorrelation significantly negative (below ``−2/√n``): the errors are taken
+      as ``a_k + b_{k+1} − b_k`` (independent parts plus parts shared by neighbours with
+      opposite signs, as when revolutions share their boundary samples: mean velocities,
+      crossing times). Then ``γ1 = −σ_b²``, ``γ0 = σ_a² + 2σ_b²``, higher lags zero, and the
+      variance of a mean falls like ``σ_a²/n + 2σ_b²/n²``;
+    * otherwise Newey–West: Bartlett-tapered autocovariances up to ``max_lag`` (positive
+      correlation from smoothing or slow wander), scaled by ``n / (n − p − 2 Σ w_k)`` for the
+      bias of autocovariances of residuals (``p`` fitted parameters; exact for white noise).
+
+    Parameters
+    ----------
+    c : ndarray, shape (n,)
+        Weights of the estimate (1/n for a mean; LS slope weights for a slope).
+    resid : ndarray, shape (n,)
+        Residuals of the series about the fitted model (mean or line).
+    max_lag : int
+    n_params : int
+        Parameters fitted to obtain the residuals (1 for a mean, 2 for a line).
+
+    Returns
+    -------
+    se : float
+    """
+    e = np.asarray(resid, float)
+    c = np.asarray(c, float)
+    n = e.size
+    if n < 3:
+        return float("nan")
+    g = [float(e[k:] @ e[: n - k]) / n for k in range(min(max_lag, n - 1) + 1)]
+    g0 = g[0]
+    if g0 <= 0:
+        return 0.0
+    r1 = g[1] / g0 if len(g) > 1 else 0.0
+    cc = float(c @ c)
+    if r1 < -2.0 / np.sqrt(n):
+        sb2 = min(-g[1], g0 / 2.0)
+        sa2 = g0 - 2.0 * sb2
+        dc = np.diff(np.concatenate([[0.0], c, [0.0]]))
+        var = sa2 * cc + sb2 * float(dc @ dc)
+    else:
+        lags = len(g) - 1
+        var = g0 * cc
+        wsum = 0.0
+        for k in range(1, lags + 1):  # a handful of lags, not a loop over data
+            wk = 1.0 - k / (lags + 1.0)
+            wsum += wk
+            var += 2.0 * wk * g[k] * float(c[k:] @ c[:-k])
+        var *= n / max(n - n_params - 2.0 * wsum, 1.0)
+    return float(np.sqrt(max(var, 0.0)))
+
+
+def linear_fit(x: np.ndarray, y: np.ndarray) -> dict | None:
+    """Ordinary least squares ``y = intercept + slope x`` (numpy lstsq) with conventional
+    standard errors and R². Rows with a NaN are left out; None with fewer than 3 rows or
+    no spread in x (standard deviation below 1e-9 of its largest magnitude)."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    m = np.isfinite(x) & np.isfinite(y)
+    x, y = x[m], y[m]
+    n = x.size
+    if n < 3 or not np.std(x) > 1e-9 * np.max(np.abs(x)):
+        return None
+    a = np.column_stack([np.ones(n), x])
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    res = y - a @ coef
+    s2 = float(res @ res) / (n - 2)
+    cov = s2 * np.linalg.inv(a.T @ a)
+    sst = float(((y - y.mean()) ** 2).sum())
+    return {
+        "slope": float(coef[1]), "slope_se": float(np.sqrt(cov[1, 1])),
+        "intercept": float(coef[0]), "intercept_se": float(np.sqrt(cov[0, 0])),
+        "r2": float(1.0 - float(res @ res) / sst) if sst > 0 else float("nan"), "n": int(n),
+    }

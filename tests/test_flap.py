@@ -1,0 +1,244 @@
+"""flap stage: revolutions of closed-form helical flights, drop reasons, vectorised fits
+against per-revolution loops, boundaries against a brute-force scan, the TPP check."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+sys.path.insert(0, os.path.dirname(__file__))
+from test_flap_helical import TWO_PI, Helix, helix_kinematics, match  # noqa: E402
+
+from samara_cli.errors import InputError, StageError  # noqa: E402
+from samara_cli.flap import FlapParams, compute_revolutions, find_revolutions, revolutions_table, smooth_harmonics  # noqa: E402
+from samara_cli.table import Table  # noqa: E402
+
+COMBOS = [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+
+
+def wrap(d):
+    return np.angle(np.exp(1j * d))
+
+
+@pytest.mark.parametrize("spin,turn", COMBOS)
+def test_noiseless_helix_equals_closed_form(spin, turn):
+    h = Helix(spin=spin, turn=turn, u=1.1, r=0.9, vz=-0.08)
+    kin, tr = helix_kinematics(h)
+    out, summ = compute_revolutions(kin)
+    assert summ["spin"] == ("ccw" if spin > 0 else "cw")
+    assert summ["revolutions"] == len(tr["t"]) and sum(summ["dropped"].values()) == 0
+    i, j = match(out["t"], tr["t"], 1e-6)
+    assert len(i) == len(tr["t"])
+    dt = 1.0 / h.rate_hz
+    eps = (abs(h.psi_dot) * dt) ** 2  # relative sampling error of central differences + trapezoid
+    b1 = math.hypot(h.beta1s, h.beta1c)
+    for k in ("t_start", "t_end", "t"):
+        assert np.max(np.abs(out[k][i] - tr[k][j])) < 1e-11
+    assert np.max(np.abs(out["omega"][i] - h.omega)) < 1e-9 * h.omega
+    for k in ("beta0", "beta1s", "beta1c"):
+        assert np.max(np.abs(out[k][i] - tr[k][j])) < b1 * eps + 1e-11, k
+    for k in ("vx", "vy"):
+        assert np.max(np.abs(out[k][i] - tr[k][j])) < h.u * eps
+    assert np.max(np.abs(out["vz"][i] - h.vz)) < 1e-12
+    for k in ("x", "y"):
+        assert np.max(np.abs(out[k][i] - tr[k][j])) < h.r * eps
+    assert np.max(np.abs(wrap(out["psi_cg"][i] - tr["psi_cg"][j]))) < eps
+    assert np.max(np.abs(np.diff(out["psi_cg"]))) < math.pi  # unwrapped
+    assert np.allclose(out["theta0"], h.theta0)
+    spr = h.rate_hz * TWO_PI / h.omega
+    assert np.all(np.abs(out["n"] - spr) <= 1)
+    assert np.all(out["coverage"] >= TWO_PI - 1.01 * h.omega * dt)
+    # the tip-path plane agrees with beta1c/beta1s to third order in the flap angles
+    assert summ["tpp_check"]["max_diff_deg"] < math.degrees(b1**3 + h.beta0**2 * b1)
+    assert np.all(np.diff(out["rev"]) == 1)
+
+
+def test_drop_reasons_are_counted():
+    h = Helix(duration_s=4.0)
+    kin, tr = helix_kinematics(h)
+    n = len(kin["t"])
+    kin = {k: np.array(v) for k, v in kin.items()}
+    # an invalid frame inside the 5th complete revolution, a NaN velocity in the 9th
+    r5 = np.flatnonzero((kin["t"] > tr["t_start"][5]) & (kin["t"] < tr["t_end"][5]))
+    kin["valid"][r5[10]] = False
+    kin["psi_w"][r5[10]] = kin["beta"][r5[10]] = np.nan  # as the velocity stage leaves invalid frames
+    r9 = np.flatnonzero((kin["t"] > tr["t_start"][9]) & (kin["t"] < tr["t_end"][9]))
+    kin["vx"][r9[3]] = np.nan
+    # a 2/rev flapping burst (2 deg) in revolutions 14-15: bad fit
+    sel = (kin["t"] > tr["t_start"][14]) & (kin["t"] < tr["t_end"][15])
+    kin["beta"] = kin["beta"] + np.where(sel, math.radians(2.0) * np.sin(2 * kin["psi_w"]), 0.0)
+    out, summ = compute_revolutions(kin)
+    d = summ["dropped"]
+    assert d["gap"] == 2 and d["bad_fit"] == 2 and d["few_samples"] == 0 and d["low_coverage"] == 0
+    assert summ["revolutions"] + sum(d.values()) == summ["complete_revolutions"] == len(tr["t"])
+    assert set(np.arange(len(tr["t"]))) - set(out["rev"]) == {5, 9, 14, 15}
+    # a frame missing from the time series is a gap too
+    keep = np.ones(n, bool)
+    keep[r5[20]] = False
+    kin2 = {k: v[keep] for k, v in kin.items()}
+    _, s2 = compute_revolutions(kin2)
+    assert s2["dropped"]["gap"] == 2
+
+
+def test_few_samples_and_low_coverage():
+    h = Helix(duration_s=2.0, rate_hz=400.0)  # 40 samples per revolution, 9 degrees apart
+    kin, tr = helix_kinematics(h)
+    with pytest.raises(StageError, match="few_samples"):
+        compute_revolutions(kin, FlapParams(min_samples=45))
+    with pytest.raises(StageError, match="low_coverage"):
+        compute_revolutions(kin, FlapParams(min_coverage_deg=352.0))
+    out, summ = compute_revolutions(kin, FlapParams(min_coverage_deg=350.0))
+    assert summ["dropped"]["low_coverage"] == 0 and np.all(out["coverage"] > math.radians(350.9))
+
+
+def test_segments_split_revolutions():
+    h = Helix(duration_s=3.0)
+    kin, tr = helix_kinematics(h)
+    seg = (kin["t"] > 1.234).astype(np.int64)
+    kin = dict(kin, segment=seg)
+    # velocities are NaN at segment ends, as the velocity stage leaves them
+    k = np.flatnonzero(np.diff(seg))[0]
+    for c in ("vx", "vy", "vz"):
+        kin[c] = kin[c].copy()
+        kin[c][k:k + 2] = np.nan
+    out, summ = compute_revolutions(kin)
+    assert summ["partial_turns_at_segment_ends"] == 4
+    assert np.all((out["t_end"] <= 1.234) | (out["t_start"] > 1.234))
+    assert set(np.unique(out["segment"])) == {0, 1}
+    i, j = match(out["t"], tr["t"], 1e-6)
+    assert len(i) == summ["revolutions"] and np.max(np.abs(out["beta0"][i] - h.beta0)) < 1e-10
+
+
+def _brute_force_groups(t, phi):
+    """Reference: a plain loop over samples, a new group whenever floor(phi/2π) changes."""
+    groups, cur, lev = [], [0], math.floor(phi[0] / TWO_PI)
+    for i in range(1, len(t)):
+        level = math.floor(phi[i] / TWO_PI)
+        if level != lev:
+            groups.append((cur[0], i, lev))
+            cur, lev = [i], level
+    groups.append((cur[0], len(t), lev))
+    return groups[1:-1]  # the partial first and last turns are not revolutions
+
+
+@settings(max_examples=60, deadline=None)
+@given(omega=st.floats(20, 100), phase=st.floats(-3.1, 3.1), spin=st.sampled_from([1, -1]),
+       rate=st.sampled_from([200.0, 360.0, 500.0]), wobble=st.floats(0, 0.3), seed=st.integers(0, 10**6))
+def test_boundaries_match_brute_force_scan(omega, phase, spin, rate, wobble, seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(rate * 1.5)) / rate
+    psi = phase + spin * (omega * t + wobble * np.sin(3.1 * t + rng.uniform(0, 6)))
+    idx = find_revolutions(t, psi, half_window=0)
+    assert idx.spin == spin
+    want = _brute_force_groups(t, spin * psi)
+    got = [(int(a), int(b), int(lv)) for a, b, lv, c in zip(idx.start, idx.stop, idx.level, idx.candidate, strict=True) if c]
+    assert got == want
+    # crossing times: linear interpolation between the samples around each boundary
+    for a, _, lv in want:
+        p0, p1 = spin * psi[a - 1], spin * psi[a]
+        tc = t[a - 1] + (TWO_PI * lv - p0) / (p1 - p0) * (t[a] - t[a - 1])
+        g = int(np.flatnonzero(idx.start == a)[0])
+        assert idx.t_start[g] == pytest.approx(tc, abs=1e-12)
+
+
+def test_refined_crossings_are_exact_for_a_cubic_phase():
+    t = np.arange(600) / 500.0
+    psi = 0.2 + 60 * t + 8 * t**2 - 3 * t**3
+    idx = find_revolutions(t, psi, half_window=10)
+    from scipy.optimize import brentq
+
+    for g in np.flatnonzero(idx.candidate):
+        tc = brentq(lambda x, lv=idx.level[g]: 0.2 + 60 * x + 8 * x**2 - 3 * x**3 - TWO_PI * lv, t[0], t[-1])
+        assert idx.t_start[g] == pytest.approx(tc, abs=1e-12)
+        assert t[idx.start[g]] >= tc > t[idx.start[g] - 1]
+
+
+def test_harmonic_fit_matches_per_revolution_lstsq():
+    """Straight flight: the reference heading is the (constant) direction of motion, so
+    each revolution's fit can be redone with numpy lstsq on its own samples."""
+    h = Helix(duration_s=3.0, r=1e7, u=0.8, theta_p0=-math.pi / 2)  # r huge: straight along +x
+    kin, tr = helix_kinematics(h)
+    rng = np.random.default_rng(4)
+    kin = dict(kin, beta=kin["beta"] + rng.normal(0, 0.003, len(kin["t"])))
+    out, _ = compute_revolutions(kin)
+    for k in range(len(out["t"])):
+        sel = (kin["t"] >= out["t_start"][k]) & (kin["t"] < out["t_end"][k])
+        psi = kin["psi_w"][sel] - out["psi_cg"][k]
+        X = np.column_stack([np.ones(sel.sum()), np.sin(psi), np.cos(psi)])
+        c, res, *_ = np.linalg.lstsq(X, kin["beta"][sel], rcond=None)
+        assert np.allclose([out["beta0"][k], out["beta1s"][k], out["beta1c"][k]], c, atol=1e-9)
+        assert out["n"][k] == sel.sum()
+        assert out["fit_rms"][k] == pytest.approx(math.sqrt(res[0] / (sel.sum() - 3)), rel=1e-6)
+
+
+def test_tpp_plane_matches_independent_plane_fit():
+    h = Helix(duration_s=2.0)
+    kin, _ = helix_kinematics(h)
+    out, summ = compute_revolutions(kin)
+    qw, qx, qy, qz = (kin[c] for c in ("qw", "qx", "qy", "qz"))
+    from scipy.spatial.transform import Rotation
+
+    es = Rotation.from_quat(np.column_stack([qx, qy, qz, qw])).as_matrix()[:, :, 0]
+    k = 3
+    sel = (kin["t"] >= out["t_start"][k]) & (kin["t"] < out["t_end"][k])
+    # total least squares plane through the tips (smallest principal axis) in the heading
+    # frame, heading linear in time between the revolutions' headings (steady turn: exact)
+    hd = np.interp(kin["t"][sel], out["t"], out["psi_cg"])
+    ch, sh = np.cos(hd), np.sin(hd)
+    p = np.column_stack([es[sel, 0] * ch + es[sel, 1] * sh, -es[sel, 0] * sh + es[sel, 1] * ch, es[sel, 2]])
+    nrm = np.linalg.svd(p - p.mean(0))[2][-1]
+    nrm = nrm * np.sign(nrm[2])
+    pitch = math.atan2(-nrm[0], nrm[2])
+    roll = math.atan2(-nrm[1], nrm[2])
+    b1 = math.hypot(h.beta1s, h.beta1c)
+    # LS and TLS planes of the same points differ at third order in the flap angles
+    assert out["tpp_pitch"][k] == pytest.approx(pitch, abs=b1**3)
+    assert out["tpp_roll"][k] == pytest.approx(roll, abs=b1**3)
+    assert abs(pitch - h.beta1c) < b1**3 + h.beta0**2 * b1 and abs(roll - h.beta1s) < b1**3 + h.beta0**2 * b1
+    assert summ["tpp_check"]["max_diff_deg"] == pytest.approx(math.degrees(max(
+        np.max(np.abs(out["tpp_pitch"] - out["beta1c"])), np.max(np.abs(out["tpp_roll"] - out["beta1s"])))))
+
+
+def test_smooth_harmonics_recovers_constants():
+    h = Helix(duration_s=2.0, turn=-1, spin=-1)
+    kin, _ = helix_kinematics(h)
+    out, _ = compute_revolutions(kin)
+    sm = smooth_harmonics(kin["t"], kin["psi_w"], kin["beta"], out["t"], out["psi_cg"], kin["segment"])
+    ok = np.isfinite(sm["beta0"])
+    assert ok.mean() > 0.85 and not ok[:10].any() and not ok[-10:].any()
+    eps = (abs(h.psi_dot) / h.rate_hz) ** 2
+    b1 = math.hypot(h.beta1s, h.beta1c)
+    for k, v in (("beta0", h.beta0), ("beta1s", h.beta1s), ("beta1c", h.beta1c)):
+        assert np.nanmax(np.abs(sm[k] - v)) < b1 * eps + 1e-11, k
+
+
+def test_errors():
+    h = Helix(duration_s=1.0)
+    kin, _ = helix_kinematics(h)
+    with pytest.raises(InputError, match="psi_w"):
+        compute_revolutions({k: v for k, v in kin.items() if k != "psi_w"})
+    bad = dict(kin, t=kin["t"][::-1].copy())
+    with pytest.raises(InputError, match="increasing"):
+        compute_revolutions(bad)
+    with pytest.raises(StageError, match="no net rotation"):
+        compute_revolutions(dict(kin, psi_w=np.zeros_like(kin["t"])))
+    with pytest.raises(InputError, match="pose table"):
+        revolutions_table(Table({"t": kin["t"]}, meta={"stage": "pose"}))
+    with pytest.raises(ValueError):
+        FlapParams(min_samples=2)
+
+
+def test_table_and_spin_warning():
+    h = Helix(duration_s=1.5, spin=-1)
+    kin, _ = helix_kinematics(h)
+    tab = revolutions_table(Table(kin, meta={"stage": "velocity"}), replace(FlapParams(), spin="ccw"))
+    assert tab.stage == "revolutions" and tab.units["omega"] == "rad/s" and tab["rev"].dtype == np.int64
+    assert any("spins cw" in w for w in tab.summary["warnings"])
+    assert tab.parameters["min_samples"] == 20
