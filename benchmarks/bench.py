@@ -16,7 +16,6 @@ import importlib
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -28,6 +27,8 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(REPO))
+
+from common import run_measured  # noqa: E402
 
 STAGE_BENCHES = ("ingest", "pose", "flap_trim", "sysid")
 
@@ -45,29 +46,19 @@ def bench_help(results: dict) -> None:
     results["help_s"] = times
 
 
-def _peak_rss_children_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-
-
 def _run_timed(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
-    """Wall time and peak RSS (MB) of one child process, measured with /usr/bin/time-like
-    wait4 accounting (resource usage of the child alone)."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    out = p.stdout.read().decode() if p.stdout else ""
-    err = p.stderr.read().decode() if p.stderr else ""
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out}\n{err}")
-    return wall, ru.ru_maxrss / 1024.0
+    """Wall time and peak RSS (MB) of one command and its descendants, started by a small
+    launcher so that this process's own size does not leak into the figure."""
+    if cwd is not None:
+        cmd = ["env", "-C", str(cwd)] + cmd
+    return run_measured(cmd)
 
 
 def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
     samara = [sys.executable, "-m", "samara_cli"]
     log = tmp / "hour.csv"
     t0 = time.perf_counter()
-    subprocess.run(samara + ["simulate", "-o", str(log), "--format", "motive", "--duration", str(minutes * 60),
+    subprocess.run(samara + ["simulate", "-o", str(log), "--format", "motive", "--duration", str(minutes * 60), "--loop", "stabilised", "--input", "multisine", "--manoeuvre", "6",
                              "--seed", "7"], check=True, capture_output=True)
     sim_s = time.perf_counter() - t0
     inputs = tmp / "hour.inputs.csv"
@@ -98,7 +89,7 @@ def bench_campaign(results: dict, tmp: Path, n: int) -> None:
     samara = [sys.executable, "-m", "samara_cli"]
     for i in range(n):
         subprocess.run(samara + ["simulate", "-o", str(logs / f"f{i:02d}.csv"), "--format", "motive",
-                                 "--duration", "60", "--seed", str(100 + i)], check=True, capture_output=True)
+                                 "--duration", "60", "--loop", "stabilised", "--input", "multisine", "--manoeuvre", "6", "--seed", str(100 + i)], check=True, capture_output=True)
     (logs / "vehicle.toml").write_text((REPO / "sample_logs" / "vehicle.toml").read_text())
     build = tmp / "build"
     cmd = ["make", "-C", str(REPO), "-j2", "all", f"LOGS={logs}", f"BUILD={build}", f"VENV={Path(sys.executable).parents[1]}"]
