@@ -72,6 +72,13 @@ def group(ctx: click.Context, debug: bool) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and maps errors to exit statuses."""
+    import os
+
+    # The stages work on elementwise arrays and many small matrices: BLAS threads only
+    # contend (output error measured 3-4x slower with two threads on this 2-core machine),
+    # and `make -j2` runs two stages side by side. Set before numpy is imported.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from samara_cli.errors import SamaraError
 
     args = sys.argv[1:] if argv is None else argv

@@ -1,0 +1,264 @@
+"""Benchmarks of ``samara sysid``: timings and a Monte Carlo of the error bounds' honesty.
+
+1. Timings (13 parameters, 5 states, Eq. 25 structure, 1 to 5 records of 200 samples):
+   equation error (stepwise off) and output error (from the equation-error start), median of
+   several runs; output error on five records must converge in under 1 s.
+2. Monte Carlo (>= 100 simulated flights): fraction of estimates within ±2 corrected (and
+   conventional) standard errors of the truth, per parameter, for white and for colored
+   (AR(1)) measurement noise, for output error and equation error (the equation-error
+   estimates of these flights are biased by noisy regressors and derivative smoothing, so
+   their coverage says little about the bounds); plus a regression Monte Carlo where least
+   squares is unbiased (noise-free regressors, AR(1) equation error) for the equation-error
+   bounds.
+
+Truth system: Table 2's output-error column with the sign of X_u flipped (X_u = −0.8978), so
+the forward-speed mode is stable; the Ω–β0 pair (−1.13 ± 2.54j) is stable and w and β1c are
+integrators, so long records stay bounded ("stable-ish"). Table 2's own model is unstable
+(X_u > 0, doubling time 0.77 s) and is exercised with multiple shooting in the tests.
+Flights are simulated with scipy.signal.cont2discrete + dlsim (zero-order hold), independent
+of the engine's own discretisation; input θ0 is a random multistep.
+
+Run: ``python benchmarks/bench_sysid.py [--flights 100] [-o results_sysid.json]``, or through
+``benchmarks/bench.py`` (function :func:`run`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: threads only contend
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+TRUTH = {"X_u": -0.8978, "X_w": 1.6108, "X_theta0": 114.35, "Z_Omega": 0.2237, "Z_beta0": -17.695,
+         "Z_theta0": 38.942, "Omega_Omega": -2.2649, "Omega_beta0": 1231.1, "beta0_Omega": -0.0063,
+         "beta0_theta0": -2.3455, "beta1c_u": 0.5628, "beta1c_Omega": 0.0872, "beta1c_beta0": -22.543}
+DT = 0.1          # s: one sample per revolution at 10 Hz
+AMP = 0.004       # rad: θ0 multistep amplitude
+NOISE_REL = 0.05  # measurement noise, fraction of each state's standard deviation
+
+
+def truth_matrices(model=None):
+    from samara_cli.sysid import default_model
+    from samara_cli.sysid.statespace import structure
+
+    st = structure(model or default_model())
+    return st, st.matrices(np.array([TRUTH[k] for k in st.names]))
+
+
+def simulate_record(A, B, n, rng, noise_rel=NOISE_REL, rho=0.0, bias=None):
+    """One record: multistep θ0, ZOH simulation (scipy.signal), noisy outputs y = x + v."""
+    from scipy.signal import cont2discrete, dlsim, lfilter
+
+    holds = rng.integers(3, 9, size=n)
+    levels = rng.choice([-1.0, 1.0], size=n) * AMP
+    u = np.repeat(levels, holds)[:n]
+    b = np.zeros(5) if bias is None else bias
+    Bx = np.column_stack([B, b])
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, Bx, np.eye(5), np.zeros((5, 2))), DT, method="zoh")
+    x0 = rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002])
+    _, y, _ = dlsim((Ad, Bd, Cd, Dd, DT), np.column_stack([u, np.ones(n)]), x0=x0)
+    e = rng.normal(size=y.shape)
+    if rho:
+        e = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], e, axis=0)
+    return u, y + e * noise_rel * y.std(axis=0)
+
+
+def flight_tables(rng, records=1, n=200, noise_rel=NOISE_REL, rho=0.0):
+    from samara_cli.table import Table
+
+    st, (A, B, C, D) = truth_matrices()
+    tabs = []
+    for _ in range(records):
+        u, y = simulate_record(A, B[:, 0], n, rng, noise_rel, rho)
+        cols = {"t": np.arange(n) * DT, "d_theta0": u}
+        for i, s in enumerate(("u", "w", "omega", "beta0", "beta1c")):
+            cols[f"d_{s}"] = y[:, i]
+        tabs.append(Table(cols))
+    return tabs
+
+
+def bench_timing(results: dict, repeats: int = 5) -> None:
+    from samara_cli.sysid import SysidParameters, default_model
+    from samara_cli.sysid.equation_error import equation_error
+    from samara_cli.sysid.output_error import output_error
+    from samara_cli.sysid.prepare import prepare_records
+    from samara_cli.sysid.run import identify
+    from samara_cli.sysid.statespace import structure
+
+    model = default_model()
+    st = structure(model)
+    rng = np.random.default_rng(2024)
+    out = {}
+    for nrec in range(1, 6):
+        tabs = flight_tables(rng, nrec)
+        recs, info = prepare_records(tabs, model)
+        ee_t, oe_t, id_t, its = [], [], [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            ee = equation_error(recs, model)
+            ee_t.append(time.perf_counter() - t0)
+            th = np.array([dict(zip(e.design.names, e.result.theta, strict=True))[k] for k in st.names
+                           for e in ee if k in e.design.names])
+            bias = np.zeros((nrec, 5))
+            for i, e in enumerate(ee):
+                for r in range(nrec):
+                    bias[r, i] = e.result.theta[e.design.names.index(f"bias_{e.equation.lhs}@{r}")]
+            ins = [np.column_stack([r.values["theta0"]]) for r in recs]
+            outs = [np.column_stack([r.outputs[s] for s in model.states]) for r in recs]
+            t0 = time.perf_counter()
+            oe = output_error(st, info["dt_s"], ins, outs, th, bias)
+            oe_t.append(time.perf_counter() - t0)
+            its.append(oe.iterations)
+            assert oe.converged, oe.reason
+            t0 = time.perf_counter()
+            identify(tabs, model, SysidParameters(stepwise=True, input_hold="zoh"))
+            id_t.append(time.perf_counter() - t0)
+        out[f"{nrec}_records"] = {
+            "samples": int(sum(r.n for r in recs)),
+            "parameters": {"structural": 13, "biases": 5 * nrec, "initial_states": 5 * nrec},
+            "equation_error_s": round(float(np.median(ee_t)), 5),
+            "output_error_s": round(float(np.median(oe_t)), 4),
+            "output_error_iterations": int(np.median(its)),
+            "identify_total_s": round(float(np.median(id_t)), 4),
+        }
+    out["output_error_5_records_under_1s"] = out["5_records"]["output_error_s"] < 1.0
+    # Table 2's own (unstable) model: five 6-s records, multiple shooting from the EE start
+    from samara_cli.sysid.output_error import segment_length
+
+    th_true = np.array([dict(TRUTH, X_u=0.8978)[k] for k in st.names])
+    A, B, _, _ = st.matrices(th_true)
+    seg = segment_length(A, DT, 10.0, 10)
+    ins, outs = [], []
+    for _ in range(5):
+        u, y = simulate_record(A, B[:, 0], 60, rng)
+        ins.append(u[:, None])
+        outs.append(y)
+    times, its = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        oe = output_error(st, DT, ins, outs, th_true * (1 + 0.2 * rng.normal(size=13)), segment_samples=seg)
+        times.append(time.perf_counter() - t0)
+        its.append(oe.iterations)
+    out["table2_unstable_5_records"] = {"samples": 300, "segment_samples": seg, "segments": len(oe.segments),
+                                        "output_error_s": round(float(np.median(times)), 4),
+                                        "output_error_iterations": int(np.median(its)), "converged": bool(oe.converged)}
+    results["timing"] = out
+
+
+def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int = 200, seed: int = 7) -> dict:
+    """Coverage of ±2 standard errors over simulated flights, per parameter and method."""
+    from samara_cli.sysid import SysidParameters, default_model, identify
+
+    model = default_model()
+    names = list(model.parameters)
+    truth = np.array([TRUTH[k] for k in names])
+    rng = np.random.default_rng(seed)
+    est = {"equation_error": [], "output_error": []}
+    se = {"equation_error": [], "output_error": []}
+    sec = {"equation_error": [], "output_error": []}
+    converged = 0
+    t0 = time.perf_counter()
+    for _ in range(flights):
+        doc = identify(flight_tables(rng, records, n, rho=rho), model, SysidParameters(stepwise=False, input_hold="zoh"))
+        converged += bool(doc["output_error"]["solver"]["converged"])
+        for m in est:
+            p = doc[m]["parameters"]
+            est[m].append([p[k]["estimate"] for k in names])
+            se[m].append([p[k]["se"] for k in names])
+            sec[m].append([p[k]["se_corrected"] for k in names])
+    wall = time.perf_counter() - t0
+    out = {"flights": flights, "records_per_flight": records, "samples_per_record": n, "dt_s": DT,
+           "noise": {"relative_std": NOISE_REL, "ar1_rho": rho}, "oe_converged": converged,
+           "wall_s": round(wall, 2), "truth": dict(zip(names, truth.tolist(), strict=True))}
+    for m in est:
+        E, S, SC = np.array(est[m]), np.array(se[m]), np.array(sec[m])
+        err = np.abs(E - truth)
+        per = {}
+        for k, name in enumerate(names):
+            per[name] = {"within_2se_corrected": round(float(np.mean(err[:, k] <= 2 * SC[:, k])), 3),
+                         "within_2se_conventional": round(float(np.mean(err[:, k] <= 2 * S[:, k])), 3),
+                         "bias_over_sd": round(float((E[:, k].mean() - truth[k]) / E[:, k].std()), 3),
+                         "empirical_sd": float(E[:, k].std()), "mean_se": float(S[:, k].mean()),
+                         "mean_se_corrected": float(SC[:, k].mean())}
+        out[m] = {"per_parameter": per,
+                  "mean_within_2se_corrected": round(float(np.mean(err <= 2 * SC)), 3),
+                  "mean_within_2se_conventional": round(float(np.mean(err <= 2 * S)), 3)}
+    return out
+
+
+def monte_carlo_regression(flights: int = 200, n: int = 400, rho: float = 0.8, seed: int = 9) -> dict:
+    """Equation-error honesty where least squares is unbiased: a Twin-Otter-like regression
+    z = θ₁ α + θ₂ q + θ₃ δe + θ₄ + v, regressors from a short-period response to a random
+    multistep (no regressor noise), v AR(1) colored (ρ) or white."""
+    from scipy.signal import cont2discrete, dlsim, lfilter
+
+    from samara_cli.sysid.regression import ols
+
+    rng = np.random.default_rng(seed)
+    truth = np.array([-5.2, -2.6, -7.9, -0.003])
+    A = np.array([[-1.2, 1.0], [-5.2, -2.6]])
+    Bc = np.array([[-0.1], [-7.9]])
+    dt = 0.02
+    sysd = cont2discrete((A, Bc, np.eye(2), np.zeros((2, 1))), dt)
+    hits_c, hits_conv = [], []
+    for _ in range(flights):
+        de = np.repeat(rng.choice([-1.0, 1.0], size=n) * 0.02, rng.integers(10, 40, size=n))[:n]
+        _, y, _ = dlsim(sysd, de[:, None])
+        X = np.column_stack([y[:, 0], y[:, 1], de, np.ones(n)])
+        e = rng.normal(size=n) * 0.01
+        v = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], e) if rho else e
+        res = ols(X, X @ truth + v)
+        err = np.abs(res.theta - truth)
+        hits_c.append(err <= 2 * res.se_colored)
+        hits_conv.append(err <= 2 * res.se)
+    names = ["Z_alpha", "Z_q", "Z_de", "bias"]
+    return {"flights": flights, "samples": n, "ar1_rho": rho,
+            "within_2se_corrected": dict(zip(names, np.mean(hits_c, axis=0).round(3).tolist(), strict=True)),
+            "within_2se_conventional": dict(zip(names, np.mean(hits_conv, axis=0).round(3).tolist(), strict=True))}
+
+
+def run(results: dict, tmpdir=None, flights: int = 100) -> None:
+    """Entry point for benchmarks/bench.py: fills ``results["sysid"]``."""
+    res: dict = {"truth_system": "Table 2 output-error values with X_u = -0.8978 (stable forward-speed mode)"}
+    bench_timing(res)
+    res["monte_carlo_white"] = monte_carlo(flights, rho=0.0)
+    res["monte_carlo_colored"] = monte_carlo(flights, rho=0.8, seed=8)
+    res["monte_carlo_regression_colored"] = monte_carlo_regression(2 * flights, rho=0.8)
+    res["monte_carlo_regression_white"] = monte_carlo_regression(2 * flights, rho=0.0, seed=10)
+    results["sysid"] = res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flights", type=int, default=100)
+    ap.add_argument("-o", "--output", default=str(Path(__file__).with_name("results_sysid.json")))
+    a = ap.parse_args()
+    results: dict = {}
+    run(results, None, a.flights)
+    Path(a.output).write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    r = results["sysid"]
+    print(json.dumps(r["timing"], indent=1))
+    for case in ("monte_carlo_white", "monte_carlo_colored"):
+        mc = r[case]
+        print(case, "OE converged", mc["oe_converged"], "/", mc["flights"], f"({mc['wall_s']} s)")
+        for m in ("output_error", "equation_error"):
+            print(f"  {m}: within ±2 corrected SE {mc[m]['mean_within_2se_corrected']:.3f}, "
+                  f"conventional {mc[m]['mean_within_2se_conventional']:.3f}")
+            for k, v in mc[m]["per_parameter"].items():
+                print(f"    {k:14s} corr {v['within_2se_corrected']:.2f}  conv {v['within_2se_conventional']:.2f}"
+                      f"  bias/sd {v['bias_over_sd']:+.2f}")
+    for case in ("monte_carlo_regression_colored", "monte_carlo_regression_white"):
+        print(case, r[case]["within_2se_corrected"], "conventional", r[case]["within_2se_conventional"])
+
+
+if __name__ == "__main__":
+    main()

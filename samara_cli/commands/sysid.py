@@ -1,0 +1,291 @@
+"""``samara sysid TRIM... [--model M] -o model.json``: identify ẋ = Ax + Bu.
+
+Reads one or more tables (trim tables by default, or any Parquet/MCAP/CSV with the model's
+columns), runs stepwise regression, equation error and output error
+(:func:`samara_cli.sysid.identify`), writes ``model.json`` atomically (sorted keys, no
+wall-clock time, input names and sha256, library versions) and prints a table laid out like
+the note's Table 2.
+"""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from samara_cli.commands._common import json_option
+
+
+def _read_any(path: str):
+    """A Table from .parquet/.mcap (artifacts) or a plain CSV with named columns."""
+    from samara_cli.errors import FormatError, InputError
+
+    ext = os.path.splitext(path)[1].lower()
+    if ext in (".csv", ".txt"):
+        if not os.path.exists(path):
+            raise InputError("file not found", path)
+        import numpy as np
+        import pyarrow as pa
+        import pyarrow.csv as pcsv
+
+        from samara_cli.table import Table
+
+        try:
+            tab = pcsv.read_csv(path)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError) as e:
+            raise FormatError(f"not a readable CSV table: {str(e).splitlines()[0]}", path) from None
+        cols = {}
+        for name in tab.column_names:
+            col = tab.column(name)
+            if not (pa.types.is_integer(col.type) or pa.types.is_floating(col.type)
+                    or pa.types.is_boolean(col.type) or pa.types.is_null(col.type)):
+                continue  # text columns cannot be regressors
+            if pa.types.is_null(col.type):
+                cols[name] = np.full(len(col), np.nan)
+            elif pa.types.is_boolean(col.type) or col.null_count:
+                cols[name] = col.to_numpy(zero_copy_only=False).astype(float)
+            else:
+                cols[name] = col.to_numpy()
+        if not cols:
+            raise FormatError("no numeric column", path)
+        return Table(cols)
+    from samara_cli.artifacts import read_table
+
+    return read_table(path)
+
+
+def _check_output(output: str, inputs) -> None:
+    from samara_cli.errors import InputError
+
+    ext = os.path.splitext(output)[1].lower()
+    if ext != ".json":
+        raise InputError(f"output extension {ext or '(none)'} not supported: sysid writes a .json model file", output)
+    out = os.path.abspath(output)
+    for p in inputs:
+        if p and os.path.abspath(p) == out:
+            raise InputError("output would overwrite an input", output)
+    if not os.path.isdir(os.path.dirname(out)):
+        raise InputError("output folder does not exist", output)
+
+
+def write_json_atomic(doc: dict, output: str) -> None:
+    """Deterministic JSON (sorted keys, NaN -> null) via a temporary file and os.replace."""
+    import json
+    import tempfile
+
+    from samara_cli.table import jsonable
+
+    text = json.dumps(jsonable(doc), sort_keys=True, indent=1, allow_nan=False) + "\n"
+    folder = os.path.dirname(os.path.abspath(output))
+    fd, tmp = tempfile.mkstemp(prefix=".sysid-", suffix=".json.tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, output)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+@click.command("sysid", help="Identify ẋ = Ax + Bu from trim tables: stepwise structure check, "
+                             "equation error, output error, fits, eigenvalues, zeros.")
+@click.argument("inputs", nargs=-1, required=True, metavar="TRIM...")
+@click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None,
+              help="Model file (model.toml); default: the note's Eq. 25 with Table 2's structure.")
+@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
+              help="Model file to write (.json).")
+@json_option
+@click.option("--stepwise/--no-stepwise", default=True, show_default=True,
+              help="Modified stepwise regression on each equation (structure check).")
+@click.option("--f-enter", type=float, default=20.0, show_default=True, help="Partial F to enter (textbook: 4).")
+@click.option("--f-remove", type=float, default=20.0, show_default=True, help="Partial F to remove (textbook: 4).")
+@click.option("--use-stepwise-structure", is_flag=True, help="Estimate the stepwise structure instead of the model file's.")
+@click.option("--output-error/--no-output-error", "run_oe", default=True, show_default=True,
+              help="Run output error after equation error (state models).")
+@click.option("--derivative", type=click.Choice(["savgol5", "fourier"]), default="savgol5", show_default=True,
+              help="Smoothed differentiation: SIDPAC's 5-point local smoother, or global Fourier smoothing.")
+@click.option("--fourier-cutoff", type=float, default=None, help="Fourier smoothing cutoff, Hz (default fs/4).")
+@click.option("--dt", "dt_s", type=float, default=None, help="Uniform grid interval, s (default: median step).")
+@click.option("--max-gap", type=float, default=3.0, show_default=True,
+              help="Split a record at a time step above this many median steps.")
+@click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
+@click.option("--input-hold", type=click.Choice(["linear", "zoh"]), default="linear", show_default=True,
+              help="Inputs between samples: linear (per-revolution averages) or held (zero-order hold).")
+@click.option("--segment", "segment_s", type=float, default=None,
+              help="Output-error shooting segment, s (0: whole records; default: from the fastest unstable mode).")
+@click.option("--max-growth", type=float, default=10.0, show_default=True,
+              help="Automatic segments: largest growth of an unstable mode over one segment.")
+@click.option("--max-iterations", type=int, default=50, show_default=True, help="Output-error iteration limit.")
+@click.option("--noise", type=click.Choice(["diagonal", "full"]), default="diagonal", show_default=True,
+              help="Output-error residual covariance.")
+@click.option("--horizon", type=float, default=None, help="Step/impulse response length, s (default: longest record).")
+def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_stepwise_structure, run_oe,
+        derivative, fourier_cutoff, dt_s, max_gap, min_record, input_hold, segment_s, max_growth, max_iterations, noise,
+        horizon):
+    from samara_cli.commands._common import print_json, warn
+    from samara_cli.errors import InputError, SamaraError
+    from samara_cli.sysid import DEFAULT_MODEL_PATH, SysidParameters, identify, load_model
+    from samara_cli.table import input_record, library_versions
+
+    _check_output(output, list(inputs) + [model_path])
+    if f_remove > f_enter or f_enter <= 0 or f_remove <= 0:
+        raise click.BadParameter("need 0 < --f-remove <= --f-enter", param_hint="--f-remove")
+    try:
+        params = SysidParameters(stepwise=stepwise, f_enter=f_enter, f_remove=f_remove,
+                                 use_stepwise_structure=use_stepwise_structure, derivative=derivative,
+                                 fourier_cutoff_hz=fourier_cutoff, dt_s=dt_s, max_gap=max_gap,
+                                 min_record_samples=min_record, output_error=run_oe, input_hold=input_hold,
+                                 segment_s=segment_s,
+                                 max_growth=max_growth, max_iterations=max_iterations, noise_covariance=noise,
+                                 response_horizon_s=horizon)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from None
+    model = load_model(model_path)
+    tables, names = [], []
+    for p in inputs:
+        try:
+            tables.append(_read_any(p))
+        except SamaraError as e:
+            raise e.with_path(p) from None
+        names.append(os.path.basename(p))
+    try:
+        doc = identify(tables, model, params, names)
+    except InputError as e:
+        raise e.with_path(e.path or (inputs[0] if len(inputs) == 1 else ", ".join(inputs))) from None
+    except SamaraError as e:
+        raise e.with_path(", ".join(inputs)) from None
+    doc["inputs"] = [input_record(p) for p in inputs]
+    mp = model_path or str(DEFAULT_MODEL_PATH)
+    doc["model_file"] = {**input_record(mp), "default": model_path is None}
+    doc["versions"] = library_versions()
+    write_json_atomic(doc, output)
+    for w in doc.get("warnings", []):
+        warn(w)
+    if as_json:
+        print_json(doc)
+    else:
+        print_tables(doc, output)
+
+
+# -- terminal tables (Table 2 layout) -----------------------------------------------------
+
+def _pm(p: dict | None) -> str:
+    if not p or p.get("estimate") is None:
+        return "—"
+    se = p.get("se_corrected")
+    return f"{p['estimate']:+.5g} ± " + ("∞" if se is None else f"{se:.5g}")
+
+
+def _num(v, fmt: str = ".3f") -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def _cx(z: dict, rhp: bool | None = None) -> str:
+    re, im = z["re"], z["im"]
+    s = f"{re:+.4g}" if abs(im) < 1e-12 else f"{re:+.4g}{im:+.4g}j"
+    if z.get("cancels_pole"):
+        s += " (=pole)"
+    return s + (" (RHP)" if rhp and not z.get("cancels_pole") else "")
+
+
+def print_tables(doc: dict, output: str) -> None:
+    """Rich tables on stdout: parameters (equation error | output error), fits, structure,
+    modes, zeros and the solver line."""
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console(soft_wrap=False)
+    ee, oe = doc["equation_error"], doc.get("output_error") or {}
+    has_oe = "parameters" in oe
+    recs = doc["data"]["records"]
+    con.print(f"[bold]samara sysid[/] → {output}: model {doc['model']['name']!r}, {len(recs)} record(s), "
+              f"{sum(r['n'] for r in recs)} samples, dt {doc['data']['dt_s']:.4g} s")
+    t = Table(title="Parameter estimates ± standard errors corrected for colored residuals", title_justify="left")
+    t.add_column("Parameter", style="bold")
+    t.add_column("Equation error θ̂ ± s(θ̂)", justify="right")
+    if has_oe:
+        t.add_column("Output error θ̂ ± s(θ̂)", justify="right")
+    else:
+        t.add_column("s(θ̂) conventional", justify="right")
+    for name in doc["parameter_order"]:
+        e = ee["parameters"].get(name)
+        t.add_row(name, _pm(e), _pm(oe["parameters"].get(name)) if has_oe else _num(e and e["se"], ".5g"))
+    if len(recs) == 1 and not has_oe:       # regression models: the bias is a parameter like the others
+        for k, v in ee.get("equations", {}).items():
+            for b in v["biases"]:
+                t.add_row(f"{k}: bias", _pm(b), _num(b["se"], ".5g"))
+    con.print(t)
+
+    f = Table(title="Model fits", title_justify="left")
+    f.add_column("Equation / state", style="bold")
+    cols = []
+    fits_ee, fits_oe = ee.get("fits", {}), oe.get("fits", {}) if has_oe else {}
+    if fits_ee.get("response"):
+        cols += [("R² (EE)", fits_ee["response"], "r2"), ("TIC (EE)", fits_ee["response"], "theil")]
+    if fits_ee.get("xdot"):
+        cols += [("R² ẋ (EE)", fits_ee["xdot"], "r2"), ("R² x (EE)", fits_ee["x"], "r2")]
+    if fits_oe.get("x"):
+        cols += [("R² x (OE)", fits_oe["x"], "r2"), ("NRMSE x (OE)", fits_oe["x"], "nrmse"),
+                 ("TIC x (OE)", fits_oe["x"], "theil")]
+    for c, _, _ in cols:
+        f.add_column(c, justify="right")
+    keys = list(dict.fromkeys(k for _, d, _ in cols for k in d))
+    for k in keys:
+        f.add_row(k, *[_num(d.get(k, {}).get(m)) for _, d, m in cols])
+    if cols:
+        con.print(f)
+
+    eqs = ee.get("equations", {})
+    if eqs:
+        q = Table(title="Equation error statistics", title_justify="left")
+        for c in ("Equation", "R²", "s²", "fit error", "PRESS", "PSE", "N", "p"):
+            q.add_column(c, justify="right" if c != "Equation" else "left")
+        for k, v in eqs.items():
+            q.add_row(k, _num(v["r2"], ".4f"), _num(v["s2"], ".4g"), _num(v["fit_error"], ".4g"),
+                      _num(v["press"], ".4g"), _num(v["pse"], ".4g"), str(v["n"]), str(v["p"]))
+        con.print(q)
+
+    st = doc.get("structure")
+    if st and st.get("equations"):
+        s = Table(title=f"Structure: model file vs modified stepwise regression "
+                        f"(F-to-enter {st['f_enter']:g}, F-to-remove {st['f_remove']:g}; estimated: {st['estimated']})",
+                  title_justify="left")
+        for c in ("Equation", "Model file", "Stepwise (partial F)", "Agrees"):
+            s.add_column(c)
+        for k, v in st["equations"].items():
+            sw = ", ".join(f"{r} ({v['partial_f'].get(r, float('nan')):.3g})" for r in v["stepwise"]) or "(bias only)"
+            s.add_row(k, ", ".join(v["model"]) or "—", sw, "yes" if v["agrees"] else "[yellow]no[/]")
+        con.print(s)
+
+    if "eigenvalues" in ee:
+        m = Table(title="Eigenvalues", title_justify="left")
+        for c in ("Method", "λ (1/s)", "ζ", "ωn (rad/s)"):
+            m.add_column(c)
+        for label, d in (("EE", ee), ("OE", oe if has_oe else None)):
+            if not d:
+                continue
+            for ev in d["eigenvalues"]:
+                m.add_row(label, _cx(ev), _num(ev["damping"]), _num(ev["natural_frequency_rad_s"], ".4g"))
+        con.print(m)
+        z = Table(title="Transmission zeros per output (RHP = non-minimum phase)", title_justify="left")
+        z.add_column("Output ← input")
+        z.add_column("EE zeros")
+        if has_oe:
+            z.add_column("OE zeros")
+        for out, per in ee["zeros"].items():
+            for inp in per:
+                row = [f"{out} ← {inp}"]
+                for d in (ee, oe) if has_oe else (ee,):
+                    c = d["zeros"][out][inp]
+                    row.append("none (no transmission)" if c["zeros"] is None else
+                               ", ".join(_cx(x, x["rhp"]) for x in c["zeros"]) or "none")
+                z.add_row(*row)
+        con.print(z)
+    if has_oe:
+        sv = oe["solver"]
+        con.print(f"output error: {sv['iterations']} iterations, "
+                  f"{'converged' if sv['converged'] else '[red]not converged[/]'} ({sv['reason']}); "
+                  f"{sv['shooting']}; {len(sv['segments'])} segment(s)")
+    elif oe.get("skipped"):
+        con.print(f"output error: skipped ({oe['skipped']})")

@@ -1,0 +1,23 @@
+"""System identification of a linear model ẋ = Ax + Bu (the note's Eq. 25 by default).
+
+The engine is general: a model file (:mod:`.model`) names the states, inputs, outputs and the
+regressors of each equation; :func:`identify` turns data tables into the content of
+``model.json``: stepwise structure check, equation error, output error, fits, eigenvalues,
+transmission zeros and responses. Modules, by responsibility:
+
+- :mod:`.model`           model.toml loader/validator (and the shipped default)
+- :mod:`.prepare`         records, uniform grid, smoothed derivatives
+- :mod:`.regression`      OLS, conventional and colored-residual covariances (FFT)
+- :mod:`.stepwise`        modified stepwise regression
+- :mod:`.equation_error`  the regressions of a model
+- :mod:`.statespace`      affine state-space structure, exact discretisation, prefix scan
+- :mod:`.output_error`    maximum-likelihood output error with Cramér–Rao bounds
+- :mod:`.analysis`        modes, transmission zeros, responses, fit metrics
+- :mod:`.run`             :func:`identify`
+"""
+
+from samara_cli.sysid.model import DEFAULT_MODEL_PATH, Model, default_model, load_model, parse_model
+from samara_cli.sysid.run import SysidParameters, identify
+
+__all__ = ["DEFAULT_MODEL_PATH", "Model", "SysidParameters", "default_model", "identify", "load_model",
+           "parse_model"]

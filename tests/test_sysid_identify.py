@@ -1,0 +1,158 @@
+"""identify(): trim-like tables -> model.json content (default Eq. 25 model, simulated truth)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_sysid_output_error import STABLE, _sim
+
+from samara_cli.errors import IdentificationError
+from samara_cli.sysid import SysidParameters, default_model, identify, parse_model
+from samara_cli.sysid.output_error import predict
+from samara_cli.sysid.statespace import structure
+from samara_cli.table import Table, canonical_json
+
+DT = 0.1
+ZOH = SysidParameters(input_hold="zoh")    # the test flights are simulated with a zero-order hold
+STATES = ("u", "w", "omega", "beta0", "beta1c")
+
+
+def _tables(n_records=2, n=200, seed=0, noise=0.02, jitter=0.0, nan_head=0):
+    st = structure(default_model())
+    A, B, _, _ = st.matrices(np.array([STABLE[k] for k in st.names]))
+    rng = np.random.default_rng(seed)
+    tabs = []
+    for _ in range(n_records):
+        u, y, _ = _sim(A, B[:, 0], n, rng, noise)
+        t = np.arange(n) * DT
+        if jitter:   # per-revolution times are not uniform: sample the ZOH truth at jittered times
+            t = t + jitter * DT * np.concatenate([[0.0], rng.uniform(-1, 1, n - 2), [0.0]])
+        cols = {"rev": np.arange(n), "t": t, "d_theta0": u[:, 0], "segment": np.zeros(n, dtype=np.int64)}
+        for i, s in enumerate(STATES):
+            cols[f"d_{s}"] = y[:, i].copy()
+            cols[f"d_{s}"][:nan_head] = np.nan
+        cols["d_theta0"] = cols["d_theta0"].copy()
+        cols["d_theta0"][:nan_head] = np.nan
+        tabs.append(Table(cols))
+    return tabs
+
+
+@pytest.fixture(scope="module")
+def doc():
+    return identify(_tables(), default_model(), ZOH, names=["a.parquet", "b.parquet"])
+
+
+def test_document_keys(doc):
+    assert {"stage", "model", "parameters", "parameter_order", "data", "structure", "equation_error",
+            "output_error", "summary", "warnings"} <= set(doc)
+    assert doc["summary"]["converged"] is True and doc["summary"]["records"] == 2
+    assert doc["parameter_order"] == list(default_model().parameters)
+    assert [r["name"] for r in doc["data"]["records"]] == ["a.parquet", "b.parquet"]
+    for m in ("equation_error", "output_error"):
+        d = doc[m]
+        assert set(d["parameters"]) == set(doc["parameter_order"])
+        assert all({"estimate", "se", "se_corrected"} <= set(p) for p in d["parameters"].values())
+        assert set(d["fits"]["x"]) == set(STATES) and set(d["fits"]["xdot"]) == set(STATES)
+        assert len(d["eigenvalues"]) == 5
+        assert set(d["zeros"]) == set(STATES) and "rhp" in str(d["zeros"]["w"]["theta0"])
+        assert set(d["responses"]["step"]["theta0"]) == set(STATES)
+    sv = doc["output_error"]["solver"]
+    assert sv["converged"] and sv["iterations"] >= 1 and len(sv["segments"]) == 2
+    assert len(doc["output_error"]["biases"]) == 2 * 5
+    json.dumps(doc, allow_nan=False)           # plain JSON, no NaN
+    assert canonical_json(doc) == canonical_json(identify(_tables(), default_model(), ZOH,
+                                                          names=["a.parquet", "b.parquet"]))
+
+
+def test_output_error_recovers_truth(doc):
+    oe = doc["output_error"]["parameters"]
+    z = np.array([(oe[k]["estimate"] - STABLE[k]) / oe[k]["se_corrected"] for k in doc["parameter_order"]])
+    assert np.mean(np.abs(z) < 2) >= 0.75 and np.all(np.abs(z) < 4.5), z
+    assert all(f["r2"] > 0.99 for f in doc["output_error"]["fits"]["x"].values())
+
+
+def test_stepwise_reported_beside_model(doc):
+    st = doc["structure"]
+    assert st["f_enter"] == 20 and st["estimated"] == "model"
+    for eq, v in st["equations"].items():
+        assert v["model"] == [t["regressor"] for t in next(e for e in doc["model"]["equations"] if e["name"] == eq)["terms"]]
+        assert set(v["stepwise"]) <= set(v["candidates"])
+        assert v["agrees"] == (sorted(v["model"]) == sorted(v["stepwise"]))
+
+
+def test_identified_model_predicts_another_flight(doc):
+    model = default_model()
+    st = structure(model)
+    th = np.array([doc["output_error"]["parameters"][k]["estimate"] for k in st.names])
+    (other,) = _tables(1, 200, seed=99)
+    u = [other["d_theta0"][:, None]]
+    y = [np.column_stack([other[f"d_{s}"] for s in STATES])]
+    _, yhat = predict(st, DT, u, y, th, hold="zoh")
+    r2 = 1 - np.sum((y[0] - yhat[0]) ** 2, axis=0) / np.sum((y[0] - y[0].mean(axis=0)) ** 2, axis=0)
+    assert np.all(r2 > 0.95), r2
+
+
+def test_nonuniform_times_and_nan_rows():
+    doc = identify(_tables(1, 220, seed=3, jitter=0.2, nan_head=20), default_model(), SysidParameters(stepwise=False))
+    rec = doc["data"]["records"][0]
+    assert rec["resampled"] and rec["n_raw"] == 200
+    assert doc["output_error"]["solver"]["converged"]
+
+
+def test_unstable_start_uses_multiple_shooting():
+    """Data of Table 2's unstable model: segments chosen from the equation-error eigenvalues."""
+    from test_sysid_output_error import TABLE2_OE
+
+    st = structure(default_model())
+    A, B, _, _ = st.matrices(np.array([TABLE2_OE[k] for k in st.names]))
+    rng = np.random.default_rng(4)
+    tabs = []
+    for _ in range(3):
+        u, y, _ = _sim(A, B[:, 0], 40, rng, 0.01)
+        tabs.append(Table({"t": np.arange(40) * DT, "d_theta0": u[:, 0],
+                           **{f"d_{s}": y[:, i] for i, s in enumerate(STATES)}}))
+    doc = identify(tabs, default_model(), SysidParameters(stepwise=False, max_growth=3.0, input_hold="zoh"))
+    sv = doc["output_error"]["solver"]
+    assert sv["segment_samples"] is not None and len(sv["segments"]) > 3
+    assert "multiple shooting" in sv["shooting"]
+    assert any(e["re"] > 0 for e in doc["output_error"]["eigenvalues"])
+    oe = doc["output_error"]["parameters"]
+    assert abs(oe["X_u"]["estimate"] - 0.8978) < 4 * oe["X_u"]["se_corrected"] + 0.05
+
+
+def test_ill_posed_data_names_parameters():
+    tabs = _tables(1, 100)
+    cols = dict(tabs[0].columns)
+    cols["d_theta0"] = np.zeros(100)
+    with pytest.raises(IdentificationError, match="X_theta0"):
+        identify([Table(cols)], default_model(), SysidParameters(stepwise=False))
+    with pytest.raises(IdentificationError, match="record of 8 samples.*shorter than 10"):
+        identify([tabs[0].take(np.arange(8))], default_model(), SysidParameters(stepwise=False))
+    # a constant input over a record is confounded with the record's biases
+    cols["d_theta0"] = np.full(100, 0.004)
+    with pytest.raises(IdentificationError, match=r"(X_theta0, bias_u@0|bias_u@0, X_theta0) are linearly dependent"):
+        identify([Table(cols)], default_model(), SysidParameters(stepwise=False))
+
+
+def test_stepwise_structure_can_be_estimated():
+    doc = identify(_tables(), default_model(), SysidParameters(use_stepwise_structure=True, f_enter=4, f_remove=4))
+    assert doc["structure"]["estimated"] == "stepwise"
+    for eq in doc["model"]["equations"]:
+        assert sorted(t["regressor"] for t in eq["terms"]) == sorted(doc["structure"]["equations"][eq["name"]]["stepwise"])
+
+
+def test_regression_only_model_with_scale_and_fixed_terms():
+    rng = np.random.default_rng(5)
+    n = 500
+    a, q = rng.normal(size=n), rng.normal(size=n)
+    z = 2.0 * (3.0 * a) - 1.0 * q + 0.5 + 0.01 * rng.normal(size=n)
+    m = parse_model({"model": {"time": "t"}, "equations": {"z": {
+        "response": "z", "bias": True,
+        "terms": {"Za": {"regressor": "a", "scale": 3.0}, "kin": {"regressor": "q", "value": -1.0}}}}})
+    doc = identify([Table({"t": np.arange(n) * 0.01, "a": a, "q": q, "z": z})], m, SysidParameters(stepwise=False))
+    p = doc["equation_error"]["parameters"]["Za"]
+    assert abs(p["estimate"] - 2.0) < 3 * p["se"] and p["scale"] == 3.0
+    assert abs(doc["equation_error"]["equations"]["z"]["biases"][0]["estimate"] - 0.5) < 0.01
+    assert doc["output_error"] == {"skipped": "the model has no states (regression equations only)"}

@@ -1,0 +1,223 @@
+"""Output error on simulated data with known A, B (scipy.signal.cont2discrete + dlsim as the
+independent simulator): exact discretisation and sensitivities, convergence to the truth as the
+noise goes to zero, multiple shooting on Table 2's unstable model, honest error bounds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from samara_cli.errors import IdentificationError
+from samara_cli.sysid.model import default_model
+from samara_cli.sysid.output_error import _Problem, output_error, segment_length, split_segments
+from samara_cli.sysid.statespace import affine_scan, discretize, structure
+
+#: Table 2 output-error column with X_u made stable (the Monte Carlo truth of bench_sysid.py)
+STABLE = {"X_u": -0.8978, "X_w": 1.6108, "X_theta0": 114.35, "Z_Omega": 0.2237, "Z_beta0": -17.695,
+          "Z_theta0": 38.942, "Omega_Omega": -2.2649, "Omega_beta0": 1231.1, "beta0_Omega": -0.0063,
+          "beta0_theta0": -2.3455, "beta1c_u": 0.5628, "beta1c_Omega": 0.0872, "beta1c_beta0": -22.543}
+#: Table 2 output-error column as printed (X_u > 0: unstable forward-speed mode)
+TABLE2_OE = dict(STABLE, X_u=0.8978)
+DT = 0.1
+
+
+def _sim(A, B, n, rng, noise_rel, rho=0.0, bias=None, x0=None, dt=DT, amp=0.004):
+    from scipy.signal import cont2discrete, dlsim, lfilter
+
+    u = np.repeat(rng.choice([-1.0, 1.0], size=n) * amp, rng.integers(3, 9, size=n))[:n]
+    b = np.zeros(5) if bias is None else np.asarray(bias, float)
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, np.column_stack([B, b]), np.eye(5), np.zeros((5, 2))), dt)
+    x0 = rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002]) if x0 is None else x0
+    _, y, x = dlsim((Ad, Bd, Cd, Dd, dt), np.column_stack([u, np.ones(n)]), x0=x0)
+    e = rng.normal(size=y.shape)
+    if rho:
+        e = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], e, axis=0)
+    return u[:, None], y + noise_rel * e * y.std(axis=0), x
+
+
+@pytest.fixture(scope="module")
+def st():
+    return structure(default_model())
+
+
+def _theta(st, d):
+    return np.array([d[k] for k in st.names])
+
+
+def test_discretisation_and_scan_match_scipy(st):
+    from scipy.signal import cont2discrete, dlsim
+
+    A, B, C, D = st.matrices(_theta(st, STABLE))
+    d = discretize(A, B, DT)
+    Phi, Gu = d.Phi, d.Gu
+    Ad, Bd, *_ = cont2discrete((A, B, C, D), DT)
+    np.testing.assert_allclose(Phi, Ad, atol=1e-12)
+    np.testing.assert_allclose(Gu, Bd, atol=1e-12)
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(300, 1)) * 0.01
+    x0 = rng.normal(size=5) * 0.01
+    _, _, xref = dlsim((Ad, Bd, C, D, DT), u, x0=x0)
+    e = np.zeros((1, 300, 5))
+    e[0, 0] = x0
+    e[0, 1:] = u[:-1] @ Gu.T
+    np.testing.assert_allclose(affine_scan(Phi, e)[0], xref, atol=1e-12 * np.abs(xref).max())
+
+
+@pytest.mark.parametrize("hold", ["zoh", "linear"])
+def test_sensitivities_match_finite_differences(st, hold):
+    rng = np.random.default_rng(1)
+    A, B, _, _ = st.matrices(_theta(st, STABLE))
+    recs = [_sim(A, B[:, 0], 60, rng, 0.01, bias=[0.01, 0, 0.02, 0, 0.001]) for _ in range(2)]
+    P = _Problem(st, DT, [r[0] for r in recs], [r[1] for r in recs], split_segments([60, 60], 25), hold)
+    g = np.concatenate([_theta(st, STABLE) * (1 + 0.05 * rng.normal(size=13)), rng.normal(size=P.Kg - 13) * 0.01])
+    x0 = rng.normal(size=(P.S, 5)) * 0.01
+    _, _, _, Jg, Jl = P.simulate(g, x0, jac=True)
+    for k in list(range(13)) + [13, 17, 20, P.Kg - 1]:
+        h = 1e-6 * max(abs(g[k]), 1e-3)
+        gp, gm = g.copy(), g.copy()
+        gp[k] += h
+        gm[k] -= h
+        fd = (P.simulate(gp, x0)[1] - P.simulate(gm, x0)[1]) / (2 * h) * P.mask[..., None]
+        np.testing.assert_allclose(Jg[..., k], fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max() + 1e-14)
+    h = 1e-6
+    xp = x0.copy()
+    xp[2, 3] += h
+    fd = (P.simulate(g, xp)[1] - P.simulate(g, x0)[1]) / h * P.mask[..., None]
+    np.testing.assert_allclose(Jl[2, ..., 3], fd[2], rtol=1e-5, atol=1e-9)
+    assert np.all(fd[[0, 1, 3]] == 0)     # an initial state only moves its own segment
+
+
+def test_converges_to_truth_as_noise_goes_to_zero(st):
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    errs = []
+    for noise in (1e-2, 1e-4, 1e-6):
+        rng = np.random.default_rng(3)
+        bias = np.array([0.01, -0.002, 0.05, 0.0, 0.001])
+        recs = [_sim(A, B[:, 0], 150, rng, noise, bias=bias) for _ in range(2)]
+        start = truth * (1 + 0.15 * np.random.default_rng(4).normal(size=13))
+        res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], start)
+        assert res.converged, res.reason
+        errs.append(np.max(np.abs(res.theta[:13] / truth - 1)))
+        np.testing.assert_allclose(res.bias[0], bias, atol=max(1e3 * noise, 1e-6) * 0.1 + 1e-9)
+    assert errs[2] < 1e-5 and errs[1] < 1e-3
+    assert errs[0] > errs[1] > errs[2]
+
+
+def test_table2_unstable_model_with_multiple_shooting(st):
+    truth = _theta(st, TABLE2_OE)
+    A, B, _, _ = st.matrices(truth)
+    assert np.max(np.linalg.eigvals(A).real) > 0.8        # the note's model is unstable
+    L = segment_length(A, DT, max_growth=3.0)
+    assert 10 <= L < 20
+    rng = np.random.default_rng(5)
+    recs = [_sim(A, B[:, 0], 50, rng, 1e-3) for _ in range(4)]   # 5 s records: growth e^4.5
+    start = truth * (1 + 0.1 * np.random.default_rng(6).normal(size=13))
+    res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], start, segment_samples=L)
+    assert len(res.segments) == 4 * 3
+    assert res.converged, res.reason
+    np.testing.assert_allclose(res.theta[:13], truth, rtol=0.03)
+    assert np.all(np.abs(res.theta[:13] - truth) < 4 * res.se_colored[:13])
+    # each segment's initial state is the true state at its start
+    for s, (r, a, _) in enumerate(res.segments):
+        assert np.all(np.abs(res.x0[s] - recs[r][2][a]) <= 2e-2 * np.abs(recs[r][2]).max(axis=0))
+
+
+def test_bounds_white_vs_colored_noise(st):
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(9)
+    white = [_sim(A, B[:, 0], 300, rng, 0.05) for _ in range(2)]
+    colored = [_sim(A, B[:, 0], 300, rng, 0.05, rho=0.9) for _ in range(2)]
+    rw = output_error(st, DT, [r[0] for r in white], [r[1] for r in white], truth)
+    rc = output_error(st, DT, [r[0] for r in colored], [r[1] for r in colored], truth)
+    ratio_w = rw.se_colored[:13] / rw.se[:13]
+    ratio_c = rc.se_colored[:13] / rc.se[:13]
+    assert 0.7 < np.median(ratio_w) < 1.3
+    assert np.median(ratio_c) > 1.8
+
+
+def test_monte_carlo_coverage_small(st):
+    """30 flights (the >= 100-flight version is benchmarks/bench_sysid.py): the truth lies
+    within ±2 corrected standard errors near 95 % of the time, with colored noise too, where
+    the conventional Cramér–Rao bounds are far too small."""
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(11)
+    hits_c, hits_conv = [], []
+    for _ in range(30):
+        recs = [_sim(A, B[:, 0], 200, rng, 0.05, rho=0.8) for _ in range(2)]
+        res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], truth * (1 + 0.1 * rng.normal(size=13)))
+        assert res.converged
+        err = np.abs(res.theta[:13] - truth)
+        hits_c.append(err <= 2 * res.se_colored[:13])
+        hits_conv.append(err <= 2 * res.se[:13])
+    cov_c, cov_conv = np.mean(hits_c), np.mean(hits_conv)
+    print(f"coverage ±2 SE: corrected {cov_c:.3f}, conventional {cov_conv:.3f}, "
+          f"per parameter min {np.min(np.mean(hits_c, axis=0)):.2f}")
+    assert 0.85 <= cov_c <= 0.99, cov_c
+    assert cov_conv < 0.75
+    assert np.min(np.mean(hits_c, axis=0)) >= 0.7
+
+
+def test_ill_posed_output_error(st):
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(12)
+    u, y, _ = _sim(A, B[:, 0], 4, rng, 0.01)
+    with pytest.raises(IdentificationError, match="too few samples"):
+        output_error(st, DT, [u], [y], truth)
+    # no input excitation: the input derivatives cannot be identified -> warning naming them
+    u0, y0, _ = _sim(A, B[:, 0], 200, rng, 0.01, amp=0.0)
+    res = output_error(st, DT, [u0], [y0], truth)
+    dead = ("X_theta0", "Z_theta0", "beta0_theta0")
+    assert any(all(k in w for k in dead) and "no excitation" in w for w in res.warnings), res.warnings
+    assert all(np.isinf(res.se[st.names.index(k)]) for k in dead)
+    assert np.all(np.isfinite(res.se_colored[[i for i, k in enumerate(st.names) if k not in dead]]))
+
+
+def test_linear_input_hold_matches_scipy_foh(st):
+    """Inputs linear between samples (scipy's first-order-hold discretisation as the independent
+    simulator): hold="linear" recovers the truth, the zero-order hold does not."""
+    from scipy.signal import cont2discrete, dlsim
+
+    truth = _theta(st, STABLE)
+    A, B, C, D = st.matrices(truth)
+    rng = np.random.default_rng(13)
+    ins, outs = [], []
+    for _ in range(2):
+        u = np.repeat(rng.choice([-1.0, 1.0], size=200) * 0.004, rng.integers(2, 6, size=200))[:200]
+        u = np.convolve(u, np.ones(3) / 3, mode="same")     # a smooth (averaged) input
+        u[0] = 0.0                                           # scipy's FOH state equals x when u(0) = 0
+        _, y, _ = dlsim(cont2discrete((A, B, C, D), DT, method="foh"), u[:, None],
+                        x0=rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002]))
+        ins.append(u[:, None])
+        outs.append(y + 1e-5 * rng.normal(size=y.shape) * y.std(axis=0))
+    lin = output_error(st, DT, ins, outs, truth * 1.05, hold="linear")
+    zoh = output_error(st, DT, ins, outs, truth * 1.05, hold="zoh")
+    assert lin.converged
+    np.testing.assert_allclose(lin.theta[:13], truth, rtol=2e-3)
+    assert np.max(np.abs(zoh.theta[:13] / truth - 1)) > 10 * np.max(np.abs(lin.theta[:13] / truth - 1))
+
+
+def test_no_convergence_is_reported(st):
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(14)
+    u, y, _ = _sim(A, B[:, 0], 150, rng, 0.01)
+    res = output_error(st, DT, [u], [y], truth * 1.3, max_iterations=1)
+    assert not res.converged and "iteration limit" in res.reason
+    assert any("did not converge" in w for w in res.warnings)
+
+
+def test_expm_matches_scipy():
+    from scipy.linalg import expm as scipy_expm
+
+    from samara_cli.sysid.statespace import expm
+
+    rng = np.random.default_rng(15)
+    for scale in (1e-3, 0.3, 3.0, 40.0):
+        A = rng.normal(size=(6, 12, 12)) * scale
+        A[:, 6:, :] = 0.0                                   # block-triangular, as the augmented matrices
+        ref = scipy_expm(A)
+        np.testing.assert_allclose(expm(A), ref, rtol=1e-11, atol=1e-13 * np.abs(ref).max())

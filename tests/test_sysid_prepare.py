@@ -1,0 +1,135 @@
+"""Data preparation: records, uniform grid, smoothed derivatives (checked against scipy and
+closed forms)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from samara_cli.errors import IdentificationError, InputError
+from samara_cli.sysid.model import default_model
+from samara_cli.sysid.prepare import find_runs, prepare_records, smoothed_derivative
+from samara_cli.table import Table
+
+
+def test_savgol5_equals_scipy():
+    from scipy.signal import savgol_filter
+
+    x = np.random.default_rng(0).normal(size=(60, 3))
+    np.testing.assert_allclose(smoothed_derivative(x, 0.05),
+                               savgol_filter(x, 5, 2, deriv=1, delta=0.05, axis=0, mode="interp"), atol=1e-12)
+
+
+def test_savgol5_exact_on_quadratics():
+    t = np.arange(30) * 0.1
+    x = 1.0 - 2.0 * t + 0.7 * t**2
+    np.testing.assert_allclose(smoothed_derivative(x, 0.1), -2.0 + 1.4 * t, atol=1e-12)
+
+
+def test_fourier_derivative_interior():
+    t = np.arange(801) * 0.01
+    x = np.sin(2 * np.pi * 0.3 * t) + 0.5 * np.cos(2 * np.pi * 1.1 * t) + 0.2 * t
+    d_true = 2 * np.pi * 0.3 * np.cos(2 * np.pi * 0.3 * t) - np.pi * 1.1 * np.sin(2 * np.pi * 1.1 * t) + 0.2
+    noise = np.random.default_rng(1).normal(size=t.size) * 1e-3
+    d = smoothed_derivative(x + noise, 0.01, "fourier", cutoff_hz=5.0)
+    assert np.max(np.abs(d - d_true)[40:-40]) < 0.05 * np.max(np.abs(d_true))
+    # the local smoother amplifies the noise much more than the global one
+    d5 = smoothed_derivative(x + noise, 0.01)
+    assert np.std((d - d_true)[40:-40]) < np.std((d5 - d_true)[40:-40])
+
+
+def test_find_runs_nan_gaps_and_record_id():
+    t = np.arange(20.0)
+    t[12:] += 10.0                               # a gap after row 11
+    valid = np.ones(20, dtype=bool)
+    valid[[0, 1, 5]] = False                      # leading NaN run and an isolated NaN
+    assert find_runs(t, valid, 3.0) == [(2, 5), (6, 12), (12, 20)]
+    rid = np.where(np.arange(20) < 15, 0, 1)
+    assert find_runs(t, valid, 3.0, rid) == [(2, 5), (6, 12), (12, 15), (15, 20)]
+
+
+@settings(max_examples=100, deadline=None)
+@given(mask=st.lists(st.booleans(), min_size=1, max_size=40))
+def test_find_runs_partition_valid_rows(mask):
+    valid = np.array(mask)
+    runs = find_runs(np.arange(len(mask), dtype=float), valid, 1.5)
+    covered = np.zeros(len(mask), dtype=bool)
+    for a, b in runs:
+        assert valid[a:b].all() and not covered[a:b].any()
+        covered[a:b] = True
+    np.testing.assert_array_equal(covered, valid)
+
+
+def _trim_like(n=120, seed=0, jitter=0.004):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(0.1 + jitter * rng.normal(size=n))
+    cols = {"t": t}
+    for s in ("u", "w", "omega", "beta0", "beta1c", "theta0"):
+        cols[f"d_{s}"] = 0.3 * t + np.sin(t + len(s))
+    for k in cols:
+        if k != "t":
+            cols[k] = cols[k].copy()
+            cols[k][:15] = np.nan                 # before the first steady segment
+    return Table(cols)
+
+
+def test_prepare_resamples_linearly_and_drops_nan_rows():
+    tab = _trim_like()
+    recs, info = prepare_records([tab], default_model(), names=["trim.parquet"])
+    assert len(recs) == 1 and recs[0].name == "trim.parquet"
+    r = recs[0]
+    assert r.resampled and r.n_raw == 105
+    np.testing.assert_allclose(np.diff(r.t), info["dt_s"], rtol=1e-9)
+    assert abs(r.t[0] - tab["t"][15]) < 1e-12
+    # linear interpolation of the raw series
+    np.testing.assert_allclose(r.values["u"], np.interp(r.t, tab["t"][15:], tab["d_u"][15:]), atol=1e-12)
+    assert set(r.derivatives) == {"u", "w", "omega", "beta0", "beta1c"}
+
+
+def test_prepare_keeps_uniform_data_and_splits_at_gaps():
+    tab = _trim_like(jitter=0.0)
+    cols = dict(tab.columns)
+    for k in cols:
+        if k != "t":
+            cols[k] = cols[k].copy()
+            cols[k][60:63] = np.nan
+            cols[k][110:] = np.nan
+    recs, info = prepare_records([Table(cols), tab], default_model(), min_record_samples=10)
+    assert [r.name for r in recs] == ["table0#0", "table0#1", "table1"]
+    assert not any(r.resampled for r in recs)
+    assert [r.n for r in recs] == [45, 47, 105]
+    np.testing.assert_array_equal(recs[2].values["w"], tab["d_w"][15:])
+
+
+def test_prepare_drops_short_records_with_warning():
+    tab = _trim_like(jitter=0.0)
+    cols = {k: (v.copy() if k == "t" else np.where(np.arange(len(v)) % 20 < 15, np.nan, v)) for k, v in tab.columns.items()}
+    with pytest.raises(IdentificationError, match="no record is long enough"):
+        prepare_records([Table(cols)], default_model())
+
+
+def test_prepare_errors():
+    tab = _trim_like()
+    cols = dict(tab.columns)
+    del cols["d_beta0"]
+    with pytest.raises(InputError, match="d_beta0"):
+        prepare_records([Table(cols)], default_model(), names=["x.parquet"])
+    nan = {k: (v if k == "t" else np.full(len(v), np.nan)) for k, v in tab.columns.items()}
+    with pytest.raises(IdentificationError, match="no usable rows"):
+        prepare_records([Table(nan)], default_model())
+
+
+def test_record_column_splits_records():
+    import tomllib
+
+    from samara_cli.sysid.model import DEFAULT_MODEL_PATH, parse_model
+
+    tab = _trim_like(jitter=0.0)
+    seg = np.where(np.arange(tab.n_rows) < 70, 0, 1)
+    doc = tomllib.loads(DEFAULT_MODEL_PATH.read_text())
+    doc["model"]["record"] = "segment"
+    m = parse_model(doc)
+    recs, _ = prepare_records([tab.with_columns({"segment": seg})], m)
+    assert [(r.name, r.n) for r in recs] == [("table0#0", 55), ("table0#1", 50)]
