@@ -27,7 +27,7 @@ class SamaraError(Exception):
         self.path = path
         self.where = where
 
-    def with_path(self, path: str) -> "SamaraError":
+    def with_path(self, path: str) -> SamaraError:
         """Return self with ``path`` filled in if it was not set."""
         if self.path is None:
             self.path = str(path)

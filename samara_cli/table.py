@@ -21,8 +21,9 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -111,10 +112,10 @@ class Table:
         return dict(self.meta.get("parameters", {}))
 
     # -- derivation ------------------------------------------------------------
-    def replace(self, **changes: Any) -> "Table":
+    def replace(self, **changes: Any) -> Table:
         return dataclasses.replace(self, **changes)
 
-    def with_columns(self, columns: Mapping[str, Any], units: Mapping[str, str] | None = None) -> "Table":
+    def with_columns(self, columns: Mapping[str, Any], units: Mapping[str, str] | None = None) -> Table:
         """A new table with ``columns`` added (or replaced), other columns kept in order."""
         cols = dict(self.columns)
         cols.update(columns)
@@ -122,15 +123,15 @@ class Table:
         u.update(units or {})
         return Table(cols, u, self.meta)
 
-    def select(self, names: Iterable[str]) -> "Table":
+    def select(self, names: Iterable[str]) -> Table:
         names = list(names)
         return Table({n: self[n] for n in names}, {n: self.units[n] for n in names}, self.meta)
 
-    def take(self, index: np.ndarray) -> "Table":
+    def take(self, index: np.ndarray) -> Table:
         """Rows by integer index or boolean mask."""
         return Table({k: v[index] for k, v in self.columns.items()}, self.units, self.meta)
 
-    def equals(self, other: "Table") -> bool:
+    def equals(self, other: Table) -> bool:
         """Same names, order, dtypes, values (NaN equal to NaN), units and provenance."""
         if self.names != other.names or dict(self.units) != dict(other.units):
             return False

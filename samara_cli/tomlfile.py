@@ -84,7 +84,7 @@ class Section:
             raise self.fail(name, f"{list(out)} is implausible for {unit} (|value| > {max_abs:g} {unit}; are these mm?)")
         return out  # type: ignore[return-value]
 
-    def section(self, name: str, default: Any = ...) -> "Section | None":
+    def section(self, name: str, default: Any = ...) -> Section | None:
         v = self.raw(name, default)
         if v is None:
             return None

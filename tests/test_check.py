@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from samara_cli.check import (MODEL_REL_FLOOR, MODEL_SE_FACTOR, check_model, check_revolutions, check_trim,
-                              format_check)
+from samara_cli.check import MODEL_REL_FLOOR, MODEL_SE_FACTOR, check_model, check_revolutions, check_trim, format_check
 
 TRUTH = {
     "format": "samara-truth",

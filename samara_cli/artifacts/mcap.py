@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import struct
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -95,7 +95,7 @@ def write_mcap(table: Table, path: str | os.PathLike) -> None:
             sid = w.register_schema(name=f"samara.{stage}", encoding="jsonschema", data=schema)
             cid = w.register_channel(topic=f"/samara/{stage}", message_encoding="json", schema_id=sid,
                                      metadata={"unit_source": "schema"})
-            for i, (ts, msg) in enumerate(zip(log_times_ns(table).tolist(), _row_messages(table))):
+            for i, (ts, msg) in enumerate(zip(log_times_ns(table).tolist(), _row_messages(table), strict=True)):
                 w.add_message(channel_id=cid, log_time=ts, data=msg, publish_time=ts, sequence=i)
             for topic, schema_name, schema_data, messages in extras:
                 xs = w.register_schema(name=schema_name, encoding="jsonschema", data=schema_data)

@@ -7,7 +7,8 @@ from __future__ import annotations
 import json
 import os
 import sys
-from typing import TYPE_CHECKING, Any, Iterable
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -21,14 +22,14 @@ output_option = click.option(
 json_option = click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 
 
-def load_table(path: str) -> "Table":
+def load_table(path: str) -> Table:
     """Read a Parquet or MCAP artifact (errors name the file)."""
     from samara_cli.artifacts import read_table
 
     return read_table(path)
 
 
-def save_table(table: "Table", output: str, inputs: Iterable[str]) -> "Table":
+def save_table(table: Table, output: str, inputs: Iterable[str]) -> Table:
     """Add input records and versions to the provenance, write atomically by extension."""
     from samara_cli.artifacts import write_table
     from samara_cli.table import with_inputs
