@@ -113,12 +113,15 @@ test: $(INSTALLED)
 
 # the whole pipeline on every sample log, checked against its truth file
 smoke: $(INSTALLED)
-	@set -e; for f in $(RAW); do \
+	@failed=""; for f in $(RAW); do \
 	  b=$${f%.*}; in=""; [ -f "$$b.inputs.csv" ] && in="--inputs $$b.inputs.csv"; \
 	  [ -f "$$b.args" ] && in="$$in $$(cat $$b.args)"; \
 	  echo "smoke: $$f"; \
-	  $(SAMARA) run "$$f" $$in --vehicle $(VEHICLE) -o $(BUILD)/smoke/$$(basename $$b) --check "$$b.truth.json" --quiet; \
-	done
+	  $(SAMARA) run "$$f" $$in --vehicle $(VEHICLE) -o $(BUILD)/smoke/$$(basename $$b) --check "$$b.truth.json" --quiet \
+	    || failed="$$failed $$f"; \
+	done; \
+	if [ -n "$$failed" ]; then echo "smoke: moved beyond tolerance:$$failed"; exit 1; fi; \
+	echo "smoke: every sample log matches its truth"
 
 sample-logs: $(INSTALLED)
 	$(PY) -m samara_cli.simulate.samples $(LOGS)

@@ -1,0 +1,78 @@
+"""`make all` is incremental and parameter-aware (issue 9: determinism and rebuild scope)."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VENV = Path(sys.executable).parents[1]
+
+
+def _make(*args, cwd=REPO):
+    return subprocess.run(["make", "--no-print-directory", *args, f"VENV={VENV}"], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+def _stages_planned(out: str) -> list[tuple[str, str]]:
+    """(stage, flight) pairs of the samara commands `make -n` would run."""
+    found = []
+    for line in out.splitlines():
+        m = re.search(r"samara (ingest|pose|velocity|flap|trim|sysid) .* -o \S*/([^/\s]+)/[^/\s]+$", line)
+        if m:
+            found.append((m.group(1), m.group(2)))
+    return found
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    if shutil.which("make") is None:
+        pytest.skip("make not installed")
+    sample = REPO / "sample_logs"
+    raw = sorted(p for p in sample.glob("*") if p.suffix in (".csv", ".c3d", ".trc") and not p.name.endswith(".inputs.csv"))
+    if len(raw) < 2 or not (sample / "vehicle.toml").exists():
+        pytest.skip("sample logs not generated")
+    logs = tmp_path_factory.mktemp("logs")
+    for p in raw[:2]:
+        shutil.copy(p, logs / p.name)
+        inp = p.with_name(p.stem + ".inputs.csv")
+        if inp.exists():
+            shutil.copy(inp, logs / inp.name)
+    shutil.copy(sample / "vehicle.toml", logs / "vehicle.toml")
+    build = tmp_path_factory.mktemp("build")
+    r = _make("-j2", "all", f"LOGS={logs}", f"BUILD={build}")
+    assert r.returncode == 0, r.stdout + r.stderr
+    return logs, build, [p.stem for p in raw[:2]]
+
+
+def test_nothing_to_do_after_a_build(campaign):
+    logs, build, flights = campaign
+    r = _make("-n", "all", f"LOGS={logs}", f"BUILD={build}")
+    assert _stages_planned(r.stdout) == []
+
+
+def test_touching_one_log_rebuilds_only_its_chain(campaign):
+    logs, build, flights = campaign
+    raw = [p for p in logs.iterdir() if p.stem == flights[0] and not p.name.endswith(".inputs.csv")][0]
+    os.utime(raw, None)
+    planned = _stages_planned(_make("-n", "all", f"LOGS={logs}", f"BUILD={build}").stdout)
+    assert {f for _, f in planned} == {flights[0]}
+    assert [s for s, _ in planned] == ["ingest", "pose", "velocity", "flap", "trim", "sysid"]
+    assert _make("all", f"LOGS={logs}", f"BUILD={build}").returncode == 0
+
+
+def test_changing_one_parameter_rebuilds_that_stage_and_after(campaign):
+    logs, build, flights = campaign
+    r = _make("-n", "all", f"LOGS={logs}", f"BUILD={build}", "FLAP_ARGS=--min-samples 21")
+    planned = _stages_planned(r.stdout)
+    assert sorted({s for s, _ in planned}) == sorted({"flap", "trim", "sysid"})
+    assert {f for _, f in planned} == set(flights)
+    # the stamp reverts: the old parameters rebuild the same stages again, nothing else
+    planned = _stages_planned(_make("-n", "all", f"LOGS={logs}", f"BUILD={build}").stdout)
+    assert sorted({s for s, _ in planned}) == sorted({"flap", "trim", "sysid"})
