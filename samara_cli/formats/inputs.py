@@ -1,0 +1,269 @@
+"""The control input θ0: from an inputs log (CSV, Parquet, MCAP, C3D) or a channel of the
+marker file itself.
+
+Header spellings accepted (case-insensitive; spaces around units ignored):
+
+- time: ``t``, ``time``, ``timestamp``, with an optional unit ``_s``, `` (s)``, ``[s]``,
+  ``(seconds)``, ``_ms``, ``(ms)``; no unit means seconds. Examples: ``t``, ``t_s``,
+  ``time (s)``, ``Time [ms]``.
+- θ0: ``theta0``, ``theta_0``, ``θ0``, ``θ_0``, ``θ₀`` or ``collective``, with a unit that
+  must be stated: ``_deg``, `` (deg)``, ``[deg]``, ``(degrees)``, ``(°)``, or ``_rad``,
+  `` (rad)``, ``[rad]``, ``(radians)``. Examples: ``theta0_deg`` (what ``samara simulate``
+  writes), ``theta0 (rad)``, ``θ0 [°]``. In Parquet/MCAP tables the unit may instead be the
+  column's ``unit`` metadata (``rad``/``deg``).
+
+Time bases: a CSV/Parquet log (and a JSON MCAP topic with a ``t`` field) is in seconds
+from the marker log's first frame (the markers table's ``t``). A channel of the marker file
+itself (C3D analog, MCAP topic stamped by the recorder) is on that file's own clock.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.errors import FormatError, InputError, SamaraError
+from samara_cli.formats.markerlog import AnalogChannel, MarkerLog
+
+THETA_NAMES = ("theta0", "theta_0", "θ0", "θ_0", "θ₀", "collective")
+TIME_NAMES = ("t", "time", "timestamp")
+ANGLE_UNITS = {"deg": np.pi / 180, "degree": np.pi / 180, "degrees": np.pi / 180, "°": np.pi / 180,
+               "rad": 1.0, "radian": 1.0, "radians": 1.0}
+TIME_UNITS = {"": 1.0, "s": 1.0, "sec": 1.0, "secs": 1.0, "second": 1.0, "seconds": 1.0,
+              "ms": 1e-3, "msec": 1e-3, "millisecond": 1e-3, "milliseconds": 1e-3}
+_ANNOT = re.compile(r"^(.*?)\s*[\(\[]\s*([^\)\]]*?)\s*[\)\]]\s*$")
+
+
+@dataclass(frozen=True)
+class ControlInput:
+    """θ0 samples ready to be held onto frame times.
+
+    Attributes
+    ----------
+    t_s : ndarray
+        Sample times, s, non-decreasing.
+    theta0_rad : ndarray
+        θ0, rad.
+    source : str
+        File and column/channel, for provenance and errors.
+    path : str
+        The file the samples came from (errors name it).
+    time_base : {"log", "file"}
+        "log": seconds from the marker log's first frame; "file": the marker file's clock.
+    """
+
+    t_s: np.ndarray
+    theta0_rad: np.ndarray
+    source: str
+    path: str
+    time_base: str = "log"
+
+
+def split_header(text: str) -> tuple[str, str]:
+    """Header text -> (base name, unit), lower case: ``"theta0 (rad)"`` -> ``("theta0", "rad")``."""
+    h = " ".join(str(text).strip().lower().split())
+    m = _ANNOT.match(h)
+    if m:
+        return m.group(1).strip().replace(" ", "_"), m.group(2).strip()
+    for sep in ("_", " "):
+        if sep in h:
+            base, unit = h.rsplit(sep, 1)
+            if unit in ANGLE_UNITS or (unit in TIME_UNITS and unit):
+                return base.strip().replace(" ", "_"), unit
+    return h.replace(" ", "_"), ""
+
+
+def theta_scale(header: str, meta_unit: str = "") -> float | None:
+    """rad per unit of a θ0 column, or None when ``header`` does not name θ0.
+
+    Raises InputError when it names θ0 without a deg/rad unit.
+    """
+    base, unit = split_header(header)
+    if base not in THETA_NAMES:
+        return None
+    unit = unit or (meta_unit or "").strip().lower()
+    if unit not in ANGLE_UNITS:
+        raise InputError(f"θ0 column {header!r} does not say deg or rad (name it theta0_deg or theta0_rad)")
+    return ANGLE_UNITS[unit]
+
+
+def time_scale(header: str, meta_unit: str = "") -> float | None:
+    """s per unit of a time column, or None when ``header`` is not a time column."""
+    base, unit = split_header(header)
+    if base not in TIME_NAMES:
+        return None
+    unit = unit or (meta_unit or "").strip().lower()
+    return TIME_UNITS.get(unit)
+
+
+def find_columns(headers: list[str], units: list[str] | None = None, channel: str | None = None) -> tuple[int, float, int, float]:
+    """(time index, s per unit, θ0 index, rad per unit) in a table's columns.
+
+    ``channel`` names the θ0 column exactly (then case-insensitively) when given.
+    """
+    units = units or [""] * len(headers)
+    ti = next((i for i, h in enumerate(headers) if time_scale(h, units[i]) is not None), None)
+    if ti is None:
+        bad = next((h for h in headers if split_header(h)[0] in TIME_NAMES), None)
+        raise InputError(f"time column {bad!r} has an unknown unit (s or ms)" if bad else
+                         f"no time column (t, time or 'time (s)'; has: {', '.join(map(str, headers))})")
+    tscale = time_scale(headers[ti], units[ti])
+    if channel is not None:
+        cand = [i for i, h in enumerate(headers) if h == channel] or \
+               [i for i, h in enumerate(headers) if str(h).lower() == channel.lower()]
+        if not cand:
+            raise InputError(f"no column {channel!r} (has: {', '.join(map(str, headers))})")
+        i = cand[0]
+        s = theta_scale(headers[i], units[i])
+        if s is None:
+            u = (units[i] or split_header(headers[i])[1]).lower()
+            if u not in ANGLE_UNITS:
+                raise InputError(f"column {channel!r} does not say deg or rad")
+            s = ANGLE_UNITS[u]
+        return ti, tscale, i, s
+    found = [(i, theta_scale(h, units[i])) for i, h in enumerate(headers)]
+    found = [(i, s) for i, s in found if s is not None]
+    if not found:
+        raise InputError(f"no θ0 column (theta0_deg, theta0_rad, 'theta0 (rad)'...; has: {', '.join(map(str, headers))})")
+    if len(found) > 1:
+        raise InputError(f"several θ0 columns ({', '.join(headers[i] for i, _ in found)}): choose with --input-channel")
+    return ti, tscale, found[0][0], found[0][1]
+
+
+def _check(t: np.ndarray, th: np.ndarray, path: str, source: str, first_line: int | None) -> None:
+    def where(i: int) -> str:
+        return f"line {first_line + i}" if first_line else f"sample {i}"
+
+    if t.size == 0:
+        raise FormatError("the inputs log has no samples", path)
+    bad = ~np.isfinite(t)
+    if bad.any():
+        raise FormatError("time missing or not finite", path, where(int(np.flatnonzero(bad)[0])))
+    bad = ~np.isfinite(th)
+    if bad.any():
+        raise FormatError(f"θ0 missing or not finite ({source})", path, where(int(np.flatnonzero(bad)[0])))
+    back = np.diff(t) < 0
+    if back.any():
+        i = int(np.flatnonzero(back)[0]) + 1
+        raise FormatError(f"time goes backwards ({t[i]:.6g} s after {t[i - 1]:.6g} s)", path, where(i))
+
+
+def read_inputs(path: str | os.PathLike, channel: str | None = None) -> ControlInput:
+    """Read θ0 from an inputs log (CSV, Parquet, MCAP or C3D; format by content).
+
+    Parameters
+    ----------
+    path : str or path-like
+    channel : str, optional
+        Column (CSV/Parquet), topic or field (MCAP), analog label (C3D) holding θ0.
+
+    Returns
+    -------
+    ControlInput
+    """
+    p = os.fspath(path)
+    from samara_cli.formats.detect import check_file
+
+    check_file(p)
+    with open(p, "rb") as f:
+        head = f.read(8)
+    try:
+        if head.startswith(b"PAR1"):
+            return _read_parquet(p, channel)
+        if head.startswith(b"\x89MCAP"):
+            from samara_cli.formats.mcapfmt import read_mcap_inputs
+
+            return read_mcap_inputs(p, channel)
+        if len(head) >= 2 and head[1] == 0x50 and 0 < head[0] < 0x20:
+            from samara_cli.formats.c3d import read_c3d
+
+            log = read_c3d(p)
+            if channel is None:
+                raise InputError("a C3D inputs log needs --input-channel (the analog label holding θ0)")
+            return pick_channel(log, channel, p)
+        return _read_csv(p, channel)
+    except SamaraError as e:
+        raise e.with_path(p) from None
+
+
+def _read_csv(path: str, channel: str | None) -> ControlInput:
+    from samara_cli.formats.detect import TextFile, check_file, count_fields, read_csv_block, split_cells
+
+    tf = TextFile(path, check_file(path))
+    try:
+        lines = tf.head_lines(2)
+        header_line = lines[0][1].lstrip("\ufeff") if lines else ""
+        delim = max((",", ";", "\t"), key=header_line.count)
+        headers = split_cells(header_line, delim)
+        try:
+            ti, ts, ci, cs = find_columns(headers, None, channel)
+        except InputError as e:
+            e.where = "line 1"
+            raise
+        if len(lines) > 1:
+            start, n_fields = lines[1][0], max(len(headers), count_fields(lines[1][1], delim))
+        else:
+            start, n_fields = tf.size, len(headers)
+        cols = read_csv_block(tf, start, tf.data_end(start), 2, n_fields, {ti: headers[ti], ci: headers[ci]}, delim)
+    finally:
+        tf.close()
+    t, th = cols[ti] * ts, cols[ci] * cs
+    src = f"{os.path.basename(path)}:{headers[ci]}"
+    _check(t, th, path, src, 2)
+    return ControlInput(t, th, src, path, "log")
+
+
+def _read_parquet(path: str, channel: str | None) -> ControlInput:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        at = pq.read_table(path)
+    except Exception as e:  # corrupt Parquet: any pyarrow error
+        raise FormatError(f"not a readable Parquet file ({' '.join(str(e).split())[:120]})", path) from None
+    headers = at.schema.names
+    units = [((f.metadata or {}).get(b"unit", b"") or b"").decode("utf-8", "replace") for f in at.schema]
+    ti, ts, ci, cs = find_columns(headers, units, channel)
+    vals = []
+    for i in (ti, ci):
+        f = at.schema.field(i)
+        if not (pa.types.is_floating(f.type) or pa.types.is_integer(f.type)):
+            raise FormatError(f"column {f.name!r} is {f.type}, not numeric", path)
+        c = at.column(i).cast(pa.float64())
+        vals.append((c.fill_null(np.nan) if c.null_count else c).to_numpy().astype(np.float64, copy=False))
+    t, th = vals[0] * ts, vals[1] * cs
+    src = f"{os.path.basename(path)}:{headers[ci]}"
+    _check(t, th, path, src, None)
+    return ControlInput(t, th, src, path, "log")
+
+
+def from_analog(ch: AnalogChannel, path: str, time_base: str = "file") -> ControlInput:
+    """θ0 from an analog channel whose unit (or label) says deg or rad."""
+    unit = (ch.unit or "").strip().lower()
+    scale = ANGLE_UNITS.get(unit)
+    if scale is None:
+        try:
+            scale = theta_scale(ch.name)
+        except InputError:
+            scale = None
+    if scale is None:
+        raise InputError(f"channel {ch.name!r} has unit {ch.unit or '(none)'!r}: θ0 needs deg or rad", path)
+    t = np.asarray(ch.t_s, dtype=np.float64)
+    th = np.asarray(ch.values, dtype=np.float64) * scale
+    src = f"{os.path.basename(path)}:{ch.name}"
+    _check(t, th, path, src, None)
+    return ControlInput(t, th, src, path, time_base)
+
+
+def pick_channel(log: MarkerLog, name: str, path: str) -> ControlInput:
+    """θ0 from the analog channel ``name`` of a marker log (exact, then case-insensitive)."""
+    bare = _ANNOT.sub(r"\1", name.strip()) if _ANNOT.match(name.strip()) else name   # "theta0 (rad)" -> "theta0"
+    by = ([c for c in log.analog if c.name == name] or [c for c in log.analog if c.name.lower() == name.lower()]
+          or [c for c in log.analog if c.name.lower() == bare.lower()])
+    if not by:
+        has = ", ".join(c.name for c in log.analog) or "none"
+        raise InputError(f"no analog channel {name!r} (channels: {has})", path)
+    return from_analog(by[0], path, "file")

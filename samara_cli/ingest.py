@@ -1,0 +1,411 @@
+"""Stage ``ingest``: a raw :class:`~samara_cli.formats.markerlog.MarkerLog` -> the markers table.
+
+Pure functions on numpy arrays (the readers in :mod:`samara_cli.formats` do the I/O):
+
+1. **Axes** (:func:`to_z_up`): z-up, right-handed, by a proper rotation. A y-up file
+   (Motive, OpenSim TRC) is rotated +90° about x::
+
+       (x, y, z)_zup = (X, -Z, Y)_file            (x stays x, the file's up Y becomes z)
+
+   an x-up file by the cyclic permutation ``(x, y, z) = (Y, Z, X)``. ``up`` overrides the
+   file's own statement.
+2. **Time**: ``t`` in s from the first frame. ``frame`` kept as the file states it.
+3. **Breaks** (:func:`find_breaks`): the int64 ``segment`` column starts at 0 and increments
+   at every break, so that no later stage differentiates or interpolates across one:
+
+   - a frame-number jump (``frame[i] - frame[i-1] > 1``: frames dropped by the system),
+   - a time gap (consecutive frames more than ``gap_factor`` × the median frame interval
+     apart), or
+   - a duplicated time (``t[i] == t[i-1]`` on distinct frames).
+
+   Errors instead of breaks: time going backwards, a frame number repeated or going
+   backwards (``duplicated frame``).
+4. **Markers**: a marker missing one coordinate is missing altogether (NaN x, y, z). Names
+   lose a ``Subject:`` prefix where the stripped name is unambiguous in the file. With a
+   vehicle, its markers are looked up by ``source_names`` (else their own name): exact, then
+   case-insensitive, against the full then the stripped names; a missing one is an error
+   listing what the file has. Without a vehicle every marker is kept. A kept marker with no
+   data at all is an error.
+5. **θ0** (:func:`hold_input`): zero-order hold of the input log onto frame times
+   (``np.searchsorted``), after shifting the log by ``input_delay_s``; a log that does not
+   cover the flight is an error (see :func:`hold_input`).
+6. **Provenance summary**: format and version, original units and axes, stated vs measured
+   rate (warning above ``rate_tolerance``), frames, duration, per-marker missing fraction and
+   longest gap, breaks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.errors import FormatError, InputError
+from samara_cli.formats.markerlog import MarkerLog
+from samara_cli.table import Table, stage_table
+
+#: the rotation applied to a y-up file, as stored in the summary
+Y_UP_ROTATION = "(x, y, z)_zup = (X, -Z, Y)_file: +90 deg about x"
+X_UP_ROTATION = "(x, y, z)_zup = (Y, Z, X)_file: cyclic permutation"
+MAX_BREAKS_LISTED = 50
+
+
+@dataclass(frozen=True)
+class IngestParameters:
+    """Parameters of the ingest stage.
+
+    Attributes
+    ----------
+    format : str or None
+        Forced input format (None: detected from the content).
+    up : {"y", "z"} or None
+        The source's up axis, overriding what the file states (None: the file's).
+    input_delay_s : float
+        Delay added to the input log's times before the hold, s (input at t_in acts at
+        t_in + delay).
+    input_channel : str or None
+        Analog channel / column / topic carrying θ0.
+    vehicle : str or None
+        Vehicle name when markers were selected by a vehicle.
+    gap_factor : float
+        Consecutive frames further apart than this × the median interval make a break.
+    rate_tolerance : float
+        Relative difference between the stated and measured rates that warrants a warning.
+    """
+
+    format: str | None = None
+    up: str | None = None
+    input_delay_s: float = 0.0
+    input_channel: str | None = None
+    vehicle: str | None = None
+    gap_factor: float = 1.5
+    rate_tolerance: float = 1e-3
+
+
+def to_z_up(xyz: np.ndarray, up_axis: str) -> np.ndarray:
+    """Rotate positions from a file whose ``up_axis`` is up into z-up (see module docstring).
+
+    Parameters
+    ----------
+    xyz : ndarray, shape (..., 3)
+    up_axis : {"x", "y", "z"}
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        z-up coordinates (a new array; the input is not modified).
+    """
+    if up_axis == "z":
+        return np.array(xyz, dtype=np.float64, copy=True)
+    if up_axis == "y":
+        return np.stack([xyz[..., 0], -xyz[..., 2], xyz[..., 1]], axis=-1)
+    if up_axis == "x":
+        return np.stack([xyz[..., 1], xyz[..., 2], xyz[..., 0]], axis=-1)
+    raise ValueError(f"up axis must be x, y or z, not {up_axis!r}")
+
+
+def marker_columns(xyz: np.ndarray, k: int, up_axis: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Marker ``k`` of an (n, m, 3) file-axes array as three new contiguous z-up columns
+    (the rotation of :func:`to_z_up`, one pass per column)."""
+    X, Y, Z = xyz[:, k, 0], xyz[:, k, 1], xyz[:, k, 2]
+    if up_axis == "z":
+        return X.copy(), Y.copy(), Z.copy()
+    if up_axis == "y":
+        return X.copy(), np.negative(Z), Y.copy()
+    if up_axis == "x":
+        return Y.copy(), Z.copy(), X.copy()
+    raise ValueError(f"up axis must be x, y or z, not {up_axis!r}")
+
+
+def strip_subjects(names: tuple[str, ...] | list[str]) -> list[str]:
+    """Drop a ``Subject:`` prefix wherever the stripped name stays unique in the file."""
+    short = [n.rsplit(":", 1)[-1] if ":" in n else n for n in names]
+    counts: dict[str, int] = {}
+    for s in short:
+        counts[s] = counts.get(s, 0) + 1
+    return [s if counts[s] == 1 and s else n for n, s in zip(names, short, strict=True)]
+
+
+def select_markers(full: list[str], short: list[str], wanted: list[tuple[str, str]], path: str | None = None) -> list[int]:
+    """Indices of the vehicle's markers in the file.
+
+    Parameters
+    ----------
+    full, short : list of str
+        The file's marker names as written, and without their ``Subject:`` prefix.
+    wanted : list of (vehicle name, source name)
+    path : str, optional
+        For the error message.
+
+    Raises
+    ------
+    InputError
+        A marker is absent (the message lists the file's markers) or matches several.
+    """
+    out = []
+    for vname, src in wanted:
+        idx = None
+        for names, fold in ((full, False), (short, False), (full, True), (short, True)):
+            key = src.casefold() if fold else src
+            hits = [i for i, n in enumerate(names) if (n.casefold() if fold else n) == key]
+            if len(hits) == 1:
+                idx = hits[0]
+                break
+            if len(hits) > 1:
+                raise InputError(f"vehicle marker {vname!r} matches several markers in the file "
+                                 f"({', '.join(full[i] for i in hits)}): name one in [source_names]", path)
+        if idx is None:
+            alias = f" (source name {src!r})" if src != vname else ""
+            raise InputError(f"vehicle marker {vname!r}{alias} is not in the file; it has: {', '.join(short)}", path)
+        out.append(idx)
+    return out
+
+
+def _where(log: MarkerLog, i: int) -> str:
+    first = log.meta.get("first_data_line")
+    return f"line {first + i}" if first else f"frame {int(log.frame[i])}"
+
+
+def find_breaks(t: np.ndarray, frame: np.ndarray, gap_factor: float = 1.5, log: MarkerLog | None = None,
+                path: str | None = None) -> tuple[np.ndarray, list[dict]]:
+    """The segment id of each frame and the list of breaks (see module docstring).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Frame times, s.
+    frame : ndarray of int64, shape (n,)
+    gap_factor : float
+        A time step above ``gap_factor`` × the median step is a gap.
+    log : MarkerLog, optional
+        For line numbers in errors.
+
+    Returns
+    -------
+    segment : ndarray of int64, shape (n,)
+    breaks : list of dict
+        ``kind`` ("frame jump", "time gap", "duplicated time"), ``index``, ``frame``,
+        ``after_frame``, ``gap_s``.
+
+    Raises
+    ------
+    FormatError
+        Time going backwards, a duplicated or decreasing frame number.
+    """
+    n = t.shape[0]
+    if n < 2:
+        return np.zeros(n, dtype=np.int64), []
+    dt = np.diff(t)
+    df = np.diff(frame)
+
+    def where(i: int) -> str:
+        return _where(log, i) if log is not None else f"frame {int(frame[i])}"
+
+    back = dt < 0
+    if back.any():
+        i = int(np.flatnonzero(back)[0]) + 1
+        raise FormatError(f"time goes backwards at frame {int(frame[i])} ({t[i]:.6f} s after {t[i - 1]:.6f} s)",
+                          path, where(i))
+    dup = df <= 0
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0]) + 1
+        what = "duplicated frame" if df[i - 1] == 0 else "frame number goes backwards:"
+        raise FormatError(f"{what} {int(frame[i])} after {int(frame[i - 1])}", path, where(i))
+    pos = dt[dt > 0]
+    nominal = float(np.median(pos / df[dt > 0])) if pos.size else 0.0
+    jump = df > 1
+    same_t = dt == 0
+    gap = (df == 1) & (dt > gap_factor * nominal) if nominal > 0 else np.zeros_like(jump)
+    is_break = jump | same_t | gap
+    segment = np.concatenate([[0], np.cumsum(is_break)]).astype(np.int64)
+    breaks = []
+    for i in np.flatnonzero(is_break)[:MAX_BREAKS_LISTED].tolist():
+        kind = "frame jump" if jump[i] else ("duplicated time" if same_t[i] else "time gap")
+        breaks.append({"kind": kind, "index": i + 1, "frame": int(frame[i + 1]), "after_frame": int(frame[i]),
+                       "gap_s": float(dt[i])})
+    return segment, breaks
+
+
+def hold_input(t_frames: np.ndarray, t_in: np.ndarray, values: np.ndarray, delay_s: float = 0.0,
+               path: str | None = None, tolerance_s: float = 1e-6) -> np.ndarray:
+    """Zero-order hold of an input log onto frame times.
+
+    The sample at ``t_in[k] + delay_s`` holds until the next one. The log must cover the
+    flight: a sample at or before the first frame, and its last sample no more than one
+    input interval (the median) before the last frame. Both with ``tolerance_s`` slack
+    for decimal rounding (a sample up to ``tolerance_s`` after a frame time counts for it).
+
+    Parameters
+    ----------
+    t_frames : ndarray, shape (n,)
+        Frame times, s (same time base as ``t_in``).
+    t_in, values : ndarray, shape (k,)
+        Input sample times (non-decreasing), s, and values.
+    delay_s : float
+        Added to ``t_in``, s.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    Raises
+    ------
+    InputError
+        The input log does not cover the flight.
+    """
+    ts = np.asarray(t_in, dtype=np.float64) + float(delay_s)
+    tf = np.asarray(t_frames, dtype=np.float64)
+    if ts.size == 0:
+        raise InputError("the inputs log has no samples", path)
+    step = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
+    tol = tolerance_s
+    if ts[0] > tf[0] + tol:
+        raise InputError(f"the inputs log starts at {ts[0]:.6g} s (after delay), after the flight's first frame at "
+                         f"{tf[0]:.6g} s: θ0 is not known there (does the log's clock need --input-delay?)", path)
+    if ts[-1] + step < tf[-1] - tol:
+        raise InputError(f"the inputs log ends at {ts[-1]:.6g} s (after delay), before the flight's last frame at "
+                         f"{tf[-1]:.6g} s: θ0 is not known there (does the log's clock need --input-delay?)", path)
+    k = np.searchsorted(ts, tf + tol, side="right") - 1
+    return np.asarray(values, dtype=np.float64)[np.clip(k, 0, ts.size - 1)]
+
+
+def longest_runs(missing: np.ndarray) -> np.ndarray:
+    """Longest run of consecutive True per column of an (n, m) boolean array."""
+    n, m = missing.shape
+    out = np.zeros(m, dtype=np.int64)
+    if n == 0 or not missing.any():
+        return out
+    pad = np.zeros((m, n + 2), dtype=np.int8)
+    pad[:, 1:-1] = missing.T
+    d = np.diff(pad, axis=1)
+    cs, starts = np.nonzero(d == 1)
+    _, ends = np.nonzero(d == -1)
+    np.maximum.at(out, cs, ends - starts)
+    return out
+
+
+def measured_rate(t: np.ndarray, frame: np.ndarray) -> float | None:
+    """Frames per second from the time column: frame-number span over time span."""
+    if t.shape[0] < 2 or t[-1] <= t[0]:
+        return None
+    return float((frame[-1] - frame[0]) / (t[-1] - t[0]))
+
+
+def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicle=None, control=None,
+           path: str | None = None) -> Table:
+    """Build the markers table from a raw log.
+
+    Parameters
+    ----------
+    log : MarkerLog
+        As returned by a reader (metres, file axes).
+    params : IngestParameters
+    vehicle : samara_cli.vehicle.Vehicle, optional
+        Selects and renames markers (``source_names``, then the marker's own name).
+    control : samara_cli.formats.inputs.ControlInput, optional
+        θ0 samples; held onto the frames (``time_base`` "log": seconds from the first frame,
+        "file": the raw log's own clock).
+    path : str, optional
+        The source file, for error messages.
+
+    Returns
+    -------
+    Table
+        Stage ``markers``: ``t`` (s), ``frame``, ``segment``, ``<name>.x/.y/.z`` (m, z-up, NaN
+        missing), ``<name>.residual`` (m, where the source has one), ``theta0`` (rad, where
+        an input was given); summary as in the module docstring.
+    """
+    n = log.n_frames
+    if n == 0:
+        raise FormatError("no data frames", path)
+    t_raw = np.asarray(log.t_s, dtype=np.float64)
+    frame = np.asarray(log.frame, dtype=np.int64)
+    segment, breaks = find_breaks(t_raw, frame, params.gap_factor, log, path)
+    t = t_raw - t_raw[0]
+
+    up = params.up or log.up_axis
+    full = list(log.names)
+    short = strip_subjects(full)
+    if vehicle is not None:
+        wanted = [(v, str(vehicle.source_names.get(v, v))) for v in vehicle.marker_names]
+        idx = select_markers(full, short, wanted, path)
+        out_names = list(vehicle.marker_names)
+    else:
+        idx = list(range(len(full)))
+        out_names = short
+    cols: dict[str, np.ndarray] = {"t": t, "frame": frame, "segment": segment}
+    units = {"t": "s", "frame": "", "segment": ""}
+    missing = np.empty((n, len(idx)), dtype=bool)
+    for j, (name, k) in enumerate(zip(out_names, idx, strict=True)):
+        xyz_j = marker_columns(log.xyz_m, k, up)
+        nans = [np.isnan(c) for c in xyz_j]
+        miss = missing[:, j]
+        np.logical_or(nans[0], nans[1], out=miss)
+        miss |= nans[2]
+        if miss.all():
+            raise FormatError(f"marker {full[k]!r} has no data (every cell is blank or invalid)", path)
+        for axis, c, nan_c in zip("xyz", xyz_j, nans, strict=True):
+            if (nan_c != miss).any():  # a marker missing one coordinate is missing altogether
+                c[miss] = np.nan
+            cols[f"{name}.{axis}"] = c
+            units[f"{name}.{axis}"] = "m"
+    if log.residual_m is not None:
+        for j, (name, k) in enumerate(zip(out_names, idx, strict=True)):
+            r = np.array(log.residual_m[:, k], dtype=np.float64)
+            r[missing[:, j]] = np.nan
+            cols[f"{name}.residual"] = r
+            units[f"{name}.residual"] = "m"
+
+    theta_summary = None
+    if control is not None:
+        t_ref = t if control.time_base == "log" else t_raw
+        cols["theta0"] = hold_input(t_ref, control.t_s, control.theta0_rad, params.input_delay_s, control.path)
+        units["theta0"] = "rad"
+        theta_summary = {"source": control.source, "delay_s": params.input_delay_s, "time_base": control.time_base,
+                         "min_rad": float(cols["theta0"].min()), "max_rad": float(cols["theta0"].max())}
+
+    summary = _summary(log, t, frame, segment, breaks, out_names, [full[i] for i in idx], missing, up, params)
+    if theta_summary:
+        summary["theta0"] = theta_summary
+    return stage_table("markers", cols, units, parameters=params, summary=summary)
+
+
+def _summary(log: MarkerLog, t, frame, segment, breaks, names, sources, missing, up, params) -> dict:
+    n = t.shape[0]
+    warnings = list(log.meta.get("warnings", []))
+    stated = float(log.rate_hz) if log.rate_hz else None
+    measured = stated if log.meta.get("time_from_frames") else measured_rate(t, frame)
+    if stated and measured and abs(measured / stated - 1.0) > params.rate_tolerance:
+        warnings.append(f"the file states {stated:.6g} Hz but its time column gives {measured:.6g} Hz "
+                        f"({(measured / stated - 1.0) * 100:+.3g} %)")
+    rate = stated or measured
+    dt = 1.0 / rate if rate else 0.0
+    runs = longest_runs(missing)
+    frac = missing.mean(axis=0) if n else np.zeros(len(names))
+    markers = {name: {"source": src, "missing": float(frac[j]), "longest_gap_frames": int(runs[j]),
+                      "longest_gap_s": float(runs[j] * dt)} for j, (name, src) in enumerate(zip(names, sources, strict=True))}
+    n_breaks = int(segment[-1]) if n else 0
+    if n_breaks:
+        kinds: dict[str, int] = {}
+        for b in breaks:
+            kinds[b["kind"]] = kinds.get(b["kind"], 0) + 1
+        warnings.append(f"{n_breaks} break(s) in the log ({', '.join(f'{v} {k}' for k, v in kinds.items())}"
+                        f"{', first listed' if n_breaks > len(breaks) else ''}); segments {n_breaks + 1}")
+    dropped = [s for s in log.names if s not in sources]
+    rotation = {"z": "none", "y": Y_UP_ROTATION, "x": X_UP_ROTATION}[up]
+    summary = {
+        "format": log.meta.get("format"), "format_version": log.meta.get("format_version"),
+        "source_units": log.meta.get("length_unit"), "source_axes": log.meta.get("axes", f"{log.up_axis}-up"),
+        "up_axis": up, "rotation": rotation,
+        "frames": n, "duration_s": float(t[-1]) if n else 0.0,
+        "rate_hz": rate, "rate_stated_hz": stated, "rate_measured_hz": measured,
+        "first_frame": int(frame[0]), "last_frame": int(frame[-1]),
+        "n_markers": len(names), "markers": markers,
+        "segments": n_breaks + 1, "breaks": breaks,
+    }
+    if dropped:
+        summary["markers_not_selected"] = dropped
+    if log.residual_m is not None:
+        summary["residual"] = "from the source (m)"
+    summary["warnings"] = warnings
+    return summary
