@@ -358,7 +358,7 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     dp = np.abs(out["tpp_pitch"] - out["beta1c"])
     dr = np.abs(out["tpp_roll"] - out["beta1s"])
     tpp = {}
-    if np.isfinite(dp).any():
+    if np.isfinite(dp).any() and np.isfinite(dr).any():
         tpp = {"max_pitch_diff_deg": math.degrees(float(np.nanmax(dp))),
                "max_roll_diff_deg": math.degrees(float(np.nanmax(dr)))}
         tpp["max_diff_deg"] = max(tpp.values())

@@ -332,12 +332,17 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     Raises
     ------
     InputError
-        Missing columns, time not increasing within a segment.
+        A table from another stage, missing columns, time not increasing within a segment.
     StageError
         Not one frame could be fitted.
     """
     params = params or PoseParams()
     params.validate()
+    if markers.stage not in (None, "markers", "ingest"):
+        raise InputError(f"this is a {markers.stage} table; pose reads a markers table (from samara ingest)")
+    for c in ("t", "frame"):
+        if c not in markers:
+            raise InputError(f"markers table has no column {c!r} (is it a markers table?)")
     t = np.asarray(markers["t"], dtype=np.float64)
     n = t.shape[0]
     frame = np.asarray(markers["frame"], dtype=np.int64)

@@ -213,11 +213,19 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     n = len(c["t"])
     if n < 3:
         raise StageError(f"only {n} revolutions: too few for turn geometry and trim")
+    rev = np.asarray(cols["rev"], np.int64) if "rev" in cols else np.arange(n, dtype=np.int64)
+    for k in ("t", "t_start", "t_end", "period"):
+        bad = np.flatnonzero(~np.isfinite(c[k]))
+        if bad.size:
+            raise InputError(f"revolution time {k} is not finite", where=f"revolution {int(rev[bad[0]])}")
+    bad = np.flatnonzero(~((c["t_start"] < c["t_end"]) & (c["period"] > 0)))
+    if bad.size:
+        raise InputError("revolution ends before it starts (t_end <= t_start or period <= 0)",
+                         where=f"revolution {int(rev[bad[0]])}")
     if not np.all(np.diff(c["t"]) > 0):
         raise InputError("revolutions are not in time order")
     c["z"] = np.asarray(cols["z"], float) if "z" in cols else np.full(n, np.nan)
     c["theta0"] = np.asarray(cols["theta0"], float) if "theta0" in cols else np.full(n, np.nan)
-    rev = np.asarray(cols["rev"], np.int64) if "rev" in cols else np.arange(n, dtype=np.int64)
     warnings: list[str] = []
     g = params.g_m_s2
     t, period = c["t"], c["period"]
@@ -333,8 +341,10 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     sgn = np.sign(c["psi_cg_dot"])
     both = (side != 0) & np.isfinite(sgn) & (sgn != 0)
     checks["turn_direction_agreement"] = float(np.mean(side[both] == sgn[both])) if both.any() else None
-    med = float(np.nanmedian(c["psi_cg_dot"]))
-    turn = "left (ccw)" if med > params.floor_turn_rate_rad_s else "right (cw)" if med < -params.floor_turn_rate_rad_s else "straight"
+    rate = c["psi_cg_dot"][np.isfinite(c["psi_cg_dot"])]
+    med = float(np.median(rate)) if rate.size else math.nan
+    turn = ("left (ccw)" if med > params.floor_turn_rate_rad_s else "right (cw)" if med < -params.floor_turn_rate_rad_s
+            else "straight" if rate.size else "unknown (no turn rate)")
     summary = {
         "revolutions": n,
         "runs": int(run[-1] + 1),

@@ -298,10 +298,16 @@ def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, r
     use = valid & ~filled
     sigma = marker_noise_estimate(np.asarray(pose["rms"])[use], np.asarray(pose["n_markers"])[use]) \
         if "rms" in pose and "n_markers" in pose else float("nan")
-    nm = pose.summary.get("noise_model") or {}
+    nm = pose.summary.get("noise_model")
+    nm = nm if isinstance(nm, dict) else {}      # the provenance is data: a damaged one gives no expectation
+
+    def number(key: str) -> float | None:
+        g = nm.get(key)
+        return float(g) if isinstance(g, (int, float)) and not isinstance(g, bool) else None
+
     F1, F2 = _filters(params)
     one = np.array([1.0])
-    g_cg, g_psi, g_beta = nm.get("cg_gain"), nm.get("psi_gain_per_m"), nm.get("beta_gain_per_m")
+    g_cg, g_psi, g_beta = number("cg_gain"), number("psi_gain_per_m"), number("beta_gain_per_m")
 
     def exp(gain, F, p):
         if gain is None or not np.isfinite(sigma):
@@ -345,12 +351,14 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
     Raises
     ------
     InputError
-        Missing columns or time not increasing within a segment.
+        A table from another stage, missing columns or time not increasing within a segment.
     StageError
         No run of three valid frames.
     """
     params = params or VelocityParams()
     params.validate()
+    if pose.stage not in (None, "pose"):
+        raise InputError(f"this is a {pose.stage} table; velocity reads a pose table (from samara pose)")
     for c in ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid"):
         if c not in pose:
             raise InputError(f"pose table has no column {c!r} (is it a pose table?)")

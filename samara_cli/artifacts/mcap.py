@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from samara_cli import __version__
+from samara_cli.artifacts.provenance import check_provenance
 from samara_cli.atomic import atomic_path
 from samara_cli.errors import FormatError
 from samara_cli.table import Table, canonical_json
@@ -107,7 +108,20 @@ def write_mcap(table: Table, path: str | os.PathLike) -> None:
             w.finish()
 
 
-_DECODE_ERRORS = (ValueError, KeyError, struct.error, EOFError, IndexError, TypeError, OSError, AssertionError)
+_DECODE_ERRORS = (ValueError, KeyError, struct.error, EOFError, IndexError, TypeError, OSError, AssertionError,
+                  OverflowError)
+
+
+def _decompression_errors() -> tuple[type[BaseException], ...]:
+    """What the chunk decompressors raise on corrupt data (zstd; lz4 raises RuntimeError)."""
+    errors: list[type[BaseException]] = [RuntimeError]
+    try:
+        import zstandard
+
+        errors.append(zstandard.ZstdError)
+    except ImportError:  # pragma: no cover - mcap depends on it
+        pass
+    return tuple(errors)
 
 
 def read_mcap(path: str | os.PathLike, channel: str | None = None) -> Table:
@@ -118,7 +132,8 @@ def read_mcap(path: str | os.PathLike, channel: str | None = None) -> Table:
     p = os.fspath(path)
     try:
         with open(p, "rb") as f:
-            reader = make_reader(f)
+            # chunk CRCs checked: a corrupted chunk may still decompress (zstd has no checksum here)
+            reader = make_reader(f, validate_crcs=True)
             meta_rec = None
             for m in reader.iter_metadata():
                 if m.name == "samara":
@@ -126,7 +141,7 @@ def read_mcap(path: str | os.PathLike, channel: str | None = None) -> Table:
             if meta_rec is None:
                 raise FormatError("MCAP file has no 'samara' metadata record: not a samara artifact"
                                   " (raw marker logs are read with `samara ingest`)", p)
-            meta = json.loads(meta_rec["provenance"])
+            meta = check_provenance(json.loads(meta_rec["provenance"]), p)
             columns = json.loads(meta_rec["columns"])
             stage = str(meta.get("stage") or "table")
             topic = channel or f"/samara/{stage}"
@@ -134,9 +149,10 @@ def read_mcap(path: str | os.PathLike, channel: str | None = None) -> Table:
                                  reader.iter_messages(topics=[topic], log_time_order=False)]
     except FormatError:
         raise
-    except (McapError, *_DECODE_ERRORS) as e:
+    except (McapError, *_DECODE_ERRORS, *_decompression_errors()) as e:
         raise FormatError(f"corrupt or truncated MCAP ({type(e).__name__}: {' '.join(str(e).split())[:120]})", p) from None
-    if not all(isinstance(c, list) and len(c) == 3 for c in columns):
+    if not isinstance(columns, list) or not all(isinstance(c, list) and len(c) == 3 and all(isinstance(x, str) for x in c)
+                                                for c in columns):
         raise FormatError("MCAP column list is malformed", p)
     return Table(*_decode_rows(data, columns, p), meta)
 

@@ -1,5 +1,6 @@
 """Parquet artifacts: zstd, float64/int64/bool columns, ``unit`` in field metadata and the
-provenance as one JSON string under the schema metadata key ``samara``."""
+provenance as one JSON string under the schema metadata key ``samara``. Every data page carries
+a CRC32 that the reader checks, so a damaged file is an error, never different numbers."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from samara_cli.artifacts.provenance import check_provenance
 from samara_cli.atomic import atomic_path
 from samara_cli.errors import FormatError
 from samara_cli.table import Table, canonical_json
@@ -33,7 +35,7 @@ def write_parquet(table: Table, path: str | os.PathLike) -> None:
     at = to_arrow(table)
     with atomic_path(path) as tmp:
         pq.write_table(at, tmp, compression="zstd", use_dictionary=False, write_statistics=True,
-                       row_group_size=1 << 20, store_schema=True)
+                       row_group_size=1 << 20, store_schema=True, write_page_checksum=True)
 
 
 def from_arrow(at: pa.Table, path: str) -> Table:
@@ -44,6 +46,7 @@ def from_arrow(at: pa.Table, path: str) -> Table:
         meta = json.loads(meta_raw)
     except ValueError:
         raise FormatError("corrupt 'samara' metadata (not JSON)", path) from None
+    meta = check_provenance(meta, path)
     cols, units = {}, {}
     for i, field in enumerate(at.schema):
         chunked = at.column(i)
@@ -66,8 +69,9 @@ def from_arrow(at: pa.Table, path: str) -> Table:
 def read_parquet(path: str | os.PathLike) -> Table:
     p = os.fspath(path)
     try:
-        at = pq.read_table(p)
-    except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as e:
+        # page CRCs checked: without them a damaged data page can decompress to other numbers
+        at = pq.read_table(p, page_checksum_verification=True)
+    except (pa.ArrowException, OSError, ValueError) as e:   # corrupt files raise any Arrow error
         raise FormatError(f"not a readable Parquet file ({' '.join(str(e).split())[:160]})", p) from None
     table = from_arrow(at, p)
     del at

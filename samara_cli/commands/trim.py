@@ -28,6 +28,8 @@ def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigm
     """From the revolutions table REVOLUTIONS: virtual-body u, w, V, γ (Eq. 1), turn radius and
     rate, body rates p, q, r (Eqs. 14-16), specific forces X, Y, Z (Eqs. 17-19), the steady
     segments with their trim (± standard errors) and the perturbations d_* for sysid."""
+    import numpy as np
+
     from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
     from samara_cli.errors import SamaraError
     from samara_cli.trim import TrimParams, trim_table
@@ -40,11 +42,12 @@ def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigm
     params = TrimParams(min_revs=min_revs, turn_window_revs=turn_window, rate_window_revs=rate_window,
                         n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_t_start_s=trim_from, trim_t_end_s=trim_to)
     table = load_table(revolutions)
-    try:
-        result = trim_table(table, params)
-    except SamaraError as e:
-        raise e.with_path(revolutions) from None
-    result = save_table(result, output, [revolutions])
+    with np.errstate(all="ignore"):   # absurd values in a damaged table give NaN/inf, not numpy warnings
+        try:
+            result = trim_table(table, params)
+        except SamaraError as e:
+            raise e.with_path(revolutions) from None
+        result = save_table(result, output, [revolutions])
     emit_warnings(result.summary)
     print_summary("trim", result.summary if as_json else _display(result.summary), as_json, output)
 
@@ -55,14 +58,19 @@ def _display(summary: dict) -> dict:
 
     out = {k: v for k, v in summary.items() if k not in ("segments", "relationships", "checks", "noise")}
     deg = {"gamma", "beta0", "beta1s", "beta1c", "theta0"}
+
+    def num(v, f, fmt: str) -> str:  # summary values are JSON: NaN/inf were stored as null
+        return "nan" if v is None else format(f(v), fmt)
+
     for s in summary["segments"]:
         parts = []
         for k, v in s["trim"].items():
             f = math.degrees if k in deg else float
             se = v.get("se")
-            parts.append(f"{k}={f(v['value']):.5g}" + (f"±{f(se):.2g}" if se is not None and se == se else ""))
-        out[f"segment {s['index']}"] = (f"revs {s['rev_start']}-{s['rev_end']}, t {s['t_start']:.3f}-"
-                                        f"{s['t_end']:.3f} s: " + ", ".join(parts) + " (angles deg)")
+            parts.append(f"{k}={num(v['value'], f, '.5g')}" + (f"±{num(se, f, '.2g')}" if se is not None and se == se
+                                                              else ""))
+        out[f"segment {s['index']}"] = (f"revs {s['rev_start']}-{s['rev_end']}, t {num(s['t_start'], float, '.3f')}-"
+                                        f"{num(s['t_end'], float, '.3f')} s: " + ", ".join(parts) + " (angles deg)")
     for k in ("relationships", "checks"):
         for name, v in (summary.get(k) or {}).items():
             if isinstance(v, dict):

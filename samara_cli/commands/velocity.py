@@ -22,6 +22,8 @@ def cmd(pose, method, savgol_window, savgol_order, spin, output, as_json) -> Non
     azimuth ψ_w (unwrapped), flap angle β, rotation rate Ω, spin sense and noise figures."""
     import dataclasses
 
+    import numpy as np
+
     from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
     from samara_cli.errors import InputError, SamaraError
     from samara_cli.velocity import VelocityParams, velocity_stage
@@ -39,12 +41,15 @@ def cmd(pose, method, savgol_window, savgol_order, spin, output, as_json) -> Non
         raise click.BadParameter(e.message) from None
     table = load_table(pose)
     if spin is None:
-        spin = str((table.summary.get("vehicle") or {}).get("spin", "auto"))
-    try:
-        result = velocity_stage(table, params, expected_spin=spin)
-    except SamaraError as e:
-        raise e.with_path(pose) from None
-    result = save_table(result, output, [pose])
+        vehicle = table.summary.get("vehicle")
+        spin = str(vehicle.get("spin", "auto")) if isinstance(vehicle, dict) else "auto"
+    # absurd values in a damaged table give NaN/inf, not numpy warnings
+    with np.errstate(all="ignore"):
+        try:
+            result = velocity_stage(table, params, expected_spin=spin)
+        except SamaraError as e:
+            raise e.with_path(pose) from None
+        result = save_table(result, output, [pose])
     summary = result.summary
     emit_warnings(summary)
     print_summary("velocity", summary, as_json, output)

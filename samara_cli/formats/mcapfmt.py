@@ -125,7 +125,8 @@ def _read_ros2(path: str, topic: str, origin_ns: int) -> MarkerLog:
     index: dict[str, int] = {}
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            # chunk CRCs checked: a damaged chunk can decompress to other numbers
+            reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
             for k, (_s, _c, message, msg) in enumerate(reader.iter_decoded_messages(topics=[topic], log_time_order=True)):
                 st = msg.header.stamp
                 stamps.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
@@ -246,7 +247,8 @@ def read_mcap_inputs(path: str, channel: str | None = None):
     base, unit_scale, key = None, None, None
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            # chunk CRCs checked: a damaged chunk can decompress to other numbers
+            reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
             if encoding == "json":
                 it = ((m, json.loads(m.data)) for _s, _c, m in reader.iter_messages(topics=[topic], log_time_order=True))
             else:
