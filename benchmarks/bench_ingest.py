@@ -10,6 +10,10 @@ Measures, on the same file:
   ``ingest / bare`` is the overhead we add (the issue aims for < 1.5x);
 - ``write``: the markers table written to Parquet (what ``samara ingest`` does last).
 
+Wall times are the best of ``repeat`` interleaved runs, with the median of the per-run
+ratios; CPU times (all threads) are reported too, since on a shared machine the wall-time
+ratio moves with the load (``load_average_1min``).
+
 Run standalone (``python benchmarks/bench_ingest.py [--minutes M]``) or through
 ``benchmarks/bench.py``, which calls :func:`run`.
 """
@@ -64,13 +68,15 @@ def write_motive(path: Path, minutes: float = 60.0, seed: int = 1, missing: floa
     return n, path.stat().st_size
 
 
-def _best(fn, repeat: int) -> float:
-    best = float("inf")
+def _best(fn, repeat: int) -> tuple[float, float]:
+    """Best wall time and best CPU time (all threads of this process) over ``repeat`` runs, s."""
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         best = min(best, time.perf_counter() - t0)
-    return best
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best, best_cpu
 
 
 def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
@@ -96,9 +102,15 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
     def full():
         return ingest(read_marker_log(str(path)))
 
-    bare_s = _best(bare, repeat)
-    read_s = _best(read, repeat)
-    ingest_s = _best(full, repeat)
+    # interleaved, so that the three see the same load on a shared machine
+    runs = {"bare": [], "read": [], "ingest": []}
+    for _ in range(repeat):
+        for name, fn in (("bare", bare), ("read", read), ("ingest", full)):
+            runs[name].append(_best(fn, 1))
+    bare_s, bare_cpu = (min(v) for v in zip(*runs["bare"], strict=True))
+    read_s, read_cpu = (min(v) for v in zip(*runs["read"], strict=True))
+    ingest_s, ingest_cpu = (min(v) for v in zip(*runs["ingest"], strict=True))
+    ratios = sorted(i[0] / b[0] for i, b in zip(runs["ingest"], runs["bare"], strict=True))
     table = full()
     out = tmp / "bench_markers.parquet"
     t0 = time.perf_counter()
@@ -113,7 +125,10 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
         "bare_mb_per_s": round(mb / bare_s, 1), "ingest_mb_per_s": round(mb / ingest_s, 1),
         "bare_rows_per_s": round(rows / bare_s), "ingest_rows_per_s": round(rows / ingest_s),
         "ratio_ingest_to_bare": round(ingest_s / bare_s, 3), "ratio_read_to_bare": round(read_s / bare_s, 3),
-        "cpus": os.cpu_count(),
+        "ratio_ingest_to_bare_median_of_pairs": round(ratios[len(ratios) // 2], 3),
+        "cpu_s": {"bare": round(bare_cpu, 3), "read": round(read_cpu, 3), "ingest": round(ingest_cpu, 3)},
+        "cpu_ratio_ingest_to_bare": round(ingest_cpu / bare_cpu, 3),
+        "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
     }
     os.remove(path)
     os.remove(out)

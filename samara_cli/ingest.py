@@ -104,16 +104,23 @@ def to_z_up(xyz: np.ndarray, up_axis: str) -> np.ndarray:
     raise ValueError(f"up axis must be x, y or z, not {up_axis!r}")
 
 
-def marker_columns(xyz: np.ndarray, k: int, up_axis: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Marker ``k`` of an (n, m, 3) file-axes array as three new contiguous z-up columns
-    (the rotation of :func:`to_z_up`, one pass per column)."""
+def marker_columns(xyz: np.ndarray, k: int, up_axis: str, copy: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Marker ``k`` of an (n, m, 3) file-axes array as three contiguous z-up columns (the
+    rotation of :func:`to_z_up`, at most one pass per column).
+
+    With ``copy=False`` a column that needs no arithmetic is returned as a view of ``xyz``
+    when that view is contiguous (readers store marker-major memory); do not write to it.
+    """
+    def keep(c: np.ndarray) -> np.ndarray:
+        return c.copy() if copy or not c.flags.c_contiguous else c
+
     X, Y, Z = xyz[:, k, 0], xyz[:, k, 1], xyz[:, k, 2]
     if up_axis == "z":
-        return X.copy(), Y.copy(), Z.copy()
+        return keep(X), keep(Y), keep(Z)
     if up_axis == "y":
-        return X.copy(), np.negative(Z), Y.copy()
+        return keep(X), np.negative(Z), keep(Y)
     if up_axis == "x":
-        return Y.copy(), Z.copy(), X.copy()
+        return keep(Y), keep(Z), keep(X)
     raise ValueError(f"up axis must be x, y or z, not {up_axis!r}")
 
 
@@ -211,12 +218,13 @@ def find_breaks(t: np.ndarray, frame: np.ndarray, gap_factor: float = 1.5, log: 
         i = int(np.flatnonzero(dup)[0]) + 1
         what = "duplicated frame" if df[i - 1] == 0 else "frame number goes backwards:"
         raise FormatError(f"{what} {int(frame[i])} after {int(frame[i - 1])}", path, where(i))
-    pos = dt[dt > 0]
-    nominal = float(np.median(pos / df[dt > 0])) if pos.size else 0.0
+    nominal = nominal_step(dt, df)
     jump = df > 1
     same_t = dt == 0
     gap = (df == 1) & (dt > gap_factor * nominal) if nominal > 0 else np.zeros_like(jump)
     is_break = jump | same_t | gap
+    if not is_break.any():
+        return np.zeros(n, dtype=np.int64), []
     segment = np.concatenate([[0], np.cumsum(is_break)]).astype(np.int64)
     breaks = []
     for i in np.flatnonzero(is_break)[:MAX_BREAKS_LISTED].tolist():
@@ -224,6 +232,20 @@ def find_breaks(t: np.ndarray, frame: np.ndarray, gap_factor: float = 1.5, log: 
         breaks.append({"kind": kind, "index": i + 1, "frame": int(frame[i + 1]), "after_frame": int(frame[i]),
                        "gap_s": float(dt[i])})
     return segment, breaks
+
+
+def nominal_step(dt: np.ndarray, df: np.ndarray) -> float:
+    """Median time per frame over the positive steps, s (at most 2^17 evenly spread steps
+    are used on long logs: the median of a regular subsample)."""
+    stride = max(1, dt.size >> 17)
+    d, f = dt[::stride], df[::stride]
+    ok = d > 0
+    if not ok.any():
+        ok = dt > 0
+        d, f = dt, df
+        if not ok.any():
+            return 0.0
+    return float(np.median(d[ok] / f[ok]))
 
 
 def hold_input(t_frames: np.ndarray, t_in: np.ndarray, values: np.ndarray, delay_s: float = 0.0,
@@ -269,19 +291,19 @@ def hold_input(t_frames: np.ndarray, t_in: np.ndarray, values: np.ndarray, delay
     return np.asarray(values, dtype=np.float64)[np.clip(k, 0, ts.size - 1)]
 
 
+def longest_run(mask: np.ndarray) -> int:
+    """Longest run of consecutive True in a 1-D boolean array (cost ~ its True count)."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return 0
+    cut = np.flatnonzero(np.diff(idx) != 1)            # a run ends after each of these
+    bounds = np.concatenate([[-1], cut, [idx.size - 1]])
+    return int(np.diff(bounds).max())
+
+
 def longest_runs(missing: np.ndarray) -> np.ndarray:
     """Longest run of consecutive True per column of an (n, m) boolean array."""
-    n, m = missing.shape
-    out = np.zeros(m, dtype=np.int64)
-    if n == 0 or not missing.any():
-        return out
-    pad = np.zeros((m, n + 2), dtype=np.int8)
-    pad[:, 1:-1] = missing.T
-    d = np.diff(pad, axis=1)
-    cs, starts = np.nonzero(d == 1)
-    _, ends = np.nonzero(d == -1)
-    np.maximum.at(out, cs, ends - starts)
-    return out
+    return np.array([longest_run(missing[:, j]) for j in range(missing.shape[1])], dtype=np.int64)
 
 
 def measured_rate(t: np.ndarray, frame: np.ndarray) -> float | None:
@@ -335,9 +357,9 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
         out_names = short
     cols: dict[str, np.ndarray] = {"t": t, "frame": frame, "segment": segment}
     units = {"t": "s", "frame": "", "segment": ""}
-    missing = np.empty((n, len(idx)), dtype=bool)
+    missing = np.empty((len(idx), n), dtype=bool).T       # (n, m), each marker's column contiguous
     for j, (name, k) in enumerate(zip(out_names, idx, strict=True)):
-        xyz_j = marker_columns(log.xyz_m, k, up)
+        xyz_j = list(marker_columns(log.xyz_m, k, up, copy=False))
         nans = [np.isnan(c) for c in xyz_j]
         miss = missing[:, j]
         np.logical_or(nans[0], nans[1], out=miss)
@@ -346,7 +368,7 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
             raise FormatError(f"marker {full[k]!r} has no data (every cell is blank or invalid)", path)
         for axis, c, nan_c in zip("xyz", xyz_j, nans, strict=True):
             if (nan_c != miss).any():  # a marker missing one coordinate is missing altogether
-                c[miss] = np.nan
+                c = np.where(miss, np.nan, c)
             cols[f"{name}.{axis}"] = c
             units[f"{name}.{axis}"] = "m"
     if log.residual_m is not None:
@@ -381,7 +403,7 @@ def _summary(log: MarkerLog, t, frame, segment, breaks, names, sources, missing,
     rate = stated or measured
     dt = 1.0 / rate if rate else 0.0
     runs = longest_runs(missing)
-    frac = missing.mean(axis=0) if n else np.zeros(len(names))
+    frac = np.array([np.count_nonzero(missing[:, j]) / n for j in range(missing.shape[1])]) if n else np.zeros(len(names))
     markers = {name: {"source": src, "missing": float(frac[j]), "longest_gap_frames": int(runs[j]),
                       "longest_gap_s": float(runs[j] * dt)} for j, (name, src) in enumerate(zip(names, sources, strict=True))}
     n_breaks = int(segment[-1]) if n else 0

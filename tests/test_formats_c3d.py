@@ -259,3 +259,29 @@ def test_analog_scale_must_cover_used(tmp_path):
     p.write_bytes(bytes(data))
     with pytest.raises(FormatError, match="ANALOG:OFFSET has 0 values for 2 channels"):
         read_c3d(str(p))
+
+
+def test_residual_byte_conventions(tmp_path):
+    """C3D.org puts the residual in the low byte of word 4; ezc3d's writer puts it in the high
+    byte (and its reader reads it there). Both kinds of file give the residual that was meant."""
+    import ezc3d
+
+    from samara_cli.formats.markerlog import MarkerLog
+    from samara_cli.simulate import writers
+
+    xyz, res = sample(n=10, m=3)
+    spec = tmp_path / "spec.c3d"
+    spec.write_bytes(c3d_bytes(xyz, res, scale=0.01))
+    log = read_c3d(str(spec))
+    assert log.meta["residual_source"] == "low byte (C3D.org)"
+    ok = ~np.isnan(xyz).any(axis=2)
+    np.testing.assert_allclose(log.residual_m[ok], res[ok] * 1e-3, atol=0.005e-3 + 1e-12)
+
+    z = MarkerLog(np.arange(10) / 100, np.arange(10), ("a", "b", "c"), xyz * 1e-3, residual_m=res * 1e-3, rate_hz=100.0)
+    ez = tmp_path / "ez.c3d"
+    writers.write_c3d(z, ez)
+    log = read_c3d(str(ez))
+    assert log.meta["residual_source"].startswith("high byte")
+    theirs = ezc3d.c3d(str(ez))["data"]["meta_points"]["residuals"][0].T   # (n, m), mm
+    np.testing.assert_allclose(log.residual_m[ok], theirs[ok] * 1e-3, rtol=1e-6)
+    assert np.isnan(log.residual_m[~ok]).all()

@@ -195,7 +195,8 @@ def residual_words(path: str, info: dict, n: int, m: int, analog_per_frame: int,
     ok = np.isfinite(check_x) & (vals[..., 3] >= 0)
     if ok.any() and not np.allclose(vals[..., 0][ok], check_x[ok], rtol=1e-6, atol=1e-6):
         return None
-    w4 = np.clip(np.nan_to_num(vals[..., 3], nan=-1.0, posinf=-1.0, neginf=-1.0), -1.0, 32767.0)
+    # ezc3d's writer stores residual/|scale| * 256 as a float, beyond the int16 range: keep 16 bits
+    w4 = np.clip(np.nan_to_num(vals[..., 3], nan=-1.0, posinf=-1.0, neginf=-1.0), -1.0, 65535.0)
     return np.trunc(w4).astype(np.int64)
 
 
@@ -314,7 +315,7 @@ def _read(path: str, info: dict, source: str) -> MarkerLog:
     pscale = float(_first(_param(params, "POINT", "SCALE"), -1.0))
 
     names = _labels(params, "POINT", m, "POINT")
-    xyz_file = np.ascontiguousarray(points[:3].transpose(2, 1, 0))
+    xyz_file = points[:3].transpose(2, 1, 0)          # (n, m, 3) view; columns stay contiguous
     integer = pscale > 0
     n_analog = analogs.shape[1] * (analogs.shape[2] // n) if analogs.ndim == 3 and n else 0
     check = xyz_file[..., 0] / (abs(pscale) if integer and pscale else 1.0)
@@ -323,7 +324,7 @@ def _read(path: str, info: dict, source: str) -> MarkerLog:
         # C3D.org: word 4 < 0 = invalid; high byte = camera mask, low byte = residual / |POINT:SCALE|.
         # ezc3d's writer puts the residual in the high byte (low byte 0): recognised and read there.
         valid_w = words >= 0
-        lo, hi = words & 0xFF, (words >> 8) & 0x7F
+        lo, hi = words & 0xFF, (words >> 8) & 0xFF
         swapped = bool(valid_w.any() and not lo[valid_w].any() and hi[valid_w].any())
         r = np.where(valid_w, (hi if swapped else lo) * abs(pscale), -1.0)
         residual_source = "high byte (ezc3d writer convention)" if swapped else "low byte (C3D.org)"

@@ -292,7 +292,6 @@ def read_csv_block(tf: TextFile, start: int, end: int, first_line: int, n_fields
     dict of int to ndarray
         Field index -> float64 values, NaN where the cell is blank.
     """
-    import numpy as np
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
@@ -320,12 +319,36 @@ def read_csv_block(tf: TextFile, start: int, end: int, first_line: int, n_fields
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as e:
             raise _csv_error(e, tf, first_line, start, end, columns) from None
         raise FormatError("the CSV data cannot be parsed", tf.path) from None  # pragma: no cover
-    out = {}
-    for i, name in zip(wanted, include, strict=True):
-        col = table.column(name)
-        arr = col.to_numpy() if col.null_count == 0 else col.fill_null(np.nan).to_numpy()
-        out[i] = np.ascontiguousarray(arr, dtype=np.float64)
-    return out
+    return ArrowColumns(table, dict(zip(wanted, include, strict=True)))
+
+
+class ArrowColumns(dict):
+    """Field index -> float64 ndarray (NaN where blank), converted from the parsed pyarrow
+    table on first access; :func:`positions_from` reads the chunks directly instead."""
+
+    def __init__(self, table, names: dict[int, str]):
+        super().__init__()
+        self._table, self._names = table, names
+        self.n_rows = table.num_rows
+
+    def __contains__(self, i: object) -> bool:
+        return i in self._names
+
+    def __missing__(self, i: int):
+        import numpy as np
+
+        if i not in self._names:
+            raise KeyError(i)
+        arr = np.ascontiguousarray(self._table.column(self._names[i]).to_numpy(), dtype=np.float64)  # null -> NaN
+        self[i] = arr
+        return arr
+
+    def get(self, i, default=None):
+        return self[i] if i in self._names else default
+
+    def chunks(self, i: int) -> list:
+        """The column's pyarrow chunks (not converted)."""
+        return self._table.column(self._names[i]).chunks
 
 
 def _csv_error(e: Exception, tf: TextFile, first_line: int, start: int, end: int, columns: dict[int, str]) -> FormatError:
@@ -389,20 +412,29 @@ def times_from(values: np.ndarray, path: str, first_line: int, label: str = "Tim
 
 def positions_from(cols: dict[int, np.ndarray], index: Iterable[tuple[int, int, int]], n: int,
                    scales: Iterable[float], path: str, first_line: int, names: list[str]) -> np.ndarray:
-    """Stack marker columns into an (n, m, 3) array in metres; infinite cells are an error."""
+    """Stack marker columns into an (n, m, 3) array in metres; infinite cells are an error.
+
+    The array is a view of (m, 3, n) memory, so that ``xyz[:, j, k]`` is contiguous."""
     import numpy as np
 
     index = list(index)
     scales = list(scales)
-    xyz = np.empty((n, len(index), 3), dtype=np.float64)
+    # stored marker-major, (m, 3, n): each coordinate column is contiguous for the stages after
+    xyz = np.empty((len(index), 3, n), dtype=np.float64).transpose(2, 0, 1)
     for j, (cols_j, s) in enumerate(zip(index, scales, strict=True)):
         for k, ci in enumerate(cols_j):
-            col = cols.get(ci)
-            if col is None:
+            if ci not in cols:
                 raise FormatError(f"marker {names[j]!r} has no data column", path)
-            np.multiply(col, s, out=xyz[:, j, k])
-    inf = np.isinf(xyz)
-    if inf.any():
-        r = int(np.flatnonzero(inf.any(axis=(1, 2)))[0])
-        raise FormatError("infinite coordinate", path, f"line {first_line + r}")
+            if isinstance(cols, ArrowColumns) and not dict.__contains__(cols, ci):
+                parts = [c.to_numpy(zero_copy_only=False) for c in cols.chunks(ci)]   # zero-copy without nulls
+            else:
+                parts = [cols[ci]]
+            off = 0
+            for col in parts:
+                # fmax/fmin skip NaN: two reductions find an infinite cell without a temporary array
+                if col.size and (np.fmax.reduce(col) == np.inf or np.fmin.reduce(col) == -np.inf):
+                    r = off + int(np.flatnonzero(np.isinf(col))[0])
+                    raise FormatError(f"infinite coordinate (marker {names[j]!r})", path, f"line {first_line + r}")
+                np.multiply(col, s, out=xyz[off:off + col.size, j, k])
+                off += col.size
     return xyz

@@ -186,7 +186,7 @@ def _read_csv(path: str) -> MarkerLog:
         end = tf.data_end(start)
         labels = {i: h for i, h in enumerate(headers)}
         cols = read_csv_block(tf, start, end, 2, n_fields, labels, delim)
-        n = len(next(iter(cols.values())))
+        n = cols.n_rows
         return build_log(cols, lay, n, path, "plain-csv", 2, extra_meta={"delimiter": delim})
     finally:
         tf.close()
