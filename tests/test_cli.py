@@ -8,39 +8,16 @@ import time
 
 import numpy as np
 import pytest
+from clihelp import one_error_line, run_cli
 
 from samara_cli.artifacts import write_table
-from samara_cli.cli import COMMANDS, group, main
+from samara_cli.cli import COMMANDS, group
 from samara_cli.table import stage_table
-
-
-def run_cli(args):
-    """Run ``main`` as the console script does (with its error mapping, which click's
-    CliRunner on the bare group would bypass); returns (exit code, stdout, stderr)."""
-    import contextlib
-    import io
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(args)
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
 
 
 def _table():
     return stage_table("pose", {"t": np.arange(10) * 0.002, "x": np.arange(10.0)}, {"t": "s", "x": "m"},
                        summary={"frames": 10})
-
-
-def one_error_line(err: str, path) -> None:
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    assert lines[0].startswith("samara: error: "), err
-    assert str(path) in lines[0]
-    assert "Traceback" not in err
 
 
 def test_missing_file(tmp_path):

@@ -7,8 +7,6 @@ C3D library would otherwise take the test run with it)."""
 from __future__ import annotations
 
 import ast
-import contextlib
-import io
 import os
 import subprocess
 import sys
@@ -17,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clihelp import run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -214,19 +213,6 @@ def test_mutated_mcap(data):
 
 
 # -- through the command line ----------------------------------------------------------
-
-def run_cli(args):
-    from samara_cli.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
-
 
 @settings(max_examples=max(N_EXAMPLES // 2, 10), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())

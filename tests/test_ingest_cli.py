@@ -3,14 +3,12 @@ as exit 1 with one line naming the file (and the line or frame), no traceback, n
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 
 import numpy as np
 import pytest
+from clihelp import run_cli
 
-from samara_cli.cli import main
 from samara_cli.formats.markerlog import MarkerLog
 from samara_cli.simulate import writers
 
@@ -32,17 +30,6 @@ def motive_lines() -> list[str]:
         writers.write_motive_csv(small_log(), p)
         with open(p, newline="") as f:
             return f.read().split("\r\n")[:-1]
-
-
-def run_cli(args):
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
 
 
 def one_line(err: str, path, where: str | None = None) -> str:

@@ -3,31 +3,17 @@ is deterministic, and a sample flight passes its truth check (issues 8 and 9).""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import shutil
 from pathlib import Path
 
 import pytest
-
-from samara_cli.cli import main
+from clihelp import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "sample_logs"
 LOG = SAMPLE / "doublet_left_ccw.csv"
 ARTIFACTS = ("markers.parquet", "pose.parquet", "kinematics.parquet", "revolutions.parquet", "trim.parquet",
              "model.json")
-
-
-def samara(*args: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(list(args))
-        except SystemExit as e:
-            code = int(e.code or 0)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +30,9 @@ def flight(tmp_path_factory):
 @pytest.fixture(scope="module")
 def run_dir(flight):
     out = flight / "run"
-    code, _, err = samara("run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
+    code, _, err = run_cli(["run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
                           "--vehicle", str(flight / "vehicle.toml"), "-o", str(out), "--quiet",
-                          "--check", str(SAMPLE / (LOG.stem + ".truth.json")))
+                          "--check", str(SAMPLE / (LOG.stem + ".truth.json"))])
     assert code == 0, err
     return out
 
@@ -65,7 +51,7 @@ def test_run_equals_the_stage_chain(flight, run_dir):
         ("sysid", str(chain / "trim.parquet"), "-o", str(chain / "model.json")),
     ]
     for step in steps:
-        code, _, err = samara(*step)
+        code, _, err = run_cli(step)
         assert code == 0, (step[0], err)
     for name in ARTIFACTS:
         assert (chain / name).read_bytes() == (run_dir / name).read_bytes(), name
@@ -73,8 +59,8 @@ def test_run_equals_the_stage_chain(flight, run_dir):
 
 def test_pipeline_twice_gives_identical_bytes(flight, run_dir):
     again = flight / "again"
-    code, _, err = samara("run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
-                          "--vehicle", str(flight / "vehicle.toml"), "-o", str(again), "--quiet")
+    code, _, err = run_cli(["run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
+                          "--vehicle", str(flight / "vehicle.toml"), "-o", str(again), "--quiet"])
     assert code == 0, err
     for name in ARTIFACTS:
         assert (again / name).read_bytes() == (run_dir / name).read_bytes(), name

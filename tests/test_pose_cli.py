@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 
 import numpy as np
 import pytest
+from clihelp import run_cli
 
 from samara_cli.artifacts import read_table, write_table
-from samara_cli.cli import main
 from samara_cli.simulate.truth import FlightSpec, Measurement, simulate_flight
 from samara_cli.table import Table, sha256_file
 from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
-
-
-def run_cli(args):
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(args)
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
