@@ -55,3 +55,10 @@ def test_model_tolerance_and_poorly_identified():
     rows = {r.quantity: r for r in check_model(model, TRUTH)}
     assert not rows["X_u"].ok
     assert "MOVED" in format_check(list(rows.values()))
+
+
+def test_model_rows_reported_not_failed_unless_enforced():
+    model = {"output_error": {"parameters": {"X_u": {"estimate": 2.0, "se_corrected": 0.01}}}}
+    row = check_model(model, TRUTH, enforce=False)[0]
+    assert row.ok and "not enforced" in row.note
+    assert not check_model(model, TRUTH, enforce=True)[0].ok

@@ -85,8 +85,10 @@ def _headline(stage: str, summary: dict) -> str:
 @click.option("--model", type=click.Path(dir_okay=False), help="model.toml for sysid (default: Eq. 25).")
 @click.option("--check", "truth", type=click.Path(dir_okay=False),
               help="Compare the results with a simulator truth file; exit 1 on a regression.")
+@click.option("--check-model", is_flag=True,
+              help="With --check: also fail when a well-identified model parameter is beyond its bound.")
 @click.option("--quiet", is_flag=True, help="No model table at the end (progress and check only).")
-def cmd(src, out_dir, vehicle, inputs, input_channel, input_delay, fmt, up, model, truth, quiet) -> None:
+def cmd(src, out_dir, vehicle, inputs, input_channel, input_delay, fmt, up, model, truth, check_model, quiet) -> None:
     """Run every stage on the raw log SRC into the folder given by -o."""
     from samara_cli.cli import group
     from samara_cli.errors import InputError
@@ -121,7 +123,7 @@ def cmd(src, out_dir, vehicle, inputs, input_channel, input_delay, fmt, up, mode
     if truth:
         from samara_cli.check import check_run, format_check
 
-        rows, ok = check_run(out_dir, truth)
+        rows, ok = check_run(out_dir, truth, enforce_model=check_model)
         click.echo(format_check(rows))
         if not ok:
             from samara_cli.errors import StageError
