@@ -2,21 +2,25 @@
 
 1. Timings (13 parameters, 5 states, Eq. 25 structure, 1 to 5 records of 200 samples):
    equation error (stepwise off) and output error (from the equation-error start), median of
-   several runs; output error on five records must converge in under 1 s.
+   several runs; output error on five records must converge in under 1 s. Then long logs as
+   the trim stage gives them (revolution means, differenced noise on u, w, Ω, Table 2's
+   unstable model under a stabilising loop, a 6 s manoeuvre then quiet trim): 10 minutes
+   (4 800 revolutions) and one hour (28 800): identify() time, iterations, convergence.
 2. Monte Carlo (>= 100 simulated flights): fraction of estimates within ±2 corrected (and
    conventional) standard errors of the truth, per parameter, for white and for colored
-   (AR(1)) measurement noise, for output error and equation error (the equation-error
-   estimates of these flights are biased by noisy regressors and derivative smoothing, so
-   their coverage says little about the bounds); plus a regression Monte Carlo where least
-   squares is unbiased (noise-free regressors, AR(1) equation error) for the equation-error
-   bounds.
+   (AR(1)) measurement noise, for output error and equation error, on point samples (the model
+   with ``sampling = "sample"``, white noise); and on revolution means with differenced noise
+   (the shipped model); plus a regression Monte Carlo where least squares is unbiased
+   (noise-free regressors, AR(1) equation error) for the equation-error bounds.
 
 Truth system: Table 2's output-error column with the sign of X_u flipped (X_u = −0.8978), so
 the forward-speed mode is stable; the Ω–β0 pair (−1.13 ± 2.54j) is stable and w and β1c are
 integrators, so long records stay bounded ("stable-ish"). Table 2's own model is unstable
-(X_u > 0, doubling time 0.77 s) and is exercised with multiple shooting in the tests.
-Flights are simulated with scipy.signal.cont2discrete + dlsim (zero-order hold), independent
-of the engine's own discretisation; input θ0 is a random multistep.
+(X_u > 0, doubling time 0.77 s) and is exercised with multiple shooting in the tests and in
+the long-log timings. Point-sample flights are simulated with scipy.signal.cont2discrete +
+dlsim (zero-order hold); revolution-mean flights by scipy.linalg.expm of the system augmented
+with its integral (the exact mean over each interval, input constant over it); both
+independent of the engine's own discretisation; input θ0 is a random multistep.
 
 Run: ``python benchmarks/bench_sysid.py [--flights 100] [-o results_sysid.json]``, or through
 ``benchmarks/bench.py`` (function :func:`run`).
@@ -72,6 +76,69 @@ def simulate_record(A, B, n, rng, noise_rel=NOISE_REL, rho=0.0, bias=None):
     return u, y + e * noise_rel * y.std(axis=0)
 
 
+def point_model():
+    """The shipped model read as point samples with white noise (what simulate_record gives)."""
+    from samara_cli.sysid import default_model
+
+    return default_model().with_measurement(sampling="sample", noise="white")
+
+
+def averaged_record(A, B, levels, rng=None, feedback=None, dt=DT, x0=None):
+    """Revolution means: x over each interval of dt with the input constant over it (level k on
+    interval k, minus ``feedback`` @ x at the interval start: a stabilising loop), exact by
+    expm of [[A, B, 0], [I, 0, 0], ...] (the state's integral over the interval). Returns
+    (applied input (N,), interval means (N, n))."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    M = np.zeros((2 * n + 1, 2 * n + 1))
+    M[:n, :n], M[:n, 2 * n] = A, B
+    M[n:2 * n, :n] = np.eye(n)
+    E = expm(M * dt)
+    Phi, G, Psi, H = E[:n, :n], E[:n, 2 * n], E[n:2 * n, :n] / dt, E[n:2 * n, 2 * n] / dt
+    x = np.zeros(n) if x0 is None else np.asarray(x0, float).copy()
+    N = len(levels)
+    u, means = np.empty(N), np.empty((N, n))
+    for k in range(N):      # over intervals (a reference simulator, not the engine)
+        u[k] = levels[k] - (feedback @ x if feedback is not None else 0.0)
+        means[k] = Psi @ x + H * u[k]
+        x = Phi @ x + G * u[k]
+    return u, means
+
+
+NOISE_LEVELS = np.array([1.0e-3, 2.2e-3, 1.07e-2, 3.1e-4, 7.0e-4])  # per revolution, as the sample logs
+DIFFERENCED = np.array([True, True, True, False, False])
+
+
+def averaged_table(u, means, rng, dt=DT, scale=1.0):
+    """A trim-like table of revolution means with the pipeline's noise: differenced (from the two
+    ends of each revolution) on u, w, Ω, white on β0, β1c."""
+    from samara_cli.table import Table
+
+    N = len(u)
+    sig = NOISE_LEVELS * scale
+    e = rng.normal(size=(N + 1, 5)) * sig / np.sqrt(2.0)
+    z = means + np.where(DIFFERENCED, np.diff(e, axis=0), rng.normal(size=(N, 5)) * sig)
+    cols = {"t": (np.arange(N) + 0.5) * dt, "t_start": np.arange(N) * dt, "t_end": np.arange(1, N + 1) * dt,
+            "d_theta0": u}
+    for i, s in enumerate(("u", "w", "omega", "beta0", "beta1c")):
+        cols[f"d_{s}"] = z[:, i]
+    return Table(cols)
+
+
+def stabilising_gain(A, B, dt=DT):
+    """Discrete LQR at the revolution rate, Bryson weights (the simulator's scales)."""
+    from scipy.linalg import solve_discrete_are
+
+    from samara_cli.sysid.statespace import discretize
+
+    d = discretize(A, B.reshape(-1, 1), dt)
+    Q = np.diag(1.0 / np.array([0.05, 0.1, 3.0, 0.01, 0.03]) ** 2)
+    R = np.array([[1.0 / np.radians(0.5) ** 2]])
+    P = solve_discrete_are(d.Phi, d.Gu, Q, R)
+    return np.linalg.solve(R + d.Gu.T @ P @ d.Gu, d.Gu.T @ P @ d.Phi)[0]
+
+
 def flight_tables(rng, records=1, n=200, noise_rel=NOISE_REL, rho=0.0):
     from samara_cli.table import Table
 
@@ -87,14 +154,14 @@ def flight_tables(rng, records=1, n=200, noise_rel=NOISE_REL, rho=0.0):
 
 
 def bench_timing(results: dict, repeats: int = 5) -> None:
-    from samara_cli.sysid import SysidParameters, default_model
+    from samara_cli.sysid import SysidParameters
     from samara_cli.sysid.equation_error import equation_error
     from samara_cli.sysid.output_error import output_error
     from samara_cli.sysid.prepare import prepare_records
     from samara_cli.sysid.run import identify
     from samara_cli.sysid.statespace import structure
 
-    model = default_model()
+    model = point_model()
     st = structure(model)
     rng = np.random.default_rng(2024)
     out = {}
@@ -151,14 +218,57 @@ def bench_timing(results: dict, repeats: int = 5) -> None:
     out["table2_unstable_5_records"] = {"samples": 300, "segment_samples": seg, "segments": len(oe.segments),
                                         "output_error_s": round(float(np.median(times)), 4),
                                         "output_error_iterations": int(np.median(its)), "converged": bool(oe.converged)}
+    out.update(bench_long_logs())
     results["timing"] = out
+
+
+def long_log_table(seconds: float, dt: float = 0.125, seed: int = 7):
+    """A trim table as the stages give it for a long flight: Table 2's unstable model under a
+    stabilising loop, a 6 s random multistep, then quiet trim; revolution means at 8 rev/s,
+    the sample logs' noise (differenced on u, w, Ω)."""
+    from samara_cli.sysid.statespace import structure
+
+    st = structure(point_model())
+    A, B, _, _ = st.matrices(np.array([dict(TRUTH, X_u=0.8978)[k] for k in st.names]))
+    rng = np.random.default_rng(seed)
+    N = int(round(seconds / dt))
+    n_exc = int(round(6.0 / dt))
+    lev = np.zeros(N)
+    lev[:n_exc] = np.repeat(rng.choice([-1.0, 1.0], size=n_exc) * 0.0035, rng.integers(2, 6, size=n_exc))[:n_exc]
+    u, means = averaged_record(A, B[:, 0], lev, feedback=stabilising_gain(A, B[:, 0], dt), dt=dt)
+    return averaged_table(u, means, rng, dt)
+
+
+def bench_long_logs(repeats: int = 2) -> dict:
+    """identify() on 10-minute and one-hour trim tables (one BLAS thread, as the stage runs)."""
+    from samara_cli.sysid import SysidParameters, identify
+
+    out = {}
+    for label, seconds in (("10_minutes", 600.0), ("1_hour", 3600.0)):
+        tab = long_log_table(seconds)
+        times, doc = [], None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            doc = identify([tab], params=SysidParameters(input_hold="zoh"))   # exact for these flights
+            times.append(time.perf_counter() - t0)
+        sv = doc["output_error"]["solver"]
+        truth = dict(TRUTH, X_u=0.8978)
+        z = {k: round((v["estimate"] - truth[k]) / v["se_corrected"], 2)
+             for k, v in doc["output_error"]["parameters"].items()}
+        out[f"long_log_{label}"] = {
+            "revolutions": int(tab.n_rows), "identify_s": round(float(min(times)), 3),
+            "output_error_iterations": sv["iterations"], "converged": sv["converged"], "reason": sv["reason"],
+            "segments": len(sv["segments"]), "segment_samples": sv["segment_samples"],
+            "start": sv["stages"][0].get("start"), "z_output_error": z,
+            "within_2se": round(float(np.mean(np.abs(list(z.values())) < 2)), 3)}
+    return out
 
 
 def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int = 200, seed: int = 7) -> dict:
     """Coverage of ±2 standard errors over simulated flights, per parameter and method."""
-    from samara_cli.sysid import SysidParameters, default_model, identify
+    from samara_cli.sysid import SysidParameters, identify
 
-    model = default_model()
+    model = point_model()
     names = list(model.parameters)
     truth = np.array([TRUTH[k] for k in names])
     rng = np.random.default_rng(seed)
@@ -193,6 +303,55 @@ def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int =
                   "mean_within_2se_corrected": round(float(np.mean(err <= 2 * SC)), 3),
                   "mean_within_2se_conventional": round(float(np.mean(err <= 2 * S)), 3)}
     return out
+
+
+def monte_carlo_averaged(flights: int = 100, records: int = 2, n: int = 200, seed: int = 11,
+                         unstable: bool = False) -> dict:
+    """Coverage on revolution means with differenced noise on u, w, Ω (the shipped model, as the
+    trim stage gives the data): exact interval means for an input constant over each interval;
+    input hold "zoh" (exact for these flights). ``unstable``: Table 2's own model under a
+    stabilising loop (closed-loop data, multiple shooting)."""
+    from samara_cli.sysid import SysidParameters, default_model, identify
+    from samara_cli.sysid.statespace import structure
+
+    model = default_model()
+    names = list(model.parameters)
+    tr = dict(TRUTH, X_u=0.8978) if unstable else TRUTH
+    truth = np.array([tr[k] for k in names])
+    st = structure(model)
+    A, B, _, _ = st.matrices(truth)
+    K = stabilising_gain(A, B[:, 0]) if unstable else None
+    rng = np.random.default_rng(seed)
+    est, se, sec, converged = [], [], [], 0
+    t0 = time.perf_counter()
+    for _ in range(flights):
+        tabs = []
+        for _ in range(records):
+            lev = np.repeat(rng.choice([-1.0, 1.0], size=n) * AMP, rng.integers(3, 9, size=n))[:n]
+            x0 = rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002])
+            u, means = averaged_record(A, B[:, 0], lev, feedback=K, x0=x0)
+            tabs.append(averaged_table(u, means, rng, scale=1.0 if unstable else 3.0))
+        doc = identify(tabs, model, SysidParameters(stepwise=False, input_hold="zoh"))
+        converged += bool(doc["output_error"]["solver"]["converged"])
+        p = doc["output_error"]["parameters"]
+        est.append([p[k]["estimate"] for k in names])
+        se.append([p[k]["se"] for k in names])
+        sec.append([p[k]["se_corrected"] for k in names])
+    E, S, SC = np.array(est), np.array(se), np.array(sec)
+    err = np.abs(E - truth)
+    per = {name: {"within_2se_corrected": round(float(np.mean(err[:, k] <= 2 * SC[:, k])), 3),
+                  "within_2se_conventional": round(float(np.mean(err[:, k] <= 2 * S[:, k])), 3),
+                  "bias_over_sd": round(float((E[:, k].mean() - truth[k]) / E[:, k].std()), 3),
+                  "empirical_sd": float(E[:, k].std()), "mean_se_corrected": float(SC[:, k].mean())}
+           for k, name in enumerate(names)}
+    return {"flights": flights, "records_per_flight": records, "revolutions_per_record": n, "dt_s": DT,
+            "model": "Table 2 (unstable) under a stabilising loop" if unstable else "Table 2 with X_u < 0 (stable)",
+            "noise": "differenced on u, w, omega; white on beta0, beta1c (the sample logs' levels"
+                     + (")" if unstable else " x 3)"),
+            "oe_converged": converged, "wall_s": round(time.perf_counter() - t0, 2),
+            "output_error": {"per_parameter": per,
+                             "mean_within_2se_corrected": round(float(np.mean(err <= 2 * SC)), 3),
+                             "mean_within_2se_conventional": round(float(np.mean(err <= 2 * S)), 3)}}
 
 
 def monte_carlo_regression(flights: int = 200, n: int = 400, rho: float = 0.8, seed: int = 9) -> dict:
@@ -232,6 +391,8 @@ def run(results: dict, tmpdir=None, flights: int = 100) -> None:
     bench_timing(res)
     res["monte_carlo_white"] = monte_carlo(flights, rho=0.0)
     res["monte_carlo_colored"] = monte_carlo(flights, rho=0.8, seed=8)
+    res["monte_carlo_averaged"] = monte_carlo_averaged(flights)
+    res["monte_carlo_averaged_closed_loop"] = monte_carlo_averaged(flights, unstable=True, seed=12)
     res["monte_carlo_regression_colored"] = monte_carlo_regression(2 * flights, rho=0.8)
     res["monte_carlo_regression_white"] = monte_carlo_regression(2 * flights, rho=0.0, seed=10)
     results["sysid"] = res
@@ -256,6 +417,14 @@ def main() -> None:
             for k, v in mc[m]["per_parameter"].items():
                 print(f"    {k:14s} corr {v['within_2se_corrected']:.2f}  conv {v['within_2se_conventional']:.2f}"
                       f"  bias/sd {v['bias_over_sd']:+.2f}")
+    for case in ("monte_carlo_averaged", "monte_carlo_averaged_closed_loop"):
+        mc = r[case]
+        print(case, "OE converged", mc["oe_converged"], "/", mc["flights"], f"({mc['wall_s']} s)",
+              f"within ±2 corrected SE {mc['output_error']['mean_within_2se_corrected']:.3f}, "
+              f"conventional {mc['output_error']['mean_within_2se_conventional']:.3f}")
+        for k, v in mc["output_error"]["per_parameter"].items():
+            print(f"    {k:14s} corr {v['within_2se_corrected']:.2f}  conv {v['within_2se_conventional']:.2f}"
+                  f"  bias/sd {v['bias_over_sd']:+.2f}")
     for case in ("monte_carlo_regression_colored", "monte_carlo_regression_white"):
         print(case, r[case]["within_2se_corrected"], "conventional", r[case]["within_2se_conventional"])
 

@@ -16,6 +16,8 @@ from samara_cli.table import Table, canonical_json
 
 DT = 0.1
 ZOH = SysidParameters(input_hold="zoh")    # the test flights are simulated with a zero-order hold
+#: the test flights are point samples with white noise (the shipped model describes revolution means)
+POINT = default_model().with_measurement(sampling="sample", noise="white")
 STATES = ("u", "w", "omega", "beta0", "beta1c")
 
 
@@ -41,7 +43,7 @@ def _tables(n_records=2, n=200, seed=0, noise=0.02, jitter=0.0, nan_head=0):
 
 @pytest.fixture(scope="module")
 def doc():
-    return identify(_tables(), default_model(), ZOH, names=["a.parquet", "b.parquet"])
+    return identify(_tables(), POINT, ZOH, names=["a.parquet", "b.parquet"])
 
 
 def test_document_keys(doc):
@@ -62,7 +64,7 @@ def test_document_keys(doc):
     assert sv["converged"] and sv["iterations"] >= 1 and len(sv["segments"]) == 2
     assert len(doc["output_error"]["biases"]) == 2 * 5
     json.dumps(doc, allow_nan=False)           # plain JSON, no NaN
-    assert canonical_json(doc) == canonical_json(identify(_tables(), default_model(), ZOH,
+    assert canonical_json(doc) == canonical_json(identify(_tables(), POINT, ZOH,
                                                           names=["a.parquet", "b.parquet"]))
 
 
@@ -95,7 +97,7 @@ def test_identified_model_predicts_another_flight(doc):
 
 
 def test_nonuniform_times_and_nan_rows():
-    doc = identify(_tables(1, 220, seed=3, jitter=0.2, nan_head=20), default_model(), SysidParameters(stepwise=False))
+    doc = identify(_tables(1, 220, seed=3, jitter=0.2, nan_head=20), POINT, SysidParameters(stepwise=False))
     rec = doc["data"]["records"][0]
     assert rec["resampled"] and rec["n_raw"] == 200
     assert doc["output_error"]["solver"]["converged"]
@@ -113,7 +115,7 @@ def test_unstable_start_uses_multiple_shooting():
         u, y, _ = _sim(A, B[:, 0], 40, rng, 0.01)
         tabs.append(Table({"t": np.arange(40) * DT, "d_theta0": u[:, 0],
                            **{f"d_{s}": y[:, i] for i, s in enumerate(STATES)}}))
-    doc = identify(tabs, default_model(), SysidParameters(stepwise=False, max_growth=3.0, input_hold="zoh"))
+    doc = identify(tabs, POINT, SysidParameters(stepwise=False, max_growth=3.0, input_hold="zoh"))
     sv = doc["output_error"]["solver"]
     assert sv["segment_samples"] is not None and len(sv["segments"]) > 3
     assert "multiple shooting" in sv["shooting"]
@@ -127,17 +129,17 @@ def test_ill_posed_data_names_parameters():
     cols = dict(tabs[0].columns)
     cols["d_theta0"] = np.zeros(100)
     with pytest.raises(IdentificationError, match="X_theta0"):
-        identify([Table(cols)], default_model(), SysidParameters(stepwise=False))
+        identify([Table(cols)], POINT, SysidParameters(stepwise=False))
     with pytest.raises(IdentificationError, match="record of 8 samples.*shorter than 10"):
-        identify([tabs[0].take(np.arange(8))], default_model(), SysidParameters(stepwise=False))
+        identify([tabs[0].take(np.arange(8))], POINT, SysidParameters(stepwise=False))
     # a constant input over a record is confounded with the record's biases
     cols["d_theta0"] = np.full(100, 0.004)
     with pytest.raises(IdentificationError, match=r"(X_theta0, bias_u@0|bias_u@0, X_theta0) are linearly dependent"):
-        identify([Table(cols)], default_model(), SysidParameters(stepwise=False))
+        identify([Table(cols)], POINT, SysidParameters(stepwise=False))
 
 
 def test_stepwise_structure_can_be_estimated():
-    doc = identify(_tables(), default_model(), SysidParameters(use_stepwise_structure=True, f_enter=4, f_remove=4))
+    doc = identify(_tables(), POINT, SysidParameters(use_stepwise_structure=True, f_enter=4, f_remove=4))
     assert doc["structure"]["estimated"] == "stepwise"
     for eq in doc["model"]["equations"]:
         assert sorted(t["regressor"] for t in eq["terms"]) == sorted(doc["structure"]["equations"][eq["name"]]["stepwise"])
@@ -156,3 +158,62 @@ def test_regression_only_model_with_scale_and_fixed_terms():
     assert abs(p["estimate"] - 2.0) < 3 * p["se"] and p["scale"] == 3.0
     assert abs(doc["equation_error"]["equations"]["z"]["biases"][0]["estimate"] - 0.5) < 0.01
     assert doc["output_error"] == {"skipped": "the model has no states (regression equations only)"}
+
+
+def test_instrumental_variables_are_not_attenuated_by_noisy_regressors():
+    """Equation error regresses on noisy states and is biased toward zero; the instrumental-
+    variable estimate (inputs at lags as instruments) that starts output error is not."""
+    from samara_cli.sysid.equation_error import equation_error, instrumental_variables
+    from samara_cli.sysid.prepare import prepare_records
+
+    tabs = _tables(2, 400, seed=8, noise=0.3)
+    recs, _ = prepare_records(tabs, POINT)
+    ee = {t.name: e.result.theta[k] for e in equation_error(recs, POINT, True)
+          for k, t in enumerate(e.equation.estimated_terms)}
+    iv = instrumental_variables(recs, POINT, 10, True)
+    for k in ("X_u", "Omega_Omega", "Omega_beta0"):     # coefficients of noisy states
+        assert ee[k] / STABLE[k] < 0.95                  # attenuated
+        assert abs(iv[k] / STABLE[k] - 1) < 0.5 * abs(ee[k] / STABLE[k] - 1), (k, iv[k], ee[k])
+
+
+def test_single_thread_blas_is_restored():
+    from samara_cli.sysid.blas import _controls, single_thread_blas
+
+    ctl = _controls()
+    before = [get() for get, _ in ctl]
+    with single_thread_blas():
+        assert all(get() == 1 for get, _ in ctl)
+    assert [get() for get, _ in ctl] == before
+
+
+def test_replay_reproduces_the_stage_fits(tmp_path):
+    """model_time_histories(tables, model.json) gives the series behind the stage's fits."""
+    import sys
+    from pathlib import Path
+
+    from samara_cli.sysid.analysis import fit_metrics
+    from samara_cli.sysid.replay import model_time_histories
+    from samara_cli.table import jsonable
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_sysid as bench
+
+    st = structure(default_model())
+    A, B, _, _ = st.matrices(np.array([STABLE[k] for k in st.names]))
+    rng = np.random.default_rng(21)
+    tabs = []
+    for _ in range(2):
+        lev = np.repeat(rng.choice([-1.0, 1.0], size=150) * 0.004, rng.integers(2, 6, size=150))[:150]
+        u, means = bench.averaged_record(A, B[:, 0], lev, x0=rng.normal(size=5) * 0.01)
+        tabs.append(bench.averaged_table(u, means, rng))
+    doc = json.loads(json.dumps(jsonable(identify(tabs, default_model(), SysidParameters(), names=["a", "b"]))))
+    h = model_time_histories(tabs, doc, names=["a", "b"])
+    for method, key in (("output_error", "x_output_error"), ("equation_error", "x_equation_error")):
+        for j, s in enumerate(h["states"]):
+            z = np.concatenate([r["x"][:, j] for r in h["records"]])
+            zh = np.concatenate([r[key][:, j] for r in h["records"]])
+            assert abs(fit_metrics(z, zh)["r2"] - doc[method]["fits"]["x"][s]["r2"]) < 1e-9, (method, s)
+    for j, s in enumerate(h["states"]):
+        z = np.concatenate([r["xdot"][:, j] for r in h["records"]])
+        zh = np.concatenate([r["xdot_equation_error"][:, j] for r in h["records"]])
+        assert abs(fit_metrics(z, zh)["r2"] - doc["equation_error"]["fits"]["xdot"][s]["r2"]) < 1e-9

@@ -130,3 +130,22 @@ def test_random_edits_give_config_error_or_a_model(section, key, value):
         parse_model(d, "m.toml")
     except ConfigError as e:
         assert e.where is not None and e.where.startswith("key ")
+
+
+def test_measurement_keys_sampling_noise_interval():
+    m = default_model()
+    assert m.sampling == "average" and m.interval == ("t_start", "t_end")
+    assert [o.noise for o in m.outputs] == ["differenced"] * 3 + ["white"] * 2
+    p = m.with_measurement(sampling="sample", noise="white")
+    assert p.sampling == "sample" and all(o.noise == "white" for o in p.outputs)
+    assert m.to_dict()["outputs"][0]["noise"] == "differenced" and m.to_dict()["sampling"] == "average"
+    base = {"model": {"states": ["x"], "inputs": ["u"]}, "equations": {"x": {"terms": {"a": "x", "b": "u"}}}}
+    for section, key, value, where in (("model", "sampling", "mean", "key model.sampling"),
+                                       ("model", "interval", ["t0"], "key model.interval")):
+        bad = {**base, section: {**base[section], key: value}}
+        with pytest.raises(ConfigError) as e:
+            parse_model(bad)
+        assert where in str(e.value.where) or where in e.value.one_line()
+    bad = {**base, "outputs": {"x": {"state": "x", "noise": "pink"}}}
+    with pytest.raises(ConfigError, match="noise"):
+        parse_model(bad)

@@ -9,7 +9,8 @@ import pytest
 
 from samara_cli.errors import IdentificationError
 from samara_cli.sysid.model import default_model
-from samara_cli.sysid.output_error import _Problem, output_error, segment_length, split_segments
+from samara_cli.sysid.oe_problem import SegmentProblem
+from samara_cli.sysid.output_error import output_error, segment_length, split_segments
 from samara_cli.sysid.statespace import affine_scan, discretize, structure
 
 #: Table 2 output-error column with X_u made stable (the Monte Carlo truth of bench_sysid.py)
@@ -63,28 +64,35 @@ def test_discretisation_and_scan_match_scipy(st):
     np.testing.assert_allclose(affine_scan(Phi, e)[0], xref, atol=1e-12 * np.abs(xref).max())
 
 
-@pytest.mark.parametrize("hold", ["zoh", "linear"])
-def test_sensitivities_match_finite_differences(st, hold):
+@pytest.mark.parametrize("hold, average, differenced", [
+    ("zoh", False, None), ("linear", False, None), ("cubic", False, [1, 0, 1, 0, 0]),
+    ("zoh", True, None), ("parabolic", True, [1, 1, 1, 0, 0])])
+def test_sensitivities_match_finite_differences(st, hold, average, differenced):
     rng = np.random.default_rng(1)
     A, B, _, _ = st.matrices(_theta(st, STABLE))
     recs = [_sim(A, B[:, 0], 60, rng, 0.01, bias=[0.01, 0, 0.02, 0, 0.001]) for _ in range(2)]
-    P = _Problem(st, DT, [r[0] for r in recs], [r[1] for r in recs], split_segments([60, 60], 25), hold)
+    observed = [np.ones(60, bool), rng.random(60) > 0.1]              # some missing samples
+    P = SegmentProblem(st, DT, [r[0] for r in recs], [r[1] for r in recs], split_segments([60, 60], 25), hold,
+                       observed, average, differenced)
+    assert P.S == 6 and P.L == 20 and P.N == 60 + observed[1].sum()
     g = np.concatenate([_theta(st, STABLE) * (1 + 0.05 * rng.normal(size=13)), rng.normal(size=P.Kg - 13) * 0.01])
-    x0 = rng.normal(size=(P.S, 5)) * 0.01
-    _, _, _, Jg, Jl = P.simulate(g, x0, jac=True)
+    loc = rng.normal(size=(P.S, P.nl)) * 0.01
+    _, _, _, sens = P.simulate(g, loc, jac=True)
+    Jg, Jl = np.swapaxes(sens.Jg, 0, 1), sens.Jl[None] * P.mask[:, :, None, None]
     for k in list(range(13)) + [13, 17, 20, P.Kg - 1]:
         h = 1e-6 * max(abs(g[k]), 1e-3)
         gp, gm = g.copy(), g.copy()
         gp[k] += h
         gm[k] -= h
-        fd = (P.simulate(gp, x0)[1] - P.simulate(gm, x0)[1]) / (2 * h) * P.mask[..., None]
+        fd = -(P.simulate(gp, loc)[2] - P.simulate(gm, loc)[2]) / (2 * h)      # V = z - y (whitened)
         np.testing.assert_allclose(Jg[..., k], fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max() + 1e-14)
     h = 1e-6
-    xp = x0.copy()
-    xp[2, 3] += h
-    fd = (P.simulate(g, xp)[1] - P.simulate(g, x0)[1]) / h * P.mask[..., None]
-    np.testing.assert_allclose(Jl[2, ..., 3], fd[2], rtol=1e-5, atol=1e-9)
-    assert np.all(fd[[0, 1, 3]] == 0)     # an initial state only moves its own segment
+    for j in [3] + ([5] if P.nl > 5 else []):
+        lp = loc.copy()
+        lp[2, j] += h
+        fd = -(P.simulate(g, lp)[2] - P.simulate(g, loc)[2]) / h
+        np.testing.assert_allclose(Jl[2, ..., j], fd[2], rtol=1e-5, atol=1e-9)
+        assert np.all(fd[[0, 1, 3]] == 0)     # a local parameter only moves its own segment
 
 
 def test_converges_to_truth_as_noise_goes_to_zero(st):
@@ -114,7 +122,8 @@ def test_table2_unstable_model_with_multiple_shooting(st):
     recs = [_sim(A, B[:, 0], 50, rng, 1e-3) for _ in range(4)]   # 5 s records: growth e^4.5
     start = truth * (1 + 0.1 * np.random.default_rng(6).normal(size=13))
     res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], start, segment_samples=L)
-    assert len(res.segments) == 4 * 3
+    assert len(res.segments) == 4 * -(-50 // L)                  # at most L samples each
+    assert all(b - a <= L for _, a, b in res.segments)
     assert res.converged, res.reason
     np.testing.assert_allclose(res.theta[:13], truth, rtol=0.03)
     assert np.all(np.abs(res.theta[:13] - truth) < 4 * res.se_colored[:13])

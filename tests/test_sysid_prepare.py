@@ -133,3 +133,47 @@ def test_record_column_splits_records():
     m = parse_model(doc)
     recs, _ = prepare_records([tab.with_columns({"segment": seg})], m)
     assert [(r.name, r.n) for r in recs] == [("table0#0", 55), ("table0#1", 50)]
+
+
+def test_matched_regressors_make_the_smoothed_derivative_exact():
+    """ẋ = a x holds exactly between the 5-point derivative and the matched window means
+    (Simpson), whatever the sampling; with raw samples the slope is biased."""
+    from samara_cli.sysid.prepare import matched_values
+
+    dt, a = 0.125, -1.3
+    t = np.arange(200) * dt
+    x = np.exp(a * t) + 0.3 * np.exp(-0.2 * t)
+    xdot = a * np.exp(a * t) - 0.06 * np.exp(-0.2 * t)
+    d, m = smoothed_derivative(x, dt), matched_values(x, dt)
+    # the window-mean identity: d = mean of ẋ over the windows = the same combination of xdot
+    np.testing.assert_allclose(d[2:-2], matched_values(xdot, dt)[2:-2], rtol=2e-4, atol=1e-6)
+    y = np.exp(a * t)
+    slope_m = np.linalg.lstsq(matched_values(y, dt)[2:-2, None], smoothed_derivative(y, dt)[2:-2], rcond=None)[0][0]
+    slope_r = np.linalg.lstsq(y[2:-2, None], smoothed_derivative(y, dt)[2:-2], rcond=None)[0][0]
+    assert abs(slope_m - a) < 1e-3 * abs(a) < abs(slope_r - a)
+    # Fourier: the matched value is the truncated series itself (all terms kept: the signal)
+    np.testing.assert_allclose(matched_values(m, dt, "fourier", 1e9), m, atol=1e-12)
+
+
+def test_interval_rows_are_consecutive_cells_and_gaps_are_unobserved():
+    """Averaged data: rows are intervals (no interpolation), a dropped revolution is inserted and
+    not observed, and each interval's length comes from (t_start, t_end)."""
+    m = default_model()
+    assert m.sampling == "average" and m.interval == ("t_start", "t_end")
+    rng = np.random.default_rng(3)
+    T = 0.125 * (1 + 0.01 * rng.uniform(-1, 1, 41))
+    edges = np.concatenate([[0.0], np.cumsum(T)])
+    keep = np.ones(41, bool)
+    keep[17] = False                                     # a dropped revolution
+    cols = {"t": 0.5 * (edges[:-1] + edges[1:]), "t_start": edges[:-1], "t_end": edges[1:]}
+    for s in ("u", "w", "omega", "beta0", "beta1c", "theta0"):
+        cols[f"d_{s}"] = rng.normal(size=41)
+    tab = Table({k: v[keep] for k, v in cols.items()})
+    recs, info = prepare_records([tab], m)
+    r = recs[0]
+    assert r.n == 41 and info["records"][0]["unobserved"] == 1
+    assert not r.observed[17] and r.observed[np.arange(41) != 17].all()
+    np.testing.assert_allclose(r.values["u"][keep], cols["d_u"][keep])          # samples untouched
+    np.testing.assert_allclose(r.values["u"][17], 0.5 * (cols["d_u"][16] + cols["d_u"][18]))
+    np.testing.assert_allclose(r.durations[keep], T[keep])
+    np.testing.assert_allclose(info["dt_s"], np.mean(np.diff(cols["t"][keep])[np.abs(np.diff(cols["t"][keep]) - 0.125) < 0.01]))

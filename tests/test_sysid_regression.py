@@ -167,3 +167,35 @@ def test_ill_posed_regressions_name_the_parameters():
     assert "a" in e.value.message and "dup" in e.value.message
     with pytest.raises(IdentificationError, match="too few samples"):
         ols(X[:3], z[:3], ["a", "b", "c"])
+
+
+def test_colored_sandwich_equals_the_toeplitz_double_sum():
+    """Σᵢ Σⱼ W(i)ᵀ R̂(i−j) W(j) with the pooled biased R̂ of the residuals themselves, through the
+    cross-correlation of W and v, equals the explicit double sum (one and several records)."""
+    from samara_cli.sysid.regression import colored_sandwich
+
+    rng = np.random.default_rng(31)
+    W = rng.normal(size=(40, 3, 4))
+    v = rng.normal(size=(40, 3))
+    N = len(v)
+
+    def R(k):
+        return sum(np.outer(v[n + k], v[n]) for n in range(N - k)) / N if k >= 0 else R(-k).T
+
+    ref = sum(W[i].T @ R(i - j) @ W[j] for i in range(N) for j in range(N))
+    np.testing.assert_allclose(colored_sandwich([W], [v]), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    Ws = [rng.normal(size=(n, 3, 2)) for n in (30, 17, 6)]
+    vs = [rng.normal(size=(n, 3)) for n in (30, 17, 6)]
+    edges = np.cumsum([0, 30, 17, 6])
+    Rp = residual_autocorrelation(np.concatenate(vs), list(zip(edges[:-1], edges[1:], strict=True)))
+    ref = sum(toeplitz_quadratic_form(w, Rp) for w in Ws)
+    np.testing.assert_allclose(colored_sandwich(Ws, vs), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_fft_length_is_5_smooth():
+    from scipy.fft import next_fast_len
+
+    from samara_cli.sysid.regression import _fft_len
+
+    for n in (1, 2, 7, 97, 1001, 57624, 86433, 2**20 + 1):
+        assert _fft_len(n) == next_fast_len(n, real=True)

@@ -71,11 +71,27 @@ def _check_output(output: str, inputs) -> None:
 def write_json_atomic(doc: dict, output: str) -> None:
     """Deterministic JSON (sorted keys, NaN -> null) via a temporary file and os.replace."""
     import json
+    import math
     import tempfile
 
     from samara_cli.table import jsonable
 
-    text = json.dumps(jsonable(doc), sort_keys=True, indent=1, allow_nan=False) + "\n"
+    def plain(o):      # identify() already returns plain data: convert only what is left
+        return jsonable(o)
+
+    def finite(o):     # NaN -> null, as jsonable does, without walking the whole document twice
+        if isinstance(o, float) and not math.isfinite(o):
+            return None
+        if isinstance(o, dict):
+            return {k: finite(v) for k, v in o.items()}
+        if isinstance(o, list):
+            return [finite(v) for v in o]
+        return o
+
+    try:
+        text = json.dumps(doc, sort_keys=True, indent=1, allow_nan=False, default=plain) + "\n"
+    except ValueError:                   # a NaN or inf somewhere: the slow path
+        text = json.dumps(finite(jsonable(doc)), sort_keys=True, indent=1, allow_nan=False) + "\n"
     folder = os.path.dirname(os.path.abspath(output))
     fd, tmp = tempfile.mkstemp(prefix=".sysid-", suffix=".json.tmp", dir=folder)
     try:
@@ -106,23 +122,36 @@ def write_json_atomic(doc: dict, output: str) -> None:
 @click.option("--derivative", type=click.Choice(["savgol5", "fourier"]), default="savgol5", show_default=True,
               help="Smoothed differentiation: SIDPAC's 5-point local smoother, or global Fourier smoothing.")
 @click.option("--fourier-cutoff", type=float, default=None, help="Fourier smoothing cutoff, Hz (default fs/4).")
+@click.option("--ee-regressors", type=click.Choice(["matched", "raw"]), default="matched", show_default=True,
+              help="Equation-error regressors: window means matched to the smoothed derivative, or the raw "
+                   "samples (SIDPAC's lesq on deriv).")
 @click.option("--dt", "dt_s", type=float, default=None, help="Uniform grid interval, s (default: median step).")
 @click.option("--max-gap", type=float, default=3.0, show_default=True,
               help="Split a record at a time step above this many median steps.")
 @click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
-@click.option("--input-hold", type=click.Choice(["linear", "zoh"]), default="linear", show_default=True,
-              help="Inputs between samples: linear (per-revolution averages) or held (zero-order hold).")
+@click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic"]),
+              default="auto", show_default=True,
+              help="Inputs between samples. Point samples: zoh, linear or cubic; interval means (the trim "
+                   "table): zoh (constant at the mean) or parabolic/quartic (keep every interval mean). "
+                   "auto: parabolic for interval means, linear for point samples.")
 @click.option("--segment", "segment_s", type=float, default=None,
-              help="Output-error shooting segment, s (0: whole records; default: from the fastest unstable mode).")
+              help="Output-error shooting segment, s (0: whole records; default: from the fastest unstable mode "
+                   "of the estimate, at most --max-segment samples).")
+@click.option("--max-segment", "max_segment", type=int, default=256, show_default=True,
+              help="Longest automatic shooting segment, samples.")
+@click.option("--start-segment", "start_segment", type=int, default=None,
+              help="Start output error on segments this short and double them (continuation), samples.")
+@click.option("--iv-lags", type=int, default=10, show_default=True,
+              help="Also start output error from instrumental-variable estimates (inputs at ±lags); 0: not.")
 @click.option("--max-growth", type=float, default=10.0, show_default=True,
               help="Automatic segments: largest growth of an unstable mode over one segment.")
 @click.option("--max-iterations", type=int, default=50, show_default=True, help="Output-error iteration limit.")
 @click.option("--noise", type=click.Choice(["diagonal", "full"]), default="diagonal", show_default=True,
               help="Output-error residual covariance.")
-@click.option("--horizon", type=float, default=None, help="Step/impulse response length, s (default: longest record).")
+@click.option("--horizon", type=float, default=None, help="Step/impulse response length, s (default: the longest record, at most 20 s).")
 def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_stepwise_structure, run_oe,
-        derivative, fourier_cutoff, dt_s, max_gap, min_record, input_hold, segment_s, max_growth, max_iterations, noise,
-        horizon):
+        derivative, fourier_cutoff, ee_regressors, dt_s, max_gap, min_record, input_hold, segment_s, max_segment,
+        start_segment, iv_lags, max_growth, max_iterations, noise, horizon):
     from samara_cli.commands._common import print_json, warn
     from samara_cli.errors import InputError, SamaraError
     from samara_cli.sysid import DEFAULT_MODEL_PATH, SysidParameters, identify, load_model
@@ -134,9 +163,11 @@ def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_st
     try:
         params = SysidParameters(stepwise=stepwise, f_enter=f_enter, f_remove=f_remove,
                                  use_stepwise_structure=use_stepwise_structure, derivative=derivative,
+                                 ee_regressors=ee_regressors,
                                  fourier_cutoff_hz=fourier_cutoff, dt_s=dt_s, max_gap=max_gap,
                                  min_record_samples=min_record, output_error=run_oe, input_hold=input_hold,
-                                 segment_s=segment_s,
+                                 segment_s=segment_s, max_segment_samples=max_segment,
+                                 start_segment_samples=start_segment, iv_lags=iv_lags,
                                  max_growth=max_growth, max_iterations=max_iterations, noise_covariance=noise,
                                  response_horizon_s=horizon)
     except ValueError as e:

@@ -121,9 +121,17 @@ def simulate(lm: LinearModel, t: np.ndarray, x0: np.ndarray, u: np.ndarray,
 
 
 def model_fits(trim: Any, model: dict | None) -> FitSeries | None:
-    """Measured and model time histories (see module docstring); None without the data columns."""
+    """Measured and model time histories (see module docstring); None without the data columns.
+
+    The sysid stage's own replay (:func:`samara_cli.sysid.replay.model_time_histories`: the
+    same records, measurement model and input hold as the estimate) is used when it can
+    rebuild the model from model.json; otherwise an independent re-simulation on a uniform
+    grid with the documented hold (older model files, hand-written ones)."""
     if trim is None or not model:
         return None
+    replayed = _replay(trim, model)
+    if replayed is not None:
+        return replayed
     states, inputs = structure(model)
     cols, tcol = column_names(model)
     need = [cols[v] for v in states + inputs]
@@ -229,3 +237,30 @@ def autocorrelation(series: list[np.ndarray], max_lag: int) -> tuple[np.ndarray,
         num += ac
     with np.errstate(invalid="ignore", divide="ignore"):
         return num / num[0], total
+
+
+def _replay(trim: Any, model: dict) -> FitSeries | None:
+    try:
+        from samara_cli.sysid.replay import model_time_histories
+
+        h = model_time_histories([trim], model)
+    except Exception:  # an older or hand-written model.json: fall back to re-simulation
+        return None
+    recs = h.get("records") or []
+    if not recs:
+        return None
+    states = tuple(h["states"])
+    cat = lambda key: np.concatenate([np.asarray(r[key], dtype=np.float64) for r in recs])  # noqa: E731
+    x, xdot = cat("x"), cat("xdot")
+    has_oe = all(r.get("x_output_error") is not None for r in recs)
+    x_oe = cat("x_output_error") if has_oe else None
+    xdot_ee = cat("xdot_equation_error")
+    if x_oe is not None and x_oe.shape != x.shape:
+        return None
+    resid = {"equation_error": [np.asarray(r["xdot"]) - np.asarray(r["xdot_equation_error"]) for r in recs],
+             "output_error": ([np.asarray(r["x"]) - np.asarray(r["x_output_error"]) for r in recs] if has_oe else [])}
+    resid = {k: [v[np.isfinite(v).all(axis=1)] for v in vs] for k, vs in resid.items()}
+    rec_id = np.concatenate([np.full(len(r["t"]), i) for i, r in enumerate(recs)])
+    cols, _ = column_names(model)
+    units = tuple(trim.units.get(cols.get(s, s), "") if hasattr(trim, "units") else "" for s in states)
+    return FitSeries(states, cat("t"), rec_id, x, x_oe, xdot, xdot_ee, float(h["dt_s"]), resid, units)

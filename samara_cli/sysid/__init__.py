@@ -6,13 +6,18 @@ regressors of each equation; :func:`identify` turns data tables into the content
 transmission zeros and responses. Modules, by responsibility:
 
 - :mod:`.model`           model.toml loader/validator (and the shipped default)
-- :mod:`.prepare`         records, uniform grid, smoothed derivatives
+- :mod:`.prepare`         records, uniform grid (or consecutive intervals), smoothed
+                          derivatives, matched regressors
 - :mod:`.regression`      OLS, conventional and colored-residual covariances (FFT)
 - :mod:`.stepwise`        modified stepwise regression
-- :mod:`.equation_error`  the regressions of a model
-- :mod:`.statespace`      affine state-space structure, exact discretisation, prefix scan
-- :mod:`.output_error`    maximum-likelihood output error with Cramér–Rao bounds
+- :mod:`.equation_error`  the regressions of a model; instrumental-variable start
+- :mod:`.statespace`      affine state-space structure, exact discretisation (polynomial
+                          input holds, interval means, step-length derivatives), prefix scan
+- :mod:`.oe_problem`      the output-error problem on equal segments, batched
+- :mod:`.oe_solver`       Schur complement, Levenberg–Marquardt step, Cramér–Rao bounds
+- :mod:`.output_error`    maximum-likelihood output error with colored-residual bounds
 - :mod:`.analysis`        modes, transmission zeros, responses, fit metrics
+- :mod:`.blas`            one BLAS thread for the (small) products
 - :mod:`.run`             :func:`identify`
 """
 

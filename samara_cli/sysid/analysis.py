@@ -155,10 +155,10 @@ def responses(A, B, C, D, horizon_s: float, points: int = 201, outputs=None, inp
     for j, iname in enumerate(inputs):
         u = np.zeros((points, m))
         u[:, j] = 1.0
-        _, ys = simulate(A, B, C, D, dt, u)
-        xi, _ = simulate(A, B, C, D, dt, np.zeros((points, m)), x0=B[:, j])
-        yi = xi @ C.T
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):    # an unstable model may overflow: None
+            _, ys = simulate(A, B, C, D, dt, u)
+            xi, _ = simulate(A, B, C, D, dt, np.zeros((points, m)), x0=B[:, j])
+            yi = xi @ C.T
             res["step"][iname] = {o: [float(v) if np.isfinite(v) else None for v in ys[:, i]] for i, o in enumerate(outputs)}
             res["impulse"][iname] = {o: [float(v) if np.isfinite(v) else None for v in yi[:, i]] for i, o in enumerate(outputs)}
     return res

@@ -56,17 +56,24 @@ def _lhs(eq, rec) -> np.ndarray:
     return rec.derivatives[eq.lhs] if eq.kind == "state" else rec.values[eq.lhs]
 
 
-def design(eq, records, terms=None) -> Design:
-    """Regression data of ``eq`` over ``records`` (``terms`` overrides its estimated terms)."""
+def _reg(rec, v, matched: bool) -> np.ndarray:
+    return rec.smoothed[v] if matched and rec.smoothed is not None and v in rec.smoothed else rec.values[v]
+
+
+def design(eq, records, terms=None, matched: bool = False) -> Design:
+    """Regression data of ``eq`` over ``records`` (``terms`` overrides its estimated terms).
+    With ``matched`` a state equation's regressors are the values matched to the smoothed
+    derivative (:func:`samara_cli.sysid.prepare.matched_values`)."""
     terms = eq.estimated_terms if terms is None else terms
+    matched = matched and eq.kind == "state"
     lens = [r.n for r in records]
     edges = np.concatenate([[0], np.cumsum(lens)])
     bounds = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     lhs = np.concatenate([_lhs(eq, r) for r in records])
     fixed = np.zeros_like(lhs)
     for t in eq.fixed_terms:
-        fixed += t.value * t.scale * np.concatenate([r.values[t.regressor] for r in records])
-    cols = [t.scale * np.concatenate([r.values[t.regressor] for r in records]) for t in terms]
+        fixed += t.value * t.scale * np.concatenate([_reg(r, t.regressor, matched) for r in records])
+    cols = [t.scale * np.concatenate([_reg(r, t.regressor, matched) for r in records]) for t in terms]
     names = [t.name for t in terms]
     if eq.bias:
         for k, (a, b) in enumerate(bounds):
@@ -92,12 +99,12 @@ class EquationEstimate:
         return self.result.fitted + (self.design.lhs - self.design.z)
 
 
-def equation_error(records, model) -> list[EquationEstimate]:
+def equation_error(records, model, matched: bool = False) -> list[EquationEstimate]:
     """OLS of every equation of ``model`` over ``records`` (raises IdentificationError naming
-    the parameters when an equation is ill-posed)."""
+    the parameters when an equation is ill-posed); ``matched``: see :func:`design`."""
     out = []
     for eq in model.equations:
-        d = design(eq, records)
+        d = design(eq, records, matched=matched)
         if d.X.shape[1] == 0:
             continue
         res = ols(d.X, d.z, d.names, d.bounds, where=f"equation {eq.name}")
@@ -105,7 +112,8 @@ def equation_error(records, model) -> list[EquationEstimate]:
     return out
 
 
-def stepwise_structure(records, model, f_enter: float, f_remove: float) -> dict[str, StepwiseResult]:
+def stepwise_structure(records, model, f_enter: float, f_remove: float,
+                       matched: bool = False) -> dict[str, StepwiseResult]:
     """Modified stepwise regression over each equation's candidate pool (biases forced in)."""
     from samara_cli.sysid.model import Term
 
@@ -115,7 +123,74 @@ def stepwise_structure(records, model, f_enter: float, f_remove: float) -> dict[
             continue
         scale = {t.regressor: t.scale for t in eq.estimated_terms}
         terms = [Term(c, c, scale.get(c, 1.0)) for c in eq.candidates]
-        d = design(eq, records, terms)
+        d = design(eq, records, terms, matched)
         out[eq.name] = stepwise(d.z, d.X[:, :d.n_terms], list(eq.candidates), d.X[:, d.n_terms:],
                                 f_enter=f_enter, f_remove=f_remove)
+    return out
+
+
+def instrument_matrix(records, model, lags: int) -> tuple[np.ndarray, np.ndarray]:
+    """Instruments for the state equations: every input at lags −p..p (the input is measured
+    without the states' measurement noise, and the states respond to it, directly or through a
+    feedback loop), then one indicator column per record. Returns (Z (N, ·), usable rows (N,)):
+    rows within p samples of a record end are not used."""
+    cols, use = [], []
+    for r in records:
+        U = np.column_stack([r.values[v] for v in model.inputs]) if model.inputs else np.zeros((r.n, 0))
+        Z = np.zeros((r.n, (2 * lags + 1) * U.shape[1]))
+        for j, k in enumerate(range(-lags, lags + 1)):
+            sl_dst = slice(max(0, -k), r.n - max(0, k))
+            sl_src = slice(max(0, k), r.n - max(0, -k))
+            Z[sl_dst, j * U.shape[1]:(j + 1) * U.shape[1]] = U[sl_src]
+        ok = np.zeros(r.n, dtype=bool)
+        ok[lags:r.n - lags] = True
+        cols.append(Z)
+        use.append(ok)
+    Z = np.concatenate(cols)
+    ind = np.zeros((len(Z), len(records)))
+    o = 0
+    for i, r in enumerate(records):
+        ind[o:o + r.n, i] = 1.0
+        o += r.n
+    return np.column_stack([Z, ind]), np.concatenate(use)
+
+
+def instrumental_variables(records, model, lags: int = 10, matched: bool = False) -> dict[str, float] | None:
+    """Two-stage least-squares (instrumental-variable) estimates of the state equations,
+    consistent when the regressors carry measurement noise (equation error is not: noisy
+    regressors bias it toward zero). Used as a second starting point for output error, not
+    reported as an estimate. Returns {parameter or bias name: estimate}, or None when the
+    inputs do not excite the instruments (too few rows, rank deficiency).
+
+    References
+    ----------
+    Söderström, T. and Stoica, P., *Instrumental Variable Methods for System
+    Identification*, Springer, 1983.
+    """
+    if not model.inputs or not records:
+        return None
+    lags = max(1, min(int(lags), (min(r.n for r in records) - 1) // 8))   # short records: fewer lags
+    Z, use = instrument_matrix(records, model, lags)
+    Z = Z[use]
+    if len(Z) <= Z.shape[1] + 5:
+        return None
+    norms = np.linalg.norm(Z, axis=0)
+    Zs = Z[:, norms > 0] / norms[norms > 0]
+    U, s, _ = np.linalg.svd(Zs, full_matrices=False)
+    if s[-1] < 1e-10 * s[0]:
+        U = U[:, s > 1e-10 * s[0]]
+    out: dict[str, float] = {}
+    for eq in model.equations:
+        if eq.kind != "state":
+            continue
+        d = design(eq, records, matched=matched)
+        X, z = d.X[use], d.z[use]
+        Xh = U @ (U.T @ X)                       # regressors projected on the instruments
+        try:
+            theta = np.linalg.solve(Xh.T @ X, Xh.T @ z)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(theta)):
+            return None
+        out.update(dict(zip(d.names, map(float, theta), strict=True)))
     return out

@@ -15,9 +15,15 @@ Regressors of a state equation are states or inputs (so the equations form ẋ =
 response equation may use any column. ``fixed_zero`` lists regressors that are structurally
 zero (stepwise regression never considers them); ``candidates`` is the stepwise pool (default:
 every state and input not fixed to zero, plus the term regressors). Outputs y = Cx + Du are
-written the same way (default: every state measured, y_i = x_i). ``[columns]`` maps a variable
-to its data column (default: the variable's own name). The shipped default
-(``default_model.toml`` beside this module) is the note's Eq. 25 with Table 2's structure.
+written the same way (default: every state measured, y_i = x_i), each with its measurement
+``noise``: ``"white"`` (default) or ``"differenced"`` (the error of a mean over an interval
+computed from the two ends of the interval: lag-1 correlation −½). ``[model] sampling``
+says what a row holds: ``"sample"`` (the value at its time, default) or ``"average"`` (the
+mean over the interval it covers, e.g. one revolution; optional ``interval = [start, end]``
+columns give each interval's exact length). ``[columns]`` maps a variable to its data column
+(default: the variable's own name). The shipped default (``default_model.toml`` beside this
+module) is the note's Eq. 25 with Table 2's structure, read as per-revolution means with
+differenced noise on u, w and Ω.
 
 Example (the Twin Otter regressions of Klein & Morelli, Example 6.3)::
 
@@ -47,9 +53,11 @@ from samara_cli.tomlfile import Section, load_toml
 DEFAULT_MODEL_PATH = Path(__file__).with_name("default_model.toml")
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
-_MODEL_KEYS = {"name", "description", "states", "inputs", "time", "record"}
+_MODEL_KEYS = {"name", "description", "states", "inputs", "time", "record", "sampling", "interval"}
+SAMPLINGS = ("sample", "average")
+NOISES = ("white", "differenced")
 _EQ_KEYS = {"derivative", "response", "bias", "terms", "candidates", "fixed_zero"}
-_OUT_KEYS = {"column", "state", "terms", "bias"}
+_OUT_KEYS = {"column", "state", "terms", "bias", "noise"}
 _TERM_KEYS = {"regressor", "scale", "value", "start"}
 _TOP_KEYS = {"model", "columns", "equations", "outputs"}
 
@@ -126,12 +134,21 @@ class Equation:
 
 @dataclass(frozen=True)
 class Output:
-    """One measured output y = Σ terms over states and inputs (+ optional per-record bias)."""
+    """One measured output y = Σ terms over states and inputs (+ optional per-record bias).
+
+    ``noise``: ``"white"`` (independent per sample) or ``"differenced"``: the measurement error
+    is the difference of independent errors at the two ends of the sample's interval, e.g. a
+    mean over a revolution computed as (value at the end − value at the start)/period, such
+    as the mean velocity from two positions or Ω = 2π/period from two crossing times
+    (lag-1 correlation −½). Output error whitens it exactly by summing the residuals
+    (:mod:`samara_cli.sysid.oe_problem`).
+    """
 
     name: str
     column: str
     terms: tuple[Term, ...]
     bias: bool
+    noise: str = "white"
 
 
 @dataclass(frozen=True)
@@ -153,6 +170,14 @@ class Model:
     outputs : tuple of Output
         Empty for a model without states.
     path : str
+    sampling : {"sample", "average"}
+        What a row holds: the value at its time (``"sample"``), or the mean over the interval
+        it covers, [t − dt/2, t + dt/2] on the uniform grid (``"average"``: per-revolution
+        means). Output error then models each output as the mean of the simulated output over
+        the interval, and the inputs as cell means.
+    interval : tuple of (str, str) or None
+        Columns holding each row's interval start and end, s (averaged data: the exact length
+        of every interval; optional).
     """
 
     name: str
@@ -166,6 +191,8 @@ class Model:
     outputs: tuple[Output, ...]
     path: str = ""
     source: dict = field(default_factory=dict, compare=False, repr=False)
+    sampling: str = "sample"
+    interval: tuple | None = None
 
     @property
     def is_state_space(self) -> bool:
@@ -221,7 +248,23 @@ class Model:
                 terms.append(Term(name, r))
             eqs.append(Equation(e.name, e.lhs, e.kind, tuple(terms), e.bias, e.candidates, e.fixed_zero))
         return Model(self.name, self.description, self.states, self.inputs, self.time, self.record,
-                     self.columns, tuple(eqs), self.outputs, self.path, self.source)
+                     self.columns, tuple(eqs), self.outputs, self.path, self.source, self.sampling,
+                     self.interval)
+
+    def with_measurement(self, sampling: str | None = None, noise: str | dict | None = None) -> Model:
+        """The model with another measurement description: ``sampling`` (``"sample"`` or
+        ``"average"``) and the output ``noise`` (one kind for all outputs, or a dict
+        output -> kind)."""
+        from dataclasses import replace
+
+        if sampling is not None and sampling not in SAMPLINGS:
+            raise ValueError(f"sampling must be one of {SAMPLINGS}")
+        kinds = {o.name: (noise.get(o.name, o.noise) if isinstance(noise, dict) else (noise or o.noise))
+                 for o in self.outputs}
+        if any(k not in NOISES for k in kinds.values()):
+            raise ValueError(f"noise must be one of {NOISES}")
+        outs = tuple(replace(o, noise=kinds[o.name]) for o in self.outputs)
+        return replace(self, outputs=outs, sampling=sampling or self.sampling)
 
     def to_dict(self) -> dict:
         """Canonical plain-data form (stored in model.json)."""
@@ -233,12 +276,29 @@ class Model:
             "name": self.name, "description": self.description,
             "states": list(self.states), "inputs": list(self.inputs),
             "time": self.time, "record": self.record, "columns": dict(self.columns),
+            "sampling": self.sampling, "interval": list(self.interval) if self.interval else None,
             "equations": [{"name": e.name, "lhs": e.lhs, "kind": e.kind, "bias": e.bias,
                            "terms": terms(e.terms), "candidates": list(e.candidates),
                            "fixed_zero": list(e.fixed_zero)} for e in self.equations],
-            "outputs": [{"name": o.name, "column": o.column, "bias": o.bias, "terms": terms(o.terms)}
-                        for o in self.outputs],
+            "outputs": [{"name": o.name, "column": o.column, "bias": o.bias, "noise": o.noise,
+                         "terms": terms(o.terms)} for o in self.outputs],
         }
+
+
+def model_from_dict(d: dict) -> Model:
+    """The :class:`Model` of :meth:`Model.to_dict` output (the ``model`` entry of model.json)."""
+    def terms(ts):
+        return tuple(Term(t["name"], t["regressor"], float(t.get("scale", 1.0)),
+                          None if t.get("value") is None else float(t["value"])) for t in ts)
+
+    eqs = tuple(Equation(e["name"], e["lhs"], e["kind"], terms(e["terms"]), bool(e["bias"]),
+                         tuple(e.get("candidates", ())), tuple(e.get("fixed_zero", ()))) for e in d["equations"])
+    outs = tuple(Output(o["name"], o["column"], terms(o["terms"]), bool(o["bias"]), o.get("noise", "white"))
+                 for o in d.get("outputs", ()))
+    interval = d.get("interval")
+    return Model(d.get("name", ""), d.get("description", ""), tuple(d["states"]), tuple(d["inputs"]),
+                 d.get("time", "t"), d.get("record"), dict(d.get("columns", {})), eqs, outs, "", {},
+                 d.get("sampling", "sample"), tuple(interval) if interval else None)
 
 
 # -- parsing ------------------------------------------------------------------------
@@ -331,6 +391,14 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
         raise m.fail("inputs", f"{', '.join(both)} is also a state")
     time = m.string("time", "t")
     record = m.string("record") if m.has("record") else None
+    sampling = m.string("sampling", "sample")
+    if sampling not in SAMPLINGS:
+        raise m.fail("sampling", f"must be one of {', '.join(SAMPLINGS)}, got {sampling!r}")
+    interval = None
+    if m.has("interval"):
+        interval = _names(m, "interval")
+        if len(interval) != 2:
+            raise m.fail("interval", f"must name two columns (start, end), got {list(interval)!r}")
     sv = set(states) | set(inputs)
 
     cols = top.section("columns", {})
@@ -428,15 +496,18 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
             bias = os_.raw("bias", False)
             if not isinstance(bias, bool):
                 raise os_.fail("bias", f"must be true or false, got {bias!r}")
-            outputs.append(Output(oname, column, terms, bias))
+            noise = os_.string("noise", "white")
+            if noise not in NOISES:
+                raise os_.fail("noise", f"must be one of {', '.join(NOISES)}, got {noise!r}")
+            outputs.append(Output(oname, column, terms, bias, noise))
     elif states:
         outputs = [Output(s, columns.get(s, s), (Term(f"C_{s}", s, 1.0, 1.0),), False) for s in states]
 
     model = Model(name, description, states, inputs, time, record, {}, tuple(equations), tuple(outputs),
-                  path, data)
+                  path, data, sampling, interval)
     full_cols = {v: columns.get(v, v) for v in model.variables()}
     return Model(name, description, states, inputs, time, record, full_cols, tuple(equations),
-                 tuple(outputs), path, data)
+                 tuple(outputs), path, data, sampling, interval)
 
 
 def load_model(path: str | os.PathLike | None = None) -> Model:

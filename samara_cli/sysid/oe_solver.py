@@ -3,28 +3,14 @@ initial states eliminated by a Schur complement, the Levenberg–Marquardt step 
 concentrated in R (rank-q Woodbury correction), and the Cramér–Rao bound with identifiability
 checks. Used by :mod:`samara_cli.sysid.output_error`.
 
-Layout: ``Jg`` (S, L, q, Kg) sensitivities of the outputs to the global parameters (structural
-and biases), ``Jl`` (S, L, q, n) to each segment's initial state; ``V`` (S, L, q) residuals;
-padded samples are zero.
+Layout: M = Σ SᵀR⁻¹S in blocks ``Mgg`` (Kg, Kg) of the global parameters (structural and
+biases), ``Mgl`` (S, Kg, n) global × each segment's initial state, ``Mll`` (S, n, n) per
+segment (from :func:`samara_cli.sysid.oe_problem.normal_blocks`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def apply_stack(dM: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """out[s, l, i, k] = Σⱼ dM[k, i, j] X[s, l, j] as one matrix product."""
-    K, a, b = dM.shape
-    out = X.reshape(-1, b) @ dM.reshape(K * a, b).T              # (S·L, K·a)
-    return np.swapaxes(out.reshape(*X.shape[:-1], K, a), -1, -2)
-
-
-def left_stack(C: np.ndarray, XS: np.ndarray) -> np.ndarray:
-    """out[s, l, a, k] = Σᵢ C[a, i] XS[s, l, i, k] as one matrix product."""
-    S, L, n, K = XS.shape
-    out = np.swapaxes(XS, 2, 3).reshape(-1, n) @ C.T              # (S·L·K, q)
-    return np.swapaxes(out.reshape(S, L, K, C.shape[0]), 2, 3)
 
 
 def noise_covariance(V: np.ndarray, N: int, full: bool, floor: np.ndarray) -> np.ndarray:
@@ -36,24 +22,6 @@ def noise_covariance(V: np.ndarray, N: int, full: bool, floor: np.ndarray) -> np
     return R
 
 
-def normal_blocks(Jg, Jl, V, Rinv):
-    """Blocks of M = Σ SᵀR⁻¹S and g = Σ SᵀR⁻¹v: global, per-segment local and cross terms."""
-    S, L, q, Kg = Jg.shape
-    n = Jl.shape[-1]
-    WJg = left_stack(Rinv, Jg)
-    WJl = left_stack(Rinv, Jl)
-    Jg2, WJg2 = Jg.reshape(S, L * q, Kg), WJg.reshape(S, L * q, Kg)
-    Jl2, WJl2 = Jl.reshape(S, L * q, n), WJl.reshape(S, L * q, n)
-    Mgg = Jg2.reshape(-1, Kg).T @ WJg2.reshape(-1, Kg)
-    Mgl = np.swapaxes(WJg2, 1, 2) @ Jl2                   # (S, Kg, n)
-    Mll = np.swapaxes(Jl2, 1, 2) @ WJl2                   # (S, n, n)
-    # per-output gradients Σ S_aᵀ (R⁻¹v)_a (their sum is the gradient)
-    RV = V @ Rinv.T
-    ggq = np.einsum("slak,sla->ka", Jg, RV)
-    glq = np.einsum("slak,sla->ska", Jl, RV)
-    return Mgg, Mgl, Mll, ggq, glq
-
-
 def schur_solve(Mgg, Mgl, Mll, gg, gl, lam):
     """Damped Schur-complement solve of M x = rhs for r right-hand sides.
 
@@ -61,14 +29,18 @@ def schur_solve(Mgg, Mgl, Mll, gg, gl, lam):
     right-hand sides. Returns (xg (Kg, r), xl (S, n, r), Schur matrix, Mll⁻¹ Mlg (S, n, Kg)).
     """
     n = Mll.shape[-1]
-    Dll = Mll + lam * np.einsum("sii->si", Mll)[:, :, None] * np.eye(n)
+    dii = np.einsum("sii->si", Mll)
+    # a segment without observed samples has Mll = 0: a vanishing ridge keeps it invertible
+    ridge = 1e-13 * np.max(dii, axis=1, keepdims=True) + 1e-300
+    Dll = Mll + (lam * dii + ridge)[:, :, None] * np.eye(n)
     Dgg = Mgg + lam * np.diag(np.diag(Mgg))
     Dinv = np.linalg.inv(Dll)                                   # (S, n, n)
-    G = Dinv @ np.swapaxes(Mgl, 1, 2)                           # (S, n, Kg) = Mll^-1 Mlg
-    Sch = Dgg - np.einsum("skj,sjl->kl", Mgl, G)
-    rhs = gg - np.einsum("skj,sjr->kr", Mgl, Dinv @ gl)
+    Mlg = np.swapaxes(Mgl, 1, 2)                                # (S, n, Kg)
+    G = Dinv @ Mlg                                              # Mll^-1 Mlg
+    Sch = Dgg - np.tensordot(Mgl, G, axes=([0, 2], [0, 1]))
+    rhs = gg - np.tensordot(Mgl, Dinv @ gl, axes=([0, 2], [0, 1]))
     dg = np.linalg.lstsq(Sch, rhs, rcond=None)[0] if Sch.size else np.zeros_like(gg)
-    dl = Dinv @ (gl - np.einsum("skj,kr->sjr", Mgl, dg))
+    dl = Dinv @ (gl - Mlg @ dg)
     return dg, dl, Sch, G
 
 
@@ -90,11 +62,11 @@ def lm_step(Mgg, Mgl, Mll, ggq, glq, lam, N, concentrated):
     Xg, Xl, _, _ = schur_solve(Mgg, Mgl, Mll, np.concatenate([gg[:, None], Ug], 1),
                           np.concatenate([gl[..., None], Ul], 2), lam)
     xg, xl, Yg, Yl = Xg[:, 0], Xl[..., 0], Xg[:, 1:], Xl[..., 1:]
-    cap = np.eye(q) - (Ug.T @ Yg + np.einsum("snq,snr->qr", Ul, Yl))
+    cap = np.eye(q) - (Ug.T @ Yg + np.tensordot(Ul, Yl, axes=([0, 1], [0, 1])))
     w = np.linalg.eigvalsh(0.5 * (cap + cap.T))
     if w[0] <= 0.05:                   # far from the optimum: the plain Gauss–Newton step
         return xg, xl
-    coef = np.linalg.solve(cap, Ug.T @ xg + np.einsum("snq,sn->q", Ul, xl))
+    coef = np.linalg.solve(cap, Ug.T @ xg + np.tensordot(Ul, xl, axes=([0, 1], [0, 1])))
     return xg + Yg @ coef, xl + Yl @ coef
 
 

@@ -2,36 +2,62 @@
 
 What it does
 ------------
-- Model: x(i+1) = Φ x(i) + Gu u(i) + Gv u(i+1) + Γ₁ b_r, y(i) = C x(i) + D u(i) + c_r, the
-  exact discretisation of ẋ = Ax + Bu + b on the uniform grid (:mod:`.statespace`) for an
-  input held over each step (zero-order hold, Gv = 0) or linear between samples (first-order
-  hold: what linear resampling of per-revolution averages implies; the stage's default).
+- Model: x(i+1) = Φ x(i) + Σⱼ Gⱼ u(i+oⱼ) + Γ₁ b_r, y(i) = C x(i) + D u(i) + c_r, the exact
+  discretisation of ẋ = Ax + Bu + b on the uniform grid (:mod:`.statespace`) for an input
+  held over each step (zero-order hold), linear between samples (first-order hold) or cubic
+  through the four nearest samples.
 - Parameters: the structural θ (A, B, C, D entries), per record r the equation biases b_r and
   output biases c_r, and per *segment* an initial state x0.
-- **Unstable models (multiple shooting without continuity constraints).** A record may be cut
-  into segments, each with its own free initial state, so that an unstable mode cannot grow
-  without bound inside a segment; the segment length is chosen by the caller (see
-  :func:`segment_length`: the fastest unstable mode of the starting model may grow by at most
-  a factor ``max_growth`` over a segment). Segments are not constrained to join: this is the
-  "short records" form of multiple shooting; it gives up the information carried by the
-  continuity between segments, in exchange for a well-posed problem whatever the instability.
-  Residuals stay in time order per record, so the colored-residual correction spans segments.
+- **Unstable models (multiple shooting without continuity constraints).** A record is cut
+  into segments of at most L samples, each with its own free initial state, so that an
+  unstable mode cannot grow without bound inside a segment (:func:`segment_length`: the
+  fastest unstable mode may grow by at most a factor ``max_growth`` over a segment).
+  Segments are not constrained to join: this is the "short records" form of multiple
+  shooting; it gives up the information carried by the continuity between segments, in
+  exchange for a well-posed problem whatever the instability. Residuals stay in time order per
+  record, so the colored-residual correction spans segments. With ``max_growth`` the segment
+  length follows the *estimate*, not only the start: when an iterate is more unstable than the
+  segments allow they are cut shorter (this never increases the cost: the new initial states
+  are the model's own states there).
+- **Starts.** ``starts`` gives other starting points (the stage passes instrumental-variable
+  estimates beside the equation-error ones): a few iterations run from each and the most
+  likely one goes on (equation error is attenuated toward zero by noisy regressors, badly
+  so when most of a long log is quiet trim; the shortest segment length any start asks for
+  is used). With ``start_segment_samples`` the first fit uses short segments and doubles them
+  up to the target (continuation in the shooting horizon; optional).
+- **Measurement model** (:mod:`.oe_problem`): point samples, or interval means (the exact
+  mean of the simulated output over each interval, inputs reconstructed from the interval
+  means, intervals of unequal length corrected to first order); white or differenced noise
+  (whitened exactly by running sums with a free offset per segment).
+- **Closed-loop data.** An input computed by feedback of the states (a stabilising loop) is
+  still a known, measured input: with measurement noise only (no process noise), the output
+  residuals are independent of the input and the estimate is consistent. (Equation error is
+  not: its regressors carry the measurement noise and the feedback makes them collinear.)
 - Cost: the negative log-likelihood J = ½ Σᵢ v(i)ᵀR⁻¹v(i) + (N/2) ln det R, with the residual
   covariance R re-estimated from the residuals at every iteration (diagonal by default, as
   SIDPAC; ``noise="full"`` for the full matrix). Each iteration is a Levenberg–Marquardt step
   with analytic sensitivities (exact discrete sensitivities via the Fréchet derivative of
-  expm, propagated by the same prefix scan as the states); with a diagonal R the Hessian is
-  that of the likelihood concentrated in R (M − (2/N)Σₐ gₐgₐᵀ, a rank-q correction of the
-  Gauss–Newton M = Σ SᵀR⁻¹S), which converges quadratically where plain relaxation (R held
-  during the step) converges linearly; a step is accepted when J decreases. The per-segment initial states are eliminated by a Schur complement
-  (block-diagonal), so the cost of an iteration grows linearly with the number of segments.
-- Convergence: the accepted step is below ``tol`` standard deviations
-  (√(δᵀMδ) < tol) or the cost changes by less than 1e-12 relative; otherwise the iteration
-  limit, or a cost that cannot be decreased, is reported (``converged=False``).
+  expm, propagated through the same batched recursion as the states, :mod:`.oe_problem`);
+  with a diagonal R the Hessian is that of the likelihood concentrated in R
+  (M − (2/N)Σₐ gₐgₐᵀ, a rank-q correction of the Gauss–Newton M = Σ SᵀR⁻¹S), which converges
+  quadratically where plain relaxation (R held during the step) converges linearly; a step is
+  accepted when J decreases; after each step the local parameters are also re-solved by a
+  Gauss–Newton step of their own (variable projection, kept when it lowers J). The
+  per-segment local parameters are eliminated by a Schur complement (block-diagonal), so an
+  iteration costs O(N) whatever the number of segments; the sensitivities of the iterations
+  are single precision (the final bounds double).
+- Convergence: the accepted step is below ``tol`` standard deviations (√(δᵀMδ) < tol), or the
+  cost changes by less than 1e-12 relative, or by less than 1e-3 over five steps (crawling
+  along a flat valley of the likelihood: a gain of Δ is √(2Δ) standard deviations, so the
+  estimate is within 0.05 of them of the optimum along it); otherwise the iteration limit, or
+  a cost that cannot be decreased, is reported (``converged=False``).
 - Bounds: Cramér–Rao M⁻¹, M = Σ SᵀR⁻¹S, and the colored-residual correction
   M⁻¹[Σᵢ Σⱼ S(i)ᵀR⁻¹R̂vv(i−j)R⁻¹S(j)]M⁻¹ with R̂vv the biased residual auto/cross-correlation
   (pooled over records, sums within records, by FFT). Reported for the structural parameters
-  and biases; the initial-state directions are projected out exactly (Schur complement).
+  and biases; the initial-state directions are projected out exactly (Schur complement). Both
+  are scaled by Nq/(Nq − p) for the p parameters fitted (with many short segments the initial
+  states take a noticeable share of the degrees of freedom, and R̂ = Σvvᵀ/N is low by that
+  share).
 
 References
 ----------
@@ -48,17 +74,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid.oe_solver import (
-    apply_stack,
-    crb_bounds,
-    left_stack,
-    lm_step,
-    noise_covariance,
-    normal_blocks,
-    schur_solve,
-)
-from samara_cli.sysid.regression import residual_autocorrelation, toeplitz_quadratic_form
-from samara_cli.sysid.statespace import Structure, affine_scan, discretize
+from samara_cli.sysid.oe_problem import SegmentProblem, effective_sensitivities, normal_blocks, split_segments
+from samara_cli.sysid.oe_solver import crb_bounds, lm_step, noise_covariance, schur_solve
+from samara_cli.sysid.regression import colored_sandwich
+from samara_cli.sysid.statespace import Structure
+
+__all__ = ["OEResult", "output_error", "predict", "segment_length", "split_segments"]
+
+#: iterations from each starting point before the most likely one is continued
+RACE_ITERATIONS = 3
+#: convergence also when the negative log-likelihood fell by less than STALL_COST over the last
+#: STALL_ITERATIONS accepted steps
+STALL_ITERATIONS = 5
+STALL_COST = 1e-3
 
 
 @dataclass(frozen=True)
@@ -75,18 +103,29 @@ class OEResult:
     n_structural : int
     segments : list of (record, start, stop)
     x0 : ndarray (S, n)
-        Estimated initial state of each segment.
+        Estimated initial state of each segment (for interval means: the mean state over the
+        segment's first interval, the model state at its first sample).
+    x0_boundary : ndarray (S, n)
+        The state at the start of each segment (equal to ``x0`` for point samples).
     bias, out_bias : ndarray (R, n), (R, q)
     R : ndarray (q, q)
         Residual covariance at convergence.
     states, outputs, residuals : list of ndarray
-        Per record: model states (N, n), model outputs (N, q), residuals (N, q).
+        Per record: model states (N, n), model outputs (N, q), residuals (N, q) (zero at
+        unobserved samples).
     iterations : int
+        Over all stages.
     cost : float
         Negative log-likelihood (without the constant).
     cost_history : list of float
+        Of the final stage.
     converged : bool
     reason : str
+    segment_samples : int
+        Segment length of the final stage (the longest record when whole records are used).
+    stages : list of dict
+        ``{"segment_samples", "segments", "iterations", "converged", "reason", "cost"}`` per
+        stage of the continuation.
     warnings : list of str
     """
 
@@ -108,6 +147,9 @@ class OEResult:
     cost_history: list
     converged: bool
     reason: str
+    segment_samples: int = 0
+    stages: list = field(default_factory=list)
+    x0_boundary: np.ndarray | None = None
     warnings: list = field(default_factory=list)
 
     @property
@@ -124,109 +166,132 @@ def segment_length(A: np.ndarray, dt: float, max_growth: float = 10.0, min_sampl
     ``max_growth``; None when A has no growing mode (whole records are used)."""
     lam = np.linalg.eigvals(A)
     sigma = float(np.max(lam.real)) if len(lam) else 0.0
+    if not np.isfinite(sigma):
+        return int(min_samples)
     if sigma <= 1e-12:
         return None
     return max(int(min_samples), int(np.floor(np.log(max_growth) / sigma / dt)) + 1)
 
 
-def split_segments(lengths: list[int], segment_samples: int | None) -> list[tuple[int, int, int]]:
-    """(record, start, stop) segments: each record cut into ⌊N/L⌋ near-equal parts."""
-    segs = []
-    for r, n in enumerate(lengths):
-        k = 1 if not segment_samples or segment_samples >= n else max(1, n // int(segment_samples))
-        edges = np.round(np.linspace(0, n, k + 1)).astype(int)
-        segs += [(r, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
-    return segs
+def _names(st: Structure, nrec: int) -> tuple:
+    out = list(st.names)
+    out += [f"bias_{st.states[i]}@{r}" for r in range(nrec) for i in st.bias_states]
+    out += [f"bias_y_{st.outputs[j]}@{r}" for r in range(nrec) for j in st.bias_outputs]
+    return tuple(out)
 
 
-class _Problem:
-    """The output-error problem on padded segment arrays (S segments × L samples)."""
+class _Fit:
+    """Levenberg–Marquardt on one segmentation (the inner loop of :func:`output_error`)."""
 
-    def __init__(self, st: Structure, dt, inputs, outputs, segments, hold: str = "zoh"):
-        self.st, self.dt, self.hold = st, dt, hold
-        self.segments = segments
-        self.nrec = len(inputs)
-        S = len(segments)
-        L = max(b - a for _, a, b in segments)
-        m, q = st.m, st.q
-        self.S, self.L = S, L
-        self.U = np.zeros((S, L, m))
-        self.Z = np.zeros((S, L, q))
-        self.mask = np.zeros((S, L), dtype=bool)
-        for s, (r, a, b) in enumerate(segments):  # over segments
-            self.U[s, :b - a] = inputs[r][a:b]
-            self.Z[s, :b - a] = outputs[r][a:b]
-            self.mask[s, :b - a] = True
-        self.rec = np.array([r for r, _, _ in segments])
-        self.K = len(st.names)
-        self.nb, self.nc = len(st.bias_states), len(st.bias_outputs)
-        self.Kg = self.K + self.nrec * (self.nb + self.nc)
-        self.N = int(self.mask.sum())
+    #: also try the local parameters re-solved after each step (variable projection)
+    varpro = True
+    #: double-precision sensitivities in the iterations (single precision is ample for a step
+    #: direction; the final statistics always use double)
+    precise = False
 
-    # parameter vector: [structural K | b (nrec*nb) | c (nrec*nc)] + x0 (S*n) kept separately
-    def unpack(self, g):
-        st = self.st
-        b = np.zeros((self.nrec, st.n))
-        c = np.zeros((self.nrec, st.q))
-        o = self.K
-        b[:, list(st.bias_states)] = g[o:o + self.nrec * self.nb].reshape(self.nrec, self.nb)
-        o += self.nrec * self.nb
-        c[:, list(st.bias_outputs)] = g[o:o + self.nrec * self.nc].reshape(self.nrec, self.nc)
-        return g[:self.K], b, c
+    def __init__(self, P: SegmentProblem, full: bool, floor: np.ndarray):
+        self.P, self.full, self.floor = P, full, floor
 
-    def simulate(self, g, x0, jac=False):
-        st = self.st
-        th, b, c = self.unpack(g)
-        A, B, C, D = st.matrices(th)
-        d = discretize(A, B, self.dt, st.dA, st.dB, hold=self.hold) if jac else \
-            discretize(A, B, self.dt, hold=self.hold)
-        Phi, G1 = d.Phi, d.G1
-        bs, cs = b[self.rec], c[self.rec]
-        e = np.zeros((self.S, self.L, st.n))
-        e[:, 0] = x0
-        e[:, 1:] = self.U[:, :-1] @ d.Gu.T + self.U[:, 1:] @ d.Gv.T + (bs @ G1.T)[:, None, :]
-        with np.errstate(over="ignore", invalid="ignore"):
-            X = affine_scan(Phi, e)
-            Y = X @ C.T + self.U @ D.T + cs[:, None, :]
-        V = np.where(self.mask[..., None], self.Z - Y, 0.0)
-        if not jac:
-            return X, Y, V
-        S, L, n, q = self.S, self.L, st.n, st.q
-        # structural sensitivities: e_k(i) = dPhi_k x(i-1) + dGu_k u(i-1) + dGv_k u(i) + dG1_k b
-        eS = np.zeros((S, L, n, self.K))
-        eS[:, 1:] = (apply_stack(d.dPhi, X[:, :-1]) + apply_stack(d.dGu, self.U[:, :-1]) + apply_stack(d.dGv, self.U[:, 1:])
-                     + apply_stack(d.dG1, bs[:, None, :]))
-        with np.errstate(over="ignore", invalid="ignore"):
-            XS = affine_scan(Phi, eS)
-            Jg = np.zeros((S, L, q, self.Kg))
-            Jg[..., :self.K] = left_stack(C, XS) + apply_stack(st.dC, X) + apply_stack(st.dD, self.U)
-            # bias sensitivities (same for every segment): response to a unit constant bias
-            if self.nb:
-                eb = np.zeros((1, L, n, self.nb))
-                eb[0, 1:] = G1[:, list(st.bias_states)]
-                Yb = left_stack(C, affine_scan(Phi, eb))[0]
-            # initial-state sensitivities C Phi^i
-            ex = np.zeros((1, L, n, n))
-            ex[0, 0] = np.eye(n)
-            Jl = np.broadcast_to(left_stack(C, affine_scan(Phi, ex))[0], (S, L, q, n)).copy()
-        eyeq = np.eye(q)[:, list(st.bias_outputs)]
-        for r in range(self.nrec):  # over records: place each record's bias columns
-            segs = self.rec == r
-            if self.nb:
-                o = self.K + r * self.nb
-                Jg[segs, :, :, o:o + self.nb] = Yb
-            if self.nc:
-                o = self.K + self.nrec * self.nb + r * self.nc
-                Jg[segs, :, :, o:o + self.nc] = eyeq
-        Jg *= self.mask[:, :, None, None]
-        Jl *= self.mask[:, :, None, None]
-        return X, Y, V, Jg, Jl
+    def cost(self, V) -> float:
+        if not np.all(np.isfinite(V)):
+            return np.inf
+        R = noise_covariance(V, self.P.N, self.full, self.floor)
+        Ri = np.linalg.inv(R)
+        Vf = V.reshape(-1, V.shape[-1])
+        return 0.5 * float(np.einsum("ia,ab,ib->", Vf, Ri, Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
+
+    def run(self, g, xs, max_iterations: int, tol: float):
+        """Levenberg–Marquardt on the global and local parameters together, with the local
+        ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
+        step of their own (they enter the residuals linearly, so
+        this is exact in one step up to the concentration in R; kept when it lowers the cost:
+        variable projection, which removes the slow linear convergence that the coupling of
+        many initial states to the dynamics otherwise causes). The damping follows the gain
+        ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
+        doubled, then redoubled, on a failed step). Returns (g, loc, cost history, converged,
+        reason, iterations)."""
+        P = self.P
+        V = P.simulate(g, xs)[2]
+        if not np.all(np.isfinite(V)):
+            raise IdentificationError("output error: the starting model diverges in simulation "
+                                      "(unstable over the segments used); use shorter segments (--segment)")
+        history = [self.cost(V)]
+        if not np.isfinite(history[0]):
+            raise IdentificationError("output error: the starting model diverges in simulation "
+                                      "(unstable over the segments used); use shorter segments (--segment)")
+        lam, nu = 1e-3, 2.0
+        converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
+        for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
+            _, _, V, sens = P.simulate(g, xs, jac=True, precise=self.precise)
+            R = noise_covariance(V, P.N, self.full, self.floor)     # re-estimated at every iteration
+            Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
+            gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
+            dgg, dll = np.diag(Mgg), np.einsum("sii->si", Mll)
+            for _ in range(16):
+                dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
+                # the linearised local update, and the exact re-solve of the locals (variable
+                # projection): the better of the two
+                xt = xs + dl
+                Vt = P.simulate(g + dg, xt)[2]
+                c_try = self.cost(Vt)
+                pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
+                if self.varpro and np.isfinite(c_try):
+                    xp, Vp = P.refine_locals(g + dg, xt, Vt, P.N, not self.full, self.full, self.floor)
+                    c_p = self.cost(Vp)
+                    if c_p < c_try:
+                        xt, c_try = xp, c_p
+                if c_try < history[-1]:
+                    rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
+                    lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
+                    nu = 2.0
+                    break
+                lam *= nu
+                nu *= 2.0
+            else:
+                converged = True
+                reason = "the cost cannot be decreased further (minimum to machine precision)"
+                break
+            step = float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
+                         + np.einsum("si,sij,sj->", dl, Mll, dl))
+            g, xs = g + dg, xt
+            history.append(c_try)
+            rel = abs(history[-1] - history[-2]) / max(abs(history[-1]), P.N)
+            if np.sqrt(max(step, 0.0)) < tol:
+                converged, reason = True, f"step below {tol:g} standard deviations"
+                break
+            if rel < 1e-12:
+                converged, reason = True, "relative change of the cost below 1e-12"
+                break
+            if len(history) > STALL_ITERATIONS and history[-STALL_ITERATIONS - 1] - history[-1] < STALL_COST:
+                # crawling along a flat valley: a likelihood gain of Δ is √(2Δ) standard
+                # deviations along the step, here under 0.05 over the last iterations
+                converged = True
+                reason = (f"the likelihood gained less than {STALL_COST:g} over {STALL_ITERATIONS} iterations "
+                          "(within 0.05 standard deviations of the optimum along the valley)")
+                break
+        return g, xs, history, converged, reason, it
+
+
+def _problem(st, dt, inputs, outputs, L, hold, observed, average, differenced, durations=None):
+    segs = split_segments([len(z) for z in outputs], L)
+    return SegmentProblem(st, dt, inputs, outputs, segs, hold, observed, average, differenced, durations)
+
+
+def _carry_states(P_old: SegmentProblem, X_old: np.ndarray, P_new: SegmentProblem, g) -> np.ndarray:
+    """Local parameters of a new segmentation: the old fit's model states at its starts, and
+    the best offsets of the differenced outputs."""
+    per = P_old.per_record(X_old)
+    return P_new.with_offsets(g, np.array([per[r][a] for r, a, _ in P_new.segments]))
 
 
 def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: np.ndarray,
                  bias0: np.ndarray | None = None, out_bias0: np.ndarray | None = None,
                  segment_samples: int | None = None, max_iterations: int = 50, tol: float = 1e-3,
-                 noise: str = "diagonal", x0: np.ndarray | None = None, hold: str = "zoh") -> OEResult:
+                 noise: str = "diagonal", x0: np.ndarray | None = None, hold: str = "zoh",
+                 observed: list | None = None, max_growth: float | None = None,
+                 start_segment_samples: int | None = None, min_segment_samples: int = 10,
+                 average: bool = False, differenced=None, starts: list | None = None,
+                 durations: list | None = None) -> OEResult:
     """Maximum-likelihood output-error estimate (see the module docstring).
 
     Parameters
@@ -244,16 +309,37 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
         Starting equation biases per record (entries of equations without bias ignored).
     out_bias0 : ndarray (R, q), optional
     segment_samples : int, optional
-        Shooting segment length (None: whole records).
+        Longest shooting segment (None: whole records).
     max_iterations : int
+        Iteration limit of the final fit (each continuation stage gets half of it).
     tol : float
         Convergence when the step is below ``tol`` standard deviations.
     noise : {"diagonal", "full"}
         Form of the residual covariance R.
     x0 : ndarray (S, n), optional
-        Starting initial states (default: least squares from the first sample of each segment).
-    hold : {"zoh", "linear"}
-        Input between samples: held (zero-order hold) or linear (first-order hold).
+        Starting initial states of the first fit's segments (default: least squares from the
+        first observed sample of each segment).
+    hold : {"zoh", "linear", "cubic", "parabolic"}
+        Input between samples (:func:`samara_cli.sysid.statespace.discretize`).
+    average : bool
+        Samples are interval means (:mod:`samara_cli.sysid.oe_problem`).
+    differenced : sequence of bool (q,), optional
+        Outputs whose noise is differenced (whitened by running sums).
+    durations : list of ndarray (N_r,), optional
+        Averaged data: the true length of every interval, s (corrected to first order, see
+        :meth:`samara_cli.sysid.oe_problem.SegmentProblem.simulate`).
+    starts : list of (theta, bias), optional
+        Other starting points: the first fit is run from each and from ``theta0``, and the one
+        of highest likelihood is continued.
+    observed : list of ndarray of bool (N_r,), optional
+        Samples whose outputs are measurements (default: all). Unobserved samples (e.g. a
+        missing revolution interpolated on the grid) are simulated but carry no residual.
+    max_growth : float, optional
+        Segments follow the estimate: at most ``segment_length(A(θ̂), dt, max_growth)`` samples.
+    start_segment_samples : int, optional
+        Continuation: the first fit on segments this short, then doubled up to the target.
+    min_segment_samples : int
+        Shortest segment the growth rule may ask for.
 
     Returns
     -------
@@ -265,125 +351,139 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
         Too few samples, or the starting model cannot be simulated (diverges).
     """
     nrec = len(inputs)
-    lengths = [len(z) for z in outputs]
-    segs = split_segments(lengths, segment_samples)
-    P = _Problem(st, dt, [np.asarray(u, float).reshape(len(u), -1) for u in inputs],
-                 [np.asarray(z, float).reshape(len(z), -1) for z in outputs], segs, hold)
+    inputs = [np.asarray(u, float).reshape(len(u), -1) for u in inputs]
+    outputs = [np.asarray(z, float).reshape(len(z), -1) for z in outputs]
+    observed = None if observed is None else [np.asarray(o, bool) for o in observed]
     n, q = st.n, st.q
-    nparam = P.Kg + P.S * n
+    longest = max(len(z) for z in outputs)
+
+    def target(g) -> int:
+        L = int(segment_samples) if segment_samples else longest
+        if max_growth:
+            A = st.matrices(g[:len(st.names)])[0]
+            Lg = segment_length(A, dt, max_growth, min_segment_samples) if np.all(np.isfinite(A)) else None
+            L = min(L, Lg) if Lg else L
+        return max(1, min(L, longest))
+
+    full = noise == "full"
+    Zall = np.concatenate(outputs)
+    floor = 1e-24 * np.maximum(np.mean(Zall ** 2, axis=0), 1e-300)
+    # starting global parameters
+    args = (hold, observed, average, differenced, durations)
+    P0 = _problem(st, dt, inputs, outputs, longest, *args)
+    c0 = np.zeros((nrec, q)) if out_bias0 is None else np.asarray(out_bias0, float)
+
+    def pack(theta, bias):
+        g = np.zeros(P0.Kg)
+        g[:P0.K] = theta
+        b0 = np.zeros((nrec, n)) if bias is None else np.asarray(bias, float)
+        if P0.nb:
+            g[P0.K:P0.K + nrec * P0.nb] = b0[:, list(st.bias_states)].ravel()
+        if P0.nc:
+            g[P0.K + nrec * P0.nb:] = c0[:, list(st.bias_outputs)].ravel()
+        return g
+
+    g = pack(theta0, bias0)
+    candidates = [g] + [pack(t, b) for t, b in (starts or [])]
+
+    L_final = min(target(gc) for gc in candidates)      # the most unstable start decides
+    L = L_final if not start_segment_samples else min(int(start_segment_samples), L_final)
+    P = _problem(st, dt, inputs, outputs, L, *args)
+    nparam = P.Kg + P.S * P.nl
     if P.N * q <= nparam:
         raise IdentificationError(f"output error: {P.N * q} measurements for {nparam} parameters "
                                   f"({P.S} segments with their initial states): too few samples")
-    full = noise == "full"
-    floor = 1e-24 * np.maximum(np.mean(P.Z[P.mask] ** 2, axis=0), 1e-300)
-    g = np.zeros(P.Kg)
-    g[:P.K] = theta0
-    b0 = np.zeros((nrec, n)) if bias0 is None else np.asarray(bias0, float)
-    c0 = np.zeros((nrec, q)) if out_bias0 is None else np.asarray(out_bias0, float)
-    if P.nb:
-        g[P.K:P.K + nrec * P.nb] = b0[:, list(st.bias_states)].ravel()
-    if P.nc:
-        g[P.K + nrec * P.nb:] = c0[:, list(st.bias_outputs)].ravel()
-    _, _, C, D = st.matrices(theta0)
-    if x0 is None:
-        y0 = P.Z[:, 0] - P.U[:, 0] @ D.T - c0[P.rec]
-        xs = (np.linalg.pinv(C) @ y0.T).T
-    else:
-        xs = np.asarray(x0, float)
+    stages, total_it, shrinks = [], 0, 0
     warnings: list[str] = []
-    X, Y, V = P.simulate(g, xs)
-    if not np.all(np.isfinite(V)):
-        raise IdentificationError("output error: the starting model diverges in simulation "
-                                  "(unstable over the segments used); use shorter segments (--segment)")
-    lam = 1e-4
-    history: list[float] = []
-    converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
-
-    def nll(V, R):
-        Ri = np.linalg.inv(R)
-        return 0.5 * float(np.einsum("sla,ab,slb->", V, Ri, V)) + 0.5 * P.N * float(np.linalg.slogdet(R)[1])
-
-    def concentrated_cost(V):
-        return nll(V, noise_covariance(V, P.N, full, floor)) if np.all(np.isfinite(V)) else np.inf
-
-    history.append(concentrated_cost(V))
-    for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
-        X, Y, V, Jg, Jl = P.simulate(g, xs, jac=True)
-        R = noise_covariance(V, P.N, full, floor)     # re-estimated at every iteration
-        Rinv = np.linalg.inv(R)
-        Mgg, Mgl, Mll, ggq, glq = normal_blocks(Jg, Jl, V, Rinv)
-        for _ in range(12):
-            dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not full)
-            Vt = P.simulate(g + dg, xs + dl)[2]
-            c_try = concentrated_cost(Vt)
-            if c_try < history[-1]:
-                break
-            lam *= 10.0
+    first = True
+    while True:
+        final = L >= L_final
+        fit = _Fit(P, full, floor)
+        budget = max_iterations if final else max(5, max_iterations // 2)
+        stol = tol if final else max(tol, 0.1)
+        if first and len(candidates) > 1:
+            # a few iterations from every starting point; the most likely one goes on
+            best = None
+            for k, gc in enumerate(candidates):
+                xc = P.initial_states(gc) if x0 is None else P.with_offsets(gc, np.asarray(x0, float))
+                try:
+                    res = fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
+                except IdentificationError:
+                    continue
+                total_it += res[5]
+                if best is None or res[2][-1] < best[2][-1]:
+                    best, chosen = res, k
+            if best is None:
+                raise IdentificationError("output error: every starting model diverges in simulation "
+                                          "(unstable over the segments used); use shorter segments (--segment)")
+            g, xs, history, converged, reason, it = best
+            if not converged and best[5] < budget:
+                g, xs, more, converged, reason, it2 = fit.run(g, xs, budget - best[5], stol)
+                history, it = history + more[1:], it + it2
+                total_it += it2
+            first = False
+        elif first:
+            chosen = 0
+            xs = P.initial_states(g) if x0 is None else P.with_offsets(g, np.asarray(x0, float))
+            g, xs, history, converged, reason, it = fit.run(g, xs, budget, stol)
+            total_it += it
+            first = False
         else:
-            converged = True
-            reason = "the cost cannot be decreased further (minimum to machine precision)"
+            g, xs, history, converged, reason, it = fit.run(g, xs, budget, stol)
+            total_it += it
+        stages.append({"segment_samples": int(P.L), "segments": int(P.S), "iterations": int(it),
+                       "converged": bool(converged), "reason": reason, "cost": float(history[-1]),
+                       **({"start": int(chosen)} if len(stages) == 0 else {})})
+        new_target = target(g)
+        if final and (new_target >= 0.8 * L or shrinks >= 2):
             break
-        step = float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
-                     + np.einsum("si,sij,sj->", dl, Mll, dl))
-        g, xs = g + dg, xs + dl
-        lam = max(lam / 10.0, 1e-12)
-        history.append(c_try)
-        rel = abs(history[-1] - history[-2]) / max(abs(history[-1]), P.N)
-        if np.sqrt(max(step, 0.0)) < tol:
-            converged, reason = True, f"step below {tol:g} standard deviations"
-            break
-        if rel < 1e-12:
-            converged, reason = True, "relative change of the cost below 1e-12"
-            break
+        if final:                        # the estimate is more unstable than these segments allow
+            shrinks += 1
+            L_final = L = new_target
+        else:
+            L_final = new_target
+            L = min(2 * L, L_final)
+        X = P.simulate(g, xs, boundary=True)[0]
+        P_new = _problem(st, dt, inputs, outputs, L, *args)
+        xs = _carry_states(P, X, P_new, g)
+        P = P_new
     # final statistics at the estimate
-    X, Y, V, Jg, Jl = P.simulate(g, xs, jac=True)
+    X, Y, V, sens = P.simulate(g, xs, jac=True)
     R = noise_covariance(V, P.N, full, floor)
     Rinv = np.linalg.inv(R)
-    Mgg, Mgl, Mll, ggq, glq = normal_blocks(Jg, Jl, V, Rinv)
+    Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
     _, _, Sch, G = schur_solve(Mgg, Mgl, Mll, ggq, glq, 0.0)
     names = _names(st, nrec)
     cov, alive = crb_bounds(Sch, g, names, warnings)
     # colored residuals: effective sensitivities with the initial-state directions projected out
-    St = Jg - Jl @ G[:, None]
-    Wt = left_stack(Rinv, St)
-    res_list, w_list, bounds, o = [], [], [], 0
-    for r in range(nrec):
-        idx = np.flatnonzero(P.rec == r)
-        vr = np.concatenate([V[s][P.mask[s]] for s in idx])
-        res_list.append(vr)
-        w_list.append(np.concatenate([Wt[s][P.mask[s]] for s in idx]))
-        bounds.append((o, o + len(vr)))
-        o += len(vr)
-    Rvv = residual_autocorrelation(np.concatenate(res_list), bounds)
-    T = sum(toeplitz_quadratic_form(w[..., alive], Rvv) for w in w_list)
+    St = effective_sensitivities(P, sens, G)
+    Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                 # R⁻¹S̃, (S, L, q, ·)
+    res_list = P.per_record(V)
+    T = colored_sandwich(P.per_record(Wt), res_list, P.N)
     ca = cov[np.ix_(alive, alive)]
     cov_c = np.full_like(cov, np.nan)
     cov_c[np.ix_(alive, alive)] = ca @ T @ ca
     cov_c[~alive, ~alive] = np.inf
     cov_c = 0.5 * (cov_c + cov_c.T)
+    dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl), 1)
+    cov, cov_c = cov * dof, cov_c * dof
     if not converged:
         warnings.append(f"output error did not converge: {reason}")
-    th, b, c = P.unpack(g)
-    states = [np.concatenate([X[s][P.mask[s]] for s in np.flatnonzero(P.rec == r)]) for r in range(nrec)]
-    outs = [np.concatenate([Y[s][P.mask[s]] for s in np.flatnonzero(P.rec == r)]) for r in range(nrec)]
+    _, b, c = P.unpack(g)
     return OEResult(names=names, theta=g.copy(), cov=cov, cov_colored=cov_c, n_structural=P.K,
-                    segments=segs, x0=xs, bias=b, out_bias=c, R=R, states=states, outputs=outs,
-                    residuals=res_list, iterations=it, cost=history[-1], cost_history=history,
-                    converged=converged, reason=reason, warnings=warnings)
-
-
-def _names(st: Structure, nrec: int) -> tuple:
-    out = list(st.names)
-    out += [f"bias_{st.states[i]}@{r}" for r in range(nrec) for i in st.bias_states]
-    out += [f"bias_y_{st.outputs[j]}@{r}" for r in range(nrec) for j in st.bias_outputs]
-    return tuple(out)
+                    segments=P.segments, x0=X[:, 0].copy(), x0_boundary=xs[:, :n].copy(), bias=b, out_bias=c, R=R, states=P.per_record(X),
+                    outputs=P.per_record(Y), residuals=res_list, iterations=total_it, cost=history[-1],
+                    cost_history=history, converged=converged, reason=reason, segment_samples=int(P.L),
+                    stages=stages, warnings=warnings)
 
 
 def predict(st: Structure, dt: float, inputs: list, outputs: list, theta: np.ndarray,
             bias: np.ndarray | None = None, out_bias: np.ndarray | None = None,
-            segment_samples: int | None = None, x0: np.ndarray | None = None, hold: str = "zoh"):
+            segment_samples: int | None = None, x0: np.ndarray | None = None, hold: str = "zoh",
+            average: bool = False, differenced=None, durations: list | None = None):
     """Simulate a model over the records' segments, each started from the state that best
     matches its first measured sample (least squares through C), or from ``x0`` (S, n).
+    ``average``, ``differenced``, ``durations``: as :func:`output_error`.
 
     Returns
     -------
@@ -391,20 +491,16 @@ def predict(st: Structure, dt: float, inputs: list, outputs: list, theta: np.nda
     simulation overflows.
     """
     nrec = len(inputs)
-    segs = split_segments([len(z) for z in outputs], segment_samples)
-    P = _Problem(st, dt, [np.asarray(u, float).reshape(len(u), -1) for u in inputs],
-                 [np.asarray(z, float).reshape(len(z), -1) for z in outputs], segs, hold)
+    inputs = [np.asarray(u, float).reshape(len(u), -1) for u in inputs]
+    outputs = [np.asarray(z, float).reshape(len(z), -1) for z in outputs]
+    P = _problem(st, dt, inputs, outputs, segment_samples, hold, None, average, differenced, durations)
     b = np.zeros((nrec, st.n)) if bias is None else np.asarray(bias, float)
     c = np.zeros((nrec, st.q)) if out_bias is None else np.asarray(out_bias, float)
     g = np.concatenate([np.asarray(theta, float), b[:, list(st.bias_states)].ravel(),
                         c[:, list(st.bias_outputs)].ravel()])
-    _, _, C, D = st.matrices(theta)
     if x0 is None:
-        y0 = P.Z[:, 0] - P.U[:, 0] @ D.T - c[P.rec]
-        x0 = (np.linalg.pinv(C) @ y0.T).T
+        x0 = P.initial_states(g)
     X, Y, _ = P.simulate(g, x0)
     X = np.where(np.isfinite(X), X, np.nan)
     Y = np.where(np.isfinite(Y), Y, np.nan)
-    states = [np.concatenate([X[s][P.mask[s]] for s in np.flatnonzero(P.rec == r)]) for r in range(nrec)]
-    outs = [np.concatenate([Y[s][P.mask[s]] for s in np.flatnonzero(P.rec == r)]) for r in range(nrec)]
-    return states, outs
+    return P.per_record(X), P.per_record(Y)

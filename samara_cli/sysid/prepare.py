@@ -12,6 +12,17 @@ residual autocorrelation of the colored-residual correction, are defined per sam
    ``t0 + k·dt`` with ``dt`` the median sample interval over all records (or the user's
    ``dt_s``). A record already uniform at that ``dt`` (steps within 1e-6 relative) is kept
    sample for sample, so regular data (the Twin Otter) is used exactly as given.
+   For averaged data (model ``sampling = "average"``: each row is the mean over one
+   revolution) a row is an interval, not an instant: rows whose steps are within
+   ``CELL_RTOL`` of a multiple of ``dt`` (``dt`` then the mean single step) are taken as
+   consecutive intervals of exactly ``dt``, one grid sample each, with no interpolation; a
+   missing interval (a dropped revolution, a step of about 2·dt) is inserted, its values
+   interpolated, and marked unobserved. Taking the revolutions as equal intervals changes the
+   time base by the relative change of the period, δΩ/Ω (about 1 % in a manoeuvre): each
+   interval's true length is kept (``Record.durations``, from the model's ``interval``
+   columns or the steps) and output error corrects for it to first order, whereas interpolating interval means onto shifted instants filters
+   them with a time-varying filter (halfway between two revolutions a 3 Hz component at
+   10 revolutions/s by cos(πf·dt) ≈ 0.6).
 3. **Derivatives** (equation error left sides for state equations), two methods:
 
    - ``"savgol5"`` (default): SIDPAC's local smoothed derivative, which is the 5-point
@@ -25,6 +36,19 @@ residual autocorrelation of the colored-residual correction, are defined per sam
      frequency), differentiated term by term (DCT-I) and the line's slope added back. Less
      accurate within a few samples of the record ends (the odd extension has a kink there).
 
+4. **Matched regressors** (:func:`matched_values`). A smoothed derivative is not the
+   derivative at the sample: the 5-point derivative is 0.2 × the central difference over ±1
+   sample plus 0.8 × the one over ±2, and a central difference over ±h is *exactly* the mean
+   of ẋ over that window. So ẋ = Ax + Bu holds exactly between the derivative and the same
+   window means of x and u; those are formed by Simpson's rule, weights
+   (1/15, 3/10, 4/15, 3/10, 1/15) (exact for cubics; at the ends the 5-point quadratic's
+   value, matching its derivative there). For the Fourier method the matched regressor is
+   the same truncated series. Regressing the smoothed derivative on raw regressors instead
+   (SIDPAC's ``lesq`` on ``deriv`` output) mismatches them above a fraction of the sampling
+   rate: at 3 Hz with 8 samples/s the 5-point derivative keeps −11 % of the slope while a raw
+   regressor keeps all of it, which biases the estimates; the matched regressors also carry
+   less noise (variance × 0.27).
+
 References
 ----------
 Klein, V. and Morelli, E. A., *Aircraft System Identification: Theory and Practice*,
@@ -34,13 +58,15 @@ Morelli, E. A., SIDPAC ``deriv.m`` (local smoothed derivative) and ``smoo.m``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from samara_cli.errors import IdentificationError, InputError
 
 UNIFORM_RTOL = 1e-6
+#: averaged data: a row step within this fraction of k·dt is k consecutive intervals
+CELL_RTOL = 0.05
 DERIVATIVE_METHODS = ("savgol5", "fourier")
 
 
@@ -66,6 +92,15 @@ class Record:
         Whether linear interpolation was needed.
     n_raw : int
         Usable rows before resampling.
+    smoothed : dict of str -> ndarray (N,)
+        Every model variable filtered to match its derivative (module docstring, point 4).
+    durations : ndarray (N,) or None
+        Averaged data taken as consecutive intervals: each interval's true length, s (the
+        grid takes them as dt; output error corrects to first order in the difference).
+    observed : ndarray of bool (N,)
+        Grid samples that interpolate between two consecutive usable rows at most 1.5 grid
+        steps apart; False inside a gap (a dropped revolution): the sample is interpolated for
+        the inputs and derivatives but output error does not count it as a measurement.
     """
 
     name: str
@@ -76,6 +111,13 @@ class Record:
     derivatives: dict
     resampled: bool
     n_raw: int
+    observed: np.ndarray | None = None
+    smoothed: dict | None = None
+    durations: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.observed is None:
+            object.__setattr__(self, "observed", np.ones(len(self.t), dtype=bool))
 
     @property
     def n(self) -> int:
@@ -179,6 +221,49 @@ def _savgol5_derivative(X: np.ndarray, dt: float) -> np.ndarray:
     return d
 
 
+#: 5-point matched (Simpson) window-mean weights, interior (see the module docstring)
+_WM = np.array([1.0 / 15.0, 0.3, 4.0 / 15.0, 0.3, 1.0 / 15.0])
+
+
+def matched_values(x: np.ndarray, dt: float, method: str = "savgol5", cutoff_hz: float | None = None) -> np.ndarray:
+    """Values of the columns of ``x`` filtered to match :func:`smoothed_derivative` (module
+    docstring, point 4): same shape as ``x``."""
+    x = np.asarray(x, dtype=float)
+    one = x.ndim == 1
+    X = x[:, None] if one else x
+    if len(X) < 5:
+        raise IdentificationError(f"a record of {len(X)} samples is too short to differentiate (needs 5)")
+    if method == "savgol5":
+        out = np.empty_like(X)
+        out[2:-2] = _WM[0] * (X[:-4] + X[4:]) + _WM[1] * (X[1:-3] + X[3:-1]) + _WM[2] * X[2:-2]
+        xs = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+        for i, p in ((0, -2.0), (1, -1.0)):
+            out[i] = (0.2 + p * _WB + (p * p - 2.0) * _WC) @ X[:5]
+        for i, p in ((-2, 1.0), (-1, 2.0)):
+            out[i] = (0.2 + p * _WB + (p * p - 2.0) * _WC) @ X[-5:]
+        del xs
+    elif method == "fourier":
+        out = _fourier_smooth(X, dt, cutoff_hz if cutoff_hz is not None else 0.25 / dt)
+    else:
+        raise ValueError(f"unknown derivative method {method!r}")
+    return out[:, 0] if one else out
+
+
+def _fourier_smooth(X: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
+    from scipy.fft import dst
+
+    n = X.shape[0]
+    T = (n - 1) * dt
+    i = np.arange(n)[:, None]
+    line = X[0] + (X[-1] - X[0]) * i / (n - 1)
+    b = dst((X - line)[1:-1], type=1, axis=0) / (n - 1)
+    k = np.arange(1, n - 1)[:, None]
+    b = np.where(k / (2.0 * T) <= cutoff_hz, b, 0.0)
+    out = line.copy()
+    out[1:-1] += dst(b, type=1, axis=0) / 2.0
+    return out
+
+
 def _fourier_derivative(X: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
     from scipy.fft import dct, dst
 
@@ -242,7 +327,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
     variables = list(model.variables())
     out_names = [o.name for o in model.outputs]
     warnings: list[str] = []
-    runs: list[tuple[int, str, np.ndarray, np.ndarray, np.ndarray]] = []
+    runs: list[tuple] = []
     steps: list[np.ndarray] = []
     for ti, table in enumerate(tables):
         tname = _table_name(names, ti)
@@ -259,6 +344,12 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         Y = np.column_stack([np.asarray(table[o.column], dtype=float) for o in model.outputs]) \
             if model.outputs else np.zeros((len(t), 0))
         valid = np.isfinite(t) & np.isfinite(V).all(axis=1) & np.isfinite(Y).all(axis=1)
+        interval = getattr(model, "interval", None)
+        if interval and all(c in table for c in interval):
+            T = np.asarray(table[interval[1]], dtype=float) - np.asarray(table[interval[0]], dtype=float)
+            T = np.where(np.isfinite(T) & (T > 0), T, np.nan)
+        else:
+            T = np.full(len(t), np.nan)
         tv = t[valid]
         if len(tv) > 1 and np.any(np.diff(tv) <= 0):
             k = int(np.flatnonzero(np.diff(tv) <= 0)[0])
@@ -270,26 +361,57 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         med = float(np.median(np.diff(tv)))
         rid = np.asarray(table[model.record]) if model.record else None
         for a, b in find_runs(t, valid, max_gap * med, rid):
-            runs.append((ti, tname, t[a:b], V[a:b], Y[a:b]))
+            runs.append((ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b]))
             if b - a > 1:
                 steps.append(np.diff(t[a:b]))
     if not runs:
         raise IdentificationError("no usable rows: every row has a NaN in a column the model needs"
                                   " (are the perturbations d_* all NaN, i.e. no steady segment?)")
+    cells = getattr(model, "sampling", "sample") == "average"
     dt = float(dt_s) if dt_s is not None else float(np.median(np.concatenate(steps))) if steps else float("nan")
+    if cells and dt_s is None and steps:
+        # the mean length of single intervals: N intervals of the model span what N rows span
+        allsteps = np.concatenate(steps)
+        single = allsteps[np.abs(allsteps - dt) <= CELL_RTOL * dt]
+        dt = float(np.mean(single)) if len(single) else dt
     if not np.isfinite(dt) or dt <= 0:
         raise IdentificationError("cannot determine a sample interval (every record has one sample)")
     state_idx = [variables.index(s) for s in model.states]
     records: list[Record] = []
     counts: dict[int, int] = {}
-    for ti, tname, t, V, Y in runs:
+    n_cells_inserted = 0
+    for ti, tname, t, V, Y, T in runs:
         d = np.diff(t)
-        if len(d) and np.all(np.abs(d - dt) <= UNIFORM_RTOL * dt):
+        k = np.rint(d / dt).astype(int) if len(d) else np.zeros(0, dtype=int)
+        if cells and np.all(k >= 1) and np.all(np.abs(d - k * dt) <= CELL_RTOL * dt * np.maximum(k, 1)):
+            # consecutive intervals: one grid sample per row, missing intervals inserted
+            idx = np.concatenate([[0], np.cumsum(k)])
+            grid = np.arange(idx[-1] + 1)
+            tg = np.interp(grid, idx, t)
+            Vg, Yg = resample_linear(idx, V, grid), resample_linear(idx, Y, grid)
+            obs = np.isin(grid, idx)
+            res = bool(np.any(k > 1))
+            n_cells_inserted += int(np.sum(k - 1))
+            # each interval's length: the table's (start, end), else the mean of the steps to
+            # its neighbours; inserted intervals dt
+            Tk = T.copy()
+            if len(t) > 1 and not np.all(np.isfinite(Tk)):
+                step = np.diff(t) / k
+                est = np.concatenate([[step[0]], 0.5 * (step[:-1] + step[1:]), [step[-1]]])
+                Tk = np.where(np.isfinite(Tk), Tk, est)
+            dur = np.full(len(grid), dt)
+            dur[idx] = Tk
+        elif len(d) and np.all(np.abs(d - dt) <= UNIFORM_RTOL * dt):
             tg, Vg, Yg, res = t, V, Y, False
+            obs = np.ones(len(t), dtype=bool)
+            dur = None
         else:
             m = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
             tg = t[0] + dt * np.arange(m)
             Vg, Yg, res = resample_linear(t, V, tg), resample_linear(t, Y, tg), True
+            j = np.clip(np.searchsorted(t, tg, side="right"), 1, len(t) - 1)
+            obs = (t[j] - t[j - 1]) <= 1.5 * dt
+            dur = None
         k = counts.get(ti, 0)
         counts[ti] = k + 1
         rname = f"{tname}#{k}"
@@ -298,22 +420,27 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
                             f"than {max(min_record_samples, 5)} samples, not used")
             continue
         xdot = smoothed_derivative(Vg[:, state_idx], dt, derivative, fourier_cutoff_hz) if state_idx else None
+        Vm = matched_values(Vg, dt, derivative, fourier_cutoff_hz) if state_idx and Vg.shape[1] else None
         records.append(Record(
             name=rname, source=ti, t=tg,
             values={v: Vg[:, j] for j, v in enumerate(variables)},
             outputs={o: Yg[:, j] for j, o in enumerate(out_names)},
             derivatives={s: xdot[:, j] for j, s in enumerate(model.states)} if xdot is not None else {},
-            resampled=res, n_raw=len(t)))
+            resampled=res, n_raw=len(t), observed=obs, durations=dur,
+            smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None))
     # a table that gave a single record: name it without the #0 suffix
     single = {ti for ti, c in counts.items() if c == 1}
-    records = [r if r.source not in single else
-               Record(r.name.rsplit("#", 1)[0], r.source, r.t, r.values, r.outputs, r.derivatives,
-                      r.resampled, r.n_raw) for r in records]
+    records = [r if r.source not in single else replace(r, name=r.name.rsplit("#", 1)[0]) for r in records]
     if not records:
         raise IdentificationError("no record is long enough: " + "; ".join(warnings))
     info = {
         "dt_s": dt,
-        "grid": "uniform; linear interpolation where the samples are not already uniform at dt",
+        "sampling": "average" if cells else "sample",
+        "grid": ("one sample per row: the rows are consecutive intervals (revolutions) of about dt, used as "
+                 f"intervals of exactly dt (within {CELL_RTOL:.0%}); missing intervals inserted by interpolation "
+                 f"({n_cells_inserted}), not counted as measurements by output error; other records resampled "
+                 "linearly") if cells else
+                "uniform; linear interpolation where the samples are not already uniform at dt",
         "derivative": derivative,
         "derivative_method": ("5-point quadratic Savitzky-Golay derivative (SIDPAC local smoothed derivative), "
                               "end points from the quadratic fitted to the first/last 5 points")
@@ -323,7 +450,8 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         "max_gap": max_gap,
         "min_record_samples": min_record_samples,
         "records": [{"name": r.name, "source": r.source, "t_start_s": float(r.t[0]), "t_end_s": float(r.t[-1]),
-                     "n": r.n, "n_raw": r.n_raw, "resampled": r.resampled} for r in records],
+                     "n": r.n, "n_raw": r.n_raw, "resampled": r.resampled,
+                     "unobserved": int(r.n - np.count_nonzero(r.observed))} for r in records],
         "warnings": warnings,
     }
     return records, info

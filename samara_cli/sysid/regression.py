@@ -9,8 +9,10 @@ For z = Xθ + v (N samples, p regressors):
 
       Cov = (XᵀX)⁻¹ [Σᵢ Σⱼ xᵢ R̂(i−j) xⱼᵀ] (XᵀX)⁻¹,   R̂(k) = (1/N) Σₙ v(n) v(n+k),
 
-  with the biased autocorrelation of the (not demeaned) residuals over all lags. Both the
-  autocorrelation and the double sum are computed by FFT (:func:`toeplitz_quadratic_form`);
+  with the biased autocorrelation of the (not demeaned) residuals over all lags. The double
+  sum is computed by FFT without forming R̂ (:func:`colored_sandwich`: it equals the Gram
+  matrix of the cross-correlation between the regressors and the residuals;
+  :func:`residual_autocorrelation` and :func:`toeplitz_quadratic_form` form R̂ explicitly);
   over several records the sums run within each record and R̂ is pooled over records;
 - R² = 1 − SSE/Σ(z − z̄)², PRESS = Σ (vᵢ/(1 − hᵢᵢ))², PSE = SSE/N + σ²_max p/N with
   σ²_max = Σ(z − z̄)²/N (Morelli's predicted square error).
@@ -93,9 +95,19 @@ class OLSResult:
 
 
 def _fft_len(n: int) -> int:
-    from scipy.fft import next_fast_len
-
-    return next_fast_len(n, real=True)
+    """Smallest 2^a 3^b 5^c ≥ n (a fast length for numpy's pocketfft)."""
+    best = 1 << max(0, int(n - 1).bit_length())
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            v = p35
+            while v < n:
+                v *= 2
+            best = min(best, v)
+            p35 *= 3
+        p5 *= 5
+    return best
 
 
 def residual_autocorrelation(v: np.ndarray, bounds: list[tuple[int, int]] | None = None) -> np.ndarray:
@@ -115,7 +127,7 @@ def residual_autocorrelation(v: np.ndarray, bounds: list[tuple[int, int]] | None
         ``R[k, a, b] = (1/N) Σₙ v_a(n+k) v_b(n)``, k = 0..K−1, K the longest record;
         R(−k) = R(k)ᵀ.
     """
-    from scipy.fft import irfft, rfft
+    from numpy.fft import irfft, rfft
 
     V = np.asarray(v, dtype=float)
     V = V[:, None] if V.ndim == 1 else V
@@ -157,7 +169,7 @@ def toeplitz_quadratic_form(W: np.ndarray, R: np.ndarray) -> np.ndarray:
     W, one FFT per column and one frequency-domain product per output pair, O(m² p N log N),
     instead of the O(N² p²) double loop.
     """
-    from scipy.fft import irfft, rfft
+    from numpy.fft import irfft, rfft
 
     W = np.asarray(W, dtype=float)
     if W.ndim == 2:
@@ -175,11 +187,63 @@ def toeplitz_quadratic_form(W: np.ndarray, R: np.ndarray) -> np.ndarray:
     Fr = rfft(r, L, axis=0)                                   # (f, m, m)
     out = np.zeros((p, p))
     chunk = max(1, int(2**22 // max(L * m, 1)))               # bound the memory of long records
+    Wf = W.reshape(n * m, p)
     for c0 in range(0, p, chunk):                             # over column chunks, not samples
         cols = slice(c0, min(p, c0 + chunk))
         Fw = rfft(W[..., cols], L, axis=0)                    # (f, m, c)
-        TW = irfft(np.einsum("fab,fbp->fap", Fr, Fw), L, axis=0)[n - 1:2 * n - 1]  # (n, m, c)
-        out[:, cols] = np.einsum("nap,naq->pq", W, TW)
+        TW = irfft(Fr @ Fw, L, axis=0)[n - 1:2 * n - 1]       # (n, m, c), batched m×m products
+        out[:, cols] = Wf.T @ np.ascontiguousarray(TW).reshape(n * m, -1)
+    return 0.5 * (out + out.T)
+
+
+def colored_sandwich(W_list: list, v_list: list, n_total: int | None = None) -> np.ndarray:
+    """Σ_records Σᵢ Σⱼ W(i)ᵀ R̂(i−j) W(j) with R̂ the residuals' own biased auto/cross-
+    correlation pooled over records (as :func:`residual_autocorrelation`, normalised by
+    ``n_total``, default the total sample count), without forming R̂.
+
+    Parameters
+    ----------
+    W_list : list of ndarray (N_r, p) or (N_r, m, p)
+        Per record, the regressors (m = 1) or the weighted sensitivities R⁻¹S(i).
+    v_list : list of ndarray (N_r,) or (N_r, m)
+        Per record, the residuals.
+    n_total : int, optional
+
+    Returns
+    -------
+    ndarray (p, p)
+
+    Notes
+    -----
+    Substituting R̂(k) = (1/N) Σₙ v(n+k) v(n)ᵀ, the double sum over one record is
+    (1/N) Σ_μ c(μ) c(μ)ᵀ with c(μ) = Σᵢ W(i)ᵀ v(i+μ), μ = −(N−1)..N−1: the Gram matrix of the
+    cross-correlation between the sensitivities and the residuals, one FFT of W, one of v and
+    an inverse FFT of the p correlations (instead of convolving W with R̂, whose transform has
+    m² channels over 3N points). With several records the pooled R̂ couples every pair of
+    records (r, r'), c_{rr'}(μ) = Σᵢ W_r(i)ᵀ v_{r'}(i+μ). Exact, to rounding.
+    """
+    from numpy.fft import irfft, rfft
+
+    Ws = [np.asarray(W, dtype=float) for W in W_list]
+    Ws = [W[:, None, :] if W.ndim == 2 else W for W in Ws]
+    vs = [np.asarray(v, dtype=float) for v in v_list]
+    vs = [v[:, None] if v.ndim == 1 else v for v in vs]
+    p = Ws[0].shape[-1]
+    N = int(n_total) if n_total is not None else sum(len(v) for v in vs)
+    out = np.zeros((p, p))
+    if N == 0 or p == 0:
+        return out
+    lens = [len(v) for v in vs]
+    L = _fft_len(2 * max(lens))
+    Fv = [rfft(v, L, axis=0) for v in vs]                                     # (f, m)
+    for W, nr in zip(Ws, lens, strict=True):
+        FW = np.conj(rfft(W, L, axis=0))                                       # (f, m, p)
+        for F, nv in zip(Fv, lens, strict=True):
+            c = irfft(np.einsum("fap,fa->fp", FW, F), L, axis=0)               # c(μ), μ mod L
+            keep = np.r_[0:nv, L - (nr - 1):L] if nr > 1 else np.arange(nv)
+            c = c[keep]
+            out += c.T @ c
+    out /= N
     return 0.5 * (out + out.T)
 
 
@@ -254,8 +318,7 @@ def ols(X: np.ndarray, z: np.ndarray, names=None, bounds: list[tuple[int, int]] 
     s2 = sse / (n - p)
     cov = s2 * xtx_inv
     bounds = bounds or [(0, n)]
-    Rvv = residual_autocorrelation(v, bounds)[:, 0, 0]
-    mid = sum(toeplitz_quadratic_form(X[a:b], Rvv) for a, b in bounds)
+    mid = colored_sandwich([X[a:b] for a, b in bounds], [v[a:b] for a, b in bounds], n)
     cov_c = xtx_inv @ mid @ xtx_inv
     cov_c = 0.5 * (cov_c + cov_c.T)
     zc = z - z.mean()

@@ -1,11 +1,16 @@
 """The sysid stage: tables + model file -> the content of ``model.json`` (pure, no I/O).
 
-Order of work: records on a uniform grid and smoothed derivatives (:mod:`.prepare`);
-modified stepwise regression per equation, reported beside the model file's structure
-(:mod:`.stepwise`); equation error per equation (:mod:`.equation_error`); for a state model,
-output error started from the equation-error estimates (:mod:`.output_error`); then, for
-each method, fits, eigenvalues, transmission zeros and step/impulse responses
-(:mod:`.analysis`).
+Order of work: records and smoothed derivatives (:mod:`.prepare`: rows of averaged data
+are consecutive intervals, others are resampled onto a uniform grid); modified stepwise
+regression per equation, reported beside the model file's structure (:mod:`.stepwise`);
+equation error per equation, on regressors matched to the smoothed derivative
+(:mod:`.equation_error`); for a state model, output error (:mod:`.output_error`) started
+from the equation-error estimates and from instrumental-variable estimates (the more likely
+start goes on: with noisy regressors, as in a long log of quiet trim, equation error is
+attenuated toward zero), with the measurement model of the model file (interval means,
+differenced noise); then, for each method, fits, eigenvalues, transmission zeros and
+step/impulse responses (:mod:`.analysis`). Everything runs with one BLAS thread
+(:mod:`.blas`).
 """
 
 from __future__ import annotations
@@ -16,6 +21,9 @@ import numpy as np
 
 from samara_cli.errors import IdentificationError
 from samara_cli.table import jsonable
+
+#: longest default step/impulse response, s
+MAX_HORIZON_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -32,6 +40,10 @@ class SysidParameters:
         Estimate the structure chosen by stepwise regression instead of the model file's.
     derivative : {"savgol5", "fourier"}
         Smoothed differentiation (see :mod:`samara_cli.sysid.prepare`).
+    ee_regressors : {"matched", "raw"}
+        Regressors of the state equations in equation error (and stepwise regression): the
+        window means that match the smoothed derivative (exact identity; default), or the raw
+        samples (SIDPAC's ``lesq`` on ``deriv``; biased where the derivative smooths).
     fourier_cutoff_hz : float or None
         Cutoff of the Fourier method, Hz (default a quarter of the sampling rate).
     dt_s : float or None
@@ -42,16 +54,33 @@ class SysidParameters:
         Shorter records are not used.
     output_error : bool
         Run output error (state models only).
-    input_hold : {"linear", "zoh"}
-        Inputs between samples for output error and simulation: linear (first-order hold, the
-        default: per-revolution θ0 values are averages over a revolution, and the grid is
-        linearly interpolated) or held (zero-order hold: inputs applied as steps at the samples).
+    input_hold : {"auto", "zoh", "linear", "cubic", "parabolic"}
+        Inputs between samples for output error and simulation. Point samples (model
+        ``sampling = "sample"``): held (zero-order hold), linear between samples (first-order
+        hold) or the cubic through the four nearest samples. Interval means (``"average"``,
+        the per-revolution trim table): constant over each interval at its mean (``"zoh"``) or
+        the parabola whose means over the interval and its two neighbours are their measured
+        means (``"parabolic"``; every interval keeps its mean). ``"auto"``: parabolic for
+        interval means, linear for point samples.
     segment_s : float or None
-        Output-error shooting segment length, s; None chooses it from the equation-error
-        model's fastest unstable mode and ``max_growth`` (whole records when stable);
-        0 forces whole records.
+        Output-error shooting segment length, s; None chooses it from the fastest unstable
+        mode of the estimate (re-checked as the estimate moves) and ``max_growth``, at most
+        ``max_segment_samples``; 0 forces whole records.
     max_growth : float
         Largest growth of an unstable mode over one segment (automatic segments).
+    max_segment_samples : int
+        Longest automatic segment, samples (a stable model still gets segments of this length:
+        the n initial states per segment cost little information, and a long log is simulated
+        as many segments in parallel).
+    start_segment_samples : int or None
+        Output error starts on segments this short and doubles them up to the target
+        (continuation in the shooting horizon, robust to a poor equation-error start); None
+        starts on the target segments.
+    iv_lags : int
+        Output error is also started from instrumental-variable estimates of the state
+        equations (inputs at lags −p..p as instruments; 0: not), and goes on from the more
+        likely of the two starts (equation error is biased toward zero by noisy regressors,
+        badly so when most of the data is quiet trim).
     max_iterations : int
         Output-error iteration limit.
     tolerance : float
@@ -59,7 +88,8 @@ class SysidParameters:
     noise_covariance : {"diagonal", "full"}
         Output-error residual covariance form.
     response_horizon_s : float or None
-        Step/impulse response length, s (default the longest record).
+        Step/impulse response length, s (default the longest record, at most
+        ``MAX_HORIZON_S``).
     response_points : int
     """
 
@@ -68,14 +98,18 @@ class SysidParameters:
     f_remove: float = 20.0
     use_stepwise_structure: bool = False
     derivative: str = "savgol5"
+    ee_regressors: str = "matched"
     fourier_cutoff_hz: float | None = None
     dt_s: float | None = None
     max_gap: float = 3.0
     min_record_samples: int = 10
     output_error: bool = True
-    input_hold: str = "linear"
+    input_hold: str = "auto"
     segment_s: float | None = None
     max_growth: float = 10.0
+    max_segment_samples: int = 256
+    start_segment_samples: int | None = None
+    iv_lags: int = 10
     max_iterations: int = 50
     tolerance: float = 1e-3
     noise_covariance: str = "diagonal"
@@ -85,12 +119,18 @@ class SysidParameters:
     def __post_init__(self):
         if self.derivative not in ("savgol5", "fourier"):
             raise ValueError("derivative must be 'savgol5' or 'fourier'")
-        if self.input_hold not in ("linear", "zoh"):
-            raise ValueError("input_hold must be 'linear' or 'zoh'")
+        if self.ee_regressors not in ("matched", "raw"):
+            raise ValueError("ee_regressors must be 'matched' or 'raw'")
+        if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic"):
+            raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic' or 'parabolic'")
         if self.noise_covariance not in ("diagonal", "full"):
             raise ValueError("noise_covariance must be 'diagonal' or 'full'")
         if self.f_enter <= 0 or self.f_remove <= 0 or self.f_remove > self.f_enter:
             raise ValueError("need 0 < f_remove <= f_enter")
+        if self.max_segment_samples < 2 or (self.start_segment_samples is not None and self.start_segment_samples < 2):
+            raise ValueError("shooting segments need at least 2 samples")
+        if self.iv_lags < 0:
+            raise ValueError("iv_lags must be >= 0")
 
 
 def _param_entry(name, term, eq_name, est, se, sec) -> dict:
@@ -121,15 +161,18 @@ def _fits_x(records, model, outputs_hat) -> dict:
     return out
 
 
-def _fits_xdot(records, model, A, B, bias) -> dict:
+def _fits_xdot(records, model, A, B, bias, matched: bool = False) -> dict:
+    """R² etc. of the smoothed derivative against the model's ẋ from the regressors used by
+    equation error (matched window means, or the raw samples)."""
     from samara_cli.sysid.analysis import fit_metrics
+    from samara_cli.sysid.equation_error import _reg
 
     out = {}
     for i, s in enumerate(model.states):
         z = np.concatenate([r.derivatives[s] for r in records])
         zh = np.concatenate([
-            np.column_stack([r.values[v] for v in model.states]) @ A[i]
-            + (np.column_stack([r.values[v] for v in model.inputs]) @ B[i] if model.inputs else 0.0)
+            np.column_stack([_reg(r, v, matched) for v in model.states]) @ A[i]
+            + (np.column_stack([_reg(r, v, matched) for v in model.inputs]) @ B[i] if model.inputs else 0.0)
             + bias[k, i] for k, r in enumerate(records)])
         out[s] = fit_metrics(z, zh)
     return out
@@ -165,6 +208,13 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
     InputError
         A table lacks a column of the model.
     """
+    from samara_cli.sysid.blas import single_thread_blas
+
+    with single_thread_blas():          # small products: BLAS threads only contend (see .blas)
+        return _identify(tables, model, params, names)
+
+
+def _identify(tables, model, params, names) -> dict:
     from samara_cli.sysid.equation_error import bias_name, equation_error, stepwise_structure
     from samara_cli.sysid.model import default_model
     from samara_cli.sysid.prepare import prepare_records
@@ -174,6 +224,7 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
     records, prep = prepare_records(tables, model, params.dt_s, params.max_gap, params.min_record_samples,
                                     params.derivative, params.fourier_cutoff_hz, names)
     warnings = list(prep.pop("warnings"))
+    matched = params.ee_regressors == "matched"
     dt = prep["dt_s"]
     nrec = len(records)
 
@@ -181,7 +232,7 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
     structure = None
     est_model = model
     if params.stepwise:
-        sw = stepwise_structure(records, model, params.f_enter, params.f_remove)
+        sw = stepwise_structure(records, model, params.f_enter, params.f_remove, matched)
         eqs = {}
         for e in model.equations:
             if e.name not in sw:
@@ -201,7 +252,7 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
             est_model = model.with_structure({k: list(v.selected) for k, v in sw.items()})
 
     # -- equation error --------------------------------------------------------------------
-    ee = equation_error(records, est_model)
+    ee = equation_error(records, est_model, matched)
     ee_params, ee_eqs = {}, {}
     start: dict[str, float] = {}
     n = len(est_model.states)
@@ -243,6 +294,7 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
     # -- state models: EE analysis, then output error ---------------------------------------
     if est_model.is_state_space:
         from samara_cli.sysid.output_error import output_error, predict, segment_length
+        from samara_cli.sysid.statespace import AVERAGE_HOLDS, POINT_HOLDS
         from samara_cli.sysid.statespace import structure as ss_structure
 
         st = ss_structure(est_model)
@@ -253,29 +305,60 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
                     start[t.name] = t.start if t.start is not None else 1.0
         th_ee = np.array([start[k] for k in st.names])
         A, B, C, D = st.matrices(th_ee)
-        horizon = params.response_horizon_s or max(r.t[-1] - r.t[0] for r in records)
+        horizon = params.response_horizon_s or min(max(r.t[-1] - r.t[0] for r in records), MAX_HORIZON_S)
         ins = [np.column_stack([r.values[v] for v in est_model.inputs]) if est_model.inputs
                else np.zeros((r.n, 0)) for r in records]
         outs = [np.column_stack([r.outputs[o.name] for o in est_model.outputs]) for r in records]
-        if params.segment_s is not None:
+        longest = max(r.n for r in records)
+        auto = params.segment_s is None
+        if not auto:
             seg = int(round(params.segment_s / dt)) if params.segment_s > 0 else None
         else:
-            seg = segment_length(A, dt, params.max_growth, max(10, 2 * n))
-        _, yhat_ee = predict(st, dt, ins, outs, th_ee, ee_bias, None, seg, hold=params.input_hold)
-        equation_error_out["fits"].update({"xdot": _fits_xdot(records, est_model, A, B, ee_bias),
+            seg = min(segment_length(A, dt, params.max_growth, max(10, 2 * n)) or longest,
+                      params.max_segment_samples)
+        average = est_model.sampling == "average"
+        hold = params.input_hold if params.input_hold != "auto" else "parabolic" if average else "linear"
+        allowed = AVERAGE_HOLDS if average else POINT_HOLDS
+        if hold not in allowed:
+            raise IdentificationError(f"input hold {hold!r} does not apply to {'interval means' if average else 'point samples'}"
+                                      f" (model sampling {est_model.sampling!r}; use one of {', '.join(allowed)})")
+        differenced = [o.noise == "differenced" for o in est_model.outputs]
+        meas = {"hold": hold, "average": average, "differenced": differenced}
+        durations = [r.durations for r in records] if average else None
+        _, yhat_ee = predict(st, dt, ins, outs, th_ee, ee_bias, None, seg, durations=durations, **meas)
+        observed = [r.observed for r in records]
+        equation_error_out["fits"].update({"xdot": _fits_xdot(records, est_model, A, B, ee_bias, matched),
                                            "x": _fits_x(records, est_model, yhat_ee)})
         equation_error_out.update(_analysis(A, B, C, D, est_model, horizon, params.response_points))
         if not params.output_error:
             result["output_error"] = {"skipped": "disabled (--no-output-error)"}
         else:
+            from samara_cli.sysid.equation_error import instrumental_variables
+
+            alt = []
+            iv = instrumental_variables(records, est_model, params.iv_lags, matched) if params.iv_lags else None
+            if iv is not None:
+                th_iv = np.array([iv.get(k, start[k]) for k in st.names])
+                b_iv = ee_bias.copy()
+                for e in est_model.equations:
+                    if e.kind == "state" and e.bias:
+                        for r in range(nrec):
+                            b_iv[r, est_model.states.index(e.lhs)] = iv[bias_name(e, r)]
+                alt.append((th_iv, b_iv))
             try:
-                oe = output_error(st, dt, ins, outs, th_ee, ee_bias, None, seg, params.max_iterations,
-                                  params.tolerance, params.noise_covariance, hold=params.input_hold)
+                oe = output_error(st, dt, ins, outs, th_ee, ee_bias, None,
+                                  params.max_segment_samples if auto else seg, params.max_iterations,
+                                  params.tolerance, params.noise_covariance, **meas,
+                                  observed=observed, max_growth=params.max_growth if auto else None,
+                                  start_segment_samples=params.start_segment_samples if seg is None or
+                                  (params.start_segment_samples or 0) < seg else None,
+                                  min_segment_samples=max(10, 2 * n), starts=alt,
+                                  durations=durations)
             except IdentificationError as exc:
                 warnings.append(exc.message)
                 result["output_error"] = {"skipped": exc.message}
             else:
-                result["output_error"] = _oe_out(oe, st, est_model, records, dt, seg, horizon, params)
+                result["output_error"] = _oe_out(oe, st, est_model, records, dt, horizon, params, meas)
                 warnings.extend(oe.warnings)
     else:
         result["output_error"] = {"skipped": "the model has no states (regression equations only)"}
@@ -293,7 +376,20 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
     return jsonable(result)
 
 
-def _oe_out(oe, st, model, records, dt, seg, horizon, params) -> dict:
+HOLD_TEXT = {
+    (False, "zoh"): "point samples, input held over each step (zero-order hold)",
+    (False, "linear"): "point samples, input linear between samples (first-order hold)",
+    (False, "cubic"): "point samples, input cubic through the four nearest samples",
+    (True, "zoh"): "interval means (the model output is the exact mean over each interval), input constant "
+                   "over each interval at its mean",
+    (True, "quartic"): "interval means (the model output is the exact mean over each interval), input over each "
+                       "interval the quartic whose means over it and its four neighbours are the measured means",
+    (True, "parabolic"): "interval means (the model output is the exact mean over each interval), input over each "
+                         "interval the parabola whose means over it and its two neighbours are the measured means",
+}
+
+
+def _oe_out(oe, st, model, records, dt, horizon, params, meas) -> dict:
     K = oe.n_structural
     se, sec = oe.se, oe.se_colored
     terms = {t.name: (e.name, t) for e in model.equations for t in e.estimated_terms}
@@ -309,25 +405,31 @@ def _oe_out(oe, st, model, records, dt, seg, horizon, params) -> dict:
         biases.append({"name": name, "record": records[int(r)].name, "variable": var,
                        "estimate": float(oe.theta[k]), "se": float(se[k]), "se_corrected": float(sec[k])})
     A, B, C, D = st.matrices(oe.theta[:K])
+    seg = oe.segment_samples
     segs = [{"record": records[r].name, "t_start_s": float(records[r].t[a]), "t_end_s": float(records[r].t[b - 1]),
-             "n": b - a, "x0": {s: float(v) for s, v in zip(model.states, oe.x0[i], strict=True)}}
+             "n": b - a, "x0": {s: float(v) for s, v in zip(model.states, oe.x0[i], strict=True)},
+             **({"x0_interval_start": {s: float(v) for s, v in zip(model.states, oe.x0_boundary[i], strict=True)}}
+                if meas["average"] else {})}
             for i, (r, a, b) in enumerate(oe.segments)]
     out = {
         "method": "maximum likelihood output error, residual covariance re-estimated each iteration; "
-                  "Levenberg-Marquardt with analytic sensitivities; exact discretisation, input "
-                  + ("linear between samples (first-order hold)" if params.input_hold == "linear"
-                     else "held over each step (zero-order hold)"),
+                  "Levenberg-Marquardt with analytic sensitivities; exact discretisation; "
+                  + HOLD_TEXT[(meas["average"], meas["hold"])]
+                  + ("; differenced measurement noise of " + ", ".join(o.name for o, d in zip(model.outputs, meas["differenced"], strict=True) if d)
+                     + " whitened by running sums" if any(meas["differenced"]) else ""),
         "parameters": pars, "biases": biases,
         "noise_covariance": oe.R,
         "fits": {"x": _fits_x(records, model, oe.outputs),
-                 "xdot": _fits_xdot(records, model, A, B, oe.bias)},
+                 "xdot": _fits_xdot(records, model, A, B, oe.bias, params.ee_regressors == "matched")},
         "solver": {"iterations": oe.iterations, "cost": oe.cost, "cost_history": oe.cost_history,
                    "converged": oe.converged, "reason": oe.reason,
-                   "noise_covariance": params.noise_covariance, "input_hold": params.input_hold,
-                   "shooting": ("whole records, one initial state each" if seg is None else
+                   "noise_covariance": params.noise_covariance, "input_hold": meas["hold"],
+                   "sampling": "average" if meas["average"] else "sample",
+                   "differenced_outputs": [o.name for o, d in zip(model.outputs, meas["differenced"], strict=True) if d],
+                   "shooting": ("whole records, one initial state each" if len(oe.segments) == len(records) else
                                 f"multiple shooting without continuity constraints: records cut into segments of "
-                                f"about {seg} samples ({seg * dt:.3g} s), each with its own initial state"),
-                   "segment_samples": seg, "segments": segs},
+                                f"at most {seg} samples ({seg * dt:.3g} s), each with its own initial state"),
+                   "segment_samples": seg, "segments": segs, "stages": oe.stages},
     }
     out.update(_analysis(A, B, C, D, model, horizon, params.response_points))
     return out

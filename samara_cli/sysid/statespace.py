@@ -5,20 +5,22 @@ A state model is affine in its parameters θ:
     ẋ = A(θ) x + B(θ) u + b,     y = C(θ) x + D(θ) u + c,
     A(θ) = A₀ + Σₖ θₖ Aₖ  (and likewise B, C, D),
 
-with b (equation biases) and c (output biases) per record. The discretisation over a step dt is exact for an input held constant (zero-order hold) or
-linear between samples (first-order hold, :class:`Discrete`), e.g. for the zero-order hold
+with b (equation biases) and c (output biases) per record. The discretisation over a step dt is
+exact for an input that is a polynomial between samples (:class:`Discrete`): held constant
+(zero-order hold), linear between samples (first-order hold), or the cubic through the four
+nearest samples. For the zero-order hold, e.g.,
 
     expm([[A, B, I], [0, 0, 0]] dt) = [[Φ, Γᵤ, Γ₁], [0, I, 0], [0, 0, I]],
     x(i+1) = Φ x(i) + Γᵤ u(i) + Γ₁ b,
 
 and its exact parameter derivatives are the Fréchet derivatives of expm in the direction
 [[Aₖ, Bₖ, 0], [0, 0, 0]] dt (Van Loan's block-triangular exponential, every direction in one
-batched :func:`expm` call): the discrete form of the
-augmented sensitivity system ẋ_θ = A x_θ + Aₖ x + Bₖ u.
+batched :func:`expm` call): the discrete form of the augmented sensitivity system
+ẋ_θ = A x_θ + Aₖ x + Bₖ u.
 
-The recursion x(i+1) = Φ x(i) + e(i+1) is evaluated by a parallel prefix scan
-(:func:`affine_scan`): ⌈log₂ L⌉ vectorised steps over all segments and samples at once,
-no loop over samples.
+A single long recursion x(i+1) = Φ x(i) + e(i+1) is evaluated by a parallel prefix scan
+(:func:`affine_scan`): ⌈log₂ L⌉ vectorised steps, no loop over samples. Output error runs
+many short segments at once instead (:mod:`.oe_problem`).
 
 References
 ----------
@@ -120,24 +122,85 @@ def structure(model) -> Structure:
 
 @dataclass(frozen=True)
 class Discrete:
-    """x(i+1) = Φ x(i) + Gu u(i) + Gv u(i+1) + G1 b, and derivatives along (dA, dB).
+    """x(i+1) = Φ x(i) + Σⱼ Gⱼ u(i + oⱼ) + G1 b, and derivatives along (dA, dB).
 
-    Zero-order hold: Gu = Γ₀, Gv = 0. Linear (first-order, "triangle") hold, the input linear
-    between samples: Gu = Γ₀ − Γ₁, Gv = Γ₁, with Γ₀ = ∫₀^dt e^{As} ds B and
-    Γ₁ = ∫₀^dt e^{A(dt−τ)} (τ/dt) dτ B. The d* fields are None without directions.
+    The input between samples i and i+1 (over cell i, for averaged data) is the polynomial
+    through the samples, or with the cell means, at the offsets oⱼ (:data:`HOLD_OFFSETS`):
+    zero-order hold (0,): G = [Γ₀]; linear, the first-order "triangle" hold (0, 1):
+    G = [Γ₀ − Γ₁, Γ₁]; cubic, the Lagrange cubic through four samples (−1, 0, 1, 2);
+    parabolic, the parabola whose means over the cells −1, 0, 1 are the three cell means
+    (cell averages). Γₖ = ∫₀^dt e^{A(dt−s)} B (s/dt)^k ds. With ``average`` the mean of the
+    state over the step, x̄(i) = Φ̄ x(i) + Σⱼ Ḡⱼ u(i + oⱼ) + Ḡ1 b, comes with it (exact: the
+    integral state ξ̇ = x in the same exponential). The d* fields are None without directions.
+
+    Attributes
+    ----------
+    Phi : ndarray (n, n)
+    G : ndarray (J, n, m)
+        Input matrices, one per offset.
+    offsets : tuple of int
+    G1 : ndarray (n, n)
+        ∫₀^dt e^{As} ds (the constant bias).
+    dPhi, dG, dG1 : ndarray (K, n, n), (K, J, n, m), (K, n, n), optional
+    Phib, Gb, G1b, dPhib, dGb, dG1b : optional
+        The step means (``average``) and their derivatives.
+    Phi_T, G_T, G1_T, Phib_T, Gb_T, G1b_T : optional
+        Derivatives with respect to the step length (``step_derivative``).
     """
 
     Phi: np.ndarray
-    Gu: np.ndarray
-    Gv: np.ndarray
+    G: np.ndarray
+    offsets: tuple
     G1: np.ndarray
     dPhi: np.ndarray | None = None
-    dGu: np.ndarray | None = None
-    dGv: np.ndarray | None = None
+    dG: np.ndarray | None = None
     dG1: np.ndarray | None = None
+    Phib: np.ndarray | None = None
+    Gb: np.ndarray | None = None
+    G1b: np.ndarray | None = None
+    dPhib: np.ndarray | None = None
+    dGb: np.ndarray | None = None
+    dG1b: np.ndarray | None = None
+    Phi_T: np.ndarray | None = None
+    G_T: np.ndarray | None = None
+    G1_T: np.ndarray | None = None
+    Phib_T: np.ndarray | None = None
+    Gb_T: np.ndarray | None = None
+    G1b_T: np.ndarray | None = None
+
+    @property
+    def Gu(self) -> np.ndarray:
+        """Input matrix of u(i) (offset 0)."""
+        return self.G[self.offsets.index(0)]
+
+    @property
+    def Gv(self) -> np.ndarray:
+        """Input matrix of u(i+1) (zero for the zero-order hold)."""
+        return self.G[self.offsets.index(1)] if 1 in self.offsets else np.zeros_like(self.G[0])
 
 
-HOLDS = ("zoh", "linear")
+HOLDS = ("zoh", "linear", "cubic", "parabolic", "quartic")
+#: samples (or cells) the input polynomial over step i passes through, offsets from i
+HOLD_OFFSETS = {"zoh": (0,), "linear": (0, 1), "cubic": (-1, 0, 1, 2), "parabolic": (-1, 0, 1),
+                "quartic": (-2, -1, 0, 1, 2)}
+#: holds for point samples and for cell averages
+POINT_HOLDS = ("zoh", "linear", "cubic")
+AVERAGE_HOLDS = ("zoh", "parabolic", "quartic")
+
+
+def hold_coefficients(hold: str) -> np.ndarray:
+    """Coefficients c[j, k] of the basis polynomials ℓⱼ(σ) = Σₖ c[j, k] σᵏ of a hold
+    (σ = (t − tᵢ)/dt ∈ [0, 1] over step i): Lagrange polynomials through the nodes
+    :data:`HOLD_OFFSETS` [hold], or for ``"parabolic"`` the polynomials whose means over the
+    cells [o, o+1] are δ (histopolation: the reconstruction keeps every cell mean)."""
+    nodes = np.asarray(HOLD_OFFSETS[hold], dtype=float)
+    k = np.arange(len(nodes))[None, :]
+    if hold in AVERAGE_HOLDS and hold != "zoh":
+        V = ((nodes[:, None] + 1.0) ** (k + 1) - nodes[:, None] ** (k + 1)) / (k + 1)   # ∫_o^{o+1} σ^k
+    else:
+        V = nodes[:, None] ** k                                    # V[i, k] = node_i^k
+    return np.linalg.inv(V).T                                      # ℓ_j(node_i) = δ_ij
+
 
 _PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
            129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
@@ -177,8 +240,9 @@ def expm(A: np.ndarray) -> np.ndarray:
 
 
 def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = None,
-               dB: np.ndarray | None = None, hold: str = "zoh") -> Discrete:
-    """Exact discretisation for a held input, and its parameter derivatives.
+               dB: np.ndarray | None = None, hold: str = "zoh", average: bool = False,
+               step_derivative: bool = False) -> Discrete:
+    """Exact discretisation for a polynomial input over each step, and its parameter derivatives.
 
     Parameters
     ----------
@@ -187,8 +251,14 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = 
         Step, s.
     dA : ndarray (K, n, n), dB : ndarray (K, n, m), optional
         Directions to differentiate along.
-    hold : {"zoh", "linear"}
-        Input held constant over a step, or linear between samples.
+    hold : {"zoh", "linear", "cubic", "parabolic"}
+        The input over a step (:class:`Discrete`).
+    average : bool
+        Also the mean of the state over the step (Φ̄, Ḡ, Ḡ1).
+    step_derivative : bool
+        Also the derivatives of every matrix with respect to the step length (``*_T``), for
+        steps slightly longer or shorter than ``dt`` (the input polynomial stretched with
+        the step).
 
     Returns
     -------
@@ -196,46 +266,105 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = 
 
     Notes
     -----
-    One matrix exponential of [[A, B, I, 0], [0, 0, 0, I/dt], 0, 0]·dt (columns x, u, bias,
-    input slope) gives Φ, Γ₀, the bias integral and Γ₁; the derivatives are its Fréchet
-    derivatives (Van Loan's block-triangular exponential, every direction in one batched
-    :func:`expm` call).
+    One matrix exponential of the augmented system ẋ = Ax + B c₀ + b, ċₖ = cₖ₊₁/dt (a chain of
+    integrators that generates the input monomials (s/dt)ᵏ/k!), and with ``average`` the
+    integral state ξ̇ = x (columns x, [ξ], c₀..c_p, bias) gives Φ, the moments Γₖ, the bias
+    integral and the step integrals of x; Gⱼ = Σₖ c[j, k] k! Γₖ. The derivatives are its
+    Fréchet derivatives (Van Loan's block-triangular exponential, every direction in one
+    batched :func:`expm` call).
     """
     if hold not in HOLDS:
         raise ValueError(f"hold must be one of {HOLDS}")
+    from math import factorial
+
     n, m = B.shape
-    s = 2 * n + 2 * m
+    offsets = HOLD_OFFSETS[hold]
+    P = len(offsets)                       # polynomial degree + 1
+    na = n if average else 0               # integral states
+    ic = n + na                            # first input-chain column
+    ib = ic + P * m                        # first bias column
+    s = ib + n
     M = np.zeros((s, s))
     M[:n, :n] = A
-    M[:n, n:n + m] = B
-    M[:n, n + m:2 * n + m] = np.eye(n)
-    M[n:n + m, 2 * n + m:] = np.eye(m) / dt
+    M[:n, ic:ic + m] = B
+    M[:n, ib:] = np.eye(n)
+    if average:
+        M[n:2 * n, :n] = np.eye(n)
+    for k in range(P - 1):
+        M[ic + k * m:ic + (k + 1) * m, ic + (k + 1) * m:ic + (k + 2) * m] = np.eye(m) / dt
     M *= dt
-    iu, ib, iv = slice(n, n + m), slice(n + m, 2 * n + m), slice(2 * n + m, s)
+    coef = hold_coefficients(hold)                                  # (J, P)
+    mom = np.array([float(factorial(k)) for k in range(P)])
+    W = coef * mom[None, :]                                         # G_j = Σ_k W[j, k] E[x, c_k]
 
-    def parts(E):
-        G0, G1v = E[..., :n, iu], E[..., :n, iv]
-        if hold == "zoh":
-            return E[..., :n, :n], G0, np.zeros_like(G1v), E[..., :n, ib]
-        return E[..., :n, :n], G0 - G1v, G1v, E[..., :n, ib]
+    def parts(E, rows):
+        Ec = E[..., rows, ic:ib].reshape(*E.shape[:-2], rows.stop - rows.start, P, m)
+        return E[..., rows, :n], np.einsum("jk,...nkm->...jnm", W, Ec), E[..., rows, ib:]
 
-    if dA is None:
-        return Discrete(*parts(expm(M)))
-    K = len(dA)
+    def assemble(E, dE=None, ET=None):
+        out = dict(zip(("Phi", "G", "G1"), parts(E, slice(0, n)), strict=True))
+        if average:
+            out.update(zip(("Phib", "Gb", "G1b"), (x / dt for x in parts(E, slice(n, 2 * n))), strict=True))
+        if dE is not None:
+            out.update(zip(("dPhi", "dG", "dG1"), parts(dE, slice(0, n)), strict=True))
+            if average:
+                out.update(zip(("dPhib", "dGb", "dG1b"), (x / dt for x in parts(dE, slice(n, 2 * n))), strict=True))
+        if ET is not None:         # d/d(step length): the interval mean is ξ/dt
+            out.update(zip(("Phi_T", "G_T", "G1_T"), parts(ET, slice(0, n)), strict=True))
+            if average:
+                out.update(zip(("Phib_T", "Gb_T", "G1b_T"),
+                               ((a - b / dt) / dt for a, b in zip(parts(ET, slice(n, 2 * n)), parts(E, slice(n, 2 * n)),
+                                                                  strict=True)), strict=True))
+        return Discrete(offsets=offsets, **out)
+
+    K = len(dA) if dA is not None else 0
     active = [k for k in range(K) if np.any(dA[k]) or np.any(dB[k])]
-    d = [np.zeros((K, n, n)), np.zeros((K, n, m)), np.zeros((K, n, m)), np.zeros((K, n, n))]
-    if not active:
-        return Discrete(*parts(expm(M)), *d)
-    # Van Loan: expm([[M, dM], [0, M]]) = [[e^M, L(M, dM)], [0, e^M]]
-    big = np.zeros((len(active), 2 * s, 2 * s))
+    dirs = []
+    for k in active:
+        dM = np.zeros((s, s))
+        dM[:n, :n] = dA[k] * dt
+        dM[:n, ic:ic + m] = dB[k] * dt
+        dirs.append(dM)
+    if step_derivative:
+        # M·dt scales the x and ξ rows with dt; the chain rows (I/dt)·dt do not depend on dt
+        dT = np.zeros((s, s))
+        dT[:ic] = M[:ic] / dt
+        dirs.append(dT)
+    if not dirs:
+        E = expm(M)
+        return assemble(E, np.zeros((K, s, s)) if dA is not None else None)
+    # Van Loan: expm([[M, dM], [0, M]]) = [[e^M, L(M, dM)], [0, e^M]], every direction at once
+    big = np.zeros((len(dirs), 2 * s, 2 * s))
     big[:, :s, :s] = M
     big[:, s:, s:] = M
-    big[:, :n, s:s + n] = dA[active] * dt
-    big[:, :n, s + n:s + n + m] = dB[active] * dt
+    big[:, :s, s:] = np.array(dirs)
     Eb = expm(big)
-    for arr, part in zip(d, parts(Eb[:, :s, s:]), strict=True):
-        arr[active] = part
-    return Discrete(*parts(Eb[0, :s, :s]), *d)
+    E = Eb[0, :s, :s]
+    dE = None
+    if dA is not None:
+        dE = np.zeros((K, s, s))
+        dE[active] = Eb[:len(active), :s, s:]
+    return assemble(E, dE, Eb[-1, :s, s:] if step_derivative else None)
+
+
+def input_taps(u: np.ndarray, offsets: tuple, cells: bool = False) -> np.ndarray:
+    """Inputs at i + oⱼ for every step i → i+1 of a record, (N−1, J, m); with ``cells`` for
+    every cell i of averaged data (the last sample is a cell too), (N, J, m).
+
+    Beyond the record ends the inputs are extrapolated linearly from the two end samples (the
+    outer nodes of the cubic and parabolic holds at the first and last steps).
+    """
+    u = np.asarray(u, dtype=float).reshape(len(u), -1)
+    N = len(u)
+    rows = N if cells else N - 1
+    lo, hi = -min(0, min(offsets)), max(0, max(offsets) + rows - N)
+    if N >= 2:
+        head = u[0] + (u[0] - u[1]) * np.arange(lo, 0, -1)[:, None]
+        tail = u[-1] + (u[-1] - u[-2]) * np.arange(1, hi + 1)[:, None]
+    else:
+        head, tail = np.repeat(u[:1], lo, 0), np.repeat(u[-1:], hi, 0)
+    ue = np.concatenate([head, u, tail])
+    return np.stack([ue[lo + o:lo + o + rows] for o in offsets], axis=1)
 
 
 def affine_scan(Phi: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -279,8 +408,8 @@ def simulate(A, B, C, D, dt: float, u: np.ndarray, x0: np.ndarray | None = None,
     Parameters
     ----------
     u : ndarray (N, m)
-        Inputs, held constant over each step (``hold="zoh"``) or linear between samples
-        (``hold="linear"``).
+        Inputs, held constant over each step (``hold="zoh"``), linear between samples
+        (``hold="linear"``) or cubic through the four nearest samples (``hold="cubic"``).
     x0 : ndarray (n,), optional
     bias : ndarray (n,), optional
     out_bias : ndarray (q,), optional
@@ -295,7 +424,8 @@ def simulate(A, B, C, D, dt: float, u: np.ndarray, x0: np.ndarray | None = None,
     d = discretize(A, B, dt, hold=hold)
     e = np.zeros((1, len(u), n))
     e[0, 0] = 0.0 if x0 is None else x0
-    drive = u[:-1] @ d.Gu.T + u[1:] @ d.Gv.T
+    taps = input_taps(u, d.offsets)                          # (N-1, J, m)
+    drive = np.einsum("ijm,jnm->in", taps, d.G)
     if bias is not None:
         drive = drive + d.G1 @ np.asarray(bias, dtype=float)
     e[0, 1:] = drive

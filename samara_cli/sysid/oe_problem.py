@@ -1,0 +1,470 @@
+"""The output-error problem on equal-length shooting segments, batched across segments.
+
+Layout: the records are cut into S segments of at most L samples (:func:`split_segments`);
+sample i of segment s holds inputs, measurements and a mask that is False on padding and on
+unobserved samples (a missing revolution, whose input is interpolated but whose outputs are
+not data). Arrays are stored position-major, (L, S, ...): every segment has the same
+transition matrix, so the state recursion x(i) = Φ x(i−1) + e(i) runs over the L sample
+positions with all segments in one contiguous matrix product per position (a Python loop
+over i < L, never over the log), and every other product is a single 2-D matrix product over
+all samples with the parameter index innermost, without transposes. The sensitivities run
+through the same recursion as the augmented system
+
+    ∂x/∂θₖ (i) = Φ ∂x/∂θₖ (i−1) + Φₖ x(i−1) + Σⱼ Gⱼₖ u(i−1+oⱼ) + G1ₖ b,
+
+with all K structural directions batched into the same products. The initial-state
+sensitivities C Φⁱ and the bias sensitivities are the same for every segment and are computed
+once per iteration, as (L, q, n) and (L, q, n_b) arrays.
+
+Averaged data (``average``): each sample is the mean over its interval (a revolution), so the
+recursion runs on the interval boundaries, x(i) the state at the start of interval i, and the
+model output is the exact interval mean y(i) = C x̄(i) + D ū(i) + c with
+x̄(i) = Φ̄ x(i) + Σⱼ Ḡⱼ ū(i+oⱼ) + Ḡ1 b (:func:`~samara_cli.sysid.statespace.discretize`), the
+input reconstructed inside each interval from the interval means (its mean over every interval
+is the measured one).
+
+Differenced noise (outputs flagged in ``differenced``): the error of sample i is e(i+1) − e(i)
+with e white (the mean over an interval from the values at its two ends). Its exact whitening
+is the running sum: the residuals of such an output are compared as dt·Σ_{j≤i} (z(j) − y(j))
+within each segment, minus a free offset per segment (the unknown e at the segment start),
+which joins the initial state among the segment's local parameters.
+
+Parameter vector g = [structural θ (K) | equation biases (R·n_b) | output biases (R·n_c)];
+the local parameters of each segment, its initial state x0 and the offsets of its differenced
+outputs, (S, n + n_d), are kept separately (eliminated by a Schur complement in
+:mod:`.oe_solver`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.sysid.statespace import HOLD_OFFSETS, Structure, discretize, input_taps
+
+
+def split_segments(lengths: list[int], segment_samples: int | None) -> list[tuple[int, int, int]]:
+    """(record, start, stop) segments: each record cut into ⌈N/L⌉ near-equal parts of at most
+    L samples (whole records when ``segment_samples`` is None or 0)."""
+    segs = []
+    for r, n in enumerate(lengths):
+        k = 1 if not segment_samples or segment_samples >= n else -(-n // int(segment_samples))
+        edges = np.round(np.linspace(0, n, k + 1)).astype(int)
+        segs += [(r, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    return segs
+
+
+@dataclass
+class Sensitivities:
+    """Output sensitivities at one parameter point (whitened form).
+
+    Attributes
+    ----------
+    Jg : ndarray (L, S, q, Kg)
+        To the global parameters, position-major, zero on masked samples.
+    Jl : ndarray (L, q, n_l)
+        To a segment's local parameters (initial state: C Φⁱ, or C Φ̄ Φⁱ for averaged data;
+        then the offsets of the differenced outputs), the same for every segment (apply the
+        mask).
+    """
+
+    Jg: np.ndarray
+    Jl: np.ndarray
+
+
+def _dirs(dM: np.ndarray) -> np.ndarray:
+    """(K, a, b) -> (b, K·a): x (.., b) @ out gives (.., K, a)."""
+    return np.transpose(dM, (2, 0, 1)).reshape(dM.shape[2], -1)
+
+
+def _thin(A: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """A (r, k) @ M (k, c); with a single inner term (one input, zero-order hold) as an
+    einsum: a BLAS product with k = 1 is several times slower (measured: 2.6 ms against
+    0.7 ms for 28 800 × 1 × 65)."""
+    if A.shape[1] == 1:
+        return np.einsum("rk,kc->rc", A, M)
+    return A @ M
+
+
+def _tap_dirs(dG: np.ndarray) -> np.ndarray:
+    """(K, J, n, m) -> (J·m, K·n): taps (.., J·m) @ out gives (.., K, n)."""
+    K, J, n, m = dG.shape
+    return np.transpose(dG, (1, 3, 0, 2)).reshape(J * m, K * n)
+
+
+class SegmentProblem:
+    """Output-error data on S segments × L samples (see the module docstring).
+
+    Parameters
+    ----------
+    st : Structure
+    dt : float
+        Sample interval, s.
+    inputs, outputs : list of ndarray (N_r, m), (N_r, q)
+    segments : list of (record, start, stop)
+    hold : {"zoh", "linear", "cubic", "parabolic", "quartic"}
+    observed : list of ndarray of bool (N_r,), optional
+        Samples whose outputs are measurements (default all).
+    average : bool
+        Samples are interval means (see the module docstring).
+    differenced : sequence of bool (q,), optional
+        Outputs with differenced noise.
+    durations : list of ndarray (N_r,), optional
+        Averaged data: every interval's true length, s (see :meth:`simulate`).
+    """
+
+    def __init__(self, st: Structure, dt: float, inputs, outputs, segments, hold: str = "zoh",
+                 observed=None, average: bool = False, differenced=None, durations=None):
+        self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
+        self.diff = np.zeros(st.q, dtype=bool) if differenced is None else np.asarray(differenced, dtype=bool)
+        self.idiff = np.flatnonzero(self.diff)
+        self.nd = len(self.idiff)
+        self.nl = st.n + self.nd
+        self.segments = list(segments)
+        self.nrec = len(inputs)
+        S = len(self.segments)
+        L = max(b - a for _, a, b in self.segments)
+        m, q = st.m, st.q
+        self.S, self.L = S, L
+        offs = HOLD_OFFSETS[hold]
+        J = len(offs)
+        U = np.zeros((S, L, m))
+        Z = np.zeros((S, L, q))
+        mask = np.zeros((S, L), dtype=bool)
+        delta = np.zeros((S, L))
+        # taps[i, s]: inputs driving the step i-1 -> i; with averages also ctaps[i, s], the
+        # inputs of interval i (ctaps[i-1] = taps[i])
+        taps = np.zeros((S, L, J * m))
+        ctaps = np.zeros((S, L, J * m)) if self.average else None
+        rows = [input_taps(u, offs, cells=self.average).reshape(-1, J * m) for u in inputs]
+        for s, (r, a, b) in enumerate(self.segments):  # over segments (a few per second of data)
+            U[s, :b - a] = inputs[r][a:b]
+            Z[s, :b - a] = outputs[r][a:b]
+            mask[s, :b - a] = True if observed is None else observed[r][a:b]
+            taps[s, 1:b - a] = rows[r][a:b - 1]
+            if self.average:
+                ctaps[s, :b - a] = rows[r][a:b]
+                if durations is not None and durations[r] is not None:
+                    delta[s, :b - a] = np.asarray(durations[r][a:b], dtype=float) / self.dt - 1.0
+        tm = lambda A: np.ascontiguousarray(np.swapaxes(A, 0, 1))   # noqa: E731 (position-major)
+        self.U, self.Z, self.m, self.taps = tm(U), tm(Z), tm(mask), tm(taps)
+        self.ctaps = tm(ctaps) if self.average else None
+        self.delta = tm(delta)
+        self.stretch = self.average and bool(np.any(np.abs(delta) > 1e-9))
+        self.length = np.array([b - a for _, a, b in self.segments])
+        self.v = np.arange(L)[:, None] < self.length[None, :]           # (L, S) inside the segment
+        self.mf = self.m.astype(float)
+        self.Zt = self._running(self.Z)                                   # measurements, whitened form
+        self.rec = np.array([r for r, _, _ in self.segments], dtype=int)
+        self.K = len(st.names)
+        self.nb, self.nc = len(st.bias_states), len(st.bias_outputs)
+        self.Kg = self.K + self.nrec * (self.nb + self.nc)
+        self.N = int(self.m.sum())
+        self._unobserved = np.nonzero(~self.m)                             # (positions, segments)
+        runs = np.split(self.idiff, np.flatnonzero(np.diff(self.idiff) > 1) + 1) if self.nd else []
+        self._diff_runs = [(int(r[0]), int(r[-1]) + 1) for r in runs if len(r)]
+        self.identity_output = (q == st.n and not np.any(st.dC) and not np.any(st.dD)
+                                and np.array_equal(st.C0, np.eye(q)) and not np.any(st.D0))
+
+    @property
+    def mask(self) -> np.ndarray:
+        """Observed samples, (S, L)."""
+        return self.m.T
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Samples inside their segment, (S, L)."""
+        return self.v.T
+
+    # -- parameters -----------------------------------------------------------------------
+    def unpack(self, g):
+        """Structural θ, equation biases b (R, n), output biases c (R, q) from g."""
+        st = self.st
+        b = np.zeros((self.nrec, st.n))
+        c = np.zeros((self.nrec, st.q))
+        o = self.K
+        b[:, list(st.bias_states)] = g[o:o + self.nrec * self.nb].reshape(self.nrec, self.nb)
+        o += self.nrec * self.nb
+        c[:, list(st.bias_outputs)] = g[o:o + self.nrec * self.nc].reshape(self.nrec, self.nc)
+        return g[:self.K], b, c
+
+    def initial_states(self, g) -> np.ndarray:
+        """Local parameters (S, n_l): x0 by least squares through C from each segment's first
+        observed sample, then the best offsets of the differenced outputs."""
+        th, _, c = self.unpack(g)
+        _, _, C, D = self.st.matrices(th)
+        first = np.argmax(self.m, axis=0)
+        idx = np.arange(self.S)
+        y0 = self.Z[first, idx] - self.U[first, idx] @ D.T - c[self.rec]
+        return self.with_offsets(g, (np.linalg.pinv(C) @ y0.T).T)
+
+    def with_offsets(self, g, x0) -> np.ndarray:
+        """Local parameters from initial states x0 (S, n): the offsets that minimise each
+        segment's differenced-output residuals (their masked mean) appended."""
+        loc = np.zeros((self.S, self.nl))
+        loc[:, :self.st.n] = x0
+        if self.nd:
+            V = self.simulate(g, loc)[2][..., self.idiff]                # (S, L, nd)
+            cnt = np.maximum(self.m.sum(axis=0), 1)[:, None]
+            with np.errstate(invalid="ignore", over="ignore"):
+                loc[:, self.st.n:] = np.nan_to_num(V.sum(axis=1) / cnt)
+        return loc
+
+    def _running(self, Y: np.ndarray) -> np.ndarray:
+        """Whitened form of position-major outputs (L, S, q, ...): the differenced outputs
+        replaced by dt × their running sum over each segment (padding excluded)."""
+        if not self.nd:
+            return Y
+        out = Y.copy()
+        v = self.v.reshape(self.v.shape + (1,) * (Y.ndim - 2))
+        with np.errstate(over="ignore", invalid="ignore"):
+            out[:, :, self.idiff] = self.dt * np.cumsum(np.where(v, Y[:, :, self.idiff], 0.0), axis=0)
+        return out
+
+    # -- simulation -----------------------------------------------------------------------
+    def _recursion(self, Phi, x0, drive):
+        """x(0) = x0, x(i) = Φ x(i−1) + drive(i) for position-major drives (L, B, n)
+        (B = S, or S·K flattened), all rows in one product per position."""
+        X = np.empty(drive.shape, dtype=drive.dtype)
+        X[0] = x0
+        PT = np.ascontiguousarray(Phi.T, dtype=drive.dtype)
+        for i in range(1, self.L):      # over positions within a segment (L ≤ a few hundred)
+            np.matmul(X[i - 1], PT, out=X[i])
+            X[i] += drive[i]
+        return X
+
+    def _discrete(self, g, jac: bool):
+        th, b, c = self.unpack(g)
+        A, B, C, D = self.st.matrices(th)
+        d = discretize(A, B, self.dt, self.st.dA if jac else None, self.st.dB if jac else None, hold=self.hold,
+                       average=self.average, step_derivative=self.stretch)
+        return d, b, c, C, D
+
+    def simulate(self, g, loc, jac: bool = False, boundary: bool = False, precise: bool = True):
+        """Model states X (S, L, n) at the samples (with averages: the interval means; with
+        ``boundary`` the states at the interval starts), model outputs Y (S, L, q), masked
+        residuals V (S, L, q) in the whitened form (views of position-major arrays), and with
+        ``jac`` the :class:`Sensitivities`. ``loc`` (S, n_l), or initial states (S, n).
+        Overflowing simulations give inf/NaN (not raised).
+
+        Intervals of unequal length (``durations``): interval i lasts dt (1 + δᵢ), and every
+        transition and interval mean is corrected to first order in δ, x(i+1) += δᵢ dt
+        (Φ_T x(i) + G_T u + G1_T b) and likewise the mean (the derivatives with respect to
+        the step length from :func:`~samara_cli.sysid.statespace.discretize`; |δ| ~ 1 %, so
+        the neglected terms are ~1e-4). With ``precise=False`` the sensitivities to the
+        global parameters are computed in single precision (relative error ~1e-7: a step
+        direction changed by far less than the 1e-3 standard deviations of the convergence
+        test; the final bounds use double precision). The sensitivities are those of the equal-interval
+        model (the δ terms change them by O(δ), which moves the converged estimate by O(δ)
+        of a standard error, not the residuals)."""
+        st = self.st
+        n, m, S, L = st.n, st.m, self.S, self.L
+        loc = np.asarray(loc, dtype=float)
+        if loc.shape[1] < self.nl:
+            loc = np.concatenate([loc, np.zeros((S, self.nl - loc.shape[1]))], axis=1)
+        d, b, c, C, D = self._discrete(g, jac)
+        J = len(d.offsets)
+        with np.errstate(over="ignore", invalid="ignore"):
+            E = _thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
+            E[1:] += (b @ d.G1.T)[self.rec][None]
+            E *= self.v[..., None]
+            X = self._recursion(d.Phi, loc[:, :n], E)                      # (L, S, n)
+            if self.stretch:            # unequal intervals: first-order correction in δ
+                bT = (b @ d.G1_T.T)[self.rec]
+                GT = np.transpose(d.G_T, (0, 2, 1)).reshape(J * m, n)
+                dE = np.zeros_like(E)
+                dE[1:] = (X[:-1].reshape(-1, n) @ d.Phi_T.T + _thin(self.ctaps[:-1].reshape(-1, J * m), GT)).reshape(L - 1, S, n)
+                dE[1:] += bT[None]
+                dE[1:] *= (self.dt * self.delta[:-1] * self.v[:-1])[..., None]     # interval i-1 -> boundary i
+                mean_T = ((X.reshape(L * S, n) @ d.Phib_T.T
+                           + _thin(self.ctaps.reshape(L * S, J * m), np.transpose(d.Gb_T, (0, 2, 1)).reshape(J * m, n)))
+                          .reshape(L, S, n) + (b @ d.G1b_T.T)[self.rec][None]) * (self.dt * self.delta)[..., None]
+                X = X + self._recursion(d.Phi, np.zeros((S, n)), dE)
+            if self.average:
+                Gb = np.transpose(d.Gb, (0, 2, 1)).reshape(J * m, n)
+                Xm = (X.reshape(L * S, n) @ d.Phib.T + _thin(self.ctaps.reshape(L * S, J * m), Gb)).reshape(L, S, n)
+                Xm += (b @ d.G1b.T)[self.rec][None]
+                if self.stretch:
+                    Xm += mean_T
+            else:
+                Xm = X
+            Y = (Xm.reshape(L * S, n) @ C.T + _thin(self.U.reshape(L * S, m), D.T)).reshape(L, S, -1)
+            Y += c[self.rec][None]
+            Yt = self._running(Y)
+            if self.nd:
+                Yt[:, :, self.idiff] += loc[None, :, n:]
+            V = np.where(self.m[..., None], self.Zt - Yt, 0.0)
+        out = (np.swapaxes(X if boundary else Xm, 0, 1), np.swapaxes(Y, 0, 1), np.swapaxes(V, 0, 1))
+        if not jac:
+            return out
+        with np.errstate(over="ignore", invalid="ignore"):
+            sens = Sensitivities(self._global_jacobian(d, X, Xm, b, C, np.float64 if precise else np.float32),
+                                 self.local_jacobian(d, C))
+        return (*out, sens)
+
+    def _powers(self, Phi) -> np.ndarray:
+        """Φ^i, i = 0..L−1, (L, n, n)."""
+        n = Phi.shape[0]
+        Pw = np.empty((self.L, n, n))
+        Pw[0] = np.eye(n)
+        for i in range(1, self.L):           # over positions within a segment
+            Pw[i] = Phi @ Pw[i - 1]
+        return Pw
+
+    def local_jacobian(self, d, C) -> np.ndarray:
+        """Sensitivities of the (whitened-form) outputs to a segment's local parameters,
+        (L, q, n_l), the same for every segment: C Φⁱ (C Φ̄ Φⁱ for averages), running sums
+        for the differenced outputs, then a unit column per differenced-output offset."""
+        n = self.st.n
+        Jl = np.zeros((self.L, self.st.q, self.nl))
+        Jl[..., :n] = np.einsum("an,lnk->lak", C @ d.Phib if self.average else C, self._powers(d.Phi))
+        if self.nd:
+            Jl[:, self.idiff, :n] = self.dt * np.cumsum(Jl[:, self.idiff, :n], axis=0)
+            Jl[:, self.idiff, n + np.arange(self.nd)] = 1.0
+        return Jl
+
+    def refine_locals(self, g, loc, V, N: int, concentrated: bool, full: bool, floor):
+        """One Gauss–Newton step in the local parameters alone, for the likelihood
+        concentrated in R (the same step as :func:`samara_cli.sysid.oe_solver.lm_step` with
+        the global parameters held, undamped), from the residuals V (S, L, q) at (g, loc). The
+        residuals are linear in the local parameters, so the new residuals are exact without
+        another simulation. Returns (loc, V)."""
+        from samara_cli.sysid.oe_solver import lm_step, noise_covariance
+
+        st = self.st
+        d, _, _, C, _ = self._discrete(g, False)
+        R = noise_covariance(V, N, full, floor)
+        Jl = self.local_jacobian(d, C)
+        w = whitening(R)
+        Jw = np.einsum("ab,lbn->lan", w, Jl)
+        Vw = np.swapaxes(V, 0, 1).reshape(-1, st.q) @ w.T                   # (L·S, q)
+        Mll = (self.mf.T @ np.einsum("lan,lak->lnk", Jw, Jw).reshape(self.L, -1)).reshape(self.S, self.nl, self.nl)
+        glq = np.einsum("lan,lsa->sna", Jw, Vw.reshape(self.L, self.S, st.q))
+        _, dl = lm_step(np.zeros((0, 0)), np.zeros((self.S, 0, self.nl)), Mll, np.zeros((0, st.q)), glq, 0.0,
+                        N, concentrated)
+        return loc + dl, V - np.einsum("laj,sj->sla", Jl, dl) * self.mask[..., None]
+
+    def _global_jacobian(self, d, X, Xm, b, C, dtype=np.float64):
+        """Jg (L, S, q, Kg) in the whitened form from position-major states X, Xm (L, S, n),
+        computed in ``dtype`` (float32 halves the memory traffic of these, the largest arrays:
+        ample for a Gauss–Newton direction, see :meth:`simulate`)."""
+        st = self.st
+        n, q, m, K, S, L = st.n, st.q, st.m, self.K, self.S, self.L
+        J = len(d.offsets)
+        LS = L * S
+
+        def f(a):
+            return np.asarray(a, dtype=dtype)
+
+        Xf = f(X)
+        # structural drives into sample i: dPhi_k x(i-1) + dG_k taps(i) + dG1_k b, (L, S, K·n)
+        ES = np.empty((L, S, K * n), dtype=dtype)
+        ES[0] = 0.0
+        ES[1:] = (Xf[:-1].reshape(-1, n) @ f(_dirs(d.dPhi))).reshape(L - 1, S, K * n)
+        ES[1:] += _thin(f(self.taps[1:].reshape(-1, J * m)), f(_tap_dirs(d.dG))).reshape(L - 1, S, K * n)
+        ES[1:] += f(b @ _dirs(d.dG1))[self.rec][None]
+        XS = self._recursion(f(d.Phi), np.zeros((S * K, n), dtype), ES.reshape(L, S * K, n))   # (L, S·K, n)
+        if self.average:   # interval means: Phib XS + dPhib x + dGb ctaps + dG1b b
+            XSm = (XS.reshape(-1, n) @ f(d.Phib.T)).reshape(LS, K * n)
+            XSm += Xf.reshape(LS, n) @ f(_dirs(d.dPhib))
+            XSm += _thin(f(self.ctaps.reshape(LS, J * m)), f(_tap_dirs(d.dGb)))
+            XSm = XSm.reshape(L, S, K * n)
+            XSm += f(b @ _dirs(d.dG1b))[self.rec][None]
+        else:
+            XSm = XS
+        if self.identity_output:           # y = x: no product with C, no C or D parameters
+            JS = XSm.reshape(LS, K * q)
+        else:
+            JS = (XSm.reshape(-1, n) @ f(C.T)).reshape(LS, K * q)             # (L·S, K·q)
+            JS += f(Xm).reshape(LS, n) @ f(_dirs(st.dC))
+            if m:
+                JS += _thin(f(self.U.reshape(LS, m)), f(_dirs(st.dD)))
+        Jg = np.empty((L, S, q, self.Kg), dtype=dtype)
+        Jg[..., :K] = np.swapaxes(JS.reshape(L, S, K, q), 2, 3)
+        Jg[..., K:] = 0.0
+        # bias sensitivities: the response to a unit constant bias, the same in every segment
+        if self.nb:
+            ib = list(st.bias_states)
+            XB = self._bias_response(d.Phi, d.G1[:, ib])                        # (L, n, nb)
+            if self.average:
+                XB = np.einsum("an,lnk->lak", d.Phib, XB) + d.G1b[:, ib][None]
+            Yb = np.einsum("an,lnk->lak", C, XB)                              # (L, q, nb)
+        for r in range(self.nrec):           # over records: place each record's bias columns
+            segs = np.flatnonzero(self.rec == r)
+            if self.nb:
+                o = K + r * self.nb
+                Jg[:, segs, :, o:o + self.nb] = Yb[:, None]
+            for j, a in enumerate(st.bias_outputs):
+                Jg[:, segs, a, K + self.nrec * self.nb + r * self.nc + j] = 1.0
+        # running sums of the differenced outputs (padding follows the samples of a segment,
+        # so it does not enter the sums of the samples), in place on contiguous output runs
+        for a0, a1 in self._diff_runs:
+            blk = Jg[:, :, a0:a1]
+            np.cumsum(blk, axis=0, out=blk)
+            blk *= self.dt
+        Jg[self._unobserved] = 0.0
+        return Jg
+
+    def _bias_response(self, Phi, G1b):
+        """Zero-state response to unit constant biases: (L, n, nb), xb(i) = Φ xb(i−1) + G1b."""
+        L, n = self.L, Phi.shape[0]
+        out = np.zeros((L, n, G1b.shape[1]))
+        for i in range(1, L):               # over positions within a segment
+            out[i] = Phi @ out[i - 1] + G1b
+        return out
+
+    # -- per-record views -----------------------------------------------------------------
+    def per_record(self, A3: np.ndarray, mask: np.ndarray | None = None) -> list[np.ndarray]:
+        """Concatenate a per-segment array (S, L, ...) into per-record arrays, in time order,
+        keeping the samples inside segments (or those of ``mask``, (S, L))."""
+        keep = self.valid if mask is None else mask
+        out = []
+        for r in range(self.nrec):         # over records
+            idx = np.flatnonzero(self.rec == r)
+            out.append(A3[idx][keep[idx]])
+        return out
+
+
+def whitening(R: np.ndarray) -> np.ndarray:
+    """W with W R Wᵀ = I (the inverse Cholesky factor; 1/σ for a diagonal R)."""
+    if np.count_nonzero(R - np.diag(np.diag(R))):
+        return np.linalg.inv(np.linalg.cholesky(R))
+    return np.diag(1.0 / np.sqrt(np.diag(R)))
+
+
+def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: np.ndarray, R: np.ndarray):
+    """Blocks of the information M = Σ SᵀR⁻¹S and the per-output gradients, from whitened
+    sensitivities J̃ = W J and residuals ṽ = W v (W R Wᵀ = I).
+
+    Returns
+    -------
+    Mgg : (Kg, Kg), Mgl : (S, Kg, n_l), Mll : (S, n_l, n_l)
+    ggq : (Kg, q), glq : (S, n_l, q)
+        Per-output gradients Σ S̃ₐᵀ ṽₐ in whitened coordinates (for a diagonal R,
+        Σ Sₐᵀ vₐ / σₐ²; their sum over a is the gradient).
+    """
+    W = whitening(R)
+    diag = not np.count_nonzero(W - np.diag(np.diag(W)))
+    L, S, q, Kg = sens.Jg.shape
+    dt = sens.Jg.dtype                   # the global blocks in the sensitivities' precision
+    Jw = sens.Jg * np.diag(W).astype(dt)[:, None] if diag else np.einsum("ab,lsbk->lsak", W.astype(dt), sens.Jg)
+    Jlw = np.einsum("ab,lbn->lan", W, sens.Jl)
+    Vw = np.swapaxes(V, 0, 1).reshape(-1, q) @ W.T                          # (L·S, q)
+    nl = Jlw.shape[-1]
+    J2 = Jw.reshape(-1, Kg)
+    Mgg = (J2.T @ J2).astype(np.float64)
+    Mgl = np.einsum("lsak,laj->skj", Jw, Jlw.astype(dt), optimize=True).astype(np.float64)
+    Q = np.einsum("lan,lak->lnk", Jlw, Jlw).reshape(L, nl * nl)
+    Mll = (P.mf.T @ Q).reshape(S, nl, nl)
+    ggq = np.einsum("xak,xa->ka", Jw.reshape(L * S, q, Kg), Vw.astype(dt)).astype(np.float64)
+    glq = np.einsum("laj,lsa->sja", Jlw, Vw.reshape(L, S, q))
+    return Mgg, Mgl, Mll, ggq, glq
+
+
+def effective_sensitivities(P: SegmentProblem, sens: Sensitivities, G: np.ndarray) -> np.ndarray:
+    """Sensitivities to the global parameters with each segment's local directions projected
+    out, S̃ = Jg − Jl Mll⁻¹Mlg: (S, L, q, Kg) (segment-major, for the per-record views), zero
+    where masked."""
+    proj = np.einsum("laj,sjk->lsak", sens.Jl, G, optimize=True)
+    return np.swapaxes((sens.Jg - proj * P.m[:, :, None, None]), 0, 1)
