@@ -183,6 +183,8 @@ def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_st
     try:
         doc = identify(tables, model, params, names)
     except InputError as e:
+        if e.path in names:  # records carry basenames (deterministic provenance); errors name the path given
+            e.path = inputs[names.index(e.path)]
         raise e.with_path(e.path or (inputs[0] if len(inputs) == 1 else ", ".join(inputs))) from None
     except SamaraError as e:
         raise e.with_path(", ".join(inputs)) from None

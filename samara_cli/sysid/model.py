@@ -473,6 +473,9 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
         if not states:
             raise top.fail("outputs", "outputs need states")
         osec = top.section("outputs")
+        if not osec.data:
+            raise top.fail("outputs", "[outputs] is empty: list the measured outputs, or leave the table out "
+                                      "(every state measured)")
         for oname in osec.data:
             os_ = osec.section(oname)
             _unknown(os_, _OUT_KEYS)

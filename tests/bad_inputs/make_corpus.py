@@ -54,10 +54,6 @@ OUT = "out.parquet"          # the output every stage case is asked to write (it
 OUT_JSON = "out.json"        # sysid's
 
 #: known failures in code this corpus's author may not change (reported to its owner)
-BASENAME = ("sysid (samara_cli/commands/sysid.py): an InputError of the data names the table by its basename "
-            "(names.append(os.path.basename(p))), not by the path given: build/a/trim.parquet and "
-            "build/b/trim.parquet are both 'trim.parquet'")
-
 #: small raw logs for the ingest cases: 0.2 s at 500 Hz
 RAW_FRAMES = 100
 #: the pose / velocity / flap base flight: 0.4 s (~3 revolutions)
@@ -517,7 +513,7 @@ def make_trim_sysid(c: Corpus, v: dict) -> None:
     mp = c.text("sysid/model_unknown_column.toml", model.replace('theta0 = "d_theta0"', 'theta0 = "d_collective"'))
     c.case("sysid/model_names_missing_column", "a model file mapping the input theta0 to a column 'd_collective' "
            "the trim table does not have", ["sysid", v["trim"], "--model", mp, "-o", OUT_JSON], v["trim"],
-           "'d_collective'", known_failure=BASENAME)
+           "'d_collective'")
     mp = c.text("sysid/model_unknown_state.toml", model.replace('X_w = "w"', 'X_w = "v"'))
     c.case("sysid/model_term_not_a_state", "a model file whose term X_w names a regressor 'v' that is neither a "
            "state nor an input", ["sysid", v["trim"], "--model", mp, "-o", OUT_JSON], mp, "'v'")
@@ -526,9 +522,7 @@ def make_trim_sysid(c: Corpus, v: dict) -> None:
            "-o", OUT_JSON], mp, "not valid TOML")
     mp = c.text("sysid/model_empty_outputs.toml", model + "\n[outputs]\n")
     c.case("sysid/model_empty_outputs", "a model file with an empty [outputs] table (no output measured)",
-           ["sysid", v["trim"], "--model", mp, "-o", OUT_JSON], mp, "outputs",
-           known_failure="sysid (samara_cli/sysid/run.py identify, np.column_stack of no outputs): ValueError 'need "
-                         "at least one array to concatenate', exit 3 (internal error)")
+           ["sysid", v["trim"], "--model", mp, "-o", OUT_JSON], mp, "outputs")
 
     cols = dict(trim.columns)
     d = np.array(cols["d_theta0"])
@@ -634,7 +628,7 @@ def make_artifacts(c: Corpus, v: dict) -> None:
         c.case(f"artifacts/{kind}_table_to_{stage}", f"a {kind} table given to {stage}",
                [stage, src, *extra, "-o", OUT], src, phrase)
     c.case("artifacts/markers_table_to_sysid", "a markers table given to sysid", ["sysid", v["markers"], "-o",
-           OUT_JSON], v["markers"], "no column", known_failure=BASENAME)
+           OUT_JSON], v["markers"], "no column")
 
 
 def make(dest: Path) -> Corpus:
