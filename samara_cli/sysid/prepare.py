@@ -329,6 +329,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
     warnings: list[str] = []
     runs: list[tuple] = []
     steps: list[np.ndarray] = []
+    all_nan: dict[str, bool] = {}
     for ti, table in enumerate(tables):
         tname = _table_name(names, ti)
         needed = [model.time] + [model.column(v) for v in variables] + [o.column for o in model.outputs]
@@ -344,6 +345,8 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         Y = np.column_stack([np.asarray(table[o.column], dtype=float) for o in model.outputs]) \
             if model.outputs else np.zeros((len(t), 0))
         valid = np.isfinite(t) & np.isfinite(V).all(axis=1) & np.isfinite(Y).all(axis=1)
+        for j, v in enumerate(variables):
+            all_nan[v] = all_nan.get(v, True) and not np.isfinite(V[:, j]).any()
         interval = getattr(model, "interval", None)
         if interval and all(c in table for c in interval):
             T = np.asarray(table[interval[1]], dtype=float) - np.asarray(table[interval[0]], dtype=float)
@@ -365,8 +368,24 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
             if b - a > 1:
                 steps.append(np.diff(t[a:b]))
     if not runs:
+        empty = [v for v, e in all_nan.items() if e]
+        if empty and len(empty) < len(variables):
+            raise IdentificationError(
+                f"no usable rows: column {model.column(empty[0])!r} ({empty[0]}) is NaN in every row"
+                + (" (no theta0 in this flight? give samara ingest --inputs)" if "theta0" in empty[0] else ""))
         raise IdentificationError("no usable rows: every row has a NaN in a column the model needs"
                                   " (are the perturbations d_* all NaN, i.e. no steady segment?)")
+    # a state that never varies, or an input with no excitation, cannot be identified
+    Vall = np.concatenate([r[3] for r in runs])
+    for j, v in enumerate(variables):
+        col = Vall[:, j]
+        if v in model.inputs and np.max(np.abs(col)) < 1e-9:
+            params = [t.name for eq in model.equations for t in eq.terms if t.regressor == v and t.estimated]
+            raise IdentificationError(f"input {v!r} (column {model.column(v)!r}) has no excitation (largest "
+                                      f"value {np.max(np.abs(col)):.2g}): cannot estimate {', '.join(params) or 'it'}")
+        if v in model.states and np.ptp(col) == 0.0:
+            raise IdentificationError(f"state {v!r} (column {model.column(v)!r}) never varies: "
+                                      "its equation cannot be identified")
     cells = getattr(model, "sampling", "sample") == "average"
     dt = float(dt_s) if dt_s is not None else float(np.median(np.concatenate(steps))) if steps else float("nan")
     if cells and dt_s is None and steps:

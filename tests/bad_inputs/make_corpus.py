@@ -504,9 +504,7 @@ def make_trim_sysid(c: Corpus, v: dict) -> None:
            "once): every perturbation d_* is NaN", ["sysid", p, "-o", OUT_JSON], p, "no steady segment")
     p = c.table("sysid/trim_without_inputs_log.parquet", read_table(v["no_theta0_dir"] / "trim.parquet"))
     c.case("sysid/flight_without_theta0", "the trim table of a flight ingested without its θ0 log",
-           ["sysid", p, "-o", OUT_JSON], p, "theta0",
-           known_failure="sysid (samara_cli/sysid/prepare.py): says 'every row has a NaN ... no steady segment?' "
-                         "although the flight has a steady segment: only theta0 / d_theta0 are NaN")
+           ["sysid", p, "-o", OUT_JSON], p, "theta0")
 
     trim = read_table(c.root.parent / v["trim"])
     model = Path(c.path("valid/model.toml")).read_text(encoding="utf-8")
@@ -536,10 +534,7 @@ def make_trim_sysid(c: Corpus, v: dict) -> None:
     cols["d_beta1c"] = np.where(np.isfinite(d), 0.0, d)
     p = c.table("sysid/trim_beta1c_constant.parquet", Table(cols, trim.units, trim.meta))
     c.case("sysid/state_without_variation", "a trim table whose state perturbation d_beta1c is exactly zero "
-           "(the output-error residual covariance is singular)", ["sysid", p, "-o", OUT_JSON], p, "beta1c",
-           known_failure="sysid (output error): the residual covariance of a state that never moves is singular: "
-                         "LinAlgError 'Singular matrix' from output_error.py cost (np.linalg.inv(R)), exit 3, at "
-                         "HEAD; numpy RuntimeWarnings (oe_problem.py) and exit 0 in the sysid working copy")
+           "(the output-error residual covariance is singular)", ["sysid", p, "-o", OUT_JSON], p, "beta1c")
     cols = dict(trim.columns)
     cols["d_w"] = 0.5 * np.asarray(cols["d_u"])
     p = c.table("sysid/trim_w_follows_u.parquet", Table(cols, trim.units, trim.meta))
@@ -547,10 +542,7 @@ def make_trim_sysid(c: Corpus, v: dict) -> None:
            "u and w of the u equation are linearly dependent", ["sysid", p, "-o", OUT_JSON], p, "linearly dependent")
     p = c.table("sysid/trim_unexcited_flight.parquet", read_table(v["unexcited_dir"] / "trim.parquet"))
     c.case("sysid/unexcited_flight", "the trim table of a flight whose θ0 never moves (d_theta0 is rounding noise, "
-           "~1e-17 rad)", ["sysid", p, "-o", OUT_JSON], p, "excitation",
-           known_failure="sysid (samara_cli/sysid/regression.py check_regressors): a regressor of rounding noise "
-                         "(~1e-17) passes the column-normalised rank test; sysid exits 0 with meaningless "
-                         "theta0 derivatives")
+           "~1e-17 rad)", ["sysid", p, "-o", OUT_JSON], p, "excitation")
 
 
 # -- artifacts ------------------------------------------------------------------------------------
