@@ -8,23 +8,8 @@ import sys
 
 import numpy as np
 import pytest
+from clihelp import run_cli
 from test_sysid_identify import _tables
-
-
-def _run(args):
-    import contextlib
-    import io
-
-    from samara_cli.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(args)
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
 
 
 def _write_csv(table, path):
@@ -45,11 +30,11 @@ def trims(tmp_path):
 
 def test_end_to_end_csv_deterministic(trims, tmp_path):
     out1, out2 = tmp_path / "m1.json", tmp_path / "m2.json"
-    code, stdout, stderr = _run(["sysid", *trims, "-o", str(out1)])
+    code, stdout, stderr = run_cli(["sysid", *trims, "-o", str(out1)])
     assert code == 0, stderr
     for word in ("Equation error", "Output error", "X_theta0", "Model fits", "Stepwise", "Eigenvalues", "zeros"):
         assert word in stdout
-    code, _, stderr = _run(["sysid", *trims, "-o", str(out2)])
+    code, _, stderr = run_cli(["sysid", *trims, "-o", str(out2)])
     assert code == 0, stderr
     assert out1.read_bytes() == out2.read_bytes()             # no wall-clock time, sorted keys
     doc = json.loads(out1.read_text())
@@ -68,7 +53,7 @@ def test_parquet_input_and_json_stdout(tmp_path):
     p = tmp_path / "trim.parquet"
     write_table(stage_table("trim", tab.columns, {n: "" for n in tab.names}), p)
     out = tmp_path / "model.json"
-    code, stdout, stderr = _run(["sysid", str(p), "-o", str(out), "--json", "--no-stepwise", "--f-enter", "4",
+    code, stdout, stderr = run_cli(["sysid", str(p), "-o", str(out), "--json", "--no-stepwise", "--f-enter", "4",
                                  "--f-remove", "4"])
     assert code == 0, stderr
     printed = json.loads(stdout)
@@ -79,7 +64,7 @@ def test_parquet_input_and_json_stdout(tmp_path):
 
 def test_textbook_stepwise_and_options(trims, tmp_path):
     out = tmp_path / "m.json"
-    code, _, stderr = _run(["sysid", trims[0], "-o", str(out), "--f-enter", "4", "--f-remove", "4",
+    code, _, stderr = run_cli(["sysid", trims[0], "-o", str(out), "--f-enter", "4", "--f-remove", "4",
                             "--derivative", "fourier", "--no-output-error", "--segment", "0"])
     assert code == 0, stderr
     doc = json.loads(out.read_text())
@@ -96,24 +81,24 @@ def _one_line(err, *needles):
 
 
 def test_errors_are_one_line(trims, tmp_path):
-    code, _, err = _run(["sysid", trims[0], "-o", str(tmp_path / "m.parquet")])
+    code, _, err = run_cli(["sysid", trims[0], "-o", str(tmp_path / "m.parquet")])
     assert code == 1
     _one_line(err, "m.parquet", ".json")
-    code, _, err = _run(["sysid", str(tmp_path / "none.csv"), "-o", str(tmp_path / "m.json")])
+    code, _, err = run_cli(["sysid", str(tmp_path / "none.csv"), "-o", str(tmp_path / "m.json")])
     assert code == 1
     _one_line(err, "none.csv", "not found")
     bad = tmp_path / "bad.csv"
     bad.write_text("t,d_u\n0,1\n0.1,2\n")
-    code, _, err = _run(["sysid", str(bad), "-o", str(tmp_path / "m.json")])
+    code, _, err = run_cli(["sysid", str(bad), "-o", str(tmp_path / "m.json")])
     assert code == 1
     _one_line(err, "bad.csv", "d_w")
     model = tmp_path / "m.toml"
     model.write_text('[model]\nstates = ["u"]\n[equations.u.terms]\nX = "q"\n')
-    code, _, err = _run(["sysid", trims[0], "--model", str(model), "-o", str(tmp_path / "m.json")])
+    code, _, err = run_cli(["sysid", trims[0], "--model", str(model), "-o", str(tmp_path / "m.json")])
     assert code == 1
     _one_line(err, "m.toml", "key equations.u.terms.X")
     assert not (tmp_path / "m.json").exists()
-    code, _, err = _run(["sysid", trims[0], "-o", str(tmp_path / "m.json"), "--f-enter", "4", "--f-remove", "20"])
+    code, _, err = run_cli(["sysid", trims[0], "-o", str(tmp_path / "m.json"), "--f-enter", "4", "--f-remove", "20"])
     assert code == 2
 
 
@@ -125,7 +110,7 @@ def test_ill_posed_is_one_line(tmp_path):
 
     p = tmp_path / "flat.csv"
     _write_csv(Table(cols), p)
-    code, _, err = _run(["sysid", str(p), "-o", str(tmp_path / "m.json")])
+    code, _, err = run_cli(["sysid", str(p), "-o", str(tmp_path / "m.json")])
     assert code == 1
     _one_line(err, "flat.csv", "X_theta0", "no excitation")
 

@@ -10,25 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clihelp import run_cli
 
 MODEL = Path(__file__).parent / "data" / "twin_otter_lon.toml"
 NAMES = {"az": ["Z_alpha", "Z_de"], "qdot": ["M_alpha", "M_q", "M_de"]}
-
-
-def _run(args):
-    import contextlib
-    import io
-
-    from samara_cli.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(args)
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +21,7 @@ def twin_otter(shared_dir, tmp_path_factory):
     ref_dir = shared_dir / "reference" / "twin-otter-lon"
     ref = json.loads((ref_dir / "reference.json").read_text())
     out = tmp_path_factory.mktemp("to") / "model.json"
-    code, stdout, stderr = _run(["sysid", str(ref_dir / ref["data"]), "--model", str(MODEL), "-o", str(out),
+    code, stdout, stderr = run_cli(["sysid", str(ref_dir / ref["data"]), "--model", str(MODEL), "-o", str(out),
                                  "--no-stepwise"])
     assert code == 0, stderr
     return ref, json.loads(out.read_text()), stdout
