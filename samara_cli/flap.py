@@ -26,7 +26,11 @@ revolutions or samples):
   headings of the revolution and its two neighbours (linear between neighbours where one
   is missing, linear extrapolation at the ends) -- see :func:`reference_heading`;
 * β on [1, sin ψ, cos ψ] with ψ = ψ_w − ψ_cg (Eq. 11) by least squares, batched 3x3
-  normal equations; fit RMS, sample count, azimuth coverage (2π − largest azimuth gap);
+  normal equations, corrected for the harmonics' change within the revolution with rates
+  taken from the neighbouring revolutions (:mod:`samara_cli.harmonics`: without it a β1s
+  changing in a manoeuvre leaks into β0 by about a sixth of its change per revolution);
+  β0, β1s, β1c are the values at the mid-revolution (= revolution means to second order);
+  fit RMS (of that model), sample count, azimuth coverage (2π − largest azimuth gap);
 * an independent tip-path-plane check: the plane z' = a + b x' + c y' fitted to the
   span-vector tips e_s = R[:, 0] in the heading frame (x' forward, y' left, z up);
   ``tpp_pitch = atan b`` (nose up +) and ``tpp_roll = atan c`` (right side down +)
@@ -54,7 +58,8 @@ from typing import Any
 import numpy as np
 
 from samara_cli.errors import InputError, StageError
-from samara_cli.revolutions import TWO_PI, find_revolutions, run_starts, solve_batched
+from samara_cli.harmonics import fit_revolutions, group_sums, normal3, smooth_harmonics  # noqa: F401 (re-export)
+from samara_cli.revolutions import TWO_PI, find_revolutions, solve_batched
 
 #: output columns and their units
 REVOLUTION_UNITS = {
@@ -87,6 +92,11 @@ class FlapParams:
         Expected spin sense; the data decides, a disagreement is a warning.
     crossing_half_window : int
         Samples each side of a 2π crossing in the local quadratic fit that times it (10).
+    drift_passes : int
+        Most re-estimates of the harmonics' rates from the neighbouring revolutions, used to
+        correct each revolution's fit for their change within it (8, stopping when nothing
+        changes by 1e-13 rad -- two or three passes in practice; 0 = the plain Eq. 11 fit
+        with constant coefficients). See :mod:`samara_cli.harmonics`.
     """
 
     min_samples: int = 20
@@ -96,6 +106,7 @@ class FlapParams:
     tpp_warn_deg: float = 0.5
     spin: str = "auto"
     crossing_half_window: int = 10
+    drift_passes: int = 8
 
     def __post_init__(self) -> None:
         if self.min_samples < 3:
@@ -104,6 +115,8 @@ class FlapParams:
             raise ValueError("min_coverage_deg must be in (0, 360]")
         if not self.max_fit_rms_deg > 0 or not self.max_step_factor > 1 or not self.tpp_warn_deg > 0:
             raise ValueError("max_fit_rms_deg, tpp_warn_deg must be > 0 and max_step_factor > 1")
+        if self.drift_passes < 0:
+            raise ValueError("drift_passes must be >= 0")
         if self.spin not in ("auto", "ccw", "cw"):
             raise ValueError("spin must be 'auto', 'ccw' or 'cw'")
 
@@ -129,19 +142,6 @@ def _time_means(t, cols, a, b, ts, te, starts, sel, inside):
         total = interior + (t[a] - ts) * 0.5 * (f_ts + f[a]) + (te - t[b]) * 0.5 * (f[b] + f_te)
         out.append(total / (te - ts))
     return out
-
-
-def _group_sums(arrays, starts, sel) -> np.ndarray:
-    """(k, len(arrays)) per-group sums of 1-D arrays (1-D reduceat each: contiguous, fast)."""
-    return np.stack([np.add.reduceat(x, starts)[sel] for x in arrays], -1)
-
-
-def _normal3(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(k, 9) sums [1, a, b, aa, ab, bb, y, ya, yb] -> 3x3 normal matrix and right side."""
-    m = np.stack([np.stack([s[:, 0], s[:, 1], s[:, 2]], -1),
-                  np.stack([s[:, 1], s[:, 3], s[:, 4]], -1),
-                  np.stack([s[:, 2], s[:, 4], s[:, 5]], -1)], -2)
-    return m, s[:, 6:9]
 
 
 def heading_at(t: np.ndarray, t_rev: np.ndarray, psi_rev: np.ndarray) -> np.ndarray:
@@ -294,20 +294,12 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     psi_rev = np.full(len(cand), np.nan)
     psi_rev[hv] = np.unwrap(np.arctan2(mvy[hv], mvx[hv]))
     psi_cg_t = reference_heading(t, g, cand, hv, tmid, vbar[:, :2], psi_rev)
-    # harmonic fit beta ~ [1, sin psi, cos psi]
+    # harmonic fit beta ~ [1, sin psi, cos psi], corrected for the coefficients' change
+    # within the revolution (rates from the neighbouring revolutions: samara_cli.harmonics)
     psi = psi_w - psi_cg_t
-    s_, c_ = np.sin(psi), np.cos(psi)
-    one = np.ones(n)
-    hs = _group_sums((one, s_, c_, s_ * s_, s_ * c_, c_ * c_, beta, beta * s_, beta * c_), starts, cand)
-    fit = hv & (nsamp >= 3)
-    coef = np.full((len(cand), 3), np.nan)
-    m, rhs = _normal3(hs[fit])
-    sol, ok = solve_batched(m, rhs)
-    coef[fit] = sol
-    fit[np.flatnonzero(fit)[~ok]] = False
-    coef_g = np.full((len(starts), 3), np.nan)
-    coef_g[cand] = coef
-    resid = beta - (coef_g[g, 0] + coef_g[g, 1] * s_ + coef_g[g, 2] * c_)
+    contiguous = np.diff(cand) == 1
+    coef, _, fit, resid = fit_revolutions(t, beta, psi, g, starts, cand, hv & (nsamp >= 3), tmid, contiguous,
+                                          params.drift_passes)
     ssr = np.add.reduceat(np.where(np.isfinite(resid), resid * resid, 0.0), starts)[cand]
     fit_rms = np.where(fit, np.sqrt(ssr / np.maximum(nsamp - 3, 1)), np.nan)
     # azimuth coverage: 2π − largest gap (inside the revolution, or across its two ends)
@@ -325,9 +317,10 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
         ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
         xp = ex * ch + ey * sh
         yp = ey * ch - ex * sh
-        ps = _group_sums((one, xp, yp, xp * xp, xp * yp, yp * yp, ez, ez * xp, ez * yp), starts, cand)
+        one = np.ones(n)
+        ps = group_sums((one, xp, yp, xp * xp, xp * yp, yp * yp, ez, ez * xp, ez * yp), starts, cand)
         pl = np.full((len(cand), 3), np.nan)
-        m, rhs = _normal3(ps[fit])
+        m, rhs = normal3(ps[fit])
         pl[fit] = solve_batched(m, rhs)[0]
         tpp_pitch, tpp_roll = np.arctan(pl[:, 1]), np.arctan(pl[:, 2])
 
@@ -402,62 +395,3 @@ def revolutions_table(kin, params: FlapParams = FlapParams()):
         raise InputError(f"this is a {kin.stage} table; flap reads a kinematics table (from samara velocity)")
     cols, summary = compute_revolutions(kin.columns, params)
     return stage_table("revolutions", cols, REVOLUTION_UNITS, parameters=params, summary=summary)
-
-
-def smooth_harmonics(
-    t: np.ndarray,
-    psi_w: np.ndarray,
-    beta: np.ndarray,
-    t_rev: np.ndarray,
-    psi_cg_rev: np.ndarray,
-    segment: np.ndarray | None = None,
-    usable: np.ndarray | None = None,
-) -> dict[str, np.ndarray]:
-    """Per-sample β0, β1s, β1c from a sliding one-revolution window (for plots).
-
-    For each sample, the least-squares fit of Eq. 11 to the samples whose azimuth lies
-    within ±π of its own, in the same segment, by cumulative sums and ``searchsorted``.
-    Samples whose window reaches a segment end or holds an unusable sample are NaN.
-
-    Parameters
-    ----------
-    t, psi_w, beta : ndarray, shape (n,)
-        Kinematics columns.
-    t_rev, psi_cg_rev : ndarray, shape (k,)
-        Revolution mid-times and headings (a revolutions table's ``t``, ``psi_cg``).
-    segment, usable : ndarray, shape (n,), optional
-
-    Returns
-    -------
-    dict with ``beta0, beta1s, beta1c`` (rad), shape (n,).
-    """
-    t = np.asarray(t, float)
-    n = len(t)
-    seg = np.zeros(n, np.int64) if segment is None else np.asarray(segment)
-    use = np.isfinite(psi_w) & np.isfinite(beta) & (True if usable is None else np.asarray(usable, bool))
-    spin = 1.0 if np.nansum(np.diff(psi_w)) >= 0 else -1.0
-    phi = spin * np.where(use, psi_w, np.nan)
-    new, starts, run = run_starts(seg)
-    # a globally increasing key: runs stacked one after another with a 4π margin
-    p0 = np.fmin.reduceat(phi, starts)
-    p1 = np.fmax.reduceat(phi, starts)
-    span = np.where(np.isfinite(p1 - p0), p1 - p0, 0.0) + 4 * math.pi
-    base = np.concatenate([[0.0], np.cumsum(span)[:-1]])
-    key = np.maximum.accumulate(np.where(use, phi - p0[run] + base[run], -np.inf))
-    lo = np.searchsorted(key, key - math.pi, side="left")
-    hi = np.searchsorted(key, key + math.pi, side="left")
-    psi = psi_w - heading_at(t, np.asarray(t_rev, float), np.asarray(psi_cg_rev, float))
-    s_, c_ = np.sin(psi), np.cos(psi)
-    bz = np.where(use, beta, 0.0)
-    w = use.astype(float)
-    cols = np.column_stack([w, w * s_, w * c_, w * s_ * s_, w * s_ * c_, w * c_ * c_, bz, bz * s_, bz * c_])
-    cols = np.where(np.isfinite(cols), cols, 0.0)
-    cum = np.vstack([np.zeros((1, 9)), np.cumsum(cols, axis=0)])
-    sums = cum[hi] - cum[lo]
-    nbad = np.concatenate([[0], np.cumsum(~use)])
-    ok = use & (hi - lo >= 3) & (nbad[hi] == nbad[lo]) & (run[np.maximum(lo, 0)] == run) & (run[np.maximum(hi - 1, 0)] == run)
-    ok &= (key - math.pi >= base[run]) & (key + math.pi <= base[run] + span[run] - 4 * math.pi)
-    out = np.full((n, 3), np.nan)
-    m, rhs = _normal3(sums[ok])
-    out[ok] = solve_batched(m, rhs)[0]
-    return {"beta0": out[:, 0], "beta1s": out[:, 1], "beta1c": out[:, 2]}

@@ -162,12 +162,12 @@ def test_refined_crossings_are_exact_for_a_cubic_phase():
 
 def test_harmonic_fit_matches_per_revolution_lstsq():
     """Straight flight: the reference heading is the (constant) direction of motion, so
-    each revolution's fit can be redone with numpy lstsq on its own samples."""
+    each revolution's plain Eq. 11 fit can be redone with numpy lstsq on its own samples."""
     h = Helix(duration_s=3.0, r=1e7, u=0.8, theta_p0=-math.pi / 2)  # r huge: straight along +x
     kin, tr = helix_kinematics(h)
     rng = np.random.default_rng(4)
     kin = dict(kin, beta=kin["beta"] + rng.normal(0, 0.003, len(kin["t"])))
-    out, _ = compute_revolutions(kin)
+    out, _ = compute_revolutions(kin, FlapParams(drift_passes=0))
     for k in range(len(out["t"])):
         sel = (kin["t"] >= out["t_start"][k]) & (kin["t"] < out["t_end"][k])
         psi = kin["psi_w"][sel] - out["psi_cg"][k]
@@ -204,6 +204,32 @@ def test_tpp_plane_matches_independent_plane_fit():
     assert abs(pitch - h.beta1c) < b1**3 + h.beta0**2 * b1 and abs(roll - h.beta1s) < b1**3 + h.beta0**2 * b1
     assert summ["tpp_check"]["max_diff_deg"] == pytest.approx(math.degrees(max(
         np.max(np.abs(out["tpp_pitch"] - out["beta1c"])), np.max(np.abs(out["tpp_roll"] - out["beta1s"])))))
+
+
+@pytest.mark.parametrize("spin", [1, -1])
+def test_linearly_drifting_harmonics_are_exact_at_mid_revolution(spin):
+    """Harmonics changing linearly in time (a manoeuvre, straight flight): the rate-corrected
+    fit gives each revolution's mid-time values (= revolution means) to round-off, with a
+    dropped revolution in the middle (one-sided rates beside it); the plain Eq. 11 fit is off
+    by about a sixth of a revolution's change (the leakage the correction removes)."""
+    h = Helix(duration_s=3.0, r=1e7, u=0.8, theta_p0=-math.pi / 2, spin=spin)
+    kin, tr = helix_kinematics(h)
+    t = kin["t"]
+    psi = kin["psi_w"] - (h.theta_p0 + h.psi_dot * t + math.pi / 2)  # the (nearly constant) heading
+    rates = np.array([0.02, -0.05, 0.03])  # rad/s: 2-5 mrad per revolution at 10 Hz
+    c0 = np.array([h.beta0, 0.01, h.beta1c])
+    beta = (c0[0] + rates[0] * t) + (c0[1] + rates[1] * t) * np.sin(psi) + (c0[2] + rates[2] * t) * np.cos(psi)
+    beta[np.searchsorted(t, tr["t"][13])] = np.nan  # drops one revolution
+    kin = dict(kin, beta=beta)
+    out, summ = compute_revolutions(kin)
+    assert summ["dropped"]["gap"] == 1 and summ["revolutions"] == len(tr["t"]) - 1
+    plain, _ = compute_revolutions(kin, FlapParams(drift_passes=0))
+    for k, name in enumerate(("beta0", "beta1s", "beta1c")):
+        want = c0[k] + rates[k] * out["t"]
+        assert np.max(np.abs(out[name] - want)) < 1e-8, name  # heading reference ~1e-8; plain: ~1e-3
+        if name == "beta0":  # leakage of the plain fit: |Δβ1| cos(phase) / 2π, Δ over one revolution
+            assert np.max(np.abs(plain[name] - want)) > 0.1 * abs(rates[1]) * out["period"].mean()
+    assert np.max(out["fit_rms"]) < 1e-8
 
 
 def test_smooth_harmonics_recovers_constants():

@@ -125,7 +125,7 @@ def test_harmonic_fit_of_noiseless_beta_gives_back_the_truth(base):
     beta_s, psi_s = CubicSpline(t, beta), CubicSpline(t, psi)
     steady = rv["t_end"] <= base.spec.trim_s
     for k in range(len(rv["rev"])):
-        want = [rv["beta0"][k], rv["beta1s"][k], rv["beta1c"][k]]
+        want = [rv["eq11_beta0"][k], rv["eq11_beta1s"][k], rv["eq11_beta1c"][k]]
         # frames inside the revolution (what the flap stage sees, noiseless)
         sel = (t >= rv["t_start"][k]) & (t < rv["t_end"][k])
         X = np.column_stack([np.ones(sel.sum()), np.sin(psi[sel]), np.cos(psi[sel])])
@@ -136,6 +136,13 @@ def test_harmonic_fit_of_noiseless_beta_gives_back_the_truth(base):
         pq = psi_s(tq)
         c, *_ = np.linalg.lstsq(np.column_stack([np.ones(64), np.sin(pq), np.cos(pq)]), beta_s(tq), rcond=None)
         assert c == pytest.approx(want, abs=1e-7 if steady[k] else 2e-6)  # spline error at input kinks
+    # beta0, beta1s, beta1c: revolution means of the frames' harmonics (trapezoid, to O(h²))
+    for name in ("beta0", "beta1s", "beta1c"):
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (fr[name][1:] + fr[name][:-1]) * np.diff(t))])
+        area = np.interp(rv["t_end"], t, cum) - np.interp(rv["t_start"], t, cum)
+        step = np.max(np.abs(np.diff(fr[name])))
+        assert rv[name] == pytest.approx(area / rv["period"], abs=step * 1e-2 + 1e-12), name
+        assert rv[name][steady] == pytest.approx(rv["eq11_" + name][steady], abs=1e-12)
     # the steady revolutions carry the trim and the coordinated-turn relation
     tr = base.truth["trim"]
     assert rv["beta1s"][steady] == pytest.approx(math.atan(-1.2 * (1.2 / 1.5) / G), abs=1e-12)

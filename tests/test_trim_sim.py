@@ -58,9 +58,12 @@ def test_revolutions_equal_truth(flight):
     steady = tr["t_end"][j] < spec.trim_s - 2 * tr["period"][j]  # not touched by the stencils
     eps = (abs(f.truth["trim"]["psi_cg_dot"]) * h) ** 2
     b1 = np.hypot(tr["beta1s"], tr["beta1c"])
-    # steady turn: numerical precision (sampling error of the per-revolution means)
+    # steady turn: numerical precision (sampling error of the per-revolution means). The
+    # harmonics' rates come from the neighbouring revolutions, re-estimated in passes, so the
+    # manoeuvre reaches back a few revolutions, falling ~30x per revolution: keep 4 away
+    quiet = tr["t_end"][j] < spec.trim_s - 4 * tr["period"][j]
     for k in ("beta0", "beta1s", "beta1c"):
-        assert np.max(np.abs(revs[k][i] - tr[k][j])[steady]) < b1.max() * eps + 1e-10, k
+        assert np.max(np.abs(revs[k][i] - tr[k][j])[quiet]) < b1.max() * eps + 1e-10, k
     assert np.max(np.abs(revs["omega"][i] - tr["omega"][j])[steady]) < 1e-9 * spec.omega0_rad_s
     for k in ("vx", "vy"):
         assert np.max(np.abs(revs[k][i] - tr[k][j])[steady]) < spec.u0_m_s * eps
@@ -79,11 +82,18 @@ def test_revolutions_equal_truth(flight):
         assert np.all(np.abs(revs[k][i] - tr[k][j]) < tol), k
     assert np.all(np.abs(np.angle(np.exp(1j * (revs["psi_cg"][i] - tr["psi_cg"][j])))) < tol / tr["u"][j])
     assert np.allclose(revs["theta0"][i], tr["theta0"][j], atol=1e-12 + np.abs(np.diff(f.theta0_rad)).max() * h / tr["period"].min())
-    # harmonics: within a manoeuvre, better than one revolution's change of the harmonics
-    # (and of the heading rate times a period) -- the resolution of a per-revolution value
-    bound = harmonic_bound(tr) + 1e-10
+    # harmonics through the manoeuvre, against their revolution means: within a tenth of the
+    # largest change from one revolution to the next within ±3 revolutions (the reach of the
+    # rate correction), and over the flight at most 0.3 of the RMS error of the plain Eq. 11
+    # fit with constant coefficients (which leaks their change within a revolution)
+    from samara_cli.flap import FlapParams
+
+    plain, _ = compute_revolutions(kin, FlapParams(drift_passes=0))
+    bound = corrected_bound(tr)
     for k in ("beta0", "beta1s", "beta1c"):
-        assert np.all(np.abs(revs[k][i] - tr[k][j]) < bound[j]), k
+        err = np.abs(revs[k][i] - tr[k][j])
+        assert np.all(err < bound[j]), k
+        assert np.sqrt(np.mean(err**2)) < 0.3 * np.sqrt(np.mean((plain[k][i] - tr[k][j]) ** 2)), k
 
 
 def test_trim_states_and_segment_equal_truth(flight):
@@ -116,12 +126,14 @@ def test_trim_states_and_segment_equal_truth(flight):
     seg = ts["segments"][0]
     first, last = tt["segment"]["rev_first"], tt["segment"]["rev_last"]
     ri = dict(zip(out["rev"][i], j, strict=True))
-    assert ri[seg["rev_start"]] == first and last - 1 <= ri[seg["rev_end"]] <= last
+    # (noiseless, the floors of 1e-7 rad see the manoeuvre through the harmonics' rate
+    # correction up to three revolutions ahead; with marker noise it is one, see below)
+    assert ri[seg["rev_start"]] == first and last - 3 <= ri[seg["rev_end"]] <= last
     trim = seg["trim"]
-    # a segment mean is off by at most the mean of its revolutions' bounds (the last one may
-    # see the manoeuvre through its heading reference)
+    # a segment mean is off by at most the mean of its revolutions' bounds (the last ones may
+    # see the manoeuvre through the heading reference and the harmonics' rates)
     rows = np.array([ri[r] for r in out["rev"][i] if seg["rev_start"] <= r <= seg["rev_end"]])
-    hb = float(np.mean(harmonic_bound(tr)[rows])) + 1e-9
+    hb = float(np.mean(corrected_bound(tr)[rows])) + 1e-9
     for k, want, tol in (("u", tt["u_per_rev"], spec.u0_m_s * eps), ("w", tt["w"], 1e-9), ("omega", tt["omega"], 1e-9),
                          ("beta0", tt["beta0"], hb), ("beta1s", tt["beta1s"], hb), ("beta1c", tt["beta1c"], hb),
                          ("theta0", tt["theta0"], 1e-12), ("psi_cg_dot", tt["psi_cg_dot"], eps / T),
@@ -137,7 +149,7 @@ def test_trim_states_and_segment_equal_truth(flight):
         if k == "omega":
             bound = 2 * dt_bound(f) * tr["omega"][j] / tr["period"][j] + 1e-8
         else:
-            bound = harmonic_bound(tr)[j] + hb + 1e-8
+            bound = corrected_bound(tr)[j] + hb + 1e-8
         assert np.all(np.abs(d) < bound), k
     assert np.all(np.isfinite(out["d_u"])) and np.all(out["segment"][: seg["rev_end"] - seg["rev_start"] + 1] == 0)
     # coordinated-turn check: the simulator banks by atan(u psi_dot / g)
@@ -153,6 +165,12 @@ def harmonic_bound(tr):
     dpsi = np.abs(np.diff(tr["psi_cg_dot"]))
     dpsi = np.maximum(np.concatenate([[0], dpsi]), np.concatenate([dpsi, [0]]))
     return nb(d1) + np.hypot(tr["beta1s"], tr["beta1c"]) * nb(dpsi) * tr["period"]
+
+
+def corrected_bound(tr):
+    """Resolution of the rate-corrected harmonics: a tenth of :func:`harmonic_bound` within
+    ±3 revolutions (the reach of the rate correction), plus 1e-8 rad for its tail."""
+    return 0.1 * nb(harmonic_bound(tr), 3) + 1e-8
 
 
 def vbar_tol(f, j):

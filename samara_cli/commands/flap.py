@@ -21,7 +21,11 @@ from samara_cli.commands._common import json_option, output_option
               help="A time step longer than this many frame intervals is a gap.")
 @click.option("--spin", type=click.Choice(["auto", "ccw", "cw"]), default="auto", show_default=True,
               help="Expected spin sense (a disagreement with the data is a warning).")
-def cmd(kinematics, output, as_json, min_samples, min_coverage_deg, max_fit_rms_deg, max_step_factor, spin) -> None:
+@click.option("--rate-correction/--no-rate-correction", default=True, show_default=True,
+              help="Correct each revolution's fit for the harmonics' change within it, with rates from the "
+                   "neighbouring revolutions (off: the plain Eq. 11 fit with constant coefficients).")
+def cmd(kinematics, output, as_json, min_samples, min_coverage_deg, max_fit_rms_deg, max_step_factor, spin,
+        rate_correction) -> None:
     """Split the kinematics table KINEMATICS into complete revolutions of the wing and fit
     β = β0 + β1s sin ψ + β1c cos ψ (Eq. 11) to each; per revolution also Ω, period, mean CG
     position and velocity, heading ψ_cg, fit RMS, coverage and a tip-path-plane check."""
@@ -33,7 +37,8 @@ def cmd(kinematics, output, as_json, min_samples, min_coverage_deg, max_fit_rms_
 
     check_output_path(output, [kinematics])
     params = FlapParams(min_samples=min_samples, min_coverage_deg=min_coverage_deg, max_fit_rms_deg=max_fit_rms_deg,
-                        max_step_factor=max_step_factor, spin=spin)
+                        max_step_factor=max_step_factor, spin=spin,
+                        drift_passes=FlapParams.drift_passes if rate_correction else 0)
     table = load_table(kinematics)
     with np.errstate(all="ignore"):   # absurd values in a damaged table give NaN/inf, not numpy warnings
         try:

@@ -73,14 +73,18 @@ class _Interp:
         d1 = self.mod.zdot(z1, ak)
         return hermite(z0, z1, d0, d1, tau[..., None], self.h), ak
 
-    def beta(self, v, ak):
-        """Truth flap angle from node columns."""
+    def harmonics(self, v):
+        """Truth flap harmonics β0, β1s, β1c (rad) from node columns."""
         mod = self.mod
         u = mod.u0 + v[0]
         pd = mod.st * mod.kappa0 * (u + mod.u0 * mod.k * v[3])
-        b1s = np.arctan(-u * pd / 9.80665)
+        return mod.spec.beta0_rad + v[1], np.arctan(-u * pd / 9.80665), mod.spec.beta1c_rad + v[2]
+
+    def beta(self, v, ak):
+        """Truth flap angle from node columns: β = β0 + β1s sin ψ + β1c cos ψ exactly."""
+        b0, b1s, b1c = self.harmonics(v)
         psi = v[5] - v[4]
-        return (mod.spec.beta0_rad + v[1]) + b1s * np.sin(psi) + (mod.spec.beta1c_rad + v[2]) * np.cos(psi)
+        return b0 + b1s * np.sin(psi) + b1c * np.cos(psi)
 
 
 def _crossings(it: _Interp) -> np.ndarray:
@@ -143,6 +147,7 @@ def revolution_truth(mod, t, z, a, x, y, vx, vy, samples: int = 64, chunk: int =
 
     # harmonic fit and time averages on dense uniform samples, in chunks of revolutions
     coef = np.empty((nrev, 3))
+    harm = np.empty((nrev, 3))
     mean_xyz = np.empty((nrev, 3))
     frac = (np.arange(samples) + 0.5) / samples
     for c0 in range(0, nrev, chunk):
@@ -155,15 +160,17 @@ def revolution_truth(mod, t, z, a, x, y, vx, vy, samples: int = 64, chunk: int =
         XtX = np.einsum("rki,rkj->rij", X, X)
         Xty = np.einsum("rki,rk->ri", X, beta)
         coef[sl] = np.linalg.solve(XtX, Xty[..., None])[..., 0]
+        harm[sl] = np.stack([h.mean(axis=1) for h in it.harmonics(vq)], -1)
         mean_xyz[sl] = vq[6:9].mean(axis=2).T
     spec = mod.spec
-    b1s, b1c = coef[:, 1], coef[:, 2]
+    b1s, b1c = harm[:, 1], harm[:, 2]
     cw = -psi_dot
     model_u = mod.u(zm)
     model_pd = mod.psi_dot(zm, am)
     return {
         "rev": np.arange(nrev, dtype=np.int64), "t": tm, "t_start": t0, "t_end": t1, "period": period,
-        "omega": TWO_PI / period, "beta0": coef[:, 0], "beta1s": b1s, "beta1c": b1c,
+        "omega": TWO_PI / period, "beta0": harm[:, 0], "beta1s": b1s, "beta1c": b1c,
+        "eq11_beta0": coef[:, 0], "eq11_beta1s": coef[:, 1], "eq11_beta1c": coef[:, 2],
         "vx": vbx, "vy": vby, "vz": vbz, "psi_cg": psi_cg, "x": vm[6], "y": vm[7], "z": vm[8],
         "theta0": spec.theta0_rad + theta_mean,
         "u": u, "w": -vbz, "V": np.sqrt(u * u + vbz * vbz), "gamma": np.arctan2(vbz, u),

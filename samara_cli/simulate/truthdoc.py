@@ -31,6 +31,7 @@ CONVENTIONS = (
 
 UNITS = {
     "t": "s", "t_start": "s", "t_end": "s", "period": "s", "omega": "rad/s", "beta0": "rad", "beta1s": "rad",
+    "eq11_beta0": "rad", "eq11_beta1s": "rad", "eq11_beta1c": "rad",
     "beta1c": "rad", "vx": "m/s", "vy": "m/s", "vz": "m/s", "psi_cg": "rad", "x": "m", "y": "m", "z": "m",
     "theta0": "rad", "u": "m/s", "w": "m/s", "V": "m/s", "gamma": "rad", "r_turn": "m", "psi_cg_dot": "rad/s",
     "psi_cg_dot_cw": "rad/s", "p": "rad/s", "q": "rad/s", "r": "rad/s", "ax": "m/s^2", "ay": "m/s^2",
