@@ -9,16 +9,13 @@ Three groups of checks, each with a stated tolerance:
   (± 1 revolution) and spans at least 10 revolutions of it;
 - **revolutions**: RMS over all matched revolutions of β0, β1s, β1c, Ω and u against the
   per-revolution truth, within ``REV_TOLERANCES`` (about 4x what 0.2 mm marker noise gives);
-- **model**: each output-error parameter whose corrected standard error is below
-  ``WELL_IDENTIFIED_REL_SE`` of its value ("well identified") must lie within
-  ``MODEL_SE_FACTOR`` corrected standard errors of the truth plus a modelling floor of
-  ``MODEL_REL_FLOOR`` of its value (the per-revolution averaging of states and θ0 is not
-  the continuous model). Poorly identified parameters are listed, not failed. The model
-  group is enforced only with ``enforce_model=True`` (``samara run --check-model``): on the
-  sample flights with a clockwise spin the output-error estimates of the Ω and β0
-  derivatives still lie far outside their bounds (the per-revolution β0 carries leakage
-  from the cyclic flapping that changes within a revolution, ~1e-3 rad, larger than the
-  β0 perturbation itself), so by default those rows are reported, not failed.
+- **model**: each output-error parameter the identification itself calls well identified
+  (``identified`` in model.json: corrected standard error at most ``poor_rel_se`` -- 25 % --
+  of the estimate) must lie within ``MODEL_SE_FACTOR`` corrected standard errors of the
+  truth plus a modelling floor of ``MODEL_REL_FLOOR`` of its value (the per-revolution
+  averaging of states and θ0 is not the continuous model). The ones it calls poorly
+  identified are listed, not failed. ``enforce_model=False`` (``samara run --check
+  --no-check-model``) reports the model rows without failing on them.
 
 Pure functions; the only I/O is reading the run folder in :func:`check_run`.
 """
@@ -124,20 +121,23 @@ def check_model(model: dict, truth: dict, enforce: bool = True) -> list[CheckRow
         if not (math.isfinite(est) and math.isfinite(se)):
             rows.append(CheckRow("model", name, tv, est, float("nan"), False, "no estimate"))
             continue
-        if se > WELL_IDENTIFIED_REL_SE * abs(tv):
-            rows.append(CheckRow("model", name, tv, est, se, True,
-                                 f"poorly identified (s.e. {100 * se / max(abs(tv), 1e-12):.0f} % of value)"))
+        z = f"{(est - tv) / se:+.1f} s.e." if se > 0 else ""
+        # the model's own verdict (model.json "identified"); older files: relative to the truth
+        poor = ent["identified"] == "poorly" if "identified" in ent else se > WELL_IDENTIFIED_REL_SE * abs(tv)
+        if poor:
+            rel = 100 * se / max(abs(est), 1e-300)
+            rows.append(CheckRow("model", name, tv, est, se, True, f"poorly identified (s.e. {rel:.0f} % of the estimate), {z}"))
             continue
         tol = MODEL_SE_FACTOR * se + MODEL_REL_FLOOR * abs(tv)
         within = bool(abs(est - tv) <= tol)
-        note = f"{(est - tv) / se:+.1f} s.e." + ("" if within or enforce else "  beyond tolerance (reported, not enforced)")
+        note = z + ("" if within or enforce else "  beyond tolerance (reported, not enforced)")
         rows.append(CheckRow("model", name, tv, est, tol, within or not enforce, note))
     if not rows:
         rows.append(CheckRow("model", "parameters", 1, 0, 0, False, "no output-error parameters to compare"))
     return rows
 
 
-def check_run(run_dir: str, truth_path: str, enforce_model: bool = False) -> tuple[list[CheckRow], bool]:
+def check_run(run_dir: str, truth_path: str, enforce_model: bool = True) -> tuple[list[CheckRow], bool]:
     """Read the run folder's trim, revolutions and model and compare with ``truth_path``."""
     from samara_cli.artifacts import read_table
 

@@ -139,3 +139,21 @@ def test_failed_write_leaves_previous_file(tmp_path, monkeypatch):
         write_table(_example(), p)
     assert p.read_bytes() == before
     assert sorted(x.name for x in tmp_path.iterdir()) == ["a.parquet"]
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_written_files_get_the_umask_mode_not_mkstemps_0600(tmp_path, umask):
+    import os
+
+    from samara_cli.atomic import write_text_atomic
+
+    old = os.umask(umask)
+    try:
+        t = stage_table("pose", {"t": np.arange(3.0)}, {"t": "s"})
+        for name in ("a.parquet", "a.mcap"):
+            write_table(t, tmp_path / name)
+        write_text_atomic(tmp_path / "model.json", "{}\n")
+    finally:
+        os.umask(old)
+    for name in ("a.parquet", "a.mcap", "model.json"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~umask, name

@@ -51,6 +51,11 @@ def test_model_tolerance_and_poorly_identified():
     rows = {r.quantity: r for r in check_model(model, TRUTH)}
     assert rows["X_u"].ok
     assert rows["Z_beta0"].ok and "poorly identified" in rows["Z_beta0"].note
+    # the identification's own verdict wins over the truth-relative fallback
+    model["output_error"]["parameters"]["Z_beta0"].update(estimate=-17.0 + 1e-3, se_corrected=1e-5, identified="poorly")
+    assert check_model(model, TRUTH)[1].ok
+    model["output_error"]["parameters"]["Z_beta0"].update(estimate=-50.0, se_corrected=10.0, identified="well")
+    assert not check_model(model, TRUTH)[1].ok
     model["output_error"]["parameters"]["X_u"]["estimate"] = edge + 1e-6
     rows = {r.quantity: r for r in check_model(model, TRUTH)}
     assert not rows["X_u"].ok

@@ -85,8 +85,9 @@ def _headline(stage: str, summary: dict) -> str:
 @click.option("--model", type=click.Path(dir_okay=False), help="model.toml for sysid (default: Eq. 25).")
 @click.option("--check", "truth", type=click.Path(dir_okay=False),
               help="Compare the results with a simulator truth file; exit 1 on a regression.")
-@click.option("--check-model", is_flag=True,
-              help="With --check: also fail when a well-identified model parameter is beyond its bound.")
+@click.option("--check-model/--no-check-model", default=True, show_default=True,
+              help="With --check: fail when a parameter the identification calls well identified is beyond "
+                   "its bound (off: report the model rows only).")
 @click.option("--quiet", is_flag=True, help="No model table at the end (progress and check only).")
 def cmd(src, out_dir, vehicle, inputs, input_channel, input_delay, fmt, up, model, truth, check_model, quiet) -> None:
     """Run every stage on the raw log SRC into the folder given by -o."""

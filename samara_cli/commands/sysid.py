@@ -72,7 +72,6 @@ def write_json_atomic(doc: dict, output: str) -> None:
     """Deterministic JSON (sorted keys, NaN -> null) via a temporary file and os.replace."""
     import json
     import math
-    import tempfile
 
     from samara_cli.table import jsonable
 
@@ -92,16 +91,9 @@ def write_json_atomic(doc: dict, output: str) -> None:
         text = json.dumps(doc, sort_keys=True, indent=1, allow_nan=False, default=plain) + "\n"
     except ValueError:                   # a NaN or inf somewhere: the slow path
         text = json.dumps(finite(jsonable(doc)), sort_keys=True, indent=1, allow_nan=False) + "\n"
-    folder = os.path.dirname(os.path.abspath(output))
-    fd, tmp = tempfile.mkstemp(prefix=".sysid-", suffix=".json.tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, output)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from samara_cli.atomic import write_text_atomic
+
+    write_text_atomic(output, text)
 
 
 @click.command("sysid", help="Identify ẋ = Ax + Bu from trim tables: stepwise structure check, "
@@ -207,7 +199,8 @@ def _pm(p: dict | None) -> str:
     if not p or p.get("estimate") is None:
         return "—"
     se = p.get("se_corrected")
-    return f"{p['estimate']:+.5g} ± " + ("∞" if se is None else f"{se:.5g}")
+    text = f"{p['estimate']:+.5g} ± " + ("∞" if se is None else f"{se:.5g}")
+    return f"[dim]{text} ?[/]" if p.get("identified") == "poorly" else text + "  "
 
 
 def _num(v, fmt: str = ".3f") -> str:
@@ -249,6 +242,9 @@ def print_tables(doc: dict, output: str) -> None:
             for b in v["biases"]:
                 t.add_row(f"{k}: bias", _pm(b), _num(b["se"], ".5g"))
     con.print(t)
+    if ee.get("poorly_identified") or oe.get("poorly_identified"):
+        rel = (doc.get("parameters") or {}).get("poor_rel_se", 0.25)
+        con.print(f"? = poorly identified: corrected s.e. over {100 * rel:.0f} % of the estimate")
 
     f = Table(title="Model fits", title_justify="left")
     f.add_column("Equation / state", style="bold")

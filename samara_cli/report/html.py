@@ -98,7 +98,7 @@ font-family:ui-monospace,Menlo,Consolas,monospace}
 .warn{background:#fdecea;border:1px solid #e57373;padding:.5em .9em;border-radius:4px}
 .ok{color:#2e7d32}.bad{color:#c62828;font-weight:600}figure{margin:.8em 0}figure img{width:100%;height:auto;
 border:1px solid #eee}figcaption{font-size:.88em;color:#555}nav a{margin-right:.8em}
-pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.8em}small{color:#666}
+pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.8em}small{color:#666}.poor{color:#888}
 """
 
 _GREEK = (("theta0", "θ0"), ("beta1c", "β1c"), ("beta1s", "β1s"), ("beta0", "β0"), ("Omega", "Ω"),
@@ -249,11 +249,14 @@ def table2_section(run: Run) -> str:
             s = f"{e.value:+.5g}" + (f" ± {se:.5g}" if se is not None else "")
             if e.se_raw is not None and e.se_corrected is not None:
                 s += f" <small>(raw ± {e.se_raw:.3g})</small>"
-            return s
+            return f'<span class="poor" title="poorly identified">{s} ?</span>' if e.poorly_identified else s
         parts.append(table_html(["parameter", "equation error θ̂ ± s(θ̂)", "output error θ̂ ± s(θ̂)"],
                                 [[pretty_name(n), cell(a), cell(b)] for n, a, b in rows2], {1, 2}))
+        poor_note = (" ? = poorly identified: corrected s.e. over "
+                     f"{100 * float((model.get('parameters') or {}).get('poor_rel_se', 0.25)):.0f} % of the estimate."
+                     if any(e is not None and e.poorly_identified for _, a, b in rows2 for e in (a, b)) else "")
         parts.append("<p><small>s(θ̂): standard error corrected for colored residuals (the raw, white-residual "
-                     "value in brackets).</small></p>")
+                     f"value in brackets).{poor_note}</small></p>")
     else:
         parts.append(note("model.json lists no parameter estimates."))
     states, _ = M.structure(model)

@@ -38,6 +38,7 @@ class Estimate:
     value: float
     se_raw: float | None = None
     se_corrected: float | None = None
+    poorly_identified: bool = False
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,8 @@ def parameters(model: dict | None, method: str) -> dict[str, tuple[Estimate, dic
             val = _first(v, _EST_KEYS)
             if val is None:
                 continue
-            out[name] = (Estimate(val, _first(v, _SE_RAW_KEYS), _first(v, _SE_COR_KEYS)), v)
+            out[name] = (Estimate(val, _first(v, _SE_RAW_KEYS), _first(v, _SE_COR_KEYS),
+                                  v.get("identified") == "poorly"), v)
         elif _num(v) is not None:
             out[name] = (Estimate(float(v)), {})
     return out

@@ -91,6 +91,11 @@ class SysidParameters:
         Step/impulse response length, s (default the longest record, at most
         ``MAX_HORIZON_S``).
     response_points : int
+    poor_rel_se : float
+        A parameter is named poorly identified when its corrected standard error exceeds this
+        fraction of its estimate's magnitude (0.25, i.e. |θ̂|/s(θ̂) < 4): its value is not
+        determined by the data, whatever the fit (Klein & Morelli, §5.4, the relative
+        standard error as the measure of identifiability).
     """
 
     stepwise: bool = True
@@ -115,6 +120,7 @@ class SysidParameters:
     noise_covariance: str = "diagonal"
     response_horizon_s: float | None = None
     response_points: int = 201
+    poor_rel_se: float = 0.25
 
     def __post_init__(self):
         if self.derivative not in ("savgol5", "fourier"):
@@ -131,11 +137,32 @@ class SysidParameters:
             raise ValueError("shooting segments need at least 2 samples")
         if self.iv_lags < 0:
             raise ValueError("iv_lags must be >= 0")
+        if not self.poor_rel_se > 0:
+            raise ValueError("poor_rel_se must be > 0")
 
 
-def _param_entry(name, term, eq_name, est, se, sec) -> dict:
+def _param_entry(name, term, eq_name, est, se, sec, poor_rel_se: float) -> dict:
+    rel = float(sec) / abs(float(est)) if est != 0 else float("inf")
     return {"estimate": float(est), "se": float(se), "se_corrected": float(sec), "equation": eq_name,
-            "regressor": term.regressor, "scale": term.scale}
+            "regressor": term.regressor, "scale": term.scale, "relative_se": rel,
+            "identified": "well" if rel <= poor_rel_se else "poorly"}
+
+
+def poorly_identified(block: dict) -> list[str]:
+    """Names of a method block's parameters marked poorly identified (model file order)."""
+    return [k for k, v in (block.get("parameters") or {}).items() if v.get("identified") == "poorly"]
+
+
+def _name_poorly_identified(result: dict, params: SysidParameters, warnings: list[str]) -> None:
+    for method, label in (("equation_error", "equation error"), ("output_error", "output error")):
+        block = result.get(method) or {}
+        if "parameters" not in block:
+            continue
+        poor = poorly_identified(block)
+        block["poorly_identified"] = poor
+        if poor:
+            warnings.append(f"{label}: poorly identified (corrected s.e. over {100 * params.poor_rel_se:.0f} % "
+                            f"of the estimate): {', '.join(poor)}")
 
 
 def _analysis(A, B, C, D, model, horizon, points) -> dict:
@@ -261,7 +288,7 @@ def _identify(tables, model, params, names) -> dict:
         e, res, d = est.equation, est.result, est.design
         se, sec = res.se, res.se_colored
         for k, t in enumerate(e.estimated_terms):
-            ee_params[t.name] = _param_entry(t.name, t, e.name, res.theta[k], se[k], sec[k])
+            ee_params[t.name] = _param_entry(t.name, t, e.name, res.theta[k], se[k], sec[k], params.poor_rel_se)
             start[t.name] = float(res.theta[k])
         biases = []
         if e.bias:
@@ -362,6 +389,7 @@ def _identify(tables, model, params, names) -> dict:
                 warnings.extend(oe.warnings)
     else:
         result["output_error"] = {"skipped": "the model has no states (regression equations only)"}
+    _name_poorly_identified(result, params, warnings)
     result["warnings"] = warnings
     oe_doc = result["output_error"]
     result["summary"] = {
@@ -397,7 +425,7 @@ def _oe_out(oe, st, model, records, dt, horizon, params, meas) -> dict:
     pars = {}
     for k, name in enumerate(st.names):
         eq_name, t = terms[name]
-        pars[name] = _param_entry(name, t, eq_name, oe.theta[k], se[k], sec[k])
+        pars[name] = _param_entry(name, t, eq_name, oe.theta[k], se[k], sec[k], params.poor_rel_se)
     biases = []
     for k in range(K, len(oe.names)):
         name = oe.names[k]
