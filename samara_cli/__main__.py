@@ -1,4 +1,4 @@
-from samara_cli.cli import main
+from samara_cli.cli import entry
 
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    entry()

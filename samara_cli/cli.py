@@ -70,6 +70,30 @@ def group(ctx: click.Context, debug: bool) -> None:
     ctx.obj["debug"] = debug
 
 
+def entry() -> None:
+    """The ``samara`` executable (and ``python -m samara_cli``): :func:`main` in a process of
+    its own.
+
+    pyarrow imports pandas, when it is installed, on its first array conversion (~0.25 s, more
+    than some stages take); the command line never uses pandas, so a process that has not
+    imported it yet marks it unavailable. Library callers of :func:`main` (tests, notebooks)
+    are not affected.
+    """
+    if "pandas" not in sys.modules:
+        sys.meta_path.insert(0, _NoPandas())
+    main()
+
+
+class _NoPandas:
+    """Import finder: ``import pandas`` raises ImportError (as if it were not installed)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"No module named {name!r} (the samara command line does not use it)",
+                                      name=name)
+        return None
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and maps errors to exit statuses."""
     import os

@@ -117,3 +117,19 @@ def _timed(cmd) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, capture_output=True, check=True)
     return time.perf_counter() - t0
+
+
+def test_command_line_process_never_imports_pandas(tmp_path):
+    """pyarrow imports pandas on its first array when installed (~0.25 s a stage); the
+    executable blocks it, and reading and writing artifacts still works."""
+    pytest.importorskip("pandas")
+    src = tmp_path / "a.parquet"
+    write_table(stage_table("pose", {"t": np.arange(5.0), "valid": np.ones(5, bool)}, {"t": "s"}), src)
+    code = ("import sys; from samara_cli.cli import entry\n"
+            f"sys.argv = ['samara', 'info', {str(src)!r}, '--json']\n"
+            "try:\n    entry()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print('PANDAS', 'pandas' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert '"rows": 5,' in out.stdout
+    assert "PANDAS False" in out.stdout

@@ -69,8 +69,11 @@ def from_arrow(at: pa.Table, path: str) -> Table:
 def read_parquet(path: str | os.PathLike) -> Table:
     p = os.fspath(path)
     try:
-        # page CRCs checked: without them a damaged data page can decompress to other numbers
-        at = pq.read_table(p, page_checksum_verification=True)
+        # page CRCs checked: without them a damaged data page can decompress to other numbers.
+        # ParquetFile, not pq.read_table: that goes through pyarrow.dataset, which imports
+        # pandas when it is installed (~0.25 s per stage process)
+        with pq.ParquetFile(p, page_checksum_verification=True) as pf:
+            at = pf.read()
     except (pa.ArrowException, OSError, ValueError) as e:   # corrupt files raise any Arrow error
         raise FormatError(f"not a readable Parquet file ({' '.join(str(e).split())[:160]})", p) from None
     table = from_arrow(at, p)
