@@ -56,3 +56,24 @@ def test_sigkill_during_write_leaves_old_file_or_none(tmp_path, previous):
             assert read_table(out).n_rows == 600_000
     else:
         assert not previous
+    # the killed writer's temporary file is an orphan; the next write of the target removes it
+    orphans = [p for p in tmp_path.iterdir() if p.name.startswith(".kinematics.parquet.")]
+    assert all(f".{proc.pid}." in p.name for p in orphans)
+    write_table(_big_pose(10), out)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert read_table(out).n_rows == 10
+
+
+def test_stale_temporaries_of_live_writers_and_other_targets_are_kept(tmp_path):
+    from samara_cli.atomic import remove_stale_temporaries
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    keep = [f".model.json.{os.getppid()}.abc.tmp", ".model.json.old-style.tmp", f".other.json.{dead}.abc.tmp",
+            f".model.json.{dead}.abc"]
+    gone = f".model.json.{dead}.x1y2.tmp"
+    for name in keep + [gone]:
+        (tmp_path / name).write_text("x")
+    removed = remove_stale_temporaries(tmp_path / "model.json")
+    assert [os.path.basename(p) for p in removed] == [gone]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep)
