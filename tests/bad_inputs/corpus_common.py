@@ -1,0 +1,140 @@
+"""Shared pieces of the bad-input corpus generator (:mod:`make_corpus`): constants, the
+command runner, writers of simulated logs, and :class:`Corpus` (cases + manifest)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))  # run as a script from anywhere: the repository's package
+
+
+from samara_cli.artifacts import write_table  # noqa: E402
+from samara_cli.formats.markerlog import MarkerLog  # noqa: E402
+from samara_cli.simulate.truth import FlightSpec  # noqa: E402
+from samara_cli.table import Table  # noqa: E402
+
+TWO_PI = 2.0 * math.pi
+OUT = "out.parquet"          # the output every stage case is asked to write (it must not appear)
+OUT_JSON = "out.json"        # sysid's
+
+#: small raw logs for the ingest cases: 0.2 s at 500 Hz
+RAW_FRAMES = 100
+#: the pose / velocity / flap base flight: 0.4 s (~3 revolutions)
+SHORT_S = 0.4
+
+
+# -- helpers --------------------------------------------------------------------------------------
+
+def cli(*args: str, cwd: Path) -> None:
+    """Run one samara command in-process in ``cwd``; raise if it does not succeed."""
+    from samara_cli.cli import main
+
+    old = os.getcwd()
+    out, err = io.StringIO(), io.StringIO()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main(list(args))
+                code = 0
+            except SystemExit as e:
+                code = e.code
+    finally:
+        os.chdir(old)
+    if code != 0:
+        raise RuntimeError(f"samara {' '.join(args)} failed ({code}): {err.getvalue()}")
+
+
+def text_of(write, log: MarkerLog, suffix: str, **options) -> str:
+    """A writer's output as text (newlines kept as written)."""
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "x" + suffix)
+        write(log, p, **options)
+        with open(p, newline="", encoding="utf-8") as f:
+            return f.read()
+
+
+def bytes_of(write, log: MarkerLog, suffix: str, **options) -> bytes:
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "x" + suffix)
+        write(log, p, **options)
+        return Path(p).read_bytes()
+
+
+def spec(spin_hz: float = 8.0, **kw) -> FlightSpec:
+    return FlightSpec(omega0_rad_s=TWO_PI * spin_hz, **kw)
+
+
+#: the note's Eq. 25 with Table 2's structure, as the sysid default model states it (kept here, fixed, so
+#: that the corpus does not change with the default model's comments and options)
+EQ25_TERMS = {
+    "u": {"X_u": "u", "X_w": "w", "X_theta0": "theta0"},
+    "w": {"Z_Omega": "omega", "Z_beta0": "beta0", "Z_theta0": "theta0"},
+    "omega": {"Omega_Omega": "omega", "Omega_beta0": "beta0"},
+    "beta0": {"beta0_Omega": "omega", "beta0_theta0": "theta0"},
+    "beta1c": {"beta1c_u": "u", "beta1c_Omega": "omega", "beta1c_beta0": "beta0"},
+}
+
+
+def model_toml() -> str:
+    """model.toml of :data:`EQ25_TERMS` on the trim table's perturbation columns d_*."""
+    states = list(EQ25_TERMS)
+    lines = ["[model]", 'name = "samara-eq25"', f"states = {json.dumps(states)}", 'inputs = ["theta0"]', 'time = "t"',
+             "", "[columns]"] + [f'{k} = "d_{k}"' for k in states + ["theta0"]]
+    for eq, terms in EQ25_TERMS.items():
+        lines += ["", f"[equations.{eq}]", "bias = true", f"[equations.{eq}.terms]"]
+        lines += [f'{name} = "{reg}"' for name, reg in terms.items()]
+    return "\n".join(lines) + "\n"
+
+
+class Corpus:
+    """Collects files and cases; writes the manifest."""
+
+    def __init__(self, dest: Path):
+        self.dest = dest
+        self.root = dest / "corpus"
+        self.cases: list[dict] = []
+
+    def path(self, rel: str) -> Path:
+        p = self.root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def rel(self, rel: str) -> str:
+        return f"corpus/{rel}"
+
+    def text(self, rel: str, text: str) -> str:
+        with open(self.path(rel), "w", newline="", encoding="utf-8") as f:
+            f.write(text)
+        return self.rel(rel)
+
+    def bytes(self, rel: str, data: bytes) -> str:
+        self.path(rel).write_bytes(data)
+        return self.rel(rel)
+
+    def table(self, rel: str, table: Table) -> str:
+        write_table(table, self.path(rel))
+        return self.rel(rel)
+
+    def case(self, name: str, what: str, argv: list[str], file: str, phrase: str, *, subprocess: bool = False,
+             known_failure: str | None = None) -> None:
+        assert not any(c["name"] == name for c in self.cases), name
+        self.cases.append({"name": name, "stage": argv[0], "what": what, "argv": argv, "file": file,
+                           "phrase": phrase, "subprocess": subprocess, "known_failure": known_failure})
+
+    def write_manifest(self) -> None:
+        doc = {"description": "Bad-input corpus of issue 9 (generated by make_corpus.py; paths relative to this "
+                              "folder). Each case: exit 1, one stderr line 'samara: error: FILE: ...' naming "
+                              "'file' and containing 'phrase', no traceback, no stdout, no file left behind.",
+               "cases": self.cases}
+        with open(self.dest / "manifest.json", "w", encoding="utf-8", newline="\n") as f:
+            json.dump(doc, f, indent=1, ensure_ascii=False)
+            f.write("\n")
