@@ -17,6 +17,9 @@ revolutions or samples):
   ``[t_start, t_end]`` (trapezoid rule between samples, linear interpolation at the two
   crossings), so any once-per-revolution motion of the CG about the spin axis averages
   out and, on a circular path, ``v̄ = displacement / period`` exactly;
+* θ0, held from frame to frame as ingest attaches it: its exact mean over the revolution and
+  the two next shifted-Legendre coefficients ``theta0_l1``, ``theta0_l2`` (where in the
+  revolution it changed; :func:`samara_cli.revolutions.held_input_moments`);
 * heading ψ_cg = atan2(v̄_y, v̄_x) (the chord direction), unwrapped over the revolutions,
   stored per revolution. The reference heading inside a revolution (the ψ_cg of
   ψ = ψ_w − ψ_cg) is the direction of the velocity itself, not of the chord: the velocity
@@ -59,14 +62,14 @@ import numpy as np
 
 from samara_cli.errors import InputError, StageError
 from samara_cli.harmonics import fit_revolutions, group_sums, normal3, smooth_harmonics  # noqa: F401 (re-export)
-from samara_cli.revolutions import TWO_PI, find_revolutions, solve_batched
+from samara_cli.revolutions import TWO_PI, find_revolutions, held_input_moments, solve_batched
 
 #: output columns and their units
 REVOLUTION_UNITS = {
     "rev": "", "t": "s", "t_start": "s", "t_end": "s", "period": "s", "omega": "rad/s",
     "beta0": "rad", "beta1s": "rad", "beta1c": "rad", "fit_rms": "rad", "n": "", "coverage": "rad",
     "x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz": "m/s", "psi_cg": "rad",
-    "theta0": "rad", "segment": "", "tpp_pitch": "rad", "tpp_roll": "rad",
+    "theta0": "rad", "theta0_l1": "rad", "theta0_l2": "rad", "segment": "", "tpp_pitch": "rad", "tpp_roll": "rad",
 }
 DROP_REASONS = ("gap", "few_samples", "low_coverage", "bad_fit")
 
@@ -281,8 +284,9 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
 
     # time means of position, velocity, theta0 over [t_start, t_end]
     with np.errstate(invalid="ignore", divide="ignore"):
-        mx, my, mz, mvx, mvy, mvz, th0 = _time_means(t, (px, py, pz, vx, vy, vz, theta0), a, b, ts, te, starts,
-                                                     cand, inside)
+        mx, my, mz, mvx, mvy, mvz = _time_means(t, (px, py, pz, vx, vy, vz), a, b, ts, te, starts, cand, inside)
+        # θ0 is held from frame to frame: its exact mean and where in the revolution it changed
+        th0, th0_l1, th0_l2 = held_input_moments(t, theta0, g, starts, cand, ts, te).T
     vbar = np.column_stack([mvx, mvy, mvz])
     # Ω: mean rate over the revolution, 2π / period (crossings timed by local fits)
     tmid = 0.5 * (ts + te)
@@ -342,7 +346,8 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
         "omega": omega[k], "beta0": coef[k, 0], "beta1s": coef[k, 1], "beta1c": coef[k, 2],
         "fit_rms": fit_rms[k], "n": nsamp[k], "coverage": coverage[k],
         "x": mx[k], "y": my[k], "z": mz[k], "vx": mvx[k], "vy": mvy[k], "vz": mvz[k],
-        "psi_cg": psi_rev[k], "theta0": th0[k], "segment": seg[a[k]].astype(np.int64),
+        "psi_cg": psi_rev[k], "theta0": th0[k], "theta0_l1": th0_l1[k], "theta0_l2": th0_l2[k],
+        "segment": seg[a[k]].astype(np.int64),
         "tpp_pitch": tpp_pitch[k], "tpp_roll": tpp_roll[k],
     }
     spin = "ccw" if idx.spin > 0 else "cw"

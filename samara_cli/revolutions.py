@@ -217,3 +217,54 @@ def solve_batched(m: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarra
         if idx.size:
             out[idx] = np.linalg.solve(m[idx], rhs[idx][..., None])[..., 0]
     return out, ok
+
+
+def held_input_moments(t: np.ndarray, u: np.ndarray, group: np.ndarray, starts: np.ndarray, sel: np.ndarray,
+                       t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
+    """Shifted-Legendre coefficients of a held input over each revolution, exactly.
+
+    The input holds each sample's value until the next sample (zero-order hold, as ingest
+    attaches θ0 to the frames). Over a revolution, with σ = (t − t_start)/period ∈ [0, 1],
+    its least-squares quadratic is ``a0 + a1 (2σ − 1) + a2 (6σ² − 6σ + 1)`` with
+    ``a_k = (2k + 1) ∫₀¹ u L_k dσ``: a0 is the exact mean, a1 and a2 say where in the
+    revolution the input changed (a step at σ_s of height h: a1 = 3 h σ_s (1 − σ_s)).
+    Output error uses them to place an input change inside a revolution.
+
+    Parameters
+    ----------
+    t, u : ndarray, shape (n,)
+        Sample times (s) and held input values.
+    group, starts : ndarray of int
+        Group of every sample and first sample of every group (the first at sample 0).
+    sel : ndarray of int, shape (k,)
+        The groups that are revolutions (never the first group of the log).
+    t_start, t_end : ndarray, shape (k,)
+        Their crossing times, s.
+
+    Returns
+    -------
+    ndarray, shape (k, 3): a0, a1, a2 in the input's unit (NaN where the input is).
+    """
+    k = len(sel)
+    out = np.full((k, 3), np.nan)
+    if k == 0:
+        return out
+    ts = np.full(len(starts), np.nan)
+    te = np.full(len(starts), np.nan)
+    ts[sel], te[sel] = t_start, t_end
+    T = te - ts
+    nxt = np.append(t[1:], np.inf)
+    with np.errstate(invalid="ignore"):
+        lo = (t - ts[group]) / T[group]
+        hi = (np.minimum(nxt, te[group]) - ts[group]) / T[group]
+
+    def F(s):  # antiderivatives of L0, L1, L2 on [0, 1]
+        return np.stack([s, s * s - s, 2 * s**3 - 3 * s * s + s], -1)
+
+    piece = np.where(np.isfinite(lo)[:, None], u[:, None] * (F(hi) - F(lo)), 0.0)
+    piece[np.isnan(u)] = np.nan
+    total = np.add.reduceat(piece, starts, axis=0)[sel]
+    a = starts[sel]                                   # the sample before a holds over [t_start, t_a)
+    total += u[a - 1, None] * (F((t[a] - t_start) / (t_end - t_start)) - F(np.zeros(k)))
+    out[:] = total * np.array([1.0, 3.0, 5.0])
+    return out

@@ -61,7 +61,7 @@ _UNITS = {
     "gamma": "rad", "psi_cg": "rad", "psi_cg_dot": "rad/s", "r_turn": "m", "turn_cx": "m", "turn_cy": "m",
     "p": "rad/s", "q": "rad/s", "r": "rad/s", "u_dot": "m/s^2", "w_dot": "m/s^2",
     "X": "m/s^2", "Y": "m/s^2", "Z": "m/s^2", "omega": "rad/s", "beta0": "rad", "beta1s": "rad",
-    "beta1c": "rad", "theta0": "rad", "segment": "",
+    "beta1c": "rad", "theta0": "rad", "theta0_l1": "rad", "theta0_l2": "rad", "segment": "",
 }
 TRIM_UNITS = dict(_UNITS, **{f"d_{k}": _UNITS[k] for k in PERTURBED})
 _MEANS = ("u", "w", "V", "gamma", "omega", "beta0", "beta1s", "beta1c", "theta0", "X", "Y", "Z")
@@ -294,6 +294,11 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
               "turn_cx", "turn_cy", "p", "q", "r", "u_dot", "w_dot", "X", "Y", "Z", "omega", "beta0", "beta1s",
               "beta1c", "theta0"):
         out[k] = c[k]
+    # where in each revolution θ0 changed (flap's shifted-Legendre coefficients): the same for
+    # the perturbation d_theta0, whose trim part is constant
+    for k in ("theta0_l1", "theta0_l2"):
+        if k in cols:
+            out[k] = np.asarray(cols[k], float)
     out["segment"] = inside_seg
     for k in PERTURBED:
         ref = np.array([tr.get(k, {}).get("value", np.nan) for tr in trims] + [np.nan])

@@ -268,3 +268,29 @@ def test_table_and_spin_warning():
     assert tab.stage == "revolutions" and tab.units["omega"] == "rad/s" and tab["rev"].dtype == np.int64
     assert any("spins cw" in w for w in tab.summary["warnings"])
     assert tab.parameters["min_samples"] == 20
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.05, 2.95), st.floats(-0.01, 0.01), st.integers(0, 2**31 - 1))
+def test_held_theta0_moments_equal_dense_quadrature(t_step, height, seed):
+    """θ0 held from frame to frame (as ingest attaches it): per revolution, its mean and
+    shifted-Legendre coefficients equal a dense quadrature of the held signal; a single step
+    at σ_s of height h gives a1 = 3 h σ_s (1 − σ_s)."""
+    h = Helix(duration_s=3.0)
+    kin, tr = helix_kinematics(h)
+    t = kin["t"]
+    rng = np.random.default_rng(seed)
+    th = h.theta0 + np.where(t >= t_step, height, 0.0) + rng.normal(0, 1e-4) * (t > 1.7)
+    out, _ = compute_revolutions(dict(kin, theta0=th))
+    for k in range(0, len(out["t"]), 4):
+        s = (np.arange(20000) + 0.5) / 20000
+        tq = out["t_start"][k] + s * out["period"][k]
+        held = th[np.searchsorted(t, tq, side="right") - 1]
+        for name, L, c in (("theta0", np.ones_like(s), 1), ("theta0_l1", 2 * s - 1, 3),
+                           ("theta0_l2", 6 * s * s - 6 * s + 1, 5)):
+            assert out[name][k] == pytest.approx(c * np.mean(held * L), abs=2e-4 * max(abs(height), 1e-4) + 1e-12), name
+    k = int(np.searchsorted(out["t_end"], t_step))
+    if k < len(out["t"]) and t_step < 1.7 and out["t_start"][k] < t_step:
+        t_sw = t[np.searchsorted(t, t_step)]  # the held signal switches at the first frame at or after t_step
+        ss = (t_sw - out["t_start"][k]) / out["period"][k]
+        assert out["theta0_l1"][k] == pytest.approx(3 * height * ss * (1 - ss), abs=1e-12)
