@@ -6,7 +6,7 @@ Runs each stage's benchmark module (``bench_*.py`` beside this file, each with a
 ``make -j2 all``. Writes ``benchmarks/results.json``.
 
 Options: ``--quick`` (10-minute log, 6-flight campaign) for a fast look;
-``--only NAME`` to run one part (ingest, pose, flap_trim, sysid, help, pipeline, campaign).
+``--only NAME`` to run one part (ingest, pose, flap_trim, sysid, e2e, help, pipeline, campaign).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ sys.path.insert(0, str(REPO))
 
 from common import run_measured  # noqa: E402
 
-STAGE_BENCHES = ("ingest", "pose", "flap_trim", "sysid")
+STAGE_BENCHES = ("ingest", "pose", "flap_trim", "sysid", "e2e")
 
 
 def bench_help(results: dict) -> None:

@@ -1,0 +1,643 @@
+"""End-to-end Monte Carlo of the whole pipeline on the five sample flights (issue 7, DESIGN §5).
+
+For each sample flight of :data:`samara_cli.simulate.samples.SAMPLES` this simulates N flights
+that differ only in the noise seed (``FlightSpec.seed`` drives the measurement alone: marker
+noise, dropouts, bursts, label swaps -- :mod:`samara_cli.simulate.measure`; the input, the
+trajectory, the truth A, B and the excitation are the same in every run), and pushes each
+through the real stages **in process**, with the parameters the CLI uses by default:
+
+    simulate_flight -> ingest (MarkerLog + θ0 log, the sample's ``--input-delay``) -> pose_stage
+    -> velocity_stage -> revolutions_table (flap) -> trim_table -> sysid.identify
+
+(no files: the simulator's in-memory :class:`~samara_cli.formats.markerlog.MarkerLog` goes to
+:func:`samara_cli.ingest.ingest` as a reader would give it; on the sample seeds this gives the
+markers of ``samara run`` on the written sample logs to their 1e-6 mm rounding, and the same
+model to the output-error convergence tolerance.)
+
+Per flight spec and per parameter, for output error and equation error: the estimate's mean
+bias in units of the empirical standard deviation (``bias_over_sd``) and its t statistic
+``bias / (sd / sqrt(n))`` with p-value (Bonferroni over all spec x parameter tests of the
+run); the empirical sd; the mean corrected and conventional standard errors and their ratios
+to the empirical sd (with a 95 % interval from the chi-square law of the sd); the fraction of
+runs with the truth within ±2 corrected (and conventional) standard errors, and within ±2
+corrected s.e. of the runs' mean (coverage without the bias); the fraction of runs where the
+parameter is "poorly identified" (corrected s.e. > 25 % of |estimate|); robust figures (median
+bias / 1.4826 MAD). A parameter is *well excited* in a spec when the median over the runs of
+its corrected s.e. is at most 25 % of |truth| (:data:`samara_cli.check.WELL_IDENTIFIED_REL_SE`).
+Also: output-error convergence count, failures (with the stage's message), wall time per stage.
+
+Run: ``python benchmarks/bench_e2e.py [--flights 40] [--spec NAME ...] [--clean] [--raw] [-o results_e2e.json]``
+(``--clean``: marker noise only, no dropouts/bursts/swaps; ``--raw``: every flight's estimates too),
+or ``python benchmarks/bench.py --only e2e`` (function :func:`run`, fills ``results["e2e"]``).
+About 0.2 s per flight on this machine (one core): the default 5 x 40 flights take under a minute.
+
+``--diagnose RESULTS`` runs the targeted experiments instead (:func:`diagnose`,
+:func:`dropped_revolutions`): per spec, one noise-free flight identified from the pipeline's
+trim table, from the same table with one column replaced by the truth's exact revolution means,
+from the truth alone, and from exact means over cells that hold every θ0 switch (with a
+zero-order-hold input: sysid on exact data); and, for the flights with dropouts, whether the
+revolutions a flight loses explain its estimate. Deviations are in the sd of RESULTS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: threads only contend
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+#: corrected s.e. above this fraction of |value| = poorly identified (samara_cli.check's threshold)
+POOR_REL_SE = 0.25
+SEED_BASE = 1000
+STAGES = ("simulate", "ingest", "pose", "velocity", "flap", "trim", "sysid")
+
+
+# -- one flight -------------------------------------------------------------------------------
+
+def _sample(name_or_sample):
+    from samara_cli.simulate.samples import SAMPLES
+
+    if not isinstance(name_or_sample, str):
+        return name_or_sample
+    for s in SAMPLES:
+        if s.name == name_or_sample:
+            return s
+    raise KeyError(f"no sample flight {name_or_sample!r} (have {', '.join(s.name for s in SAMPLES)})")
+
+
+def flight_seed(sample_index: int, k: int, seed_base: int = SEED_BASE) -> int:
+    """Noise seed of run ``k`` of sample ``sample_index`` (distinct across samples and runs)."""
+    return seed_base + 1000 * sample_index + k
+
+
+def markers_from_flight(flight, vehicle=None, input_delay_s: float = 0.0):
+    """The ingest stage on a simulated flight's in-memory marker log and θ0 log.
+
+    Same call as ``samara ingest LOG --inputs LOG.inputs.csv --vehicle V --input-delay D``
+    makes after reading the files (:class:`~samara_cli.formats.inputs.ControlInput` with the
+    log's time base; the simulated log starts at t = 0)."""
+    from samara_cli.formats.inputs import ControlInput
+    from samara_cli.ingest import IngestParameters, ingest
+    from samara_cli.vehicle import DEFAULT_VEHICLE
+
+    veh = vehicle or DEFAULT_VEHICLE
+    control = ControlInput(np.asarray(flight.inputs_t_s, dtype=np.float64),
+                           np.asarray(flight.theta0_rad, dtype=np.float64), "simulator θ0 log", "<simulated>", "log")
+    params = IngestParameters(input_delay_s=float(input_delay_s), vehicle=veh.name)
+    return ingest(flight.log, params, veh, control)
+
+
+def pipeline_tables(flight, input_delay_s: float = 0.0, vehicle=None, times: dict | None = None) -> dict:
+    """markers, pose, kinematics, revolutions and trim tables of one flight (CLI defaults).
+
+    ``times`` (optional dict) receives the wall time of each stage, s."""
+    from samara_cli.flap import FlapParams, revolutions_table
+    from samara_cli.pose import PoseParams, pose_stage
+    from samara_cli.trim import TrimParams, trim_table
+    from samara_cli.vehicle import DEFAULT_VEHICLE
+    from samara_cli.velocity import VelocityParams, velocity_stage
+
+    veh = vehicle or DEFAULT_VEHICLE
+    times = {} if times is None else times
+    out = {}
+    # the commands run every stage under np.errstate(all="ignore"); so does this
+    with np.errstate(all="ignore"):
+        t0 = time.perf_counter()
+        out["markers"] = markers_from_flight(flight, veh, input_delay_s)
+        t1 = time.perf_counter()
+        out["pose"] = pose_stage(out["markers"], veh, PoseParams())
+        t2 = time.perf_counter()
+        vinfo = out["pose"].summary.get("vehicle")           # as `samara velocity` picks the expected spin
+        spin = str(vinfo.get("spin", "auto")) if isinstance(vinfo, dict) else "auto"
+        out["kinematics"] = velocity_stage(out["pose"], VelocityParams(), expected_spin=spin)
+        t3 = time.perf_counter()
+        out["revolutions"] = revolutions_table(out["kinematics"], FlapParams())
+        t4 = time.perf_counter()
+        out["trim"] = trim_table(out["revolutions"], TrimParams())
+        t5 = time.perf_counter()
+    for k, a, b in (("ingest", t0, t1), ("pose", t1, t2), ("velocity", t2, t3), ("flap", t3, t4), ("trim", t4, t5)):
+        times[k] = times.get(k, 0.0) + (b - a)
+    return out
+
+
+def identify_trim(trim, name: str = "trim.parquet") -> dict:
+    """``samara sysid trim.parquet`` in process: the default model and parameters."""
+    from samara_cli.sysid import SysidParameters, identify
+    from samara_cli.sysid.model import default_model
+
+    return identify([trim], default_model(), SysidParameters(), [name])
+
+
+def _method_estimates(doc: dict, key: str) -> dict:
+    params = (doc.get(key) or {}).get("parameters") or {}
+    return {n: [_f(e.get("estimate")), _f(e.get("se")), _f(e.get("se_corrected"))] for n, e in params.items()}
+
+
+def _f(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def clean_sample(sample):
+    """The sample with its measurement reduced to marker noise (and its input delay): no
+    dropouts, bursts or label swaps (``--clean``: separates what those cost)."""
+    from samara_cli.simulate.measure import Measurement
+
+    sample = _sample(sample)
+    m = sample.spec.measurement
+    return dataclasses.replace(sample, spec=dataclasses.replace(
+        sample.spec, measurement=Measurement(noise_m=m.noise_m, input_delay_s=m.input_delay_s)))
+
+
+def run_flight(sample, seed: int, vehicle=None) -> dict:
+    """Simulate one flight of ``sample`` with noise seed ``seed`` and identify it.
+
+    Returns a record: ``seed``, ``ok`` (bool), ``error`` (stage and message, if any),
+    ``times`` (s per stage), ``oe`` / ``ee``: {parameter: [estimate, se, se_corrected]},
+    ``oe_converged``, ``oe_iterations``, ``n_revolutions``, ``n_trim_rows_used``."""
+    from samara_cli.simulate.truth import simulate_flight
+    from samara_cli.vehicle import DEFAULT_VEHICLE
+
+    sample = _sample(sample)
+    veh = vehicle or DEFAULT_VEHICLE
+    rec: dict = {"seed": int(seed), "ok": False, "times": {}}
+    stage = "simulate"
+    try:
+        t0 = time.perf_counter()
+        flight = simulate_flight(dataclasses.replace(sample.spec, seed=int(seed)), veh)
+        rec["times"]["simulate"] = time.perf_counter() - t0
+        stage = "ingest..trim"
+        tabs = pipeline_tables(flight, sample.spec.measurement.input_delay_s, veh, rec["times"])
+        rec["n_revolutions"] = int(tabs["revolutions"].n_rows)
+        stage = "sysid"
+        t0 = time.perf_counter()
+        doc = identify_trim(tabs["trim"], sample.name + ".trim.parquet")
+        rec["times"]["sysid"] = time.perf_counter() - t0
+    except Exception as e:  # a failure is a finding: record it and go on
+        rec["error"] = f"{stage}: {type(e).__name__}: {e}"
+        return rec
+    rec["ok"] = True
+    rec["oe"] = _method_estimates(doc, "output_error")
+    rec["ee"] = _method_estimates(doc, "equation_error")
+    solver = (doc.get("output_error") or {}).get("solver") or {}
+    rec["oe_converged"] = bool(solver.get("converged", False))
+    rec["oe_iterations"] = solver.get("iterations")
+    rec["oe_skipped"] = (doc.get("output_error") or {}).get("skipped")
+    rec["n_records"] = len(doc.get("data", {}).get("records", []))
+    return rec
+
+
+def truth_parameters(sample) -> dict:
+    """The simulator's A and B as the default model's named parameters (the layout of
+    :func:`samara_cli.simulate.model.matrices_from_parameters`; the truth document's
+    ``model.parameters``)."""
+    sample = _sample(sample)
+    A = np.asarray(sample.spec.A, dtype=np.float64)
+    B = np.asarray(sample.spec.B, dtype=np.float64)
+    where = {"X_u": (0, 0), "X_w": (0, 1), "Z_Omega": (1, 2), "Z_beta0": (1, 3), "Omega_Omega": (2, 2),
+             "Omega_beta0": (2, 3), "beta0_Omega": (3, 2), "beta1c_u": (4, 0), "beta1c_Omega": (4, 2),
+             "beta1c_beta0": (4, 3)}
+    inputs = {"X_theta0": 0, "Z_theta0": 1, "beta0_theta0": 3}
+    out = {k: float(A[i, j]) for k, (i, j) in where.items()}
+    out.update({k: float(B[i]) for k, i in inputs.items()})
+    order = ("X_u", "X_w", "X_theta0", "Z_Omega", "Z_beta0", "Z_theta0", "Omega_Omega", "Omega_beta0",
+             "beta0_Omega", "beta0_theta0", "beta1c_u", "beta1c_Omega", "beta1c_beta0")
+    return {k: out[k] for k in order}
+
+
+# -- statistics -------------------------------------------------------------------------------
+
+def parameter_stats(est: np.ndarray, se: np.ndarray, sec: np.ndarray, truth: float) -> dict:
+    """Monte Carlo figures of one parameter (finite runs only)."""
+    from scipy import stats
+
+    ok = np.isfinite(est) & np.isfinite(sec) & np.isfinite(se) & (sec > 0)
+    est, se, sec = est[ok], se[ok], sec[ok]
+    n = int(est.size)
+    if n < 3:
+        return {"n": n}
+    err = est - truth
+    bias = float(err.mean())
+    sd = float(est.std(ddof=1))
+    t_stat = bias / (sd / math.sqrt(n)) if sd > 0 else float("inf") * np.sign(bias)
+    p = float(2 * stats.t.sf(abs(t_stat), n - 1)) if math.isfinite(t_stat) else 0.0
+    med = float(np.median(err))
+    mad = float(1.4826 * np.median(np.abs(est - np.median(est))))   # robust sd (heavy tails: a few wild runs)
+    chi_lo, chi_hi = stats.chi2.ppf([0.025, 0.975], n - 1)
+    sd_hi, sd_lo = sd * math.sqrt((n - 1) / chi_lo), sd * math.sqrt((n - 1) / chi_hi)
+    m_sec, m_se = float(sec.mean()), float(se.mean())
+    z = err / sec
+    return {
+        "n": n, "truth": truth, "mean": float(est.mean()), "bias": bias, "sd": sd,
+        "bias_over_sd": bias / sd if sd > 0 else float("nan"), "bias_t": t_stat, "bias_p": p,
+        "bias_over_truth": bias / abs(truth) if truth else float("nan"),
+        "median_bias_over_mad": med / mad if mad > 0 else float("nan"), "mad_sd": mad,
+        # t of the median (asymptotic s.e. of a normal sample's median: 1.2533 sd / sqrt(n))
+        "median_bias_t": med / (1.2533 * mad / math.sqrt(n)) if mad > 0 else float("nan"),
+        "mean_se_corrected": m_sec, "mean_se_conventional": m_se,
+        "rms_se_corrected": float(np.sqrt(np.mean(sec ** 2))),
+        "se_corrected_over_sd": m_sec / sd if sd > 0 else float("nan"),
+        "se_corrected_over_sd_ci95": [m_sec / sd_hi, m_sec / sd_lo] if sd > 0 else [float("nan")] * 2,
+        "se_conventional_over_sd": m_se / sd if sd > 0 else float("nan"),
+        "se_corrected_over_mad": m_sec / mad if mad > 0 else float("nan"),
+        "median_se_corrected": float(np.median(sec)),
+        # robust pairing for heavy tails: the typical run's s.e. against the robust spread
+        "median_se_corrected_over_mad": float(np.median(sec)) / mad if mad > 0 else float("nan"),
+        "within_2se_corrected": float(np.mean(np.abs(err) <= 2 * sec)),
+        "within_2se_conventional": float(np.mean(np.abs(err) <= 2 * se)),
+        "within_2se_corrected_of_mean": float(np.mean(np.abs(est - est.mean()) <= 2 * sec)),
+        "mean_abs_z": float(np.mean(np.abs(z))), "sd_z": float(z.std(ddof=1)),
+        "poorly_identified": float(np.mean(sec > POOR_REL_SE * np.abs(est))),
+        "median_rel_se": float(np.median(sec / abs(truth))) if truth else float("nan"),
+    }
+
+
+def summarise_method(records: list[dict], key: str, truth: dict) -> dict:
+    """Figures over the runs that identified (output error: and converged -- a user discards a
+    run sysid reports as not converged; their count is in the spec's ``oe_converged``)."""
+    ok = [r for r in records if r.get("ok") and r.get(key) and (key != "oe" or r.get("oe_converged"))]
+    out = {}
+    for name, tv in truth.items():
+        arr = np.array([r[key].get(name, [np.nan] * 3) for r in ok], dtype=np.float64).reshape(-1, 3)
+        s = parameter_stats(arr[:, 0], arr[:, 1], arr[:, 2], tv)
+        s["well_excited"] = bool(s.get("n", 0) >= 3 and s["median_rel_se"] <= POOR_REL_SE)
+        out[name] = s
+    return out
+
+
+def _flag(stats_: dict, t_crit: float) -> dict:
+    """Verdicts: bias beyond sampling error (|t| > t_crit), s.e. too small / too large (95 % CI of the ratio)."""
+    if stats_.get("n", 0) < 3:
+        return {}
+    lo, hi = stats_["se_corrected_over_sd_ci95"]
+    return {"biased": bool(abs(stats_["bias_t"]) > t_crit),
+            "se_too_small": bool(hi < 1.0), "se_too_large": bool(lo > 1.0)}
+
+
+def summarise(results: dict) -> None:
+    """Add verdicts (Bonferroni over every spec x parameter test of a method) and headline figures."""
+    from scipy import stats
+
+    for key in ("output_error", "equation_error"):
+        n_tests = sum(len(sp[key]) for sp in results["specs"].values())
+        if not n_tests:
+            continue
+        alpha = 0.05 / n_tests
+        ns = [s["n"] for sp in results["specs"].values() for s in sp[key].values() if s.get("n", 0) >= 3]
+        if not ns:
+            continue
+        t_crit = float(stats.t.isf(alpha / 2, min(ns) - 1))
+        results.setdefault("tests", {})[key] = {"bonferroni_tests": n_tests, "alpha_per_test": alpha,
+                                               "t_critical": t_crit}
+        for sp in results["specs"].values():
+            for s in sp[key].values():
+                s.update(_flag(s, t_crit))
+            well = [s for s in sp[key].values() if s.get("well_excited")]
+            sp.setdefault("headline", {})[key] = {
+                "well_excited": [k for k, s in sp[key].items() if s.get("well_excited")],
+                "mean_within_2se_corrected_well": float(np.mean([s["within_2se_corrected"] for s in well]))
+                if well else None,
+                "mean_abs_z_well": float(np.mean([s["mean_abs_z"] for s in well])) if well else None,
+                "biased": [k for k, s in sp[key].items() if s.get("biased")],
+                "se_too_small": [k for k, s in sp[key].items() if s.get("se_too_small")],
+                "se_too_large": [k for k, s in sp[key].items() if s.get("se_too_large")],
+            }
+
+
+# -- the Monte Carlo --------------------------------------------------------------------------
+
+def monte_carlo_spec(sample, n_flights: int, sample_index: int = 0, seed_base: int = SEED_BASE,
+                     progress: bool = False, keep_flights: bool = True) -> dict:
+    """N flights of one sample spec: per-parameter figures for both methods, timings, failures."""
+    sample = _sample(sample)
+    truth = truth_parameters(sample)
+    records = []
+    t_all = time.perf_counter()
+    for k in range(n_flights):
+        records.append(run_flight(sample, flight_seed(sample_index, k, seed_base)))
+        if progress and (k + 1) % 10 == 0:
+            print(f"  {sample.name}: {k + 1}/{n_flights} ({time.perf_counter() - t_all:.1f} s)", file=sys.stderr,
+                  flush=True)
+    wall = time.perf_counter() - t_all
+    ok = [r for r in records if r["ok"]]
+    stage_t = {s: float(np.mean([r["times"].get(s, 0.0) for r in ok])) if ok else None for s in STAGES}
+    out = {
+        "flights": n_flights, "ok": len(ok),
+        "oe_converged": sum(bool(r.get("oe_converged")) for r in ok),
+        "oe_iterations_median": float(np.median([r["oe_iterations"] for r in ok if r.get("oe_iterations") is not None]))
+        if ok else None,
+        "failures": [{"seed": r["seed"], "error": r["error"]} for r in records if not r["ok"]],
+        "seeds": [flight_seed(sample_index, 0, seed_base), flight_seed(sample_index, n_flights - 1, seed_base)],
+        "input_delay_s": sample.spec.measurement.input_delay_s,
+        "spec": {"input": sample.spec.input, "turn": sample.spec.turn, "spin": sample.spec.spin,
+                 "loop": sample.spec.loop, "amplitude_deg": math.degrees(sample.spec.amplitude_rad),
+                 "duration_s": sample.spec.total_s, "spin_hz": sample.spec.omega0_rad_s / (2 * math.pi)},
+        "wall_s": round(wall, 2), "s_per_flight": round(wall / max(n_flights, 1), 4),
+        "stage_mean_s": {k: (round(v, 5) if v is not None else None) for k, v in stage_t.items()},
+        "output_error": summarise_method(records, "oe", truth),
+        "equation_error": summarise_method(records, "ee", truth),
+    }
+    if keep_flights:
+        out["flights_raw"] = [{k: r.get(k) for k in ("seed", "ok", "error", "oe_converged", "oe_iterations",
+                                                      "n_revolutions", "oe", "ee") if k in r} for r in records]
+    return out
+
+
+def code_state() -> dict:
+    """git HEAD, whether the package has uncommitted changes, and a hash of the package source
+    (so a result can be tied to the code it measured even with uncommitted edits)."""
+    h = hashlib.sha256()
+    for p in sorted((REPO / "samara_cli").rglob("*")):
+        if p.is_file() and p.suffix in (".py", ".toml"):
+            h.update(str(p.relative_to(REPO)).encode())
+            h.update(p.read_bytes())
+    out = {"samara_cli_sha256": h.hexdigest()[:16]}
+    try:
+        out["git_head"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
+                                         text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--", "samara_cli"],
+                               capture_output=True, text=True, check=True).stdout.split("\n")
+        out["samara_cli_uncommitted"] = [ln[3:] for ln in dirty if ln.strip()]
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    out["measured_at_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return out
+
+
+def monte_carlo(n_flights: int = 40, specs: list[str] | None = None, seed_base: int = SEED_BASE,
+                progress: bool = False, keep_flights: bool = True, clean: bool = False) -> dict:
+    """The whole benchmark: every (or the named) sample spec, ``n_flights`` each."""
+    from samara_cli.simulate.samples import SAMPLES
+
+    results: dict = {"code": code_state(), "flights_per_spec": n_flights, "seed_base": seed_base,
+                     "poor_rel_se": POOR_REL_SE, "measurement": "noise only (--clean)" if clean else "the samples'",
+                     "specs": {}}
+    t0 = time.perf_counter()
+    for i, s in enumerate(SAMPLES):
+        if specs and s.name not in specs:
+            continue
+        if progress:
+            print(f"bench_e2e: {s.name} ({n_flights} flights) …", file=sys.stderr, flush=True)
+        results["specs"][s.name] = monte_carlo_spec(clean_sample(s) if clean else s, n_flights, i, seed_base,
+                                                    progress, keep_flights)
+    results["wall_s"] = round(time.perf_counter() - t0, 2)
+    summarise(results)
+    return results
+
+
+# -- targeted experiments (--diagnose) ------------------------------------------------------
+
+DIAG_STATES = ("u", "w", "omega", "beta0", "beta1c", "theta0")
+
+
+def _interval_table(t, ts, te, d: dict):
+    from samara_cli.table import Table
+
+    return Table({"t": t, "t_start": ts, "t_end": te, **{f"d_{k}": np.asarray(v, dtype=np.float64) for k, v in d.items()}})
+
+
+def _truth_interval_means(flight, edges_start, edges_end) -> dict:
+    """Exact means of the perturbation states over [ts, te] (trapezoid on the 500 Hz truth; the
+    θ0 mean exact for a hold on the frame grid): zero in trim, so no trim to subtract."""
+    F = flight.frames
+    t = F["t"]
+    out = {}
+    for k in DIAG_STATES:
+        f = np.asarray(F[k], dtype=np.float64) - float(F[k][0])
+        if k == "theta0":      # held over [t_k, t_k+1): rectangle rule is exact
+            c = np.concatenate([[0.0], np.cumsum(f[:-1] * np.diff(t))])
+        else:
+            c = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))])
+        out[k] = (np.interp(edges_end, t, c) - np.interp(edges_start, t, c)) / (edges_end - edges_start)
+    return out
+
+
+def diagnose(sample, sd: dict | None = None) -> dict:
+    """Where a systematic bias comes from, on one noise-free flight of ``sample``: output-error
+    deviations from the truth (in units of ``sd``, the Monte Carlo's empirical sd per parameter,
+    else relative to |truth|) for
+
+    - ``pipeline``: the whole pipeline, noise-free markers (deterministic bias of the chain);
+    - ``pipeline, true d_<x>``: the same with one trim column replaced by the exact revolution
+      means of the truth (which stage's column carries the bias);
+    - ``truth revolution means``: every column exact (what is left is sysid's own model of the
+      data: revolution means and θ0 inside a revolution reconstructed from the means);
+    - ``truth, uniform 0.05 s cells, zoh``: exact means over cells whose edges hold every θ0
+      switch (θ0 constant in each cell) with ``input_hold="zoh"``: sysid on exact data (≈ 0).
+    """
+    from samara_cli.simulate.measure import Measurement
+    from samara_cli.simulate.truth import simulate_flight
+    from samara_cli.sysid import SysidParameters, identify
+    from samara_cli.sysid.model import default_model
+
+    sample = _sample(sample)
+    truth = truth_parameters(sample)
+    delay = sample.spec.measurement.input_delay_s
+    fl = simulate_flight(dataclasses.replace(sample.spec, measurement=Measurement(noise_m=0.0, input_delay_s=delay)))
+    tr = pipeline_tables(fl, delay)["trim"]
+    seg = tr.summary["segments"][0]
+    in_seg = (tr["rev"] >= seg["rev_start"]) & (tr["rev"] <= seg["rev_end"])
+    pipe = {k: np.asarray(tr[f"d_{k}"]) for k in DIAG_STATES}
+    tm = _truth_interval_means(fl, np.asarray(tr["t_start"]), np.asarray(tr["t_end"]))
+    true_d = {k: v - v[in_seg].mean() for k, v in tm.items()}      # referenced like the trim stage does
+    cases = {"pipeline (noise-free)": _interval_table(tr["t"], tr["t_start"], tr["t_end"], pipe)}
+    for k in DIAG_STATES:
+        cases[f"pipeline, true d_{k}"] = _interval_table(tr["t"], tr["t_start"], tr["t_end"], {**pipe, k: true_d[k]})
+    cases["truth revolution means"] = _interval_table(tr["t"], tr["t_start"], tr["t_end"], true_d)
+    h = 1.0 / sample.spec.rate_hz
+    edges = np.round(np.arange(0.0, sample.spec.total_s - 0.05, 0.05) / h) * h
+    cases["truth, uniform 0.05 s cells, zoh"] = _interval_table(0.5 * (edges[:-1] + edges[1:]), edges[:-1], edges[1:],
+                                                                _truth_interval_means(fl, edges[:-1], edges[1:]))
+    out = {"units": "estimate - truth, in Monte Carlo sd" if sd else "(estimate - truth) / |truth|", "cases": {},
+           "column_rms_error": {k: float(np.sqrt(np.mean((pipe[k] - true_d[k]) ** 2))) for k in DIAG_STATES},
+           "column_rms": {k: float(np.sqrt(np.mean(true_d[k] ** 2))) for k in DIAG_STATES}}
+    for label, tab in cases.items():
+        hold = "zoh" if label.endswith("zoh") else "auto"
+        doc = identify([tab], default_model(), SysidParameters(input_hold=hold), ["diagnose"])
+        oe = doc["output_error"]["parameters"]
+        scale = {k: (sd or {}).get(k) or abs(truth[k]) for k in truth}
+        out["cases"][label] = {k: (oe[k]["estimate"] - truth[k]) / scale[k] for k in truth}
+        out["cases"][label]["converged"] = bool(doc["output_error"]["solver"]["converged"])
+    return out
+
+
+def dropped_revolutions(sample, seeds) -> list[dict]:
+    """Whether the revolutions a noisy flight loses (dropouts, bursts) explain its estimate: the
+    same seed with marker noise only (same noise draw), identified with all revolutions, with the
+    same revolutions removed, and with as many removed where θ0 is constant."""
+    from samara_cli.simulate.truth import simulate_flight
+    from samara_cli.table import Table
+
+    sample = _sample(sample)
+    truth = truth_parameters(sample)
+    delay = sample.spec.measurement.input_delay_s
+    rows = []
+    for seed in seeds:
+        fl = simulate_flight(dataclasses.replace(sample.spec, seed=int(seed)))
+        tt = np.asarray(fl.revolutions["t"])
+        th = np.asarray(fl.revolutions["theta0"])
+        changing = (np.abs(np.diff(th, prepend=th[0])) + np.abs(np.diff(th, append=th[-1]))) > 1e-9
+        tr = pipeline_tables(fl, delay)["trim"]
+        lost = np.flatnonzero([np.min(np.abs(tr["t"] - x)) > 0.01 for x in tt])
+        clean = pipeline_tables(simulate_flight(dataclasses.replace(clean_sample(sample).spec, seed=int(seed))), delay)["trim"]
+
+        def without(revs, tab=clean, tt=tt):
+            keep = np.array([revs.size == 0 or np.min(np.abs(tt[revs] - x)) > 0.01 for x in tab["t"]])
+            return Table({k: np.asarray(v)[keep] for k, v in tab.columns.items()})
+        quiet = np.flatnonzero(~changing)
+        alt = np.random.default_rng(int(seed)).choice(quiet[quiet > 2], size=min(len(lost), max(len(quiet) - 3, 0)),
+                                                      replace=False)
+        row = {"seed": int(seed), "lost_revolutions": lost.tolist(),
+               "lost_where_theta0_changes": int(changing[lost].sum())}
+        for label, tab in (("as flown", tr), ("noise only, all revolutions", clean),
+                           ("noise only, same revolutions removed", without(lost)),
+                           ("noise only, as many removed where theta0 is constant", without(alt))):
+            try:
+                oe = identify_trim(tab)["output_error"]["parameters"]
+                row[label] = {k: [oe[k]["estimate"], oe[k]["se_corrected"]] for k in ("X_u", "X_theta0")}
+            except Exception as e:  # noqa: BLE001 - a failure is a finding
+                row[label] = f"{type(e).__name__}: {e}"
+        rows.append(row)
+    return rows, {k: truth[k] for k in ("X_u", "X_theta0")}
+
+
+def format_diagnosis(name: str, d: dict) -> str:
+    keys = [k for k in next(iter(d["cases"].values())) if k != "converged"]
+    lines = [f"\n{name}: {d['units']}", f"  {'case':<36}" + "".join(f"{k[:10]:>11}" for k in keys)]
+    for label, c in d["cases"].items():
+        lines.append(f"  {label:<36}" + "".join(f"{c[k]:+11.2f}" for k in keys) + ("" if c["converged"] else "  NOCONV"))
+    lines.append("  per-revolution rms error of the noise-free trim columns vs truth (rms of the column): "
+                 + ", ".join(f"d_{k} {d['column_rms_error'][k]:.2g} ({d['column_rms'][k]:.2g})" for k in DIAG_STATES))
+    return "\n".join(lines)
+
+
+# -- output -----------------------------------------------------------------------------------
+
+def format_table(results: dict) -> str:
+    """Compact text: per spec, per parameter, OE figures then EE figures."""
+    from samara_cli.simulate.samples import SAMPLES
+
+    lines = [f"measurement: {results.get('measurement', 'the samples')}, {results['flights_per_spec']} flights per spec"]
+    tests = results.get("tests", {})
+    order = [s.name for s in SAMPLES if s.name in results["specs"]]
+    order += [n for n in results["specs"] if n not in order]
+    for name in order:
+        sp = results["specs"][name]
+        lines.append(f"\n{name}: {sp['ok']}/{sp['flights']} ok, OE converged {sp['oe_converged']}, "
+                     f"{sp['s_per_flight']:.3f} s/flight, {sp['wall_s']:.1f} s"
+                     + "".join(f"\n    failed x{n}: {msg}" for msg, n in _failure_kinds(sp["failures"]).items()))
+        lines.append(f"  {'param':<13} {'truth':>9} | OE {'bias/sd':>7} {'t':>6} {'t_med':>6} {'sd':>9} {'se_c':>9} "
+                     f"{'se':>9} {'sec/sd':>6} {'med/MAD':>7} {'cov_c':>5} {'cov_n':>5} {'poor':>4} | EE {'bias/sd':>7} "
+                     f"{'t':>6} {'sec/sd':>6} {'cov_c':>5}")
+        for pname, o in sp["output_error"].items():
+            e = sp["equation_error"].get(pname, {})
+            if o.get("n", 0) < 3:
+                lines.append(f"  {pname:<13} (n={o.get('n', 0)})")
+                continue
+            flag = ("B" if o.get("biased") else " ") + ("s" if o.get("se_too_small") else "L" if o.get("se_too_large")
+                                                       else " ") + ("*" if o.get("well_excited") else " ")
+            ee = (f"{e['bias_over_sd']:+7.2f} {e['bias_t']:+6.1f} {e['se_corrected_over_sd']:6.2f} "
+                  f"{e['within_2se_corrected']:5.2f}" + (" B" if e.get("biased") else "")) if e.get("n", 0) >= 3 else ""
+            lines.append(f"  {pname:<13} {o['truth']:>9.4g} | {flag} {o['bias_over_sd']:+7.2f} {o['bias_t']:+6.1f} "
+                         f"{o['median_bias_t']:+6.1f} {o['sd']:9.3g} {o['mean_se_corrected']:9.3g} "
+                         f"{o['mean_se_conventional']:9.3g} {o['se_corrected_over_sd']:6.2f} "
+                         f"{o['median_se_corrected_over_mad']:7.2f} {o['within_2se_corrected']:5.2f} "
+                         f"{o['within_2se_conventional']:5.2f} {o['poorly_identified']:4.2f} | {ee}")
+        h = sp.get("headline", {}).get("output_error", {})
+        if h:
+            mw = h.get("mean_within_2se_corrected_well")
+            lines.append(f"  OE well excited (*): {len(h['well_excited'])}, coverage {mw:.3f}" if mw is not None
+                         else "  OE: no well-excited parameter")
+    oe_t = tests.get("output_error")
+    if oe_t:
+        lines.append(f"\nflags: B = |t| > {oe_t['t_critical']:.2f} (Bonferroni over {oe_t['bonferroni_tests']} tests), "
+                     "s/L = corrected s.e. too small/large (95 % CI of se/sd excludes 1), * = well excited; t_med = t of the "
+                     "median bias, med/MAD = median corrected s.e. over the robust sd (1.4826 MAD); OE figures over "
+                     "converged runs; "
+                     "cov_c/cov_n = fraction within ±2 corrected/conventional s.e.; poor = fraction with "
+                     f"corrected s.e. > {POOR_REL_SE:.0%} of |estimate|")
+    lines.append(f"code: {results['code'].get('git_head', '?')[:10]} "
+                 f"(uncommitted in samara_cli: {', '.join(results['code'].get('samara_cli_uncommitted', [])) or 'none'}; "
+                 f"source sha256 {results['code']['samara_cli_sha256']}), {results['code']['measured_at_utc']}, "
+                 f"total {results['wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def _failure_kinds(failures: list[dict]) -> dict:
+    """{message (seeds ...): count}, messages cut at their first parenthesis."""
+    kinds: dict = {}
+    for f in failures:
+        kinds.setdefault(f["error"].split(" (")[0][:90], []).append(f["seed"])
+    return {f"{k} (seeds {', '.join(map(str, v[:6]))}{', …' if len(v) > 6 else ''})": len(v) for k, v in kinds.items()}
+
+
+def _compact(results: dict) -> dict:
+    """The figures without the per-flight records (for benchmarks/results.json)."""
+    out = {k: v for k, v in results.items() if k != "specs"}
+    out["specs"] = {n: {k: v for k, v in sp.items() if k != "flights_raw"} for n, sp in results["specs"].items()}
+    return out
+
+
+def run(results: dict, tmpdir=None, flights: int = 40) -> None:
+    """Entry point for benchmarks/bench.py (``--only e2e``): fills ``results["e2e"]`` and writes
+    ``benchmarks/results_e2e.json``."""
+    res = monte_carlo(flights, progress=True, keep_flights=False)
+    Path(__file__).with_name("results_e2e.json").write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+    print(format_table(res), flush=True)
+    results["e2e"] = _compact(res)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flights", type=int, default=40, help="flights per sample spec (default 40)")
+    ap.add_argument("--spec", action="append", help="only this sample flight (repeatable)")
+    ap.add_argument("--seed-base", type=int, default=SEED_BASE)
+    ap.add_argument("--raw", action="store_true", help="also write every flight's estimates into the JSON (large)")
+    ap.add_argument("--clean", action="store_true",
+                    help="marker noise only: no dropouts, bursts or label swaps (the input delay stays)")
+    ap.add_argument("--diagnose", metavar="RESULTS",
+                    help="run the targeted experiments instead (deviations in the sd units of this results file)")
+    ap.add_argument("-o", "--output", default=str(Path(__file__).with_name("results_e2e.json")))
+    a = ap.parse_args()
+    if a.diagnose:
+        from samara_cli.simulate.samples import SAMPLES
+
+        mc = json.loads(Path(a.diagnose).read_text())
+        for s in SAMPLES:
+            if a.spec and s.name not in a.spec:
+                continue
+            sd = {k: v.get("sd") for k, v in mc["specs"].get(s.name, {}).get("output_error", {}).items()}
+            print(format_diagnosis(s.name, diagnose(s, sd or None)), flush=True)
+            if s.spec.measurement.dropout_rate or s.spec.measurement.burst_rate_hz:
+                rows, tv = dropped_revolutions(s, [flight_seed(SAMPLES.index(s), k, a.seed_base) for k in range(4)])
+                print(f"  lost revolutions, X_u and X_theta0 estimates ± corrected s.e. (truth {tv['X_u']:g}, "
+                      f"{tv['X_theta0']:g}):")
+                for r in rows:
+                    cells = [f"{lab}: " + (" ".join(f"{v[0]:.4g}±{v[1]:.2g}" for v in r[lab].values())
+                                           if isinstance(r[lab], dict) else r[lab][:40])
+                             for lab in list(r)[3:]]
+                    print(f"    seed {r['seed']}: lost {r['lost_revolutions']} ({r['lost_where_theta0_changes']} where "
+                          f"θ0 changes)\n      " + "\n      ".join(cells))
+        return
+    res = monte_carlo(a.flights, a.spec, a.seed_base, progress=True, keep_flights=a.raw, clean=a.clean)
+    Path(a.output).write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+    print(format_table(res))
+
+
+if __name__ == "__main__":
+    main()
