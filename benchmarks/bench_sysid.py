@@ -11,7 +11,14 @@
    (AR(1)) measurement noise, for output error and equation error, on point samples (the model
    with ``sampling = "sample"``, white noise); and on revolution means with differenced noise
    (the shipped model); plus a regression Monte Carlo where least squares is unbiased
-   (noise-free regressors, AR(1) equation error) for the equation-error bounds.
+   (noise-free regressors, AR(1) equation error) for the equation-error bounds. Per parameter
+   also the mean standard error over the empirical sd of the estimates (plain, robust by the
+   median absolute deviation, and without the single worst flight), the mean squared
+   standardised error, and for output error SIDPAC's all-lag corrected bounds beside the
+   shipped ones (:func:`coverage_stats`).
+3. The bias of the output-error colored-residual variance estimates in the linearised problem
+   (:func:`linearised_bias`: exact dense projection of noise drawn from a known covariance):
+   what separates a biased variance formula from the estimator's own sampling behaviour.
 
 Truth system: Table 2's output-error column with the sign of X_u flipped (X_u = −0.8978), so
 the forward-speed mode is stable; the Ω–β0 pair (−1.13 ± 2.54j) is stable and w and β1c are
@@ -21,6 +28,8 @@ the long-log timings. Point-sample flights are simulated with scipy.signal.cont2
 dlsim (zero-order hold); revolution-mean flights by scipy.linalg.expm of the system augmented
 with its integral (the exact mean over each interval, input constant over it); both
 independent of the engine's own discretisation; input θ0 is a random multistep.
+
+The Monte Carlo functions are in ``benchmarks/sysid_honesty.py``.
 
 Run: ``python benchmarks/bench_sysid.py [--flights 100] [-o results_sysid.json]``, or through
 ``benchmarks/bench.py`` (function :func:`run`).
@@ -264,135 +273,18 @@ def bench_long_logs(repeats: int = 2) -> dict:
     return out
 
 
-def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int = 200, seed: int = 7) -> dict:
-    """Coverage of ±2 standard errors over simulated flights, per parameter and method."""
-    from samara_cli.sysid import SysidParameters, identify
-
-    model = point_model()
-    names = list(model.parameters)
-    truth = np.array([TRUTH[k] for k in names])
-    rng = np.random.default_rng(seed)
-    est = {"equation_error": [], "output_error": []}
-    se = {"equation_error": [], "output_error": []}
-    sec = {"equation_error": [], "output_error": []}
-    converged = 0
-    t0 = time.perf_counter()
-    for _ in range(flights):
-        doc = identify(flight_tables(rng, records, n, rho=rho), model, SysidParameters(stepwise=False, input_hold="zoh"))
-        converged += bool(doc["output_error"]["solver"]["converged"])
-        for m in est:
-            p = doc[m]["parameters"]
-            est[m].append([p[k]["estimate"] for k in names])
-            se[m].append([p[k]["se"] for k in names])
-            sec[m].append([p[k]["se_corrected"] for k in names])
-    wall = time.perf_counter() - t0
-    out = {"flights": flights, "records_per_flight": records, "samples_per_record": n, "dt_s": DT,
-           "noise": {"relative_std": NOISE_REL, "ar1_rho": rho}, "oe_converged": converged,
-           "wall_s": round(wall, 2), "truth": dict(zip(names, truth.tolist(), strict=True))}
-    for m in est:
-        E, S, SC = np.array(est[m]), np.array(se[m]), np.array(sec[m])
-        err = np.abs(E - truth)
-        per = {}
-        for k, name in enumerate(names):
-            per[name] = {"within_2se_corrected": round(float(np.mean(err[:, k] <= 2 * SC[:, k])), 3),
-                         "within_2se_conventional": round(float(np.mean(err[:, k] <= 2 * S[:, k])), 3),
-                         "bias_over_sd": round(float((E[:, k].mean() - truth[k]) / E[:, k].std()), 3),
-                         "empirical_sd": float(E[:, k].std()), "mean_se": float(S[:, k].mean()),
-                         "mean_se_corrected": float(SC[:, k].mean())}
-        out[m] = {"per_parameter": per,
-                  "mean_within_2se_corrected": round(float(np.mean(err <= 2 * SC)), 3),
-                  "mean_within_2se_conventional": round(float(np.mean(err <= 2 * S)), 3)}
-    return out
-
-
-def monte_carlo_averaged(flights: int = 100, records: int = 2, n: int = 200, seed: int = 11,
-                         unstable: bool = False) -> dict:
-    """Coverage on revolution means with differenced noise on u, w, Ω (the shipped model, as the
-    trim stage gives the data): exact interval means for an input constant over each interval;
-    input hold "zoh" (exact for these flights). ``unstable``: Table 2's own model under a
-    stabilising loop (closed-loop data, multiple shooting)."""
-    from samara_cli.sysid import SysidParameters, default_model, identify
-    from samara_cli.sysid.statespace import structure
-
-    model = default_model()
-    names = list(model.parameters)
-    tr = dict(TRUTH, X_u=0.8978) if unstable else TRUTH
-    truth = np.array([tr[k] for k in names])
-    st = structure(model)
-    A, B, _, _ = st.matrices(truth)
-    K = stabilising_gain(A, B[:, 0]) if unstable else None
-    rng = np.random.default_rng(seed)
-    est, se, sec, converged = [], [], [], 0
-    t0 = time.perf_counter()
-    for _ in range(flights):
-        tabs = []
-        for _ in range(records):
-            lev = np.repeat(rng.choice([-1.0, 1.0], size=n) * AMP, rng.integers(3, 9, size=n))[:n]
-            x0 = rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002])
-            u, means = averaged_record(A, B[:, 0], lev, feedback=K, x0=x0)
-            tabs.append(averaged_table(u, means, rng, scale=1.0 if unstable else 3.0))
-        doc = identify(tabs, model, SysidParameters(stepwise=False, input_hold="zoh"))
-        converged += bool(doc["output_error"]["solver"]["converged"])
-        p = doc["output_error"]["parameters"]
-        est.append([p[k]["estimate"] for k in names])
-        se.append([p[k]["se"] for k in names])
-        sec.append([p[k]["se_corrected"] for k in names])
-    E, S, SC = np.array(est), np.array(se), np.array(sec)
-    err = np.abs(E - truth)
-    per = {name: {"within_2se_corrected": round(float(np.mean(err[:, k] <= 2 * SC[:, k])), 3),
-                  "within_2se_conventional": round(float(np.mean(err[:, k] <= 2 * S[:, k])), 3),
-                  "bias_over_sd": round(float((E[:, k].mean() - truth[k]) / E[:, k].std()), 3),
-                  "empirical_sd": float(E[:, k].std()), "mean_se_corrected": float(SC[:, k].mean())}
-           for k, name in enumerate(names)}
-    return {"flights": flights, "records_per_flight": records, "revolutions_per_record": n, "dt_s": DT,
-            "model": "Table 2 (unstable) under a stabilising loop" if unstable else "Table 2 with X_u < 0 (stable)",
-            "noise": "differenced on u, w, omega; white on beta0, beta1c (the sample logs' levels"
-                     + (")" if unstable else " x 3)"),
-            "oe_converged": converged, "wall_s": round(time.perf_counter() - t0, 2),
-            "output_error": {"per_parameter": per,
-                             "mean_within_2se_corrected": round(float(np.mean(err <= 2 * SC)), 3),
-                             "mean_within_2se_conventional": round(float(np.mean(err <= 2 * S)), 3)}}
-
-
-def monte_carlo_regression(flights: int = 200, n: int = 400, rho: float = 0.8, seed: int = 9) -> dict:
-    """Equation-error honesty where least squares is unbiased: a Twin-Otter-like regression
-    z = θ₁ α + θ₂ q + θ₃ δe + θ₄ + v, regressors from a short-period response to a random
-    multistep (no regressor noise), v AR(1) colored (ρ) or white."""
-    from scipy.signal import cont2discrete, dlsim, lfilter
-
-    from samara_cli.sysid.regression import ols
-
-    rng = np.random.default_rng(seed)
-    truth = np.array([-5.2, -2.6, -7.9, -0.003])
-    A = np.array([[-1.2, 1.0], [-5.2, -2.6]])
-    Bc = np.array([[-0.1], [-7.9]])
-    dt = 0.02
-    sysd = cont2discrete((A, Bc, np.eye(2), np.zeros((2, 1))), dt)
-    hits_c, hits_conv = [], []
-    for _ in range(flights):
-        de = np.repeat(rng.choice([-1.0, 1.0], size=n) * 0.02, rng.integers(10, 40, size=n))[:n]
-        _, y, _ = dlsim(sysd, de[:, None])
-        X = np.column_stack([y[:, 0], y[:, 1], de, np.ones(n)])
-        e = rng.normal(size=n) * 0.01
-        v = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], e) if rho else e
-        res = ols(X, X @ truth + v)
-        err = np.abs(res.theta - truth)
-        hits_c.append(err <= 2 * res.se_colored)
-        hits_conv.append(err <= 2 * res.se)
-    names = ["Z_alpha", "Z_q", "Z_de", "bias"]
-    return {"flights": flights, "samples": n, "ar1_rho": rho,
-            "within_2se_corrected": dict(zip(names, np.mean(hits_c, axis=0).round(3).tolist(), strict=True)),
-            "within_2se_conventional": dict(zip(names, np.mean(hits_conv, axis=0).round(3).tolist(), strict=True))}
-
-
 def run(results: dict, tmpdir=None, flights: int = 100) -> None:
     """Entry point for benchmarks/bench.py: fills ``results["sysid"]``."""
+    sys.modules.setdefault("bench_sysid", sys.modules[__name__])     # one module when run as a script
+    from sysid_honesty import linearised_bias, monte_carlo, monte_carlo_averaged, monte_carlo_regression
+
     res: dict = {"truth_system": "Table 2 output-error values with X_u = -0.8978 (stable forward-speed mode)"}
     bench_timing(res)
     res["monte_carlo_white"] = monte_carlo(flights, rho=0.0)
     res["monte_carlo_colored"] = monte_carlo(flights, rho=0.8, seed=8)
     res["monte_carlo_averaged"] = monte_carlo_averaged(flights)
     res["monte_carlo_averaged_closed_loop"] = monte_carlo_averaged(flights, unstable=True, seed=12)
+    res["linearised_variance_bias"] = {c: linearised_bias(c, 2 * flights) for c in ("white", "ar1", "averaged")}
     res["monte_carlo_regression_colored"] = monte_carlo_regression(2 * flights, rho=0.8)
     res["monte_carlo_regression_white"] = monte_carlo_regression(2 * flights, rho=0.0, seed=10)
     results["sysid"] = res
@@ -408,23 +300,25 @@ def main() -> None:
     Path(a.output).write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     r = results["sysid"]
     print(json.dumps(r["timing"], indent=1))
-    for case in ("monte_carlo_white", "monte_carlo_colored"):
+    for case in ("monte_carlo_white", "monte_carlo_colored", "monte_carlo_averaged", "monte_carlo_averaged_closed_loop"):
         mc = r[case]
         print(case, "OE converged", mc["oe_converged"], "/", mc["flights"], f"({mc['wall_s']} s)")
         for m in ("output_error", "equation_error"):
-            print(f"  {m}: within ±2 corrected SE {mc[m]['mean_within_2se_corrected']:.3f}, "
-                  f"conventional {mc[m]['mean_within_2se_conventional']:.3f}")
-            for k, v in mc[m]["per_parameter"].items():
+            if m not in mc:
+                continue
+            o = mc[m]
+            print(f"  {m}: within ±2 corrected SE {o['mean_within_2se_corrected']:.3f}, "
+                  f"conventional {o['mean_within_2se_conventional']:.3f}"
+                  + (f", all lags {o['mean_within_2se_all_lags']:.3f}" if "mean_within_2se_all_lags" in o else "")
+                  + f"; mean z² {o['mean_z2_corrected']:.2f}")
+            for k, v in o["per_parameter"].items():
                 print(f"    {k:14s} corr {v['within_2se_corrected']:.2f}  conv {v['within_2se_conventional']:.2f}"
+                      + (f"  all-lags {v['within_2se_all_lags']:.2f}" if "within_2se_all_lags" in v else "")
+                      + f"  se/sd {v['se_over_sd_corrected']:.2f} (robust {v['se_over_sd_corrected_robust']:.2f})"
                       f"  bias/sd {v['bias_over_sd']:+.2f}")
-    for case in ("monte_carlo_averaged", "monte_carlo_averaged_closed_loop"):
-        mc = r[case]
-        print(case, "OE converged", mc["oe_converged"], "/", mc["flights"], f"({mc['wall_s']} s)",
-              f"within ±2 corrected SE {mc['output_error']['mean_within_2se_corrected']:.3f}, "
-              f"conventional {mc['output_error']['mean_within_2se_conventional']:.3f}")
-        for k, v in mc["output_error"]["per_parameter"].items():
-            print(f"    {k:14s} corr {v['within_2se_corrected']:.2f}  conv {v['within_2se_conventional']:.2f}"
-                  f"  bias/sd {v['bias_over_sd']:+.2f}")
+    for c, v in r["linearised_variance_bias"].items():
+        print("linearised", c, {k: (v[k]["min"], v[k]["median"], v[k]["max"]) for k in
+                                ("all_lags_residuals", "all_lags_noise", "autoregressive_residuals")})
     for case in ("monte_carlo_regression_colored", "monte_carlo_regression_white"):
         print(case, r[case]["within_2se_corrected"], "conventional", r[case]["within_2se_conventional"])
 

@@ -149,3 +149,13 @@ def test_measurement_keys_sampling_noise_interval():
     bad = {**base, "outputs": {"x": {"state": "x", "noise": "pink"}}}
     with pytest.raises(ConfigError, match="noise"):
         parse_model(bad)
+
+
+def test_dataclasses_are_re_exported_from_the_parser_module():
+    """model.py (parser/validator) and model_types.py (dataclasses) are one public module."""
+    from samara_cli.sysid import model, model_types
+
+    for name in ("Term", "Equation", "Output", "Model", "model_from_dict", "SAMPLINGS", "NOISES"):
+        assert getattr(model, name) is getattr(model_types, name)
+    m = default_model()
+    assert isinstance(m, model.Model) and model.model_from_dict(m.to_dict()).to_dict() == m.to_dict()

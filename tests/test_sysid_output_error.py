@@ -142,31 +142,158 @@ def test_bounds_white_vs_colored_noise(st):
     rc = output_error(st, DT, [r[0] for r in colored], [r[1] for r in colored], truth)
     ratio_w = rw.se_colored[:13] / rw.se[:13]
     ratio_c = rc.se_colored[:13] / rc.se[:13]
-    assert 0.7 < np.median(ratio_w) < 1.3
+    # white: the residual model is white (order 0) and the corrected bounds are the Cramér–Rao
+    # ones, not the noisy all-lag sum (which scatters by tens of per cent)
+    assert rw.noise_model["order"] == 0 and rc.noise_model["order"] >= 1
+    assert np.all(np.abs(ratio_w - 1) < 0.05)
+    ratio_all = np.sqrt(np.diag(rw.cov_colored_all_lags)[:13]) / rw.se[:13]
+    assert np.max(np.abs(ratio_all - 1)) > 0.2
     assert np.median(ratio_c) > 1.8
 
 
 def test_monte_carlo_coverage_small(st):
     """30 flights (the >= 100-flight version is benchmarks/bench_sysid.py): the truth lies
     within ±2 corrected standard errors near 95 % of the time, with colored noise too, where
-    the conventional Cramér–Rao bounds are far too small."""
+    the conventional Cramér–Rao bounds are far too small; the raw all-lag autocorrelation
+    (SIDPAC's estimate, kept for comparison) covers less."""
     truth = _theta(st, STABLE)
     A, B, _, _ = st.matrices(truth)
     rng = np.random.default_rng(11)
-    hits_c, hits_conv = [], []
+    hits_c, hits_conv, hits_all, est, var_c = [], [], [], [], []
     for _ in range(30):
         recs = [_sim(A, B[:, 0], 200, rng, 0.05, rho=0.8) for _ in range(2)]
         res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], truth * (1 + 0.1 * rng.normal(size=13)))
         assert res.converged
+        assert res.noise_model["order"] >= 1              # the AR(1) noise is seen as colored
         err = np.abs(res.theta[:13] - truth)
         hits_c.append(err <= 2 * res.se_colored[:13])
         hits_conv.append(err <= 2 * res.se[:13])
-    cov_c, cov_conv = np.mean(hits_c), np.mean(hits_conv)
-    print(f"coverage ±2 SE: corrected {cov_c:.3f}, conventional {cov_conv:.3f}, "
-          f"per parameter min {np.min(np.mean(hits_c, axis=0)):.2f}")
-    assert 0.85 <= cov_c <= 0.99, cov_c
+        hits_all.append(err <= 2 * np.sqrt(np.diag(res.cov_colored_all_lags)[:13]))
+        est.append(res.theta[:13])
+        var_c.append(res.se_colored[:13] ** 2)
+    cov_c, cov_conv, cov_all = np.mean(hits_c), np.mean(hits_conv), np.mean(hits_all)
+    ratio = np.mean(var_c, axis=0) / np.var(est, axis=0)
+    print(f"coverage ±2 SE: corrected {cov_c:.3f}, all lags {cov_all:.3f}, conventional {cov_conv:.3f}, "
+          f"per parameter min {np.min(np.mean(hits_c, axis=0)):.2f}; mean variance / empirical median {np.median(ratio):.2f}")
+    assert 0.92 <= cov_c <= 0.99, cov_c
+    assert cov_c > cov_all
     assert cov_conv < 0.75
-    assert np.min(np.mean(hits_c, axis=0)) >= 0.7
+    assert np.min(np.mean(hits_c, axis=0)) >= 0.8
+    assert 0.75 < np.median(ratio) < 1.35          # 30 flights: the empirical variance is itself ±26 %
+
+
+def _var_acf(A, U, n_lags):
+    """Exact autocovariance of a stationary VAR from the companion form's Lyapunov equation
+    (scipy), Γ(k) = E[v(n+k) v(n)ᵀ]."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    p, q = A.shape[0], A.shape[1]
+    F = np.zeros((p * q, p * q))
+    F[:q] = np.concatenate(list(A), axis=1)
+    F[q:, :-q] = np.eye((p - 1) * q)
+    Q = np.zeros((p * q, p * q))
+    Q[:q, :q] = U
+    S = solve_discrete_lyapunov(F, Q)
+    out, Fk = [], np.eye(p * q)
+    for _ in range(n_lags):
+        out.append((Fk @ S)[:q, :q])
+        Fk = F @ Fk
+    return np.array(out)
+
+
+VAR2 = (np.array([[[0.5, 0.2, 0.0], [-0.1, 0.3, 0.1], [0.0, 0.2, -0.4]],
+                  [[0.2, 0.0, 0.1], [0.0, -0.2, 0.0], [0.1, 0.0, 0.3]]]),
+        np.array([[1.0, 0.3, 0.0], [0.3, 2.0, -0.2], [0.0, -0.2, 0.5]]))
+
+
+def test_whittle_matches_levinson_and_block_yule_walker():
+    from statsmodels.tsa.stattools import levinson_durbin
+
+    from samara_cli.sysid.oe_bounds import fit_autoregression, whittle
+
+    # univariate: statsmodels' Levinson–Durbin on the autocovariance of an AR(2)
+    acov = 0.8 ** np.arange(12) + 0.3 * (-0.5) ** np.arange(12)
+    A, V = whittle(acov[:, None, None], 5)[5]
+    ld = levinson_durbin(acov, nlags=5, isacov=True)
+    np.testing.assert_allclose(A[:, 0, 0], ld.arcoefs, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(V[0, 0], ld.sigma_v, rtol=1e-10)
+    # multivariate: the dense block Yule–Walker system R(k) = Σ_j A_j R(k−j), k = 1..p
+    G = _var_acf(*VAR2, 8)
+    G = G + 0.05 * np.random.default_rng(0).normal(size=G.shape) * (np.arange(8) > 0)[:, None, None]
+    p, q = 3, 3
+    Rm = lambda k: G[k] if k >= 0 else G[-k].T        # noqa: E731
+    big = np.block([[Rm(j - i) for j in range(p)] for i in range(p)])       # block (i, j): R(j−i)
+    rhs = np.concatenate([Rm(k + 1) for k in range(p)], axis=1)              # [R(1) … R(p)]
+    Aref = np.linalg.solve(big.T, rhs.T).T.reshape(q, p, q).transpose(1, 0, 2)
+    A, V = whittle(G, p)[p]
+    np.testing.assert_allclose(A, Aref, atol=1e-10)
+    np.testing.assert_allclose(V, G[0] - sum(A[j] @ Rm(-(j + 1)) for j in range(p)), atol=1e-10)
+    # the order criterion: white autocovariances give order 0, the VAR(2)'s own give 2
+    assert fit_autoregression(np.concatenate([np.eye(3)[None], np.zeros((6, 3, 3))]), 400, 6)[0].shape[0] == 0
+    A2, U2 = fit_autoregression(_var_acf(*VAR2, 9), 4000, 6)
+    assert A2.shape[0] == 2
+    np.testing.assert_allclose(A2, VAR2[0], atol=1e-9)
+    np.testing.assert_allclose(U2, VAR2[1], atol=1e-9)
+
+
+def test_autoregression_acf_and_noise_match_the_lyapunov_solution():
+    from samara_cli.sysid.oe_bounds import _var_noise, autoregression_acf, pooled_autocovariance
+
+    A, U = VAR2
+    G = _var_acf(A, U, 300)
+    acf = autoregression_acf(G[:3], A, 300)          # from Γ(0..2) and A, block recursion
+    assert 100 < len(acf) <= 300                      # stops where it has decayed
+    np.testing.assert_allclose(acf, G[:len(acf)], atol=1e-12 * np.abs(G[0]).max())
+    draws = _var_noise(A, U, np.random.default_rng(1), 400, [250], len(acf))[0]      # (250, 3, 400)
+    Rh = pooled_autocovariance([draws], 250 * 400, 4)
+    np.testing.assert_allclose(Rh, G[:5], atol=0.03 * np.abs(G[0]).max())
+
+
+def test_projection_bias_equals_the_exact_expectation(st):
+    """The simulated bias of the residual autocovariances, E[R̂((I − H)e)] − E[R̂(e)], against
+    the dense formula (I − H)Σ(I − H)ᵀ − Σ with H = Z(ZᵀR⁻¹Z)⁻¹ZᵀR⁻¹ over every global and local
+    parameter (records of 40 samples in two segments)."""
+    from samara_cli.sysid.oe_bounds import _var_noise, autoregression_acf, projection_bias
+    from samara_cli.sysid.oe_problem import normal_blocks
+    from samara_cli.sysid.oe_solver import noise_covariance
+
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(21)
+    recs = [_sim(A, B[:, 0], 40, rng, 0.05) for _ in range(2)]
+    P = SegmentProblem(st, DT, [r[0] for r in recs], [r[1] for r in recs], split_segments([40, 40], 20), "zoh",
+                       None, True, [1, 1, 1, 0, 0])
+    g = np.concatenate([truth, np.zeros(P.Kg - 13)])
+    V, sens = P.simulate(g, P.initial_states(g), jac=True)[2:]
+    R = noise_covariance(V, P.N, False, np.zeros(5))
+    Mgg, Mgl, Mll, _, _ = normal_blocks(P, sens, V, R)
+    Av, Uv = np.array([np.diag([0.7, 0.5, 0.0, 0.6, 0.3])]), np.diag(np.diag(R))
+    acf = autoregression_acf(_var_acf(Av, Uv, 2), Av, 40)
+    b = projection_bias(P, sens, R, (Mgg, Mgl, Mll), acf, Av, Uv, 3, draws=3000)
+    # dense reference, samples in record order
+    Z = np.zeros((P.S, P.L, 5, P.Kg + P.S * P.nl))
+    Z[..., :P.Kg] = np.swapaxes(sens.Jg, 0, 1)
+    for s in range(P.S):
+        Z[s, :, :, P.Kg + s * P.nl:P.Kg + (s + 1) * P.nl] = sens.Jl * P.mask[s][:, None, None]
+    Zr = P.per_record(Z)
+    Zf = np.concatenate([z.reshape(-1, Z.shape[-1]) for z in Zr])
+    w = np.tile(1.0 / np.diag(R), len(Zf) // 5)
+    H = Zf @ np.linalg.solve(Zf.T @ (Zf * w[:, None]), (Zf * w[:, None]).T)
+    G = _var_acf(Av, Uv, 40)
+    Sig = np.zeros((len(Zf), len(Zf)))
+    for r in range(2):
+        idx = np.arange(40)
+        k = idx[:, None] - idx[None, :]
+        blk = np.where((k >= 0)[..., None, None], G[np.abs(k)], np.swapaxes(G[np.abs(k)], -1, -2))
+        Sig[r * 200:(r + 1) * 200, r * 200:(r + 1) * 200] = blk.transpose(0, 2, 1, 3).reshape(200, 200)
+    IH = np.eye(len(H)) - H
+    D = (IH @ Sig @ IH.T - Sig).reshape(2, 40, 5, 2, 40, 5)
+    ref = np.array([sum(D[r, i + k, :, r, i, :] for r in range(2) for i in range(40 - k)) for k in range(4)]) / P.N
+    scale = np.abs(ref).max()
+    assert scale > 0.02 * np.abs(G[0]).max()               # the bias is not negligible (~P/N)
+    print("projection bias: max error", np.abs(b - ref).max() / scale, "of its largest entry; largest", scale / np.abs(G[0]).max())
+    np.testing.assert_allclose(b, ref, atol=0.03 * scale)
+    assert _var_noise(Av, Uv, np.random.default_rng(0), 2, [40], 40)[0].shape == (40, 5, 2)
 
 
 def test_ill_posed_output_error(st):

@@ -6,6 +6,7 @@ regressors of each equation; :func:`identify` turns data tables into the content
 transmission zeros and responses. Modules, by responsibility:
 
 - :mod:`.model`           model.toml loader/validator (and the shipped default)
+- :mod:`.model_types`     the validated model's dataclasses (re-exported by :mod:`.model`)
 - :mod:`.prepare`         records, uniform grid (or consecutive intervals), smoothed
                           derivatives, matched regressors
 - :mod:`.regression`      OLS, conventional and colored-residual covariances (FFT)
@@ -14,8 +15,11 @@ transmission zeros and responses. Modules, by responsibility:
 - :mod:`.statespace`      affine state-space structure, exact discretisation (polynomial
                           input holds, interval means, step-length derivatives), prefix scan
 - :mod:`.oe_problem`      the output-error problem on equal segments, batched
-- :mod:`.oe_solver`       Schur complement, Levenberg–Marquardt step, Cramér–Rao bounds
-- :mod:`.output_error`    maximum-likelihood output error with colored-residual bounds
+- :mod:`.oe_solver`       Schur complement, Levenberg–Marquardt step and iteration,
+                          Cramér–Rao bounds
+- :mod:`.oe_bounds`       output-error bounds: colored-residual correction (residual
+                          autoregression with projection-corrected autocovariances)
+- :mod:`.output_error`    maximum-likelihood output error (the driver)
 - :mod:`.analysis`        modes, transmission zeros, responses, fit metrics
 - :mod:`.blas`            one BLAS thread for the (small) products
 - :mod:`.run`             :func:`identify`

@@ -1,7 +1,8 @@
 """Linear algebra of the output-error iteration: normal equations with the per-segment
 initial states eliminated by a Schur complement, the Levenberg–Marquardt step of the likelihood
-concentrated in R (rank-q Woodbury correction), and the Cramér–Rao bound with identifiability
-checks. Used by :mod:`samara_cli.sysid.output_error`.
+concentrated in R (rank-q Woodbury correction), the Levenberg–Marquardt iteration on one
+segmentation (:class:`LMFit`), and the Cramér–Rao bound with identifiability checks. Used by
+:mod:`samara_cli.sysid.output_error`.
 
 Layout: M = Σ SᵀR⁻¹S in blocks ``Mgg`` (Kg, Kg) of the global parameters (structural and
 biases), ``Mgl`` (S, Kg, n) global × each segment's initial state, ``Mll`` (S, n, n) per
@@ -11,6 +12,14 @@ segment (from :func:`samara_cli.sysid.oe_problem.normal_blocks`).
 from __future__ import annotations
 
 import numpy as np
+
+from samara_cli.errors import IdentificationError
+from samara_cli.sysid.oe_problem import SegmentProblem, normal_blocks
+
+#: convergence also when the negative log-likelihood fell by less than STALL_COST over the last
+#: STALL_ITERATIONS accepted steps
+STALL_ITERATIONS = 5
+STALL_COST = 1e-3
 
 
 def noise_covariance(V: np.ndarray, N: int, full: bool, floor: np.ndarray) -> np.ndarray:
@@ -105,3 +114,95 @@ def crb_bounds(Sch: np.ndarray, g: np.ndarray, names, warnings: list) -> tuple[n
         ca = np.linalg.pinv(sub, hermitian=True)
     cov[np.ix_(ia, ia)] = 0.5 * (ca + ca.T)
     return cov, alive
+
+
+class LMFit:
+    """Levenberg–Marquardt on one segmentation (the inner loop of :func:`output_error`)."""
+
+    #: also try the local parameters re-solved after each step (variable projection)
+    varpro = True
+    #: double-precision sensitivities in the iterations (single precision is ample for a step
+    #: direction; the final statistics always use double)
+    precise = False
+
+    def __init__(self, P: SegmentProblem, full: bool, floor: np.ndarray):
+        self.P, self.full, self.floor = P, full, floor
+
+    def cost(self, V) -> float:
+        if not np.all(np.isfinite(V)):
+            return np.inf
+        R = noise_covariance(V, self.P.N, self.full, self.floor)
+        Ri = np.linalg.inv(R)
+        Vf = V.reshape(-1, V.shape[-1])
+        return 0.5 * float(np.einsum("ia,ab,ib->", Vf, Ri, Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
+
+    def run(self, g, xs, max_iterations: int, tol: float):
+        """Levenberg–Marquardt on the global and local parameters together, with the local
+        ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
+        step of their own (they enter the residuals linearly, so
+        this is exact in one step up to the concentration in R; kept when it lowers the cost:
+        variable projection, which removes the slow linear convergence that the coupling of
+        many initial states to the dynamics otherwise causes). The damping follows the gain
+        ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
+        doubled, then redoubled, on a failed step). Returns (g, loc, cost history, converged,
+        reason, iterations)."""
+        P = self.P
+        V = P.simulate(g, xs)[2]
+        if not np.all(np.isfinite(V)):
+            raise IdentificationError("output error: the starting model diverges in simulation "
+                                      "(unstable over the segments used); use shorter segments (--segment)")
+        history = [self.cost(V)]
+        if not np.isfinite(history[0]):
+            raise IdentificationError("output error: the starting model diverges in simulation "
+                                      "(unstable over the segments used); use shorter segments (--segment)")
+        lam, nu = 1e-3, 2.0
+        converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
+        for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
+            _, _, V, sens = P.simulate(g, xs, jac=True, precise=self.precise)
+            R = noise_covariance(V, P.N, self.full, self.floor)     # re-estimated at every iteration
+            Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
+            gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
+            dgg, dll = np.diag(Mgg), np.einsum("sii->si", Mll)
+            for _ in range(16):
+                dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
+                # the linearised local update, and the exact re-solve of the locals (variable
+                # projection): the better of the two
+                xt = xs + dl
+                Vt = P.simulate(g + dg, xt)[2]
+                c_try = self.cost(Vt)
+                pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
+                if self.varpro and np.isfinite(c_try):
+                    xp, Vp = P.refine_locals(g + dg, xt, Vt, P.N, not self.full, self.full, self.floor)
+                    c_p = self.cost(Vp)
+                    if c_p < c_try:
+                        xt, c_try = xp, c_p
+                if c_try < history[-1]:
+                    rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
+                    lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
+                    nu = 2.0
+                    break
+                lam *= nu
+                nu *= 2.0
+            else:
+                converged = True
+                reason = "the cost cannot be decreased further (minimum to machine precision)"
+                break
+            step = float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
+                         + np.einsum("si,sij,sj->", dl, Mll, dl))
+            g, xs = g + dg, xt
+            history.append(c_try)
+            rel = abs(history[-1] - history[-2]) / max(abs(history[-1]), P.N)
+            if np.sqrt(max(step, 0.0)) < tol:
+                converged, reason = True, f"step below {tol:g} standard deviations"
+                break
+            if rel < 1e-12:
+                converged, reason = True, "relative change of the cost below 1e-12"
+                break
+            if len(history) > STALL_ITERATIONS and history[-STALL_ITERATIONS - 1] - history[-1] < STALL_COST:
+                # crawling along a flat valley: a likelihood gain of Δ is √(2Δ) standard
+                # deviations along the step, here under 0.05 over the last iterations
+                converged = True
+                reason = (f"the likelihood gained less than {STALL_COST:g} over {STALL_ITERATIONS} iterations "
+                          "(within 0.05 standard deviations of the optimum along the valley)")
+                break
+        return g, xs, history, converged, reason, it

@@ -51,13 +51,17 @@ What it does
   along a flat valley of the likelihood: a gain of Δ is √(2Δ) standard deviations, so the
   estimate is within 0.05 of them of the optimum along it); otherwise the iteration limit, or
   a cost that cannot be decreased, is reported (``converged=False``).
-- Bounds: Cramér–Rao M⁻¹, M = Σ SᵀR⁻¹S, and the colored-residual correction
-  M⁻¹[Σᵢ Σⱼ S(i)ᵀR⁻¹R̂vv(i−j)R⁻¹S(j)]M⁻¹ with R̂vv the biased residual auto/cross-correlation
-  (pooled over records, sums within records, by FFT). Reported for the structural parameters
-  and biases; the initial-state directions are projected out exactly (Schur complement). Both
-  are scaled by Nq/(Nq − p) for the p parameters fitted (with many short segments the initial
-  states take a noticeable share of the degrees of freedom, and R̂ = Σvvᵀ/N is low by that
-  share).
+- Bounds (:mod:`.oe_bounds`): Cramér–Rao M⁻¹, M = Σ SᵀR⁻¹S, scaled by Nq/(Nq − p) for the p
+  parameters fitted (with many short segments the initial states take a noticeable share of
+  the degrees of freedom, and R̂ = Σvvᵀ/N is low by that share); and the colored-residual
+  correction M⁻¹[Σᵢ Σⱼ S̃(i)ᵀR⁻¹Γ(i−j)R⁻¹S̃(j)]M⁻¹ with S̃ the effective sensitivities (the
+  initial-state directions projected out exactly, Schur complement), double sums within
+  records, Γ the autocovariance of a vector autoregression fitted to the residual
+  autocovariances after correcting them for the projection on the sensitivities (SIDPAC's raw
+  all-lag autocorrelation is biased low here, 0.6–0.98 of the true variance with white noise:
+  see :mod:`.oe_bounds`; it is kept as ``cov_colored_all_lags``). Reported for the structural
+  parameters and biases.
+- The Levenberg–Marquardt iteration itself is :class:`samara_cli.sysid.oe_solver.LMFit`.
 
 References
 ----------
@@ -74,19 +78,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid.oe_problem import SegmentProblem, effective_sensitivities, normal_blocks, split_segments
-from samara_cli.sysid.oe_solver import crb_bounds, lm_step, noise_covariance, schur_solve
-from samara_cli.sysid.regression import colored_sandwich
+from samara_cli.sysid.oe_bounds import final_bounds
+from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
+from samara_cli.sysid.oe_solver import LMFit as _Fit
 from samara_cli.sysid.statespace import Structure
 
 __all__ = ["OEResult", "output_error", "predict", "segment_length", "split_segments"]
 
 #: iterations from each starting point before the most likely one is continued
 RACE_ITERATIONS = 3
-#: convergence also when the negative log-likelihood fell by less than STALL_COST over the last
-#: STALL_ITERATIONS accepted steps
-STALL_ITERATIONS = 5
-STALL_COST = 1e-3
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,11 @@ class OEResult:
     theta : ndarray
     cov, cov_colored : ndarray
         Cramér–Rao bound and its colored-residual correction, for ``names``.
+    cov_colored_all_lags : ndarray
+        The correction with SIDPAC's raw residual autocorrelation over all lags (biased low for
+        short records; for comparison).
+    noise_model : dict
+        The residual model of the correction (:meth:`samara_cli.sysid.oe_bounds.ResidualModel.summary`).
     n_structural : int
     segments : list of (record, start, stop)
     x0 : ndarray (S, n)
@@ -151,6 +156,8 @@ class OEResult:
     stages: list = field(default_factory=list)
     x0_boundary: np.ndarray | None = None
     warnings: list = field(default_factory=list)
+    cov_colored_all_lags: np.ndarray | None = None
+    noise_model: dict = field(default_factory=dict)
 
     @property
     def se(self) -> np.ndarray:
@@ -179,97 +186,6 @@ def _names(st: Structure, nrec: int) -> tuple:
     out += [f"bias_y_{st.outputs[j]}@{r}" for r in range(nrec) for j in st.bias_outputs]
     return tuple(out)
 
-
-class _Fit:
-    """Levenberg–Marquardt on one segmentation (the inner loop of :func:`output_error`)."""
-
-    #: also try the local parameters re-solved after each step (variable projection)
-    varpro = True
-    #: double-precision sensitivities in the iterations (single precision is ample for a step
-    #: direction; the final statistics always use double)
-    precise = False
-
-    def __init__(self, P: SegmentProblem, full: bool, floor: np.ndarray):
-        self.P, self.full, self.floor = P, full, floor
-
-    def cost(self, V) -> float:
-        if not np.all(np.isfinite(V)):
-            return np.inf
-        R = noise_covariance(V, self.P.N, self.full, self.floor)
-        Ri = np.linalg.inv(R)
-        Vf = V.reshape(-1, V.shape[-1])
-        return 0.5 * float(np.einsum("ia,ab,ib->", Vf, Ri, Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
-
-    def run(self, g, xs, max_iterations: int, tol: float):
-        """Levenberg–Marquardt on the global and local parameters together, with the local
-        ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
-        step of their own (they enter the residuals linearly, so
-        this is exact in one step up to the concentration in R; kept when it lowers the cost:
-        variable projection, which removes the slow linear convergence that the coupling of
-        many initial states to the dynamics otherwise causes). The damping follows the gain
-        ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
-        doubled, then redoubled, on a failed step). Returns (g, loc, cost history, converged,
-        reason, iterations)."""
-        P = self.P
-        V = P.simulate(g, xs)[2]
-        if not np.all(np.isfinite(V)):
-            raise IdentificationError("output error: the starting model diverges in simulation "
-                                      "(unstable over the segments used); use shorter segments (--segment)")
-        history = [self.cost(V)]
-        if not np.isfinite(history[0]):
-            raise IdentificationError("output error: the starting model diverges in simulation "
-                                      "(unstable over the segments used); use shorter segments (--segment)")
-        lam, nu = 1e-3, 2.0
-        converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
-        for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
-            _, _, V, sens = P.simulate(g, xs, jac=True, precise=self.precise)
-            R = noise_covariance(V, P.N, self.full, self.floor)     # re-estimated at every iteration
-            Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
-            gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
-            dgg, dll = np.diag(Mgg), np.einsum("sii->si", Mll)
-            for _ in range(16):
-                dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
-                # the linearised local update, and the exact re-solve of the locals (variable
-                # projection): the better of the two
-                xt = xs + dl
-                Vt = P.simulate(g + dg, xt)[2]
-                c_try = self.cost(Vt)
-                pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
-                if self.varpro and np.isfinite(c_try):
-                    xp, Vp = P.refine_locals(g + dg, xt, Vt, P.N, not self.full, self.full, self.floor)
-                    c_p = self.cost(Vp)
-                    if c_p < c_try:
-                        xt, c_try = xp, c_p
-                if c_try < history[-1]:
-                    rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
-                    lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
-                    nu = 2.0
-                    break
-                lam *= nu
-                nu *= 2.0
-            else:
-                converged = True
-                reason = "the cost cannot be decreased further (minimum to machine precision)"
-                break
-            step = float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
-                         + np.einsum("si,sij,sj->", dl, Mll, dl))
-            g, xs = g + dg, xt
-            history.append(c_try)
-            rel = abs(history[-1] - history[-2]) / max(abs(history[-1]), P.N)
-            if np.sqrt(max(step, 0.0)) < tol:
-                converged, reason = True, f"step below {tol:g} standard deviations"
-                break
-            if rel < 1e-12:
-                converged, reason = True, "relative change of the cost below 1e-12"
-                break
-            if len(history) > STALL_ITERATIONS and history[-STALL_ITERATIONS - 1] - history[-1] < STALL_COST:
-                # crawling along a flat valley: a likelihood gain of Δ is √(2Δ) standard
-                # deviations along the step, here under 0.05 over the last iterations
-                converged = True
-                reason = (f"the likelihood gained less than {STALL_COST:g} over {STALL_ITERATIONS} iterations "
-                          "(within 0.05 standard deviations of the optimum along the valley)")
-                break
-        return g, xs, history, converged, reason, it
 
 
 def _problem(st, dt, inputs, outputs, L, hold, observed, average, differenced, durations=None):
@@ -448,25 +364,9 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
         xs = _carry_states(P, X, P_new, g)
         P = P_new
     # final statistics at the estimate
-    X, Y, V, sens = P.simulate(g, xs, jac=True)
-    R = noise_covariance(V, P.N, full, floor)
-    Rinv = np.linalg.inv(R)
-    Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
-    _, _, Sch, G = schur_solve(Mgg, Mgl, Mll, ggq, glq, 0.0)
     names = _names(st, nrec)
-    cov, alive = crb_bounds(Sch, g, names, warnings)
-    # colored residuals: effective sensitivities with the initial-state directions projected out
-    St = effective_sensitivities(P, sens, G)
-    Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                 # R⁻¹S̃, (S, L, q, ·)
+    X, Y, V, R, cov, cov_c, cov_all, noise_model = final_bounds(P, g, xs, full, floor, names, warnings)
     res_list = P.per_record(V)
-    T = colored_sandwich(P.per_record(Wt), res_list, P.N)
-    ca = cov[np.ix_(alive, alive)]
-    cov_c = np.full_like(cov, np.nan)
-    cov_c[np.ix_(alive, alive)] = ca @ T @ ca
-    cov_c[~alive, ~alive] = np.inf
-    cov_c = 0.5 * (cov_c + cov_c.T)
-    dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl), 1)
-    cov, cov_c = cov * dof, cov_c * dof
     if not converged:
         warnings.append(f"output error did not converge: {reason}")
     _, b, c = P.unpack(g)
@@ -474,7 +374,8 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
                     segments=P.segments, x0=X[:, 0].copy(), x0_boundary=xs[:, :n].copy(), bias=b, out_bias=c, R=R, states=P.per_record(X),
                     outputs=P.per_record(Y), residuals=res_list, iterations=total_it, cost=history[-1],
                     cost_history=history, converged=converged, reason=reason, segment_samples=int(P.L),
-                    stages=stages, warnings=warnings)
+                    stages=stages, warnings=warnings, cov_colored_all_lags=cov_all,
+                    noise_model=noise_model.summary())
 
 
 def predict(st: Structure, dt: float, inputs: list, outputs: list, theta: np.ndarray,

@@ -1,0 +1,252 @@
+"""The validated form of a model file (:mod:`samara_cli.sysid.model`): terms, equations,
+outputs and the model, as frozen dataclasses, and their plain-data round trip
+(:meth:`Model.to_dict`, :func:`model_from_dict`, the ``model`` entry of model.json).
+
+The TOML parser and validator that builds them is :func:`samara_cli.sysid.model.parse_model`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+SAMPLINGS = ("sample", "average")
+NOISES = ("white", "differenced")
+
+
+@dataclass(frozen=True)
+class Term:
+    """One term of an equation: ``coefficient × scale × regressor``.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name (the estimated coefficient, or a label for a fixed one).
+    regressor : str
+        Variable name (a state, an input or a column).
+    scale : float
+        Known constant multiplying the coefficient (1 by default).
+    value : float or None
+        Known coefficient; None means the coefficient is estimated.
+    start : float or None
+        Starting value for output error where equation error gives none (output terms).
+    """
+
+    name: str
+    regressor: str
+    scale: float = 1.0
+    value: float | None = None
+    start: float | None = None
+
+    @property
+    def estimated(self) -> bool:
+        return self.value is None
+
+
+@dataclass(frozen=True)
+class Equation:
+    """One regression / state equation.
+
+    Attributes
+    ----------
+    name : str
+        The key under ``[equations]``.
+    lhs : str
+        The state whose derivative is the left side, or the measured response variable.
+    kind : {"state", "response"}
+    terms : tuple of Term
+    bias : bool
+        Whether the equation carries a bias (one per record).
+    candidates : tuple of str
+        Stepwise regression pool.
+    fixed_zero : tuple of str
+        Regressors structurally zero in this equation.
+    """
+
+    name: str
+    lhs: str
+    kind: str
+    terms: tuple[Term, ...]
+    bias: bool
+    candidates: tuple[str, ...]
+    fixed_zero: tuple[str, ...]
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return tuple(t.regressor for t in self.terms)
+
+    @property
+    def estimated_terms(self) -> tuple[Term, ...]:
+        return tuple(t for t in self.terms if t.estimated)
+
+    @property
+    def fixed_terms(self) -> tuple[Term, ...]:
+        return tuple(t for t in self.terms if not t.estimated)
+
+
+@dataclass(frozen=True)
+class Output:
+    """One measured output y = Σ terms over states and inputs (+ optional per-record bias).
+
+    ``noise``: ``"white"`` (independent per sample) or ``"differenced"``: the measurement error
+    is the difference of independent errors at the two ends of the sample's interval, e.g. a
+    mean over a revolution computed as (value at the end − value at the start)/period, such
+    as the mean velocity from two positions or Ω = 2π/period from two crossing times
+    (lag-1 correlation −½). Output error whitens it exactly by summing the residuals
+    (:mod:`samara_cli.sysid.oe_problem`).
+    """
+
+    name: str
+    column: str
+    terms: tuple[Term, ...]
+    bias: bool
+    noise: str = "white"
+
+
+@dataclass(frozen=True)
+class Model:
+    """A validated model file.
+
+    Attributes
+    ----------
+    name, description : str
+    states, inputs : tuple of str
+        Ordered state and input names (x and u of ẋ = Ax + Bu).
+    time : str
+        Time column, s.
+    record : str or None
+        Optional column whose value changes start a new record.
+    columns : dict
+        Variable -> data column (every variable the model uses is listed).
+    equations : tuple of Equation
+    outputs : tuple of Output
+        Empty for a model without states.
+    path : str
+    sampling : {"sample", "average"}
+        What a row holds: the value at its time (``"sample"``), or the mean over the interval
+        it covers, [t − dt/2, t + dt/2] on the uniform grid (``"average"``: per-revolution
+        means). Output error then models each output as the mean of the simulated output over
+        the interval, and the inputs as cell means.
+    interval : tuple of (str, str) or None
+        Columns holding each row's interval start and end, s (averaged data: the exact length
+        of every interval; optional).
+    """
+
+    name: str
+    description: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    time: str
+    record: str | None
+    columns: dict
+    equations: tuple[Equation, ...]
+    outputs: tuple[Output, ...]
+    path: str = ""
+    source: dict = field(default_factory=dict, compare=False, repr=False)
+    sampling: str = "sample"
+    interval: tuple | None = None
+
+    @property
+    def is_state_space(self) -> bool:
+        """True when every state has a derivative equation (output error is possible)."""
+        return bool(self.states)
+
+    def column(self, var: str) -> str:
+        return self.columns.get(var, var)
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """Names of the estimated structural parameters, in equation order."""
+        return tuple(t.name for e in self.equations for t in e.estimated_terms) + tuple(
+            t.name for o in self.outputs for t in o.terms if t.estimated)
+
+    def equation(self, name: str) -> Equation:
+        for e in self.equations:
+            if e.name == name:
+                return e
+        raise KeyError(name)
+
+    def variables(self) -> tuple[str, ...]:
+        """Every variable whose column the identification reads (states first)."""
+        out: list[str] = list(self.states) + list(self.inputs)
+        for e in self.equations:
+            for v in (e.lhs,) + e.regressors + e.candidates:
+                if v not in out and not (e.kind == "state" and v == e.lhs):
+                    out.append(v)
+        return tuple(out)
+
+    def with_structure(self, regressors: dict[str, list[str]]) -> Model:
+        """The model with each named equation's estimated terms replaced by ``regressors``.
+
+        Existing terms keep their names; new ones are named ``<lhs>_<regressor>``. Fixed terms
+        are kept. Used to estimate the structure chosen by stepwise regression.
+        """
+        eqs = []
+        for e in self.equations:
+            if e.name not in regressors:
+                eqs.append(e)
+                continue
+            by_reg = {t.regressor: t for t in e.estimated_terms}
+            terms = list(e.fixed_terms)
+            taken = {t.name for q in self.equations for t in q.terms} | {t.name for o in self.outputs for t in o.terms}
+            for r in regressors[e.name]:
+                if r in by_reg:
+                    terms.append(by_reg[r])
+                    continue
+                name = f"{e.lhs}_{r}"
+                while name in taken:
+                    name += "_sw"
+                taken.add(name)
+                terms.append(Term(name, r))
+            eqs.append(Equation(e.name, e.lhs, e.kind, tuple(terms), e.bias, e.candidates, e.fixed_zero))
+        return Model(self.name, self.description, self.states, self.inputs, self.time, self.record,
+                     self.columns, tuple(eqs), self.outputs, self.path, self.source, self.sampling,
+                     self.interval)
+
+    def with_measurement(self, sampling: str | None = None, noise: str | dict | None = None) -> Model:
+        """The model with another measurement description: ``sampling`` (``"sample"`` or
+        ``"average"``) and the output ``noise`` (one kind for all outputs, or a dict
+        output -> kind)."""
+        from dataclasses import replace
+
+        if sampling is not None and sampling not in SAMPLINGS:
+            raise ValueError(f"sampling must be one of {SAMPLINGS}")
+        kinds = {o.name: (noise.get(o.name, o.noise) if isinstance(noise, dict) else (noise or o.noise))
+                 for o in self.outputs}
+        if any(k not in NOISES for k in kinds.values()):
+            raise ValueError(f"noise must be one of {NOISES}")
+        outs = tuple(replace(o, noise=kinds[o.name]) for o in self.outputs)
+        return replace(self, outputs=outs, sampling=sampling or self.sampling)
+
+    def to_dict(self) -> dict:
+        """Canonical plain-data form (stored in model.json)."""
+        def terms(ts):
+            return [{"name": t.name, "regressor": t.regressor, "scale": t.scale,
+                     **({"value": t.value} if t.value is not None else {})} for t in ts]
+
+        return {
+            "name": self.name, "description": self.description,
+            "states": list(self.states), "inputs": list(self.inputs),
+            "time": self.time, "record": self.record, "columns": dict(self.columns),
+            "sampling": self.sampling, "interval": list(self.interval) if self.interval else None,
+            "equations": [{"name": e.name, "lhs": e.lhs, "kind": e.kind, "bias": e.bias,
+                           "terms": terms(e.terms), "candidates": list(e.candidates),
+                           "fixed_zero": list(e.fixed_zero)} for e in self.equations],
+            "outputs": [{"name": o.name, "column": o.column, "bias": o.bias, "noise": o.noise,
+                         "terms": terms(o.terms)} for o in self.outputs],
+        }
+
+
+def model_from_dict(d: dict) -> Model:
+    """The :class:`Model` of :meth:`Model.to_dict` output (the ``model`` entry of model.json)."""
+    def terms(ts):
+        return tuple(Term(t["name"], t["regressor"], float(t.get("scale", 1.0)),
+                          None if t.get("value") is None else float(t["value"])) for t in ts)
+
+    eqs = tuple(Equation(e["name"], e["lhs"], e["kind"], terms(e["terms"]), bool(e["bias"]),
+                         tuple(e.get("candidates", ())), tuple(e.get("fixed_zero", ()))) for e in d["equations"])
+    outs = tuple(Output(o["name"], o["column"], terms(o["terms"]), bool(o["bias"]), o.get("noise", "white"))
+                 for o in d.get("outputs", ()))
+    interval = d.get("interval")
+    return Model(d.get("name", ""), d.get("description", ""), tuple(d["states"]), tuple(d["inputs"]),
+                 d.get("time", "t"), d.get("record"), dict(d.get("columns", {})), eqs, outs, "", {},
+                 d.get("sampling", "sample"), tuple(interval) if interval else None)

@@ -1,0 +1,410 @@
+"""Cramér–Rao bounds of output error and their correction for colored residuals.
+
+The correction is Morelli's sandwich (Klein & Morelli §6.4; Morelli & Klein 1994)
+
+    Cov(θ̂) = M⁻¹ [Σᵢ Σⱼ S̃(i)ᵀR⁻¹ Γ(i−j) R⁻¹S̃(j)] M⁻¹,
+
+with M the information of the structural parameters and biases (the segments' local
+parameters, initial states and offsets, projected out by the Schur complement), S̃ the
+effective sensitivities (the same projection), both in the whitened form of the residuals that
+the likelihood uses (running sums of the differenced outputs), Γ(k) = E[v(n+k) v(n)ᵀ] the
+autocovariance of the residual noise, double sums within records. The estimator is the
+weighted least squares of the likelihood (weight R⁻¹ on the whitened form), so this is its
+exact linearised covariance; what remains to choose is the estimate of Γ.
+
+**Why not the raw residual autocorrelation over all lags** (SIDPAC's estimate, kept as
+:func:`all_lag_sandwich` and ``OEResult.cov_colored_all_lags`` for comparison). The residuals
+are the noise minus its projection on the sensitivities, v̂ = (I − H) e, and the
+sensitivities of records a few seconds long are narrow-band (slow modes, integrators, biases,
+initial-state transients): the residuals lose their power at exactly the frequencies that
+carry the information. Summed over all lags, the biased autocorrelation gives
+(1/N) Σ_μ c(μ)c(μ)ᵀ with c(μ) = Σᵢ W(i)ᵀ v̂(i+μ), and c(μ) ≈ 0 for every lag over which the
+sensitivities stay inside their own span (c(0) is the gradient, exactly zero).
+``benchmarks/sysid_honesty.py`` (``linearised_bias``: exact dense projection of noise drawn from
+a known Σ, 200 draws, 2 records × 200 samples, 33–39 fitted parameters) measures the expected
+all-lag variance at 0.58–0.94 of the true one with white noise (median 0.89), 0.51–0.94 with
+AR(1) ρ = 0.8 noise and 0.62–1.0 for revolution means with differenced noise, while computed
+from the noise itself it is unbiased (0.98–1.04). The Nq/(Nq − p) degrees-of-freedom factor
+does not cover it: with colored noise the projected directions carry the noise's
+low-frequency power, and the lag-0 residual variance alone is 8–15 % low against the 1.7 % of
+that factor. An all-lag sum is also a noisy variance estimate (it lowers coverage further).
+
+**What is done instead** (:func:`residual_model`, :func:`colored_covariance`):
+
+1. The pooled biased autocovariances R̂(k) of the whitened residuals, lags 0..p_max
+   (p_max = min(MAX_ORDER, longest record / 4)).
+2. Their bias from the projection, b(k) = E[R̂(k)] − Γ(k), by simulation: noise drawn from
+   the current residual model, projected on the sensitivities by the same normal equations
+   and Schur complement as the estimate (linear in the noise: exact for the linearised
+   problem); b̂(k) = the mean of R̂ of the projected draws minus R̂ of the draws (common random
+   numbers, fixed seed: the bounds are a deterministic function of the data). This is the
+   colored-noise form of the N − p correction (for white noise, at lag 0, it is that
+   correction, output by output).
+3. A vector autoregression fitted to the corrected autocovariances R̂ − b̂ by Whittle's
+   multivariate Levinson recursion (Yule–Walker: always stationary, it reproduces Γ(0..p)),
+   the order chosen by Akaike's criterion: a VAR sieve (den Haan & Levin's VARHAC applied to
+   the residual process), whose autocovariance then enters the double sum at every lag.
+   Steps 2–3 are iterated BIAS_PASSES times **starting from white noise** (Γ = R̂(0)). Started
+   from the raw autocovariances the iteration stalls where the projection removes a band
+   completely (the per-segment offsets of short segments remove every segment's mean; the
+   data say nothing about the noise there and the correction map has an eigenvalue near −1):
+   on the one-hour benchmark log (1310 segments of 22 samples, white noise in the whitened
+   form) the corrected lags 1..20 still summed to −0.44 to −0.51 of lag 0 and the order was
+   20, against −0.01 and order 0 from white.
+4. Γ of the fitted model at all lags (until it has decayed, or the record length) and the
+   double sum by FFT (:func:`toeplitz_form`).
+
+White residuals give order 0 almost always (the Cramér–Rao bound with the bias-corrected
+residual covariance, with the precision of the conventional bound instead of the noise of an
+all-lag sum). In the linearised benchmark the expected corrected variance is 0.99–1.01 of the
+true one for white and differenced noise and 0.96–1.03 for AR(1) ρ = 0.8.
+
+References
+----------
+Klein, V. and Morelli, E. A., *Aircraft System Identification*, AIAA, 2006, §6.4 and §5.5.
+Morelli, E. A. and Klein, V., "Determining the accuracy of maximum likelihood parameter
+estimates with colored residuals", NASA CR-194893, 1994.
+Whittle, P., "On the fitting of multivariate autoregressions, and the approximate canonical
+factorization of a spectral density matrix", Biometrika 50, 1963.
+den Haan, W. J. and Levin, A., "A practitioner's guide to robust covariance matrix
+estimation", Handbook of Statistics 15, 1997 (VARHAC).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from samara_cli.sysid.oe_problem import effective_sensitivities, normal_blocks
+from samara_cli.sysid.oe_solver import crb_bounds, noise_covariance, schur_solve
+from samara_cli.sysid.regression import _fft_len, colored_sandwich
+
+#: highest order of the residual autoregression
+MAX_ORDER = 20
+#: noise draws for the projection bias of the autocovariances
+BIAS_DRAWS = 8
+#: passes of (bias of the autocovariances, autoregression)
+BIAS_PASSES = 3
+#: relative size below which the model autocovariance is taken as decayed
+DECAY_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class ResidualModel:
+    """Vector autoregression v(n) = Σⱼ Aⱼ v(n−j) + u(n) of the whitened residuals.
+
+    Attributes
+    ----------
+    order : int
+    A : ndarray (order, q, q)
+    innovation : ndarray (q, q)
+        Covariance of u.
+    acf : ndarray (K, q, q)
+        Model autocovariance Γ(k) = E[v(n+k) v(n)ᵀ], k = 0..K−1 (zero beyond).
+    max_order : int
+    lag0_bias : ndarray (q,)
+        Relative bias of the residual variances from the projection, b(0)/Γ(0) (diagonal).
+    """
+
+    order: int
+    A: np.ndarray
+    innovation: np.ndarray
+    acf: np.ndarray
+    max_order: int
+    lag0_bias: np.ndarray
+
+    def summary(self) -> dict:
+        return {"method": "vector autoregression of the whitened residuals (Whittle / Yule-Walker), order by AIC, "
+                          "autocovariances corrected for the projection on the sensitivities",
+                "order": int(self.order), "max_order": int(self.max_order),
+                "lag0_bias": [float(x) for x in self.lag0_bias]}
+
+
+def pooled_autocovariance(v_list: list, n_total: int, max_lag: int) -> np.ndarray:
+    """R̂(k) = (1/n_total) Σ_records Σₙ v(n+k) v(n)ᵀ, k = 0..max_lag, (max_lag+1, q, q), by FFT.
+
+    ``v_list``: per record (N_r, q) or (N_r, q, d) for d draws (summed over the draws)."""
+    from numpy.fft import irfft, rfft
+
+    q = v_list[0].shape[1]
+    out = np.zeros((max_lag + 1, q, q))
+    for v in v_list:  # over records
+        n = len(v)
+        L = _fft_len(n + max_lag)
+        F = rfft(v.reshape(n, q, -1), L, axis=0)                              # (f, q, d)
+        C = irfft(np.einsum("fad,fbd->fab", F, np.conj(F)), L, axis=0)        # Σ_d c_ab(k), k mod L
+        k = min(max_lag + 1, n)
+        out[:k] += C[:k]
+    return out / n_total
+
+
+def toeplitz_form(W: np.ndarray, acf: np.ndarray) -> np.ndarray:
+    """Σᵢ Σⱼ W(i)ᵀ Γ(i−j) W(j) for one record, W (n, q, p), Γ (K, q, q) zero beyond K lags:
+    a sum over one lag when K = 1, else the convolution with the two-sided Γ by FFT on
+    n + 2K points (instead of the 3n of a full-length Γ)."""
+    from numpy.fft import irfft, rfft
+
+    n, q, p = W.shape
+    K = min(len(acf), n)
+    if K == 1:
+        out = np.einsum("nak,ab,nbj->kj", W, acf[0], W, optimize=True)
+        return 0.5 * (out + out.T)
+    r = np.concatenate([np.transpose(acf[1:K], (0, 2, 1))[::-1], acf[:K]])  # Γ(−K+1..K−1)
+    L = _fft_len(n + 2 * K - 2)
+    Fr = rfft(r, L, axis=0)                                                   # (f, q, q)
+    out = np.zeros((p, p))
+    chunk = max(1, int(2**22 // max(L * q, 1)))
+    Wf = W.reshape(n * q, p)
+    for c0 in range(0, p, chunk):  # over column chunks
+        cols = slice(c0, min(p, c0 + chunk))
+        TW = irfft(Fr @ rfft(W[..., cols], L, axis=0), L, axis=0)[K - 1:K - 1 + n]
+        out[:, cols] = Wf.T @ np.ascontiguousarray(TW).reshape(n * q, -1)
+    return 0.5 * (out + out.T)
+
+
+def whittle(R: np.ndarray, max_order: int) -> list:
+    """Multivariate Levinson–Durbin recursion (Whittle 1963).
+
+    Parameters
+    ----------
+    R : ndarray (≥ max_order+1, q, q)
+        Autocovariances R(k) = E[v(n+k) v(n)ᵀ].
+    max_order : int
+
+    Returns
+    -------
+    list of (A (m, q, q), V (q, q)) for m = 0, 1, ...: the Yule–Walker autoregression of order
+    m and its innovation covariance (stops early when the backward or forward innovation
+    covariance becomes singular).
+    """
+    q = R.shape[1]
+    A = np.zeros((0, q, q))
+    Bk = np.zeros((0, q, q))
+    V, Vb = R[0].copy(), R[0].copy()
+    out = [(A, V)]
+    for m in range(max_order):  # over orders
+        D = R[m + 1] - (np.einsum("jab,jbc->ac", A, R[m:0:-1]) if m else 0.0)
+        try:
+            Am = np.linalg.solve(Vb.T, D.T).T                                 # D Vb⁻¹
+            Bm = np.linalg.solve(V.T, D).T                                    # Dᵀ V⁻¹
+        except np.linalg.LinAlgError:
+            break
+        A, Bk = (np.concatenate([A - np.einsum("ab,jbc->jac", Am, Bk[::-1]), Am[None]]),
+                 np.concatenate([Bk - np.einsum("ab,jbc->jac", Bm, A[::-1]), Bm[None]]))
+        V, Vb = V - Am @ D.T, Vb - Bm @ D
+        V, Vb = 0.5 * (V + V.T), 0.5 * (Vb + Vb.T)
+        if np.linalg.slogdet(V)[0] <= 0 or np.linalg.slogdet(Vb)[0] <= 0:
+            break
+        out.append((A, V))
+    return out
+
+
+def fit_autoregression(R: np.ndarray, n: int, max_order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Yule–Walker autoregression of the order minimising AIC = n ln det V + 2 m q².
+
+    The autocovariances are scaled to unit variances first (the criterion is invariant; the
+    recursion better conditioned). Returns (A (m, q, q), V (q, q)) in the original units."""
+    q = R.shape[1]
+    d = np.sqrt(np.maximum(np.diag(R[0]), 1e-300))
+    Rs = R / np.outer(d, d)
+    best, fit = np.inf, None
+    for m, (A, V) in enumerate(whittle(Rs, max_order)):
+        aic = n * np.linalg.slogdet(V)[1] + 2.0 * m * q * q
+        if aic < best:
+            best, fit = aic, (A, V)
+    A, V = fit
+    return A * d[None, :, None] / d[None, None, :], V * np.outer(d, d)
+
+
+def autoregression_acf(R: np.ndarray, A: np.ndarray, n_lags: int) -> np.ndarray:
+    """Autocovariance of the Yule–Walker autoregression: R(0..p) as given (the fit reproduces
+    them), then Γ(k) = Σⱼ Aⱼ Γ(k−j), up to ``n_lags`` lags or until it has decayed below
+    DECAY_TOL of Γ(0). Evaluated in blocks of B lags, Γ(k+1..k+B) from the p before by the
+    stacked powers of the companion matrix (one product per block)."""
+    p, q = A.shape[0], R.shape[1]
+    if p == 0 or n_lags <= p + 1:
+        return R[:min(max(p, 0) + 1, n_lags)].copy()
+    F = np.zeros((p * q, p * q))
+    F[:q] = np.concatenate(list(A), axis=1)
+    F[q:, :-q] = np.eye((p - 1) * q)
+    B = max(p, 64)
+    rows = np.empty((B, q, p * q))                                            # first block row of F¹..F^B
+    Fk = np.eye(p * q)
+    for i in range(B):  # over the block length
+        Fk = F @ Fk
+        rows[i] = Fk[:q]
+    rows = rows.reshape(B * q, p * q)
+    G = [R[:p + 1]]
+    state = np.concatenate(list(R[p:0:-1]), axis=0)                          # [Γ(p); …; Γ(1)]
+    scale = np.abs(R[0]).max() + 1e-300
+    k = p + 1
+    while k < n_lags:  # over blocks of B lags
+        nxt = (rows @ state).reshape(B, q, q)                                 # Γ(p+1..p+B) past the state
+        G.append(nxt)
+        k += B
+        if np.abs(nxt).max() < DECAY_TOL * scale:
+            break
+        state = np.concatenate(list(nxt[::-1][:p]), axis=0)
+    return np.concatenate(G)[:n_lags]
+
+
+def _var_noise(A: np.ndarray, U: np.ndarray, rng, draws: int, lengths: list, decay: int) -> list:
+    """Stationary Gaussian draws of the autoregression, per record (N_r, q, draws): white
+    innovations filtered by A(e^{iω})⁻¹ on a circle long enough for the autocovariance to have
+    decayed (a periodic realisation, exactly stationary)."""
+    q = U.shape[0]
+    M = _fft_len(max(lengths) + decay)
+    w, Q = np.linalg.eigh(0.5 * (U + U.T))
+    Lc = Q * np.sqrt(np.maximum(w, 0.0))                                      # Lc Lcᵀ = U
+    if A.shape[0]:
+        z = np.exp(-2j * np.pi * np.arange(M // 2 + 1) / M)
+        Hw = np.linalg.inv(np.eye(q) - np.einsum("jab,fj->fab", A, z[:, None] ** np.arange(1, A.shape[0] + 1)))
+    out = []
+    for n in lengths:  # over records
+        u = rng.standard_normal((draws, M, q)) @ Lc.T
+        if A.shape[0]:
+            F = np.fft.rfft(u, axis=1)                                        # (d, f, q)
+            e = np.fft.irfft(np.einsum("fab,dfb->dfa", Hw, F), M, axis=1)[:, :n]
+        else:
+            e = u[:, :n]
+        out.append(np.ascontiguousarray(np.transpose(e, (1, 2, 0))))           # (n, q, d)
+    return out
+
+
+def _segment_index(P) -> np.ndarray:
+    """Index into the concatenated records of every (segment, position), (S, L) (0 on padding)."""
+    offs = np.concatenate([[0], np.cumsum([int(np.max([b for r, _, b in P.segments if r == k], initial=0))
+                                           for k in range(P.nrec)])])
+    starts = np.array([offs[r] + a for r, a, _ in P.segments])
+    return np.where(P.valid, starts[:, None] + np.arange(P.L)[None], 0)
+
+
+def projection_bias(P, sens, R: np.ndarray, blocks, acf: np.ndarray, A: np.ndarray, U: np.ndarray,
+                    max_lag: int, rng_seed: int = 0, draws: int = BIAS_DRAWS) -> np.ndarray:
+    """b(k) = E[R̂_v̂(k) − R̂_e(k)], k = 0..max_lag, for noise e from the autoregression (A, U),
+    v̂ = (I − H) e its residual after the fit of every parameter (global and local) by the
+    normal equations ``blocks`` = (Mgg, Mgl, Mll) in the R⁻¹ metric (see the module docstring)."""
+    Mgg, Mgl, Mll = blocks
+    lengths = [len(x) for x in P.per_record(np.zeros((P.S, P.L)))]
+    rng = np.random.default_rng(rng_seed)
+    e_rec = _var_noise(A, U, rng, draws, lengths, len(acf))
+    e = np.concatenate(e_rec)[_segment_index(P)]                              # (S, L, q, d)
+    e = np.swapaxes(e, 0, 1) * P.m[:, :, None, None]                          # (L, S, q, d), masked
+    Ri = np.linalg.inv(R)
+    ew = np.einsum("ab,lsbd->lsad", Ri, e)
+    rg = np.einsum("lsak,lsad->kd", sens.Jg, ew.astype(sens.Jg.dtype), optimize=True).astype(float)
+    rl = np.einsum("laj,lsad->sjd", sens.Jl, ew, optimize=True)
+    dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, rg, rl, 0.0)
+    He = (np.einsum("lsak,kd->lsad", sens.Jg, dg.astype(sens.Jg.dtype), optimize=True)
+          + np.einsum("laj,sjd->lsad", sens.Jl, dl, optimize=True) * P.m[:, :, None, None])
+    v = np.swapaxes(e - He, 0, 1)                                             # (S, L, q, d)
+    e = np.swapaxes(e, 0, 1)
+    Rv = pooled_autocovariance(P.per_record(v), P.N * draws, max_lag)
+    Re = pooled_autocovariance(P.per_record(e), P.N * draws, max_lag)
+    return Rv - Re
+
+
+def residual_model(P, sens, V: np.ndarray, R: np.ndarray, blocks, max_order: int = MAX_ORDER,
+                   passes: int = BIAS_PASSES) -> ResidualModel:
+    """The autoregression of the whitened residuals V (S, L, q) with autocovariances corrected
+    for the projection (steps 1–3 of the module docstring)."""
+    v_list = P.per_record(V)
+    longest = max(len(v) for v in v_list)
+    pmax = int(max(0, min(max_order, longest // 4)))
+    Rh = pooled_autocovariance(v_list, P.N, pmax)
+    Rc = Rh
+    A, U = np.zeros((0,) + Rh.shape[1:]), Rh[0]          # the iteration starts from white noise
+    bias = np.zeros_like(Rh)
+    for _ in range(passes):  # fixed point of (bias, fit)
+        acf = autoregression_acf(Rc, A, longest)
+        bias = projection_bias(P, sens, R, blocks, acf, A, U, pmax)
+        Rc = Rh - bias
+        Rc[0] = 0.5 * (Rc[0] + Rc[0].T)
+        if np.any(np.diag(Rc[0]) <= 0):          # degenerate (noise-free outputs): no correction
+            Rc = Rh
+        A, U = fit_autoregression(Rc, P.N, pmax)
+    acf = autoregression_acf(Rc, A, longest)
+    lag0 = np.diag(bias[0]) / np.maximum(np.diag(Rc[0]), 1e-300)
+    return ResidualModel(order=A.shape[0], A=A, innovation=U, acf=acf, max_order=pmax, lag0_bias=lag0)
+
+
+def colored_covariance(P, sens, V, R, blocks, St, cov: np.ndarray, alive: np.ndarray):
+    """Colored-residual covariance of the global parameters and the residual model.
+
+    Parameters
+    ----------
+    P : SegmentProblem
+    sens : Sensitivities
+        At the estimate (double precision).
+    V : ndarray (S, L, q)
+        Whitened residuals.
+    R : ndarray (q, q)
+        Residual covariance of the likelihood.
+    blocks : (Mgg, Mgl, Mll)
+        Normal equations (:func:`samara_cli.sysid.oe_problem.normal_blocks`).
+    St : ndarray (S, L, q, Kg)
+        Effective sensitivities (:func:`samara_cli.sysid.oe_problem.effective_sensitivities`).
+    cov : ndarray (Kg, Kg)
+        Cramér–Rao bound M⁻¹ (infinite entries for the parameters without sensitivity).
+    alive : ndarray of bool (Kg,)
+
+    Returns
+    -------
+    cov_colored, cov_all_lags : ndarray (Kg, Kg)
+        With the autoregressive residual model, and with SIDPAC's raw autocorrelation over all
+        lags (for comparison).
+    model : ResidualModel
+    """
+    Rinv = np.linalg.inv(R)
+    Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                     # R⁻¹S̃, (S, L, q, ·)
+    W_list = P.per_record(Wt)
+    model = residual_model(P, sens, V, R, blocks)
+    T = sum(toeplitz_form(W, model.acf) for W in W_list)
+    T_all = all_lag_sandwich(W_list, P.per_record(V), P.N)
+    ca = cov[np.ix_(alive, alive)]
+    out = []
+    for mid in (T, T_all):
+        c = np.full_like(cov, np.nan)
+        c[np.ix_(alive, alive)] = ca @ mid @ ca
+        c[~alive, ~alive] = np.inf
+        out.append(0.5 * (c + c.T))
+    return out[0], out[1], model
+
+
+def all_lag_sandwich(W_list: list, v_list: list, n_total: int) -> np.ndarray:
+    """Σ_records Σᵢ Σⱼ W(i)ᵀ R̂(i−j) W(j) with the raw pooled residual autocorrelation over all
+    lags (SIDPAC's estimate; biased low here, see the module docstring)."""
+    return colored_sandwich(W_list, v_list, n_total)
+
+
+def final_bounds(P, g: np.ndarray, xs: np.ndarray, full: bool, floor: np.ndarray, names, warnings: list):
+    """Statistics of the output-error estimate (g, local parameters xs) on problem P.
+
+    Returns
+    -------
+    X, Y, V : ndarray (S, L, ·)
+        Model states, outputs and whitened residuals at the estimate.
+    R : ndarray (q, q)
+        Residual covariance.
+    cov : ndarray (Kg, Kg)
+        Cramér–Rao bound M⁻¹ scaled by Nq/(Nq − p) for the p fitted parameters (global and
+        local; R̂ = Σvvᵀ/N is low by that share for white residuals).
+    cov_colored : ndarray (Kg, Kg)
+        Colored-residual correction (:func:`colored_covariance`; its residual autocovariances
+        carry their own projection correction, so no degrees-of-freedom factor).
+    cov_all_lags : ndarray (Kg, Kg)
+        SIDPAC's all-lag estimate with the same Nq/(Nq − p) factor (for comparison).
+    model : ResidualModel
+    """
+    q = P.st.q
+    X, Y, V, sens = P.simulate(g, xs, jac=True)
+    R = noise_covariance(V, P.N, full, floor)
+    Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
+    _, _, Sch, G = schur_solve(Mgg, Mgl, Mll, ggq, glq, 0.0)
+    cov, alive = crb_bounds(Sch, g, names, warnings)
+    # colored residuals: effective sensitivities with the local (initial-state) directions projected out
+    St = effective_sensitivities(P, sens, G)
+    cov_c, cov_all, model = colored_covariance(P, sens, V, R, (Mgg, Mgl, Mll), St, cov, alive)
+    dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl), 1)
+    return X, Y, V, R, cov * dof, cov_c, cov_all * dof, model
