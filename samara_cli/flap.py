@@ -43,7 +43,9 @@ revolutions or samples):
 Revolutions are dropped, reason counted in the summary, when they contain an invalid or
 non-finite sample or a time step over ``max_step_factor`` frame intervals (``gap``),
 fewer than ``min_samples`` samples, coverage under ``min_coverage_deg``, or a fit RMS over
-``max_fit_rms_deg``.
+``max_fit_rms_deg``. The summary's ``dropped_revolutions`` lists each dropped revolution
+whose two crossings are known (``rev, t_start, t_end``, its θ0 mean and Legendre
+coefficients, the reason).
 
 References
 ----------
@@ -366,6 +368,12 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     if np.median(speed) < 0.05:
         warnings.append(f"median horizontal speed {np.median(speed):.3f} m/s: heading, hence beta1s/beta1c, "
                         "is poorly defined near hover")
+    # the dropped revolutions whose crossings are known: where they were, why, what θ0 did there
+    lost = ~keep & np.isfinite(ts) & np.isfinite(te)
+    lost_revolutions = {
+        "rev": np.searchsorted(cand, cand[lost]).astype(int).tolist(), "t_start": ts[lost].tolist(),
+        "t_end": te[lost].tolist(), "theta0": th0[lost].tolist(), "theta0_l1": th0_l1[lost].tolist(),
+        "theta0_l2": th0_l2[lost].tolist(), "reason": [str(r) for r in reason[lost]]}
     frac_drop = 1.0 - keep.mean()
     if frac_drop > 0.2:
         warnings.append(f"{100 * frac_drop:.0f}% of the complete revolutions were dropped")
@@ -380,6 +388,7 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
         "fit_rms_median_deg": math.degrees(float(np.median(out["fit_rms"]))),
         "beta0_mean_deg": math.degrees(float(np.mean(out["beta0"]))),
         "tpp_check": tpp or "no quaternion columns",
+        "dropped_revolutions": lost_revolutions,
         "warnings": warnings,
     }
     return out, summary

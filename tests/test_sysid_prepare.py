@@ -169,7 +169,10 @@ def test_interval_rows_are_consecutive_cells_and_gaps_are_unobserved():
     for s in ("u", "w", "omega", "beta0", "beta1c", "theta0"):
         cols[f"d_{s}"] = rng.normal(size=41)
     tab = Table({k: v[keep] for k, v in cols.items()})
-    recs, info = prepare_records([tab], m)
+    # by default (max_gap 1.5) a missing revolution splits the record
+    recs, _ = prepare_records([tab], m)
+    assert [r.n for r in recs] == [17, 23] and all(r.observed.all() for r in recs)
+    recs, info = prepare_records([tab], m, max_gap=3.0)
     r = recs[0]
     assert r.n == 41 and info["records"][0]["unobserved"] == 1
     assert not r.observed[17] and r.observed[np.arange(41) != 17].all()

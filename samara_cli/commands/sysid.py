@@ -118,8 +118,9 @@ def write_json_atomic(doc: dict, output: str) -> None:
               help="Equation-error regressors: window means matched to the smoothed derivative, or the raw "
                    "samples (SIDPAC's lesq on deriv).")
 @click.option("--dt", "dt_s", type=float, default=None, help="Uniform grid interval, s (default: median step).")
-@click.option("--max-gap", type=float, default=3.0, show_default=True,
-              help="Split a record at a time step above this many median steps.")
+@click.option("--max-gap", type=float, default=1.5, show_default=True,
+              help="Split a record at a time step above this many median steps (1.5: at every missing "
+                   "revolution; larger values bridge gaps with interpolated inputs).")
 @click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
 @click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic"]),
               default="auto", show_default=True,

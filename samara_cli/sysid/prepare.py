@@ -287,7 +287,7 @@ def _table_name(names: list[str] | None, i: int) -> str:
     return names[i] if names and i < len(names) else f"table{i}"
 
 
-def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: float = 3.0,
+def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: float = 1.5,
                     min_record_samples: int = 10, derivative: str = "savgol5",
                     fourier_cutoff_hz: float | None = None,
                     names: list[str] | None = None) -> tuple[list[Record], dict]:

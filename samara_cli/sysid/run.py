@@ -49,7 +49,14 @@ class SysidParameters:
     dt_s : float or None
         Uniform grid interval, s (default the median sample interval).
     max_gap : float
-        Time step, in median steps, above which a record is split.
+        Time step, in median steps, above which a record is split (1.5: at every missing
+        revolution). Larger values bridge short gaps with inserted unobserved intervals
+        whose input is interpolated; measured on simulated flights with marker dropouts
+        (benchmarks/bench_e2e.py, 30 flights) that biases output error -- the missing θ0
+        and, for differenced outputs, the running-sum whitening across the inserted
+        interval -- (multisine flight: X_u sd 1.77 with 3.0, 0.10 with 1.5; coverage of
+        the well-excited parameters 0.67 -> 0.87), while a split costs little: the
+        shooting segments have free initial states anyway.
     min_record_samples : int
         Shorter records are not used.
     output_error : bool
@@ -106,7 +113,7 @@ class SysidParameters:
     ee_regressors: str = "matched"
     fourier_cutoff_hz: float | None = None
     dt_s: float | None = None
-    max_gap: float = 3.0
+    max_gap: float = 1.5
     min_record_samples: int = 10
     output_error: bool = True
     input_hold: str = "auto"
