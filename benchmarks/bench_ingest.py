@@ -16,6 +16,11 @@ ratio moves with the load (``load_average_1min``).
 
 Run standalone (``python benchmarks/bench_ingest.py [--minutes M]``) or through
 ``benchmarks/bench.py``, which calls :func:`run`.
+
+:func:`run_ros2` (``--ros2``) measures ROS 2 ``mocap4r2_msgs/msg/Markers`` in MCAP the same
+way: frames/s of :func:`~samara_cli.formats.detect.read_marker_log` (vectorised CDR,
+:mod:`samara_cli.formats.ros2cdr`) against the ``mcap_ros2`` message-by-message decoder
+on the same file (``--no-reference`` skips the latter, ~2 min for an hour).
 """
 
 from __future__ import annotations
@@ -66,6 +71,58 @@ def write_motive(path: Path, minutes: float = 60.0, seed: int = 1, missing: floa
         f.write(("\r\n".join(header) + "\r\n").encode())
         pacsv.write_csv(pa.table(cols), f, write_options=pacsv.WriteOptions(include_header=False))
     return n, path.stat().st_size
+
+
+def write_ros2(path: Path, minutes: float = 10.0, seed: int = 1, missing: float = 0.002) -> tuple[int, int]:
+    """The same spinning wing as ROS 2 Markers in MCAP (m, z-up; writers.write_ros2_mcap): (frames, bytes)."""
+    import numpy as np
+
+    from samara_cli.formats.markerlog import MarkerLog
+    from samara_cli.simulate.writers import write_ros2_mcap
+
+    n = int(round(minutes * 60 * RATE_HZ))
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / RATE_HZ
+    psi = 2 * np.pi * 8.0 * t
+    r = np.array([0.01, 0.086, 0.082])
+    xyz = np.stack([1.5 * np.cos(0.1 * t)[:, None] + r * np.cos(psi[:, None] + np.arange(3)),
+                    1.5 * np.sin(0.1 * t)[:, None] + r * np.sin(psi[:, None] + np.arange(3)),
+                    np.broadcast_to((1.2 + 0.01 * np.sin(2 * np.pi * t))[:, None], (n, 3)) + rng.normal(0, 2e-4, (n, 3))],
+                   axis=-1)
+    xyz[rng.random((n, 3)) < missing] = np.nan
+    write_ros2_mcap(MarkerLog(t_s=t, frame=np.arange(n), names=MARKERS, xyz_m=xyz), path)
+    return n, path.stat().st_size
+
+
+def run_ros2(results: dict, tmpdir, minutes: float = 10.0, reference: bool = True) -> dict:
+    """Measure ROS 2 MCAP reading; stores under ``results["ingest_ros2"]``."""
+    import numpy as np
+
+    from samara_cli.formats import mcapfmt
+    from samara_cli.formats.detect import read_marker_log
+
+    path = Path(tmpdir) / "bench_ros2.mcap"
+    t0 = time.perf_counter()
+    frames, size = write_ros2(path, minutes)
+    res = {"file": "ROS 2 mocap4r2_msgs/msg/Markers, MCAP zstd, 3 markers, 500 Hz, 0.2 % missing",
+           "minutes": minutes, "frames": frames, "size_mb": round(size / 1e6, 1),
+           "generate_s": round(time.perf_counter() - t0, 2)}
+    log = read_marker_log(str(path))
+    read_s, read_cpu = _best(lambda: read_marker_log(str(path)), 2)
+    res.update(read_s=round(read_s, 3), read_cpu_s=round(read_cpu, 3), frames_per_s=round(frames / read_s),
+               decoder=log.meta["decoder"])
+    if reference:
+        t0 = time.perf_counter()
+        ref = mcapfmt._read_ros2(str(path), log.meta["topic"], log.meta["time_origin_ns"], decoder="mcap_ros2")
+        ref_s = time.perf_counter() - t0
+        res.update(mcap_ros2_s=round(ref_s, 2), mcap_ros2_frames_per_s=round(frames / ref_s),
+                   speedup=round(ref_s / read_s, 1),
+                   identical=bool(ref.names == log.names and np.array_equal(ref.xyz_m, log.xyz_m, equal_nan=True)
+                                  and np.array_equal(ref.t_s, log.t_s)))
+    res.update(load_average_1min=round(os.getloadavg()[0], 2), cpus=os.cpu_count())
+    os.remove(path)
+    results["ingest_ros2"] = res
+    return res
 
 
 def _best(fn, repeat: int) -> tuple[float, float]:
@@ -133,17 +190,24 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
     os.remove(path)
     os.remove(out)
     results["ingest"] = res
+    # ROS 2 MCAP: 10 minutes (generating a one-hour file alone takes about a minute)
+    run_ros2(results, tmpdir, 10.0 if minutes >= 10 else minutes)
     return res
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=60.0, help="log length (default: one hour)")
+    ap.add_argument("--minutes", type=float, default=None, help="log length (default: one hour; 10 min with --ros2)")
     ap.add_argument("--repeat", type=int, default=3, help="timings per measurement (best kept)")
+    ap.add_argument("--ros2", action="store_true", help="ROS 2 MCAP instead (default 10 minutes)")
+    ap.add_argument("--no-reference", action="store_true", help="with --ros2: skip the mcap_ros2 decoder")
     a = ap.parse_args(argv)
     results: dict = {}
     with tempfile.TemporaryDirectory() as d:
-        run(results, d, a.minutes, a.repeat)
+        if a.ros2:
+            run_ros2(results, d, 10.0 if a.minutes is None else a.minutes, not a.no_reference)
+        else:
+            run(results, d, 60.0 if a.minutes is None else a.minutes, a.repeat)
     print(json.dumps(results, indent=2))
 
 

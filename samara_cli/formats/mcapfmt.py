@@ -5,14 +5,14 @@
 - ROS 2 ``mocap4r2_msgs/msg/Markers`` (``std_msgs/Header header``, ``uint32 frame_number``,
   ``mocap4r2_msgs/Marker[] markers``; each Marker has ``int8 id_type`` (USE_NAME=0,
   USE_INDEX=1, USE_BOTH=2), ``int32 marker_index``, ``string marker_name``,
-  ``geometry_msgs/Point translation``), decoded with ``mcap_ros2``'s DecoderFactory from the
-  schema the file carries (older definitions with only ``index`` decode too). ROS units are
-  metres, axes z-up (REP 103). Time is ``header.stamp`` (the message log time when stamps
-  are zero), on the recording's own clock counted from the file's first message log time
-  (so epoch nanoseconds keep their precision); a marker absent from a message is missing.
-
-Decoding ROS 2 messages goes through ``mcap_ros2`` in Python, one message per frame: about
-10^4 frames/s, fine for flights of minutes; long logs are faster as CSV/C3D/Parquet.
+  ``geometry_msgs/Point translation``; older definitions have only ``index``), decoded
+  from the schema the file carries. ROS units are metres, axes z-up (REP 103). Time is
+  ``header.stamp`` (the message log time when stamps are zero), on the recording's own
+  clock counted from the file's first message log time (so epoch nanoseconds keep their
+  precision); a marker absent from a message is missing. Payloads are read from the chunks
+  through the message indexes and decoded in batches of ~10^5 messages at once by
+  :mod:`samara_cli.formats.ros2cdr` (~6x10^5 frames/s); a schema of another layout falls
+  back to ``mcap_ros2``'s DecoderFactory, one Python decode per message (~2x10^4 frames/s).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 from samara_cli.errors import FormatError, SamaraError
 from samara_cli.formats.detect import check_file
 from samara_cli.formats.markerlog import MarkerLog
+from samara_cli.formats.mcapraw import NoIndex, indexed_batches, record_batches
 
 OWN_TOPIC = "/samara/markers"
 ROS_MARKERS = ("mocap4r2_msgs/msg/Markers", "mocap4r2_msgs/Markers")
@@ -112,7 +113,83 @@ def _marker_name(mk) -> str:
     return str(name)
 
 
-def _read_ros2(path: str, topic: str, origin_ns: int) -> MarkerLog:
+def _read_ros2(path: str, topic: str, origin_ns: int, decoder: str = "auto") -> MarkerLog:
+    """ROS 2 Markers of ``topic``: vectorised CDR decoding where the layout allows, else ``mcap_ros2``.
+
+    Parameters
+    ----------
+    path, topic : str
+    origin_ns : int
+        Time origin (see :func:`scan`).
+    decoder : {"auto", "numpy", "mcap_ros2"}
+        "auto": :mod:`samara_cli.formats.ros2cdr` when the schema and payloads are of a
+        layout it handles, else ``mcap_ros2`` (one Python decode per message); the other
+        two force one (``numpy`` raises FormatError where it does not apply).
+    """
+    if decoder != "mcap_ros2":
+        got = _read_ros2_numpy(path, topic, origin_ns)
+        if isinstance(got, MarkerLog):
+            return got
+        if decoder == "numpy":
+            raise FormatError(f"topic {topic}: {got}", path)
+    return _read_ros2_mcap_ros2(path, topic, origin_ns)
+
+
+def _read_ros2_numpy(path: str, topic: str, origin_ns: int) -> MarkerLog | str:
+    """The MarkerLog decoded in batches by :mod:`~samara_cli.formats.ros2cdr`, or why that does not apply.
+
+    Payloads come through the message indexes where summary, statistics and indexes are
+    present and consistent, else from ``mcap``'s record iteration (a Python step per message).
+    """
+    from mcap.reader import make_reader
+
+    from samara_cli.formats import ros2cdr
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            summary = reader.get_summary()
+            for indexed in (True, False):
+                parts, times, layout = [], [], None
+                try:
+                    for schema, buf, start, size, log_ns in (indexed_batches(f, summary, topic, path) if indexed
+                                                             else record_batches(reader, topic)):
+                        layout = layout or _layout(schema)
+                        parts.append(ros2cdr.decode_markers(buf, start, size, layout, path=path, topic=topic,
+                                                            first=sum(t.size for t in times)))
+                        times.append(log_ns)
+                except NoIndex:
+                    continue
+                break
+    except ros2cdr.Unsupported as e:
+        return str(e)
+    except SamaraError:
+        raise
+    except MemoryError:
+        raise FormatError("corrupt MCAP: implausible record sizes", path) from None
+    except Exception as e:
+        raise FormatError(f"corrupt or undecodable MCAP topic {topic} ({_msg(e)})", path) from None
+    if not parts:
+        raise FormatError(f"topic {topic} has no messages", path)
+    d = ros2cdr.merge(parts)
+    return _ros2_log(path, topic, origin_ns, d.stamp_ns, np.concatenate(times), d.frame, d.names, d.xyz_m,
+                     "vectorised CDR (samara_cli.formats.ros2cdr)")
+
+
+def _layout(schema):
+    from samara_cli.formats import ros2cdr
+
+    try:
+        layout = ros2cdr.markers_layout(schema.name, schema.data.decode())
+    except UnicodeDecodeError:
+        layout = None
+    if layout is None:
+        raise ros2cdr.Unsupported(f"schema {schema.name} is not a layout the vectorised decoder handles")
+    return layout
+
+
+def _read_ros2_mcap_ros2(path: str, topic: str, origin_ns: int) -> MarkerLog:
+    """ROS 2 Markers decoded message by message with ``mcap_ros2`` (any layout it decodes)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -150,33 +227,40 @@ def _read_ros2(path: str, topic: str, origin_ns: int) -> MarkerLog:
     except Exception as e:
         raise FormatError(f"corrupt or undecodable MCAP topic {topic} ({_msg(e)})", path) from None
     n = len(stamps)
+    xyz = np.full((n, len(index), 3), np.nan)
+    if rows:
+        xyz[np.array(rows), np.array(cols)] = np.array(pts, dtype=np.float64)
+    return _ros2_log(path, topic, origin_ns, np.array(stamps, dtype=np.int64), np.array(log_ns, dtype=np.int64),
+                     np.array(frames, dtype=np.int64), tuple(index), xyz, "mcap_ros2")
+
+
+def _ros2_log(path: str, topic: str, origin_ns: int, stamps: np.ndarray, log_ns: np.ndarray,
+              frame: np.ndarray | None, names: tuple[str, ...], xyz: np.ndarray, decoder: str) -> MarkerLog:
+    """The MarkerLog of decoded Markers messages (``frame`` None: numbered by message)."""
+    n = stamps.size
     if n == 0:
         raise FormatError(f"topic {topic} has no messages", path)
-    if not index:
+    if not names:
         raise FormatError(f"topic {topic} carries no markers", path)
-    ns = np.array(stamps, dtype=np.int64)
+    ns = stamps
     source = "header.stamp"
     if not ns.any():
-        ns = np.array(log_ns, dtype=np.int64)
+        ns = log_ns
         source = "log_time"
-    frame = np.array(frames, dtype=np.int64)
+    if frame is None:
+        frame = np.arange(n, dtype=np.int64)
     frame_source = "frame_number"
     if n > 1 and np.all(frame == frame[0]):
         frame = np.arange(n, dtype=np.int64)
         frame_source = "message index (frame_number is constant)"
-    xyz = np.full((n, len(index), 3), np.nan)
-    if rows:
-        xyz[np.array(rows), np.array(cols)] = np.array(pts, dtype=np.float64)
     xyz[~np.isfinite(xyz)] = np.nan
     meta = {"format": "ros2-mcap", "format_version": "mocap4r2_msgs/msg/Markers", "topic": topic,
             "length_unit": "m", "axes": "z-up (REP 103)", "time_source": source, "frame_source": frame_source,
-            "warnings": []}
+            "decoder": decoder, "warnings": []}
     meta["time_origin_ns"] = origin_ns
-    return MarkerLog(t_s=(ns - origin_ns) / 1e9, frame=frame, names=tuple(index), xyz_m=xyz, residual_m=None, rate_hz=None,
+    return MarkerLog(t_s=(ns - origin_ns) / 1e9, frame=frame, names=names, xyz_m=xyz, residual_m=None, rate_hz=None,
                      up_axis="z", analog=(), meta=meta)
 
-
-# -- θ0 from an MCAP file --------------------------------------------------------
 
 def _fields(msg) -> dict:
     """A decoded message as {field: value} (JSON dicts as they are, ROS 2 objects by slots)."""
