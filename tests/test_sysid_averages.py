@@ -183,3 +183,76 @@ def test_quiet_closed_loop_log_converges(st):
     oe = doc["output_error"]["parameters"]
     zs = np.array([(oe[k]["estimate"] - TABLE2_OE[k]) / oe[k]["se_corrected"] for k in st.names])
     assert np.mean(np.abs(zs) < 2) >= 0.6 and np.all(np.abs(zs) < 4.5), dict(zip(st.names, zs.round(1), strict=True))
+
+
+def test_legendre_hold_is_exact_for_a_quadratic_input():
+    """The "legendre" hold: input a0 + a1 (2σ−1) + a2 (6σ²−6σ+1) over the step, taps = the
+    three coefficients; state at the end and mean over the step against quadrature."""
+    from scipy.integrate import quad_vec
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(5)
+    A, B, dt = rng.normal(size=(4, 4)), rng.normal(size=(4, 2)), 0.1
+    d = discretize(A, B, dt, hold="legendre", average=True)
+    a = rng.normal(size=(3, 2))
+
+    def u(s):
+        g = s / dt
+        return a[0] + a[1] * (2 * g - 1) + a[2] * (6 * g * g - 6 * g + 1)
+
+    x_end = quad_vec(lambda s: expm(A * (dt - s)) @ B @ u(s), 0, dt)[0]
+    np.testing.assert_allclose(np.einsum("jnm,jm->n", d.G, a), x_end, atol=1e-12)
+    mean = quad_vec(lambda t: quad_vec(lambda s: expm(A * (t - s)) @ B @ u(s), 0, t)[0], 0, dt)[0] / dt
+    np.testing.assert_allclose(np.einsum("jnm,jm->n", d.Gb, a), mean, atol=1e-12)
+    # taps of a record: (N, 3m) = means | first | second coefficients
+    rows = np.arange(12.0).reshape(2, 6)
+    np.testing.assert_array_equal(input_taps(rows, d.offsets, cells=True, m=2), rows.reshape(2, 3, 2))
+
+
+def _stepping_record(A, B, switch, levels, T_=T, fine=400):
+    """Interval means of x and the exact mean and Legendre coefficients of an input that steps
+    at ``switch[k]`` (fraction of interval k) from the previous level to ``levels[k]``."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    h = T_ / fine
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, B
+    E = expm(M * h)
+    x = np.zeros(n)
+    sig = (np.arange(fine) + 0.5) / fine
+    means, mom, prev = [], [], 0.0
+    for k in range(len(levels)):   # over intervals (the reference simulator, not the engine)
+        u = np.where(sig < switch[k], prev, levels[k])
+        prev = levels[k]
+        traj = [x]
+        for i in range(fine):
+            x = E[:n, :n] @ x + E[:n, n] * u[i]
+            traj.append(x)
+        traj = np.array(traj)
+        means.append((0.5 * (traj[0] + traj[-1]) + traj[1:-1].sum(axis=0)) / fine)
+        mom.append([u.mean(), 3 * np.mean(u * (2 * sig - 1)), 5 * np.mean(u * (6 * sig**2 - 6 * sig + 1))])
+    return np.array(means), np.array(mom)
+
+
+def test_legendre_hold_places_steps_inside_intervals(st):
+    """θ0 stepping at random points inside the revolutions, noise-free interval means: with its
+    Legendre coefficients output error lands near the truth; the parabola through the
+    neighbouring means (which spreads each step over three intervals) does not."""
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(8)
+    N = 160
+    lev = np.repeat(rng.choice([-1.0, 1.0], size=N) * 0.004, rng.integers(2, 6, size=N))[:N]
+    switch = np.where(np.diff(np.concatenate([[0.0], lev])) != 0, rng.uniform(0.05, 0.95, N), 0.0)
+    means, mom = _stepping_record(A, B[:, 0], switch, lev)
+    diff = np.zeros(5, bool)
+    inputs = [st.names.index(k) for k in ("X_theta0", "Z_theta0", "beta0_theta0")]
+    err = {}
+    for hold, ins in (("legendre", [mom]), ("parabolic", [mom[:, :1]]), ("zoh", [mom[:, :1]])):
+        res = output_error(st, T, ins, [means], truth * 1.05, hold=hold, average=True, differenced=diff)
+        assert res.converged, (hold, res.reason)
+        err[hold] = np.max(np.abs(res.theta[inputs] / truth[inputs] - 1))
+        # (the Ω-scale combination Z_Ω, Ω_β0, β0_Ω, β1c_Ω is weakly excited here: ~2e-3 for every hold)
+        assert np.max(np.abs(res.theta[:13] / truth - 1)) < 0.05, hold
+    assert err["legendre"] < 1e-5 and err["parabolic"] > 5e-4 and err["zoh"] > 5e-3, err

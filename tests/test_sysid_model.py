@@ -22,7 +22,7 @@ TABLE2 = {  # equation -> regressors, from the note's Table 2 / Eq. 25
 def test_default_is_eq25_table2():
     m = default_model()
     assert m.states == ("u", "w", "omega", "beta0", "beta1c")
-    assert m.inputs == ("theta0",)
+    assert m.inputs == ("theta0",) and m.moments == {"theta0": ("theta0_l1", "theta0_l2")}
     assert m.time == "t"
     assert {e.lhs: list(e.regressors) for e in m.equations} == TABLE2
     assert all(e.bias and e.kind == "state" for e in m.equations)
@@ -76,6 +76,8 @@ def test_terms_scale_value_and_structure():
     (lambda d: d["equations"].update(z={"derivative": "x"}), "key equations.z.derivative"),
     (lambda d: d["model"].update(inputs=["x"]), "key model.inputs"),
     (lambda d: d.update(outputs={"x": {"state": "q"}}), "key outputs.x.state"),
+    (lambda d: d.update(moments={"x": ["a", "b"]}), "key moments.x"),
+    (lambda d: d.update(moments={"d": ["a"]}), "key moments.d"),
 ])
 def test_errors_name_the_key(edit, key):
     d = _doc()

@@ -122,11 +122,13 @@ def write_json_atomic(doc: dict, output: str) -> None:
               help="Split a record at a time step above this many median steps (1.5: at every missing "
                    "revolution; larger values bridge gaps with interpolated inputs).")
 @click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
-@click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic"]),
+@click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"]),
               default="auto", show_default=True,
               help="Inputs between samples. Point samples: zoh, linear or cubic; interval means (the trim "
-                   "table): zoh (constant at the mean) or parabolic/quartic (keep every interval mean). "
-                   "auto: parabolic for interval means, linear for point samples.")
+                   "table): zoh (constant at the mean), parabolic/quartic (from the neighbouring means) or "
+                   "legendre (each interval's own mean and shifted-Legendre coefficients, the model's [moments] "
+                   "columns). auto: legendre for interval means with moments, else parabolic; linear for "
+                   "point samples.")
 @click.option("--segment", "segment_s", type=float, default=None,
               help="Output-error shooting segment, s (0: whole records; default: from the fastest unstable mode "
                    "of the estimate, at most --max-segment samples).")

@@ -20,7 +20,9 @@ written the same way (default: every state measured, y_i = x_i), each with its m
 computed from the two ends of the interval: lag-1 correlation −½). ``[model] sampling``
 says what a row holds: ``"sample"`` (the value at its time, default) or ``"average"`` (the
 mean over the interval it covers, e.g. one revolution; optional ``interval = [start, end]``
-columns give each interval's exact length). ``[columns]`` maps a variable to its data column
+columns give each interval's exact length; ``[moments]`` names, per input, the columns of its
+first and second shifted-Legendre coefficients over each interval, for the ``"legendre"``
+input hold). ``[columns]`` maps a variable to its data column
 (default: the variable's own name). The shipped default (``default_model.toml`` beside this
 module) is the note's Eq. 25 with Table 2's structure, read as per-revolution means with
 differenced noise on u, w and Ω.
@@ -62,7 +64,7 @@ _MODEL_KEYS = {"name", "description", "states", "inputs", "time", "record", "sam
 _EQ_KEYS = {"derivative", "response", "bias", "terms", "candidates", "fixed_zero"}
 _OUT_KEYS = {"column", "state", "terms", "bias", "noise"}
 _TERM_KEYS = {"regressor", "scale", "value", "start"}
-_TOP_KEYS = {"model", "columns", "equations", "outputs"}
+_TOP_KEYS = {"model", "columns", "moments", "equations", "outputs"}
 
 
 # -- parsing ------------------------------------------------------------------------
@@ -169,6 +171,15 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
     columns: dict[str, str] = {}
     for k in cols.data:
         columns[k] = cols.string(k)
+    mom = top.section("moments", {})
+    moments: dict[str, tuple] = {}
+    for k in mom.data:
+        if k not in inputs:
+            raise mom.fail(k, f"{k!r} is not an input of the model (inputs: {', '.join(inputs) or 'none'})")
+        pair = _names(mom, k)
+        if len(pair) != 2:
+            raise mom.fail(k, f"must name two columns (first and second Legendre coefficient), got {list(pair)!r}")
+        moments[k] = tuple(pair)
 
     eqs_sec = top.section("equations")
     if not eqs_sec.data:
@@ -271,10 +282,10 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
         outputs = [Output(s, columns.get(s, s), (Term(f"C_{s}", s, 1.0, 1.0),), False) for s in states]
 
     model = Model(name, description, states, inputs, time, record, {}, tuple(equations), tuple(outputs),
-                  path, data, sampling, interval)
+                  path, data, sampling, interval, moments)
     full_cols = {v: columns.get(v, v) for v in model.variables()}
     return Model(name, description, states, inputs, time, record, full_cols, tuple(equations),
-                 tuple(outputs), path, data, sampling, interval)
+                 tuple(outputs), path, data, sampling, interval, moments)
 
 
 def load_model(path: str | os.PathLike | None = None) -> Model:

@@ -129,6 +129,10 @@ class Model:
     interval : tuple of (str, str) or None
         Columns holding each row's interval start and end, s (averaged data: the exact length
         of every interval; optional).
+    moments : dict
+        Input -> (column of its first, column of its second shifted-Legendre coefficient over
+        each interval) (averaged data, optional: the ``"legendre"`` input hold; the trim
+        stage's ``theta0_l1``, ``theta0_l2``).
     """
 
     name: str
@@ -144,6 +148,7 @@ class Model:
     source: dict = field(default_factory=dict, compare=False, repr=False)
     sampling: str = "sample"
     interval: tuple | None = None
+    moments: dict = field(default_factory=dict)
 
     @property
     def is_state_space(self) -> bool:
@@ -228,6 +233,7 @@ class Model:
             "states": list(self.states), "inputs": list(self.inputs),
             "time": self.time, "record": self.record, "columns": dict(self.columns),
             "sampling": self.sampling, "interval": list(self.interval) if self.interval else None,
+            "moments": {k: list(v) for k, v in self.moments.items()},
             "equations": [{"name": e.name, "lhs": e.lhs, "kind": e.kind, "bias": e.bias,
                            "terms": terms(e.terms), "candidates": list(e.candidates),
                            "fixed_zero": list(e.fixed_zero)} for e in self.equations],
@@ -249,4 +255,5 @@ def model_from_dict(d: dict) -> Model:
     interval = d.get("interval")
     return Model(d.get("name", ""), d.get("description", ""), tuple(d["states"]), tuple(d["inputs"]),
                  d.get("time", "t"), d.get("record"), dict(d.get("columns", {})), eqs, outs, "", {},
-                 d.get("sampling", "sample"), tuple(interval) if interval else None)
+                 d.get("sampling", "sample"), tuple(interval) if interval else None,
+                 {k: tuple(v) for k, v in (d.get("moments") or {}).items()})

@@ -103,7 +103,7 @@ class SegmentProblem:
         Sample interval, s.
     inputs, outputs : list of ndarray (N_r, m), (N_r, q)
     segments : list of (record, start, stop)
-    hold : {"zoh", "linear", "cubic", "parabolic", "quartic"}
+    hold : {"zoh", "linear", "cubic", "parabolic", "quartic", "legendre"}
     observed : list of ndarray of bool (N_r,), optional
         Samples whose outputs are measurements (default all).
     average : bool
@@ -137,9 +137,9 @@ class SegmentProblem:
         # inputs of interval i (ctaps[i-1] = taps[i])
         taps = np.zeros((S, L, J * m))
         ctaps = np.zeros((S, L, J * m)) if self.average else None
-        rows = [input_taps(u, offs, cells=self.average).reshape(-1, J * m) for u in inputs]
+        rows = [input_taps(u, offs, cells=self.average, m=m).reshape(-1, J * m) for u in inputs]
         for s, (r, a, b) in enumerate(self.segments):  # over segments (a few per second of data)
-            U[s, :b - a] = inputs[r][a:b]
+            U[s, :b - a] = inputs[r][a:b, :m]            # ("legendre": the means, then the coefficients)
             Z[s, :b - a] = outputs[r][a:b]
             mask[s, :b - a] = True if observed is None else observed[r][a:b]
             taps[s, 1:b - a] = rows[r][a:b - 1]

@@ -97,6 +97,10 @@ class Record:
     durations : ndarray (N,) or None
         Averaged data taken as consecutive intervals: each interval's true length, s (the
         grid takes them as dt; output error corrects to first order in the difference).
+    moments : ndarray (N, 2, m) or None
+        Averaged data with the model's ``[moments]`` columns: every interval's first and
+        second shifted-Legendre coefficients of each input (zero in an inserted interval);
+        None where the data has no such columns (or NaN in them).
     observed : ndarray of bool (N,)
         Grid samples that interpolate between two consecutive usable rows at most 1.5 grid
         steps apart; False inside a gap (a dropped revolution): the sample is interpolated for
@@ -114,6 +118,7 @@ class Record:
     observed: np.ndarray | None = None
     smoothed: dict | None = None
     durations: np.ndarray | None = None
+    moments: np.ndarray | None = None
 
     def __post_init__(self):
         if self.observed is None:
@@ -126,6 +131,20 @@ class Record:
     @property
     def dt(self) -> float:
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float("nan")
+
+
+def input_matrix(record: Record, model, hold: str) -> np.ndarray:
+    """The inputs of a record as output error takes them: (N, m) values, or for the
+    ``"legendre"`` hold (N, 3m): the interval means, then the first and the second
+    shifted-Legendre coefficients (:attr:`Record.moments`)."""
+    U = np.column_stack([record.values[v] for v in model.inputs]) if model.inputs else np.zeros((record.n, 0))
+    if hold != "legendre":
+        return U
+    if record.moments is None:
+        raise IdentificationError(f"{record.name}: the legendre input hold needs the columns "
+                                  f"{[c for u in model.inputs for c in model.moments.get(u, ('?', '?'))]} "
+                                  "([moments] of the model file) without NaN")
+    return np.concatenate([U, record.moments[:, 0], record.moments[:, 1]], axis=1)
 
 
 def find_runs(t: np.ndarray, valid: np.ndarray, max_gap_s: float,
@@ -340,6 +359,10 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
             raise InputError(f"no column {', '.join(repr(c) for c in missing)} needed by model "
                              f"{model.name!r} (has: {', '.join(table.names)})", tname)
         t = np.asarray(table[model.time], dtype=float)
+        mcols = [model.moments[u][k] for k in (0, 1) for u in model.inputs] \
+            if model.inputs and all(u in getattr(model, "moments", {}) for u in model.inputs) else []
+        M = np.column_stack([np.asarray(table[c], dtype=float) for c in mcols]) \
+            if mcols and all(c in table for c in mcols) else None
         V = np.column_stack([np.asarray(table[model.column(v)], dtype=float) for v in variables]) \
             if variables else np.zeros((len(t), 0))
         Y = np.column_stack([np.asarray(table[o.column], dtype=float) for o in model.outputs]) \
@@ -364,7 +387,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         med = float(np.median(np.diff(tv)))
         rid = np.asarray(table[model.record]) if model.record else None
         for a, b in find_runs(t, valid, max_gap * med, rid):
-            runs.append((ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b]))
+            runs.append((ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b]))
             if b - a > 1:
                 steps.append(np.diff(t[a:b]))
     if not runs:
@@ -399,7 +422,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
     records: list[Record] = []
     counts: dict[int, int] = {}
     n_cells_inserted = 0
-    for ti, tname, t, V, Y, T in runs:
+    for ti, tname, t, V, Y, T, M in runs:
         d = np.diff(t)
         k = np.rint(d / dt).astype(int) if len(d) else np.zeros(0, dtype=int)
         if cells and np.all(k >= 1) and np.all(np.abs(d - k * dt) <= CELL_RTOL * dt * np.maximum(k, 1)):
@@ -420,11 +443,18 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
                 Tk = np.where(np.isfinite(Tk), Tk, est)
             dur = np.full(len(grid), dt)
             dur[idx] = Tk
+            mom = None
+            if M is not None and np.isfinite(M).all():
+                mom = np.zeros((len(grid), M.shape[1]))
+                mom[idx] = M
+                mom = mom.reshape(len(grid), 2, -1)
         elif len(d) and np.all(np.abs(d - dt) <= UNIFORM_RTOL * dt):
+            mom = None
             tg, Vg, Yg, res = t, V, Y, False
             obs = np.ones(len(t), dtype=bool)
             dur = None
         else:
+            mom = None
             m = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
             tg = t[0] + dt * np.arange(m)
             Vg, Yg, res = resample_linear(t, V, tg), resample_linear(t, Y, tg), True
@@ -445,7 +475,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
             values={v: Vg[:, j] for j, v in enumerate(variables)},
             outputs={o: Yg[:, j] for j, o in enumerate(out_names)},
             derivatives={s: xdot[:, j] for j, s in enumerate(model.states)} if xdot is not None else {},
-            resampled=res, n_raw=len(t), observed=obs, durations=dur,
+            resampled=res, n_raw=len(t), observed=obs, durations=dur, moments=mom,
             smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None))
     # a table that gave a single record: name it without the #0 suffix
     single = {ti for ti, c in counts.items() if c == 1}

@@ -48,7 +48,7 @@ def model_time_histories(tables: list, doc: dict, names: list[str] | None = None
     from samara_cli.sysid.equation_error import _reg
     from samara_cli.sysid.model import model_from_dict
     from samara_cli.sysid.output_error import predict, segment_length
-    from samara_cli.sysid.prepare import prepare_records
+    from samara_cli.sysid.prepare import input_matrix, prepare_records
     from samara_cli.sysid.statespace import structure
 
     model = model_from_dict(doc["model"])
@@ -65,14 +65,13 @@ def model_time_histories(tables: list, doc: dict, names: list[str] | None = None
     sidx = {s: i for i, s in enumerate(model.states)}
     oidx = {o.name: i for i, o in enumerate(model.outputs)}
     matched = p.get("ee_regressors", "matched") == "matched"
-    ins = [np.column_stack([r.values[v] for v in model.inputs]) if model.inputs else np.zeros((r.n, 0))
-           for r in records]
     outs = [np.column_stack([r.outputs[o.name] for o in model.outputs]) for r in records]
     average = model.sampling == "average"
     differenced = [o.noise == "differenced" for o in model.outputs]
     ee, oe = doc["equation_error"], doc.get("output_error") or {}
     solver = oe.get("solver", {})
     hold = solver.get("input_hold") or ("parabolic" if average else "linear")
+    ins = [input_matrix(r, model, hold) for r in records]
     # equation error: ẋ from the regressors, x̂ simulated as the stage did
     th_ee = np.array([ee["parameters"][k]["estimate"] if k in ee["parameters"] else 1.0 for k in st.names])
     b_ee = np.zeros((len(records), n))

@@ -61,14 +61,18 @@ class SysidParameters:
         Shorter records are not used.
     output_error : bool
         Run output error (state models only).
-    input_hold : {"auto", "zoh", "linear", "cubic", "parabolic"}
+    input_hold : {"auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"}
         Inputs between samples for output error and simulation. Point samples (model
         ``sampling = "sample"``): held (zero-order hold), linear between samples (first-order
         hold) or the cubic through the four nearest samples. Interval means (``"average"``,
-        the per-revolution trim table): constant over each interval at its mean (``"zoh"``) or
+        the per-revolution trim table): constant over each interval at its mean (``"zoh"``),
         the parabola whose means over the interval and its two neighbours are their measured
-        means (``"parabolic"``; every interval keeps its mean). ``"auto"``: parabolic for
-        interval means, linear for point samples.
+        means (``"parabolic"``; every interval keeps its mean), or the quadratic with the
+        interval's own mean and shifted-Legendre coefficients from the data (``"legendre"``,
+        the model's ``[moments]`` columns: a θ0 step inside a revolution stays where it was;
+        the parabola from the neighbours spreads it over three revolutions, which biased X_θ0
+        by −3 to −4 sd on the doublet flight). ``"auto"``: legendre for interval means where the
+        data has the moments, else parabolic; linear for point samples.
     segment_s : float or None
         Output-error shooting segment length, s; None chooses it from the fastest unstable
         mode of the estimate (re-checked as the estimate moves) and ``max_growth``, at most
@@ -134,8 +138,8 @@ class SysidParameters:
             raise ValueError("derivative must be 'savgol5' or 'fourier'")
         if self.ee_regressors not in ("matched", "raw"):
             raise ValueError("ee_regressors must be 'matched' or 'raw'")
-        if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic"):
-            raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic' or 'parabolic'")
+        if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"):
+            raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic', 'parabolic', 'quartic' or 'legendre'")
         if self.noise_covariance not in ("diagonal", "full"):
             raise ValueError("noise_covariance must be 'diagonal' or 'full'")
         if self.f_enter <= 0 or self.f_remove <= 0 or self.f_remove > self.f_enter:
@@ -251,7 +255,7 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
 def _identify(tables, model, params, names) -> dict:
     from samara_cli.sysid.equation_error import bias_name, equation_error, stepwise_structure
     from samara_cli.sysid.model import default_model
-    from samara_cli.sysid.prepare import prepare_records
+    from samara_cli.sysid.prepare import input_matrix, prepare_records
 
     model = model or default_model()
     params = params or SysidParameters()
@@ -340,8 +344,6 @@ def _identify(tables, model, params, names) -> dict:
         th_ee = np.array([start[k] for k in st.names])
         A, B, C, D = st.matrices(th_ee)
         horizon = params.response_horizon_s or min(max(r.t[-1] - r.t[0] for r in records), MAX_HORIZON_S)
-        ins = [np.column_stack([r.values[v] for v in est_model.inputs]) if est_model.inputs
-               else np.zeros((r.n, 0)) for r in records]
         outs = [np.column_stack([r.outputs[o.name] for o in est_model.outputs]) for r in records]
         longest = max(r.n for r in records)
         auto = params.segment_s is None
@@ -351,13 +353,16 @@ def _identify(tables, model, params, names) -> dict:
             seg = min(segment_length(A, dt, params.max_growth, max(10, 2 * n)) or longest,
                       params.max_segment_samples)
         average = est_model.sampling == "average"
-        hold = params.input_hold if params.input_hold != "auto" else "parabolic" if average else "linear"
+        with_moments = average and bool(est_model.inputs) and all(r.moments is not None for r in records)
+        hold = (params.input_hold if params.input_hold != "auto" else
+                ("legendre" if with_moments else "parabolic") if average else "linear")
         allowed = AVERAGE_HOLDS if average else POINT_HOLDS
         if hold not in allowed:
             raise IdentificationError(f"input hold {hold!r} does not apply to {'interval means' if average else 'point samples'}"
                                       f" (model sampling {est_model.sampling!r}; use one of {', '.join(allowed)})")
         differenced = [o.noise == "differenced" for o in est_model.outputs]
         meas = {"hold": hold, "average": average, "differenced": differenced}
+        ins = [input_matrix(r, est_model, hold) for r in records]
         durations = [r.durations for r in records] if average else None
         _, yhat_ee = predict(st, dt, ins, outs, th_ee, ee_bias, None, seg, durations=durations, **meas)
         observed = [r.observed for r in records]
@@ -421,6 +426,9 @@ HOLD_TEXT = {
                        "interval the quartic whose means over it and its four neighbours are the measured means",
     (True, "parabolic"): "interval means (the model output is the exact mean over each interval), input over each "
                          "interval the parabola whose means over it and its two neighbours are the measured means",
+    (True, "legendre"): "interval means (the model output is the exact mean over each interval), input over each "
+                        "interval the quadratic with its measured mean and shifted-Legendre coefficients (where in "
+                        "the interval the input changed)",
 }
 
 

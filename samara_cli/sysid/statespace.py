@@ -179,20 +179,27 @@ class Discrete:
         return self.G[self.offsets.index(1)] if 1 in self.offsets else np.zeros_like(self.G[0])
 
 
-HOLDS = ("zoh", "linear", "cubic", "parabolic", "quartic")
-#: samples (or cells) the input polynomial over step i passes through, offsets from i
+HOLDS = ("zoh", "linear", "cubic", "parabolic", "quartic", "legendre")
+#: samples (or cells) the input polynomial over step i passes through, offsets from i; the
+#: "legendre" hold's three taps are all of cell i: its mean and shifted-Legendre coefficients
 HOLD_OFFSETS = {"zoh": (0,), "linear": (0, 1), "cubic": (-1, 0, 1, 2), "parabolic": (-1, 0, 1),
-                "quartic": (-2, -1, 0, 1, 2)}
+                "quartic": (-2, -1, 0, 1, 2), "legendre": (0, 0, 0)}
 #: holds for point samples and for cell averages
 POINT_HOLDS = ("zoh", "linear", "cubic")
-AVERAGE_HOLDS = ("zoh", "parabolic", "quartic")
+AVERAGE_HOLDS = ("zoh", "parabolic", "quartic", "legendre")
+#: the "legendre" hold: u(σ) = a0 + a1 (2σ − 1) + a2 (6σ² − 6σ + 1) over each cell, σ ∈ [0, 1]
+LEGENDRE = np.array([[1.0, 0.0, 0.0], [-1.0, 2.0, 0.0], [1.0, -6.0, 6.0]])
 
 
 def hold_coefficients(hold: str) -> np.ndarray:
     """Coefficients c[j, k] of the basis polynomials ℓⱼ(σ) = Σₖ c[j, k] σᵏ of a hold
     (σ = (t − tᵢ)/dt ∈ [0, 1] over step i): Lagrange polynomials through the nodes
     :data:`HOLD_OFFSETS` [hold], or for ``"parabolic"`` the polynomials whose means over the
-    cells [o, o+1] are δ (histopolation: the reconstruction keeps every cell mean)."""
+    cells [o, o+1] are δ (histopolation: the reconstruction keeps every cell mean), or for
+    ``"legendre"`` the shifted Legendre polynomials 1, 2σ − 1, 6σ² − 6σ + 1 (the cell's
+    own mean and coefficients, given with the data)."""
+    if hold == "legendre":
+        return LEGENDRE.copy()
     nodes = np.asarray(HOLD_OFFSETS[hold], dtype=float)
     k = np.arange(len(nodes))[None, :]
     if hold in AVERAGE_HOLDS and hold != "zoh":
@@ -347,13 +354,20 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = 
     return assemble(E, dE, Eb[-1, :s, s:] if step_derivative else None)
 
 
-def input_taps(u: np.ndarray, offsets: tuple, cells: bool = False) -> np.ndarray:
+def input_taps(u: np.ndarray, offsets: tuple, cells: bool = False, m: int | None = None) -> np.ndarray:
     """Inputs at i + oⱼ for every step i → i+1 of a record, (N−1, J, m); with ``cells`` for
     every cell i of averaged data (the last sample is a cell too), (N, J, m).
 
     Beyond the record ends the inputs are extrapolated linearly from the two end samples (the
-    outer nodes of the cubic and parabolic holds at the first and last steps).
+    outer nodes of the cubic and parabolic holds at the first and last steps). For the
+    ``"legendre"`` hold (offsets (0, 0, 0)) ``u`` is (N, 3m): every cell's means, then its
+    first and its second shifted-Legendre coefficients (``m`` inputs each).
     """
+    if tuple(offsets) == HOLD_OFFSETS["legendre"]:
+        u = np.asarray(u, dtype=float)
+        k = u.shape[1] // 3 if m is None else m
+        taps = u.reshape(len(u), 3, k)
+        return taps if cells else taps[:-1]
     u = np.asarray(u, dtype=float).reshape(len(u), -1)
     N = len(u)
     rows = N if cells else N - 1
