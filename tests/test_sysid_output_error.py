@@ -357,3 +357,18 @@ def test_expm_matches_scipy():
         A[:, 6:, :] = 0.0                                   # block-triangular, as the augmented matrices
         ref = scipy_expm(A)
         np.testing.assert_allclose(expm(A), ref, rtol=1e-11, atol=1e-13 * np.abs(ref).max())
+
+
+def test_residual_autoregression_is_never_explosive():
+    """A projection-corrected autocovariance need not be positive definite: a Yule-Walker fit to
+    R(1)/R(0) = 1.2 is AR(1) with coefficient 1.2 (explosive, meaningless long-run variance);
+    the admissible fit is white. A genuine AR(1) of 0.6 is found as such."""
+    from samara_cli.sysid.oe_bounds import fit_autoregression, spectral_radius
+
+    bad = np.array([[[1.0]], [[1.2]], [[1.0]]])
+    A, V = fit_autoregression(bad, 500, 2)
+    assert A.shape[0] == 0 and V[0, 0] == pytest.approx(1.0)
+    good = np.array([[[0.6**k / (1 - 0.36)]] for k in range(4)])
+    A, V = fit_autoregression(good, 500, 3)
+    assert A.shape[0] == 1 and A[0, 0, 0] == pytest.approx(0.6) and spectral_radius(A) == pytest.approx(0.6)
+    assert V[0, 0] == pytest.approx(1.0)

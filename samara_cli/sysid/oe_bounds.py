@@ -200,8 +200,28 @@ def whittle(R: np.ndarray, max_order: int) -> list:
     return out
 
 
+#: largest spectral radius of an admissible residual autoregression
+MAX_RADIUS = 0.98
+
+
+def spectral_radius(A: np.ndarray) -> float:
+    """Largest |eigenvalue| of the companion matrix of the autoregression A (p, q, q) (0 for p = 0)."""
+    p = A.shape[0]
+    if p == 0:
+        return 0.0
+    q = A.shape[1]
+    F = np.zeros((p * q, p * q))
+    F[:q] = np.concatenate(list(A), axis=1)
+    F[q:, :-q] = np.eye((p - 1) * q)
+    return float(np.max(np.abs(np.linalg.eigvals(F))))
+
+
 def fit_autoregression(R: np.ndarray, n: int, max_order: int) -> tuple[np.ndarray, np.ndarray]:
-    """Yule–Walker autoregression of the order minimising AIC = n ln det V + 2 m q².
+    """Yule–Walker autoregression of the order minimising AIC = n ln det V + 2 m q², among the
+    admissible ones: innovation covariance positive definite and companion spectral radius
+    below MAX_RADIUS (a projection-corrected autocovariance need not be a positive definite
+    sequence, and a fit to one can be explosive: its long-run variance is then meaningless;
+    order 0, white, is always admissible).
 
     The autocovariances are scaled to unit variances first (the criterion is invariant; the
     recursion better conditioned). Returns (A (m, q, q), V (q, q)) in the original units."""
@@ -210,8 +230,12 @@ def fit_autoregression(R: np.ndarray, n: int, max_order: int) -> tuple[np.ndarra
     Rs = R / np.outer(d, d)
     best, fit = np.inf, None
     for m, (A, V) in enumerate(whittle(Rs, max_order)):
-        aic = n * np.linalg.slogdet(V)[1] + 2.0 * m * q * q
-        if aic < best:
+        sign, logdet = np.linalg.slogdet(V)
+        if m > 0 and (sign <= 0 or np.min(np.linalg.eigvalsh(0.5 * (V + V.T))) <= 0
+                      or spectral_radius(A) >= MAX_RADIUS):
+            continue
+        aic = n * logdet + 2.0 * m * q * q
+        if fit is None or aic < best:
             best, fit = aic, (A, V)
     A, V = fit
     return A * d[None, :, None] / d[None, None, :], V * np.outer(d, d)
