@@ -12,8 +12,10 @@ Three groups of checks, each with a stated tolerance:
 - **model**: each output-error parameter the identification itself calls well identified
   (``identified`` in model.json: corrected standard error at most ``poor_rel_se`` -- 25 % --
   of the estimate) must lie within ``MODEL_SE_FACTOR`` corrected standard errors of the
-  truth plus a modelling floor of ``MODEL_REL_FLOOR`` of its value (the per-revolution
-  averaging of states and θ0 is not the continuous model). The ones it calls poorly
+  truth plus a floor of ``MODEL_REL_FLOOR`` (2 %) of its value (the pipeline's remaining
+  systematic errors, measured by benchmarks/bench_e2e.py, are under one standard deviation
+  of the estimates; the floor keeps a flight whose s.e. is tiny from failing on them).
+  The ones it calls poorly
   identified are listed, not failed. ``enforce_model=False`` (``samara run --check
   --no-check-model``) reports the model rows without failing on them.
 
@@ -40,7 +42,7 @@ REV_TOLERANCES = {  # RMS per revolution, SI
 }
 WELL_IDENTIFIED_REL_SE = 0.25
 MODEL_SE_FACTOR = 3.0
-MODEL_REL_FLOOR = 0.05
+MODEL_REL_FLOOR = 0.02
 
 
 @dataclass(frozen=True)
