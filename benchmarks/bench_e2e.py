@@ -593,7 +593,7 @@ def _compact(results: dict) -> dict:
     return out
 
 
-def run(results: dict, tmpdir=None, flights: int = 40) -> None:
+def run(results: dict, tmpdir=None, flights: int = 100) -> None:
     """Entry point for benchmarks/bench.py (``--only e2e``): fills ``results["e2e"]`` and writes
     ``benchmarks/results_e2e.json``."""
     res = monte_carlo(flights, progress=True, keep_flights=False)
