@@ -472,7 +472,9 @@ def _oe_out(oe, st, model, records, dt, horizon, params, meas) -> dict:
                    "shooting": ("whole records, one initial state each" if len(oe.segments) == len(records) else
                                 f"multiple shooting without continuity constraints: records cut into segments of "
                                 f"at most {seg} samples ({seg * dt:.3g} s), each with its own initial state"),
-                   "segment_samples": seg, "segments": segs, "stages": oe.stages},
+                   "segment_samples": seg, "segments": segs, "stages": oe.stages,
+                   "residual_model": dict(oe.noise_model, method=oe.noise_model.get("method", "")
+                                          + "; the corrected bounds use its autocovariance over all lags")},
     }
     out.update(_analysis(A, B, C, D, model, horizon, params.response_points))
     return out
