@@ -180,3 +180,27 @@ def test_interval_rows_are_consecutive_cells_and_gaps_are_unobserved():
     np.testing.assert_allclose(r.values["u"][17], 0.5 * (cols["d_u"][16] + cols["d_u"][18]))
     np.testing.assert_allclose(r.durations[keep], T[keep])
     np.testing.assert_allclose(info["dt_s"], np.mean(np.diff(cols["t"][keep])[np.abs(np.diff(cols["t"][keep]) - 0.125) < 0.01]))
+
+
+def test_manoeuvre_lost_in_short_records_is_named():
+    """Missing revolutions cut the manoeuvre into records too short to use: if what is left
+    has no θ0 variation it is an error naming the parameters, else a warning with the share."""
+    m = default_model()
+    rng = np.random.default_rng(4)
+    n = 60
+    edges = np.arange(n + 1) * 0.125
+    cols = {"t": 0.5 * (edges[:-1] + edges[1:]), "t_start": edges[:-1], "t_end": edges[1:]}
+    for s in ("u", "w", "omega", "beta0", "beta1c"):
+        cols[f"d_{s}"] = rng.normal(size=n)
+    th = np.zeros(n)
+    th[25:32] = 0.003 * np.array([1, -1, 1, -1, 1, -1, 1])   # the manoeuvre, revolutions 25-31
+    # (a θ0 constant within a record carries nothing: each record has its own biases)
+    cols["d_theta0"] = th
+    keep = np.ones(n, bool)
+    keep[[24, 28, 32]] = False                   # dropouts around and in it: records of 3 and 3
+    with pytest.raises(IdentificationError, match="X_theta0.*--max-gap"):
+        prepare_records([Table({k: v[keep] for k, v in cols.items()})], m)
+    th[50:53] = 0.002                            # some excitation left in a long record
+    cols["d_theta0"] = th
+    _, info = prepare_records([Table({k: v[keep] for k, v in cols.items()})], m)
+    assert any(w.startswith("input 'theta0': the records too short") for w in info["warnings"])

@@ -419,9 +419,11 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
     if not np.isfinite(dt) or dt <= 0:
         raise IdentificationError("cannot determine a sample interval (every record has one sample)")
     state_idx = [variables.index(s) for s in model.states]
+    input_idx = [variables.index(u) for u in model.inputs]
     records: list[Record] = []
     counts: dict[int, int] = {}
     n_cells_inserted = 0
+    lost_excitation = np.zeros(len(input_idx))
     for ti, tname, t, V, Y, T, M in runs:
         d = np.diff(t)
         k = np.rint(d / dt).astype(int) if len(d) else np.zeros(0, dtype=int)
@@ -467,6 +469,8 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         if len(tg) < max(min_record_samples, 5):
             warnings.append(f"{rname}: record of {len(tg)} samples (t = {t[0]:.3f}..{t[-1]:.3f} s) is shorter "
                             f"than {max(min_record_samples, 5)} samples, not used")
+            if input_idx:
+                lost_excitation += np.sum((V[:, input_idx] - np.mean(V[:, input_idx], axis=0)) ** 2, axis=0)
             continue
         xdot = smoothed_derivative(Vg[:, state_idx], dt, derivative, fourier_cutoff_hz) if state_idx else None
         Vm = matched_values(Vg, dt, derivative, fourier_cutoff_hz) if state_idx and Vg.shape[1] else None
@@ -477,6 +481,23 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
             derivatives={s: xdot[:, j] for j, s in enumerate(model.states)} if xdot is not None else {},
             resampled=res, n_raw=len(t), observed=obs, durations=dur, moments=mom,
             smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None))
+    # the manoeuvre lost with the short records (dropouts in it): say so, the input derivatives
+    # are then barely identified whatever their s.e. says
+    if input_idx and records:
+        kept = np.array([np.sum((np.column_stack([r.values[u] for u in model.inputs])
+                                 - np.mean(np.column_stack([r.values[u] for u in model.inputs]), axis=0)) ** 2, axis=0)
+                         for r in records]).sum(axis=0)
+        for j, u in enumerate(model.inputs):
+            params = ", ".join(t.name for eq in model.equations for t in eq.terms if t.regressor == u and t.estimated)
+            if lost_excitation[j] > 0 and kept[j] <= 1e-12 * lost_excitation[j]:
+                raise IdentificationError(
+                    f"input {u!r} does not vary in the records long enough to use (the manoeuvre is in records "
+                    f"shorter than {max(min_record_samples, 5)} samples, cut by missing revolutions?): cannot "
+                    f"estimate {params or 'its derivatives'} (try --min-record or --max-gap 3)")
+            if lost_excitation[j] > kept[j]:
+                warnings.append(f"input {u!r}: the records too short to use held {lost_excitation[j] / (kept[j] + lost_excitation[j]):.0%}"
+                                f" of its variation (the manoeuvre was cut by missing revolutions?); the estimates of "
+                                f"{params} rest on what is left")
     # a table that gave a single record: name it without the #0 suffix
     single = {ti for ti, c in counts.items() if c == 1}
     records = [r if r.source not in single else replace(r, name=r.name.rsplit("#", 1)[0]) for r in records]
