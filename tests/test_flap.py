@@ -289,8 +289,8 @@ def test_held_theta0_moments_equal_dense_quadrature(t_step, height, seed):
         for name, L, c in (("theta0", np.ones_like(s), 1), ("theta0_l1", 2 * s - 1, 3),
                            ("theta0_l2", 6 * s * s - 6 * s + 1, 5)):
             assert out[name][k] == pytest.approx(c * np.mean(held * L), abs=2e-4 * max(abs(height), 1e-4) + 1e-12), name
-    k = int(np.searchsorted(out["t_end"], t_step))
-    if k < len(out["t"]) and t_step < 1.7 and out["t_start"][k] < t_step:
-        t_sw = t[np.searchsorted(t, t_step)]  # the held signal switches at the first frame at or after t_step
+    t_sw = t[min(np.searchsorted(t, t_step), len(t) - 1)]  # the held signal switches at the first frame at or after t_step
+    k = int(np.searchsorted(out["t_end"], t_sw))
+    if k < len(out["t"]) and t_sw < 1.7 and out["t_start"][k] < t_sw:
         ss = (t_sw - out["t_start"][k]) / out["period"][k]
         assert out["theta0_l1"][k] == pytest.approx(3 * height * ss * (1 - ss), abs=1e-12)
