@@ -135,6 +135,15 @@ def _read_ros2(path: str, topic: str, origin_ns: int, decoder: str = "auto") -> 
     return _read_ros2_mcap_ros2(path, topic, origin_ns)
 
 
+def _reraise(e: Exception, path: str, topic: str):
+    """A failure while decoding a topic as the one-line FormatError (SamaraErrors as they are)."""
+    if isinstance(e, SamaraError):
+        raise e
+    if isinstance(e, MemoryError):
+        raise FormatError("corrupt MCAP: implausible record sizes", path) from None
+    raise FormatError(f"corrupt or undecodable MCAP topic {topic} ({_msg(e)})", path) from None
+
+
 def _read_ros2_numpy(path: str, topic: str, origin_ns: int) -> MarkerLog | str:
     """The MarkerLog decoded in batches by :mod:`~samara_cli.formats.ros2cdr`, or why that does not apply.
 
@@ -163,12 +172,8 @@ def _read_ros2_numpy(path: str, topic: str, origin_ns: int) -> MarkerLog | str:
                 break
     except ros2cdr.Unsupported as e:
         return str(e)
-    except SamaraError:
-        raise
-    except MemoryError:
-        raise FormatError("corrupt MCAP: implausible record sizes", path) from None
     except Exception as e:
-        raise FormatError(f"corrupt or undecodable MCAP topic {topic} ({_msg(e)})", path) from None
+        _reraise(e, path, topic)
     if not parts:
         raise FormatError(f"topic {topic} has no messages", path)
     d = ros2cdr.merge(parts)
@@ -220,12 +225,8 @@ def _read_ros2_mcap_ros2(path: str, topic: str, origin_ns: int) -> MarkerLog:
                     rows.append(k)
                     cols.append(j)
                     pts.append((float(tr.x), float(tr.y), float(tr.z)))
-    except SamaraError:
-        raise
-    except MemoryError:
-        raise FormatError("corrupt MCAP: implausible record sizes", path) from None
     except Exception as e:
-        raise FormatError(f"corrupt or undecodable MCAP topic {topic} ({_msg(e)})", path) from None
+        _reraise(e, path, topic)
     n = len(stamps)
     xyz = np.full((n, len(index), 3), np.nan)
     if rows:
