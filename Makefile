@@ -80,16 +80,16 @@ $(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1))
 endef
 $(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
 
-$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py samara_cli/quaternion.py samara_cli/vehicle.py $(CORE) | $(INSTALLED)
 	$(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
 
-$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posefit.py samara_cli/quaternion.py $(CORE) | $(INSTALLED)
 	$(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
-$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/harmonics.py samara_cli/revolutions.py $(CORE) | $(INSTALLED)
 	$(SAMARA) flap $< $(FLAP_ARGS) -o $@
 
-$(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/turn.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/trim_steady.py samara_cli/turn.py $(CORE) | $(INSTALLED)
 	$(SAMARA) trim $< $(TRIM_ARGS) -o $@
 
 $(BUILD)/%/model.json: $(BUILD)/%/trim.parquet $(P)/sysid $(SYSID_SRC) $(CORE) | $(INSTALLED)

@@ -76,3 +76,43 @@ def test_changing_one_parameter_rebuilds_that_stage_and_after(campaign):
     # the stamp reverts: the old parameters rebuild the same stages again, nothing else
     planned = _stages_planned(_make("-n", "all", f"LOGS={logs}", f"BUILD={build}").stdout)
     assert sorted({s for s, _ in planned}) == sorted({"flap", "trim", "sysid"})
+
+
+def _imports(path: Path, repo: Path) -> set[str]:
+    """samara_cli modules a module imports (module level and inside functions), as file paths."""
+    import ast
+
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        names = []
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("samara_cli"):
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names if a.name.startswith("samara_cli")]
+        for name in names:
+            p = repo / (name.replace(".", "/") + ".py")
+            if p.exists():
+                out.add(p.relative_to(repo).as_posix())
+    return out
+
+
+@pytest.mark.parametrize("artifact, stage_module", [
+    ("pose.parquet", "samara_cli/pose.py"), ("kinematics.parquet", "samara_cli/velocity.py"),
+    ("revolutions.parquet", "samara_cli/flap.py"), ("trim.parquet", "samara_cli/trim.py"),
+])
+def test_stage_rules_depend_on_every_module_the_stage_imports(artifact, stage_module):
+    """A change to any module a stage uses must rebuild that stage's artifacts (make all)."""
+    repo = Path(__file__).resolve().parents[1]
+    text = (repo / "Makefile").read_text(encoding="utf-8")
+    rule = next(line for line in text.splitlines() if line.startswith(f"$(BUILD)/%/{artifact}:"))
+    core = {"samara_cli/table.py", "samara_cli/errors.py", "samara_cli/atomic.py", "samara_cli/vehicle.py",
+            "samara_cli/tomlfile.py"}  # (the vehicle file itself is a dependency of the pose rule)
+    seen, todo = set(), [stage_module]
+    while todo:  # transitive imports inside the package
+        m = todo.pop()
+        if m in seen:
+            continue
+        seen.add(m)
+        todo += [d for d in _imports(repo / m, repo) if not d.startswith(("samara_cli/artifacts", "samara_cli/commands"))]
+    missing = sorted(m for m in seen - core if m not in rule and not m.endswith("__init__.py"))
+    assert not missing, f"{artifact} rule lacks {missing}"
