@@ -44,8 +44,7 @@ Revolutions are dropped, reason counted in the summary, when they contain an inv
 non-finite sample or a time step over ``max_step_factor`` frame intervals (``gap``),
 fewer than ``min_samples`` samples, coverage under ``min_coverage_deg``, or a fit RMS over
 ``max_fit_rms_deg``. The summary's ``dropped_revolutions`` lists each dropped revolution
-whose two crossings are known (``rev, t_start, t_end``, its θ0 mean and Legendre
-coefficients, the reason).
+whose two crossings are known (``rev, t_start, t_end`` and the reason).
 
 References
 ----------
@@ -368,12 +367,11 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     if np.median(speed) < 0.05:
         warnings.append(f"median horizontal speed {np.median(speed):.3f} m/s: heading, hence beta1s/beta1c, "
                         "is poorly defined near hover")
-    # the dropped revolutions whose crossings are known: where they were, why, what θ0 did there
+    # the dropped revolutions whose crossings are known: where they were and why
     lost = ~keep & np.isfinite(ts) & np.isfinite(te)
     lost_revolutions = {
         "rev": np.searchsorted(cand, cand[lost]).astype(int).tolist(), "t_start": ts[lost].tolist(),
-        "t_end": te[lost].tolist(), "theta0": th0[lost].tolist(), "theta0_l1": th0_l1[lost].tolist(),
-        "theta0_l2": th0_l2[lost].tolist(), "reason": [str(r) for r in reason[lost]]}
+        "t_end": te[lost].tolist(), "reason": [str(r) for r in reason[lost]]}
     frac_drop = 1.0 - keep.mean()
     if frac_drop > 0.2:
         warnings.append(f"{100 * frac_drop:.0f}% of the complete revolutions were dropped")
