@@ -77,6 +77,9 @@ def test_drop_reasons_are_counted():
     out, summ = compute_revolutions(kin)
     d = summ["dropped"]
     assert d["gap"] == 2 and d["bad_fit"] == 2 and d["few_samples"] == 0 and d["low_coverage"] == 0
+    lost = summ["dropped_revolutions"]
+    assert sorted(zip(lost["rev"], lost["reason"], strict=True)) == [(5, "gap"), (9, "gap"), (14, "bad_fit"), (15, "bad_fit")]
+    assert np.allclose(lost["t_start"], tr["t_start"][[5, 9, 14, 15]], atol=1e-6)
     assert summ["revolutions"] + sum(d.values()) == summ["complete_revolutions"] == len(tr["t"])
     assert set(np.arange(len(tr["t"]))) - set(out["rev"]) == {5, 9, 14, 15}
     # a frame missing from the time series is a gap too
