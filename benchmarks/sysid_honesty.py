@@ -41,11 +41,12 @@ class capture_output_error:
     def __enter__(self):
         import samara_cli.sysid.output_error as oe
 
-        self.results, self._mod, self._orig = [], oe, oe.output_error
+        self.results, self.calls, self._mod, self._orig = [], [], oe, oe.output_error
 
         def wrapped(*a, **k):
             res = self._orig(*a, **k)
             self.results.append(res)
+            self.calls.append((a, k))
             return res
 
         oe.output_error = wrapped
@@ -54,6 +55,20 @@ class capture_output_error:
     def __exit__(self, *exc):
         self._mod.output_error = self._orig
         return False
+
+    def gain_from_truth(self, truth_structural) -> float:
+        """Negative log-likelihood of the last estimate minus that of the same fit started from
+        the truth (structural parameters; biases and initial states as before). Positive: the
+        solver stopped short of an optimum it could reach (a diagnostic, not a method). NaN
+        when the two fits end on different shooting segments (the segment length follows the
+        estimate), whose likelihoods do not compare."""
+        a, k = self.calls[-1]
+        a = list(a)
+        a[4] = np.asarray(truth_structural, float)
+        res = self._orig(*a, **dict(k, starts=None))
+        if list(res.segments) != list(self.results[-1].segments):
+            return float("nan")
+        return float(self.results[-1].cost - res.cost)
 
 
 def coverage_stats(E, S, SC, truth, names, SA=None) -> dict:
@@ -146,11 +161,14 @@ def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int =
 
 
 def monte_carlo_averaged(flights: int = 100, records: int = 2, n: int = 200, seed: int = 11,
-                         unstable: bool = False) -> dict:
+                         unstable: bool = False, check_optimum: bool = True) -> dict:
     """Coverage on revolution means with differenced noise on u, w, Ω (the shipped model, as the
     trim stage gives the data): exact interval means for an input constant over each interval;
     input hold "zoh" (exact for these flights). ``unstable``: Table 2's own model under a
-    stabilising loop (closed-loop data, multiple shooting)."""
+    stabilising loop (closed-loop data, multiple shooting). ``check_optimum``: also fit every
+    flight from the truth and report how much likelihood that start gains over the estimate
+    (``truth_start_gain``: a solver stopping short shows there; it found 6.3 in one flight and
+    > 0.05 in 42 of 100 before the weak-direction fix of the output-error iteration)."""
     from samara_cli.sysid import SysidParameters, default_model, identify
     from samara_cli.sysid.statespace import structure
 
@@ -162,7 +180,7 @@ def monte_carlo_averaged(flights: int = 100, records: int = 2, n: int = 200, see
     A, B, _, _ = st.matrices(truth)
     K = stabilising_gain(A, B[:, 0]) if unstable else None
     rng = np.random.default_rng(seed)
-    est, se, sec, sea, orders, converged = [], [], [], [], [], 0
+    est, se, sec, sea, orders, converged, gains = [], [], [], [], [], 0, []
     t0 = time.perf_counter()
     for _ in range(flights):
         tabs = []
@@ -180,7 +198,20 @@ def monte_carlo_averaged(flights: int = 100, records: int = 2, n: int = 200, see
         sec.append([p[k]["se_corrected"] for k in names])
         sea.append(_oe_arrays(cap.results[-1], st.names, names)[3])
         orders.append(cap.results[-1].noise_model["order"])
-    return {"flights": flights, "records_per_flight": records, "revolutions_per_record": n, "dt_s": DT,
+        if check_optimum:
+            tc = time.perf_counter()
+            gains.append(cap.gain_from_truth(np.array([tr[k] for k in st.names])))
+            t0 += time.perf_counter() - tc          # the check is not part of the wall time
+    extra = {}
+    if check_optimum:
+        g = np.array(gains)
+        ok = np.isfinite(g)
+        g = g[ok] if ok.any() else np.zeros(1)
+        extra["truth_start_gain"] = {"flights_compared": int(ok.sum()),
+                                     "mean": round(float(g.mean()), 4), "max": round(float(g.max()), 4),
+                                     "min": round(float(g.min()), 4),
+                                     "flights_over_0.01": int(np.sum(g > 0.01)), "flights_over_0.05": int(np.sum(g > 0.05))}
+    return {**extra, "flights": flights, "records_per_flight": records, "revolutions_per_record": n, "dt_s": DT,
             "model": "Table 2 (unstable) under a stabilising loop" if unstable else "Table 2 with X_u < 0 (stable)",
             "noise": "differenced on u, w, omega; white on beta0, beta1c (the sample logs' levels"
                      + (")" if unstable else " x 3)"),

@@ -372,3 +372,65 @@ def test_residual_autoregression_is_never_explosive():
     A, V = fit_autoregression(good, 500, 3)
     assert A.shape[0] == 1 and A[0, 0, 0] == pytest.approx(0.6) and spectral_radius(A) == pytest.approx(0.6)
     assert V[0, 0] == pytest.approx(1.0)
+
+
+def _averaged_flight(A, B, rng, N=200, scale=3.0):
+    """Revolution means of the shipped model's flights, from an independent reference simulator
+    (the state's integral over each interval by expm of the augmented system, input constant
+    over it), with the pipeline's noise: differenced on u, w, Ω, white on β0, β1c."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    M = np.zeros((2 * n + 1, 2 * n + 1))
+    M[:n, :n], M[:n, 2 * n] = A, B
+    M[n:2 * n, :n] = np.eye(n)
+    E = expm(M * DT)
+    Phi, G, Psi, H = E[:n, :n], E[:n, 2 * n], E[n:2 * n, :n] / DT, E[n:2 * n, 2 * n] / DT
+    u = np.repeat(rng.choice([-1.0, 1.0], size=N) * 0.004, rng.integers(3, 9, size=N))[:N]
+    x = rng.normal(size=n) * np.array([0.02, 0.02, 0.3, 0.002, 0.002])
+    means = np.empty((N, n))
+    for k in range(N):          # over intervals (the reference simulator)
+        means[k] = Psi @ x + H * u[k]
+        x = Phi @ x + G * u[k]
+    sig = np.array([1.0e-3, 2.2e-3, 1.07e-2, 3.1e-4, 7.0e-4]) * scale
+    diff = np.array([True, True, True, False, False])
+    e = rng.normal(size=(N + 1, n)) * sig / np.sqrt(2.0)
+    return u[:, None], means + np.where(diff, np.diff(e, axis=0), rng.normal(size=(N, n)) * sig)
+
+
+def test_converges_along_weakly_identified_directions(st):
+    """Revolution means with differenced noise (the shipped model): the information matrix's
+    weakest direction (β0_Ω with β0_θ0) has a relative curvature ~1e-8, below what
+    single-precision sensitivities, an unscaled pseudo-inverse or a step damped by λ ≫ 1e-8
+    can see. Levenberg–Marquardt once stopped there on a small damped step, 3.8 short of the
+    maximum likelihood. Checked by an independent optimiser: scipy's BFGS on the same cost
+    (initial states and offsets profiled out), in coordinates whitened by the Cramér–Rao
+    bound, started at the estimate, finds nothing better."""
+    from scipy.optimize import minimize
+
+    from samara_cli.sysid.oe_solver import LMFit
+
+    truth = _theta(st, STABLE)
+    A, B, _, _ = st.matrices(truth)
+    rng = np.random.default_rng(5)
+    recs = [_averaged_flight(A, B[:, 0], rng) for _ in range(2)]
+    start = truth * (1 + 0.2 * rng.normal(size=13))
+    diff = [True, True, True, False, False]
+    ins, outs = [r[0] for r in recs], [r[1] for r in recs]
+    res = output_error(st, DT, ins, outs, start, average=True, differenced=diff)
+    assert res.converged, res.reason
+    P = SegmentProblem(st, DT, ins, outs, res.segments, "zoh", None, True, diff)
+    fit = LMFit(P, False, np.zeros(5))
+    Lc = np.linalg.cholesky(res.cov)
+
+    def cost(z):
+        g = res.theta + Lc @ z
+        x = P.with_offsets(g, res.x0_boundary)
+        V = P.simulate(g, x)[2]
+        for _ in range(4):      # the locals enter linearly: a few Gauss–Newton steps profile them
+            x, V = P.refine_locals(g, x, V, P.N, True, False, fit.floor)
+        return fit.cost(V) - res.cost
+
+    assert abs(cost(np.zeros(len(res.theta)))) < 1e-6
+    m = minimize(cost, np.zeros(len(res.theta)), method="BFGS", options={"eps": 1e-5, "gtol": 1e-4, "maxiter": 60})
+    assert -m.fun < 1e-3, f"BFGS raised the log-likelihood by {-m.fun:.3g} from the estimate"

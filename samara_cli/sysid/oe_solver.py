@@ -48,7 +48,16 @@ def schur_solve(Mgg, Mgl, Mll, gg, gl, lam):
     G = Dinv @ Mlg                                              # Mll^-1 Mlg
     Sch = Dgg - np.tensordot(Mgl, G, axes=([0, 2], [0, 1]))
     rhs = gg - np.tensordot(Mgl, Dinv @ gl, axes=([0, 2], [0, 1]))
-    dg = np.linalg.lstsq(Sch, rhs, rcond=None)[0] if Sch.size else np.zeros_like(gg)
+    if Sch.size:
+        # Jacobi-scaled: the parameters' scales differ by many orders of magnitude, and an
+        # unscaled pseudo-inverse (rcond ~ 1e-15 of the largest singular value) would drop a
+        # weakly identified but well-defined direction (condition 1e18 unscaled, 1e8 scaled in
+        # the shipped model), so that Gauss–Newton never moves along it
+        ds = np.sqrt(np.abs(np.diag(Sch)))
+        ds = np.where(ds > 0, ds, 1.0)
+        dg = np.linalg.lstsq(Sch / np.outer(ds, ds), rhs / ds[:, None], rcond=None)[0] / ds[:, None]
+    else:
+        dg = np.zeros_like(gg)
     dl = Dinv @ (gl - Mlg @ dg)
     return dg, dl, Sch, G
 
@@ -121,8 +130,9 @@ class LMFit:
 
     #: also try the local parameters re-solved after each step (variable projection)
     varpro = True
-    #: double-precision sensitivities in the iterations (single precision is ample for a step
-    #: direction; the final statistics always use double)
+    #: double-precision sensitivities in all iterations (single precision is ample for a step
+    #: direction until the iteration stops; it is then confirmed and finished in double, and
+    #: the final statistics always use double)
     precise = False
 
     def __init__(self, P: SegmentProblem, full: bool, floor: np.ndarray):
@@ -136,6 +146,12 @@ class LMFit:
         Vf = V.reshape(-1, V.shape[-1])
         return 0.5 * float(np.einsum("ia,ab,ib->", Vf, Ri, Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
 
+    @staticmethod
+    def _norm2(Mgg, Mgl, Mll, dg, dl) -> float:
+        """δᵀMδ of a step (global and local parts)."""
+        return float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
+                     + np.einsum("si,sij,sj->", dl, Mll, dl))
+
     def run(self, g, xs, max_iterations: int, tol: float):
         """Levenberg–Marquardt on the global and local parameters together, with the local
         ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
@@ -144,7 +160,9 @@ class LMFit:
         variable projection, which removes the slow linear convergence that the coupling of
         many initial states to the dynamics otherwise causes). The damping follows the gain
         ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
-        doubled, then redoubled, on a failed step). Returns (g, loc, cost history, converged,
+        doubled, then redoubled, on a failed step). Convergence is judged on the undamped
+        Gauss–Newton step (Newton decrement), not on the damped one; a stop in single
+        precision switches to double-precision sensitivities and goes on. Returns (g, loc, cost history, converged,
         reason, iterations)."""
         P = self.P
         V = P.simulate(g, xs)[2]
@@ -156,53 +174,65 @@ class LMFit:
             raise IdentificationError("output error: the starting model diverges in simulation "
                                       "(unstable over the segments used); use shorter segments (--segment)")
         lam, nu = 1e-3, 2.0
+        precise, since = self.precise, 0
         converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
         for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
-            _, _, V, sens = P.simulate(g, xs, jac=True, precise=self.precise)
+            _, _, V, sens = P.simulate(g, xs, jac=True, precise=precise)
             R = noise_covariance(V, P.N, self.full, self.floor)     # re-estimated at every iteration
             Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
             gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
             dgg, dll = np.diag(Mgg), np.einsum("sii->si", Mll)
-            for _ in range(16):
-                dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
-                # the linearised local update, and the exact re-solve of the locals (variable
-                # projection): the better of the two
-                xt = xs + dl
-                Vt = P.simulate(g + dg, xt)[2]
-                c_try = self.cost(Vt)
-                pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
-                if self.varpro and np.isfinite(c_try):
-                    xp, Vp = P.refine_locals(g + dg, xt, Vt, P.N, not self.full, self.full, self.floor)
-                    c_p = self.cost(Vp)
-                    if c_p < c_try:
-                        xt, c_try = xp, c_p
-                if c_try < history[-1]:
-                    rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
-                    lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
-                    nu = 2.0
-                    break
-                lam *= nu
-                nu *= 2.0
+            # the undamped Gauss–Newton step (its M-norm is the Newton decrement): convergence
+            # is judged on it, not on the damped step, which a large damping λ makes small
+            # along a weakly identified direction (relative curvature ≪ λ) however far the
+            # optimum is along it
+            dg0, dl0 = lm_step(Mgg, Mgl, Mll, ggq, glq, 0.0, P.N, not self.full)
+            gn2 = self._norm2(Mgg, Mgl, Mll, dg0, dl0)
+            stop = None
+            if gn2 < tol ** 2:
+                # (negative: the single-precision normal matrix is not positive definite along
+                # a direction weaker than its rounding, relative curvature below ~1e-7)
+                stop = f"Gauss–Newton step below {tol:g} standard deviations"
             else:
-                converged = True
-                reason = "the cost cannot be decreased further (minimum to machine precision)"
-                break
-            step = float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
-                         + np.einsum("si,sij,sj->", dl, Mll, dl))
-            g, xs = g + dg, xt
-            history.append(c_try)
-            rel = abs(history[-1] - history[-2]) / max(abs(history[-1]), P.N)
-            if np.sqrt(max(step, 0.0)) < tol:
-                converged, reason = True, f"step below {tol:g} standard deviations"
-                break
-            if rel < 1e-12:
-                converged, reason = True, "relative change of the cost below 1e-12"
-                break
-            if len(history) > STALL_ITERATIONS and history[-STALL_ITERATIONS - 1] - history[-1] < STALL_COST:
-                # crawling along a flat valley: a likelihood gain of Δ is √(2Δ) standard
-                # deviations along the step, here under 0.05 over the last iterations
-                converged = True
-                reason = (f"the likelihood gained less than {STALL_COST:g} over {STALL_ITERATIONS} iterations "
-                          "(within 0.05 standard deviations of the optimum along the valley)")
-                break
+                for _ in range(16):
+                    dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
+                    # the linearised local update, and the exact re-solve of the locals (variable
+                    # projection): the better of the two
+                    xt = xs + dl
+                    Vt = P.simulate(g + dg, xt)[2]
+                    c_try = self.cost(Vt)
+                    pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
+                    if self.varpro and np.isfinite(c_try):
+                        xp, Vp = P.refine_locals(g + dg, xt, Vt, P.N, not self.full, self.full, self.floor)
+                        c_p = self.cost(Vp)
+                        if c_p < c_try:
+                            xt, c_try = xp, c_p
+                    if c_try < history[-1]:
+                        rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
+                        lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
+                        nu = 2.0
+                        break
+                    lam *= nu
+                    nu *= 2.0
+                else:
+                    stop = "the cost cannot be decreased further (minimum to machine precision)"
+            if stop is None:
+                g, xs = g + dg, xt
+                history.append(c_try)
+                rel = abs(history[-1] - history[-2]) / max(abs(history[-1]), P.N)
+                if rel < 1e-12:
+                    stop = "relative change of the cost below 1e-12"
+                elif len(history) - since > STALL_ITERATIONS and history[-STALL_ITERATIONS - 1] - history[-1] < STALL_COST:
+                    # crawling along a flat valley: a likelihood gain of Δ is √(2Δ) standard
+                    # deviations along the step, here under 0.05 over the last iterations
+                    stop = (f"the likelihood gained less than {STALL_COST:g} over {STALL_ITERATIONS} iterations "
+                            "(within 0.05 standard deviations of the optimum along the valley)")
+            if stop is not None:
+                if precise:
+                    converged, reason = True, stop
+                    break
+                # single-precision sensitivities resolve directions down to a relative
+                # curvature of ~1e-7 only (the weakest of the shipped model is ~1e-8): every
+                # stop is confirmed, and the iteration finished, in double precision
+                precise, since, lam, nu = True, len(history) - 1, min(lam, 1e-3), 2.0
         return g, xs, history, converged, reason, it

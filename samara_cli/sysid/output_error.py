@@ -45,12 +45,20 @@ What it does
   Gauss–Newton step of their own (variable projection, kept when it lowers J). The
   per-segment local parameters are eliminated by a Schur complement (block-diagonal), so an
   iteration costs O(N) whatever the number of segments; the sensitivities of the iterations
-  are single precision (the final bounds double).
-- Convergence: the accepted step is below ``tol`` standard deviations (√(δᵀMδ) < tol), or the
-  cost changes by less than 1e-12 relative, or by less than 1e-3 over five steps (crawling
-  along a flat valley of the likelihood: a gain of Δ is √(2Δ) standard deviations, so the
-  estimate is within 0.05 of them of the optimum along it); otherwise the iteration limit, or
-  a cost that cannot be decreased, is reported (``converged=False``).
+  are single precision until the iteration stops, then double (and for the final bounds).
+- Convergence: the *undamped* Gauss–Newton step is below ``tol`` standard deviations
+  (√(δᵀMδ) < tol, the Newton decrement: zero at any stationary point whatever the curvature),
+  or the cost changes by less than 1e-12 relative, or by less than 1e-3 over five steps
+  (crawling along a flat valley of the likelihood: a gain of Δ is √(2Δ) standard deviations,
+  so the estimate is within 0.05 of them of the optimum along it); otherwise the iteration
+  limit, or a cost that cannot be decreased, is reported (``converged=False``). Not the
+  damped step: the shipped model's weakest direction (β0_Ω with β0_θ0, Z_β0, Ω_β0, β1c_β0) has
+  a curvature ~1e-8 relative to the diagonal of M, so the step along it is damped by
+  ~1e-8/λ and a step-size test stopped there with the likelihood still up to several units
+  short. For the same reason the step is solved Jacobi-scaled (unscaled, the condition is
+  ~1e18 and a pseudo-inverse drops that direction), and every stop of the single-precision
+  iterations (which resolve relative curvatures down to ~1e-7 only) is confirmed, and the
+  iteration finished, with double-precision sensitivities.
 - Bounds (:mod:`.oe_bounds`): Cramér–Rao M⁻¹, M = Σ SᵀR⁻¹S, scaled by Nq/(Nq − p) for the p
   parameters fitted (with many short segments the initial states take a noticeable share of
   the degrees of freedom, and R̂ = Σvvᵀ/N is low by that share); and the colored-residual
@@ -229,7 +237,7 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
     max_iterations : int
         Iteration limit of the final fit (each continuation stage gets half of it).
     tol : float
-        Convergence when the step is below ``tol`` standard deviations.
+        Convergence when the undamped Gauss–Newton step is below ``tol`` standard deviations.
     noise : {"diagonal", "full"}
         Form of the residual covariance R.
     x0 : ndarray (S, n), optional
