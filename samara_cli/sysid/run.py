@@ -95,7 +95,7 @@ class SysidParameters:
     max_iterations : int
         Output-error iteration limit.
     tolerance : float
-        Output-error convergence: step below this many standard deviations.
+        Output-error convergence: undamped Gauss–Newton step below this many standard deviations.
     noise_covariance : {"diagonal", "full"}
         Output-error residual covariance form.
     response_horizon_s : float or None
