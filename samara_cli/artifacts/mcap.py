@@ -10,7 +10,9 @@ Layout:
 - header ``library`` = ``samara <version>``; log_time = ``t`` in ns (row index when there is
   no ``t``), so Foxglove plots the table in the log's time base.
 
-Deterministic: no wall-clock time is written; the same table gives the same bytes.
+Written by :mod:`samara_cli.artifacts.mcapwrite` (whole blocks of rows per call, zstd chunks of
+~1 MB, all channels merged in log-time order, each keeping its row order). Deterministic: no
+wall-clock time is written; the same table gives the same bytes.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from samara_cli.table import Table, canonical_json
 LIBRARY = f"samara {__version__}"
 _JSON_TYPES = {"f": ["number", "null"], "i": "integer", "b": "boolean"}
 _DTYPES = {"f": "float64", "i": "int64", "b": "bool"}
+ROW_BLOCK = 65536          # rows per block of messages built and written at once
 
 
 def table_schema(table: Table, stage: str) -> dict[str, Any]:
@@ -42,28 +45,45 @@ def table_schema(table: Table, stage: str) -> dict[str, Any]:
             "type": "object", "properties": props, "required": table.names, "additionalProperties": False}
 
 
-def _row_messages(table: Table) -> list[bytes]:
-    """One compact JSON object per row, built column-wise by Arrow (no per-row Python
-    formatting): floats in their shortest round-trip form, NaN and ±inf as null."""
+def _row_text(table: Table, a: int, b: int):
+    """Rows ``a:b`` as compact JSON objects in one Arrow string array, built column-wise (no
+    per-row Python formatting): floats in their shortest round-trip form, NaN and ±inf as null."""
     import pyarrow as pa
     import pyarrow.compute as pc
 
-    if table.n_rows == 0:
-        return []
+    if len(table.names) == 0:
+        return pa.array([b"{}"] * (b - a), type=pa.large_binary())
     parts: list = []
     for i, n in enumerate(table.names):
-        c = table.columns[n]
-        arr = pa.array(c)
-        text = pc.cast(arr, pa.string())
+        c = table.columns[n][a:b]
+        text = pc.cast(pa.array(c), pa.string())
         if c.dtype.kind == "f":
             text = pc.if_else(pa.array(~np.isfinite(c)), pa.scalar("null"), text)
         parts.append(pa.scalar(("{" if i == 0 else ",") + json.dumps(n) + ":"))
         parts.append(text)
     parts.append(pa.scalar("}"))
-    if len(table.names) == 0:
-        return [b"{}"] * table.n_rows
-    joined = pc.binary_join_element_wise(*parts, "")
-    return [s.encode() for s in joined.to_pylist()]
+    return pc.binary_join_element_wise(*parts, "")
+
+
+def _row_blocks(table: Table, ns: np.ndarray):
+    from samara_cli.artifacts.mcapwrite import MessageBlock
+
+    for a in range(0, table.n_rows, ROW_BLOCK):
+        b = min(table.n_rows, a + ROW_BLOCK)
+        yield MessageBlock.from_arrow(ns[a:b], _row_text(table, a, b))
+
+
+def _list_blocks(messages):
+    """(log_time_ns, bytes) pairs (a list or :class:`samara_cli.report.foxglove.Messages`) in blocks."""
+    from samara_cli.artifacts.mcapwrite import MessageBlock
+
+    if hasattr(messages, "times") and hasattr(messages, "data"):
+        times, data = messages.times, messages.data
+    else:
+        pairs = list(messages)
+        times, data = [p[0] for p in pairs], [p[1] for p in pairs]
+    for a in range(0, len(times), ROW_BLOCK):
+        yield MessageBlock.from_list(np.asarray(times[a:a + ROW_BLOCK], dtype=np.int64), data[a:a + ROW_BLOCK])
 
 
 def log_times_ns(table: Table) -> np.ndarray:
@@ -78,7 +98,12 @@ def log_times_ns(table: Table) -> np.ndarray:
 
 
 def write_mcap(table: Table, path: str | os.PathLike) -> None:
-    from mcap.writer import CompressionType, Writer
+    """Write ``table`` as an MCAP artifact (layout in the module docstring), atomically.
+
+    Messages of all channels are merged in log-time order (each channel keeps its row order) and
+    written by :class:`samara_cli.artifacts.mcapwrite.McapWriter` a block of rows at a time.
+    """
+    from samara_cli.artifacts.mcapwrite import McapWriter, write_streams
 
     stage = str(table.meta.get("stage") or "table")
     schema = canonical_json(table_schema(table, stage)).encode()
@@ -91,18 +116,14 @@ def write_mcap(table: Table, path: str | os.PathLike) -> None:
 
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD)
-            w.start(profile="", library=LIBRARY)
-            sid = w.register_schema(name=f"samara.{stage}", encoding="jsonschema", data=schema)
-            cid = w.register_channel(topic=f"/samara/{stage}", message_encoding="json", schema_id=sid,
-                                     metadata={"unit_source": "schema"})
-            for i, (ts, msg) in enumerate(zip(log_times_ns(table).tolist(), _row_messages(table), strict=True)):
-                w.add_message(channel_id=cid, log_time=ts, data=msg, publish_time=ts, sequence=i)
+            w = McapWriter(f, library=LIBRARY)
+            sid = w.add_schema(f"samara.{stage}", "jsonschema", schema)
+            cid = w.add_channel(f"/samara/{stage}", "json", sid, {"unit_source": "schema"})
+            streams = [(cid, _row_blocks(table, log_times_ns(table)))]
             for topic, schema_name, schema_data, messages in extras:
-                xs = w.register_schema(name=schema_name, encoding="jsonschema", data=schema_data)
-                xc = w.register_channel(topic=topic, message_encoding="json", schema_id=xs)
-                for i, (ts, msg) in enumerate(messages):
-                    w.add_message(channel_id=xc, log_time=int(ts), data=msg, publish_time=int(ts), sequence=i)
+                xs = w.add_schema(schema_name, "jsonschema", schema_data)
+                streams.append((w.add_channel(topic, "json", xs), _list_blocks(messages)))
+            write_streams(w, streams)
             w.add_metadata("samara", {"provenance": canonical_json(table.meta),
                                       "columns": json.dumps(columns, separators=(",", ":"))})
             w.finish()

@@ -22,23 +22,25 @@ channels run at ≤ ``scene_rate_hz``; frames without a finite pose are left out
 ``/samara/cg_pose``. Metadata records ``samara.<stage>`` hold each artifact's provenance,
 ``samara.model`` the model file, ``samara.export`` the parameters and channel list.
 
-Messages are merged in log-time order and built in blocks of rows (memory stays bounded on
-1-hour logs). Deterministic: the same run folder gives the same bytes.
+Messages are built in blocks of rows and handed to :mod:`samara_cli.artifacts.mcapwrite` a block
+at a time (no Python call per message in the writer), merged in log-time order (ties by the
+channel order above; memory stays bounded on 1-hour logs). Deterministic: the same run folder
+gives the same bytes.
 """
 
 from __future__ import annotations
 
-import heapq
 import json
 import math
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from samara_cli import __version__
+from samara_cli.artifacts.mcapwrite import McapWriter, MessageBlock, write_streams
 from samara_cli.atomic import atomic_path
 from samara_cli.report import foxglove as fx
 from samara_cli.report import scene as sc
@@ -75,7 +77,7 @@ class Channel:
     topic: str
     schema_name: str
     schema: bytes
-    messages: Iterable[tuple[int, bytes]]
+    blocks: Iterable[MessageBlock]
     count: int
     first_ns: int | None
     last_ns: int | None
@@ -129,37 +131,58 @@ def signal_schema(table: Table, title: str) -> dict:
             "properties": p, "required": r, "additionalProperties": False}
 
 
-def _template(tree, order: list[str]) -> str:
-    parts = []
-    for k, v in tree:
-        key = json.dumps(k).replace("%", "%%")
+def _pieces(tree, lits: list[str], order: list[str]) -> None:
+    """The row text as literals around the values: ``lits[0] v0 lits[1] v1 ... lits[-1]``."""
+    lits[-1] += "{"
+    for i, (k, v) in enumerate(tree):
+        lits[-1] += ("," if i else "") + json.dumps(k) + ":"
         if isinstance(v, list):
-            parts.append(f"{key}:{_template(v, order)}")
+            _pieces(v, lits, order)
         else:
             order.append(v)
-            parts.append(f"{key}:%s")
-    return "{" + ",".join(parts) + "}"
+            lits.append("")
+    lits[-1] += "}"
 
 
-def _as_text(col: np.ndarray) -> list[str]:
-    if col.dtype.kind == "b":
-        return np.where(col, "true", "false").tolist()
-    if col.dtype.kind == "i":
-        return list(map(str, col.tolist()))
-    out = list(map(repr, col.tolist()))
-    for i in np.flatnonzero(~np.isfinite(col)).tolist():
-        out[i] = "null"
-    return out
+def _text(col: np.ndarray):
+    """One column as JSON text in an Arrow string array (shortest round-trip floats, NaN/±inf -> null)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    text = pc.cast(pa.array(col), pa.string())
+    if col.dtype.kind == "f":
+        text = pc.if_else(pa.array(~np.isfinite(col)), pa.scalar("null"), text)
+    return text
 
 
-def signal_messages(table: Table, ns: np.ndarray) -> Iterator[tuple[int, bytes]]:
-    """Nested JSON row messages, built one block of rows at a time (exact float repr, NaN -> null)."""
+def signal_messages(table: Table, ns: np.ndarray) -> Iterator[MessageBlock]:
+    """Nested JSON row messages, built column-wise by Arrow one block of rows at a time (no Python
+    per row or value): floats in their shortest round-trip form, NaN and ±inf as null."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     order: list[str] = []
-    tpl = _template(_tree(table.names), order)
+    lits = [""]
+    _pieces(_tree(table.names), lits, order)
     cols = [np.asarray(table.columns[n]) for n in order]
     for a, b in fx.iter_blocks(table.n_rows):
-        msgs = fx.format_rows(tpl, [_as_text(c[a:b]) for c in cols], b - a)
-        yield from zip(ns[a:b].tolist(), msgs, strict=True)
+        if not cols:
+            yield MessageBlock.from_list(ns[a:b], [lits[0].encode()] * (b - a))
+            continue
+        parts: list = []
+        for lit, c in zip(lits, cols, strict=False):
+            if lit:
+                parts.append(pa.scalar(lit))
+            parts.append(_text(c[a:b]))
+        if lits[-1]:
+            parts.append(pa.scalar(lits[-1]))
+        yield MessageBlock.from_arrow(ns[a:b], pc.binary_join_element_wise(*parts, ""))
+
+
+def list_blocks(times: Sequence[int], data: Sequence[bytes], block: int = fx.BLOCK_ROWS) -> Iterator[MessageBlock]:
+    """Messages given as parallel lists, as blocks for the writer."""
+    for a in range(0, len(times), block):
+        yield MessageBlock.from_list(np.asarray(times[a:a + block], dtype=np.int64), data[a:a + block])
 
 
 def table_times(table: Table) -> np.ndarray:
@@ -196,7 +219,7 @@ def markers_channel(markers: Table, p: ExportParameters) -> Channel | None:
     sub = [x[rows] for x in xyz]
     colors = [MARKER_COLORS[i % len(MARKER_COLORS)] for i in range(len(names))]
 
-    def gen() -> Iterator[tuple[int, bytes]]:
+    def gen() -> Iterator[MessageBlock]:
         for a, b in fx.iter_blocks(len(rows), 8192):
             spheres = sc.sphere_lists([s[a:b] for s in sub], colors, p.marker_diameter_m)
             pts = []
@@ -208,6 +231,7 @@ def markers_channel(markers: Table, p: ExportParameters) -> Channel | None:
                                                               len(idx)), strict=True):
                     txt[i] = m.decode()
                 pts.append(txt)
+            msgs = []
             for i in range(b - a):
                 p_row = [x[i] for x in pts if x[i]]
                 line = ('[{"type":1,"pose":{"position":{"x":0,"y":0,"z":0},"orientation":{"x":0,"y":0,"z":0,'
@@ -215,7 +239,8 @@ def markers_channel(markers: Table, p: ExportParameters) -> Channel | None:
                         + sc.color_json((0.85, 0.85, 0.85, 0.9)) + ',"colors":[],"indices":[]}]'
                         if len(p_row) >= 2 else "[]")
                 ent = sc.entity_json(int(ns[a + i]), fx.WORLD, "markers", spheres=f"[{spheres[i]}]", lines=line)
-                yield int(ns[a + i]), sc.scene_update([ent])
+                msgs.append(sc.scene_update([ent]))
+            yield MessageBlock.from_list(ns[a:b], msgs)
 
     return Channel("/samara/markers_3d", "foxglove.SceneUpdate", fx.schema_bytes("foxglove.SceneUpdate"), gen(),
                    len(rows), int(ns[0]) if len(ns) else None, int(ns[-1]) if len(ns) else None,
@@ -281,7 +306,7 @@ def scene_channel(run: Run, p: ExportParameters) -> Channel | None:
     if not ents:
         return None
     return Channel("/samara/scene", "foxglove.SceneUpdate", fx.schema_bytes("foxglove.SceneUpdate"),
-                   [(ns0, sc.scene_update(ents))], 1, ns0, ns0, "one message")
+                   list_blocks([ns0], [sc.scene_update(ents)]), 1, ns0, ns0, "one message")
 
 
 def pose_scene_channels(pose: Table, p: ExportParameters) -> list[Channel]:
@@ -290,8 +315,13 @@ def pose_scene_channels(pose: Table, p: ExportParameters) -> list[Channel]:
     rows = np.arange(0, pose.n_rows, k)
     out = []
     for topic, name, schema, msgs in fx.pose_channels(pose, rows=rows):
-        out.append(Channel(topic, name, schema, msgs, len(msgs), msgs[0][0] if msgs else None,
-                           msgs[-1][0] if msgs else None, f"every {k}th frame with a finite pose"))
+        if isinstance(msgs, fx.Messages):
+            times, data = msgs.times, msgs.data
+        else:
+            times, data = [m[0] for m in msgs], [m[1] for m in msgs]
+        out.append(Channel(topic, name, schema, list_blocks(times, data), len(msgs),
+                           times[0] if len(msgs) else None, times[-1] if len(msgs) else None,
+                           f"every {k}th frame with a finite pose"))
     return out
 
 
@@ -352,27 +382,21 @@ def channels(run: Run, p: ExportParameters) -> list[Channel]:
 
 def write_export(run: Run, path: str | os.PathLike, params: ExportParameters | None = None) -> dict[str, Any]:
     """Write the MCAP atomically; returns {topic: {schema, messages, first_ns, last_ns, note}}."""
-    from mcap.writer import CompressionType, Writer
-
     p = params or ExportParameters()
     chans = channels(run, p)
     summary = {c.topic: {"schema": c.schema_name, "messages": c.count, "first_ns": c.first_ns, "last_ns": c.last_ns,
                          "note": c.note} for c in chans}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD)
-            w.start(profile="", library=f"samara {__version__}")
+            w = McapWriter(f, library=f"samara {__version__}")
+            schemas: dict[tuple[str, bytes], int] = {}     # one record per distinct schema
             ids = []
             for c in chans:
-                sid = w.register_schema(name=c.schema_name, encoding="jsonschema", data=c.schema)
-                ids.append(w.register_channel(topic=c.topic, message_encoding="json", schema_id=sid))
-
-            def tagged(ci: int, msgs: Iterable[tuple[int, bytes]]):
-                for seq, (ns, data) in enumerate(msgs):
-                    yield ns, ci, seq, data
-
-            for ns, ci, seq, data in heapq.merge(*(tagged(i, c.messages) for i, c in enumerate(chans))):
-                w.add_message(channel_id=ids[ci], log_time=ns, data=data, publish_time=ns, sequence=seq)
+                key = (c.schema_name, c.schema)
+                if key not in schemas:
+                    schemas[key] = w.add_schema(c.schema_name, "jsonschema", c.schema)
+                ids.append(w.add_channel(c.topic, "json", schemas[key]))
+            write_streams(w, [(cid, c.blocks) for cid, c in zip(ids, chans, strict=True)])
             for stage in STAGES:
                 t = run.get(stage)
                 if t is not None:

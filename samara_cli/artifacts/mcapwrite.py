@@ -1,0 +1,419 @@
+"""A vectorised MCAP writer: whole blocks of messages per call, no Python work per message.
+
+The ``mcap`` package's :class:`mcap.writer.Writer` costs one Python call (~10 µs) per message;
+a one-hour 500 Hz log has millions of messages. :class:`McapWriter` takes the messages of a
+block as one Arrow binary array (or concatenated bytes + offsets) with ``int64`` ns time arrays and
+builds the records with numpy and Arrow kernels:
+
+- the 31-byte Message record headers (opcode, record length, channel id, sequence, log time,
+  publish time) are one packed numpy structured array; :func:`pyarrow.compute.binary_join_element_wise`
+  joins header and data into the records of a chunk;
+- messages of several channels are merged by log time with one stable ``argsort`` and one Arrow
+  ``take``;
+- chunks are cut by :func:`numpy.searchsorted` on the record end offsets (a chunk is closed by the
+  record that takes it past ``chunk_size`` bytes, like ``mcap``'s writer), compressed with zstd
+  (``zstandard``, the module ``mcap`` uses) or left uncompressed, each followed by its
+  MessageIndex records (one ``tobytes`` of a ``(log_time, offset)`` array per channel).
+
+File layout (MCAP spec, https://mcap.dev/spec): magic, Header, Schema and Channel records (in the
+data section, outside chunks, written when registered), Chunk + MessageIndex records, Metadata
+records, DataEnd with the CRC-32 of the data section, then the Summary section (Schemas, Channels,
+Statistics, ChunkIndexes, MetadataIndexes, SummaryOffsets), Footer with the summary CRC, magic.
+Chunk CRCs are of the uncompressed records. Deterministic: the same calls give the same bytes.
+
+Merge order: within a call to :meth:`McapWriter.write_blocks` (and across the blocks of
+:func:`write_streams`) messages are ordered by the running maximum of each channel's log times,
+ties by channel order then position. A channel's own messages always stay in the order given, and
+for time-sorted channels this is the order of :func:`heapq.merge` on ``(log_time, channel, seq)``.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import IO, Any
+
+import numpy as np
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX = 0x07, 0x08, 0x0B, 0x0C, 0x0D
+OP_SUMMARY_OFFSET, OP_DATA_END = 0x0E, 0x0F
+MESSAGE_HEADER = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                           ("log_time", "<u8"), ("publish_time", "<u8")])   # packed: 31 bytes
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+CHUNK_SIZE = 1 << 20
+
+
+def _string(s: str) -> bytes:
+    b = s.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def _string_map(d: dict[str, str]) -> bytes:
+    body = b"".join(_string(k) + _string(v) for k, v in d.items())
+    return struct.pack("<I", len(body)) + body
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+@dataclass(frozen=True)
+class MessageBlock:
+    """Consecutive messages of one channel.
+
+    Parameters
+    ----------
+    log_time : ndarray of int64, shape (n,)
+        Log times, ns (≥ 0).
+    data : pyarrow.LargeBinaryArray
+        The n message payloads (build with :meth:`from_buffer`, :meth:`from_list` or :meth:`from_arrow`).
+    publish_time : ndarray of int64, shape (n,), optional
+        Publish times, ns; default ``log_time``.
+    sequence : ndarray of int64, shape (n,), optional
+        Message sequence numbers (written modulo 2**32); default: the writer's running count of
+        the channel's messages.
+    """
+
+    log_time: np.ndarray
+    data: Any
+    publish_time: np.ndarray | None = None
+    sequence: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.log_time)
+
+    @classmethod
+    def from_buffer(cls, log_time, data: bytes | np.ndarray, offsets: np.ndarray, **kw) -> MessageBlock:
+        """Messages ``data[offsets[i]:offsets[i + 1]]`` (``offsets`` of length n + 1, non-decreasing)."""
+        import pyarrow as pa
+
+        off = np.ascontiguousarray(offsets, dtype=np.int64)
+        raw = np.frombuffer(data, dtype=np.uint8) if isinstance(data, bytes | bytearray | memoryview) else data
+        arr = pa.LargeBinaryArray.from_buffers(pa.large_binary(), len(off) - 1,
+                                               [None, pa.py_buffer(off), pa.py_buffer(np.ascontiguousarray(raw))])
+        arr.validate(full=True)
+        return cls(np.asarray(log_time, dtype=np.int64), arr, **kw)
+
+    @classmethod
+    def from_list(cls, log_time, messages: Sequence[bytes], **kw) -> MessageBlock:
+        """Messages from a list of bytes (one C-level conversion)."""
+        import pyarrow as pa
+
+        return cls(np.asarray(log_time, dtype=np.int64), pa.array(messages, type=pa.large_binary()), **kw)
+
+    @classmethod
+    def from_arrow(cls, log_time, messages: Any, **kw) -> MessageBlock:
+        """Messages from an Arrow string/binary array (no copy for ``large_binary``)."""
+        import pyarrow as pa
+
+        if isinstance(messages, pa.ChunkedArray):
+            messages = messages.combine_chunks()
+        if messages.type != pa.large_binary():
+            messages = messages.cast(pa.large_binary())
+        return cls(np.asarray(log_time, dtype=np.int64), messages, **kw)
+
+
+class McapWriter:
+    """Chunked, indexed MCAP writer over a binary stream (see the module docstring).
+
+    Parameters
+    ----------
+    stream : binary file object
+        Written sequentially from its current position, which must be 0 (offsets are absolute).
+    library, profile : str
+        Header fields.
+    chunk_size : int
+        Uncompressed bytes of records after which a chunk is closed.
+    compression : {"zstd", ""}
+        Chunk compression.
+    level : int
+        zstd level (3 = ``zstandard.compress``'s default, as ``mcap`` writes).
+    """
+
+    def __init__(self, stream: IO[bytes], *, library: str, profile: str = "", chunk_size: int = CHUNK_SIZE,
+                 compression: str = "zstd", level: int = 3):
+        if compression not in ("zstd", ""):
+            raise ValueError(f"unsupported compression {compression!r}")
+        self._f, self._pos, self._crc = stream, 0, 0
+        self._chunk_size, self._compression = int(chunk_size), compression
+        self._zstd = None
+        if compression == "zstd":
+            import zstandard
+
+            self._zstd = zstandard.ZstdCompressor(level=level)
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._counts: dict[int, int] = {}
+        self._start: int | None = None
+        self._end = 0
+        self._chunk_indexes: list[bytes] = []
+        self._metadata_indexes: list[bytes] = []
+        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []   # records, starts, log, ch
+        self._pending_bytes = 0
+        self._finished = False
+        self._write(MAGIC)
+        self._write(_record(OP_HEADER, _string(profile) + _string(library)))
+
+    # -- registration ---------------------------------------------------------------------------
+
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Register a schema; returns its id (1, 2, ...)."""
+        sid = len(self._schemas) + 1
+        rec = _record(OP_SCHEMA, struct.pack("<H", sid) + _string(name) + _string(encoding)
+                      + struct.pack("<I", len(data)) + bytes(data))
+        self._schemas.append(rec)
+        self._write(rec)
+        return sid
+
+    def add_channel(self, topic: str, message_encoding: str, schema_id: int,
+                    metadata: dict[str, str] | None = None) -> int:
+        """Register a channel; returns its id (1, 2, ...)."""
+        cid = len(self._channels) + 1
+        rec = _record(OP_CHANNEL, struct.pack("<HH", cid, schema_id) + _string(topic) + _string(message_encoding)
+                      + _string_map(metadata or {}))
+        self._channels.append(rec)
+        self._write(rec)
+        return cid
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a Metadata record (and index it in the summary)."""
+        offset = self._pos
+        rec = _record(OP_METADATA, _string(name) + _string_map(data))
+        self._write(rec)
+        self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _string(name)))
+
+    # -- messages -------------------------------------------------------------------------------
+
+    def write_blocks(self, blocks: Sequence[tuple[int, MessageBlock]], keys: Sequence[np.ndarray] | None = None) -> None:
+        """Write message blocks merged in log-time order (see the module docstring).
+
+        Parameters
+        ----------
+        blocks : sequence of (int, MessageBlock)
+            ``(channel_id, block)``; blocks of one channel in their order.
+        keys : sequence of ndarray of int64, optional
+            Merge key of each message, one array per block, non-decreasing within a block; default:
+            the running maximum of the block's log times.
+
+        Notes
+        -----
+        Records go to the pending chunk; a chunk is written once its records pass ``chunk_size``
+        bytes, the rest at the next call or in :meth:`finish`.
+        """
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        blocks = [(c, b) for c, b in blocks if len(b)]
+        if not blocks:
+            return
+        n_ch = len(self._channels)
+        logs, pubs, seqs, chans, datas, key_parts = [], [], [], [], [], []
+        for j, (cid, b) in enumerate(blocks):
+            if not 1 <= cid <= n_ch:
+                raise ValueError(f"unknown channel id {cid}")
+            n = len(b)
+            lt = np.asarray(b.log_time, dtype=np.int64)
+            if len(b.data) != n:
+                raise ValueError("log_time and data differ in length")
+            if b.data.null_count:
+                raise ValueError("message data has nulls")
+            if n and lt.min() < 0:
+                raise ValueError("log times must be >= 0")
+            pt = lt if b.publish_time is None else np.asarray(b.publish_time, dtype=np.int64)
+            done = self._counts.get(cid, 0)
+            seq = np.arange(done, done + n, dtype=np.int64) if b.sequence is None else np.asarray(b.sequence)
+            self._counts[cid] = done + n
+            logs.append(lt)
+            pubs.append(pt)
+            seqs.append(seq)
+            chans.append(np.full(n, cid, dtype=np.uint16))
+            datas.append(b.data)
+            key_parts.append(np.maximum.accumulate(lt) if keys is None else np.asarray(keys[j], dtype=np.int64))
+        log, pub, seq, ch = (np.concatenate(x) for x in (logs, pubs, seqs, chans))
+        data = pa.concat_arrays(datas) if len(datas) > 1 else datas[0]
+        if len(blocks) > 1:
+            order = np.argsort(np.concatenate(key_parts), kind="stable")
+            log, pub, seq, ch = log[order], pub[order], seq[order], ch[order]
+            data = data.take(pa.array(order))
+        n = len(log)
+        self._start = int(log.min()) if self._start is None else min(self._start, int(log.min()))
+        self._end = max(self._end, int(log.max()))
+        lens = np.diff(np.frombuffer(data.buffers()[1], dtype=np.int64, count=n + 1, offset=8 * data.offset))
+        hdr = np.empty(n, dtype=MESSAGE_HEADER)
+        hdr["op"], hdr["length"], hdr["channel"] = OP_MESSAGE, lens + 22, ch
+        hdr["sequence"] = (seq & 0xFFFFFFFF).astype(np.uint32)
+        hdr["log_time"], hdr["publish_time"] = log, pub
+        hdr_arr = pa.LargeBinaryArray.from_buffers(pa.large_binary(), n, [
+            None, pa.py_buffer(np.arange(n + 1, dtype=np.int64) * MESSAGE_HEADER.itemsize), pa.py_buffer(hdr)])
+        rec = pc.binary_join_element_wise(hdr_arr, data, pa.scalar(b"", pa.large_binary()))
+        roff = np.frombuffer(rec.buffers()[1], dtype=np.int64, count=n + 1, offset=8 * rec.offset)
+        buf = np.frombuffer(rec.buffers()[2], dtype=np.uint8)[roff[0]:roff[-1]]
+        self._pending.append((buf, roff - roff[0], log, ch))
+        self._pending_bytes += len(buf)
+        if self._pending_bytes > self._chunk_size:
+            self._cut_chunks(final=False)
+
+    def _cut_chunks(self, final: bool) -> None:
+        """Write the chunks of the pending records (all of them when ``final``); only the bytes of a
+        chunk that straddles two pending pieces are copied."""
+        if not self._pending:
+            return
+        pieces = self._pending
+        sizes = [len(p[0]) for p in pieces]
+        base = np.cumsum([0, *sizes])
+        starts = np.concatenate([p[1][:-1] + base[k] for k, p in enumerate(pieces)] + [[base[-1]]])
+        log = np.concatenate([p[2] for p in pieces])
+        ch = np.concatenate([p[3] for p in pieces])
+        ends = starts[1:]
+        n, a = len(log), 0
+        while a < n:
+            b = int(np.searchsorted(ends, starts[a] + self._chunk_size, side="right")) + 1
+            if b > n:
+                if not final:
+                    break
+                b = n
+            self._chunk(self._bytes(pieces, base, int(starts[a]), int(starts[b])), starts[a:b] - starts[a],
+                        log[a:b], ch[a:b])
+            a = b
+        if a < n:
+            lo = int(starts[a])
+            k = int(np.searchsorted(base, lo, side="right")) - 1
+            rest = [np.concatenate([pieces[k][0][lo - base[k]:], *(p[0] for p in pieces[k + 1:])])]
+            self._pending = [(rest[0], starts[a:] - lo, log[a:], ch[a:])]
+            self._pending_bytes = len(rest[0])
+        else:
+            self._pending, self._pending_bytes = [], 0
+
+    @staticmethod
+    def _bytes(pieces, base: np.ndarray, lo: int, hi: int):
+        """Bytes ``lo:hi`` of the pieces laid end to end (a view when inside one piece)."""
+        k0 = int(np.searchsorted(base, lo, side="right")) - 1
+        k1 = int(np.searchsorted(base, hi, side="left")) - 1
+        if k0 == k1:
+            return memoryview(pieces[k0][0][lo - base[k0]:hi - base[k0]])
+        return b"".join(memoryview(pieces[k][0][max(lo - base[k], 0):min(hi - base[k], base[k + 1] - base[k])])
+                        for k in range(k0, k1 + 1))
+
+    def _chunk(self, raw_bytes, starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
+        crc = zlib.crc32(raw_bytes)
+        payload = self._zstd.compress(raw_bytes) if self._zstd is not None else raw_bytes
+        t0, t1 = int(log.min()), int(log.max())
+        body_head = struct.pack("<QQQI", t0, t1, len(raw_bytes), crc) + _string(self._compression) \
+            + struct.pack("<Q", len(payload))
+        chunk_start = self._pos
+        self._write(struct.pack("<BQ", OP_CHUNK, len(body_head) + len(payload)) + body_head)
+        self._write(payload)
+        chunk_length = self._pos - chunk_start
+        index_start = self._pos
+        order = np.argsort(ch, kind="stable")
+        ids, first = np.unique(ch[order], return_index=True)
+        bounds = list(first) + [len(order)]
+        offsets = []
+        for k, cid in enumerate(ids.tolist()):
+            sel = order[bounds[k]:bounds[k + 1]]
+            entries = np.empty(len(sel), dtype=_INDEX_ENTRY)
+            entries["log_time"], entries["offset"] = log[sel], starts[sel]
+            offsets.append(struct.pack("<HQ", cid, self._pos))
+            self._write(_record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, entries.nbytes) + entries.tobytes()))
+        index_length = self._pos - index_start
+        self._chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQI", t0, t1, chunk_start, chunk_length,
+                                                                       10 * len(offsets)) + b"".join(offsets)
+                                           + struct.pack("<Q", index_length) + _string(self._compression)
+                                           + struct.pack("<QQ", len(payload), len(raw_bytes))))
+
+    # -- the end --------------------------------------------------------------------------------
+
+    def finish(self) -> None:
+        """Write the last chunk, DataEnd, the summary section, Footer and magic (the stream stays open)."""
+        if self._finished:
+            return
+        self._cut_chunks(final=True)
+        self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
+        summary_start = self._pos
+        counts = {c: k for c, k in sorted(self._counts.items()) if k}
+        stats = (struct.pack("<QHIIIIQQ", sum(counts.values()), len(self._schemas), len(self._channels), 0,
+                             len(self._metadata_indexes), len(self._chunk_indexes), self._start or 0, self._end)
+                 + struct.pack("<I", 10 * len(counts)) + b"".join(struct.pack("<HQ", c, k) for c, k in counts.items()))
+        groups = [(OP_SCHEMA, self._schemas), (OP_CHANNEL, self._channels),
+                  (OP_STATISTICS, [_record(OP_STATISTICS, stats)]), (OP_CHUNK_INDEX, self._chunk_indexes),
+                  (OP_METADATA_INDEX, self._metadata_indexes)]
+        parts, offsets, at = [], [], summary_start
+        for op, recs in groups:
+            if recs:
+                blob = b"".join(recs)
+                parts.append(blob)
+                offsets.append(_record(OP_SUMMARY_OFFSET, struct.pack("<BQQ", op, at, len(blob))))
+                at += len(blob)
+        summary_offset_start = at
+        summary = b"".join(parts + offsets)
+        footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
+        summary_crc = zlib.crc32(footer_head, zlib.crc32(summary))
+        self._f.write(summary + footer_head + struct.pack("<I", summary_crc) + MAGIC)
+        self._finished = True
+
+    def _write(self, b: bytes) -> None:
+        self._f.write(b)
+        self._crc = zlib.crc32(b, self._crc)
+        self._pos += len(b)
+
+
+def write_streams(writer: McapWriter, streams: Sequence[tuple[int, Iterable[MessageBlock]]]) -> None:
+    """Write several channels' block iterators merged in log-time order, holding only a few blocks.
+
+    Parameters
+    ----------
+    writer : McapWriter
+    streams : sequence of (channel_id, iterable of MessageBlock)
+        Each channel's messages in order. The result is the order of one
+        :meth:`McapWriter.write_blocks` call on all messages at once (running-maximum log time,
+        ties by stream order then position), but blocks are written as soon as no later block can
+        precede them.
+    """
+    its: list[Iterator[MessageBlock] | None] = [iter(s) for _, s in streams]
+    pend: list[list[tuple[MessageBlock, np.ndarray]]] = [[] for _ in streams]
+    last = [0] * len(streams)           # merge key of each channel's last pulled message
+    limit: int | None = None            # messages with a key below it are final
+    while True:
+        for i, it in enumerate(its):    # pull where nothing is pending or the channel sets the limit
+            if it is not None and (not pend[i] or last[i] == limit):
+                b = next(it, None)
+                while b is not None and not len(b):
+                    b = next(it, None)
+                if b is None:
+                    its[i] = None
+                    continue
+                key = np.maximum(np.maximum.accumulate(np.asarray(b.log_time, dtype=np.int64)), last[i])
+                last[i] = int(key[-1])
+                pend[i].append((b, key))
+        live = [i for i, it in enumerate(its) if it is not None]
+        if not live and not any(pend):
+            return
+        limit = min((last[i] for i in live), default=None)
+        out, keys = [], []
+        for i, queue in enumerate(pend):
+            keep = []
+            for b, key in queue:
+                k = len(key) if limit is None else int(np.searchsorted(key, limit, side="left"))
+                if k:
+                    out.append((streams[i][0], _head(b, k)))
+                    keys.append(key[:k])
+                if k < len(key):
+                    keep.append((_tail(b, k), key[k:]))
+            pend[i] = keep
+        writer.write_blocks(out, keys)
+
+
+def _head(b: MessageBlock, k: int) -> MessageBlock:
+    if k == len(b):
+        return b
+    return MessageBlock(b.log_time[:k], b.data.slice(0, k), None if b.publish_time is None else b.publish_time[:k],
+                        None if b.sequence is None else b.sequence[:k])
+
+
+def _tail(b: MessageBlock, k: int) -> MessageBlock:
+    return MessageBlock(b.log_time[k:], b.data.slice(k), None if b.publish_time is None else b.publish_time[k:],
+                        None if b.sequence is None else b.sequence[k:])
