@@ -375,27 +375,23 @@ def test_residual_autoregression_is_never_explosive():
 
 
 def _averaged_flight(A, B, rng, N=200, scale=3.0):
-    """Revolution means of the shipped model's flights, from an independent reference simulator
-    (the state's integral over each interval by expm of the augmented system, input constant
-    over it), with the pipeline's noise: differenced on u, w, Ω, white on β0, β1c."""
-    from scipy.linalg import expm
+    """Revolution means of the shipped model's flights from the benchmark's reference simulator
+    (``bench_sysid.averaged_record``: the state's integral over each interval by expm of the
+    augmented system, input constant over it), with the pipeline's noise: differenced on u, w,
+    Ω, white on β0, β1c."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_sysid as bench
 
     n = A.shape[0]
-    M = np.zeros((2 * n + 1, 2 * n + 1))
-    M[:n, :n], M[:n, 2 * n] = A, B
-    M[n:2 * n, :n] = np.eye(n)
-    E = expm(M * DT)
-    Phi, G, Psi, H = E[:n, :n], E[:n, 2 * n], E[n:2 * n, :n] / DT, E[n:2 * n, 2 * n] / DT
-    u = np.repeat(rng.choice([-1.0, 1.0], size=N) * 0.004, rng.integers(3, 9, size=N))[:N]
-    x = rng.normal(size=n) * np.array([0.02, 0.02, 0.3, 0.002, 0.002])
-    means = np.empty((N, n))
-    for k in range(N):          # over intervals (the reference simulator)
-        means[k] = Psi @ x + H * u[k]
-        x = Phi @ x + G * u[k]
-    sig = np.array([1.0e-3, 2.2e-3, 1.07e-2, 3.1e-4, 7.0e-4]) * scale
-    diff = np.array([True, True, True, False, False])
+    levels = np.repeat(rng.choice([-1.0, 1.0], size=N) * 0.004, rng.integers(3, 9, size=N))[:N]
+    x0 = rng.normal(size=n) * np.array([0.02, 0.02, 0.3, 0.002, 0.002])
+    u, means = bench.averaged_record(A, B, levels, dt=DT, x0=x0)
+    sig = bench.NOISE_LEVELS * scale
     e = rng.normal(size=(N + 1, n)) * sig / np.sqrt(2.0)
-    return u[:, None], means + np.where(diff, np.diff(e, axis=0), rng.normal(size=(N, n)) * sig)
+    return u[:, None], means + np.where(bench.DIFFERENCED, np.diff(e, axis=0), rng.normal(size=(N, n)) * sig)
 
 
 def test_converges_along_weakly_identified_directions(st):
