@@ -28,6 +28,15 @@ def _lines(text: str) -> tuple[list[str], str]:
     return lines, nl
 
 
+def _with_cell(lines: list[str], row: int, col: int, value: str, sep: str = ",") -> list[str]:
+    """A copy of the lines with one cell replaced."""
+    out = list(lines)
+    cells = out[row].split(sep)
+    cells[col] = value
+    out[row] = sep.join(cells)
+    return out
+
+
 def _join(lines: list[str], nl: str, final: bool = True) -> str:
     return nl.join(lines) + (nl if final else "")
 
@@ -65,18 +74,10 @@ def make_ingest(c: Corpus, v: dict) -> None:
     ing("truncated_last_row_trc", "a TRC file whose last row has only 4 of its cells", "ingest/truncated.trc",
         "truncated", text=cut[: [i for i, ch in enumerate(cut) if ch == "\t"][-8]])
     # non-numeric cell
-    bad = vicon.copy()
-    cells = bad[VH + 40].split(",")
-    cells[5] = "12.3abc"
-    bad[VH + 40] = ",".join(cells)
     ing("non_numeric_vicon", f"a Vicon CSV with the cell '12.3abc' at line {VH + 41}", "ingest/non_numeric.vicon.csv",
-        "non-numeric", text=_join(bad, nlv))
-    bad = plain.copy()
-    cells = bad[PH + 20].split(",")
-    cells[3] = "0.12.5"
-    bad[PH + 20] = ",".join(cells)
+        "non-numeric", text=_join(_with_cell(vicon, VH + 40, 5, "12.3abc"), nlv))
     ing("non_numeric_plain", f"a plain CSV with the cell '0.12.5' at line {PH + 21}", "ingest/non_numeric.csv",
-        "non-numeric", text=_join(bad, nlp))
+        "non-numeric", text=_join(_with_cell(plain, PH + 20, 3, "0.12.5"), nlp))
     # a marker column with no data
     bad = [ln if i < VH else ",".join(ln.split(",")[:5] + ["", "", ""] + ln.split(",")[8:])
            for i, ln in enumerate(vicon)]
