@@ -146,7 +146,10 @@ def window_steady(
     tw = sliding_window_view(t, n_revs)
     ok = run[: nw] == run[n_revs - 1:]
     sigma: dict[str, float] = {}
-    for name, (y, floor) in levels.items():
+    tests = [(name, y, _line_stats, floor, floor) for name, (y, floor) in levels.items()]
+    if n_revs >= 4:
+        tests += [(name, y, _rate_stats, rf, sf) for name, (y, rf, sf) in rates.items()]
+    for name, y, stats, change_floor, scatter_floor in tests:
         y = np.asarray(y, float)
         if not np.isfinite(y).any():
             continue
@@ -154,18 +157,9 @@ def window_steady(
         sigma[name] = sig
         yw = sliding_window_view(y, n_revs)
         fin = np.isfinite(yw).all(1)
-        d, rms, sd = _line_stats(tw, np.where(np.isfinite(yw), yw, 0.0))
-        ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, floor)) & (rms <= max(scatter_sigma * sig, floor))
-    for name, (y, rate_floor, scatter_floor) in rates.items():
-        y = np.asarray(y, float)
-        if not np.isfinite(y).any() or n_revs < 4:
-            continue
-        sig = noise_scale(y, run)
-        sigma[name] = sig
-        yw = sliding_window_view(y, n_revs)
-        fin = np.isfinite(yw).all(1)
-        d, rms, sd = _rate_stats(tw, np.where(np.isfinite(yw), yw, 0.0))
-        ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, rate_floor)) & (rms <= max(scatter_sigma * sig, scatter_floor))
+        d, rms, sd = stats(tw, np.where(np.isfinite(yw), yw, 0.0))
+        ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, change_floor)) \
+            & (rms <= max(scatter_sigma * sig, scatter_floor))
     return ok, sigma
 
 
