@@ -69,6 +69,23 @@ _TOP_KEYS = {"model", "columns", "moments", "equations", "outputs"}
 
 # -- parsing ------------------------------------------------------------------------
 
+def _register(terms, pnames: dict[str, str], sec: Section, owner: str) -> None:
+    """Record the estimated parameters of ``terms`` as owned by ``owner``; a name used twice
+    is an error at its key."""
+    for t in terms:
+        if t.estimated:
+            if t.name in pnames:
+                raise sec.fail(f"terms.{t.name}", f"parameter name already used in {pnames[t.name]}")
+            pnames[t.name] = owner
+
+
+def _flag(sec: Section, key: str) -> bool:
+    value = sec.raw(key, False)
+    if not isinstance(value, bool):
+        raise sec.fail(key, f"must be true or false, got {value!r}")
+    return value
+
+
 def _names(sec: Section, key: str, default=...) -> tuple[str, ...]:
     v = sec.raw(key, default)
     if not isinstance(v, list) or any(not isinstance(x, str) for x in v):
@@ -206,14 +223,8 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
             derived[lhs] = ename
             allowed = sv
         terms = _terms(es.section("terms", {}), allowed, f"equation {ename}")
-        for t in terms:
-            if t.estimated:
-                if t.name in pnames:
-                    raise es.fail(f"terms.{t.name}", f"parameter name already used in {pnames[t.name]}")
-                pnames[t.name] = f"equation {ename}"
-        bias = es.raw("bias", False)
-        if not isinstance(bias, bool):
-            raise es.fail("bias", f"must be true or false, got {bias!r}")
+        _register(terms, pnames, es, f"equation {ename}")
+        bias = _flag(es, "bias")
         fixed_zero = _names(es, "fixed_zero", [])
         regs = {t.regressor for t in terms}
         clash = sorted(regs & set(fixed_zero))
@@ -266,14 +277,8 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
                 terms = _terms(os_.section("terms"), sv, f"output {oname}")
                 if not any(t.regressor in states for t in terms):
                     raise os_.fail("terms", "an output must depend on at least one state")
-            for t in terms:
-                if t.estimated:
-                    if t.name in pnames:
-                        raise os_.fail(f"terms.{t.name}", f"parameter name already used in {pnames[t.name]}")
-                    pnames[t.name] = f"output {oname}"
-            bias = os_.raw("bias", False)
-            if not isinstance(bias, bool):
-                raise os_.fail("bias", f"must be true or false, got {bias!r}")
+            _register(terms, pnames, os_, f"output {oname}")
+            bias = _flag(os_, "bias")
             noise = os_.string("noise", "white")
             if noise not in NOISES:
                 raise os_.fail("noise", f"must be one of {', '.join(NOISES)}, got {noise!r}")
