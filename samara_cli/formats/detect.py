@@ -248,6 +248,19 @@ class TextFile:
         self._file.close()
 
 
+def csv_head(tf: TextFile) -> tuple[list[str], str, int, int]:
+    """The header of a one-header-line delimited text file: its cells (BOM removed), the
+    delimiter (the most frequent of ``,`` ``;`` tab in it), the byte offset where the data
+    starts and the number of fields of the first data row (at least the header's)."""
+    lines = tf.head_lines(2)
+    header_line = lines[0][1].lstrip("\ufeff") if lines else ""
+    delim = max((",", ";", "\t"), key=header_line.count)
+    headers = split_cells(header_line, delim)
+    if len(lines) > 1:
+        return headers, delim, lines[1][0], max(len(headers), count_fields(lines[1][1], delim))
+    return headers, delim, tf.size, len(headers)
+
+
 def split_cells(line: str, delimiter: str) -> list[str]:
     """Cells of one header line (quotes honoured), whitespace stripped."""
     if not line:

@@ -190,23 +190,16 @@ def read_inputs(path: str | os.PathLike, channel: str | None = None) -> ControlI
 
 
 def _read_csv(path: str, channel: str | None) -> ControlInput:
-    from samara_cli.formats.detect import TextFile, check_file, count_fields, read_csv_block, split_cells
+    from samara_cli.formats.detect import TextFile, check_file, csv_head, read_csv_block
 
     tf = TextFile(path, check_file(path))
     try:
-        lines = tf.head_lines(2)
-        header_line = lines[0][1].lstrip("\ufeff") if lines else ""
-        delim = max((",", ";", "\t"), key=header_line.count)
-        headers = split_cells(header_line, delim)
+        headers, delim, start, n_fields = csv_head(tf)
         try:
             ti, ts, ci, cs = find_columns(headers, None, channel)
         except InputError as e:
             e.where = "line 1"
             raise
-        if len(lines) > 1:
-            start, n_fields = lines[1][0], max(len(headers), count_fields(lines[1][1], delim))
-        else:
-            start, n_fields = tf.size, len(headers)
         cols = read_csv_block(tf, start, tf.data_end(start), 2, n_fields, {ti: headers[ti], ci: headers[ci]}, delim)
     finally:
         tf.close()

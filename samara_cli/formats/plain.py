@@ -25,12 +25,11 @@ from samara_cli.errors import FormatError
 from samara_cli.formats.detect import (
     TextFile,
     check_file,
-    count_fields,
+    csv_head,
     frames_from,
     length_scale,
     positions_from,
     read_csv_block,
-    split_cells,
     times_from,
 )
 from samara_cli.formats.markerlog import AnalogChannel, MarkerLog
@@ -169,20 +168,12 @@ def read_plain(path: str) -> MarkerLog:
 def _read_csv(path: str) -> MarkerLog:
     tf = TextFile(path, check_file(path))
     try:
-        lines = tf.head_lines(2)
-        header_line = lines[0][1].lstrip("\ufeff") if lines else ""
-        delim = max((",", ";", "\t"), key=header_line.count)
-        headers = split_cells(header_line, delim)
+        headers, delim, start, n_fields = csv_head(tf)
         try:
             lay = layout(headers)
         except FormatError as e:
             e.where = "line 1"
             raise
-        if len(lines) > 1:
-            start = lines[1][0]
-            n_fields = max(len(headers), count_fields(lines[1][1], delim))
-        else:
-            start, n_fields = tf.size, len(headers)
         end = tf.data_end(start)
         labels = {i: h for i, h in enumerate(headers)}
         cols = read_csv_block(tf, start, end, 2, n_fields, labels, delim)
