@@ -86,7 +86,7 @@ $(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_
 $(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posefit.py samara_cli/quaternion.py $(CORE) | $(INSTALLED)
 	$(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
-$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/harmonics.py samara_cli/revolutions.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/harmonics.py samara_cli/revsplit.py $(CORE) | $(INSTALLED)
 	$(SAMARA) flap $< $(FLAP_ARGS) -o $@
 
 $(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/trim_steady.py samara_cli/turn.py $(CORE) | $(INSTALLED)

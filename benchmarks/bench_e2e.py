@@ -136,7 +136,7 @@ def pipeline_tables(flight, input_delay_s: float = 0.0, vehicle=None, times: dic
 def identify_trim(trim, name: str = "trim.parquet") -> dict:
     """``samara sysid trim.parquet`` in process: the default model and parameters."""
     from samara_cli.sysid import SysidParameters, identify
-    from samara_cli.sysid.model import default_model
+    from samara_cli.sysid.model_file import default_model
 
     return identify([trim], default_model(), SysidParameters(), [name])
 
@@ -204,7 +204,7 @@ def run_flight(sample, seed: int, vehicle=None) -> dict:
 
 def truth_parameters(sample) -> dict:
     """The simulator's A and B as the default model's named parameters (the layout of
-    :func:`samara_cli.simulate.model.matrices_from_parameters`; the truth document's
+    :func:`samara_cli.simulate.dynamics.matrices_from_parameters`; the truth document's
     ``model.parameters``)."""
     sample = _sample(sample)
     A = np.asarray(sample.spec.A, dtype=np.float64)
@@ -443,7 +443,7 @@ def diagnose(sample, sd: dict | None = None) -> dict:
     from samara_cli.simulate.measure import Measurement
     from samara_cli.simulate.truth import simulate_flight
     from samara_cli.sysid import SysidParameters, identify
-    from samara_cli.sysid.model import default_model
+    from samara_cli.sysid.model_file import default_model
 
     sample = _sample(sample)
     truth = truth_parameters(sample)

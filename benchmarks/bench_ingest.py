@@ -19,7 +19,7 @@ Run standalone (``python benchmarks/bench_ingest.py [--minutes M]``) or through
 
 :func:`run_ros2` (``--ros2``) measures ROS 2 ``mocap4r2_msgs/msg/Markers`` in MCAP the same
 way: frames/s of :func:`~samara_cli.formats.detect.read_marker_log` (vectorised CDR,
-:mod:`samara_cli.formats.ros2cdr`) against the ``mcap_ros2`` message-by-message decoder
+:mod:`samara_cli.formats.ros2_cdr`) against the ``mcap_ros2`` message-by-message decoder
 on the same file (``--no-reference`` skips the latter, ~2 min for an hour).
 """
 
@@ -98,7 +98,7 @@ def run_ros2(results: dict, tmpdir, minutes: float = 10.0, reference: bool = Tru
     """Measure ROS 2 MCAP reading; stores under ``results["ingest_ros2"]``."""
     import numpy as np
 
-    from samara_cli.formats import mcapfmt
+    from samara_cli.formats import ros2_mcap
     from samara_cli.formats.detect import read_marker_log
 
     path = Path(tmpdir) / "bench_ros2.mcap"
@@ -113,7 +113,7 @@ def run_ros2(results: dict, tmpdir, minutes: float = 10.0, reference: bool = Tru
                decoder=log.meta["decoder"])
     if reference:
         t0 = time.perf_counter()
-        ref = mcapfmt._read_ros2(str(path), log.meta["topic"], log.meta["time_origin_ns"], decoder="mcap_ros2")
+        ref = ros2_mcap._read_ros2(str(path), log.meta["topic"], log.meta["time_origin_ns"], decoder="mcap_ros2")
         ref_s = time.perf_counter() - t0
         res.update(mcap_ros2_s=round(ref_s, 2), mcap_ros2_frames_per_s=round(frames / ref_s),
                    speedup=round(ref_s / read_s, 1),

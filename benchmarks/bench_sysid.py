@@ -165,9 +165,9 @@ def flight_tables(rng, records=1, n=200, noise_rel=NOISE_REL, rho=0.0):
 def bench_timing(results: dict, repeats: int = 5) -> None:
     from samara_cli.sysid import SysidParameters
     from samara_cli.sysid.equation_error import equation_error
+    from samara_cli.sysid.identify import identify
     from samara_cli.sysid.output_error import output_error
     from samara_cli.sysid.prepare import prepare_records
-    from samara_cli.sysid.run import identify
     from samara_cli.sysid.statespace import structure
 
     model = point_model()

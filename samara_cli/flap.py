@@ -1,7 +1,7 @@
 """``flap`` stage: kinematics -> revolutions (per-revolution flap harmonics, Eq. 11).
 
 A revolution is one complete 2π turn of the wing azimuth ψ_w (DESIGN.md §4), found per data
-segment for either spin sense by :mod:`samara_cli.revolutions` (crossings of the 2π
+segment for either spin sense by :mod:`samara_cli.revsplit` (crossings of the 2π
 multiples timed by a local least-squares cubic of ψ_w(t), so the period is not quantised to
 the frame interval). The first and last (partial) turns of every segment are not revolutions.
 
@@ -19,7 +19,7 @@ revolutions or samples):
   out and, on a circular path, ``v̄ = displacement / period`` exactly;
 * θ0, held from frame to frame as ingest attaches it: its exact mean over the revolution and
   the two next shifted-Legendre coefficients ``theta0_l1``, ``theta0_l2`` (where in the
-  revolution it changed; :func:`samara_cli.revolutions.held_input_moments`);
+  revolution it changed; :func:`samara_cli.revsplit.held_input_moments`);
 * heading ψ_cg = atan2(v̄_y, v̄_x) (the chord direction), unwrapped over the revolutions,
   stored per revolution. The reference heading inside a revolution (the ψ_cg of
   ψ = ψ_w − ψ_cg) is the direction of the velocity itself, not of the chord: the velocity
@@ -63,7 +63,7 @@ import numpy as np
 
 from samara_cli.errors import InputError, StageError
 from samara_cli.harmonics import fit_revolutions, group_sums, normal3, smooth_harmonics  # noqa: F401 (re-export)
-from samara_cli.revolutions import TWO_PI, find_revolutions, held_input_moments, solve_batched
+from samara_cli.revsplit import TWO_PI, find_revolutions, held_input_moments, solve_batched
 
 #: output columns and their units
 REVOLUTION_UNITS = {

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from samara_cli.revolutions import run_starts, solve_batched
+from samara_cli.revsplit import run_starts, solve_batched
 
 
 def group_sums(arrays, starts, sel) -> np.ndarray:

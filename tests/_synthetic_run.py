@@ -237,7 +237,7 @@ _NAMES = {("u", "u"): "X_u", ("u", "w"): "X_w", ("u", "theta0"): "X_theta0", ("w
 
 def model_json(records: list[tuple[str, float, float]] | None = None, x0: list | None = None,
                scale_ee: float = 1.05, dt: float | None = None) -> dict:
-    """A model.json in the layout `samara sysid` writes (samara_cli.sysid.run.identify):
+    """A model.json in the layout `samara sysid` writes (samara_cli.sysid.identify.identify):
     EE estimates = truth x ``scale_ee``, OE = truth; one OE shooting segment per record from ``x0``."""
     regs = STATES + ("theta0",)
     records = records or []

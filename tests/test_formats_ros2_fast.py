@@ -1,6 +1,6 @@
-"""The vectorised ROS 2 Markers decoder (samara_cli.formats.ros2cdr) against mcap_ros2.
+"""The vectorised ROS 2 Markers decoder (samara_cli.formats.ros2_cdr) against mcap_ros2.
 
-Every file is decoded twice, by ``mcapfmt._read_ros2(..., decoder="numpy")`` and by the
+Every file is decoded twice, by ``ros2_mcap._read_ros2(..., decoder="numpy")`` and by the
 reference ``decoder="mcap_ros2"`` (mcap_ros2's DecoderFactory, one message at a time), and
 the MarkerLogs must be identical bit for bit (names, times, frames, xyz, meta but the
 decoder's name). Files are written by ``samara_cli.simulate.writers``, by mcap_ros2's writer
@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from samara_cli.errors import FormatError
-from samara_cli.formats import mcapfmt, mcapraw, ros2cdr
+from samara_cli.formats import mcap_payloads, ros2_cdr, ros2_mcap
 from samara_cli.formats.detect import read_marker_log
 from samara_cli.formats.markerlog import MarkerLog
 from samara_cli.simulate.writers import MOCAP4R2_MARKERS_MSGDEF, write_ros2_mcap
@@ -155,11 +155,11 @@ def frames_of(xyz: np.ndarray, names, t0_s=1_700_000_000, id_type=0) -> list[dic
 # -- comparing --------------------------------------------------------------------------------
 
 def decode_both(p, topic="/markers", fast="numpy"):
-    _, origin = mcapfmt.scan(p)
+    _, origin = ros2_mcap.scan(p)
     out = []
     for dec in (fast, "mcap_ros2"):
         try:
-            out.append(mcapfmt._read_ros2(p, topic, origin, decoder=dec))
+            out.append(ros2_mcap._read_ros2(p, topic, origin, decoder=dec))
         except FormatError as e:
             out.append(e)
     return out
@@ -219,7 +219,7 @@ def test_simulated_log_round_trip(tmp_path):
 
 @pytest.mark.parametrize("kind", sorted(SCHEMAS))
 def test_every_layout_is_compiled(kind):
-    layout = ros2cdr.markers_layout(NAME, SCHEMAS[kind])
+    layout = ros2_cdr.markers_layout(NAME, SCHEMAS[kind])
     assert layout is not None
     assert layout.name == (kind != "old") and layout.index == (("index",) if kind == "old" else ("marker_index",))
 
@@ -320,11 +320,11 @@ def test_other_layout_falls_back_to_mcap_ros2(tmp_path):
                 mk["covariance"] = [float(i)] * 9
             w.write_message("/markers", s, msg, log_time=i, publish_time=i, sequence=i)
         w.finish()
-    assert ros2cdr.markers_layout(NAME, OTHER) is None
+    assert ros2_cdr.markers_layout(NAME, OTHER) is None
     log = read_marker_log(p)
     assert log.meta["decoder"] == "mcap_ros2" and log.names == ("root", "tip_le", "tip_te")
     with pytest.raises(FormatError, match="not a layout"):
-        mcapfmt._read_ros2(p, "/markers", mcapfmt.scan(p)[1], decoder="numpy")
+        ros2_mcap._read_ros2(p, "/markers", ros2_mcap.scan(p)[1], decoder="numpy")
 
 
 def test_other_encapsulation_falls_back(tmp_path):
@@ -367,7 +367,7 @@ def test_batches_and_overlapping_chunks(tmp_path, monkeypatch):
     frames = frames_of(xyz, list("abcde"))
     log_times = list(range(n))
     log_times[40], log_times[200] = log_times[200], log_times[40]   # chunks overlapping in time
-    monkeypatch.setattr(mcapraw, "BATCH_BYTES", 2000)
+    monkeypatch.setattr(mcap_payloads, "BATCH_BYTES", 2000)
     p = write_raw(tmp_path / "b.mcap", SCHEMAS["now"], [encode(fr) for fr in frames], log_times, chunk_size=1500)
     fast, slow = decode_both(p)
     assert_same(fast, slow)

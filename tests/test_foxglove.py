@@ -101,7 +101,7 @@ def test_format_rows_blocks_and_newline(monkeypatch):
 
 
 def test_times_ns_rule_matches_the_artifact_writer():
-    from samara_cli.artifacts.mcap import log_times_ns
+    from samara_cli.artifacts.mcap_table import log_times_ns
     from samara_cli.table import Table
 
     t = np.array([0.0, 0.002, 1.0 / 3.0, 12.345678901, -0.5, np.nan, 2e9])

@@ -255,7 +255,7 @@ def test_report_with_the_sysid_stage_model(tmp_path):
     import json
 
     try:
-        from samara_cli.sysid.run import identify
+        from samara_cli.sysid.identify import identify
     except ImportError:  # pragma: no cover
         pytest.skip("sysid stage not present")
     from samara_cli.errors import SamaraError

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from samara_cli.report import figures as F
-from samara_cli.report import model as M
+from samara_cli.report import model_view as M
 from samara_cli.report import modelfit as MF
 from samara_cli.report.run import load_run
 
@@ -313,7 +313,7 @@ def test_recomputed_fits_agree_with_the_sysid_stage(run):
     """The report recomputes Fig. 9 from model.json alone; the sysid stage computed its own fits from its own
     simulation: the R² must agree (they differ only by where they are evaluated: grid vs revolution times)."""
     try:
-        from samara_cli.sysid.run import identify
+        from samara_cli.sysid.identify import identify
     except ImportError:  # pragma: no cover
         pytest.skip("sysid stage not present")
     from samara_cli.errors import SamaraError

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from samara_cli.errors import InputError
-from samara_cli.simulate import model as M
+from samara_cli.simulate import dynamics as M
 from samara_cli.simulate.geometry import body_rotation, quaternion_from_matrix
 from samara_cli.simulate.inputs import input_shape, multisine_frequencies
 from samara_cli.simulate.truth import FlightSpec, Measurement, simulate_flight

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from samara_cli.sysid.analysis import fit_metrics, modes, responses, transmission_zeros, zeros_per_output
-from samara_cli.sysid.model import default_model
+from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.statespace import structure
 
 TABLE2 = {

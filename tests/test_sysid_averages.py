@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_sysid_output_error import STABLE, TABLE2_OE
 
-from samara_cli.sysid.model import default_model
+from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.output_error import output_error
 from samara_cli.sysid.statespace import discretize, input_taps, structure
 

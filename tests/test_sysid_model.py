@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from samara_cli.errors import ConfigError
-from samara_cli.sysid.model import default_model, load_model, parse_model
+from samara_cli.sysid.model_file import default_model, load_model, parse_model
 from samara_cli.sysid.statespace import structure
 
 TABLE2 = {  # equation -> regressors, from the note's Table 2 / Eq. 25
@@ -154,8 +154,9 @@ def test_measurement_keys_sampling_noise_interval():
 
 
 def test_dataclasses_are_re_exported_from_the_parser_module():
-    """model.py (parser/validator) and model_types.py (dataclasses) are one public module."""
-    from samara_cli.sysid import model, model_types
+    """model_file.py (parser/validator) and model_types.py (dataclasses) are one public module."""
+    from samara_cli.sysid import model_file as model
+    from samara_cli.sysid import model_types
 
     for name in ("Term", "Equation", "Output", "Model", "model_from_dict", "SAMPLINGS", "NOISES"):
         assert getattr(model, name) is getattr(model_types, name)

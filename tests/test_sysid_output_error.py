@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid.model import default_model
+from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.oe_problem import SegmentProblem
 from samara_cli.sysid.output_error import output_error, segment_length, split_segments
 from samara_cli.sysid.statespace import affine_scan, discretize, structure

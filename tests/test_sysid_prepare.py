@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from samara_cli.errors import IdentificationError, InputError
-from samara_cli.sysid.model import default_model
+from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.prepare import find_runs, prepare_records, smoothed_derivative
 from samara_cli.table import Table
 
@@ -124,7 +124,7 @@ def test_prepare_errors():
 def test_record_column_splits_records():
     import tomllib
 
-    from samara_cli.sysid.model import DEFAULT_MODEL_PATH, parse_model
+    from samara_cli.sysid.model_file import DEFAULT_MODEL_PATH, parse_model
 
     tab = _trim_like(jitter=0.0)
     seg = np.where(np.arange(tab.n_rows) < 70, 0, 1)

@@ -26,7 +26,7 @@ def write_table(table: Table, path: str | os.PathLike) -> None:
 
         write_parquet(table, path)
     elif ext == ".mcap":
-        from samara_cli.artifacts.mcap import write_mcap
+        from samara_cli.artifacts.mcap_table import write_mcap
 
         write_mcap(table, path)
     else:
@@ -46,7 +46,7 @@ def read_table(path: str | os.PathLike, channel: str | None = None) -> Table:
 
         return read_parquet(p)
     if ext == ".mcap":
-        from samara_cli.artifacts.mcap import read_mcap
+        from samara_cli.artifacts.mcap_table import read_mcap
 
         return read_mcap(p, channel=channel)
     # sniff: parquet starts with PAR1, mcap with \x89MCAP
@@ -57,7 +57,7 @@ def read_table(path: str | os.PathLike, channel: str | None = None) -> Table:
 
         return read_parquet(p)
     if head[:5] == b"\x89MCAP":
-        from samara_cli.artifacts.mcap import read_mcap
+        from samara_cli.artifacts.mcap_table import read_mcap
 
         return read_mcap(p, channel=channel)
     raise InputError(f"not a samara artifact (extension {ext or '(none)'}; expected .parquet or .mcap)", p)

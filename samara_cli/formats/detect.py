@@ -137,7 +137,7 @@ def read_marker_log(path: str | os.PathLike, fmt: str | None = None) -> MarkerLo
         elif fmt == "trc":
             from samara_cli.formats.trc import read_trc as reader
         elif fmt == "mcap":
-            from samara_cli.formats.mcapfmt import read_mcap_markers as reader
+            from samara_cli.formats.ros2_mcap import read_mcap_markers as reader
         else:
             from samara_cli.formats.plain import read_plain as reader
         return reader(p)

@@ -174,7 +174,7 @@ def read_inputs(path: str | os.PathLike, channel: str | None = None) -> ControlI
         if head.startswith(b"PAR1"):
             return _read_parquet(p, channel)
         if head.startswith(b"\x89MCAP"):
-            from samara_cli.formats.mcapfmt import read_mcap_inputs
+            from samara_cli.formats.ros2_mcap import read_mcap_inputs
 
             return read_mcap_inputs(p, channel)
         if len(head) >= 2 and head[1] == 0x50 and 0 < head[0] < 0x20:

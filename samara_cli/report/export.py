@@ -22,7 +22,7 @@ channels run at ≤ ``scene_rate_hz``; frames without a finite pose are left out
 ``/samara/cg_pose``. Metadata records ``samara.<stage>`` hold each artifact's provenance,
 ``samara.model`` the model file, ``samara.export`` the parameters and channel list.
 
-Messages are built in blocks of rows and handed to :mod:`samara_cli.artifacts.mcapwrite` a block
+Messages are built in blocks of rows and handed to :mod:`samara_cli.artifacts.mcap_writer` a block
 at a time (no Python call per message in the writer), merged in log-time order (ties by the
 channel order above; memory stays bounded on 1-hour logs). Deterministic: the same run folder
 gives the same bytes.
@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from samara_cli import __version__
-from samara_cli.artifacts.mcapwrite import McapWriter, MessageBlock, write_streams
+from samara_cli.artifacts.mcap_writer import McapWriter, MessageBlock, write_streams
 from samara_cli.atomic import atomic_path
 from samara_cli.report import foxglove as fx
 from samara_cli.report import scene as sc

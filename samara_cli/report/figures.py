@@ -443,7 +443,7 @@ def trim_values(trim: Any, name: str) -> list[tuple[int, float, float, float]]:
 
 
 def fig_states(run, p: FigureParameters):
-    from samara_cli.report.model import to_display
+    from samara_cli.report.model_view import to_display
 
     trim = run.get("trim")
     if trim is None:

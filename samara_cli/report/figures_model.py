@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from samara_cli.report.figures import MEASURED, FigureParameters, Missing, new_figure
-from samara_cli.report.model import column_names, linear_model, structure, to_display, unavailable
+from samara_cli.report.model_view import column_names, linear_model, structure, to_display, unavailable
 from samara_cli.report.modelfit import FitSeries, autocorrelation, model_fits, r_squared
 
 LABELS = {"u": ("u", "m/s"), "w": ("w", "m/s"), "omega": (r"\Omega", "rad/s"), "beta0": (r"\beta_0", "deg"),

@@ -11,9 +11,9 @@ Messages are built as JSON text from numpy columns in blocks: one ``%`` formatti
 block of rows (C speed, no per-row Python work beyond the final split); pose numbers as integer
 multiples of 1e-9 (1 nm, 1e-9 in a unit quaternion), scene geometry (:mod:`samara_cli.report.scene`) as ``%.9g``. Timestamps are ``{"sec", "nsec"}`` in the log's time
 base: ``t`` seconds from log start -> ``round(t * 1e9)`` ns (the same rule as
-:func:`samara_cli.artifacts.mcap.log_times_ns`).
+:func:`samara_cli.artifacts.mcap_table.log_times_ns`).
 
-:func:`extra_channels` is what :func:`samara_cli.artifacts.mcap.write_mcap` calls for every
+:func:`extra_channels` is what :func:`samara_cli.artifacts.mcap_table.write_mcap` calls for every
 table it writes as ``.mcap``: a pose or kinematics table gets ``/tf`` (``foxglove.FrameTransform``,
 ``world`` -> ``samara``, the body frame at the CG) and ``/samara/cg_pose``
 (``foxglove.PoseInFrame``), one message per row with a finite pose, so the body frame spins

@@ -20,7 +20,7 @@ import numpy as np
 from samara_cli.atomic import atomic_open, write_text_atomic
 from samara_cli.report import figures as F
 from samara_cli.report import figures_model as FM
-from samara_cli.report import model as M
+from samara_cli.report import model_view as M
 from samara_cli.report import modelfit as MF
 from samara_cli.report.run import STAGES, Run
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from samara_cli.report.model import (
+from samara_cli.report.model_view import (
     LinearModel,
     biases,
     column_names,

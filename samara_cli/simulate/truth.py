@@ -47,7 +47,7 @@ import numpy as np
 
 from samara_cli.errors import InputError
 from samara_cli.formats.markerlog import MarkerLog
-from samara_cli.simulate import model as _m
+from samara_cli.simulate import dynamics as _m
 from samara_cli.simulate.geometry import body_rotation, quaternion_from_matrix
 from samara_cli.simulate.inputs import SHAPES, input_shape, shape_duration_s
 from samara_cli.simulate.measure import Measurement, measure_markers

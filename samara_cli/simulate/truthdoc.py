@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from samara_cli.simulate import model as _m
+from samara_cli.simulate import dynamics as _m
 
 TRUTH_FORMAT = "samara-truth"
 TRUTH_VERSION = 1

@@ -25,8 +25,8 @@ transmission zeros and responses. Modules, by responsibility:
 - :mod:`.run`             :func:`identify`
 """
 
-from samara_cli.sysid.model import DEFAULT_MODEL_PATH, Model, default_model, load_model, parse_model
-from samara_cli.sysid.run import SysidParameters, identify
+from samara_cli.sysid.identify import SysidParameters, identify
+from samara_cli.sysid.model_file import DEFAULT_MODEL_PATH, Model, default_model, load_model, parse_model
 
 __all__ = ["DEFAULT_MODEL_PATH", "Model", "SysidParameters", "default_model", "identify", "load_model",
            "parse_model"]

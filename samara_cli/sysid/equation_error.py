@@ -115,7 +115,7 @@ def equation_error(records, model, matched: bool = False) -> list[EquationEstima
 def stepwise_structure(records, model, f_enter: float, f_remove: float,
                        matched: bool = False) -> dict[str, StepwiseResult]:
     """Modified stepwise regression over each equation's candidate pool (biases forced in)."""
-    from samara_cli.sysid.model import Term
+    from samara_cli.sysid.model_file import Term
 
     out = {}
     for eq in model.equations:

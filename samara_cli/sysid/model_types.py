@@ -1,8 +1,8 @@
-"""The validated form of a model file (:mod:`samara_cli.sysid.model`): terms, equations,
+"""The validated form of a model file (:mod:`samara_cli.sysid.model_file`): terms, equations,
 outputs and the model, as frozen dataclasses, and their plain-data round trip
 (:meth:`Model.to_dict`, :func:`model_from_dict`, the ``model`` entry of model.json).
 
-The TOML parser and validator that builds them is :func:`samara_cli.sysid.model.parse_model`.
+The TOML parser and validator that builds them is :func:`samara_cli.sysid.model_file.parse_model`.
 """
 
 from __future__ import annotations

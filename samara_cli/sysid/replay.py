@@ -46,7 +46,7 @@ def model_time_histories(tables: list, doc: dict, names: list[str] | None = None
         "xdot_equation_error" (N, n)}]}``; NaN where a simulation overflows.
     """
     from samara_cli.sysid.equation_error import _reg
-    from samara_cli.sysid.model import model_from_dict
+    from samara_cli.sysid.model_file import model_from_dict
     from samara_cli.sysid.output_error import predict, segment_length
     from samara_cli.sysid.prepare import input_matrix, prepare_records
     from samara_cli.sysid.statespace import structure

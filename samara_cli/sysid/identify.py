@@ -254,7 +254,7 @@ def identify(tables: list, model=None, params: SysidParameters | None = None,
 
 def _identify(tables, model, params, names) -> dict:
     from samara_cli.sysid.equation_error import bias_name, equation_error, stepwise_structure
-    from samara_cli.sysid.model import default_model
+    from samara_cli.sysid.model_file import default_model
     from samara_cli.sysid.prepare import input_matrix, prepare_records
 
     model = model or default_model()

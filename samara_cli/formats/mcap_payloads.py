@@ -5,7 +5,7 @@ its message records checked against the index, the statistics, opcode, channel, 
 overlap), in ``SeekingReader.iter_messages(log_time_order=True)`` order; where the summary or
 indexes are missing or inconsistent, from ``mcap``'s own record iteration. Each batch is
 ``(schema, buf, start, size, log_ns)``: the payloads concatenated into one uint8 buffer with
-their offsets and sizes. Used by :mod:`samara_cli.formats.mcapfmt` for ROS 2 messages.
+their offsets and sizes. Used by :mod:`samara_cli.formats.ros2_mcap` for ROS 2 messages.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def _log_times(t: np.ndarray) -> np.ndarray:
 
 def record_batches(reader, topic: str, batch: int = 65536):
     """(schema, buf, start, size, log_ns) batches of ``topic`` from ``mcap``'s record iteration."""
-    from samara_cli.formats.ros2cdr import Unsupported
+    from samara_cli.formats.ros2_cdr import Unsupported
 
     datas: list[bytes] = []
     times: list[int] = []
@@ -68,7 +68,7 @@ def indexed_batches(f, summary, topic: str, path: str):
     from mcap.data_stream import ReadDataStream
     from mcap.records import Chunk
 
-    from samara_cli.formats.ros2cdr import Unsupported, view
+    from samara_cli.formats.ros2_cdr import Unsupported, view
 
     if summary is None or not summary.chunk_indexes or summary.statistics is None:
         raise NoIndex

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from samara_cli.artifacts.mcapwrite import McapWriter, MessageBlock, write_streams
+from samara_cli.artifacts.mcap_writer import McapWriter, MessageBlock, write_streams
 
 SCHEMAS = [("s.a", "jsonschema", b'{"type":"object"}'), ("s.b", "jsonschema", b"{}")]
 

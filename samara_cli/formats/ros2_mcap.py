@@ -11,7 +11,7 @@
   clock counted from the file's first message log time (so epoch nanoseconds keep their
   precision); a marker absent from a message is missing. Payloads are read from the chunks
   through the message indexes and decoded in batches of ~10^5 messages at once by
-  :mod:`samara_cli.formats.ros2cdr` (~6x10^5 frames/s); a schema of another layout falls
+  :mod:`samara_cli.formats.ros2_cdr` (~6x10^5 frames/s); a schema of another layout falls
   back to ``mcap_ros2``'s DecoderFactory, one Python decode per message (~2x10^4 frames/s).
 """
 
@@ -22,7 +22,7 @@ import numpy as np
 from samara_cli.errors import FormatError, SamaraError
 from samara_cli.formats.detect import check_file
 from samara_cli.formats.markerlog import MarkerLog
-from samara_cli.formats.mcapraw import NoIndex, indexed_batches, record_batches
+from samara_cli.formats.mcap_payloads import NoIndex, indexed_batches, record_batches
 
 OWN_TOPIC = "/samara/markers"
 ROS_MARKERS = ("mocap4r2_msgs/msg/Markers", "mocap4r2_msgs/Markers")
@@ -122,7 +122,7 @@ def _read_ros2(path: str, topic: str, origin_ns: int, decoder: str = "auto") -> 
     origin_ns : int
         Time origin (see :func:`scan`).
     decoder : {"auto", "numpy", "mcap_ros2"}
-        "auto": :mod:`samara_cli.formats.ros2cdr` when the schema and payloads are of a
+        "auto": :mod:`samara_cli.formats.ros2_cdr` when the schema and payloads are of a
         layout it handles, else ``mcap_ros2`` (one Python decode per message); the other
         two force one (``numpy`` raises FormatError where it does not apply).
     """
@@ -145,14 +145,14 @@ def _reraise(e: Exception, path: str, topic: str):
 
 
 def _read_ros2_numpy(path: str, topic: str, origin_ns: int) -> MarkerLog | str:
-    """The MarkerLog decoded in batches by :mod:`~samara_cli.formats.ros2cdr`, or why that does not apply.
+    """The MarkerLog decoded in batches by :mod:`~samara_cli.formats.ros2_cdr`, or why that does not apply.
 
     Payloads come through the message indexes where summary, statistics and indexes are
     present and consistent, else from ``mcap``'s record iteration (a Python step per message).
     """
     from mcap.reader import make_reader
 
-    from samara_cli.formats import ros2cdr
+    from samara_cli.formats import ros2_cdr
 
     try:
         with open(path, "rb") as f:
@@ -164,32 +164,32 @@ def _read_ros2_numpy(path: str, topic: str, origin_ns: int) -> MarkerLog | str:
                     for schema, buf, start, size, log_ns in (indexed_batches(f, summary, topic, path) if indexed
                                                              else record_batches(reader, topic)):
                         layout = layout or _layout(schema)
-                        parts.append(ros2cdr.decode_markers(buf, start, size, layout, path=path, topic=topic,
+                        parts.append(ros2_cdr.decode_markers(buf, start, size, layout, path=path, topic=topic,
                                                             first=sum(t.size for t in times)))
                         times.append(log_ns)
                 except NoIndex:
                     continue
                 break
-    except ros2cdr.Unsupported as e:
+    except ros2_cdr.Unsupported as e:
         return str(e)
     except Exception as e:
         _reraise(e, path, topic)
     if not parts:
         raise FormatError(f"topic {topic} has no messages", path)
-    d = ros2cdr.merge(parts)
+    d = ros2_cdr.merge(parts)
     return _ros2_log(path, topic, origin_ns, d.stamp_ns, np.concatenate(times), d.frame, d.names, d.xyz_m,
-                     "vectorised CDR (samara_cli.formats.ros2cdr)")
+                     "vectorised CDR (samara_cli.formats.ros2_cdr)")
 
 
 def _layout(schema):
-    from samara_cli.formats import ros2cdr
+    from samara_cli.formats import ros2_cdr
 
     try:
-        layout = ros2cdr.markers_layout(schema.name, schema.data.decode())
+        layout = ros2_cdr.markers_layout(schema.name, schema.data.decode())
     except UnicodeDecodeError:
         layout = None
     if layout is None:
-        raise ros2cdr.Unsupported(f"schema {schema.name} is not a layout the vectorised decoder handles")
+        raise ros2_cdr.Unsupported(f"schema {schema.name} is not a layout the vectorised decoder handles")
     return layout
 
 

@@ -1,7 +1,7 @@
 """The identified model as the report shows it: Table 2 rows, matrices, eigenvalues, zeros, and
 the model's outputs recomputed from A, B and the trim table's perturbation series (Fig. 9).
 
-``model.json`` is written by ``samara sysid`` (:func:`samara_cli.sysid.run.identify`); it is read
+``model.json`` is written by ``samara sysid`` (:func:`samara_cli.sysid.identify.identify`); it is read
 defensively (``.get``, a few accepted spellings) so that a partial or older file gives what it can.
 What is used from it: ``model`` (states, inputs, column and time names), per method
 ``parameters``, ``A``/``B``, per-record biases, ``eigenvalues``, ``zeros``, ``fits``; ``data``

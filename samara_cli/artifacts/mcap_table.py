@@ -10,7 +10,7 @@ Layout:
 - header ``library`` = ``samara <version>``; log_time = ``t`` in ns (row index when there is
   no ``t``), so Foxglove plots the table in the log's time base.
 
-Written by :mod:`samara_cli.artifacts.mcapwrite` (whole blocks of rows per call, zstd chunks of
+Written by :mod:`samara_cli.artifacts.mcap_writer` (whole blocks of rows per call, zstd chunks of
 ~1 MB, all channels merged in log-time order, each keeping its row order). Deterministic: no
 wall-clock time is written; the same table gives the same bytes.
 """
@@ -66,7 +66,7 @@ def _row_text(table: Table, a: int, b: int):
 
 
 def _row_blocks(table: Table, ns: np.ndarray):
-    from samara_cli.artifacts.mcapwrite import MessageBlock
+    from samara_cli.artifacts.mcap_writer import MessageBlock
 
     for a in range(0, table.n_rows, ROW_BLOCK):
         b = min(table.n_rows, a + ROW_BLOCK)
@@ -75,7 +75,7 @@ def _row_blocks(table: Table, ns: np.ndarray):
 
 def _list_blocks(messages):
     """(log_time_ns, bytes) pairs (a list or :class:`samara_cli.report.foxglove.Messages`) in blocks."""
-    from samara_cli.artifacts.mcapwrite import MessageBlock
+    from samara_cli.artifacts.mcap_writer import MessageBlock
 
     if hasattr(messages, "times") and hasattr(messages, "data"):
         times, data = messages.times, messages.data
@@ -101,9 +101,9 @@ def write_mcap(table: Table, path: str | os.PathLike) -> None:
     """Write ``table`` as an MCAP artifact (layout in the module docstring), atomically.
 
     Messages of all channels are merged in log-time order (each channel keeps its row order) and
-    written by :class:`samara_cli.artifacts.mcapwrite.McapWriter` a block of rows at a time.
+    written by :class:`samara_cli.artifacts.mcap_writer.McapWriter` a block of rows at a time.
     """
-    from samara_cli.artifacts.mcapwrite import McapWriter, write_streams
+    from samara_cli.artifacts.mcap_writer import McapWriter, write_streams
 
     stage = str(table.meta.get("stage") or "table")
     schema = canonical_json(table_schema(table, stage)).encode()

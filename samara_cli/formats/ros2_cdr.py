@@ -24,7 +24,7 @@ optionally ``frame_number``. That covers mocap4r2's current definition, the olde
 (primitive arrays, fixed-size arrays, nested sequences, ``wstring``, other encapsulation
 kinds) returns ``None`` / raises :class:`Unsupported`, and the caller decodes with
 ``mcap_ros2`` instead of guessing. Marker naming follows ``mcap_ros2``'s decoded objects
-as :func:`samara_cli.formats.mcapfmt._marker_name` uses them.
+as :func:`samara_cli.formats.ros2_mcap._marker_name` uses them.
 """
 
 from __future__ import annotations
