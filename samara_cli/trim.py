@@ -24,7 +24,11 @@ Steady segments and trim: :mod:`samara_cli.trim_steady`. Trim = segment means (s
 errors for serially correlated revolutions, :func:`~samara_cli.trim_steady.estimate_se`);
 the trim turn rate is the heading's least-squares slope over the
 segment and the trim radius one circle fit to the whole segment. Perturbations
-``d_x = x − trim_x`` of the nearest preceding steady segment (NaN before the first).
+``d_x = x − trim_x`` of one reference per flight: the first steady segment (default), or,
+with ``reference = "preceding"``, the nearest preceding steady segment (NaN before the
+first). The ``reference`` column names the segment each row's ``d_*`` are taken from: a
+record whose reference changes mid-way is two linearisations, and a later "steady" segment
+that drifts would make ``d_*`` jump where it starts.
 No steady segment is not an error: the table is written with NaN ``d_*`` columns and
 ``segment = −1`` and the summary says so in a warning (``samara sysid`` refuses it).
 
@@ -61,9 +65,11 @@ _UNITS = {
     "gamma": "rad", "psi_cg": "rad", "psi_cg_dot": "rad/s", "r_turn": "m", "turn_cx": "m", "turn_cy": "m",
     "p": "rad/s", "q": "rad/s", "r": "rad/s", "u_dot": "m/s^2", "w_dot": "m/s^2",
     "X": "m/s^2", "Y": "m/s^2", "Z": "m/s^2", "omega": "rad/s", "beta0": "rad", "beta1s": "rad",
-    "beta1c": "rad", "theta0": "rad", "theta0_l1": "rad", "theta0_l2": "rad", "segment": "",
+    "beta1c": "rad", "theta0": "rad", "theta0_l1": "rad", "theta0_l2": "rad", "segment": "", "reference": "",
 }
 TRIM_UNITS = dict(_UNITS, **{f"d_{k}": _UNITS[k] for k in PERTURBED})
+#: the trim the perturbations are taken from (TrimParams.reference)
+REFERENCES = ("first", "preceding")
 _MEANS = ("u", "w", "V", "gamma", "omega", "beta0", "beta1s", "beta1c", "theta0", "X", "Y", "Z")
 
 
@@ -99,6 +105,10 @@ class TrimParams:
     trim_t_start_s, trim_t_end_s : float or None
         If both are given, the one steady segment is the revolutions with mid-time in
         this interval, s (no automatic detection).
+    reference : {"first", "preceding"}
+        Trim the perturbations ``d_*`` are taken from: the first steady segment for the
+        whole flight ("first", default: one linearisation per record), or the nearest
+        preceding steady segment ("preceding").
     """
 
     min_revs: int = 10
@@ -117,8 +127,11 @@ class TrimParams:
     g_m_s2: float = G
     trim_t_start_s: float | None = None
     trim_t_end_s: float | None = None
+    reference: str = "first"
 
     def __post_init__(self) -> None:
+        if self.reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {', '.join(REFERENCES)}")
         if self.min_revs < 4:
             raise ValueError("min_revs must be at least 4")
         if self.turn_window_revs < 3 or self.rate_window_revs < 2:
@@ -289,6 +302,8 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
                                   "abs_psi_cg_dot_r_turn_chord": abs(trim["psi_cg_dot"]["value"]) * trim["r_turn"]["value"] * k}
         seg_list.append(entry)
     prev, inside_seg = segment_index(n, segments)
+    if params.reference == "first":
+        prev = np.where(prev >= 0, 0, -1).astype(np.int64)
     out = {"rev": rev}
     for k in ("t", "t_start", "t_end", "period", "u", "w", "V", "gamma", "psi_cg", "psi_cg_dot", "r_turn",
               "turn_cx", "turn_cy", "p", "q", "r", "u_dot", "w_dot", "X", "Y", "Z", "omega", "beta0", "beta1s",
@@ -300,6 +315,7 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
         if k in cols:
             out[k] = np.asarray(cols[k], float)
     out["segment"] = inside_seg
+    out["reference"] = prev
     for k in PERTURBED:
         ref = np.array([tr.get(k, {}).get("value", np.nan) for tr in trims] + [np.nan])
         out[f"d_{k}"] = np.where(prev >= 0, c[k] - ref[prev], np.nan)

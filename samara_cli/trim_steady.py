@@ -44,12 +44,27 @@ NOISE_QUANTILE = 0.25
 _ABS_NORMAL_Q25 = 0.31863936396437514
 
 
+#: consecutive exactly-zero second differences (a value held over HELD_RUN + 2 revolutions) that
+#: make a series a held, noiseless signal (a logged input): measured series never show them
+HELD_RUN = 8
+
+
+def _longest_true_run(flag: np.ndarray) -> int:
+    """Length of the longest run of consecutive True values (vectorised)."""
+    f = np.concatenate([[False], np.asarray(flag, bool), [False]])
+    edges = np.flatnonzero(np.diff(f.astype(np.int8)))
+    return int((edges[1::2] - edges[::2]).max()) if edges.size else 0
+
+
 def noise_scale(y: np.ndarray, run: np.ndarray) -> float:
     """Robust per-sample noise of a series from its second differences within runs:
     ``q25(|Δ²y|) / (0.3186 √6)``, the 25th percentile of |Δ²y| scaled to a Gaussian σ
     (a quarter of the flight without manoeuvre is enough for it to be the noise). A series
-    held exactly constant over at least a tenth of the flight (a logged input, θ0) has no
-    noise: 0, so only the floors allow it to change in a steady window.
+    held exactly constant over at least a tenth of the flight, or over ``HELD_RUN + 2``
+    consecutive revolutions anywhere (a logged input, θ0, with a steady lead-in before a
+    manoeuvre that fills the rest), has no noise: 0, so only the floors allow it to change
+    in a steady window. A manoeuvre's own spread must never be taken for the input's noise:
+    the steady segment would then run on into the manoeuvre.
 
     Parameters
     ----------
@@ -71,7 +86,7 @@ def noise_scale(y: np.ndarray, run: np.ndarray) -> float:
         return 0.0
     a = np.abs(d2)
     scale = float(np.max(np.abs(y[np.isfinite(y)]))) if np.isfinite(y).any() else 0.0
-    if np.mean(a <= 1e-12 * scale) >= 0.1:
+    if _longest_true_run(a <= 1e-12 * scale) >= HELD_RUN or np.mean(a <= 1e-12 * scale) >= 0.1:
         return 0.0
     return float(np.quantile(a, NOISE_QUANTILE) / (_ABS_NORMAL_Q25 * np.sqrt(6.0)))
 

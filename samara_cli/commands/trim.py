@@ -23,8 +23,11 @@ from samara_cli.commands._common import json_option, output_option
               help="Steady: largest scatter about the trend, in noise standard deviations.")
 @click.option("--trim-from", "trim_from", type=float, default=None, help="Use this steady segment: start, s.")
 @click.option("--trim-to", "trim_to", type=float, default=None, help="Use this steady segment: end, s.")
+@click.option("--reference", type=click.Choice(["first", "preceding"]), default="first", show_default=True,
+              help="Trim the d_* perturbations are taken from: the first steady segment for the whole flight, "
+                   "or the nearest preceding one (the 'reference' column says which).")
 def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigma, scatter_sigma, trim_from,
-        trim_to) -> None:
+        trim_to, reference) -> None:
     """From the revolutions table REVOLUTIONS: virtual-body u, w, V, γ (Eq. 1), turn radius and
     rate, body rates p, q, r (Eqs. 14-16), specific forces X, Y, Z (Eqs. 17-19), the steady
     segments with their trim (± standard errors) and the perturbations d_* for sysid."""
@@ -40,7 +43,8 @@ def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigm
     if trim_from is not None and not trim_to > trim_from:
         raise click.BadParameter("--trim-to must be after --trim-from")
     params = TrimParams(min_revs=min_revs, turn_window_revs=turn_window, rate_window_revs=rate_window,
-                        n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_t_start_s=trim_from, trim_t_end_s=trim_to)
+                        n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_t_start_s=trim_from, trim_t_end_s=trim_to,
+                        reference=reference)
     table = load_table(revolutions)
     with np.errstate(all="ignore"):   # absurd values in a damaged table give NaN/inf, not numpy warnings
         try:

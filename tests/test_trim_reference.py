@@ -1,0 +1,100 @@
+"""Issue 14's trim items: one trim reference per record, and steady segments that stop where
+the manoeuvre starts (a held input's own spread never taken for its noise).
+
+The revolutions tables are built here from closed-form circles, not by the simulator."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from samara_cli.trim import TrimParams, compute_trim
+from samara_cli.trim_steady import noise_scale
+
+
+def _revolutions(u: np.ndarray, theta0: np.ndarray, radius: float = 1.5, period: float = 0.1,
+                 seed: int = 0) -> dict[str, np.ndarray]:
+    """Per-revolution means of a left helical turn at speed u[k] on a circle of `radius`
+    (heading rate u/R), with small white noise on the measured quantities."""
+    rng = np.random.default_rng(seed)
+    n = u.size
+    t_start = np.arange(n) * period
+    t_end = t_start + period
+    t = 0.5 * (t_start + t_end)
+    rate = u / radius
+    heading = np.concatenate([[0.0], np.cumsum(rate[:-1] * period)])  # heading at mid-revolution
+    ang = heading - math.pi / 2
+    x, y = radius * np.cos(ang), radius * np.sin(ang)
+    noise = lambda s: rng.normal(0.0, s, n)  # noqa: E731
+    return {
+        "rev": np.arange(n, dtype=np.int64), "t": t, "t_start": t_start, "t_end": t_end,
+        "period": np.full(n, period),
+        "x": x + noise(2e-4), "y": y + noise(2e-4), "z": np.zeros(n),
+        "vx": u * np.cos(heading) + noise(2e-3), "vy": u * np.sin(heading) + noise(2e-3), "vz": noise(2e-3),
+        "psi_cg": heading + noise(1e-3), "omega": 2 * math.pi / period + noise(0.02),
+        "beta0": 0.15 + noise(2e-4), "beta1s": -0.09 + noise(2e-4), "beta1c": 0.03 + noise(2e-4),
+        "theta0": theta0,
+    }
+
+
+def test_noise_of_a_held_input_with_a_short_lead_in_is_zero() -> None:
+    """θ0 held for 28 revolutions, then a 1° multisine over the remaining 272 (91 % of the
+    flight): the held part makes it a noiseless input, whatever the manoeuvre's spread."""
+    k = np.arange(300)
+    th = np.full(300, 0.14)
+    tt = (k[28:] - 28) * 0.1
+    th[28:] += math.radians(1.0) * (np.sin(2 * math.pi * 0.7 * tt) + np.sin(2 * math.pi * 1.3 * tt + 1)) / 2
+    assert noise_scale(th, np.zeros(300, np.int64)) == 0.0
+    # a measured series (white noise) is not mistaken for a held one
+    rng = np.random.default_rng(1)
+    y = rng.normal(0.0, 1e-3, 300)
+    assert noise_scale(y, np.zeros(300, np.int64)) == pytest.approx(1e-3, rel=0.25)
+
+
+def test_steady_segment_stops_where_the_manoeuvre_starts() -> None:
+    """The DESIGN §4 window test with θ0 held until revolution 28 then a multisine: the steady
+    segment found must end before revolution 28 (it ran to 38 when θ0's noise was taken from
+    the manoeuvre)."""
+    n, start = 300, 28
+    th = np.full(n, 0.14)
+    tt = (np.arange(n - start)) * 0.1
+    th[start:] += math.radians(1.0) * np.sin(2 * math.pi * 0.5 * tt + 1.0)
+    cols = _revolutions(np.full(n, 1.2), th)
+    _, summary = compute_trim(cols, TrimParams())
+    segs = summary["segments"]
+    assert segs, summary["warnings"]
+    assert segs[0]["rev_start"] == 0
+    assert segs[0]["rev_end"] <= start - 1
+    assert segs[0]["rev_end"] >= start - 3   # and it still takes the lead-in
+
+
+@pytest.mark.parametrize("reference", ["first", "preceding"])
+def test_one_trim_reference_per_flight(reference: str) -> None:
+    """Two steady legs (u 1.2 then 1.3 m/s, θ0 held at two values) joined by a ramp: with the
+    default reference every d_u is measured from the first leg's trim (0.1 m/s on the second
+    leg), with "preceding" from the second leg's own trim (0 there); the `reference` column
+    says which."""
+    n = 90
+    u = np.concatenate([np.full(30, 1.2), np.linspace(1.2, 1.3, 30), np.full(30, 1.3)])
+    th = np.concatenate([np.full(30, 0.14), np.linspace(0.14, 0.15, 30), np.full(30, 0.15)])
+    cols = _revolutions(u, th)
+    out, summary = compute_trim(cols, TrimParams(reference=reference))
+    segs = summary["segments"]
+    assert len(segs) == 2, [(s["rev_start"], s["rev_end"]) for s in segs]
+    last = slice(segs[1]["rev_start"], segs[1]["rev_end"] + 1)
+    d_u = out["d_u"][last]
+    d_theta0 = out["d_theta0"][last]
+    if reference == "first":
+        assert np.all(out["reference"][segs[0]["rev_start"]:] == 0)
+        assert np.mean(d_u) == pytest.approx(0.1, abs=0.003)
+        assert np.allclose(d_theta0, 0.01, atol=1e-12)
+    else:
+        assert np.all(out["reference"][last] == 1)
+        assert abs(np.mean(d_u)) < 0.002
+        assert np.allclose(d_theta0, 0.0, atol=1e-12)
+
+
+def test_reference_is_validated() -> None:
+    with pytest.raises(ValueError, match="reference"):
+        TrimParams(reference="nearest")
