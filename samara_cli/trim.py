@@ -172,21 +172,26 @@ def _sinc_half(alpha):
     return np.where(np.abs(h) < 1e-8, 1.0 - h * h / 6.0, np.sin(h) / np.where(h == 0, 1.0, h))
 
 
-def _segment_trim(rows: slice, c: dict, psi: np.ndarray, period: np.ndarray, p: TrimParams) -> dict:
-    """Trim values ± standard errors of one steady segment (rows inclusive slice)."""
+def _segment_trim(rows: slice, c: dict, psi: np.ndarray, period: np.ndarray, p: TrimParams,
+                  rev: np.ndarray) -> dict:
+    """Trim values ± standard errors of one steady segment (rows inclusive slice); ``rev``
+    numbers the revolutions, so those the flap stage dropped count in the standard errors."""
     trim: dict[str, dict] = {}
     for k in _MEANS:
         v = c[k][rows]
-        v = v[np.isfinite(v)]
+        fin = np.isfinite(v)
+        v = v[fin]
         if v.size:
             m = float(np.mean(v))
-            trim[k] = {"value": m, "se": estimate_se(np.full(v.size, 1.0 / v.size), v - m, p.se_max_lag)}
+            trim[k] = {"value": m, "se": estimate_se(np.full(v.size, 1.0 / v.size), v - m, p.se_max_lag,
+                                                      index=rev[rows][fin])}
     tt, hh = c["t"][rows], psi[rows]
     fit = linear_fit(tt, hh)
     if fit is not None:
         w = (tt - tt.mean()) / float(((tt - tt.mean()) ** 2).sum())
         res = hh - fit["intercept"] - fit["slope"] * tt
-        trim["psi_cg_dot"] = {"value": fit["slope"], "se": estimate_se(w, res, p.se_max_lag, n_params=2)}
+        trim["psi_cg_dot"] = {"value": fit["slope"], "se": estimate_se(w, res, p.se_max_lag, n_params=2,
+                                                                      index=rev[rows])}
     x, y = c["x"][rows][None, :], c["y"][rows][None, :]
     mask = np.isfinite(x) & np.isfinite(y)
     circ = circle_fit_refine(x, y, mask, *circle_fit_kasa(x, y, mask))
@@ -227,6 +232,9 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     if n < 3:
         raise StageError(f"only {n} revolutions: too few for turn geometry and trim")
     rev = np.asarray(cols["rev"], np.int64) if "rev" in cols else np.arange(n, dtype=np.int64)
+    # revolution numbers place the rows on the revolution grid for the standard errors (a user's
+    # table whose numbers do not increase is taken as consecutive)
+    rev_index = rev if np.all(np.diff(rev) > 0) else np.arange(n, dtype=np.int64)
     for k in ("t", "t_start", "t_end", "period"):
         bad = np.flatnonzero(~np.isfinite(c[k]))
         if bad.size:
@@ -283,7 +291,7 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     trims = []
     for i, (a, b) in enumerate(segments):  # segments are few; the work inside is vectorised
         rows = slice(a, b + 1)
-        trim = _segment_trim(rows, c, psi, period, params)
+        trim = _segment_trim(rows, c, psi, period, params, rev_index)
         trims.append(trim)
         entry: dict[str, Any] = {
             "index": i, "rev_start": int(rev[a]), "rev_end": int(rev[b]), "revolutions": int(b - a + 1),

@@ -233,7 +233,8 @@ def newey_west_se(y: np.ndarray, max_lag: int) -> float:
     return float(np.sqrt(max(var, 0.0) / n))
 
 
-def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 1) -> float:
+def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 1,
+                index: np.ndarray | None = None) -> float:
     """Standard error of a linear estimate ``Σ c_k x_k`` from a serially correlated series.
 
     ``var = cᵀ Γ c`` with Γ the Toeplitz matrix of the residuals' autocovariances:
@@ -256,6 +257,12 @@ def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 
     max_lag : int
     n_params : int
         Parameters fitted to obtain the residuals (1 for a mean, 2 for a line).
+    index : ndarray of int, shape (n,), optional
+        Revolution number of each value, increasing. Missing revolutions (dropped by the
+        flap stage) are absent from the lags: lag k pairs values whose revolution numbers
+        differ by k, and the neighbour-shared error parts no longer cancel across a missing
+        revolution (each gap adds two unpaired ``b`` terms to a mean), so a segment with
+        gaps gets the larger standard error it has. Default: consecutive.
 
     Returns
     -------
@@ -266,7 +273,21 @@ def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 
     n = e.size
     if n < 3:
         return float("nan")
-    g = [float(e[k:] @ e[: n - k]) / n for k in range(min(max_lag, n - 1) + 1)]
+    present = np.ones(n, bool)
+    if index is not None:
+        pos = np.asarray(index, np.int64) - int(index[0])
+        if pos.size != n or np.any(np.diff(pos) <= 0):
+            raise ValueError("index must be increasing, one per value")
+        span = int(pos[-1]) + 1
+        e_full, c_full, present = np.zeros(span), np.zeros(span), np.zeros(span, bool)
+        e_full[pos], c_full[pos], present[pos] = e, c, True
+        e, c = e_full, c_full
+    m = present.astype(float)
+    size = e.size
+    g = []
+    for k in range(min(max_lag, n - 1) + 1):  # a handful of lags, not a loop over data
+        pairs = float(m[k:] @ m[: size - k])
+        g.append(float(e[k:] @ e[: size - k]) / n * ((n - k) / pairs) if pairs > 0 else 0.0)
     g0 = g[0]
     if g0 <= 0:
         return 0.0
@@ -284,7 +305,7 @@ def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 
         for k in range(1, lags + 1):  # a handful of lags, not a loop over data
             wk = 1.0 - k / (lags + 1.0)
             wsum += wk
-            var += 2.0 * wk * g[k] * float(c[k:] @ c[:-k])
+            var += 2.0 * wk * g[k] * float(c[k:] @ c[: size - k])
         var *= n / max(n - n_params - 2.0 * wsum, 1.0)
     return float(np.sqrt(max(var, 0.0)))
 

@@ -98,3 +98,41 @@ def test_one_trim_reference_per_flight(reference: str) -> None:
 def test_reference_is_validated() -> None:
     with pytest.raises(ValueError, match="reference"):
         TrimParams(reference="nearest")
+
+
+def test_trim_standard_error_pairs_lags_by_revolution_number() -> None:
+    """With revolutions missing, lag k pairs values whose revolution numbers differ by k, and
+    the neighbour-shared error parts no longer cancel across a gap: the standard error of a
+    mean, written out by hand for revolutions 0-2 and 5-7 (the lag-1 pairs (0,1), (1,2),
+    (5,6), (6,7); the pair (2,5) is not a lag at all), equals estimate_se's."""
+    from samara_cli.trim_steady import estimate_se
+
+    idx = np.array([0, 1, 2, 5, 6, 7])
+    x = np.array([1.0, -1.2, 0.9, -0.8, 1.1, -1.0])
+    e = x - x.mean()
+    n = e.size
+    pairs1 = [(0, 1), (1, 2), (3, 4), (4, 5)]            # positions in x of revolution pairs 1 apart
+    g0 = float(e @ e) / n
+    g1 = sum(e[i] * e[j] for i, j in pairs1) / n * (n - 1) / len(pairs1)
+    assert g1 / g0 < -2 / math.sqrt(n)                   # the shared-boundary branch applies
+    sb2 = min(-g1, g0 / 2)
+    sa2 = g0 - 2 * sb2
+    c = 1.0 / n
+    # two runs of three: b terms survive at both ends of each run (4 edges of c)
+    var = sa2 * n * c * c + sb2 * 4 * c * c
+    assert estimate_se(np.full(n, c), e, 3, index=idx) == pytest.approx(math.sqrt(var), rel=1e-12)
+    # without the revolution numbers the gap is invisible (one run, the pair (2, 5) taken
+    # for lag 1): a different, wrong answer
+    flat = estimate_se(np.full(n, c), e, 3)
+    assert abs(flat / math.sqrt(var) - 1) > 0.1
+
+
+def test_estimate_se_without_gaps_is_unchanged() -> None:
+    """Consecutive revolution numbers give the same standard error as no index at all."""
+    from samara_cli.trim_steady import estimate_se
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=80)
+    w = np.full(80, 1 / 80)
+    assert estimate_se(w, x - x.mean(), 3, index=np.arange(5, 85)) == pytest.approx(
+        estimate_se(w, x - x.mean(), 3), rel=1e-12)
