@@ -109,6 +109,10 @@ class TrimParams:
         Trim the perturbations ``d_*`` are taken from: the first steady segment for the
         whole flight ("first", default: one linearisation per record), or the nearest
         preceding steady segment ("preceding").
+    linear_rel_limit, linear_angle_limit_rad : float
+        Range where a linear model can hold (:func:`linear_range`): largest relative
+        perturbation of u and Ω (0.25) and largest flap-angle and θ0 perturbation (5°, rad);
+        beyond them the summary warns.
     """
 
     min_revs: int = 10
@@ -128,6 +132,8 @@ class TrimParams:
     trim_t_start_s: float | None = None
     trim_t_end_s: float | None = None
     reference: str = "first"
+    linear_rel_limit: float = 0.25
+    linear_angle_limit_rad: float = math.radians(5.0)
 
     def __post_init__(self) -> None:
         if self.reference not in REFERENCES:
@@ -335,6 +341,12 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
         first = seg_list[0]
         if first["t_start"] > c["t_start"][0] + 0.5 * (c["t_end"][-1] - c["t_start"][0]):
             warnings.append(f"the first steady segment starts at t = {first['t_start']:.2f} s, late in the flight")
+    linear = linear_range(out, trims[0] if trims else {}, params)
+    if linear["outside"]:
+        warnings.append("perturbations leave the range where a linear model can hold: "
+                        + ", ".join(f"{k} {v['max']:.3g} (limit {v['limit']:.3g} {v['unit']})"
+                                    for k, v in linear["outside"].items())
+                        + f" ({linear['measure']}); identify on a smaller manoeuvre or read the model as an average")
     # drift over each segment (slow ramps can pass the window test)
     for e, (a, b) in zip(seg_list, segments, strict=True):
         drift = {}
@@ -384,10 +396,48 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
         "relationships": rel,
         "checks": checks,
         "noise": sigma,
+        "linear_range": linear,
         "straight_revolutions": int(np.sum(~np.isfinite(c["r_turn"]))),
         "warnings": warnings,
     }
     return out, summary
+
+
+def linear_range(out: Mapping[str, np.ndarray], trim: Mapping[str, Mapping[str, float]],
+                 params: TrimParams) -> dict[str, Any]:
+    """Largest perturbation of each state against a stated limit of linearity.
+
+    The measure: ``max |d_u| / u0`` and ``max |d_omega| / Omega0`` (relative to trim) within
+    ``params.linear_rel_limit``, and ``max |d_beta0|``, ``|d_beta1c|``, ``|d_beta1s|``,
+    ``|d_theta0|`` within ``params.linear_angle_limit_rad`` — the sizes past which the terms of
+    the note's dynamics dropped in its linearisation (products of perturbations,
+    ``sin x ≈ x`` of flap angles measured from trim) exceed a few per cent of the linear ones.
+    """
+    limits: dict[str, tuple[str, float, str]] = {
+        "u": ("rel", params.linear_rel_limit, ""), "omega": ("rel", params.linear_rel_limit, ""),
+        "beta0": ("abs", params.linear_angle_limit_rad, "rad"), "beta1c": ("abs", params.linear_angle_limit_rad, "rad"),
+        "beta1s": ("abs", params.linear_angle_limit_rad, "rad"), "theta0": ("abs", params.linear_angle_limit_rad, "rad"),
+    }
+    sizes: dict[str, dict[str, float | str]] = {}
+    outside: dict[str, dict[str, float | str]] = {}
+    for k, (kind, limit, unit) in limits.items():
+        d = np.asarray(out.get(f"d_{k}", np.zeros(0)), float)
+        d = d[np.isfinite(d)]
+        if not d.size:
+            continue
+        big = float(np.max(np.abs(d)))
+        if kind == "rel":
+            ref = abs(float(trim.get(k, {}).get("value", math.nan)))
+            if not ref > 0:
+                continue
+            big /= ref
+        entry: dict[str, float | str] = {"max": big, "limit": limit, "unit": unit or "of trim"}
+        sizes[k] = entry
+        if big > limit:
+            outside[k] = entry
+    return {"measure": f"max |d_u|/u0 and |d_omega|/Omega0 <= {params.linear_rel_limit:g}; "
+                       f"max |d_beta0|, |d_beta1c|, |d_beta1s|, |d_theta0| <= {params.linear_angle_limit_rad:g} rad",
+            "sizes": sizes, "outside": outside}
 
 
 def _floor(name: str, p: TrimParams) -> float:

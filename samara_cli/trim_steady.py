@@ -179,7 +179,8 @@ def window_steady(
 
 
 def steady_segments(steady: np.ndarray, n: int, n_revs: int, run: np.ndarray) -> list[tuple[int, int]]:
-    """Maximal runs of revolutions covered by steady windows.
+    """Maximal runs of revolutions covered by overlapping steady windows (two windows that
+    only touch end to end start two segments).
 
     Parameters
     ----------
@@ -198,9 +199,16 @@ def steady_segments(steady: np.ndarray, n: int, n_revs: int, run: np.ndarray) ->
     lo = np.clip(rows - n_revs + 1, 0, len(steady))
     hi = np.clip(rows + 1, 0, len(steady))
     covered = (c[hi] - c[lo]) > 0
-    brk = np.concatenate([[True], (~covered[:-1]) | (run[1:] != run[:-1])])
+    # rows i and i+1 belong to one segment only if one steady window holds both (windows
+    # starting in [i - n_revs + 2, i]): two steady windows that merely touch, at different
+    # levels (a held step), are two segments
+    lo2 = np.clip(rows[:-1] - n_revs + 2, 0, len(steady))
+    hi2 = np.clip(rows[:-1] + 1, 0, len(steady))
+    linked = (c[hi2] - c[lo2]) > 0
+    cut = (~linked) | (run[1:] != run[:-1])
+    brk = np.concatenate([[True], cut])
     start = np.flatnonzero(covered & brk)
-    ends = np.flatnonzero(covered & np.concatenate([(~covered[1:]) | (run[1:] != run[:-1]), [True]]))
+    ends = np.flatnonzero(covered & np.concatenate([cut, [True]]))
     return [(int(a), int(b)) for a, b in zip(start, ends, strict=True)]
 
 

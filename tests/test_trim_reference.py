@@ -136,3 +136,34 @@ def test_estimate_se_without_gaps_is_unchanged() -> None:
     w = np.full(80, 1 / 80)
     assert estimate_se(w, x - x.mean(), 3, index=np.arange(5, 85)) == pytest.approx(
         estimate_se(w, x - x.mean(), 3), rel=1e-12)
+
+
+def test_linear_range_warning_states_its_measure() -> None:
+    """A 10° θ0 excursion (past the 5° limit) warns, naming θ0, its size and the measure; the
+    0.5° manoeuvre of the same flight does not."""
+    n = 80
+    u = np.full(n, 1.2)
+    for amp, warns in ((math.radians(10.0), True), (math.radians(0.5), False)):
+        th = np.full(n, 0.14)
+        th[40:50] += amp
+        out, summary = compute_trim(_revolutions(u, th), TrimParams())
+        lin = summary["linear_range"]
+        assert lin["sizes"]["theta0"]["max"] == pytest.approx(amp, rel=1e-9)
+        msgs = [w for w in summary["warnings"] if "linear model" in w]
+        if warns:
+            assert "theta0" in lin["outside"] and msgs and "theta0" in msgs[0] and "0.0873" in msgs[0]
+        else:
+            assert not lin["outside"] and not msgs
+
+
+def test_touching_steady_windows_at_two_levels_are_two_segments() -> None:
+    """θ0 held at 0.14 for 40 revolutions, at 0.15 for the next 40: two steady segments that
+    touch at revolution 40 (one used to be reported, containing the step)."""
+    from samara_cli.trim_steady import steady_segments, window_steady
+
+    n = 80
+    th = np.where(np.arange(n) < 40, 0.14, 0.15)
+    t = np.arange(n) * 0.1
+    run = np.zeros(n, np.int64)
+    ok, _ = window_steady(t, run, {"theta0": (th, 1e-6)}, {}, 10, 4.0, 2.5)
+    assert steady_segments(ok, n, 10, run) == [(0, 39), (40, 79)]
