@@ -1,4 +1,4 @@
-# samara: make demo | make test | make all [LOGS=dir] | make smoke | make bench | make lint | make clean
+# samara: make demo | make test | make all [LOGS=dir] | make campaign | make smoke | make bench | make lint | make clean
 #
 # `make all` reprocesses every raw log in $(LOGS) into $(BUILD)/<flight>/ with one rule per
 # stage. It is incremental: each artifact depends on its input, its stage's source module and
@@ -35,10 +35,10 @@ FLIGHTS := $(basename $(notdir $(RAW)))
 MODELS := $(foreach f,$(FLIGHTS),$(BUILD)/$(f)/model.json)
 
 CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard samara_cli/artifacts/*.py) samara_cli/commands/_common.py
-FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/ingest.py samara_cli/vehicle.py
+FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/vehicle.py
 SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
 
-.PHONY: help install demo test smoke all bench lint clean sample-logs
+.PHONY: help install demo test smoke all campaign bench lint clean sample-logs
 help:
 	@sed -n '1,8p' Makefile
 
@@ -80,10 +80,10 @@ $(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1))
 endef
 $(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
 
-$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py samara_cli/quaternion.py samara_cli/vehicle.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/quaternion.py samara_cli/vehicle.py $(CORE) | $(INSTALLED)
 	$(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
 
-$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posefit.py samara_cli/quaternion.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/quaternion.py $(CORE) | $(INSTALLED)
 	$(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
 $(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/harmonics.py samara_cli/revsplit.py $(CORE) | $(INSTALLED)
@@ -97,6 +97,10 @@ $(BUILD)/%/model.json: $(BUILD)/%/trim.parquet $(P)/sysid $(SYSID_SRC) $(CORE) |
 
 all: $(MODELS)
 
+# the same run folders from one pool of worker processes (imports paid once per worker), incremental
+campaign: $(INSTALLED)
+	$(SAMARA) campaign $(LOGS) -o $(BUILD)
+
 # -- the two commands of the README -------------------------------------------------
 DEMO_LOG := $(firstword $(RAW))
 demo: $(INSTALLED)
@@ -108,6 +112,7 @@ demo: $(INSTALLED)
 	@echo "Every flight of $(LOGS)/ is in $(BUILD)/<flight>/; the demo report is $(BUILD)/demo/report.html"
 
 test: $(INSTALLED)
+	$(MAKE) --no-print-directory lint
 	$(PY) -m pytest -n 2 tests
 	$(MAKE) --no-print-directory smoke
 
@@ -129,8 +134,10 @@ sample-logs: $(INSTALLED)
 bench: $(INSTALLED)
 	$(PY) benchmarks/bench.py
 
+# ruff, then mypy (its configuration, strict where the contract is typed: pyproject.toml [tool.mypy]).
 lint: $(INSTALLED)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf $(BUILD) .pytest_cache .ruff_cache

@@ -51,6 +51,9 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+# the reference simulator of revolution means (shared with the tests)
+from samara_cli.simulate.averaged import averaged_record, averaged_table  # noqa: E402
+
 TRUTH = {"X_u": -0.8978, "X_w": 1.6108, "X_theta0": 114.35, "Z_Omega": 0.2237, "Z_beta0": -17.695,
          "Z_theta0": 38.942, "Omega_Omega": -2.2649, "Omega_beta0": 1231.1, "beta0_Omega": -0.0063,
          "beta0_theta0": -2.3455, "beta1c_u": 0.5628, "beta1c_Omega": 0.0872, "beta1c_beta0": -22.543}
@@ -92,49 +95,6 @@ def point_model():
     return default_model().with_measurement(sampling="sample", noise="white")
 
 
-def averaged_record(A, B, levels, rng=None, feedback=None, dt=DT, x0=None):
-    """Revolution means: x over each interval of dt with the input constant over it (level k on
-    interval k, minus ``feedback`` @ x at the interval start: a stabilising loop), exact by
-    expm of [[A, B, 0], [I, 0, 0], ...] (the state's integral over the interval). Returns
-    (applied input (N,), interval means (N, n))."""
-    from scipy.linalg import expm
-
-    n = A.shape[0]
-    M = np.zeros((2 * n + 1, 2 * n + 1))
-    M[:n, :n], M[:n, 2 * n] = A, B
-    M[n:2 * n, :n] = np.eye(n)
-    E = expm(M * dt)
-    Phi, G, Psi, H = E[:n, :n], E[:n, 2 * n], E[n:2 * n, :n] / dt, E[n:2 * n, 2 * n] / dt
-    x = np.zeros(n) if x0 is None else np.asarray(x0, float).copy()
-    N = len(levels)
-    u, means = np.empty(N), np.empty((N, n))
-    for k in range(N):      # over intervals (a reference simulator, not the engine)
-        u[k] = levels[k] - (feedback @ x if feedback is not None else 0.0)
-        means[k] = Psi @ x + H * u[k]
-        x = Phi @ x + G * u[k]
-    return u, means
-
-
-NOISE_LEVELS = np.array([1.0e-3, 2.2e-3, 1.07e-2, 3.1e-4, 7.0e-4])  # per revolution, as the sample logs
-DIFFERENCED = np.array([True, True, True, False, False])
-
-
-def averaged_table(u, means, rng, dt=DT, scale=1.0):
-    """A trim-like table of revolution means with the pipeline's noise: differenced (from the two
-    ends of each revolution) on u, w, Ω, white on β0, β1c."""
-    from samara_cli.table import Table
-
-    N = len(u)
-    sig = NOISE_LEVELS * scale
-    e = rng.normal(size=(N + 1, 5)) * sig / np.sqrt(2.0)
-    z = means + np.where(DIFFERENCED, np.diff(e, axis=0), rng.normal(size=(N, 5)) * sig)
-    cols = {"t": (np.arange(N) + 0.5) * dt, "t_start": np.arange(N) * dt, "t_end": np.arange(1, N + 1) * dt,
-            "d_theta0": u}
-    for i, s in enumerate(("u", "w", "omega", "beta0", "beta1c")):
-        cols[f"d_{s}"] = z[:, i]
-    return Table(cols)
-
-
 def stabilising_gain(A, B, dt=DT):
     """Discrete LQR at the revolution rate, Bryson weights (the simulator's scales)."""
     from scipy.linalg import solve_discrete_are
@@ -166,6 +126,7 @@ def bench_timing(results: dict, repeats: int = 5) -> None:
     from samara_cli.sysid import SysidParameters
     from samara_cli.sysid.equation_error import equation_error
     from samara_cli.sysid.identify import identify
+    from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import output_error
     from samara_cli.sysid.prepare import prepare_records
     from samara_cli.sysid.statespace import structure
@@ -176,7 +137,8 @@ def bench_timing(results: dict, repeats: int = 5) -> None:
     out = {}
     for nrec in range(1, 6):
         tabs = flight_tables(rng, nrec)
-        recs, info = prepare_records(tabs, model)
+        prep = prepare_records(tabs, model)
+        recs, info = prep.records, prep.info
         ee_t, oe_t, id_t, its = [], [], [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -191,7 +153,7 @@ def bench_timing(results: dict, repeats: int = 5) -> None:
             ins = [np.column_stack([r.values["theta0"]]) for r in recs]
             outs = [np.column_stack([r.outputs[s] for s in model.states]) for r in recs]
             t0 = time.perf_counter()
-            oe = output_error(st, info["dt_s"], ins, outs, th, bias)
+            oe = output_error(st, info.dt_s, ins, outs, th, bias0=bias)
             oe_t.append(time.perf_counter() - t0)
             its.append(oe.iterations)
             assert oe.converged, oe.reason
@@ -221,7 +183,7 @@ def bench_timing(results: dict, repeats: int = 5) -> None:
     times, its = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        oe = output_error(st, DT, ins, outs, th_true * (1 + 0.2 * rng.normal(size=13)), segment_samples=seg)
+        oe = output_error(st, DT, ins, outs, th_true * (1 + 0.2 * rng.normal(size=13)), OEOptions(segment_samples=seg))
         times.append(time.perf_counter() - t0)
         its.append(oe.iterations)
     out["table2_unstable_5_records"] = {"samples": 300, "segment_samples": seg, "segments": len(oe.segments),
@@ -260,15 +222,16 @@ def bench_long_logs(repeats: int = 2) -> dict:
             t0 = time.perf_counter()
             doc = identify([tab], params=SysidParameters(input_hold="zoh"))   # exact for these flights
             times.append(time.perf_counter() - t0)
-        sv = doc["output_error"]["solver"]
+        assert doc is not None and doc.oe is not None, doc and doc.oe_skipped
+        sv = doc.oe.solver
         truth = dict(TRUTH, X_u=0.8978)
-        z = {k: round((v["estimate"] - truth[k]) / v["se_corrected"], 2)
-             for k, v in doc["output_error"]["parameters"].items()}
+        z = {k: round((v.estimate - truth[k]) / v.se_corrected, 2) if v.se_corrected else float("nan")
+             for k, v in doc.oe.parameters.items()}
         out[f"long_log_{label}"] = {
             "revolutions": int(tab.n_rows), "identify_s": round(float(min(times)), 3),
-            "output_error_iterations": sv["iterations"], "converged": sv["converged"], "reason": sv["reason"],
-            "segments": len(sv["segments"]), "segment_samples": sv["segment_samples"],
-            "start": sv["stages"][0].get("start"), "z_output_error": z,
+            "output_error_iterations": sv.iterations, "converged": sv.converged, "reason": sv.reason,
+            "segments": len(sv.segments), "segment_samples": sv.segment_samples,
+            "start": sv.stages[0].start, "z_output_error": z,
             "within_2se": round(float(np.mean(np.abs(list(z.values())) < 2)), 3)}
     return out
 

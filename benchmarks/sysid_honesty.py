@@ -24,13 +24,13 @@ from bench_sysid import (
     DT,
     NOISE_REL,
     TRUTH,
-    averaged_record,
-    averaged_table,
     flight_tables,
     point_model,
     simulate_record,
     stabilising_gain,
 )
+
+from samara_cli.simulate.averaged import averaged_record, averaged_table
 
 
 class capture_output_error:
@@ -65,7 +65,7 @@ class capture_output_error:
         a, k = self.calls[-1]
         a = list(a)
         a[4] = np.asarray(truth_structural, float)
-        res = self._orig(*a, **dict(k, starts=None))
+        res = self._orig(*a, **dict(k, starts=()))
         if list(res.segments) != list(self.results[-1].segments):
             return float("nan")
         return float(self.results[-1].cost - res.cost)
@@ -115,6 +115,25 @@ def coverage_stats(E, S, SC, truth, names, SA=None) -> dict:
     return out
 
 
+def _method(doc, name: str):
+    """The method's result of an IdentificationResult (output error skipped: an error here)."""
+    m = doc.method(name)
+    if m is None:
+        raise RuntimeError(f"{name} skipped: {doc.skipped(name)}")
+    return m
+
+
+def _num(x) -> float:
+    """A standard error of the typed result as a float (None, infinite: NaN)."""
+    return float("nan") if x is None else float(x)
+
+
+def _order(res) -> int:
+    """Order of the residual model of an OEResult."""
+    assert res.noise_model is not None
+    return res.noise_model.order
+
+
 def _oe_arrays(res, st_names, names):
     """Estimate, SE, corrected SE, all-lag SE of an OEResult in ``names`` order."""
     idx = [list(st_names).index(k) for k in names]
@@ -141,14 +160,14 @@ def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int =
     for _ in range(flights):
         with capture_output_error() as cap:
             doc = identify(flight_tables(rng, records, n, rho=rho), model, SysidParameters(stepwise=False, input_hold="zoh"))
-        converged += bool(doc["output_error"]["solver"]["converged"])
+        converged += bool(doc.oe is not None and doc.oe.solver.converged)
         for m in est:
-            p = doc[m]["parameters"]
-            est[m].append([p[k]["estimate"] for k in names])
-            se[m].append([p[k]["se"] for k in names])
-            sec[m].append([p[k]["se_corrected"] for k in names])
+            p = _method(doc, m).parameters
+            est[m].append([p[k].estimate for k in names])
+            se[m].append([_num(p[k].se) for k in names])
+            sec[m].append([_num(p[k].se_corrected) for k in names])
         sea.append(_oe_arrays(cap.results[-1], st_names, names)[3])
-        orders.append(cap.results[-1].noise_model["order"])
+        orders.append(_order(cap.results[-1]))
     wall = time.perf_counter() - t0
     out = {"flights": flights, "records_per_flight": records, "samples_per_record": n, "dt_s": DT,
            "noise": {"relative_std": NOISE_REL, "ar1_rho": rho}, "oe_converged": converged,
@@ -191,13 +210,13 @@ def monte_carlo_averaged(flights: int = 100, records: int = 2, n: int = 200, see
             tabs.append(averaged_table(u, means, rng, scale=1.0 if unstable else 3.0))
         with capture_output_error() as cap:
             doc = identify(tabs, model, SysidParameters(stepwise=False, input_hold="zoh"))
-        converged += bool(doc["output_error"]["solver"]["converged"])
-        p = doc["output_error"]["parameters"]
-        est.append([p[k]["estimate"] for k in names])
-        se.append([p[k]["se"] for k in names])
-        sec.append([p[k]["se_corrected"] for k in names])
+        converged += bool(doc.oe is not None and doc.oe.solver.converged)
+        p = _method(doc, "output_error").parameters
+        est.append([p[k].estimate for k in names])
+        se.append([_num(p[k].se) for k in names])
+        sec.append([_num(p[k].se_corrected) for k in names])
         sea.append(_oe_arrays(cap.results[-1], st.names, names)[3])
-        orders.append(cap.results[-1].noise_model["order"])
+        orders.append(_order(cap.results[-1]))
         if check_optimum:
             tc = time.perf_counter()
             gains.append(cap.gain_from_truth(np.array([tr[k] for k in st.names])))
@@ -229,9 +248,10 @@ def linearised_bias(case: str = "white", draws: int = 200, seed: int = 21) -> di
     true variance M⁻¹[Σ S̃ᵀR⁻¹ Σ R⁻¹S̃]M⁻¹. ``case``: "white" (point samples, white noise),
     "ar1" (point samples, AR(1) ρ = 0.8 on every output), "averaged" (revolution means,
     differenced noise on u, w, Ω: white in the whitened form)."""
-    from samara_cli.sysid.oe_bounds import _segment_index, residual_model, toeplitz_form
+    from samara_cli.sysid.oe_bounds import residual_model, segment_index, toeplitz_form
+    from samara_cli.sysid.oe_linalg import noise_covariance, schur_solve
     from samara_cli.sysid.oe_problem import SegmentProblem, effective_sensitivities, normal_blocks
-    from samara_cli.sysid.oe_solver import noise_covariance, schur_solve
+    from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import output_error
     from samara_cli.sysid.regression import colored_sandwich
     from samara_cli.sysid.statespace import structure
@@ -256,7 +276,7 @@ def linearised_bias(case: str = "white", draws: int = 200, seed: int = 21) -> di
             ins.append(u[:, None])
             outs.append(y)
     diff = [o.noise == "differenced" for o in model.outputs]
-    res = output_error(st, DT, ins, outs, truth, average=average, differenced=diff)
+    res = output_error(st, DT, ins, outs, truth, OEOptions(average=average, differenced=tuple(diff)))
     P = SegmentProblem(st, DT, ins, outs, res.segments, "zoh", None, average, diff)
     g = res.theta
     V, sens = P.simulate(g, P.with_offsets(g, res.x0_boundary), jac=True)[2:]
@@ -283,7 +303,7 @@ def linearised_bias(case: str = "white", draws: int = 200, seed: int = 21) -> di
         k = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
         Lc.append(np.linalg.cholesky(np.kron(rho ** k if rho else np.eye(n), np.diag(sd ** 2))))
     dof = P.N * 5 / (P.N * 5 - (P.Kg + P.S * P.nl))
-    idx = _segment_index(P)
+    idx = segment_index(P)
     acc = {"all_lags_residuals": 0.0, "all_lags_noise": 0.0, "autoregressive_residuals": 0.0}
     orders = []
     for _ in range(draws):

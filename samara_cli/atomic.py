@@ -13,7 +13,7 @@ import contextlib
 import os
 import tempfile
 from collections.abc import Iterator
-from typing import IO
+from typing import IO, Any
 
 
 def _file_mode() -> int:
@@ -33,7 +33,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(target: str | os.PathLike) -> list[str]:
+def remove_stale_temporaries(target: str | os.PathLike[str]) -> list[str]:
     """Remove the temporary files of ``target`` left by writers that no longer run.
 
     Returns
@@ -43,7 +43,7 @@ def remove_stale_temporaries(target: str | os.PathLike) -> list[str]:
     target = os.fspath(target)
     folder = os.path.dirname(os.path.abspath(target))
     prefix = "." + os.path.basename(target) + "."
-    removed = []
+    removed: list[str] = []
     try:
         names = os.listdir(folder)
     except OSError:
@@ -60,7 +60,7 @@ def remove_stale_temporaries(target: str | os.PathLike) -> list[str]:
 
 
 @contextlib.contextmanager
-def atomic_path(target: str | os.PathLike) -> Iterator[str]:
+def atomic_path(target: str | os.PathLike[str]) -> Iterator[str]:
     """Yield a temporary path in the target's folder; rename it over ``target`` on success."""
     target = os.fspath(target)
     folder = os.path.dirname(os.path.abspath(target))
@@ -80,13 +80,13 @@ def atomic_path(target: str | os.PathLike) -> Iterator[str]:
 
 
 @contextlib.contextmanager
-def atomic_open(target: str | os.PathLike, mode: str = "wb", **kwargs) -> Iterator[IO]:
+def atomic_open(target: str | os.PathLike[str], mode: str = "wb", **kwargs: Any) -> Iterator[IO[Any]]:
     """Open a temporary file for writing; it replaces ``target`` when the block succeeds."""
     with atomic_path(target) as tmp:
         with open(tmp, mode, **kwargs) as f:
             yield f
 
 
-def write_text_atomic(target: str | os.PathLike, text: str) -> None:
+def write_text_atomic(target: str | os.PathLike[str], text: str) -> None:
     with atomic_open(target, "w", encoding="utf-8", newline="\n") as f:
         f.write(text)

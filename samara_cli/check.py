@@ -26,12 +26,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from samara_cli.errors import InputError
+from samara_cli.errors import InputError, SamaraError
+from samara_cli.sysid.result import IdentificationResult, ParameterEstimate
 
 TRIM_SE_FACTOR = 4.0
 TRIM_REL_FLOOR = 1e-4
@@ -40,7 +41,6 @@ REV_TOLERANCES = {  # RMS per revolution, SI
     "beta0": math.radians(0.15), "beta1s": math.radians(0.2), "beta1c": math.radians(0.2),
     "omega": 0.05, "u": 0.01,
 }
-WELL_IDENTIFIED_REL_SE = 0.25
 MODEL_SE_FACTOR = 3.0
 MODEL_REL_FLOOR = 0.02
 
@@ -112,21 +112,22 @@ def check_revolutions(revs: dict[str, np.ndarray], truth: dict) -> list[CheckRow
     return rows
 
 
-def check_model(model: dict, truth: dict, enforce: bool = True) -> list[CheckRow]:
-    params = (model.get("output_error") or {}).get("parameters") or {}
+def check_model(parameters: Mapping[str, ParameterEstimate] | None, truth: dict,
+                enforce: bool = True) -> list[CheckRow]:
+    """Output-error estimates (``result.oe.parameters``; None: output error skipped) against the
+    truth's model parameters."""
     tparams = (truth.get("model") or {}).get("parameters") or {}
     rows = []
-    for name, ent in params.items():
+    for name, ent in (parameters or {}).items():
         if name not in tparams:
             continue
-        tv, est, se = _num(tparams[name]), _num(ent.get("estimate")), _num(ent.get("se_corrected"))
+        tv, est = _num(tparams[name]), ent.estimate
+        se = ent.se_corrected if ent.se_corrected is not None else float("nan")
         if not (math.isfinite(est) and math.isfinite(se)):
             rows.append(CheckRow("model", name, tv, est, float("nan"), False, "no estimate"))
             continue
         z = f"{(est - tv) / se:+.1f} s.e." if se > 0 else ""
-        # the model's own verdict (model.json "identified"); older files: relative to the truth
-        poor = ent["identified"] == "poorly" if "identified" in ent else se > WELL_IDENTIFIED_REL_SE * abs(tv)
-        if poor:
+        if ent.poorly_identified:          # the identification's own verdict
             rel = 100 * se / max(abs(est), 1e-300)
             rows.append(CheckRow("model", name, tv, est, se, True, f"poorly identified (s.e. {rel:.0f} % of the estimate), {z}"))
             continue
@@ -152,19 +153,23 @@ def check_run(run_dir: str, truth_path: str, enforce_model: bool = True) -> tupl
         raise InputError(f"truth file is not valid JSON ({e})", truth_path) from None
     if truth.get("format") != "samara-truth":
         raise InputError("not a samara truth file (no \"format\": \"samara-truth\")", truth_path)
-    trim = read_table(os.path.join(run_dir, "trim.parquet"))
-    revs = read_table(os.path.join(run_dir, "revolutions.parquet"))
-    model_path = os.path.join(run_dir, "model.json")
+    from samara_cli.runfolder import input_path
+
+    trim = read_table(input_path(run_dir, "trim"))
+    revs = read_table(input_path(run_dir, "flap"))
+    model_path = input_path(run_dir, "sysid")
     try:
         with open(model_path, encoding="utf-8") as f:
-            model = json.load(f)
-    except (OSError, ValueError) as e:
+            model = IdentificationResult.from_json(f.read())
+    except OSError as e:
         raise InputError(f"cannot read the model ({e})", model_path) from None
+    except SamaraError as e:
+        raise e.with_path(model_path) from None
     rev_cols = dict(revs.columns)
     # per-revolution u from the trim table (same rows as the revolutions it kept)
     if "u" in trim and "t" in trim:
         rev_cols = {**{k: v for k, v in rev_cols.items()}, "u": np.interp(revs["t"], trim["t"], trim["u"])}
-    rows = check_trim(trim.summary, truth) + check_revolutions(rev_cols, truth) + check_model(model, truth, enforce_model)
+    rows = check_trim(trim.summary, truth) + check_revolutions(rev_cols, truth) + check_model(model.oe.parameters if model.oe else None, truth, enforce_model)
     return rows, all(r.ok for r in rows)
 
 

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "trim": ("samara_cli.commands.trim", "Virtual-body states, helical turn, steady segments, trim."),
     "sysid": ("samara_cli.commands.sysid", "Identify ẋ = Ax + Bu: stepwise, equation error, output error."),
     "run": ("samara_cli.commands.run", "Every stage on one raw log into a folder."),
+    "campaign": ("samara_cli.commands.campaign", "Every flight of a folder of logs into its run folder, on all cores."),
     "report": ("samara_cli.commands.report", "HTML report with the note's figures for a run folder."),
     "export": ("samara_cli.commands.export", "One Foxglove-ready MCAP of a run folder."),
     "simulate": ("samara_cli.commands.simulate", "Synthetic flights with known truth, in any log format."),
@@ -94,6 +95,15 @@ class _NoPandas:
         return None
 
 
+def debug_first(args: list[str]) -> list[str]:
+    """``samara STAGE ... --debug`` as ``samara --debug STAGE ...``: the group option may be given
+    anywhere before a ``--`` separator."""
+    end = args.index("--") if "--" in args else len(args)
+    if "--debug" not in args[:end]:
+        return args
+    return ["--debug"] + [a for a in args[:end] if a != "--debug"] + args[end:]
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and maps errors to exit statuses."""
     import os
@@ -105,8 +115,9 @@ def main(argv: list[str] | None = None) -> None:
         os.environ.setdefault(var, "1")
     from samara_cli.errors import SamaraError
 
-    args = sys.argv[1:] if argv is None else argv
-    debug = "--debug" in args
+    args = list(sys.argv[1:] if argv is None else argv)
+    args = debug_first(args)
+    debug = bool(args) and args[0] == "--debug"
     try:
         group.main(args=args, prog_name="samara", standalone_mode=False)
     except click.exceptions.Abort:

@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 
 from samara_cli.errors import InputError, StageError
-from samara_cli.harmonics import fit_revolutions, group_sums, normal3, smooth_harmonics  # noqa: F401 (re-export)
+from samara_cli.harmonics import fit_revolutions, group_sums, heading_at, normal3
 from samara_cli.revsplit import TWO_PI, find_revolutions, held_input_moments, solve_batched
 
 #: output columns and their units
@@ -148,21 +148,6 @@ def _time_means(t, cols, a, b, ts, te, starts, sel, inside):
     return out
 
 
-def heading_at(t: np.ndarray, t_rev: np.ndarray, psi_rev: np.ndarray) -> np.ndarray:
-    """Heading at times ``t``: linear in time between revolution headings, linear
-    extrapolation beyond the first and last (constant if there is only one)."""
-    if len(t_rev) == 1:
-        return np.full(len(t), psi_rev[0])
-    out = np.interp(t, t_rev, psi_rev)
-    lo = t < t_rev[0]
-    hi = t > t_rev[-1]
-    s0 = (psi_rev[1] - psi_rev[0]) / (t_rev[1] - t_rev[0])
-    s1 = (psi_rev[-1] - psi_rev[-2]) / (t_rev[-1] - t_rev[-2])
-    out[lo] = psi_rev[0] + s0 * (t[lo] - t_rev[0])
-    out[hi] = psi_rev[-1] + s1 * (t[hi] - t_rev[-1])
-    return out
-
-
 def reference_heading(t, group, cand, usable, tmid, vbar_xy, psi_chord) -> np.ndarray:
     """Heading ψ_cg(t) at every sample: the reference of ψ = ψ_w − ψ_cg in Eq. 11.
 
@@ -216,6 +201,7 @@ def _col(cols: Mapping[str, Any], name: str, n: int | None = None, default: floa
     if name not in cols:
         if default is None:
             raise InputError(f"kinematics table has no column {name!r}")
+        assert n is not None            # a default needs the length
         return np.full(n, default)
     return np.asarray(cols[name], float)
 

@@ -173,6 +173,34 @@ def fit_revolutions(t, beta, psi, group, starts, sel, fit, tmid, contiguous, pas
     return coef, rates, ok, resid
 
 
+def heading_at(t: np.ndarray, t_rev: np.ndarray, psi_rev: np.ndarray) -> np.ndarray:
+    """Heading at times ``t``: linear in time between revolution headings, linear
+    extrapolation beyond the first and last (constant if there is only one).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Times (s).
+    t_rev, psi_rev : ndarray, shape (k,), k >= 1
+        Revolution mid-times (s, increasing) and headings (rad, unwrapped).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Heading (rad).
+    """
+    if len(t_rev) == 1:
+        return np.full(len(t), psi_rev[0])
+    out = np.interp(t, t_rev, psi_rev)
+    lo = t < t_rev[0]
+    hi = t > t_rev[-1]
+    s0 = (psi_rev[1] - psi_rev[0]) / (t_rev[1] - t_rev[0])
+    s1 = (psi_rev[-1] - psi_rev[-2]) / (t_rev[-1] - t_rev[-2])
+    out[lo] = psi_rev[0] + s0 * (t[lo] - t_rev[0])
+    out[hi] = psi_rev[-1] + s1 * (t[hi] - t_rev[-1])
+    return out
+
+
 def smooth_harmonics(
     t: np.ndarray,
     psi_w: np.ndarray,
@@ -200,8 +228,6 @@ def smooth_harmonics(
     -------
     dict with ``beta0, beta1s, beta1c`` (rad), shape (n,).
     """
-    from samara_cli.flap import heading_at
-
     t = np.asarray(t, float)
     n = len(t)
     seg = np.zeros(n, np.int64) if segment is None else np.asarray(segment)

@@ -10,16 +10,17 @@ Pure functions on numpy arrays (the readers in :mod:`samara_cli.formats` do the 
    an x-up file by the cyclic permutation ``(x, y, z) = (Y, Z, X)``. ``up`` overrides the
    file's own statement.
 2. **Time**: ``t`` in s from the first frame. ``frame`` kept as the file states it.
-3. **Breaks** (:func:`find_breaks`): the int64 ``segment`` column starts at 0 and increments
-   at every break, so that no later stage differentiates or interpolates across one:
-
-   - a frame-number jump (``frame[i] - frame[i-1] > 1``: frames dropped by the system),
-   - a time gap (consecutive frames more than ``gap_factor`` × the median frame interval
-     apart), or
-   - a duplicated time (``t[i] == t[i-1]`` on distinct frames).
-
-   Errors instead of breaks: time going backwards, a frame number repeated or going
-   backwards (``duplicated frame``).
+3. **Clock and breaks** (:mod:`samara_cli.clock`, DESIGN.md §3.1c): exact duplicate samples
+   (the same data again: a loop that re-read the latest packet) are dropped; ``t`` is the
+   tracker's sample time from the frame counter and the stated rate (``frames``), else from a
+   clock fitted to the lower envelope of the stamps (``fitted``: host-logged stamps with a
+   one-sided latency), else the stamps as they are (``stamps``); ``clock`` overrides. The int64
+   ``segment`` column starts at 0 and increments at every break, so that no later stage
+   differentiates or interpolates across one: a jump of the frame counter or of the recovered
+   frame index (frames really lost), or, for stamps used as they are, a step above
+   ``gap_factor`` median periods or a repeated time. Errors instead of breaks: time going
+   backwards, a frame number repeated on different data or going backwards
+   (``duplicated frame``). :func:`find_breaks` is the stamps rule with a frame counter.
 4. **Markers**: a marker missing one coordinate is missing altogether (NaN x, y, z). Names
    lose a ``Subject:`` prefix where the stripped name is unambiguous in the file. With a
    vehicle, its markers are looked up by ``source_names`` (else their own name): exact, then
@@ -40,8 +41,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from samara_cli.clock import Clock
 from samara_cli.errors import FormatError, InputError
 from samara_cli.formats.markerlog import MarkerLog
+from samara_cli.ingest_clock import _subset, has_frame_counter, log_clock, up_axis_source
 from samara_cli.table import Table, stage_table
 
 #: the rotation applied to a y-up file, as stored in the summary
@@ -68,7 +71,14 @@ class IngestParameters:
     vehicle : str or None
         Vehicle name when markers were selected by a vehicle.
     gap_factor : float
-        Consecutive frames further apart than this × the median interval make a break.
+        Stamps used as they are: consecutive frames further apart than this × the median
+        interval make a break (``--max-gap-factor``).
+    clock : {"auto", "frames", "fitted", "stamps"}
+        Which clock gives ``t`` (see :mod:`samara_cli.clock`).
+    rigid_body : str or None
+        Rigid-body pose logs: the body to read when the file holds several.
+    markers : tuple of str
+        Select (and rename) markers without a vehicle file: ``"name"`` or ``"new=name_in_file"``.
     rate_tolerance : float
         Relative difference between the stated and measured rates that warrants a warning.
     """
@@ -80,6 +90,9 @@ class IngestParameters:
     vehicle: str | None = None
     gap_factor: float = 1.5
     rate_tolerance: float = 1e-3
+    clock: str = "auto"
+    rigid_body: str | None = None
+    markers: tuple[str, ...] = ()
 
 
 def to_z_up(xyz: np.ndarray, up_axis: str) -> np.ndarray:
@@ -313,6 +326,19 @@ def measured_rate(t: np.ndarray, frame: np.ndarray) -> float | None:
     return float((frame[-1] - frame[0]) / (t[-1] - t[0]))
 
 
+#: a pose needs this many markers with data
+MIN_SEEN_MARKERS = 3
+
+
+def parse_marker_spec(spec: str) -> tuple[str, str]:
+    """``"new=old"`` -> ("new", "old"); ``"name"`` -> ("name", "name")."""
+    new, sep, old = spec.partition("=")
+    new, old = new.strip(), old.strip()
+    if not new or (sep and not old):
+        raise InputError(f"--markers: {spec!r} is not NAME or NEW=NAME_IN_FILE")
+    return (new, old) if sep else (new, new)
+
+
 def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicle=None, control=None,
            path: str | None = None) -> Table:
     """Build the markers table from a raw log.
@@ -340,21 +366,51 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
     n = log.n_frames
     if n == 0:
         raise FormatError("no data frames", path)
-    t_raw = np.asarray(log.t_s, dtype=np.float64)
-    frame = np.asarray(log.frame, dtype=np.int64)
-    segment, breaks = find_breaks(t_raw, frame, params.gap_factor, log, path)
+    clock = log_clock(log, params, path)
+    keep = clock.keep
+    dropped = not keep.all()
+    if dropped:
+        log = _subset(log, keep)
+        n = log.n_frames
+    t_raw = clock.t_s
+    frame = (np.asarray(log.frame, dtype=np.int64) if has_frame_counter(log)
+             else clock.index + int(log.frame[0]))
+    segment = clock.segment
+    breaks = [{**b, "frame": int(frame[b["index"]]), "after_frame": int(frame[b["index"] - 1])}
+              for b in clock.breaks]
     t = t_raw - t_raw[0]
 
     up = params.up or log.up_axis
     full = list(log.names)
     short = strip_subjects(full)
-    if vehicle is not None:
+    explicit = True
+    if params.markers:
+        wanted = [parse_marker_spec(spec) for spec in params.markers]
+        idx = select_markers(full, short, wanted, path)
+        out_names = [w for w, _ in wanted]
+    elif vehicle is not None:
         wanted = [(v, str(vehicle.source_names.get(v, v))) for v in vehicle.marker_names]
         idx = select_markers(full, short, wanted, path)
         out_names = list(vehicle.marker_names)
     else:
         idx = list(range(len(full)))
         out_names = short
+        explicit = False
+    seen = [bool(np.isfinite(log.xyz_m[:, k, :]).all(axis=1).any()) for k in idx]
+    never = [full[k] for k, ok in zip(idx, seen, strict=True) if not ok]
+    if never and sum(seen) < MIN_SEEN_MARKERS:
+        raise FormatError(f"marker {never[0]!r} has no data (every cell is blank or invalid)"
+                          + (f"; {len(never) - 1} more without data" if len(never) > 1 else "")
+                          + f": fewer than {MIN_SEEN_MARKERS} markers with data are left", path)
+    never_warning = None
+    if never and not explicit:          # never-seen markers are dropped (issue 13: empty C3D slots)
+        keep_j = [j for j, ok in enumerate(seen) if ok]
+        idx = [idx[j] for j in keep_j]
+        out_names = [out_names[j] for j in keep_j]
+        never_warning = (f"{len(never)} marker(s) never seen in the file, dropped: {', '.join(never)}")
+    elif never:
+        never_warning = (f"{len(never)} selected marker(s) never seen in the file (all missing): "
+                         f"{', '.join(never)}")
     cols: dict[str, np.ndarray] = {"t": t, "frame": frame, "segment": segment}
     units = {"t": "s", "frame": "", "segment": ""}
     missing = np.empty((len(idx), n), dtype=bool).T       # (n, m), each marker's column contiguous
@@ -364,8 +420,6 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
         miss = missing[:, j]
         np.logical_or(nans[0], nans[1], out=miss)
         miss |= nans[2]
-        if miss.all():
-            raise FormatError(f"marker {full[k]!r} has no data (every cell is blank or invalid)", path)
         for axis, c, nan_c in zip("xyz", xyz_j, nans, strict=True):
             if (nan_c != miss).any():  # a marker missing one coordinate is missing altogether
                 c = np.where(miss, np.nan, c)
@@ -386,17 +440,28 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
         theta_summary = {"source": control.source, "delay_s": params.input_delay_s, "time_base": control.time_base,
                          "min_rad": float(cols["theta0"].min()), "max_rad": float(cols["theta0"].max())}
 
-    summary = _summary(log, t, frame, segment, breaks, out_names, [full[i] for i in idx], missing, up, params)
+    summary = _summary(log, t, frame, segment, breaks, out_names, [full[i] for i in idx], missing, up, params,
+                       clock)
+    if never_warning:
+        summary["warnings"].append(never_warning)
+        summary["markers_never_seen"] = never
     if theta_summary:
         summary["theta0"] = theta_summary
     return stage_table("markers", cols, units, parameters=params, summary=summary)
 
 
-def _summary(log: MarkerLog, t, frame, segment, breaks, names, sources, missing, up, params) -> dict:
+def _summary(log: MarkerLog, t, frame, segment, breaks, names, sources, missing, up, params, clock: Clock) -> dict:
     n = t.shape[0]
     warnings = list(log.meta.get("warnings", []))
     stated = float(log.rate_hz) if log.rate_hz else None
-    measured = stated if log.meta.get("time_from_frames") else measured_rate(t, frame)
+    if log.meta.get("time_from_frames"):
+        measured = stated
+    elif clock.method == "frames" and n > 1:
+        measured = measured_rate(np.asarray(log.t_s, dtype=np.float64), frame)
+    elif clock.method == "fitted":
+        measured = 1.0 / clock.period_s
+    else:
+        measured = measured_rate(t, frame)
     if stated and measured and abs(measured / stated - 1.0) > params.rate_tolerance:
         warnings.append(f"the file states {stated:.6g} Hz but its time column gives {measured:.6g} Hz "
                         f"({(measured / stated - 1.0) * 100:+.3g} %)")
@@ -414,17 +479,26 @@ def _summary(log: MarkerLog, t, frame, segment, breaks, names, sources, missing,
         warnings.append(f"{n_breaks} break(s) in the log ({', '.join(f'{v} {k}' for k, v in kinds.items())}"
                         f"{', first listed' if n_breaks > len(breaks) else ''}); segments {n_breaks + 1}")
     dropped = [s for s in log.names if s not in sources]
+    if dropped and (params.markers or params.vehicle):
+        warnings.append(f"{len(dropped)} marker(s) of the file not selected, dropped: "
+                        f"{', '.join(dropped[:10])}{' ...' if len(dropped) > 10 else ''}")
     rotation = {"z": "none", "y": Y_UP_ROTATION, "x": X_UP_ROTATION}[up]
     summary = {
         "format": log.meta.get("format"), "format_version": log.meta.get("format_version"),
         "source_units": log.meta.get("length_unit"), "source_axes": log.meta.get("axes", f"{log.up_axis}-up"),
-        "up_axis": up, "rotation": rotation,
+        "up_axis": up, "up_axis_source": up_axis_source(log.meta, params.up), "rotation": rotation,
         "frames": n, "duration_s": float(t[-1]) if n else 0.0,
         "rate_hz": rate, "rate_stated_hz": stated, "rate_measured_hz": measured,
         "first_frame": int(frame[0]), "last_frame": int(frame[-1]),
         "n_markers": len(names), "markers": markers,
         "segments": n_breaks + 1, "breaks": breaks,
+        "clock": clock.summary,
     }
+    if clock.summary.get("warning"):
+        warnings.append(str(clock.summary["warning"]))
+    if clock.summary.get("duplicates_dropped"):
+        warnings.append(f"{clock.summary['duplicates_dropped']} exact duplicate sample(s) dropped "
+                        "(the same data again: a logger that re-read the latest packet)")
     if dropped:
         summary["markers_not_selected"] = dropped
     if log.residual_m is not None:

@@ -31,11 +31,13 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from samara_cli import posefit
 from samara_cli.errors import InputError, StageError
+from samara_cli.quaternion import sign_continuous_soa
 from samara_cli.table import Table, stage_table
 from samara_cli.vehicle import Vehicle
 
@@ -267,14 +269,15 @@ def repair_swaps(body_m, columns, fit: posefit.RigidFit, suspect: np.ndarray, th
     res = np.empty((frames.size, m))
     rms = np.empty(frames.size)
     nmk = np.empty(frames.size, np.int64)
-    trk = None if track_m is None else np.empty((frames.size,) + fits[0].track_m.shape[1:])
+    ftrk = fits[0].track_m
+    trk = None if track_m is None or ftrk is None else np.empty((frames.size,) + ftrk.shape[1:])
     for pi in np.unique(bp):
         here = bp == pi
         f = fits[pi]
         rows = sel[here]
         q[here], t[here], res[here] = f.quat_wxyz[rows], f.translation_m[rows], f.residual_m[rows]
         rms[here], nmk[here] = f.rms_m[rows], f.n_markers[rows]
-        if trk is not None:
+        if trk is not None and f.track_m is not None:
             trk[here] = f.track_m[rows]
     sub = posefit.RigidFit(q, t, res, rms, nmk, np.ones(frames.size, bool),
                            np.zeros(frames.size, np.int8), trk)
@@ -338,6 +341,10 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     """
     params = params or PoseParams()
     params.validate()
+    if all(c in markers for c in ("rb.x", "rb.qw")):      # a rigid-body log (DESIGN.md §3.1b)
+        from samara_cli.rigidpose import rigid_body_pose
+
+        return rigid_body_pose(markers, vehicle, params)
     if markers.stage not in (None, "markers", "ingest"):
         raise InputError(f"this is a {markers.stage} table; pose reads a markers table (from samara ingest)")
     for c in ("t", "frame"):
@@ -365,6 +372,7 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     fit = posefit.fit_rigid_columns(B, cols, min_spread_m=spread, track_m=cgb)
     # work on the fit's own contiguous per-component rows, in place
     qs = fit.quat_wxyz.T                                      # (4, n)
+    assert fit.track_m is not None
     cgs = fit.track_m.transpose(1, 2, 0)[0]                   # (3, n)
     res, rms, nmk, reason = fit.residual_m, fit.rms_m, fit.n_markers, fit.reason
 
@@ -390,7 +398,7 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         raise StageError(f"no frame could be fitted (frames without a pose: {counts})")
     dropped = {v: int(np.sum(reason == k)) for k, v in _REASON_NAMES.items()}
     if swapped.any() or over.size:   # the fit's chain of signs was broken: chain again
-        posefit.sign_continuous_soa(qs, fitted)
+        sign_continuous_soa(qs, fitted)
 
     f, p, nx = gap_fill_plan(fitted, segment, int(params.max_gap_frames))
     fill = np.zeros(n, bool)
@@ -414,10 +422,14 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         columns[f"{name}.res"] = res[:, i]
         units[f"{name}.res"] = "m"
     summary = _summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dropped, derr, vehicle, params)
+    if valid.sum() >= 2:  # mean spin axis (body axes), implied β0; > 30° off vertical = a wrong --up
+        from samara_cli.rigidpose import spin_axis_summary
+
+        summary.update(spin_axis_summary(qs.T, str(markers.summary.get("up_axis", "z"))))
     return stage_table("pose", columns, units, parameters=params, summary=summary)
 
 
-def _pct(x: np.ndarray, p) -> list | float:
+def _pct(x: np.ndarray, p: Any) -> Any:
     x = x[np.isfinite(x)]
     if x.size == 0:
         return float("nan")

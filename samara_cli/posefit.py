@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from samara_cli.quaternion import _chain_signs, _matrix_t_soa, quat_to_matrix, sign_continuous, sign_continuous_soa  # noqa: F401 (re-exported)
+from samara_cli.quaternion import chain_signs, matrix_t_soa
 
 #: reasons a frame has no pose (``RigidFit.reason``); the pose stage adds its own after these
 REASON_OK = 0
@@ -92,9 +92,6 @@ class RigidFit:
     valid: np.ndarray
     reason: np.ndarray
     track_m: np.ndarray | None = None
-
-
-# -- quaternion helpers ((..., 4) arrays in w, x, y, z order) -----------------------------------
 
 
 def fit_rigid(
@@ -190,6 +187,7 @@ def fit_rigid_columns(
                 Xc[i, c] = columns[i][c][s:e]
         Wc = None
         if Wt is not None:
+            assert weights is not None    # Wt is built from them
             Wc = Wt[:, : e - s]
             for i in range(m):
                 Wc[i] = weights[i][s:e]
@@ -240,7 +238,7 @@ def _fit_chunk(B, X, W, min_spread, outs, n_out, reason_out, prev, continuous):
     if ok.all():
         reason_out[:] = REASON_OK
         if continuous:
-            prev = _chain_signs(q_out, prev)
+            prev = chain_signs(q_out, prev)
     else:
         reason_out[:] = np.where(n_out >= 3, np.where(ok, REASON_OK, REASON_COLLINEAR), REASON_MISSING)
         bad = np.flatnonzero(~ok)
@@ -249,7 +247,7 @@ def _fit_chunk(B, X, W, min_spread, outs, n_out, reason_out, prev, continuous):
         if continuous and ok.any():
             sel = np.flatnonzero(ok)
             qv = q_out[:, sel]
-            prev = _chain_signs(qv, prev)
+            prev = chain_signs(qv, prev)
             q_out[:, sel] = qv
     return prev
 
@@ -273,7 +271,7 @@ def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None):
             bbar, bc, w, inv_w = bbar[:, sel], bc[:, :, sel], w[:, sel], inv_w[sel]
     S *= inv_scale                                            # scaled: λ_max <= 1
     qv = _horn_quaternion(S)                                  # (4, j), unit
-    RT = _matrix_t_soa(qv)                                    # RT[b, a] = R[a, b]
+    RT = matrix_t_soa(qv)                                    # RT[b, a] = R[a, b]
     if bc.ndim == 2:   # constant centred body points (unit weights, all markers): one BLAS call
         pts = np.vstack([bc, bbar] + ([] if T is None else [T]))
         Rb = np.tensordot(pts, RT, axes=(1, 0))                       # (m + 1 + j, 3, k)

@@ -22,7 +22,7 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """
     q = np.asarray(q, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    RT = _matrix_t_soa(np.moveaxis(q, -1, 0).reshape(4, -1))
+    RT = matrix_t_soa(np.moveaxis(q, -1, 0).reshape(4, -1))
     return np.moveaxis(RT, -1, 0).swapaxes(-1, -2).reshape(q.shape[:-1] + (3, 3))
 
 
@@ -56,17 +56,30 @@ def sign_continuous_soa(qs: np.ndarray, valid: np.ndarray | None = None) -> None
         ok &= np.asarray(valid, dtype=bool)
     if ok.all():
         if qs.shape[1]:
-            _chain_signs(qs, None)
+            chain_signs(qs, None)
         return
     idx = np.flatnonzero(ok)
     if idx.size:
         qv = qs[:, idx]
-        _chain_signs(qv, None)
+        chain_signs(qv, None)
         qs[:, idx] = qv
 
 
-def _chain_signs(qv: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
-    """Flip (4, k) quaternions in place to be sign-continuous after ``prev``; return the last."""
+def chain_signs(qv: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+    """Flip (4, k) quaternions in place to be sign-continuous after ``prev``; return the last.
+
+    Parameters
+    ----------
+    qv : ndarray, shape (4, k), k >= 1
+        Quaternions as rows (w, x, y, z), all finite; changed in place.
+    prev : ndarray, shape (4,), or None
+        The quaternion just before ``qv[:, 0]`` (None: the first gets ``w >= 0``).
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        A copy of the last quaternion after flipping (``prev`` of the next block).
+    """
     k = qv.shape[1]
     neg = np.empty(k, dtype=np.int8)
     neg[0] = (qv[0, 0] < 0) if prev is None else (qv[:, 0] @ prev < 0)
@@ -81,11 +94,19 @@ def _chain_signs(qv: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
     return qv[:, -1].copy()
 
 
-# -- the fit ------------------------------------------------------------------------------------
+def matrix_t_soa(q: np.ndarray) -> np.ndarray:
+    """Transposed rotation matrices of unit quaternions stored as rows.
 
+    Parameters
+    ----------
+    q : ndarray, shape (4, ...)
+        Unit quaternions (w, x, y, z) along the first axis (not normalised here).
 
-def _matrix_t_soa(q: np.ndarray) -> np.ndarray:
-    """(4, k) unit quaternions -> transposed rotation matrices RT[b, a] = R[a, b], (3, 3, k)."""
+    Returns
+    -------
+    RT : ndarray, shape (3, 3, ...)
+        ``RT[b, a] = R[a, b]``, R body -> inertial.
+    """
     w, x, y, z = q
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
@@ -102,5 +123,3 @@ def _matrix_t_soa(q: np.ndarray) -> np.ndarray:
     RT[2, 2] = 1 - 2 * (xx + yy)
     return RT
 
-
-# -- Horn / QCP on (3, 3, k) scaled cross-covariances ---------------------------------------------

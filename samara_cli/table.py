@@ -104,11 +104,11 @@ class Table:
         return self.meta.get("stage")
 
     @property
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         return dict(self.meta.get("summary", {}))
 
     @property
-    def parameters(self) -> dict:
+    def parameters(self) -> dict[str, Any]:
         return dict(self.meta.get("parameters", {}))
 
     # -- derivation ------------------------------------------------------------
@@ -197,7 +197,7 @@ def stage_table(
     return Table(columns, units, meta)
 
 
-def sha256_file(path: str | os.PathLike) -> str:
+def sha256_file(path: str | os.PathLike[str]) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -220,15 +220,16 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-def input_record(path: str | os.PathLike) -> dict[str, str]:
+def input_record(path: str | os.PathLike[str]) -> dict[str, str]:
     """``{"name": basename, "sha256": ...}``: the basename keeps artifacts independent of
     the folder they were made in (``samara run`` and the stage chain give the same bytes)."""
     return {"name": os.path.basename(os.fspath(path)), "sha256": sha256_file(path)}
 
 
-def with_inputs(table: Table, inputs: Iterable[str | os.PathLike]) -> Table:
-    """The table with ``inputs`` (file records) and library versions in its provenance."""
+def with_inputs(table: Table, inputs: Iterable[str | os.PathLike[str] | Mapping[str, str]]) -> Table:
+    """The table with ``inputs`` (file records; a path, or its :func:`input_record` computed
+    already) and library versions in its provenance."""
     meta = dict(table.meta)
-    meta["inputs"] = [input_record(p) for p in inputs]
+    meta["inputs"] = [dict(p) if isinstance(p, Mapping) else input_record(p) for p in inputs]
     meta["versions"] = library_versions()
     return table.replace(meta=meta)

@@ -14,7 +14,7 @@ from typing import Any
 from samara_cli.errors import ConfigError
 
 
-def load_toml(path: str | os.PathLike) -> dict[str, Any]:
+def load_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = os.fspath(path)
     try:
         with open(p, "rb") as f:

@@ -202,8 +202,8 @@ def _segment_trim(rows: slice, c: dict, psi: np.ndarray, period: np.ndarray, p: 
     mask = np.isfinite(x) & np.isfinite(y)
     circ = circle_fit_refine(x, y, mask, *circle_fit_kasa(x, y, mask))
     if np.isfinite(circ["r"][0]) and circ["r"][0] <= p.max_radius_m and "psi_cg_dot" in trim:
-        k = float(_sinc_half(abs(trim["psi_cg_dot"]["value"]) * np.nanmean(period[rows])))
-        trim["r_turn"] = {"value": float(circ["r"][0]) / k, "se": float(circ["se_r"][0]) / k}
+        sinc = float(_sinc_half(abs(trim["psi_cg_dot"]["value"]) * np.nanmean(period[rows])))
+        trim["r_turn"] = {"value": float(circ["r"][0]) / sinc, "se": float(circ["se_r"][0]) / sinc}
     if "psi_cg_dot" in trim and "beta1s" in trim and "beta1c" in trim:
         pr = body_rates(trim["psi_cg_dot"]["value"], trim["beta1s"]["value"], trim["beta1c"]["value"])
         for name, val in zip("pqr", pr, strict=True):
@@ -311,9 +311,9 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
             entry["coordinated_turn"] = {"beta1s_deg": math.degrees(trim["beta1s"]["value"]),
                                          "atan_u_psidot_g_deg": math.degrees(pred)}
         if "r_turn" in trim and "psi_cg_dot" in trim:
-            k = float(_sinc_half(abs(trim["psi_cg_dot"]["value"]) * np.nanmean(period[rows])))
+            sinc = float(_sinc_half(abs(trim["psi_cg_dot"]["value"]) * np.nanmean(period[rows])))
             entry["u_vs_turn"] = {"u": trim["u"]["value"],
-                                  "abs_psi_cg_dot_r_turn_chord": abs(trim["psi_cg_dot"]["value"]) * trim["r_turn"]["value"] * k}
+                                  "abs_psi_cg_dot_r_turn_chord": abs(trim["psi_cg_dot"]["value"]) * trim["r_turn"]["value"] * sinc}
         seg_list.append(entry)
     prev, inside_seg = segment_index(n, segments)
     if params.reference == "first":
@@ -372,7 +372,7 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     chord = np.abs(c["psi_cg_dot"]) * c["r_turn"] * _sinc_half(np.abs(c["psi_cg_dot"]) * period)
     rel_u = c["u"] / chord - 1.0
     coord = c["beta1s"] - np.arctan(c["u"] * -c["psi_cg_dot"] / g)
-    checks = {
+    checks: dict[str, Any] = {
         "u_vs_psi_cg_dot_r_turn": _stats(rel_u, "relative",
                                          "u / (|psi_cg_dot| r_turn sinc(|psi_cg_dot| T / 2)) - 1 (u is the chord speed)"),
         "beta1s_vs_atan_u_psidot_over_g_deg": _stats(np.degrees(coord), "deg",

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -322,7 +323,7 @@ def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, r
         "omega_rad_s": (exp(g_psi, F1, 1), _measured_noise(series["dpsi"], F1, rid)),
         "beta_rad": (exp(g_beta, one, 0), _measured_noise(series["beta"], one, rid)),
     }
-    out = {"marker_noise_m": sigma, "step_s": h}
+    out: dict[str, Any] = {"marker_noise_m": sigma, "step_s": h}
     for k, (e, m) in rows.items():
         out[k] = {"expected": e, "measured": m}
     return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from samara_cli.check import MODEL_REL_FLOOR, MODEL_SE_FACTOR, check_model, check_revolutions, check_trim, format_check
+from samara_cli.sysid.result import ParameterEstimate
 
 TRUTH = {
     "format": "samara-truth",
@@ -43,27 +44,32 @@ def test_revolution_rms():
     assert not rows["rms beta0"].ok and rows["rms omega"].ok
 
 
+def _p(estimate: float, se: float, identified: str = "well") -> ParameterEstimate:
+    return ParameterEstimate(estimate=estimate, se=se, se_corrected=se, equation="u", regressor="u", scale=1.0,
+                             relative_se=se / abs(estimate), identified=identified)
+
+
 def test_model_tolerance_and_poorly_identified():
     se = 0.01
     edge = 0.9 + MODEL_SE_FACTOR * se + MODEL_REL_FLOOR * 0.9
-    model = {"output_error": {"parameters": {"X_u": {"estimate": edge - 1e-9, "se_corrected": se},
-                                             "Z_beta0": {"estimate": -5.0, "se_corrected": 10.0}}}}
-    rows = {r.quantity: r for r in check_model(model, TRUTH)}
+    params = {"X_u": _p(edge - 1e-9, se), "Z_beta0": _p(-5.0, 10.0, "poorly")}
+    rows = {r.quantity: r for r in check_model(params, TRUTH)}
     assert rows["X_u"].ok
     assert rows["Z_beta0"].ok and "poorly identified" in rows["Z_beta0"].note
-    # the identification's own verdict wins over the truth-relative fallback
-    model["output_error"]["parameters"]["Z_beta0"].update(estimate=-17.0 + 1e-3, se_corrected=1e-5, identified="poorly")
-    assert check_model(model, TRUTH)[1].ok
-    model["output_error"]["parameters"]["Z_beta0"].update(estimate=-50.0, se_corrected=10.0, identified="well")
-    assert not check_model(model, TRUTH)[1].ok
-    model["output_error"]["parameters"]["X_u"]["estimate"] = edge + 1e-6
-    rows = {r.quantity: r for r in check_model(model, TRUTH)}
+    # the identification's own verdict decides
+    params["Z_beta0"] = _p(-17.0 + 1e-3, 1e-5, "poorly")
+    assert check_model(params, TRUTH)[1].ok
+    params["Z_beta0"] = _p(-50.0, 10.0, "well")
+    assert not check_model(params, TRUTH)[1].ok
+    params["X_u"] = _p(edge + 1e-6, se)
+    rows = {r.quantity: r for r in check_model(params, TRUTH)}
     assert not rows["X_u"].ok
     assert "MOVED" in format_check(list(rows.values()))
 
 
 def test_model_rows_reported_not_failed_unless_enforced():
-    model = {"output_error": {"parameters": {"X_u": {"estimate": 2.0, "se_corrected": 0.01}}}}
-    row = check_model(model, TRUTH, enforce=False)[0]
+    params = {"X_u": _p(2.0, 0.01)}
+    row = check_model(params, TRUTH, enforce=False)[0]
     assert row.ok and "not enforced" in row.note
-    assert not check_model(model, TRUTH, enforce=True)[0].ok
+    assert not check_model(params, TRUTH, enforce=True)[0].ok
+    assert not check_model(None, TRUTH)[0].ok          # output error skipped: nothing to compare

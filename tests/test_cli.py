@@ -8,11 +8,12 @@ import time
 
 import numpy as np
 import pytest
-from clihelp import one_error_line, run_cli
 
 from samara_cli.artifacts import write_table
-from samara_cli.cli import COMMANDS, group
+from samara_cli.cli import COMMANDS
 from samara_cli.table import stage_table
+
+from support.clihelp import one_error_line, run_cli
 
 
 def _table():
@@ -87,8 +88,6 @@ def test_bad_vehicle_file(tmp_path, text, key):
 
 def test_bad_vehicle_via_cli_leaves_no_output(tmp_path):
     """A stage given a bad vehicle file fails in one line and writes nothing."""
-    if "pose" not in COMMANDS or group.get_command(None, "pose") is None:  # pragma: no cover
-        pytest.skip("pose command not built")
     m = tmp_path / "markers.parquet"
     write_table(stage_table("markers", {"t": np.arange(3) * 0.002, "frame": np.arange(3)}, {"t": "s"}), m)
     v = tmp_path / "vehicle.toml"

@@ -1,4 +1,5 @@
-"""The end-to-end Monte Carlo harness (benchmarks/bench_e2e.py) stays working.
+"""The end-to-end Monte Carlo harness (samara_cli.simulate.montecarlo, which
+benchmarks/bench_e2e.py runs at scale) stays working.
 
 The full benchmark (5 sample specs x 40+ noise seeds) is ``python benchmarks/bench_e2e.py``;
 here a few flights of one spec go through every stage in process and the output-error
@@ -11,22 +12,17 @@ parameters it uses are the CLI's defaults.
 from __future__ import annotations
 
 import dataclasses
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import bench_e2e as B  # noqa: E402
-
-from samara_cli.simulate.samples import SAMPLES  # noqa: E402
-from samara_cli.simulate.truth import simulate_flight  # noqa: E402
+from samara_cli.simulate import montecarlo as B
+from samara_cli.simulate.samples import SAMPLES
+from samara_cli.simulate.truth import simulate_flight
 
 
 def test_seed_changes_only_the_measurement():
-    s = B._sample("impulse_left_cw")
+    s = B.sample_named("impulse_left_cw")
     f1 = simulate_flight(dataclasses.replace(s.spec, seed=11))
     f2 = simulate_flight(dataclasses.replace(s.spec, seed=12))
     for k in ("x", "y", "z", "theta0", "omega", "beta0", "u", "w"):
@@ -41,7 +37,7 @@ def test_seed_changes_only_the_measurement():
 
 
 def test_input_delay_reaches_the_markers_table():
-    s = B._sample("step_right_cw")
+    s = B.sample_named("step_right_cw")
     assert s.spec.measurement.input_delay_s == pytest.approx(0.02)
     f = simulate_flight(s.spec)
     m = B.markers_from_flight(f, input_delay_s=s.spec.measurement.input_delay_s)

@@ -14,15 +14,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from samara_cli.report import foxglove as fx
+from samara_cli.artifacts import foxglove as fx
 from samara_cli.report.export import ExportParameters, scene_stride, write_export
-from samara_cli.report.run import load_run
+from samara_cli.runfolder import load_run
 from samara_cli.table import canonical_json
 
-try:
-    from _synthetic_run import CG_BODY, MARKERS_BODY, make_run
-except ImportError:  # pragma: no cover
-    from tests._synthetic_run import CG_BODY, MARKERS_BODY, make_run
+from support.synthetic_run import CG_BODY, MARKERS_BODY, make_run
 
 
 def strict_loads(b: bytes):

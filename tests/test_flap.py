@@ -4,8 +4,6 @@ against per-revolution loops, boundaries against a brute-force scan, the TPP che
 from __future__ import annotations
 
 import math
-import os
-import sys
 from dataclasses import replace
 
 import numpy as np
@@ -13,12 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_flap_helical import TWO_PI, Helix, helix_kinematics, match  # noqa: E402
+from samara_cli.errors import InputError, StageError
+from samara_cli.flap import FlapParams, compute_revolutions, revolutions_table
+from samara_cli.harmonics import smooth_harmonics
+from samara_cli.revsplit import find_revolutions
+from samara_cli.table import Table
 
-from samara_cli.errors import InputError, StageError  # noqa: E402
-from samara_cli.flap import FlapParams, compute_revolutions, find_revolutions, revolutions_table, smooth_harmonics  # noqa: E402
-from samara_cli.table import Table  # noqa: E402
+from support.helix import TWO_PI, Helix, helix_kinematics, match
 
 COMBOS = [(1, 1), (1, -1), (-1, 1), (-1, -1)]
 

@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_flap_helical import Helix, helix_kinematics  # noqa: E402
+import samara_cli.artifacts as artifacts
+from samara_cli.table import stage_table
 
-artifacts = pytest.importorskip("samara_cli.artifacts")
-from samara_cli.table import stage_table  # noqa: E402
+from support.helix import Helix, helix_kinematics
 
 SAMARA = [sys.executable, "-m", "samara_cli"]
 

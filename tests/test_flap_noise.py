@@ -17,17 +17,14 @@ and w the vertical CG error.
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_flap_helical import TWO_PI, Helix, helix_kinematics, helix_pose, match  # noqa: E402
+from samara_cli.flap import compute_revolutions
+from samara_cli.vehicle import DEFAULT_VEHICLE
 
-from samara_cli.flap import compute_revolutions  # noqa: E402
-from samara_cli.vehicle import DEFAULT_VEHICLE  # noqa: E402
+from support.helix import TWO_PI, Helix, helix_kinematics, helix_pose, match
 
 SIGMA = 0.2e-3
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from samara_cli.errors import FormatError, InputError
-from samara_cli.formats.detect import detect_format, length_scale, read_marker_log, sniff
+from samara_cli.formats.common import length_scale
+from samara_cli.formats.detect import detect_format, read_marker_log, sniff
 
 # -- fixture writers (from the format descriptions, not the simulator) ----------------
 

@@ -11,8 +11,8 @@ import pytest
 
 from samara_cli.errors import FormatError, InputError
 from samara_cli.formats.c3d import check_structure, read_c3d
-from samara_cli.formats.detect import detect_format, read_marker_log
-from samara_cli.formats.inputs import pick_channel, read_inputs
+from samara_cli.formats.detect import detect_format, read_inputs, read_marker_log
+from samara_cli.formats.inputs import pick_channel
 from samara_cli.ingest import ingest
 
 PROC = {"Intel": 84, "DEC": 85, "MIPS": 86}

@@ -15,16 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clihelp import run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from samara_cli.errors import SamaraError
-from samara_cli.formats.detect import read_marker_log
-from samara_cli.formats.inputs import read_inputs
+from samara_cli.formats.detect import read_inputs, read_marker_log
 from samara_cli.formats.markerlog import MarkerLog
 from samara_cli.ingest import ingest
 from samara_cli.simulate import writers
+
+from support.clihelp import run_cli
 
 #: examples per property (SAMARA_FUZZ_EXAMPLES=5000 for a long run)
 N_EXAMPLES = int(os.environ.get("SAMARA_FUZZ_EXAMPLES", "120"))
@@ -241,13 +241,12 @@ def test_cli_on_mutated_files(data):
 
 C3D_FUZZ = r"""
 import random, sys
-sys.path.insert(0, sys.argv[1])
 from samara_cli.formats.detect import read_marker_log
 from samara_cli.ingest import ingest
 from samara_cli.errors import SamaraError
-data = open(sys.argv[2], 'rb').read()
+data = open(sys.argv[1], 'rb').read()
 counts = {'table': 0, 'error': 0}
-for seed in range(int(sys.argv[3])):
+for seed in range(int(sys.argv[2])):
     r = random.Random(seed)
     b = bytearray(data)
     mode = r.random()
@@ -259,7 +258,7 @@ for seed in range(int(sys.argv[3])):
             b[r.randrange(len(b))] = r.randrange(256)
     else:                 # truncation
         b = b[:r.randrange(len(b))]
-    p = sys.argv[2] + '.m.c3d'
+    p = sys.argv[1] + '.m.c3d'
     open(p, 'wb').write(bytes(b))
     try:
         ingest(read_marker_log(p, 'c3d'))
@@ -275,7 +274,8 @@ def test_mutated_c3d_in_a_child_process(tmp_path, repo_dir):
     src = tmp_path / "x.c3d"
     log = base_log(40)
     writers.write_c3d(log, src, theta0=(log.t_s, np.full(log.n_frames, 0.1)), analog_per_frame=2)
-    r = subprocess.run([sys.executable, "-c", C3D_FUZZ, str(repo_dir), str(src), "250"], capture_output=True,
+    # `python -c` puts its working directory first on sys.path: the child imports this checkout's package
+    r = subprocess.run([sys.executable, "-c", C3D_FUZZ, str(src), "250"], cwd=repo_dir, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
     counts = ast.literal_eval(r.stdout.strip().splitlines()[-1])

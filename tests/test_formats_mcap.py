@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from samara_cli.errors import FormatError
-from samara_cli.formats.detect import detect_format, read_marker_log
-from samara_cli.formats.inputs import read_inputs
+from samara_cli.formats.detect import detect_format, read_inputs, read_marker_log
 from samara_cli.ingest import ingest
 
 HEADER = """================================================================================
@@ -172,7 +171,8 @@ def test_corrupt_mcap(tmp_path, cut):
     garbled = bytearray(data)
     garbled[len(data) // 2:len(data) // 2 + 64] = b"\xff" * 64
     q.write_bytes(bytes(garbled))
-    try:
+    # 64 bytes of 0xff in the middle of the (zstd-compressed) chunk: the chunk no longer
+    # decompresses, and the reader says so for the file rather than returning partial frames
+    with pytest.raises(FormatError, match=r"corrupt") as e:
         read_marker_log(str(q))
-    except FormatError:
-        pass
+    assert str(q) in str(e.value) and "\n" not in str(e.value)

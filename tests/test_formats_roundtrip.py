@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from samara_cli.formats.detect import detect_format, read_marker_log
-from samara_cli.formats.inputs import pick_channel, read_inputs
+from samara_cli.formats.detect import detect_format, read_inputs, read_marker_log
+from samara_cli.formats.inputs import pick_channel
 from samara_cli.ingest import IngestParameters, ingest
 from samara_cli.simulate import writers
 from samara_cli.vehicle import DEFAULT_VEHICLE
@@ -93,8 +93,7 @@ def test_motive_up_override(tmp_path, flight):
 def test_sample_logs(repo_dir):
     """The shipped sample logs ingest with their inputs (the step flight's input log leads by 20 ms)."""
     logs = repo_dir / "sample_logs"
-    if not logs.is_dir():
-        pytest.skip("no sample_logs")
+    assert logs.is_dir(), "sample_logs/ is part of the repository (make sample-logs)"
     from samara_cli.vehicle import load_vehicle
 
     vehicle = load_vehicle(logs / "vehicle.toml")

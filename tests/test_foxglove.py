@@ -1,4 +1,4 @@
-"""Foxglove schemas and message builders (samara_cli.report.foxglove)."""
+"""Foxglove schemas and message builders (samara_cli.artifacts.foxglove)."""
 
 from __future__ import annotations
 
@@ -11,13 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from samara_cli.report import foxglove as fx
+from samara_cli.artifacts import foxglove as fx
 from samara_cli.report import scene as sc
 
-try:
-    from _synthetic_run import CG_BODY, MARKERS, MARKERS_BODY, make_run
-except ImportError:  # pragma: no cover - tests imported as a package
-    from tests._synthetic_run import CG_BODY, MARKERS, MARKERS_BODY, make_run
+from support.synthetic_run import CG_BODY, MARKERS, MARKERS_BODY, make_run
 
 
 def validator(name: str):
@@ -135,7 +132,7 @@ def test_scene_update_text_validates():
 def clean_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("fox")
     make_run(folder, seconds=8.0, noise=0.0, model=False)
-    from samara_cli.report.run import load_run
+    from samara_cli.runfolder import load_run
 
     return load_run(folder)
 

@@ -157,11 +157,17 @@ def test_segment_column_and_summary():
     t = frame / 100.0
     t[7:] += 0.5  # time gap between frames 8 and 9
     log = MarkerLog(t, frame, log.names, log.xyz_m, rate_hz=100.0)
+    # DESIGN §3.1c: with a frame counter, t comes from it; only a counter jump is a gap
     table = ingest(log)
-    assert table["segment"].tolist() == [0, 0, 0, 1, 1, 1, 1, 2, 2, 2]
+    assert table["segment"].tolist() == [0, 0, 0, 1, 1, 1, 1, 1, 1, 1]
     s = table.summary
-    assert s["segments"] == 3 and [b["kind"] for b in s["breaks"]] == ["frame jump", "time gap"]
+    assert s["segments"] == 2 and [b["kind"] for b in s["breaks"]] == ["frame jump"]
+    assert s["clock"]["method"] == "frames"
     assert any("break" in w for w in s["warnings"])
+    # the stamps as they are: every step above 1.5 periods is a gap
+    table = ingest(log, IngestParameters(clock="stamps"))
+    assert table["segment"].tolist() == [0, 0, 0, 1, 1, 1, 1, 2, 2, 2]
+    assert [b["kind"] for b in table.summary["breaks"]] == ["time gap", "time gap"]
 
 
 # -- θ0 hold -------------------------------------------------------------------------

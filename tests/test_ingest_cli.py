@@ -7,10 +7,11 @@ import json
 
 import numpy as np
 import pytest
-from clihelp import run_cli
 
 from samara_cli.formats.markerlog import MarkerLog
 from samara_cli.simulate import writers
+
+from support.clihelp import run_cli
 
 
 def small_log(n=20) -> MarkerLog:

@@ -36,8 +36,7 @@ def campaign(tmp_path_factory):
         pytest.skip("make not installed")
     sample = REPO / "sample_logs"
     raw = sorted(p for p in sample.glob("*") if p.suffix in (".csv", ".c3d", ".trc") and not p.name.endswith(".inputs.csv"))
-    if len(raw) < 2 or not (sample / "vehicle.toml").exists():
-        pytest.skip("sample logs not generated")
+    assert len(raw) >= 2 and (sample / "vehicle.toml").exists(), "sample_logs/ is part of the repository"
     logs = tmp_path_factory.mktemp("logs")
     for p in raw[:2]:
         shutil.copy(p, logs / p.name)

@@ -7,7 +7,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-from clihelp import run_cli
+
+from support.clihelp import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "sample_logs"
@@ -18,8 +19,7 @@ ARTIFACTS = ("markers.parquet", "pose.parquet", "kinematics.parquet", "revolutio
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
-    if not LOG.exists():
-        pytest.skip("sample logs not generated")
+    assert LOG.exists(), "sample_logs/ is part of the repository (make sample-logs)"
     d = tmp_path_factory.mktemp("flight")
     # the raw files in a folder of their own, so names in the provenance are the same
     for p in (LOG, LOG.with_name(LOG.stem + ".inputs.csv"), SAMPLE / "vehicle.toml"):
@@ -78,3 +78,117 @@ def test_check_fails_on_a_wrong_truth(flight, run_dir, tmp_path):
     rows, ok = check_run(str(run_dir), str(bad))
     assert not ok
     assert [r.quantity for r in rows if not r.ok] == ["beta0"]
+
+
+# -- the library pipeline (issue 16): a notebook gets what `samara run` writes ----------------
+
+def test_run_flight_in_a_notebook_gives_the_bytes_of_samara_run(flight, run_dir):
+    """``pipeline.run_flight`` called as a notebook would, on the same sample log, writes the same
+    bytes as ``samara run``, and its in-memory result is what the files hold."""
+    from samara_cli.artifacts import read_table
+    from samara_cli.pipeline import FlightOptions, run_flight
+    from samara_cli.runfolder import PIPELINE_STAGES, artifact_path
+    from samara_cli.sysid.result import IdentificationResult
+
+    seen = []
+    res = run_flight(flight / LOG.name, flight / "vehicle.toml", flight / (LOG.stem + ".inputs.csv"),
+                     flight / "notebook", FlightOptions(), progress=seen.append)
+    for name in ARTIFACTS:
+        assert (flight / "notebook" / name).read_bytes() == (run_dir / name).read_bytes(), name
+    assert [e.stage for e in seen] == list(PIPELINE_STAGES) == list(res.paths)
+    assert [e.index for e in seen] == list(range(1, 7)) and {e.total for e in seen} == {6}
+    for stage, table in res.tables.items():       # the tables kept are the tables written
+        assert res.paths[stage] == artifact_path(flight / "notebook", stage)
+        assert table.equals(read_table(res.paths[stage])), stage
+        assert table.meta == read_table(res.paths[stage]).meta, stage
+    assert res.model is not None
+    text = (flight / "notebook" / "model.json").read_text(encoding="utf-8")
+    assert res.model.to_json() == text
+    assert IdentificationResult.from_json(text).summary == res.model.summary
+    assert res.warnings["trim"] == tuple(res.tables["trim"].summary.get("warnings") or ())
+
+
+def test_inline_writes_and_no_sysid_give_the_same_tables(flight, run_dir):
+    """The writer thread changes nothing in the files; ``sysid=None`` stops after trim;
+    ``keep_tables=False`` keeps only the small tables."""
+    from samara_cli.pipeline import FlightOptions, run_flight
+
+    out = flight / "inline"
+    res = run_flight(str(flight / LOG.name), str(flight / "vehicle.toml"), str(flight / (LOG.stem + ".inputs.csv")),
+                     str(out), FlightOptions(sysid=None, overlap_writes=False), keep_tables=False)
+    assert res.model is None and "sysid" not in res.paths and not (out / "model.json").exists()
+    assert set(res.tables) == {"flap", "trim"}
+    for name in ARTIFACTS[:-1]:
+        assert (out / name).read_bytes() == (run_dir / name).read_bytes(), name
+
+
+def test_stage_options_reach_the_artifacts(flight, tmp_path):
+    """A stage's option given to run_flight is the stage command's: same bytes as the chain
+    with that option (here trim's --min-revs, on the notebook's own tables)."""
+    import dataclasses
+
+    from samara_cli.pipeline import FlightOptions, run_flight
+    from samara_cli.trim import TrimParams
+
+    opts = FlightOptions(trim=dataclasses.replace(TrimParams(), min_revs=12), sysid=None)
+    res = run_flight(flight / LOG.name, flight / "vehicle.toml", flight / (LOG.stem + ".inputs.csv"), tmp_path / "a",
+                     opts)
+    assert res.tables["trim"].parameters["min_revs"] == 12
+    code, _, err = run_cli(["trim", str(tmp_path / "a" / "revolutions.parquet"), "--min-revs", "12",
+                            "-o", str(tmp_path / "trim12.parquet")])
+    assert code == 0, err
+    assert (tmp_path / "trim12.parquet").read_bytes() == (tmp_path / "a" / "trim.parquet").read_bytes()
+    code, _, err = run_cli(["run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
+                            "--vehicle", str(flight / "vehicle.toml"), "-o", str(tmp_path / "b"), "--min-revs", "12",
+                            "--quiet"])
+    assert code == 0, err
+    assert (tmp_path / "b" / "trim.parquet").read_bytes() == (tmp_path / "a" / "trim.parquet").read_bytes()
+
+
+def test_run_json(flight, tmp_path):
+    import json
+
+    code, out, err = run_cli(["run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
+                              "--vehicle", str(flight / "vehicle.toml"), "-o", str(tmp_path / "j"), "--json",
+                              "--check", str(SAMPLE / (LOG.stem + ".truth.json"))])
+    assert code == 0, err
+    doc = json.loads(out)
+    assert list(doc["stages"]) == ["ingest", "pose", "velocity", "flap", "trim", "sysid"]
+    assert doc["stages"]["trim"]["file"] == str(tmp_path / "j" / "trim.parquet")
+    assert doc["model"]["records"] >= 1
+    assert doc["check"]["ok"] is True and doc["check"]["rows"]
+
+
+def test_run_refuses_to_overwrite_its_input(flight, tmp_path):
+    """`samara run build/x/markers.parquet -o build/x` would replace its own source: one line, exit 1,
+    nothing written."""
+    from support.clihelp import one_error_line
+
+    d = tmp_path / "x"
+    d.mkdir()
+    src = d / "markers.parquet"
+    shutil.copy(flight / "run" / "markers.parquet", src)
+    before = src.read_bytes()
+    code, _, err = run_cli(["run", str(src), "--vehicle", str(flight / "vehicle.toml"), "-o", str(d)])
+    assert code == 1
+    assert "overwrite an input" in one_error_line(err, src)
+    assert src.read_bytes() == before and sorted(p.name for p in d.iterdir()) == ["markers.parquet"]
+
+
+def test_run_without_inputs_stops_after_trim_with_a_warning(flight, tmp_path):
+    """No input log: the trim table is written, sysid is skipped with a warning saying why, exit 0,
+    and a stale model.json of an earlier run is not left beside the new trim table (DESIGN §3.1d);
+    --check, which needs the model, fails with one line."""
+    from support.clihelp import one_error_line
+
+    out = tmp_path / "noinputs"
+    out.mkdir()
+    (out / "model.json").write_text("{}")
+    args = ["run", str(flight / LOG.name), "--vehicle", str(flight / "vehicle.toml"), "-o", str(out), "--quiet"]
+    code, _, err = run_cli(args)
+    assert code == 0, err
+    assert "sysid skipped: input theta0" in err and "--inputs" in err
+    assert (out / "trim.parquet").exists() and not (out / "model.json").exists()
+    code, _, err = run_cli(args + ["--check", str(SAMPLE / (LOG.stem + ".truth.json"))])
+    assert code == 1
+    assert "--check needs a model" in one_error_line(err[err.index("samara: error:"):], LOG.name)

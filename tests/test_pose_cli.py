@@ -6,12 +6,13 @@ import json
 
 import numpy as np
 import pytest
-from clihelp import run_cli
 
 from samara_cli.artifacts import read_table, write_table
 from samara_cli.simulate.truth import FlightSpec, Measurement, simulate_flight
 from samara_cli.table import Table, sha256_file
 from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
+
+from support.clihelp import run_cli
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from samara_cli import posefit
-from samara_cli.posefit import fit_rigid, quat_to_matrix, sign_continuous
+from samara_cli.posefit import fit_rigid
+from samara_cli.quaternion import quat_to_matrix, sign_continuous
 from samara_cli.vehicle import DEFAULT_VEHICLE
 
 B = DEFAULT_VEHICLE.markers_body_m

@@ -16,12 +16,9 @@ import numpy as np
 import pytest
 
 from samara_cli.report.html import FIGURES, ReportParameters, build_report
-from samara_cli.report.run import load_run
+from samara_cli.runfolder import load_run
 
-try:
-    from _synthetic_run import make_run
-except ImportError:  # pragma: no cover
-    from tests._synthetic_run import make_run
+from support.synthetic_run import make_run
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -100,11 +97,23 @@ def test_page_content(full):
     text = (folder / "report.html").read_text(encoding="utf-8")
     for _src, msg in res.warnings:
         assert msg.replace(">", "&gt;") in text
-    assert len(res.warnings) == 4
-    # Table 2: EE and OE side by side, estimate ± corrected s.e. (fixture: OE = truth, se_corrected = 10 % + 2e-4)
+    # the stages' own warnings, each once: three in the tables, and the sysid result's
+    from samara_cli.sysid.result import IdentificationResult
+
+    result = IdentificationResult.from_dict(load_run(folder).model)
+    assert res.warnings[:3] == [("markers", "4 frames dropped at 1.3 s"), ("pose", "5 marker swaps repaired"),
+                                ("trim", "coordinated-turn check: beta1s differs from atan(u psi_dot / g) by 0.4 deg")]
+    assert res.warnings[3:] == [("sysid", w) for w in result.warnings]
+    # Table 2: EE and OE side by side, estimate ± corrected s.e., as the result holds them
     assert "X<sub>u</sub>" in text and "Z<sub>β0</sub>" in text
-    assert "-0.8 ± 0.0802" in text and "-0.84 ± 0.0842" in text
-    assert "RHP" in text                      # the listed right-half-plane zero
+    for method in (result.ee, result.oe):
+        assert method is not None
+        e = method.parameters["X_u"]
+        assert e.se_corrected is not None
+        assert f"{e.estimate:+.5g} ± {e.se_corrected:.5g}" in text
+    nmp = [z for m in (result.ee, result.oe) if m is not None and m.zeros
+           for ch in m.zeros.values() for c in ch.values() for z in c.zeros or () if z.non_minimum_phase]
+    assert text.count('<span class="bad">RHP</span>') == len(nmp)
     for sec in ("warnings", "quality", "track", "turn", "states", "model", "provenance"):
         assert f'id="{sec}"' in text
 
@@ -137,7 +146,7 @@ def test_embedded_report_is_one_file(full, tmp_path):
     (("trim", "model"), {"quality", "track"}),
     (("pose", "kinematics", "revolutions", "trim", "model"), {"quality"}),
     (("markers", "pose", "kinematics"), {"track", "fig7_turn", "fig8_states", "fig9_equation_error",
-                                         "fig9_output_error", "residual_acf"}),
+                                         "fig9_output_error", "residual_acf", "pole_zero"}),
 ])
 def test_missing_artifacts_become_notes(tmp_path, omit, drawn):
     make_run(tmp_path, seconds=6.0, omit=omit)
@@ -162,22 +171,34 @@ def test_unreadable_artifact_is_named(tmp_path):
     assert "trim" in run.problems and "trim" not in run.tables
     res = build_report(run, tmp_path / "report.html", strict=True)
     notes = {f.key: f.note for f in res.figures}
-    assert "trim.parquet" in notes["fig7_turn"]
+    assert "trim.parquet" in (notes["fig7_turn"] or "")
     assert notes["quality"] is None
     assert not (tmp_path / "figures" / "fig7_turn.png").exists()      # the stale figure is not left behind
 
 
-def test_model_without_matrices(tmp_path):
-    make_run(tmp_path, seconds=6.0)
+def test_model_that_is_not_an_identification_result(tmp_path):
+    """A model.json without A and B is not the typed result: every model figure is a note naming
+    the key (no figure drawn another way), Table 2 says why; a file that is not JSON is named too."""
     import json
 
+    from samara_cli.errors import FormatError
+    from samara_cli.sysid.result import validate
+
+    make_run(tmp_path, seconds=6.0)
     m = json.loads((tmp_path / "model.json").read_text())
+    validate(m)
     for k in ("equation_error", "output_error"):
         m[k].pop("A")
-        m[k].pop("B")                 # A, B rebuilt from the equation/regressor of each parameter
+        m[k].pop("B")
+    with pytest.raises(FormatError, match="schema model-1.json at (equation|output)_error"):
+        validate(m)
     (tmp_path / "model.json").write_text(json.dumps(m))
     res = build_report(load_run(tmp_path), tmp_path / "report.html", strict=True)
-    assert res.notes == []
+    notes = {f.key: f.note for f in res.figures}
+    for key in ("fig9_equation_error", "fig9_output_error", "residual_acf", "pole_zero"):
+        assert "model.json: equation_error.A: missing" in (notes[key] or ""), (key, notes[key])
+    assert "Model not shown: model.json: equation_error.A: missing" in (tmp_path / "report.html").read_text(
+        encoding="utf-8")
     (tmp_path / "model.json").write_text("{not json")
     res = build_report(load_run(tmp_path), tmp_path / "report.html", strict=True)
     assert any("model.json" in n for n in res.notes)
@@ -205,16 +226,11 @@ def test_cli(full, tmp_path):
         assert len(p.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.skipif(not all((REPO / "samara_cli" / f).exists() for f in ("pose.py", "velocity.py", "flap.py",
-                                                                          "trim.py", "commands/run.py",
-                                                                          "commands/simulate.py")),
-                    reason="the pipeline stages are not all present yet")
 def test_report_and_export_of_a_real_pipeline_run(tmp_path):
-    """`samara simulate` -> `samara run` -> report/export, when the stages exist."""
+    """`samara simulate` -> `samara run` -> report/export."""
     log = tmp_path / "flight.csv"
     p = _samara("simulate", "-o", str(log))
-    if p.returncode != 0:
-        pytest.skip(f"simulate failed: {p.stderr.strip()[:200]}")
+    assert p.returncode == 0, p.stderr
     from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
 
     cand = sorted(tmp_path.glob("*.inputs.*"))
@@ -224,8 +240,7 @@ def test_report_and_export_of_a_real_pipeline_run(tmp_path):
     if cand:
         args += ["--inputs", str(cand[0])]
     p = _samara(*args)
-    if p.returncode != 0:
-        pytest.skip(f"run failed: {p.stderr.strip()[:200]}")
+    assert p.returncode == 0, p.stderr
     res = build_report(load_run(tmp_path / "run"), tmp_path / "run" / "report.html")
     drawn = {f.key for f in res.figures if f.png is not None}
     assert {"quality", "track", "fig7_turn", "fig8_states"} <= drawn, res.notes
@@ -239,38 +254,42 @@ def test_report_and_export_of_a_real_pipeline_run(tmp_path):
 def test_skipped_output_error_is_a_note(tmp_path):
     import json
 
+    from samara_cli.sysid.result import validate
+
     make_run(tmp_path, seconds=6.0)
     m = json.loads((tmp_path / "model.json").read_text())
     m["output_error"] = {"skipped": "the model has no states (regression equations only)"}
+    validate(m)
     (tmp_path / "model.json").write_text(json.dumps(m))
     res = build_report(load_run(tmp_path), tmp_path / "report.html", ReportParameters(dpi=50), strict=True)
     notes = {f.key: f.note for f in res.figures}
-    assert "regression equations only" in notes["fig9_output_error"]
+    assert "regression equations only" in (notes["fig9_output_error"] or "")
     assert notes["fig9_equation_error"] is None and notes["residual_acf"] is None
     assert "output error not available" in (tmp_path / "report.html").read_text(encoding="utf-8")
 
 
 def test_report_with_the_sysid_stage_model(tmp_path):
-    """The model.json the sysid stage really writes renders every figure."""
+    """The model.json the sysid stage really writes (identify(...).to_json()) renders every figure,
+    and Table 2 lists every estimated parameter in the model file's order."""
     import json
 
-    try:
-        from samara_cli.sysid.identify import identify
-    except ImportError:  # pragma: no cover
-        pytest.skip("sysid stage not present")
-    from samara_cli.errors import SamaraError
-    from samara_cli.table import jsonable
+    from samara_cli.report.html import pretty_name
+    from samara_cli.sysid.identify import identify
+    from samara_cli.sysid.result import validate
 
-    make_run(tmp_path, seconds=8.0)
-    run = load_run(tmp_path)
-    try:
-        model = jsonable(identify([run.get("trim")], names=["trim.parquet"]))
-    except SamaraError as e:  # pragma: no cover
-        pytest.skip(f"sysid failed on the fixture: {e}")
-    (tmp_path / "model.json").write_text(json.dumps(model))
+    make_run(tmp_path, seconds=8.0, model=False)
+    trim = load_run(tmp_path).get("trim")
+    assert trim is not None
+    result = identify([trim], names=["trim.parquet"])
+    validate(result.to_dict())
+    (tmp_path / "model.json").write_text(result.to_json())
+    assert json.loads((tmp_path / "model.json").read_text()) == result.to_dict()
     res = build_report(load_run(tmp_path), tmp_path / "report.html", ReportParameters(dpi=50), strict=True)
     assert res.notes == []
     text = (tmp_path / "report.html").read_text(encoding="utf-8")
     assert "Structure: model file and stepwise regression" in text
-    for name in model["equation_error"]["parameters"]:
-        assert name.split("_")[0] in text
+    assert result.parameter_order                          # the check below compares something
+    table2 = text[text.index("parameter</th>"):]
+    table2 = table2[:table2.index("</table>")]
+    pos = [table2.index(f"<td>{pretty_name(n)}</td>") for n in result.parameter_order]
+    assert pos == sorted(pos)

@@ -1,7 +1,14 @@
-"""Numerics of the report: model outputs (Fig. 9), derivatives, autocorrelation, circle and line
-fits, envelopes and model.json parsing, each checked against an independent computation."""
+"""Numerics of the report: Fig. 9's series (the sysid stage's replay of model.json), the
+autocorrelation, circle and line fits, envelopes, and model.json read through the typed result
+(Table 2 and structure order, mode stability, zeros marked RHP), each checked against an
+independent computation or the stage's own numbers."""
 
 from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -9,149 +16,103 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from samara_cli.report import figures as F
+from samara_cli.report import html as H
 from samara_cli.report import model_view as M
 from samara_cli.report import modelfit as MF
-from samara_cli.report.run import load_run
+from samara_cli.report.run_view import Run
+from samara_cli.runfolder import load_run
+from samara_cli.sysid.result import IdentificationResult, validate
+from samara_cli.table import Table
 
-try:
-    from _synthetic_run import A_TRUE, B_TRUE, STATES, make_run, model_json, zoh_simulate
-except ImportError:  # pragma: no cover
-    from tests._synthetic_run import A_TRUE, B_TRUE, STATES, make_run, model_json, zoh_simulate
+from support.synthetic_run import Run as SyntheticRun
+from support.synthetic_run import make_run
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Run, SyntheticRun]:
     folder = tmp_path_factory.mktemp("m")
     info = make_run(folder, seconds=8.0, noise=0.0)
-    return load_run(folder), info
+    r = load_run(folder)
+    assert r.model is not None
+    validate(r.model)
+    return r, info
 
 
-# -- model outputs ----------------------------------------------------------------------------
-
-def test_simulate_matches_an_ode_solver():
-    """lsim of ẋ = Ax + Bu + b with a linearly interpolated smooth input vs solve_ivp."""
-    from scipy.integrate import solve_ivp
-
-    lm = M.LinearModel("oe", STATES, ("theta0",), A_TRUE, B_TRUE, np.zeros(5))
-    bias = np.array([0.01, -0.02, 0.0, 0.001, 0.0])
-    t = 0.3 + np.arange(0, 4.0, 0.01)
-    u = (0.05 * np.sin(2.0 * t) + 0.02 * np.sin(5.1 * t))[:, None]
-    x0 = np.array([0.01, 0.0, 0.2, -0.003, 0.001])
-    got = MF.simulate(lm, t, x0, u, bias, hold=False)
-
-    def f(tt, x):
-        return A_TRUE @ x + B_TRUE[:, 0] * np.interp(tt, t, u[:, 0]) + bias
-
-    ref = solve_ivp(f, (t[0], t[-1]), x0, t_eval=t, rtol=1e-10, atol=1e-12, max_step=0.005).y.T
-    np.testing.assert_allclose(got, ref, atol=2e-6 * np.abs(ref).max())
+def _result(r: Run) -> IdentificationResult:
+    return IdentificationResult.from_dict(r.model)
 
 
-def test_output_error_series_equal_an_exact_zoh_discretisation(run):
-    """The OE model output on the records equals an independent expm-based ZOH recursion driven by the
-    same per-revolution input, started at each record's listed initial state."""
-    r, info = run
-    fs = MF.model_fits(r.get("trim"), r.model)
-    trim = r.get("trim")
-    t = np.asarray(trim["t"])
-    assert fs is not None and fs.x_model is not None
-    for name, a, b in M.data_records(r.model)[0]:
-        rows = np.flatnonzero((t >= a) & (t <= b))
-        dt = M.data_records(r.model)[1]
-        # the report's grid for this record, input linearly interpolated onto it, held per step (ZOH)
-        tg = t[rows[0]] + dt * np.arange(int(np.floor((t[rows[-1]] - t[rows[0]]) / dt + 1e-9)) + 1)
-        ug = np.interp(tg, t[rows], np.asarray(trim["d_theta0"])[rows])[:, None]
-        x0 = np.array([trim[f"d_{s}"][rows[0]] for s in STATES])
-        ref = zoh_simulate(A_TRUE, B_TRUE, ug, dt) + 0.0
-        # zoh_simulate starts at 0: add the free response from x0 (linearity), by the same recursion
-        from scipy.linalg import expm
-
-        ad = expm(A_TRUE * dt)
-        free = np.array([np.linalg.matrix_power(ad, k) @ x0 for k in range(len(tg))])
-        ref = ref + free
-        mine = fs.record == [i for i, (n, *_rest) in enumerate(M.data_records(r.model)[0]) if n == name][0]
-        got = fs.x_model[mine]
-        exp = np.column_stack([np.interp(fs.t[mine], tg, ref[:, j]) for j in range(5)])
-        ok = fs.t[mine] <= tg[-1] + 1e-12
-        np.testing.assert_allclose(got[ok], exp[ok], atol=1e-9 * max(1.0, np.abs(exp).max()))
+def _trim(r: Run) -> Table:
+    t = r.get("trim")
+    assert t is not None
+    return t
 
 
-def test_output_error_tracks_the_simulated_truth(run):
-    """Against the continuous-time truth (per-revolution means of the 500 Hz simulation): within a
-    fraction of the signal: the input is per-revolution means held over each step (ZOH, as sysid does), which
-    lags the true input by about half a revolution."""
-    r, info = run
-    fs = MF.model_fits(r.get("trim"), r.model)
-    rec0 = fs.record == 0
-    rev_t = info.rev_t
-    idx = np.searchsorted(rev_t, fs.t[rec0])
-    truth = info.d_true[idx]
-    err = np.nanmax(np.abs(fs.x_model[rec0] - truth), axis=0)
-    assert np.isfinite(fs.x_model[rec0]).sum() >= rec0.sum() - 5
-    assert np.all(err < 0.5 * np.abs(truth).max(axis=0)), err
-    r2 = MF.r_squared(fs.x[rec0], fs.x_model[rec0])
-    assert np.all(r2 > 0.85), r2
+# -- model outputs (Fig. 9) ---------------------------------------------------------------------
 
+def test_fig9_series_are_the_stage_replay(run: tuple[Run, SyntheticRun]) -> None:
+    """The report's series are sysid.replay's, record by record (nothing recomputed another way)."""
+    from samara_cli.sysid.replay import model_time_histories
 
-def test_equation_error_series(run):
     r, _ = run
-    fs = MF.model_fits(r.get("trim"), r.model)
-    a = np.asarray(r.model["equation_error"]["A"])
-    b = np.asarray(r.model["equation_error"]["B"])
-    trim = r.get("trim")
-    t = np.asarray(trim["t"])
-    rows = np.searchsorted(t, fs.t)
-    u = np.asarray(trim["d_theta0"])[rows][:, None]
-    np.testing.assert_allclose(fs.xdot_model, fs.x @ a.T + u @ b.T, rtol=1e-12, atol=1e-15)
-    assert np.all(MF.r_squared(fs.xdot, fs.xdot_model) > 0.3)
+    fs = MF.model_fits(_trim(r), r.model)
+    h = model_time_histories([_trim(r)], _result(r))
+    assert fs.record_names == tuple(x.name for x in h.records) and fs.states == h.states
+    assert fs.x_model is not None and fs.xdot_model is not None
+    for i, rec in enumerate(h.records):
+        mine = fs.record == i
+        np.testing.assert_array_equal(fs.t[mine], rec.t)
+        np.testing.assert_array_equal(fs.x[mine], rec.x)
+        np.testing.assert_array_equal(fs.xdot_model[mine], rec.xdot_equation_error)
+        assert rec.x_output_error is not None
+        np.testing.assert_array_equal(fs.x_model[mine], rec.x_output_error)
 
 
-def test_savgol5_derivative_equals_scipy():
-    from scipy.signal import savgol_filter
-
-    rng = np.random.default_rng(3)
-    x = np.cumsum(rng.normal(size=(40, 3)), axis=0)
-    np.testing.assert_allclose(MF.savgol5_derivative(x, 0.125),
-                               savgol_filter(x, 5, 2, deriv=1, delta=0.125, axis=0, mode="interp"), atol=1e-10)
-
-
-def test_records_split_at_gaps_nans_and_reference_changes():
-    t = np.arange(40) * 0.1
-    t[25:] += 1.0                                    # a gap after row 24
-    data = np.zeros((40, 2))
-    data[10, 1] = np.nan                             # a NaN row
-    seg = np.full(40, -1)
-    seg[:5] = 0
-    seg[30:35] = 1                                   # the reference segment changes at row 30
-    recs = MF.records(t, data, seg)
-    assert [(r[0], r[-1]) for r in recs] == [(0, 9), (11, 24), (25, 29), (30, 39)]
+def test_a_model_that_does_not_parse_is_the_figure_note(tmp_path: Path) -> None:
+    """A hand-made model.json (the old fallback drew Fig. 9 from it another way) is an error whose
+    reason names the key, shown as the figures' note; the typed result is never guessed at."""
+    make_run(tmp_path, seconds=6.0)
+    doc = json.loads((tmp_path / "model.json").read_text())
+    doc["output_error"].pop("solver")
+    doc["equation_error"]["parameters"]["X_u"]["value"] = doc["equation_error"]["parameters"]["X_u"].pop("estimate")
+    (tmp_path / "model.json").write_text(json.dumps(doc))
+    r = load_run(tmp_path)
+    with pytest.raises(M.UnreadableModel, match=r"equation_error\.parameters\.X_u: unknown key 'value'"):
+        MF.model_fits(_trim(r), r.model)
+    assert "model.json" in (M.problem(r.model) or "")
+    figs = {f.key: f for f in H.render_figures(r, H.ReportParameters(dpi=40), strict=True)}
+    for key in ("fig9_equation_error", "fig9_output_error", "residual_acf", "pole_zero"):
+        note = figs[key].note
+        assert figs[key].png is None and note is not None and "model.json" in note, key
+    assert "Model not shown: model.json" in H.table2_section(r)
 
 
-def test_biases_enter_the_model_outputs():
-    """A constant bias b on an integrator x' = b: EE model derivative = b, OE output = x0 + b t."""
-    t = np.arange(0, 3.0, 0.1)
-    trim = {"t": t, "d_x": 0.5 + 0.2 * (t - t[0]), "d_v": np.zeros_like(t)}
-
-    class T(dict):
-        units = {}
-
-    model = {"model": {"states": ["x"], "inputs": ["v"], "columns": {"x": "d_x", "v": "d_v"}},
-             "data": {"dt_s": 0.1, "records": [{"name": "r", "t_start_s": 0.0, "t_end_s": 2.9}]},
-             "equation_error": {"A": [[0.0]], "B": [[0.0]],
-                                "equations": {"x": {"lhs": "x", "biases": [{"record": "r", "estimate": 0.2}]}}},
-             "output_error": {"A": [[0.0]], "B": [[0.0]], "biases": [{"record": "r", "variable": "x",
-                                                                     "estimate": 0.2}],
-                              "solver": {"segments": [{"record": "r", "t_start_s": 0.0, "t_end_s": 2.9,
-                                                       "x0": {"x": 0.5}}]}}}
-    fs = MF.model_fits(T(trim), model)
-    np.testing.assert_allclose(fs.xdot_model[:, 0], 0.2)
-    np.testing.assert_allclose(fs.xdot[:, 0], 0.2, atol=1e-12)
-    np.testing.assert_allclose(fs.x_model[:, 0], 0.5 + 0.2 * t, atol=1e-12)
+def test_recomputed_fits_agree_with_the_sysid_stage(run: tuple[Run, SyntheticRun]) -> None:
+    """The report draws Fig. 9 from model.json alone (the stage's replay, every option from the
+    typed result); the sysid stage computed its own fits from its own simulation: the R² must agree."""
+    r, _ = run
+    result = _result(r)
+    fs = MF.model_fits(_trim(r), r.model)
+    assert fs.x_model is not None and fs.xdot_model is not None
+    compared = 0
+    for method, meas, mod, kind in (("output_error", fs.x, fs.x_model, "x"),
+                                    ("equation_error", fs.xdot, fs.xdot_model, "xdot")):
+        mine = MF.r_squared(meas, mod)
+        block = result.method(method)
+        assert block is not None
+        theirs = getattr(block.fits, kind)
+        assert theirs is not None
+        for j, s in enumerate(fs.states):
+            assert theirs[s].r2 is not None
+            np.testing.assert_allclose(mine[j], theirs[s].r2, atol=1e-9, err_msg=f"{method} {s}")
+            compared += 1
+    assert compared == 2 * len(fs.states)
 
 
 # -- autocorrelation, fits, envelopes ------------------------------------------------------------
 
 def test_autocorrelation_equals_statsmodels_acf():
-    from statsmodels.tsa.stattools import acf
+    from statsmodels.tsa.stattools import acf  # type: ignore[import-untyped]
 
     rng = np.random.default_rng(0)
     e = np.cumsum(rng.normal(size=(200, 2)), axis=0) * 0.1 + rng.normal(size=(200, 2))
@@ -189,7 +150,9 @@ def test_circle_fit_with_noise_agrees_with_a_generic_least_squares():
     x = 1.0 + 2.0 * np.cos(th) + rng.normal(0, 0.01, th.size)
     y = -0.5 + 2.0 * np.sin(th) + rng.normal(0, 0.01, th.size)
     ref = least_squares(lambda p: np.hypot(x - p[0], y - p[1]) - p[2], [0, 0, 1], xtol=1e-14, ftol=1e-14).x
-    np.testing.assert_allclose(F.circle_fit(x, y), ref, atol=1e-8)
+    got = F.circle_fit(x, y)
+    assert got is not None
+    np.testing.assert_allclose(got, ref, atol=1e-8)
     assert F.circle_fit(np.array([0.0, 1.0]), np.array([0.0, 1.0])) is None
 
 
@@ -200,7 +163,9 @@ def test_line_fit_equals_linregress():
     x = rng.uniform(0, 3, 50)
     y = 0.7 * x - 0.2 + rng.normal(0, 0.3, 50)
     y[4] = np.nan
-    a, b, r2 = F.line_fit(x, y)
+    fit = F.line_fit(x, y)
+    assert fit is not None
+    a, b, r2 = fit
     ok = np.isfinite(y)
     ref = linregress(x[ok], y[ok])
     np.testing.assert_allclose([a, b, r2], [ref.slope, ref.intercept, ref.rvalue ** 2], rtol=1e-10)
@@ -232,106 +197,150 @@ def test_bin_fraction():
     np.testing.assert_allclose(f, [1.0] + [0.0] * 9)
 
 
-# -- model.json parsing --------------------------------------------------------------------------
+# -- model.json through the typed result ---------------------------------------------------------
 
-def test_parsing_the_sysid_layout():
-    m = model_json([("trim", 0.0, 5.0)], [np.zeros(5)])
-    assert M.structure(m) == (STATES, ("theta0",))
-    lm = M.linear_model(m, "output_error")
-    np.testing.assert_array_equal(lm.a, A_TRUE)
-    rows = M.table2(m)
-    assert len(rows) == 16 and rows[0][0] == "X_u"
-    assert rows[0][2].value == -0.8 and rows[0][2].se_corrected == pytest.approx(0.0802)
-    np.testing.assert_allclose(np.sort_complex(M.eigenvalues(m, "output_error")),
-                               np.sort_complex(np.linalg.eigvals(A_TRUE)))
-    z = M.transmission_zeros(m, "output_error")
-    assert z["w"] == [(2.5 + 0j, True)] and z["omega"] == []
-    assert M.fits(m, "equation_error")["u"] == 0.9 and M.fits(m, "equation_error", "x")["u"] == pytest.approx(0.85)
-    assert M.fits(m, "output_error")["u"] == pytest.approx(0.9)
-    assert set(M.biases(m, "output_error")) == {"trim"}
-    assert M.shooting_segments(m)[0][:3] == ("trim", 0.0, 5.0)
+def test_table2_in_the_model_files_order(run: tuple[Run, SyntheticRun]) -> None:
+    """Table 2's rows follow the model file (result.parameter_order), not the JSON's sorted keys."""
+    r, _ = run
+    result = _result(r)
+    names = [row.name for row in M.table2(r.model)]
+    assert names == list(result.parameter_order)
+    assert names != sorted(names)                       # the file's keys are sorted: the old order
+    html = H.table2_section(r)
+    first = html[:html.index("</table>")]
+    pos = [first.index(H.pretty_name(n)) for n in names]
+    assert pos == sorted(pos)
+    row = M.table2(r.model)[0]
+    assert row.equation_error is not None and row.equation_error == result.ee.parameters[names[0]]
 
 
-def test_matrices_rebuilt_from_parameters_and_alternative_spellings():
-    m = model_json()
-    for k in ("equation_error", "output_error"):
-        m[k].pop("A")
-        m[k].pop("B")
-    lm = M.linear_model(m, "output_error")
-    np.testing.assert_array_equal(lm.a, A_TRUE)
-    np.testing.assert_array_equal(lm.b, B_TRUE)
-    alt = {"structure": {"states": ["a", "b"], "inputs": ["c"]},
-           "output_error": {"parameters": [{"name": "A[0,1]", "value": 2.0}, {"name": "B[1,0]", "estimate": -1.0,
-                                                                             "stderr": 0.1, "corrected_se": 0.3}],
-                            "eigenvalues": [[1.0, 2.0], "3-4j", {"real": -1.0}]}}
-    lm = M.linear_model(alt, "output_error")
-    np.testing.assert_array_equal(lm.a, [[0, 2.0], [0, 0]])
-    np.testing.assert_array_equal(lm.b, [[0], [-1.0]])
-    assert M.table2(alt)[1][2] == M.Estimate(-1.0, 0.1, 0.3)
-    np.testing.assert_array_equal(M.eigenvalues(alt, "output_error"), [1 + 2j, 3 - 4j, -1 + 0j])
+def test_structure_table_in_the_model_files_order(run: tuple[Run, SyntheticRun]) -> None:
+    r, _ = run
+    result = _result(r)
+    assert result.structure is not None
+    order = [e.name for e in result.model.equations]
+    assert order != sorted(order)
+    html = H.structure_table(r.model)
+    rows = re.findall(r"<tr><td>([^<]+)</td>", html)
+    assert rows == order
 
 
-def test_computed_zeros_equal_the_rosenbrock_pencil():
-    """Fallback zeros (numerator roots) vs the generalized eigenvalues of [[A, B], [C, 0]] - s [[I, 0], [0, 0]]."""
-    from scipy.linalg import eigvals
-
-    m = model_json()
-    m.pop("zeros", None)
-    for k in ("equation_error", "output_error"):
-        m[k].pop("zeros")
-    z = M.transmission_zeros(m, "output_error")
-    for i, s in enumerate(STATES):
-        c = np.zeros((1, 5))
-        c[0, i] = 1
-        big = np.block([[A_TRUE, B_TRUE], [c, np.zeros((1, 1))]])
-        e = np.block([[np.eye(5), np.zeros((5, 1))], [np.zeros((1, 6))]])
-        ref = eigvals(big, e)
-        ref = np.sort_complex(ref[np.isfinite(ref)])
-        got = np.sort_complex(np.array([zz for zz, _ in z[s]], dtype=complex))
-        np.testing.assert_allclose(got, ref, atol=1e-6)
+def _table_after(html: str, heading: str) -> list[list[str]]:
+    part = html[html.index(heading):]
+    part = part[:part.index("</table>")]
+    return [re.findall(r"<td[^>]*>(.*?)</td>", row) for row in re.findall(r"<tr>(.*?)</tr>", part, re.S)
+            if "<td" in row]
 
 
-def test_broken_model_files_do_not_raise():
-    for bad in ({}, {"equation_error": "x"}, {"output_error": {"A": "nope", "parameters": [1, None]}},
-                {"equation_error": {"parameters": {"X_u": {"estimate": "NaN"}}}}, {"output_error": {"skipped": "r"}}):
-        assert M.linear_model(bad, "output_error") is None
-        M.table2(bad)
-        M.fits(bad, "equation_error")
-        M.transmission_zeros(bad, "output_error")
-        M.biases(bad, "equation_error")
-        M.shooting_segments(bad)
-    assert M.unavailable({"output_error": {"skipped": "no states"}}, "output_error") == "no states"
+#: a designed output-error model: u̇ = -u - 3θ0, ẇ = u - 2w + θ0 (θ0 -> w has a zero at +2, no pole
+#: there: non-minimum phase); Ω an integrator and β0 an unstable mode (+0.5), both uncontrollable,
+#: so every channel has zeros at 0 and +0.5 that cancel those poles (+0.5: right half plane, cancelled)
+A_DESIGN = np.array([[-1.0, 0, 0, 0, 0], [1.0, -2.0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0.5, 0],
+                     [0, 0, 0, 0, -3.0]])
+B_DESIGN = np.array([[-3.0], [1.0], [0.0], [0.0], [0.0]])
 
 
-def test_angles_in_degrees():
+@pytest.fixture(scope="module")
+def designed(run: tuple[Run, SyntheticRun]) -> Run:
+    """The run with its output-error block's matrices, modes and zeros replaced by those of
+    :data:`A_DESIGN` (computed by the sysid stage's own analysis), written and read as model.json."""
+    import dataclasses
+
+    from samara_cli.sysid.analysis import modes, zeros_per_output
+
+    r, _ = run
+    result = _result(r)
+    assert result.oe is not None
+    m = result.model
+    C, D = np.eye(5), np.zeros((5, 1))
+    oe = dataclasses.replace(result.oe, A=A_DESIGN, B=B_DESIGN, C=C, D=D, eigenvalues=modes(A_DESIGN),
+                             zeros=zeros_per_output(A_DESIGN, B_DESIGN, C, D, [o.name for o in m.outputs],
+                                                    list(m.inputs)))
+    doc = json.loads(dataclasses.replace(result, output_error=oe).to_json())
+    validate(doc)
+    return dataclasses.replace(r, model=doc, cache={})
+
+
+def test_zero_eigenvalues_are_neutral(designed: Run) -> None:
+    """An eigenvalue at 0 (an integrator) is neither stable nor unstable: the table says neutral."""
+    ev = np.linalg.eigvals(A_DESIGN)                                    # independent of the stored modes
+    want = sorted("neutral" if abs(e.real) <= 1e-12 else "stable" if e.real < 0 else "unstable" for e in ev)
+    assert "neutral" in want
+    rows = [row for row in _table_after(H.table2_section(designed), "<h3>Eigenvalues</h3>")
+            if row[0] == "output error"]
+    got = sorted(re.sub(r"<[^>]+>", "", row[-1]) for row in rows)
+    assert got == want
+    assert [mode.stability for mode in M.modes(designed.model, "output_error") or ()] == \
+        ["stable", "stable", "stable", "neutral", "unstable"]
+
+
+def test_rhp_marks_exactly_the_non_minimum_phase_zeros(designed: Run) -> None:
+    """RHP: positive real part and no pole cancels it; a zero at a pole is "=pole", as the terminal says."""
+    ev = np.linalg.eigvals(A_DESIGN)
+    rows = {row[1]: row[2] for row in _table_after(H.table2_section(designed), "<h3>Transmission zeros")
+            if row[0] == "output error"}
+    assert set(rows) == {"u", "w", "omega", "beta0", "beta1c"}
+    n_rhp_cancelled = n_nmp = 0
+    for zr in M.zeros(designed.model, "output_error"):
+        zs = zr.channel.zeros or ()
+        parts = rows[zr.output].split(", ") if zs else []
+        assert len(parts) == len(zs)
+        for part, z in zip(parts, zs, strict=True):
+            at_pole = float(np.min(np.abs(ev - z.value))) < 1e-6             # against A's eigenvalues
+            assert ("=pole" in part) == at_pole, (zr.output, part)
+            assert ("RHP" in part) == (z.re > 1e-9 and not at_pole), (zr.output, part)
+            n_rhp_cancelled += z.re > 1e-9 and at_pole
+            n_nmp += "RHP" in part
+    assert n_rhp_cancelled == 2          # the +0.5 pole, cancelled in both channels that transmit (u, w)
+    assert n_nmp == 1 and "RHP" in rows["w"] and "+2+0j" in rows["w"]
+    tz = M.transmission_zeros(designed.model, "output_error")
+    assert [nmp for _, nmp in tz["w"]].count(True) == 1 and not any(nmp for _, nmp in tz["u"])
+
+
+def test_zero_flags_agree_with_the_poles(run: tuple[Run, SyntheticRun]) -> None:
+    """On the identified model too: the flags the report reads agree with the eigenvalues."""
+    r, _ = run
+    for m in M.METHODS:
+        ev = M.eigenvalues(r.model, m)
+        assert ev is not None
+        for row in M.zeros(r.model, m):
+            for z in row.channel.zeros or ():
+                near = float(np.min(np.abs(ev - z.value)))
+                if z.cancels_pole:
+                    assert near < 1e-4 * max(1.0, abs(z.value)), (m, row.output, z, near)
+                assert z.non_minimum_phase == (z.rhp and not z.cancels_pole)
+
+
+def test_reading_the_result(run: tuple[Run, SyntheticRun]) -> None:
+    r, _ = run
+    result = _result(r)
+    assert M.structure(r.model) == (tuple(result.model.states), tuple(result.model.inputs))
+    cols, tcol = M.column_names(r.model)
+    assert cols == {v: result.model.column(v) for v in result.model.states + result.model.inputs}
+    assert tcol == result.model.time
+    assert result.oe is not None
+    assert M.fits(r.model, "output_error") == {k: f.r2 for k, f in (result.oe.fits.x or {}).items()
+                                              if f.r2 is not None}
+    assert M.warnings(r.model) == result.warnings and M.unavailable(r.model, "output_error") is None
+    np.testing.assert_array_equal(M.eigenvalues(r.model, "equation_error"),
+                                  [complex(mode.re, mode.im) for mode in result.ee.eigenvalues or ()])
+    assert M.result_of(r.model) is M.result_of(r.model)                # parsed once
+    assert M.result_of(result) is result and M.result_of(None) is None and M.table2(None) == []
+
+
+def test_skipped_output_error_is_its_reason(run: tuple[Run, SyntheticRun]) -> None:
+    r, _ = run
+    doc: dict[str, Any] = json.loads(json.dumps(r.model))
+    doc["output_error"] = {"skipped": "no states"}
+    validate(doc)
+    assert M.unavailable(doc, "output_error") == "no states"
+    assert M.eigenvalues(doc, "output_error") is None and M.fits(doc, "output_error") == {}
+    assert all(row.output_error is None for row in M.table2(doc))
+    fs = MF.model_fits(_trim(r), doc)
+    assert fs.x_model is None and fs.xdot_model is not None
+
+
+def test_angles_in_degrees() -> None:
     np.testing.assert_allclose(M.to_display("d_beta0", np.array([np.pi])), [180.0])
     np.testing.assert_allclose(M.to_display("theta0", np.array([np.pi / 2])), [90.0])
     np.testing.assert_allclose(M.to_display("omega", np.array([3.0])), [3.0])
-
-
-def test_recomputed_fits_agree_with_the_sysid_stage(run):
-    """The report recomputes Fig. 9 from model.json alone; the sysid stage computed its own fits from its own
-    simulation: the R² must agree (they differ only by where they are evaluated: grid vs revolution times)."""
-    try:
-        from samara_cli.sysid.identify import identify
-    except ImportError:  # pragma: no cover
-        pytest.skip("sysid stage not present")
-    from samara_cli.errors import SamaraError
-    from samara_cli.table import jsonable
-
-    r, _ = run
-    try:
-        model = jsonable(identify([r.get("trim")], names=["trim.parquet"]))
-    except SamaraError as e:  # pragma: no cover
-        pytest.skip(f"sysid failed on the fixture: {e}")
-    fs = MF.model_fits(r.get("trim"), model)
-    assert fs is not None
-    for method, meas, mod, kind in (("output_error", fs.x, fs.x_model, "x"),
-                                    ("equation_error", fs.xdot, fs.xdot_model, "xdot")):
-        if mod is None:
-            continue
-        mine = MF.r_squared(meas, mod)
-        theirs = M.fits(model, method, kind)
-        for j, s in enumerate(fs.states):
-            if s in theirs and theirs[s] > 0:
-                assert abs(mine[j] - theirs[s]) < 0.05, (method, s, mine[j], theirs[s])

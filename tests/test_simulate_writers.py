@@ -318,16 +318,13 @@ def test_multisine_sample_excites_every_state():
 
 @pytest.mark.parametrize("fmt", W.FORMATS)
 def test_project_readers_read_what_the_writers_write(flight, tmp_path, fmt):
-    """Integration with the ingest readers (samara_cli.formats), where they exist."""
-    detect = pytest.importorskip("samara_cli.formats.detect")
+    """Integration with the ingest readers (samara_cli.formats): every format the simulator
+    writes has a reader, and it reads back the simulated markers."""
+    from samara_cli.formats.detect import read_marker_log
+
     p = tmp_path / f"x{W.EXTENSIONS[fmt]}"
     W.write_marker_log(flight.log, p, fmt, theta0=(flight.inputs_t_s, flight.theta0_rad))
-    try:
-        log = detect.read_marker_log(str(p))
-    except Exception as e:  # a reader not built yet for this format
-        if "not supported" in str(e) or isinstance(e, (NotImplementedError, ImportError)):
-            pytest.skip(f"no reader for {fmt} yet: {e}")
-        raise
+    log = read_marker_log(str(p))
     x = log.xyz_m
     if log.up_axis == "y":
         x = _from_y_up(x)

@@ -58,14 +58,14 @@ def test_zeros_per_output_table2(column):
     zs = zeros_per_output(A, B, C, D, list(st.outputs), list(st.inputs))
     for i, out in enumerate(st.outputs):
         entry = zs[out]["theta0"]
-        got = _sorted(np.array([complex(x["re"], x["im"]) for x in entry["zeros"]]))
+        got = _sorted(np.array([complex(x.re, x.im) for x in entry.zeros]))
         ref = _ss2zpk_zeros(A, B, C[i:i + 1], D[i:i + 1])
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-7 * (1 + np.abs(ref).max(initial=0)))
         lam = np.linalg.eigvals(A)
-        assert entry["non_minimum_phase"] == any(x.real > 1e-9 and np.min(np.abs(lam - x)) > 1e-6 for x in ref)
-        assert all(x["rhp"] == (x["re"] > 1e-9 * (np.linalg.norm(A) + 1)) for x in entry["zeros"])
+        assert entry.non_minimum_phase == any(x.real > 1e-9 and np.min(np.abs(lam - x)) > 1e-6 for x in ref)
+        assert all(x.rhp == (x.re > 1e-9 * (np.linalg.norm(A) + 1)) for x in entry.zeros)
     # the note's claim: heave responds to the collective through a right-half-plane zero
-    assert zs["w"]["theta0"]["non_minimum_phase"]
+    assert zs["w"]["theta0"].non_minimum_phase
 
 
 def test_identically_zero_channel():
@@ -73,7 +73,7 @@ def test_identically_zero_channel():
     B = np.array([[1.0], [0.0]])
     C = np.array([[0.0, 1.0]])                      # output not reached by the input
     zs = zeros_per_output(A, B, C, np.zeros((1, 1)), ["y"], ["u"])
-    assert zs["y"]["u"]["zeros"] is None
+    assert zs["y"]["u"].zeros is None
     with pytest.raises(ValueError):
         transmission_zeros(A, B[:, 0], C[0], 0.0)
 
@@ -84,12 +84,12 @@ def test_nonminimum_phase_flag():
     B = np.array([[0.0], [1.0]])
     C = np.array([[-1.0, 1.0]])
     zs = zeros_per_output(A, B, C, np.zeros((1, 1)), ["y"], ["u"])["y"]["u"]
-    assert zs["non_minimum_phase"] and zs["zeros"][0]["rhp"]
-    np.testing.assert_allclose(zs["zeros"][0]["re"], 1.0, atol=1e-12)
-    np.testing.assert_allclose(zs["dc_gain"], -0.5, atol=1e-12)
+    assert zs.non_minimum_phase and zs.zeros[0].rhp
+    np.testing.assert_allclose(zs.zeros[0].re, 1.0, atol=1e-12)
+    np.testing.assert_allclose(zs.dc_gain, -0.5, atol=1e-12)
     # the step response starts the wrong way
     r = responses(A, B, C, np.zeros((1, 1)), 15.0, 1501)
-    y = np.array(r["step"]["u0"]["y0"])
+    y = np.array(r.step["u0"]["y0"])
     assert y[10] > 0 and y[-1] < 0
     np.testing.assert_allclose(y[-1], -0.5, atol=1e-3)
 
@@ -100,11 +100,11 @@ def test_modes_second_order():
     m = modes(A)
     assert len(m) == 2
     for e in m:
-        np.testing.assert_allclose(e["natural_frequency_rad_s"], wn)
-        np.testing.assert_allclose(e["damping"], zeta)
-        np.testing.assert_allclose(e["time_to_half_s"], np.log(2) / (zeta * wn))
+        np.testing.assert_allclose(e.natural_frequency_rad_s, wn)
+        np.testing.assert_allclose(e.damping, zeta)
+        np.testing.assert_allclose(e.time_to_half_s, np.log(2) / (zeta * wn))
     (u,) = modes(np.array([[0.5]]))
-    assert not u["stable"] and np.isclose(u["time_to_double_s"], np.log(2) / 0.5)
+    assert not u.stable and u.stability == "unstable" and np.isclose(u.time_to_double_s, np.log(2) / 0.5)
 
 
 def test_responses_match_scipy():
@@ -115,12 +115,12 @@ def test_responses_match_scipy():
     C = np.array([[1.0, 0.0], [0.0, 1.0]])
     D = np.zeros((2, 1))
     r = responses(A, B, C, D, 4.0, 401, ["x", "v"], ["d"])
-    t = np.array(r["t_s"])
+    t = np.array(r.t_s)
     for i, name in enumerate(["x", "v"]):
         _, ys = step((A, B, C[i:i + 1], D[i:i + 1]), T=t)
         _, yi = impulse((A, B, C[i:i + 1], D[i:i + 1]), T=t)
-        np.testing.assert_allclose(r["step"]["d"][name], ys, atol=1e-8)
-        np.testing.assert_allclose(r["impulse"]["d"][name], yi, atol=1e-8)
+        np.testing.assert_allclose(r.step["d"][name], ys, atol=1e-8)
+        np.testing.assert_allclose(r.impulse["d"][name], yi, atol=1e-8)
 
 
 def test_fit_metrics_closed_form():
@@ -128,7 +128,12 @@ def test_fit_metrics_closed_form():
     zh = np.array([1.1, 1.9, 3.2, 3.8])
     m = fit_metrics(z, zh)
     e = z - zh
-    np.testing.assert_allclose(m["r2"], 1 - np.sum(e**2) / 5.0)
-    np.testing.assert_allclose(m["nrmse"], np.sqrt(np.mean(e**2)) / 3.0)
-    np.testing.assert_allclose(m["theil"], np.sqrt(np.mean(e**2)) / (np.sqrt(np.mean(z**2)) + np.sqrt(np.mean(zh**2))))
-    assert fit_metrics(z, z)["r2"] == 1.0 and fit_metrics(z, z)["theil"] == 0.0
+    np.testing.assert_allclose(m.r2, 1 - np.sum(e**2) / 5.0)
+    np.testing.assert_allclose(m.nrmse, np.sqrt(np.mean(e**2)) / 3.0)
+    np.testing.assert_allclose(m.theil, np.sqrt(np.mean(e**2)) / (np.sqrt(np.mean(z**2)) + np.sqrt(np.mean(zh**2))))
+    assert fit_metrics(z, z).r2 == 1.0 and fit_metrics(z, z).theil == 0.0
+
+
+def test_a_zero_eigenvalue_is_neutral_not_stable():
+    (z,) = modes(np.array([[0.0]]))
+    assert z.stability == "neutral" and not z.stable and z.time_to_half_s is None and z.time_to_double_s is None

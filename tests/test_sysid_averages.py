@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sysid_output_error import STABLE, TABLE2_OE
 
 from samara_cli.sysid.model_file import default_model
-from samara_cli.sysid.output_error import output_error
+from samara_cli.sysid.output_error import OEOptions, output_error
 from samara_cli.sysid.statespace import discretize, input_taps, structure
+
+from support.sysid_cases import STABLE, TABLE2_OE
 
 T = 0.1          # interval (one revolution), s
 FINE = 40        # fine steps per interval of the reference simulation
@@ -117,7 +118,7 @@ def test_interval_means_converge_to_truth_as_noise_goes_to_zero(st):
             ins.append(u[:, None])
             outs.append(_noisy(m, rng, noise, diff))
         start = truth * (1 + 0.1 * np.random.default_rng(3).normal(size=13))
-        res = output_error(st, T, ins, outs, start, hold="zoh", average=True, differenced=diff)
+        res = output_error(st, T, ins, outs, start, OEOptions(hold="zoh", average=True, differenced=diff))
         assert res.converged, res.reason
         errs.append(np.max(np.abs(res.theta[:13] / truth - 1)))
         if noise == 3e-2:
@@ -142,8 +143,8 @@ def test_unequal_intervals_are_corrected_to_first_order(st):
         outs.append(m + 1e-7 * rng.normal(size=m.shape))
         durs.append(dur)
     dt = float(np.mean(np.concatenate(durs)))
-    exact = output_error(st, dt, ins, outs, truth, hold="zoh", average=True, durations=durs)
-    plain = output_error(st, dt, ins, outs, truth, hold="zoh", average=True)
+    exact = output_error(st, dt, ins, outs, truth, OEOptions(hold="zoh", average=True), durations=durs)
+    plain = output_error(st, dt, ins, outs, truth, OEOptions(hold="zoh", average=True))
     e_exact = np.max(np.abs(exact.theta[:13] / truth - 1))
     e_plain = np.max(np.abs(plain.theta[:13] / truth - 1))
     assert e_exact < 2e-3 and e_plain > 5 * e_exact, (e_exact, e_plain)
@@ -177,7 +178,7 @@ def test_quiet_closed_loop_log_converges(st):
     z = m + np.where([1, 1, 1, 0, 0], np.diff(e, axis=0), rng.normal(size=(N, 5)) * sig).astype(float)
     tab = Table({"t": np.arange(N) * T + T / 2, "t_start": np.arange(N) * T, "t_end": np.arange(1, N + 1) * T,
                  "d_theta0": u, **{f"d_{s}": z[:, i] for i, s in enumerate(st.states)}})
-    doc = identify([tab], default_model(), SysidParameters(stepwise=False, input_hold="zoh"))
+    doc = identify([tab], default_model(), SysidParameters(stepwise=False, input_hold="zoh")).to_dict()
     sv = doc["output_error"]["solver"]
     assert sv["converged"], sv["reason"]
     oe = doc["output_error"]["parameters"]
@@ -250,7 +251,7 @@ def test_legendre_hold_places_steps_inside_intervals(st):
     inputs = [st.names.index(k) for k in ("X_theta0", "Z_theta0", "beta0_theta0")]
     err = {}
     for hold, ins in (("legendre", [mom]), ("parabolic", [mom[:, :1]]), ("zoh", [mom[:, :1]])):
-        res = output_error(st, T, ins, [means], truth * 1.05, hold=hold, average=True, differenced=diff)
+        res = output_error(st, T, ins, [means], truth * 1.05, OEOptions(hold=hold, average=True, differenced=diff))
         assert res.converged, (hold, res.reason)
         err[hold] = np.max(np.abs(res.theta[inputs] / truth[inputs] - 1))
         # (the Ω-scale combination Z_Ω, Ω_β0, β0_Ω, β1c_Ω is weakly excited here: ~2e-3 for every hold)

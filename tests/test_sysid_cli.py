@@ -8,8 +8,11 @@ import sys
 
 import numpy as np
 import pytest
-from clihelp import run_cli
-from test_sysid_identify import _tables
+
+from samara_cli.sysid.result import validate
+
+from support.clihelp import run_cli
+from support.sysid_cases import trim_tables as _tables
 
 
 def _write_csv(table, path):
@@ -38,6 +41,7 @@ def test_end_to_end_csv_deterministic(trims, tmp_path):
     assert code == 0, stderr
     assert out1.read_bytes() == out2.read_bytes()             # no wall-clock time, sorted keys
     doc = json.loads(out1.read_text())
+    validate(doc)
     assert [i["name"] for i in doc["inputs"]] == ["trim0.csv", "trim1.csv"]
     assert doc["model_file"]["default"] and doc["model_file"]["name"] == "default_model.toml"
     assert set(doc["versions"]) >= {"samara", "numpy", "scipy", "pyarrow"}
@@ -57,6 +61,7 @@ def test_parquet_input_and_json_stdout(tmp_path):
                                  "--f-remove", "4"])
     assert code == 0, stderr
     printed = json.loads(stdout)
+    validate(printed)
     assert printed == json.loads(out.read_text())
     assert printed["structure"] is None
     assert printed["parameters"]["f_enter"] == 4.0
@@ -68,6 +73,7 @@ def test_textbook_stepwise_and_options(trims, tmp_path):
                             "--derivative", "fourier", "--no-output-error", "--segment", "0"])
     assert code == 0, stderr
     doc = json.loads(out.read_text())
+    validate(doc)
     assert doc["structure"]["f_enter"] == 4.0
     assert doc["data"]["derivative"] == "fourier"
     assert doc["output_error"] == {"skipped": "disabled (--no-output-error)"}

@@ -6,13 +6,17 @@ import json
 
 import numpy as np
 import pytest
-from test_sysid_output_error import STABLE, _sim
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid import SysidParameters, default_model, identify, parse_model
+from samara_cli.sysid import IdentificationResult, OEOptions, SysidParameters, default_model, identify, parse_model
 from samara_cli.sysid.output_error import predict
+from samara_cli.sysid.result import validate
 from samara_cli.sysid.statespace import structure
 from samara_cli.table import Table, canonical_json
+
+from support.sysid_cases import STABLE
+from support.sysid_cases import sim_record as _sim
+from support.sysid_cases import trim_tables as _tables
 
 DT = 0.1
 ZOH = SysidParameters(input_hold="zoh")    # the test flights are simulated with a zero-order hold
@@ -21,29 +25,35 @@ POINT = default_model().with_measurement(sampling="sample", noise="white")
 STATES = ("u", "w", "omega", "beta0", "beta1c")
 
 
-def _tables(n_records=2, n=200, seed=0, noise=0.02, jitter=0.0, nan_head=0):
-    st = structure(default_model())
-    A, B, _, _ = st.matrices(np.array([STABLE[k] for k in st.names]))
-    rng = np.random.default_rng(seed)
-    tabs = []
-    for _ in range(n_records):
-        u, y, _ = _sim(A, B[:, 0], n, rng, noise)
-        t = np.arange(n) * DT
-        if jitter:   # per-revolution times are not uniform: sample the ZOH truth at jittered times
-            t = t + jitter * DT * np.concatenate([[0.0], rng.uniform(-1, 1, n - 2), [0.0]])
-        cols = {"rev": np.arange(n), "t": t, "d_theta0": u[:, 0], "segment": np.zeros(n, dtype=np.int64)}
-        for i, s in enumerate(STATES):
-            cols[f"d_{s}"] = y[:, i].copy()
-            cols[f"d_{s}"][:nan_head] = np.nan
-        cols["d_theta0"] = cols["d_theta0"].copy()
-        cols["d_theta0"][:nan_head] = np.nan
-        tabs.append(Table(cols))
-    return tabs
+@pytest.fixture(scope="module")
+def result():
+    return identify(_tables(), POINT, ZOH, names=["a.parquet", "b.parquet"])
 
 
 @pytest.fixture(scope="module")
-def doc():
-    return identify(_tables(), POINT, ZOH, names=["a.parquet", "b.parquet"])
+def doc(result):
+    """model.json content, through the typed result's one serialisation (schema-checked)."""
+    d = result.to_dict()
+    validate(d)
+    return d
+
+
+def test_typed_result_round_trips(result):
+    text = result.to_json()
+    back = IdentificationResult.from_json(text)
+    assert back.to_json() == text
+    assert back.oe is not None and back.oe.parameters["X_u"] == result.oe.parameters["X_u"]
+    np.testing.assert_array_equal(back.oe.covariance_corrected, result.oe.covariance_corrected)
+    # the matrices carry the standard errors: the diagonal of the corrected covariance
+    K = len(result.parameter_order)
+    assert list(result.oe.covariance_names[:K]) == list(result.parameter_order)
+    np.testing.assert_allclose(np.sqrt(np.diag(result.oe.covariance_corrected)[:K]),
+                               [result.oe.parameters[k].se_corrected for k in result.parameter_order], rtol=1e-12)
+    np.testing.assert_allclose(np.diag(result.oe.correlation), 1.0)
+    ee_idx = [result.ee.covariance_names.index(k) for k in result.parameter_order]
+    np.testing.assert_allclose(np.sqrt(np.diag(result.ee.covariance)[ee_idx]),
+                               [result.ee.parameters[k].se for k in result.parameter_order], rtol=1e-12)
+    assert result.simulation is not None and result.simulation.input_hold == "zoh"
 
 
 def test_document_keys(doc):
@@ -65,7 +75,7 @@ def test_document_keys(doc):
     assert len(doc["output_error"]["biases"]) == 2 * 5
     json.dumps(doc, allow_nan=False)           # plain JSON, no NaN
     assert canonical_json(doc) == canonical_json(identify(_tables(), POINT, ZOH,
-                                                          names=["a.parquet", "b.parquet"]))
+                                                          names=["a.parquet", "b.parquet"]).to_dict())
 
 
 def test_output_error_recovers_truth(doc):
@@ -91,13 +101,13 @@ def test_identified_model_predicts_another_flight(doc):
     (other,) = _tables(1, 200, seed=99)
     u = [other["d_theta0"][:, None]]
     y = [np.column_stack([other[f"d_{s}"] for s in STATES])]
-    _, yhat = predict(st, DT, u, y, th, hold="zoh")
+    yhat = predict(st, DT, u, y, th, OEOptions(hold="zoh")).outputs
     r2 = 1 - np.sum((y[0] - yhat[0]) ** 2, axis=0) / np.sum((y[0] - y[0].mean(axis=0)) ** 2, axis=0)
     assert np.all(r2 > 0.95), r2
 
 
 def test_nonuniform_times_and_nan_rows():
-    doc = identify(_tables(1, 220, seed=3, jitter=0.2, nan_head=20), POINT, SysidParameters(stepwise=False))
+    doc = identify(_tables(1, 220, seed=3, jitter=0.2, nan_head=20), POINT, SysidParameters(stepwise=False)).to_dict()
     rec = doc["data"]["records"][0]
     assert rec["resampled"] and rec["n_raw"] == 200
     assert doc["output_error"]["solver"]["converged"]
@@ -105,7 +115,7 @@ def test_nonuniform_times_and_nan_rows():
 
 def test_unstable_start_uses_multiple_shooting():
     """Data of Table 2's unstable model: segments chosen from the equation-error eigenvalues."""
-    from test_sysid_output_error import TABLE2_OE
+    from support.sysid_cases import TABLE2_OE
 
     st = structure(default_model())
     A, B, _, _ = st.matrices(np.array([TABLE2_OE[k] for k in st.names]))
@@ -115,7 +125,7 @@ def test_unstable_start_uses_multiple_shooting():
         u, y, _ = _sim(A, B[:, 0], 40, rng, 0.01)
         tabs.append(Table({"t": np.arange(40) * DT, "d_theta0": u[:, 0],
                            **{f"d_{s}": y[:, i] for i, s in enumerate(STATES)}}))
-    doc = identify(tabs, POINT, SysidParameters(stepwise=False, max_growth=3.0, input_hold="zoh"))
+    doc = identify(tabs, POINT, SysidParameters(stepwise=False, max_growth=3.0, input_hold="zoh")).to_dict()
     sv = doc["output_error"]["solver"]
     assert sv["segment_samples"] is not None and len(sv["segments"]) > 3
     assert "multiple shooting" in sv["shooting"]
@@ -139,7 +149,8 @@ def test_ill_posed_data_names_parameters():
 
 
 def test_stepwise_structure_can_be_estimated():
-    doc = identify(_tables(), POINT, SysidParameters(use_stepwise_structure=True, f_enter=4, f_remove=4))
+    doc = identify(_tables(), POINT, SysidParameters(use_stepwise_structure=True, f_enter=4, f_remove=4)).to_dict()
+    validate(doc)
     assert doc["structure"]["estimated"] == "stepwise"
     for eq in doc["model"]["equations"]:
         assert sorted(t["regressor"] for t in eq["terms"]) == sorted(doc["structure"]["equations"][eq["name"]]["stepwise"])
@@ -153,7 +164,11 @@ def test_regression_only_model_with_scale_and_fixed_terms():
     m = parse_model({"model": {"time": "t"}, "equations": {"z": {
         "response": "z", "bias": True,
         "terms": {"Za": {"regressor": "a", "scale": 3.0}, "kin": {"regressor": "q", "value": -1.0}}}}})
-    doc = identify([Table({"t": np.arange(n) * 0.01, "a": a, "q": q, "z": z})], m, SysidParameters(stepwise=False))
+    res = identify([Table({"t": np.arange(n) * 0.01, "a": a, "q": q, "z": z})], m, SysidParameters(stepwise=False))
+    assert res.oe is None and res.simulation is None and res.ee.A is None
+    doc = res.to_dict()
+    validate(doc)
+    assert IdentificationResult.from_dict(doc).to_dict() == doc
     p = doc["equation_error"]["parameters"]["Za"]
     assert abs(p["estimate"] - 2.0) < 3 * p["se"] and p["scale"] == 3.0
     assert abs(doc["equation_error"]["equations"]["z"]["biases"][0]["estimate"] - 0.5) < 0.01
@@ -167,7 +182,7 @@ def test_instrumental_variables_are_not_attenuated_by_noisy_regressors():
     from samara_cli.sysid.prepare import prepare_records
 
     tabs = _tables(2, 400, seed=8, noise=0.3)
-    recs, _ = prepare_records(tabs, POINT)
+    recs = prepare_records(tabs, POINT).records
     ee = {t.name: e.result.theta[k] for e in equation_error(recs, POINT, True)
           for k, t in enumerate(e.equation.estimated_terms)}
     iv = instrumental_variables(recs, POINT, 10, True)
@@ -177,26 +192,24 @@ def test_instrumental_variables_are_not_attenuated_by_noisy_regressors():
 
 
 def test_single_thread_blas_is_restored():
-    from samara_cli.sysid.blas import _controls, single_thread_blas
+    from threadpoolctl import threadpool_info
 
-    ctl = _controls()
-    before = [get() for get, _ in ctl]
+    from samara_cli.sysid.blas import single_thread_blas
+
+    def blas_threads() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    before = blas_threads()
     with single_thread_blas():
-        assert all(get() == 1 for get, _ in ctl)
-    assert [get() for get, _ in ctl] == before
+        assert all(n == 1 for n in blas_threads())
+    assert blas_threads() == before
 
 
 def test_replay_reproduces_the_stage_fits(tmp_path):
     """model_time_histories(tables, model.json) gives the series behind the stage's fits."""
-    import sys
-    from pathlib import Path
-
+    from samara_cli.simulate import averaged as bench
     from samara_cli.sysid.analysis import fit_metrics
     from samara_cli.sysid.replay import model_time_histories
-    from samara_cli.table import jsonable
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import bench_sysid as bench
 
     st = structure(default_model())
     A, B, _, _ = st.matrices(np.array([STABLE[k] for k in st.names]))
@@ -206,14 +219,22 @@ def test_replay_reproduces_the_stage_fits(tmp_path):
         lev = np.repeat(rng.choice([-1.0, 1.0], size=150) * 0.004, rng.integers(2, 6, size=150))[:150]
         u, means = bench.averaged_record(A, B[:, 0], lev, x0=rng.normal(size=5) * 0.01)
         tabs.append(bench.averaged_table(u, means, rng))
-    doc = json.loads(json.dumps(jsonable(identify(tabs, default_model(), SysidParameters(), names=["a", "b"]))))
-    h = model_time_histories(tabs, doc, names=["a", "b"])
+    # through model.json: the replay reads every option from the parsed result
+    res = IdentificationResult.from_json(identify(tabs, default_model(), SysidParameters(), names=["a", "b"]).to_json())
+    h = model_time_histories(tabs, res)
+    compared = 0
     for method, key in (("output_error", "x_output_error"), ("equation_error", "x_equation_error")):
-        for j, s in enumerate(h["states"]):
-            z = np.concatenate([r["x"][:, j] for r in h["records"]])
-            zh = np.concatenate([r[key][:, j] for r in h["records"]])
-            assert abs(fit_metrics(z, zh)["r2"] - doc[method]["fits"]["x"][s]["r2"]) < 1e-9, (method, s)
-    for j, s in enumerate(h["states"]):
-        z = np.concatenate([r["xdot"][:, j] for r in h["records"]])
-        zh = np.concatenate([r["xdot_equation_error"][:, j] for r in h["records"]])
-        assert abs(fit_metrics(z, zh)["r2"] - doc["equation_error"]["fits"]["xdot"][s]["r2"]) < 1e-9
+        block = res.method(method)
+        assert block is not None and block.fits.x is not None
+        for j, s in enumerate(h.states):
+            z = np.concatenate([r.x[:, j] for r in h.records])
+            zh = np.concatenate([getattr(r, key)[:, j] for r in h.records])
+            assert abs(fit_metrics(z, zh).r2 - block.fits.x[s].r2) < 1e-9, (method, s)
+            compared += 1
+    assert res.ee.fits.xdot is not None
+    for j, s in enumerate(h.states):
+        z = np.concatenate([r.xdot[:, j] for r in h.records])
+        zh = np.concatenate([r.xdot_equation_error[:, j] for r in h.records])
+        assert abs(fit_metrics(z, zh).r2 - res.ee.fits.xdot[s].r2) < 1e-9
+        compared += 1
+    assert compared == 3 * len(h.states)

@@ -10,30 +10,11 @@ import pytest
 from samara_cli.errors import IdentificationError
 from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.oe_problem import SegmentProblem
-from samara_cli.sysid.output_error import output_error, segment_length, split_segments
+from samara_cli.sysid.output_error import OEOptions, output_error, segment_length, split_segments
 from samara_cli.sysid.statespace import affine_scan, discretize, structure
 
-#: Table 2 output-error column with X_u made stable (the Monte Carlo truth of bench_sysid.py)
-STABLE = {"X_u": -0.8978, "X_w": 1.6108, "X_theta0": 114.35, "Z_Omega": 0.2237, "Z_beta0": -17.695,
-          "Z_theta0": 38.942, "Omega_Omega": -2.2649, "Omega_beta0": 1231.1, "beta0_Omega": -0.0063,
-          "beta0_theta0": -2.3455, "beta1c_u": 0.5628, "beta1c_Omega": 0.0872, "beta1c_beta0": -22.543}
-#: Table 2 output-error column as printed (X_u > 0: unstable forward-speed mode)
-TABLE2_OE = dict(STABLE, X_u=0.8978)
-DT = 0.1
-
-
-def _sim(A, B, n, rng, noise_rel, rho=0.0, bias=None, x0=None, dt=DT, amp=0.004):
-    from scipy.signal import cont2discrete, dlsim, lfilter
-
-    u = np.repeat(rng.choice([-1.0, 1.0], size=n) * amp, rng.integers(3, 9, size=n))[:n]
-    b = np.zeros(5) if bias is None else np.asarray(bias, float)
-    Ad, Bd, Cd, Dd, _ = cont2discrete((A, np.column_stack([B, b]), np.eye(5), np.zeros((5, 2))), dt)
-    x0 = rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002]) if x0 is None else x0
-    _, y, x = dlsim((Ad, Bd, Cd, Dd, dt), np.column_stack([u, np.ones(n)]), x0=x0)
-    e = rng.normal(size=y.shape)
-    if rho:
-        e = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], e, axis=0)
-    return u[:, None], y + noise_rel * e * y.std(axis=0), x
+from support.sysid_cases import DT, STABLE, TABLE2_OE
+from support.sysid_cases import sim_record as _sim
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +102,7 @@ def test_table2_unstable_model_with_multiple_shooting(st):
     rng = np.random.default_rng(5)
     recs = [_sim(A, B[:, 0], 50, rng, 1e-3) for _ in range(4)]   # 5 s records: growth e^4.5
     start = truth * (1 + 0.1 * np.random.default_rng(6).normal(size=13))
-    res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], start, segment_samples=L)
+    res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], start, OEOptions(segment_samples=L))
     assert len(res.segments) == 4 * -(-50 // L)                  # at most L samples each
     assert all(b - a <= L for _, a, b in res.segments)
     assert res.converged, res.reason
@@ -144,7 +125,7 @@ def test_bounds_white_vs_colored_noise(st):
     ratio_c = rc.se_colored[:13] / rc.se[:13]
     # white: the residual model is white (order 0) and the corrected bounds are the Cramér–Rao
     # ones, not the noisy all-lag sum (which scatters by tens of per cent)
-    assert rw.noise_model["order"] == 0 and rc.noise_model["order"] >= 1
+    assert rw.noise_model.order == 0 and rc.noise_model.order >= 1
     assert np.all(np.abs(ratio_w - 1) < 0.05)
     ratio_all = np.sqrt(np.diag(rw.cov_colored_all_lags)[:13]) / rw.se[:13]
     assert np.max(np.abs(ratio_all - 1)) > 0.2
@@ -164,7 +145,7 @@ def test_monte_carlo_coverage_small(st):
         recs = [_sim(A, B[:, 0], 200, rng, 0.05, rho=0.8) for _ in range(2)]
         res = output_error(st, DT, [r[0] for r in recs], [r[1] for r in recs], truth * (1 + 0.1 * rng.normal(size=13)))
         assert res.converged
-        assert res.noise_model["order"] >= 1              # the AR(1) noise is seen as colored
+        assert res.noise_model.order >= 1              # the AR(1) noise is seen as colored
         err = np.abs(res.theta[:13] - truth)
         hits_c.append(err <= 2 * res.se_colored[:13])
         hits_conv.append(err <= 2 * res.se[:13])
@@ -237,14 +218,14 @@ def test_whittle_matches_levinson_and_block_yule_walker():
 
 
 def test_autoregression_acf_and_noise_match_the_lyapunov_solution():
-    from samara_cli.sysid.oe_bounds import _var_noise, autoregression_acf, pooled_autocovariance
+    from samara_cli.sysid.oe_bounds import autoregression_acf, pooled_autocovariance, var_noise
 
     A, U = VAR2
     G = _var_acf(A, U, 300)
     acf = autoregression_acf(G[:3], A, 300)          # from Γ(0..2) and A, block recursion
     assert 100 < len(acf) <= 300                      # stops where it has decayed
     np.testing.assert_allclose(acf, G[:len(acf)], atol=1e-12 * np.abs(G[0]).max())
-    draws = _var_noise(A, U, np.random.default_rng(1), 400, [250], len(acf))[0]      # (250, 3, 400)
+    draws = var_noise(A, U, np.random.default_rng(1), 400, [250], len(acf))[0]      # (250, 3, 400)
     Rh = pooled_autocovariance([draws], 250 * 400, 4)
     np.testing.assert_allclose(Rh, G[:5], atol=0.03 * np.abs(G[0]).max())
 
@@ -253,9 +234,9 @@ def test_projection_bias_equals_the_exact_expectation(st):
     """The simulated bias of the residual autocovariances, E[R̂((I − H)e)] − E[R̂(e)], against
     the dense formula (I − H)Σ(I − H)ᵀ − Σ with H = Z(ZᵀR⁻¹Z)⁻¹ZᵀR⁻¹ over every global and local
     parameter (records of 40 samples in two segments)."""
-    from samara_cli.sysid.oe_bounds import _var_noise, autoregression_acf, projection_bias
+    from samara_cli.sysid.oe_bounds import autoregression_acf, projection_bias, var_noise
+    from samara_cli.sysid.oe_linalg import noise_covariance
     from samara_cli.sysid.oe_problem import normal_blocks
-    from samara_cli.sysid.oe_solver import noise_covariance
 
     truth = _theta(st, STABLE)
     A, B, _, _ = st.matrices(truth)
@@ -293,7 +274,7 @@ def test_projection_bias_equals_the_exact_expectation(st):
     assert scale > 0.02 * np.abs(G[0]).max()               # the bias is not negligible (~P/N)
     print("projection bias: max error", np.abs(b - ref).max() / scale, "of its largest entry; largest", scale / np.abs(G[0]).max())
     np.testing.assert_allclose(b, ref, atol=0.03 * scale)
-    assert _var_noise(Av, Uv, np.random.default_rng(0), 2, [40], 40)[0].shape == (40, 5, 2)
+    assert var_noise(Av, Uv, np.random.default_rng(0), 2, [40], 40)[0].shape == (40, 5, 2)
 
 
 def test_ill_posed_output_error(st):
@@ -329,8 +310,8 @@ def test_linear_input_hold_matches_scipy_foh(st):
                         x0=rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002]))
         ins.append(u[:, None])
         outs.append(y + 1e-5 * rng.normal(size=y.shape) * y.std(axis=0))
-    lin = output_error(st, DT, ins, outs, truth * 1.05, hold="linear")
-    zoh = output_error(st, DT, ins, outs, truth * 1.05, hold="zoh")
+    lin = output_error(st, DT, ins, outs, truth * 1.05, OEOptions(hold="linear"))
+    zoh = output_error(st, DT, ins, outs, truth * 1.05, OEOptions(hold="zoh"))
     assert lin.converged
     np.testing.assert_allclose(lin.theta[:13], truth, rtol=2e-3)
     assert np.max(np.abs(zoh.theta[:13] / truth - 1)) > 10 * np.max(np.abs(lin.theta[:13] / truth - 1))
@@ -341,7 +322,7 @@ def test_no_convergence_is_reported(st):
     A, B, _, _ = st.matrices(truth)
     rng = np.random.default_rng(14)
     u, y, _ = _sim(A, B[:, 0], 150, rng, 0.01)
-    res = output_error(st, DT, [u], [y], truth * 1.3, max_iterations=1)
+    res = output_error(st, DT, [u], [y], truth * 1.3, OEOptions(max_iterations=1))
     assert not res.converged and "iteration limit" in res.reason
     assert any("did not converge" in w for w in res.warnings)
 
@@ -376,14 +357,10 @@ def test_residual_autoregression_is_never_explosive():
 
 def _averaged_flight(A, B, rng, N=200, scale=3.0):
     """Revolution means of the shipped model's flights from the benchmark's reference simulator
-    (``bench_sysid.averaged_record``: the state's integral over each interval by expm of the
+    (``samara_cli.simulate.averaged.averaged_record``: the state's integral over each interval by expm of the
     augmented system, input constant over it), with the pipeline's noise: differenced on u, w,
     Ω, white on β0, β1c."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import bench_sysid as bench
+    from samara_cli.simulate import averaged as bench
 
     n = A.shape[0]
     levels = np.repeat(rng.choice([-1.0, 1.0], size=N) * 0.004, rng.integers(3, 9, size=N))[:N]
@@ -413,7 +390,7 @@ def test_converges_along_weakly_identified_directions(st):
     start = truth * (1 + 0.2 * rng.normal(size=13))
     diff = [True, True, True, False, False]
     ins, outs = [r[0] for r in recs], [r[1] for r in recs]
-    res = output_error(st, DT, ins, outs, start, average=True, differenced=diff)
+    res = output_error(st, DT, ins, outs, start, OEOptions(average=True, differenced=tuple(diff)))
     assert res.converged, res.reason
     P = SegmentProblem(st, DT, ins, outs, res.segments, "zoh", None, True, diff)
     fit = LMFit(P, False, np.zeros(5))

@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from samara_cli.errors import IdentificationError, InputError
+from samara_cli.sysid.derivative import smoothed_derivative
 from samara_cli.sysid.model_file import default_model
-from samara_cli.sysid.prepare import find_runs, prepare_records, smoothed_derivative
+from samara_cli.sysid.prepare import find_runs, prepare_records
 from samara_cli.table import Table
 
 
@@ -77,11 +78,12 @@ def _trim_like(n=120, seed=0, jitter=0.004):
 
 def test_prepare_resamples_linearly_and_drops_nan_rows():
     tab = _trim_like()
-    recs, info = prepare_records([tab], default_model(), names=["trim.parquet"])
+    prep = prepare_records([tab], default_model(), names=["trim.parquet"])
+    recs, info = prep.records, prep.info
     assert len(recs) == 1 and recs[0].name == "trim.parquet"
     r = recs[0]
     assert r.resampled and r.n_raw == 105
-    np.testing.assert_allclose(np.diff(r.t), info["dt_s"], rtol=1e-9)
+    np.testing.assert_allclose(np.diff(r.t), info.dt_s, rtol=1e-9)
     assert abs(r.t[0] - tab["t"][15]) < 1e-12
     # linear interpolation of the raw series
     np.testing.assert_allclose(r.values["u"], np.interp(r.t, tab["t"][15:], tab["d_u"][15:]), atol=1e-12)
@@ -96,7 +98,7 @@ def test_prepare_keeps_uniform_data_and_splits_at_gaps():
             cols[k] = cols[k].copy()
             cols[k][60:63] = np.nan
             cols[k][110:] = np.nan
-    recs, info = prepare_records([Table(cols), tab], default_model(), min_record_samples=10)
+    recs = prepare_records([Table(cols), tab], default_model(), min_record_samples=10).records
     assert [r.name for r in recs] == ["table0#0", "table0#1", "table1"]
     assert not any(r.resampled for r in recs)
     assert [r.n for r in recs] == [45, 47, 105]
@@ -131,14 +133,14 @@ def test_record_column_splits_records():
     doc = tomllib.loads(DEFAULT_MODEL_PATH.read_text())
     doc["model"]["record"] = "segment"
     m = parse_model(doc)
-    recs, _ = prepare_records([tab.with_columns({"segment": seg})], m)
+    recs = prepare_records([tab.with_columns({"segment": seg})], m).records
     assert [(r.name, r.n) for r in recs] == [("table0#0", 55), ("table0#1", 50)]
 
 
 def test_matched_regressors_make_the_smoothed_derivative_exact():
     """ẋ = a x holds exactly between the 5-point derivative and the matched window means
     (Simpson), whatever the sampling; with raw samples the slope is biased."""
-    from samara_cli.sysid.prepare import matched_values
+    from samara_cli.sysid.derivative import matched_values
 
     dt, a = 0.125, -1.3
     t = np.arange(200) * dt
@@ -170,16 +172,17 @@ def test_interval_rows_are_consecutive_cells_and_gaps_are_unobserved():
         cols[f"d_{s}"] = rng.normal(size=41)
     tab = Table({k: v[keep] for k, v in cols.items()})
     # by default (max_gap 1.5) a missing revolution splits the record
-    recs, _ = prepare_records([tab], m)
+    recs = prepare_records([tab], m).records
     assert [r.n for r in recs] == [17, 23] and all(r.observed.all() for r in recs)
-    recs, info = prepare_records([tab], m, max_gap=3.0)
+    prep = prepare_records([tab], m, max_gap=3.0)
+    recs, info = prep.records, prep.info
     r = recs[0]
-    assert r.n == 41 and info["records"][0]["unobserved"] == 1
+    assert r.n == 41 and info.records[0].unobserved == 1
     assert not r.observed[17] and r.observed[np.arange(41) != 17].all()
     np.testing.assert_allclose(r.values["u"][keep], cols["d_u"][keep])          # samples untouched
     np.testing.assert_allclose(r.values["u"][17], 0.5 * (cols["d_u"][16] + cols["d_u"][18]))
     np.testing.assert_allclose(r.durations[keep], T[keep])
-    np.testing.assert_allclose(info["dt_s"], np.mean(np.diff(cols["t"][keep])[np.abs(np.diff(cols["t"][keep]) - 0.125) < 0.01]))
+    np.testing.assert_allclose(info.dt_s, np.mean(np.diff(cols["t"][keep])[np.abs(np.diff(cols["t"][keep]) - 0.125) < 0.01]))
 
 
 def test_manoeuvre_lost_in_short_records_is_named():
@@ -202,5 +205,5 @@ def test_manoeuvre_lost_in_short_records_is_named():
         prepare_records([Table({k: v[keep] for k, v in cols.items()})], m)
     th[50:53] = 0.002                            # some excitation left in a long record
     cols["d_theta0"] = th
-    _, info = prepare_records([Table({k: v[keep] for k, v in cols.items()})], m)
-    assert any(w.startswith("input 'theta0': the records too short") for w in info["warnings"])
+    warnings = prepare_records([Table({k: v[keep] for k, v in cols.items()})], m).warnings
+    assert any(w.startswith("input 'theta0': the records too short") for w in warnings)

@@ -50,7 +50,7 @@ def test_estimates_equal_numpy_lstsq():
 
 
 def test_conventional_statistics_equal_statsmodels():
-    sm = pytest.importorskip("statsmodels.api")
+    import statsmodels.api as sm  # a dev dependency: its absence is a broken environment, not a skip
     X, z = _data(seed=3)
     res = ols(X, z)
     fit = sm.OLS(z, X).fit()
@@ -195,7 +195,7 @@ def test_colored_sandwich_equals_the_toeplitz_double_sum():
 def test_fft_length_is_5_smooth():
     from scipy.fft import next_fast_len
 
-    from samara_cli.sysid.regression import _fft_len
+    from samara_cli.sysid.regression import fft_length
 
     for n in (1, 2, 7, 97, 1001, 57624, 86433, 2**20 + 1):
-        assert _fft_len(n) == next_fast_len(n, real=True)
+        assert fft_length(n) == next_fast_len(n, real=True)

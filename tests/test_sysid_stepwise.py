@@ -22,12 +22,12 @@ def test_recovers_known_structure(seed):
     X, z, names = _synthetic(seed)
     res = stepwise(z, X, names, forced=np.ones((len(z), 1)))
     assert res.selected == ("x0", "x2", "x5")
-    assert [s["regressor"] for s in res.steps if s["action"] == "enter"][0] == "x2"  # strongest first
+    assert [s.regressor for s in res.steps if s.action == "enter"][0] == "x2"  # strongest first
     assert res.r2 > 0.95
 
 
 def test_partial_f_is_t_squared():
-    sm = pytest.importorskip("statsmodels.api")
+    import statsmodels.api as sm  # a dev dependency: its absence is a broken environment, not a skip
     X, z, names = _synthetic(3)
     res = stepwise(z, X, names, forced=np.ones((len(z), 1)))
     cols = [names.index(s) for s in res.selected]
@@ -63,9 +63,9 @@ def test_removal_of_a_regressor_made_redundant():
     c = a + 0.9 * b + 0.5 * rng.normal(size=n)   # best single regressor, redundant given a and b
     z = 1.0 * a + 1.0 * b + 0.5 * rng.normal(size=n)
     res = stepwise(z, np.column_stack([a, b, c]), ["a", "b", "c"], forced=np.ones((n, 1)), f_enter=4, f_remove=4)
-    assert res.steps[0]["action"] == "enter" and res.steps[0]["regressor"] == "c"
+    assert res.steps[0].action == "enter" and res.steps[0].regressor == "c"
     assert res.selected == ("a", "b")
-    assert res.steps[-1]["action"] == "remove" and res.steps[-1]["regressor"] == "c"
+    assert res.steps[-1].action == "remove" and res.steps[-1].regressor == "c"
 
 
 def test_no_candidate_correlated():

@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clihelp import run_cli
+
+from samara_cli.sysid.result import validate
+
+from support.clihelp import run_cli
 
 MODEL = Path(__file__).parent / "data" / "twin_otter_lon.toml"
 NAMES = {"az": ["Z_alpha", "Z_de"], "qdot": ["M_alpha", "M_q", "M_de"]}
@@ -24,7 +27,9 @@ def twin_otter(shared_dir, tmp_path_factory):
     code, stdout, stderr = run_cli(["sysid", str(ref_dir / ref["data"]), "--model", str(MODEL), "-o", str(out),
                                  "--no-stepwise"])
     assert code == 0, stderr
-    return ref, json.loads(out.read_text()), stdout
+    doc = json.loads(out.read_text())
+    validate(doc)                          # the file the CLI wrote matches the shipped schema
+    return ref, doc, stdout
 
 
 def _sig_digits(a, b) -> float:
@@ -71,8 +76,8 @@ def test_known_constant_scale_is_the_same_regression(shared_dir):
     table = Table({k: tab.column(k).to_numpy() for k in tab.column_names})
     m = parse_model({"model": {"time": "t"}, "equations": {"az": {"response": "az", "bias": True, "terms": {
         "Z_alpha": {"regressor": "alpha", "scale": ref["Vg_s"]}, "Z_de": {"regressor": "de", "scale": ref["Vg_s"]}}}}})
-    doc = identify([table], m, SysidParameters(stepwise=False))
-    p = doc["equation_error"]["parameters"]
+    res = identify([table], m, SysidParameters(stepwise=False))
+    p = res.to_dict()["equation_error"]["parameters"]
     np.testing.assert_allclose([p["Z_alpha"]["estimate"], p["Z_de"]["estimate"]], ref["regressions"]["az"]["theta"][:2],
                                rtol=1e-6)
     np.testing.assert_allclose([p["Z_alpha"]["se_corrected"], p["Z_de"]["se_corrected"]],

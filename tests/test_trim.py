@@ -4,20 +4,17 @@ for the steady-segment logic, and the statistics against statsmodels."""
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_flap_helical import G, Helix, helix_kinematics, match  # noqa: E402
+from samara_cli.errors import InputError, StageError
+from samara_cli.flap import compute_revolutions
+from samara_cli.table import Table
+from samara_cli.trim import TrimParams, compute_trim, trim_table
+from samara_cli.trim_steady import linear_fit, newey_west_se, noise_scale, window_steady
 
-from samara_cli.errors import InputError, StageError  # noqa: E402
-from samara_cli.flap import compute_revolutions  # noqa: E402
-from samara_cli.table import Table  # noqa: E402
-from samara_cli.trim import TrimParams, compute_trim, trim_table  # noqa: E402
-from samara_cli.trim_steady import linear_fit, newey_west_se, noise_scale, window_steady  # noqa: E402
+from support.helix import G, Helix, helix_kinematics, match
 
 COMBOS = [(1, 1), (1, -1), (-1, 1), (-1, -1)]
 
@@ -166,7 +163,7 @@ def test_steady_detection_with_noise_and_a_gap():
 
 
 def test_linear_fit_and_hac_match_statsmodels():
-    sm = pytest.importorskip("statsmodels.api")
+    import statsmodels.api as sm  # a dev dependency: its absence is a broken environment, not a skip
     rng = np.random.default_rng(0)
     x = rng.uniform(0.8, 1.6, 200)
     y = 0.9 / x + rng.normal(0, 0.02, 200)

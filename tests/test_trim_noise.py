@@ -4,16 +4,13 @@ flap -> trim) shows the trim values scatter about the truth by their standard er
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_flap_helical import Helix, helix_kinematics  # noqa: E402
+from samara_cli.flap import compute_revolutions
+from samara_cli.trim import compute_trim
 
-from samara_cli.flap import compute_revolutions  # noqa: E402
-from samara_cli.trim import compute_trim  # noqa: E402
+from support.helix import Helix, helix_kinematics
 
 RUNS = 40
 

@@ -75,7 +75,6 @@ def test_one_trim_reference_per_flight(reference: str) -> None:
     default reference every d_u is measured from the first leg's trim (0.1 m/s on the second
     leg), with "preceding" from the second leg's own trim (0 there); the `reference` column
     says which."""
-    n = 90
     u = np.concatenate([np.full(30, 1.2), np.linspace(1.2, 1.3, 30), np.full(30, 1.3)])
     th = np.concatenate([np.full(30, 0.14), np.linspace(0.14, 0.15, 30), np.full(30, 0.15)])
     cols = _revolutions(u, th)

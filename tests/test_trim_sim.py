@@ -5,18 +5,15 @@ flight through the real pose and velocity stages."""
 from __future__ import annotations
 
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-from test_flap_helical import kinematics_from_pose, match  # noqa: E402
+import samara_cli.simulate.truth as truth_mod
+from samara_cli.flap import compute_revolutions
+from samara_cli.trim import compute_trim
 
-truth_mod = pytest.importorskip("samara_cli.simulate.truth")
-from samara_cli.flap import compute_revolutions  # noqa: E402
-from samara_cli.trim import compute_trim  # noqa: E402
+from support.helix import kinematics_from_pose, match
 
 COMBOS = [("ccw", "left"), ("ccw", "right"), ("cw", "left"), ("cw", "right")]
 
@@ -192,8 +189,8 @@ def dt_bound(f):
 def test_noisy_flight_through_pose_and_velocity():
     """0.2 mm markers through the project's own pose and velocity stages: the steady segment
     where the simulator put it, trim values within their standard errors of the truth."""
-    pose_mod = pytest.importorskip("samara_cli.pose")
-    vel_mod = pytest.importorskip("samara_cli.velocity")
+    import samara_cli.pose as pose_mod
+    import samara_cli.velocity as vel_mod
     from samara_cli.table import Table
     from samara_cli.vehicle import DEFAULT_VEHICLE
 
@@ -207,11 +204,8 @@ def test_noisy_flight_through_pose_and_velocity():
     idx = np.searchsorted(f.inputs_t_s, log.t_s, side="right") - 1
     cols["theta0"] = f.theta0_rad[np.clip(idx, 0, None)]
     markers = Table(cols, meta={"stage": "ingest"})
-    try:
-        pose = pose_mod.pose_stage(markers, DEFAULT_VEHICLE)
-        kin = vel_mod.velocity_stage(pose)
-    except Exception as e:  # the parallel stages' interfaces may still move
-        pytest.skip(f"pose/velocity stages not usable here: {e}")
+    pose = pose_mod.pose_stage(markers, DEFAULT_VEHICLE)
+    kin = vel_mod.velocity_stage(pose)
     revs, fs = compute_revolutions(kin.columns)
     out, ts = compute_trim(revs)
     tt, tr = f.truth["trim"], f.revolutions

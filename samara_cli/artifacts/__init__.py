@@ -14,11 +14,11 @@ from samara_cli.table import Table
 FORMATS = (".parquet", ".mcap")
 
 
-def _ext(path: str | os.PathLike) -> str:
+def _ext(path: str | os.PathLike[str]) -> str:
     return os.path.splitext(os.fspath(path))[1].lower()
 
 
-def write_table(table: Table, path: str | os.PathLike) -> None:
+def write_table(table: Table, path: str | os.PathLike[str]) -> None:
     """Write ``table`` to ``path`` (.parquet or .mcap), atomically."""
     ext = _ext(path)
     if ext == ".parquet":
@@ -33,7 +33,7 @@ def write_table(table: Table, path: str | os.PathLike) -> None:
         raise InputError(f"unsupported artifact extension {ext or '(none)'}: use .parquet or .mcap", os.fspath(path))
 
 
-def read_table(path: str | os.PathLike, channel: str | None = None) -> Table:
+def read_table(path: str | os.PathLike[str], channel: str | None = None) -> Table:
     """Read a table written by :func:`write_table` (errors are one-line, naming the file)."""
     p = os.fspath(path)
     if not os.path.exists(p):
@@ -46,9 +46,13 @@ def read_table(path: str | os.PathLike, channel: str | None = None) -> Table:
 
         return read_parquet(p)
     if ext == ".mcap":
-        from samara_cli.artifacts.mcap_table import read_mcap
+        from samara_cli.mcap_rows import read_table_mcap
 
-        return read_mcap(p, channel=channel)
+        return read_table_mcap(p, channel=channel)
+    if ext == ".csv":               # a plain CSV with named columns (numeric columns only)
+        from samara_cli.artifacts.csv_table import read_csv_table
+
+        return read_csv_table(p)
     # sniff: parquet starts with PAR1, mcap with \x89MCAP
     with open(p, "rb") as f:
         head = f.read(8)
@@ -57,7 +61,7 @@ def read_table(path: str | os.PathLike, channel: str | None = None) -> Table:
 
         return read_parquet(p)
     if head[:5] == b"\x89MCAP":
-        from samara_cli.artifacts.mcap_table import read_mcap
+        from samara_cli.mcap_rows import read_table_mcap
 
-        return read_mcap(p, channel=channel)
+        return read_table_mcap(p, channel=channel)
     raise InputError(f"not a samara artifact (extension {ext or '(none)'}; expected .parquet or .mcap)", p)

@@ -87,7 +87,8 @@ class MessageBlock:
         return len(self.log_time)
 
     @classmethod
-    def from_buffer(cls, log_time, data: bytes | np.ndarray, offsets: np.ndarray, **kw) -> MessageBlock:
+    def from_buffer(cls, log_time: np.ndarray, data: bytes | np.ndarray, offsets: np.ndarray,
+                    **kw: Any) -> MessageBlock:
         """Messages ``data[offsets[i]:offsets[i + 1]]`` (``offsets`` of length n + 1, non-decreasing)."""
         import pyarrow as pa
 
@@ -99,14 +100,14 @@ class MessageBlock:
         return cls(np.asarray(log_time, dtype=np.int64), arr, **kw)
 
     @classmethod
-    def from_list(cls, log_time, messages: Sequence[bytes], **kw) -> MessageBlock:
+    def from_list(cls, log_time: np.ndarray, messages: Sequence[bytes], **kw: Any) -> MessageBlock:
         """Messages from a list of bytes (one C-level conversion)."""
         import pyarrow as pa
 
         return cls(np.asarray(log_time, dtype=np.int64), pa.array(messages, type=pa.large_binary()), **kw)
 
     @classmethod
-    def from_arrow(cls, log_time, messages: Any, **kw) -> MessageBlock:
+    def from_arrow(cls, log_time: np.ndarray, messages: Any, **kw: Any) -> MessageBlock:
         """Messages from an Arrow string/binary array (no copy for ``large_binary``)."""
         import pyarrow as pa
 
@@ -289,16 +290,16 @@ class McapWriter:
             self._pending, self._pending_bytes = [], 0
 
     @staticmethod
-    def _bytes(pieces, base: np.ndarray, lo: int, hi: int):
+    def _bytes(pieces: Sequence[tuple[np.ndarray, ...]], base: np.ndarray, lo: int, hi: int) -> memoryview | bytes:
         """Bytes ``lo:hi`` of the pieces laid end to end (a view when inside one piece)."""
         k0 = int(np.searchsorted(base, lo, side="right")) - 1
         k1 = int(np.searchsorted(base, hi, side="left")) - 1
         if k0 == k1:
-            return memoryview(pieces[k0][0][lo - base[k0]:hi - base[k0]])
-        return b"".join(memoryview(pieces[k][0][max(lo - base[k], 0):min(hi - base[k], base[k + 1] - base[k])])
+            return pieces[k0][0][lo - base[k0]:hi - base[k0]].data
+        return b"".join(pieces[k][0][max(lo - base[k], 0):min(hi - base[k], base[k + 1] - base[k])].data
                         for k in range(k0, k1 + 1))
 
-    def _chunk(self, raw_bytes, starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
+    def _chunk(self, raw_bytes: memoryview | bytes, starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
         crc = zlib.crc32(raw_bytes)
         payload = self._zstd.compress(raw_bytes) if self._zstd is not None else raw_bytes
         t0, t1 = int(log.min()), int(log.max())
@@ -355,7 +356,7 @@ class McapWriter:
         self._f.write(summary + footer_head + struct.pack("<I", summary_crc) + MAGIC)
         self._finished = True
 
-    def _write(self, b: bytes) -> None:
+    def _write(self, b: bytes | memoryview) -> None:
         self._f.write(b)
         self._crc = zlib.crc32(b, self._crc)
         self._pos += len(b)

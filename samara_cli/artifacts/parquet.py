@@ -11,9 +11,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from samara_cli.artifacts.provenance import check_provenance
 from samara_cli.atomic import atomic_path
 from samara_cli.errors import FormatError
+from samara_cli.provenance import check_provenance
 from samara_cli.table import Table, canonical_json
 
 META_KEY = b"samara"
@@ -30,7 +30,7 @@ def to_arrow(table: Table) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def write_parquet(table: Table, path: str | os.PathLike) -> None:
+def write_parquet(table: Table, path: str | os.PathLike[str]) -> None:
     """Write atomically with zstd; same table -> same bytes."""
     at = to_arrow(table)
     with atomic_path(path) as tmp:
@@ -66,7 +66,7 @@ def from_arrow(at: pa.Table, path: str) -> Table:
     return Table(cols, units, meta)
 
 
-def read_parquet(path: str | os.PathLike) -> Table:
+def read_parquet(path: str | os.PathLike[str]) -> Table:
     p = os.fspath(path)
     try:
         # page CRCs checked: without them a damaged data page can decompress to other numbers.

@@ -31,12 +31,9 @@ def load_table(path: str) -> Table:
 
 def save_table(table: Table, output: str, inputs: Iterable[str]) -> Table:
     """Add input records and versions to the provenance, write atomically by extension."""
-    from samara_cli.artifacts import write_table
-    from samara_cli.table import with_inputs
+    from samara_cli.steps import write_artifact
 
-    table = with_inputs(table, list(inputs))
-    write_table(table, output)
-    return table
+    return write_artifact(table, output, list(inputs))
 
 
 def warn(message: str) -> None:
@@ -99,6 +96,10 @@ def check_output_path(output: str, inputs: Iterable[str] = ()) -> None:
     for p in inputs:
         if os.path.abspath(p) == out:
             raise InputError("output would overwrite an input", output)
-    parent = os.path.dirname(out)
-    if not os.path.isdir(parent):
-        raise InputError("output folder does not exist", output)
+    # a missing output folder is created when the result is written (as `samara run -o` does),
+    # so a failing stage leaves nothing behind; a file in the way is refused now
+    anc = os.path.dirname(out)
+    while not os.path.exists(anc):
+        anc = os.path.dirname(anc)
+    if not os.path.isdir(anc):
+        raise InputError(f"cannot create the output folder: {anc} is a file", output)

@@ -24,7 +24,7 @@ def cmd(folder: str, output: str, scene_rate: float, marker_size: float, as_json
     wing spinning along its helix; every column is plot-able."""
     from samara_cli.errors import InputError
     from samara_cli.report.export import ExportParameters, write_export
-    from samara_cli.report.run import load_run
+    from samara_cli.runfolder import load_run
 
     if not os.path.isdir(folder):
         raise InputError("run folder not found" if not os.path.exists(folder) else

@@ -29,22 +29,15 @@ def cmd(kinematics, output, as_json, min_samples, min_coverage_deg, max_fit_rms_
     """Split the kinematics table KINEMATICS into complete revolutions of the wing and fit
     β = β0 + β1s sin ψ + β1c cos ψ (Eq. 11) to each; per revolution also Ω, period, mean CG
     position and velocity, heading ψ_cg, fit RMS, coverage and a tip-path-plane check."""
-    import numpy as np
-
-    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
-    from samara_cli.errors import SamaraError
-    from samara_cli.flap import FlapParams, revolutions_table
+    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
+    from samara_cli.flap import FlapParams
+    from samara_cli.steps import flap_step, write_artifact
 
     check_output_path(output, [kinematics])
     params = FlapParams(min_samples=min_samples, min_coverage_deg=min_coverage_deg, max_fit_rms_deg=max_fit_rms_deg,
                         max_step_factor=max_step_factor, spin=spin,
                         drift_passes=FlapParams.drift_passes if rate_correction else 0)
     table = load_table(kinematics)
-    with np.errstate(all="ignore"):   # absurd values in a damaged table give NaN/inf, not numpy warnings
-        try:
-            result = revolutions_table(table, params)
-        except SamaraError as e:
-            raise e.with_path(kinematics) from None
-        result = save_table(result, output, [kinematics])
+    result = write_artifact(flap_step(table, params, kinematics), output, [kinematics])
     emit_warnings(result.summary)
     print_summary("flap", result.summary, as_json, output)

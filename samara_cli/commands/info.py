@@ -25,10 +25,24 @@ def describe(path: str) -> dict:
                 doc = json.load(f)
         except (ValueError, UnicodeDecodeError) as e:
             raise FormatError(f"not valid JSON ({e})", path) from None
-        if not isinstance(doc, dict):
-            raise FormatError("not a samara model file (top level is not an object)", path)
-        return {"file": path, "kind": "json", "stage": doc.get("stage", "sysid"), "keys": sorted(doc),
-                "provenance": {k: doc.get(k) for k in ("inputs", "versions", "parameters") if k in doc}}
+        from samara_cli.sysid.result import IdentificationResult
+
+        try:
+            res = IdentificationResult.from_dict(doc)
+        except FormatError as e:
+            raise e.with_path(path) from None
+        d = res.to_dict()
+        est = {}
+        for method in ("equation_error", "output_error"):
+            block = res.method(method)
+            if block is None:
+                continue
+            est[method] = {k: {"estimate": block.parameters[k].estimate, "se_corrected": block.parameters[k].se_corrected,
+                               "identified": block.parameters[k].identified}
+                           for k in res.parameter_order if k in block.parameters}
+        return {"file": path, "kind": "json", "stage": res.stage, "schema_version": res.schema_version,
+                "summary": d["summary"], "estimates": est,
+                "provenance": {k: d[k] for k in ("inputs", "versions", "parameters") if k in d}}
 
     from samara_cli.artifacts import read_table
 
@@ -38,7 +52,7 @@ def describe(path: str) -> dict:
     cols = []
     for n in table.names:
         c = table.columns[n]
-        entry = {"name": n, "dtype": str(c.dtype), "unit": table.units[n]}
+        entry: dict[str, str | float] = {"name": n, "dtype": str(c.dtype), "unit": table.units[n]}
         if c.dtype.kind == "f" and len(c):
             entry["missing"] = float(np.mean(~np.isfinite(c)))
         cols.append(entry)
@@ -97,6 +111,14 @@ def cmd(file: str, as_json: bool) -> None:
             miss = c.get("missing")
             ct.add_row(c["name"], c["dtype"], c["unit"], "" if miss is None else f"{100 * miss:.1f} %")
         console.print(ct)
+    for method, est in (d.get("estimates") or {}).items():
+        et = RichTable(title=f"{method.replace('_', ' ')} estimates ± corrected s.e.", title_justify="left")
+        for h in ("parameter", "estimate", "s.e.", "identified"):
+            et.add_column(h)
+        for k, e in est.items():
+            se = e["se_corrected"]
+            et.add_row(k, f"{e['estimate']:+.5g}", "∞" if se is None else f"{se:.3g}", e["identified"])
+        console.print(et)
     summ = d.get("summary") or {}
     if summ:
         st = RichTable(title="summary", show_header=False, title_justify="left")

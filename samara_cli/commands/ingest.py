@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import click
 
-from samara_cli.commands._common import emit_warnings, json_option, output_option, print_summary, save_table
+from samara_cli.commands._common import emit_warnings, json_option, output_option, print_summary
 
 _FORMATS = ("motive", "vicon", "c3d", "trc", "mcap", "plain")
 
@@ -14,7 +14,8 @@ def display_summary(summary: dict) -> dict:
     """The terminal view of the ingest summary: headline numbers and one line per marker."""
     out = {
         "format": f"{summary.get('format')} {summary.get('format_version') or ''}".strip(),
-        "source": f"{summary.get('source_units')}, {summary.get('source_axes')}",
+        "source": f"{summary.get('source_units')}, {summary.get('source_axes')}"
+                  + (" (assumed)" if str(summary.get("up_axis_source", "")).startswith("assumed") else ""),
         "frames": summary.get("frames"),
         "duration_s": summary.get("duration_s"),
         "rate_hz": summary.get("rate_hz"),
@@ -22,7 +23,21 @@ def display_summary(summary: dict) -> dict:
     if summary.get("rate_stated_hz") and summary.get("rate_measured_hz"):
         out["rate (stated / measured)"] = f"{summary['rate_stated_hz']:.6g} / {summary['rate_measured_hz']:.6g} Hz"
     out["segments"] = summary.get("segments")
+    ck = summary.get("clock") or {}
+    if ck:
+        lat = ck.get("latency") or {}
+        txt = f"{ck.get('method')} ({ck.get('why')})"
+        if ck.get("lost_frames"):
+            txt += f", {ck['lost_frames']} frame(s) lost"
+        if ck.get("duplicates_dropped"):
+            txt += f", {ck['duplicates_dropped']} duplicate(s) dropped"
+        out["clock"] = txt
+        if lat and lat.get("max_s"):
+            out["latency (median / p99 / max)"] = (f"{lat['median_s'] * 1e3:.3g} / {lat['p99_s'] * 1e3:.3g} / "
+                                                   f"{lat['max_s'] * 1e3:.3g} ms above the minimum")
     markers = summary.get("markers", {})
+    if summary.get("rigid_body"):
+        out["rigid body"] = f"{summary['rigid_body']} (of {', '.join(summary.get('rigid_bodies_found', []))})"
     out["markers"] = len(markers)
     for name, m in markers.items():
         out[f"  {name}"] = (f"{100 * m['missing']:.2f} % missing, longest gap {m['longest_gap_frames']} frames"
@@ -44,42 +59,41 @@ def display_summary(summary: dict) -> dict:
               help="Delay added to the θ0 log's times, s.")
 @click.option("--vehicle", type=click.Path(dir_okay=False), help="vehicle.toml: keep (and rename to) its markers.")
 @click.option("--up", type=click.Choice(["y", "z"]), help="Override the source's up axis.")
+@click.option("--clock", type=click.Choice(["auto", "frames", "fitted", "stamps"]), default="auto", show_default=True,
+              help="Sample times: the frame counter, a clock fitted to the lower envelope of host stamps, "
+                   "or the stamps as they are (auto: frames if the file has a counter, else fitted).")
+@click.option("--max-gap-factor", type=float, default=1.5, show_default=True,
+              help="With --clock stamps: a step above this many median periods is a gap.")
+@click.option("--markers", "markers", help="Select and rename markers without a vehicle file: "
+              "'a,b,c' or 'root=Samara:M1,tip=Samara:M2,...' (comma-separated).")
+@click.option("--rigid-body", "rigid_body", help="Rigid-body pose logs: the body to read when the file holds several.")
 @output_option
 @json_option
-def cmd(src, fmt, inputs, input_channel, input_delay, vehicle, up, output, as_json) -> None:
+def cmd(src, fmt, inputs, input_channel, input_delay, vehicle, up, clock, max_gap_factor, markers, rigid_body,
+        output, as_json) -> None:
     """Read the raw marker log SRC into a markers table (SI units, z-up, θ0 attached)."""
     import math
 
     from samara_cli.commands._common import check_output_path
-    from samara_cli.errors import InputError, SamaraError
-    from samara_cli.formats.detect import read_marker_log
-    from samara_cli.formats.inputs import pick_channel, read_inputs
-    from samara_cli.ingest import IngestParameters, ingest
+    from samara_cli.errors import InputError
+    from samara_cli.ingest import IngestParameters
+    from samara_cli.steps import ingest_step, write_artifact
 
     used = [p for p in (src, inputs, vehicle) if p]
     check_output_path(output, used)
     if not math.isfinite(input_delay):
         raise InputError("--input-delay must be a finite number of seconds")
+    if not (math.isfinite(max_gap_factor) and max_gap_factor > 1.0):
+        raise InputError("--max-gap-factor must be a number above 1")
     veh = None
     if vehicle:
         from samara_cli.vehicle import load_vehicle
 
         veh = load_vehicle(vehicle)
-    log = read_marker_log(src, fmt)
-    control = None
-    if inputs:
-        control = read_inputs(inputs, input_channel)
-    elif input_channel:
-        if log.meta.get("format") in ("ros2-mcap",):
-            control = read_inputs(src, input_channel)
-        else:
-            control = pick_channel(log, input_channel, src)
     params = IngestParameters(format=fmt, up=up, input_delay_s=float(input_delay), input_channel=input_channel,
-                              vehicle=veh.name if veh is not None else None)
-    try:
-        table = ingest(log, params, veh, control, src)
-    except SamaraError as e:
-        raise e.with_path(src) from None
-    table = save_table(table, output, used)
+                              vehicle=veh.name if veh is not None else None, gap_factor=float(max_gap_factor),
+                              clock=clock, rigid_body=rigid_body,
+                              markers=tuple(m.strip() for m in markers.split(",") if m.strip()) if markers else ())
+    table = write_artifact(ingest_step(src, params, veh, inputs), output, used)
     emit_warnings(table.summary)
     print_summary("ingest", table.summary if as_json else display_summary(table.summary), as_json, output)

@@ -24,11 +24,10 @@ def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, 
     (quaternion body→inertial), residuals, swaps repaired, short gaps filled."""
     import dataclasses
 
-    import numpy as np
-
-    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
-    from samara_cli.errors import InputError, SamaraError
-    from samara_cli.pose import PoseParams, pose_stage
+    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
+    from samara_cli.errors import InputError
+    from samara_cli.pose import PoseParams
+    from samara_cli.steps import pose_step, write_artifact
     from samara_cli.vehicle import load_vehicle
 
     check_output_path(output, [markers, vehicle])
@@ -43,13 +42,7 @@ def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, 
         raise click.BadParameter(e.message) from None
     veh = load_vehicle(vehicle)
     table = load_table(markers)
-    # absurd values in a damaged table (1e300 m...) give NaN/inf (invalid frames), not numpy warnings
-    with np.errstate(all="ignore"):
-        try:
-            result = pose_stage(table, veh, params)
-        except SamaraError as e:
-            raise e.with_path(markers) from None
-        result = save_table(result, output, [markers, vehicle])
+    result = write_artifact(pose_step(table, veh, params, markers), output, [markers, vehicle])
     summary = result.summary
     emit_warnings(summary)
     print_summary("pose", summary, as_json, output)

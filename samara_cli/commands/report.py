@@ -28,12 +28,12 @@ def cmd(folder: str, output: str | None, embed: bool, dpi: int, max_points: int,
     from samara_cli.commands._common import warn
     from samara_cli.errors import InputError
     from samara_cli.report.html import ReportParameters, build_report
-    from samara_cli.report.run import load_run
+    from samara_cli.runfolder import artifact_path, load_run
 
     if not os.path.isdir(folder):
         raise InputError("run folder not found" if not os.path.exists(folder) else
                          "not a folder (expected the output folder of `samara run`)", folder)
-    output = output or os.path.join(folder, "report.html")
+    output = output or artifact_path(folder, "report")
     if os.path.splitext(output)[1].lower() not in (".html", ".htm"):
         raise InputError("report output must end in .html", output)
     parent = os.path.dirname(os.path.abspath(output))

@@ -8,12 +8,14 @@ input log (``--inputs-out``, default ``<stem>.inputs.csv`` beside the log) and t
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import click
 
 from samara_cli.commands._common import json_option, print_summary
 
-_FORMATS = ("motive", "vicon", "c3d", "trc", "mcap", "ros2", "csv")
+_FORMATS = ("motive", "vicon", "c3d", "trc", "mcap", "ros2", "csv",
+            "rb-csv", "rb-parquet", "rb-motive", "rb-ros2", "rb-tf", "rb-mocap4r2")
 _INPUTS = ("none", "step", "impulse", "doublet", "3211", "multisine")
 
 
@@ -72,11 +74,27 @@ def _stem(path: str) -> str:
               help="Motive CSV length unit.")
 @click.option("--delimiter", type=click.Choice([",", ";"]), default=",", show_default=True,
               help="Vicon CSV delimiter.")
+@click.option("--host-clock", is_flag=True,
+              help="Stamp the frames as a host PC loop would: one-sided 0.8-34 ms latency, stalls then catch-up "
+                   "bursts, re-read duplicates (no frame counter in plain CSV / ROS 2 logs).")
+@click.option("--lost-frames", type=int, default=0, show_default=True, help="With --host-clock: frames never received.")
+@click.option("--host-frame-counter", is_flag=True, help="With --host-clock: keep the tracker's frame numbers.")
+@click.option("--tracker-rotation-deg", type=(float, float, float), default=(3.0, -2.0, 20.0), show_default=True,
+              help="rb-* formats: the tracker frame off the body frame, rotations about body x, y, z (deg).")
+@click.option("--origin-to-cg", type=(float, float, float), default=(0.012, -0.006, 0.004), show_default=True,
+              help="rb-* formats: tracker origin -> CG in tracker axes, m.")
+@click.option("--decoy-bodies", type=int, default=0, show_default=True,
+              help="rb-* formats: extra rigid bodies in the file (pick with ingest --rigid-body).")
+@click.option("--vehicle-out", type=click.Path(dir_okay=False), default=None,
+              help="rb-* formats: the vehicle file with its [rigid_body] section [default: <stem>.vehicle.toml].")
+@click.option("--input-clock-offset", type=float, default=0.0, show_default=True,
+              help="The input log's clock reads this much more than the tracker's, s.")
 @json_option
 def cmd(output, fmt, inputs_out, truth_out, truth_frames, vehicle_path, seed, duration, trim_s, manoeuvre_s, rate,
         input_rate, speed, radius, turn, climb, spin_hz, spin, beta0_deg, beta1c_deg, theta0_deg, input_shape,
         amplitude_deg, pulse, loop, noise_mm, dropouts, bursts, swaps, input_delay, length_unit, delimiter,
-        as_json):
+        host_clock, lost_frames, host_frame_counter, tracker_rotation_deg, origin_to_cg, decoy_bodies, vehicle_out,
+        input_clock_offset, as_json):
     """Simulate a flight with known truth: marker log + θ0 log + truth JSON.
 
     A steady coordinated helical turn, then a manoeuvre driving the linear model of Eq. 25
@@ -103,7 +121,9 @@ def cmd(output, fmt, inputs_out, truth_out, truth_frames, vehicle_path, seed, du
     for p in (output, inputs_out, truth_out):
         if not os.path.isdir(os.path.dirname(os.path.abspath(p))):
             raise InputError("output folder does not exist", p)
-    want_ext = W.EXTENSIONS[fmt]
+    from samara_cli.simulate.rigid import RB_EXTENSIONS
+
+    want_ext = W.EXTENSIONS.get(fmt) or RB_EXTENSIONS[fmt]
     if os.path.splitext(output)[1].lower() != want_ext:
         raise InputError(f"format {fmt} is written to a {want_ext} file", output)
 
@@ -115,7 +135,7 @@ def cmd(output, fmt, inputs_out, truth_out, truth_frames, vehicle_path, seed, du
         meas.validate()
     except ValueError as e:
         raise InputError(f"measurement: {e}") from None
-    angles = {}
+    angles: dict[str, Any] = {}  # FlightSpec keywords: radians
     if beta0_deg is not None:
         angles["beta0_rad"] = math.radians(beta0_deg)
     if beta1c_deg is not None:
@@ -133,7 +153,22 @@ def cmd(output, fmt, inputs_out, truth_out, truth_frames, vehicle_path, seed, du
         options["length_unit"] = length_unit
     elif fmt == "vicon":
         options["delimiter"] = delimiter
-    W.write_marker_log(flight.log, output, fmt, theta0=(flight.inputs_t_s, flight.theta0_rad), **options)
+    from samara_cli.simulate.hostclock import HostClock
+    from samara_cli.simulate.variants import Variant, write_variant
+
+    hc = HostClock(lost_frames=lost_frames, frame_counter=host_frame_counter) if host_clock else None
+    if hc is not None:
+        try:
+            hc.validate()
+        except ValueError as e:
+            raise InputError(f"host clock: {e}") from None
+    if decoy_bodies < 0 or not math.isfinite(input_clock_offset):
+        raise InputError("--decoy-bodies must be >= 0 and --input-clock-offset finite")
+    variant = Variant(host_clock=hc, tracker_rotation_deg=tuple(tracker_rotation_deg),
+                      origin_to_cg_m=tuple(origin_to_cg), decoys=decoy_bodies, input_clock_offset_s=input_clock_offset)
+    if fmt.startswith("rb-") and vehicle_out is None:
+        vehicle_out = stem + ".vehicle.toml"
+    flight = write_variant(flight, output, fmt, variant, seed, options, vehicle_out)
     W.write_inputs_csv(flight.inputs_t_s, flight.theta0_rad, inputs_out)
     W.write_truth_json(flight, truth_out, frames=truth_frames)
     tr = flight.truth

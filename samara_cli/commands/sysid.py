@@ -10,47 +10,25 @@ the note's Table 2.
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 import click
 
 from samara_cli.commands._common import json_option
 
+if TYPE_CHECKING:
+    from samara_cli.sysid.result import BiasEstimate, Fit, IdentificationResult, ParameterEstimate
+
 
 def _read_any(path: str):
-    """A Table from .parquet/.mcap (artifacts) or a plain CSV with named columns."""
-    from samara_cli.errors import FormatError, InputError
-
-    ext = os.path.splitext(path)[1].lower()
-    if ext in (".csv", ".txt"):
-        if not os.path.exists(path):
-            raise InputError("file not found", path)
-        import numpy as np
-        import pyarrow as pa
-        import pyarrow.csv as pcsv
-
-        from samara_cli.table import Table
-
-        try:
-            tab = pcsv.read_csv(path)
-        except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError) as e:
-            raise FormatError(f"not a readable CSV table: {str(e).splitlines()[0]}", path) from None
-        cols = {}
-        for name in tab.column_names:
-            col = tab.column(name)
-            if not (pa.types.is_integer(col.type) or pa.types.is_floating(col.type)
-                    or pa.types.is_boolean(col.type) or pa.types.is_null(col.type)):
-                continue  # text columns cannot be regressors
-            if pa.types.is_null(col.type):
-                cols[name] = np.full(len(col), np.nan)
-            elif pa.types.is_boolean(col.type) or col.null_count:
-                cols[name] = col.to_numpy(zero_copy_only=False).astype(float)
-            else:
-                cols[name] = col.to_numpy()
-        if not cols:
-            raise FormatError("no numeric column", path)
-        return Table(cols)
+    """A Table from .parquet/.mcap/.csv (:func:`samara_cli.artifacts.read_table`), or a plain
+    CSV named .txt."""
     from samara_cli.artifacts import read_table
 
+    if os.path.splitext(path)[1].lower() == ".txt":
+        from samara_cli.artifacts.csv_table import read_csv_table
+
+        return read_csv_table(path)
     return read_table(path)
 
 
@@ -66,34 +44,6 @@ def _check_output(output: str, inputs) -> None:
             raise InputError("output would overwrite an input", output)
     if not os.path.isdir(os.path.dirname(out)):
         raise InputError("output folder does not exist", output)
-
-
-def write_json_atomic(doc: dict, output: str) -> None:
-    """Deterministic JSON (sorted keys, NaN -> null) via a temporary file and os.replace."""
-    import json
-    import math
-
-    from samara_cli.table import jsonable
-
-    def plain(o):      # identify() already returns plain data: convert only what is left
-        return jsonable(o)
-
-    def finite(o):     # NaN -> null, as jsonable does, without walking the whole document twice
-        if isinstance(o, float) and not math.isfinite(o):
-            return None
-        if isinstance(o, dict):
-            return {k: finite(v) for k, v in o.items()}
-        if isinstance(o, list):
-            return [finite(v) for v in o]
-        return o
-
-    try:
-        text = json.dumps(doc, sort_keys=True, indent=1, allow_nan=False, default=plain) + "\n"
-    except ValueError:                   # a NaN or inf somewhere: the slow path
-        text = json.dumps(finite(jsonable(doc)), sort_keys=True, indent=1, allow_nan=False) + "\n"
-    from samara_cli.atomic import write_text_atomic
-
-    write_text_atomic(output, text)
 
 
 @click.command("sysid", help="Identify ẋ = Ax + Bu from trim tables: stepwise structure check, "
@@ -147,10 +97,10 @@ def write_json_atomic(doc: dict, output: str) -> None:
 def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_stepwise_structure, run_oe,
         derivative, fourier_cutoff, ee_regressors, dt_s, max_gap, min_record, input_hold, segment_s, max_segment,
         start_segment, iv_lags, max_growth, max_iterations, noise, horizon):
-    from samara_cli.commands._common import print_json, warn
-    from samara_cli.errors import InputError, SamaraError
-    from samara_cli.sysid import DEFAULT_MODEL_PATH, SysidParameters, identify, load_model
-    from samara_cli.table import input_record, library_versions
+    from samara_cli.commands._common import warn
+    from samara_cli.errors import SamaraError
+    from samara_cli.steps import sysid_step, write_model
+    from samara_cli.sysid import SysidParameters, load_model
 
     _check_output(output, list(inputs) + [model_path])
     if f_remove > f_enter or f_enter <= 0 or f_remove <= 0:
@@ -168,156 +118,149 @@ def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_st
     except ValueError as e:
         raise click.UsageError(str(e)) from None
     model = load_model(model_path)
-    tables, names = [], []
+    tables = []
     for p in inputs:
         try:
             tables.append(_read_any(p))
         except SamaraError as e:
             raise e.with_path(p) from None
-        names.append(os.path.basename(p))
-    try:
-        doc = identify(tables, model, params, names)
-    except InputError as e:
-        if e.path in names:  # records carry basenames (deterministic provenance); errors name the path given
-            e.path = inputs[names.index(e.path)]
-        raise e.with_path(e.path or (inputs[0] if len(inputs) == 1 else ", ".join(inputs))) from None
-    except SamaraError as e:
-        raise e.with_path(", ".join(inputs)) from None
-    doc["inputs"] = [input_record(p) for p in inputs]
-    mp = model_path or str(DEFAULT_MODEL_PATH)
-    doc["model_file"] = {**input_record(mp), "default": model_path is None}
-    doc["versions"] = library_versions()
-    write_json_atomic(doc, output)
-    for w in doc.get("warnings", []):
+    result = sysid_step(tables, inputs, params, model_path, model)     # the pipeline's own step
+    text = write_model(result, output)
+    for w in result.warnings:
         warn(w)
     if as_json:
-        print_json(doc)
+        click.echo(text, nl=False)
     else:
-        print_tables(doc, output)
+        print_tables(result, output)
 
 
 # -- terminal tables (Table 2 layout) -----------------------------------------------------
 
-def _pm(p: dict | None) -> str:
-    if not p or p.get("estimate") is None:
+def _pm(p: ParameterEstimate | BiasEstimate | None) -> str:
+    from samara_cli.sysid.result import ParameterEstimate
+
+    if p is None:
         return "—"
-    se = p.get("se_corrected")
-    text = f"{p['estimate']:+.5g} ± " + ("∞" if se is None else f"{se:.5g}")
-    return f"[dim]{text} ?[/]" if p.get("identified") == "poorly" else text + "  "
+    se = p.se_corrected
+    text = f"{p.estimate:+.5g} ± " + ("∞" if se is None else f"{se:.5g}")
+    poorly = isinstance(p, ParameterEstimate) and p.poorly_identified
+    return f"[dim]{text} ?[/]" if poorly else text + "  "
 
 
-def _num(v, fmt: str = ".3f") -> str:
+def _num(v: float | None, fmt: str = ".3f") -> str:
     return "—" if v is None else format(v, fmt)
 
 
-def _cx(z: dict, rhp: bool | None = None) -> str:
-    re, im = z["re"], z["im"]
+def _cx(re: float, im: float, cancels_pole: bool = False, rhp: bool = False) -> str:
     s = f"{re:+.4g}" if abs(im) < 1e-12 else f"{re:+.4g}{im:+.4g}j"
-    if z.get("cancels_pole"):
+    if cancels_pole:
         s += " (=pole)"
-    return s + (" (RHP)" if rhp and not z.get("cancels_pole") else "")
+    return s + (" (RHP)" if rhp and not cancels_pole else "")
 
 
-def print_tables(doc: dict, output: str) -> None:
+def print_tables(result: IdentificationResult | dict, output: str) -> None:
     """Rich tables on stdout: parameters (equation error | output error), fits, structure,
-    modes, zeros and the solver line."""
+    modes, zeros and the solver line. ``result`` may be model.json content (parsed through
+    :class:`~samara_cli.sysid.result.IdentificationResult`)."""
     from rich.console import Console
     from rich.table import Table
 
+    from samara_cli.sysid.result import IdentificationResult
+
+    if isinstance(result, dict):
+        result = IdentificationResult.from_dict(result)
+
     con = Console(soft_wrap=False)
-    ee, oe = doc["equation_error"], doc.get("output_error") or {}
-    has_oe = "parameters" in oe
-    recs = doc["data"]["records"]
-    con.print(f"[bold]samara sysid[/] → {output}: model {doc['model']['name']!r}, {len(recs)} record(s), "
-              f"{sum(r['n'] for r in recs)} samples, dt {doc['data']['dt_s']:.4g} s")
+    ee, oe = result.ee, result.oe
+    recs = result.data.records
+    con.print(f"[bold]samara sysid[/] → {output}: model {result.model.name!r}, {len(recs)} record(s), "
+              f"{sum(r.n for r in recs)} samples, dt {result.data.dt_s:.4g} s")
     t = Table(title="Parameter estimates ± standard errors corrected for colored residuals", title_justify="left")
     t.add_column("Parameter", style="bold")
     t.add_column("Equation error θ̂ ± s(θ̂)", justify="right")
-    if has_oe:
+    if oe is not None:
         t.add_column("Output error θ̂ ± s(θ̂)", justify="right")
     else:
         t.add_column("s(θ̂) conventional", justify="right")
-    for name in doc["parameter_order"]:
-        e = ee["parameters"].get(name)
-        t.add_row(name, _pm(e), _pm(oe["parameters"].get(name)) if has_oe else _num(e and e["se"], ".5g"))
-    if len(recs) == 1 and not has_oe:       # regression models: the bias is a parameter like the others
-        for k, v in ee.get("equations", {}).items():
-            for b in v["biases"]:
-                t.add_row(f"{k}: bias", _pm(b), _num(b["se"], ".5g"))
+    for name in result.parameter_order:
+        e = ee.parameters.get(name)
+        t.add_row(name, _pm(e), _pm(oe.parameters.get(name)) if oe is not None else _num(e.se if e is not None else None, ".5g"))
+    if len(recs) == 1 and oe is None:       # regression models: the bias is a parameter like the others
+        for k, v in ee.equations.items():
+            for b in v.biases:
+                t.add_row(f"{k}: bias", _pm(b), _num(b.se, ".5g"))
     con.print(t)
-    if ee.get("poorly_identified") or oe.get("poorly_identified"):
-        rel = (doc.get("parameters") or {}).get("poor_rel_se", 0.25)
-        con.print(f"? = poorly identified: corrected s.e. over {100 * rel:.0f} % of the estimate")
+    if ee.poorly_identified or (oe is not None and oe.poorly_identified):
+        con.print(f"? = poorly identified: corrected s.e. over {100 * result.options.poor_rel_se:.0f} % of the estimate")
 
     f = Table(title="Model fits", title_justify="left")
     f.add_column("Equation / state", style="bold")
-    cols = []
-    fits_ee, fits_oe = ee.get("fits", {}), oe.get("fits", {}) if has_oe else {}
-    if fits_ee.get("response"):
-        cols += [("R² (EE)", fits_ee["response"], "r2"), ("TIC (EE)", fits_ee["response"], "theil")]
-    if fits_ee.get("xdot"):
-        cols += [("R² ẋ (EE)", fits_ee["xdot"], "r2"), ("R² x (EE)", fits_ee["x"], "r2")]
-    if fits_oe.get("x"):
-        cols += [("R² x (OE)", fits_oe["x"], "r2"), ("NRMSE x (OE)", fits_oe["x"], "nrmse"),
-                 ("TIC x (OE)", fits_oe["x"], "theil")]
+    cols: list[tuple[str, dict[str, Fit], str]] = []
+    if ee.fits.response:
+        cols += [("R² (EE)", ee.fits.response, "r2"), ("TIC (EE)", ee.fits.response, "theil")]
+    if ee.fits.xdot and ee.fits.x:
+        cols += [("R² ẋ (EE)", ee.fits.xdot, "r2"), ("R² x (EE)", ee.fits.x, "r2")]
+    if oe is not None and oe.fits.x:
+        cols += [("R² x (OE)", oe.fits.x, "r2"), ("NRMSE x (OE)", oe.fits.x, "nrmse"),
+                 ("TIC x (OE)", oe.fits.x, "theil")]
     for c, _, _ in cols:
         f.add_column(c, justify="right")
     keys = list(dict.fromkeys(k for _, d, _ in cols for k in d))
     for k in keys:
-        f.add_row(k, *[_num(d.get(k, {}).get(m)) for _, d, m in cols])
+        f.add_row(k, *[_num(getattr(d[k], m)) if k in d else "—" for _, d, m in cols])
     if cols:
         con.print(f)
 
-    eqs = ee.get("equations", {})
-    if eqs:
+    if ee.equations:
         q = Table(title="Equation error statistics", title_justify="left")
         for c in ("Equation", "R²", "s²", "fit error", "PRESS", "PSE", "N", "p"):
             q.add_column(c, justify="right" if c != "Equation" else "left")
-        for k, v in eqs.items():
-            q.add_row(k, _num(v["r2"], ".4f"), _num(v["s2"], ".4g"), _num(v["fit_error"], ".4g"),
-                      _num(v["press"], ".4g"), _num(v["pse"], ".4g"), str(v["n"]), str(v["p"]))
+        for k, v in ee.equations.items():
+            q.add_row(k, _num(v.r2, ".4f"), _num(v.s2, ".4g"), _num(v.fit_error, ".4g"),
+                      _num(v.press, ".4g"), _num(v.pse, ".4g"), str(v.n), str(v.p))
         con.print(q)
 
-    st = doc.get("structure")
-    if st and st.get("equations"):
+    st = result.structure
+    if st and st.equations:
         s = Table(title=f"Structure: model file vs modified stepwise regression "
-                        f"(F-to-enter {st['f_enter']:g}, F-to-remove {st['f_remove']:g}; estimated: {st['estimated']})",
+                        f"(F-to-enter {st.f_enter:g}, F-to-remove {st.f_remove:g}; estimated: {st.estimated})",
                   title_justify="left")
         for c in ("Equation", "Model file", "Stepwise (partial F)", "Agrees"):
             s.add_column(c)
-        for k, v in st["equations"].items():
-            sw = ", ".join(f"{r} ({v['partial_f'].get(r, float('nan')):.3g})" for r in v["stepwise"]) or "(bias only)"
-            s.add_row(k, ", ".join(v["model"]) or "—", sw, "yes" if v["agrees"] else "[yellow]no[/]")
+        for k, se in st.equations.items():
+            sw = ", ".join(f"{r} ({se.partial_f.get(r, float('nan')):.3g})" for r in se.stepwise) or "(bias only)"
+            s.add_row(k, ", ".join(se.model) or "—", sw, "yes" if se.agrees else "[yellow]no[/]")
         con.print(s)
 
-    if "eigenvalues" in ee:
+    if ee.eigenvalues is not None and ee.zeros is not None:
         m = Table(title="Eigenvalues", title_justify="left")
         for c in ("Method", "λ (1/s)", "ζ", "ωn (rad/s)"):
             m.add_column(c)
-        for label, d in (("EE", ee), ("OE", oe if has_oe else None)):
-            if not d:
+        for label, d in (("EE", ee), ("OE", oe)):
+            if d is None or d.eigenvalues is None:
                 continue
-            for ev in d["eigenvalues"]:
-                m.add_row(label, _cx(ev), _num(ev["damping"]), _num(ev["natural_frequency_rad_s"], ".4g"))
+            for ev in d.eigenvalues:
+                m.add_row(label, _cx(ev.re, ev.im), _num(ev.damping), _num(ev.natural_frequency_rad_s, ".4g"))
         con.print(m)
         z = Table(title="Transmission zeros per output (RHP = non-minimum phase)", title_justify="left")
         z.add_column("Output ← input")
         z.add_column("EE zeros")
-        if has_oe:
+        if oe is not None:
             z.add_column("OE zeros")
-        for out, per in ee["zeros"].items():
+        for out, per in ee.zeros.items():
             for inp in per:
                 row = [f"{out} ← {inp}"]
-                for d in (ee, oe) if has_oe else (ee,):
-                    c = d["zeros"][out][inp]
-                    row.append("none (no transmission)" if c["zeros"] is None else
-                               ", ".join(_cx(x, x["rhp"]) for x in c["zeros"]) or "none")
+                for d in (ee, oe) if oe is not None else (ee,):
+                    assert d.zeros is not None
+                    ch = d.zeros[out][inp]
+                    row.append("none (no transmission)" if ch.zeros is None else
+                               ", ".join(_cx(x.re, x.im, x.cancels_pole, x.rhp) for x in ch.zeros) or "none")
                 z.add_row(*row)
         con.print(z)
-    if has_oe:
-        sv = oe["solver"]
-        con.print(f"output error: {sv['iterations']} iterations, "
-                  f"{'converged' if sv['converged'] else '[red]not converged[/]'} ({sv['reason']}); "
-                  f"{sv['shooting']}; {len(sv['segments'])} segment(s)")
-    elif oe.get("skipped"):
-        con.print(f"output error: skipped ({oe['skipped']})")
+    if oe is not None:
+        sv = oe.solver
+        con.print(f"output error: {sv.iterations} iterations, "
+                  f"{'converged' if sv.converged else '[red]not converged[/]'} ({sv.reason}); "
+                  f"{sv.shooting}; {len(sv.segments)} segment(s)")
+    elif result.oe_skipped:
+        con.print(f"output error: skipped ({result.oe_skipped})")

@@ -31,11 +31,9 @@ def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigm
     """From the revolutions table REVOLUTIONS: virtual-body u, w, V, γ (Eq. 1), turn radius and
     rate, body rates p, q, r (Eqs. 14-16), specific forces X, Y, Z (Eqs. 17-19), the steady
     segments with their trim (± standard errors) and the perturbations d_* for sysid."""
-    import numpy as np
-
-    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
-    from samara_cli.errors import SamaraError
-    from samara_cli.trim import TrimParams, trim_table
+    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
+    from samara_cli.steps import trim_step, write_artifact
+    from samara_cli.trim import TrimParams
 
     check_output_path(output, [revolutions])
     if (trim_from is None) != (trim_to is None):
@@ -46,12 +44,7 @@ def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigm
                         n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_t_start_s=trim_from, trim_t_end_s=trim_to,
                         reference=reference)
     table = load_table(revolutions)
-    with np.errstate(all="ignore"):   # absurd values in a damaged table give NaN/inf, not numpy warnings
-        try:
-            result = trim_table(table, params)
-        except SamaraError as e:
-            raise e.with_path(revolutions) from None
-        result = save_table(result, output, [revolutions])
+    result = write_artifact(trim_step(table, params, revolutions), output, [revolutions])
     emit_warnings(result.summary)
     print_summary("trim", result.summary if as_json else _display(result.summary), as_json, output)
 
@@ -66,15 +59,18 @@ def _display(summary: dict) -> dict:
     def num(v, f, fmt: str) -> str:  # summary values are JSON: NaN/inf were stored as null
         return "nan" if v is None else format(f(v), fmt)
 
+    units = {"u": "m/s", "w": "m/s", "V": "m/s", "psi_cg_dot": "rad/s", "omega": "rad/s", "p": "rad/s",
+             "q": "rad/s", "r": "rad/s", "r_turn": "m", "X": "m/s²", "Y": "m/s²", "Z": "m/s²"}
     for s in summary["segments"]:
         parts = []
         for k, v in s["trim"].items():
             f = math.degrees if k in deg else float
             se = v.get("se")
+            unit = "deg" if k in deg else units.get(k, "")
             parts.append(f"{k}={num(v['value'], f, '.5g')}" + (f"±{num(se, f, '.2g')}" if se is not None and se == se
-                                                              else ""))
+                                                              else "") + (f" {unit}" if unit else ""))
         out[f"segment {s['index']}"] = (f"revs {s['rev_start']}-{s['rev_end']}, t {num(s['t_start'], float, '.3f')}-"
-                                        f"{num(s['t_end'], float, '.3f')} s: " + ", ".join(parts) + " (angles deg)")
+                                        f"{num(s['t_end'], float, '.3f')} s: " + ", ".join(parts))
     for k in ("relationships", "checks"):
         for name, v in (summary.get(k) or {}).items():
             if isinstance(v, dict):

@@ -22,11 +22,10 @@ def cmd(pose, method, savgol_window, savgol_order, spin, output, as_json) -> Non
     azimuth ψ_w (unwrapped), flap angle β, rotation rate Ω, spin sense and noise figures."""
     import dataclasses
 
-    import numpy as np
-
-    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary, save_table
-    from samara_cli.errors import InputError, SamaraError
-    from samara_cli.velocity import VelocityParams, velocity_stage
+    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
+    from samara_cli.errors import InputError
+    from samara_cli.steps import velocity_step, write_artifact
+    from samara_cli.velocity import VelocityParams
 
     check_output_path(output, [pose])
     changes = {"method": method}
@@ -40,16 +39,7 @@ def cmd(pose, method, savgol_window, savgol_order, spin, output, as_json) -> Non
     except InputError as e:
         raise click.BadParameter(e.message) from None
     table = load_table(pose)
-    if spin is None:
-        vehicle = table.summary.get("vehicle")
-        spin = str(vehicle.get("spin", "auto")) if isinstance(vehicle, dict) else "auto"
-    # absurd values in a damaged table give NaN/inf, not numpy warnings
-    with np.errstate(all="ignore"):
-        try:
-            result = velocity_stage(table, params, expected_spin=spin)
-        except SamaraError as e:
-            raise e.with_path(pose) from None
-        result = save_table(result, output, [pose])
+    result = write_artifact(velocity_step(table, params, spin, pose), output, [pose])
     summary = result.summary
     emit_warnings(summary)
     print_summary("velocity", summary, as_json, output)

@@ -21,7 +21,7 @@ import struct
 import numpy as np
 
 from samara_cli.errors import FormatError
-from samara_cli.formats.detect import check_file, length_scale
+from samara_cli.formats.common import check_file, length_scale
 from samara_cli.formats.markerlog import AnalogChannel, MarkerLog
 
 PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}
@@ -121,8 +121,9 @@ def check_structure(path: str) -> dict:
     _check_analog(named, endian, path)
     data_start = struct.unpack(endian + "H", head[16:18])[0]
     first, last = struct.unpack(endian + "HH", head[6:10])
-    rec = named.get(("POINT", "FRAMES"))
-    pframes = struct.unpack(endian + "H", rec[2][:2])[0] if rec and rec[0] == 2 and len(rec[2]) >= 2 else None
+    frames_rec = named.get(("POINT", "FRAMES"))
+    pframes = (struct.unpack(endian + "H", frames_rec[2][:2])[0]
+               if frames_rec and frames_rec[0] == 2 and len(frames_rec[2]) >= 2 else None)
     return {"processor": PROCESSORS[proc], "parameter_block": head[0], "n_parameter_blocks": nblocks,
             "data_start": data_start, "endian": endian, "parameter_start": ps, "swaps": swaps,
             "header_frames": last - first + 1, "param_frames": pframes,
@@ -156,8 +157,8 @@ def mips_to_intel(path: str, info: dict, out: str) -> None:
     count = max(0, (len(b) - data) // width)
     if count:
         swap(data, width, count)
-    with open(out, "wb") as f:
-        f.write(bytes(b))
+    with open(out, "wb") as fo:
+        fo.write(bytes(b))
 
 
 def _decode_floats(raw: np.ndarray, processor: str) -> np.ndarray:
@@ -247,7 +248,8 @@ def _labels(params: dict, group: str, n: int, prefix: str) -> list[str]:
     labels = list(_param(params, group, "LABELS", []) or [])
     for extra in ("LABELS2", "LABELS3", "LABELS4"):
         labels += list(_param(params, group, extra, []) or [])
-    out, seen = [], {}
+    out: list[str] = []
+    seen: dict[str, int] = {}
     for i in range(n):
         lab = str(labels[i]).strip() if i < len(labels) else ""
         lab = lab or f"{prefix}{i + 1}"
@@ -340,7 +342,7 @@ def _read(path: str, info: dict, source: str) -> MarkerLog:
     frame = np.arange(first, first + n, dtype=np.int64)
     t = (frame - 1) / rate
 
-    analog = ()
+    analog: tuple[AnalogChannel, ...] = ()
     if analogs.ndim == 3 and analogs.shape[1] > 0 and analogs.shape[2] > 0:
         k = analogs.shape[1]
         arate = float(_first(_param(params, "ANALOG", "RATE"), header["analogs"]["frame_rate"]) or 0.0)
@@ -362,6 +364,7 @@ def _read(path: str, info: dict, source: str) -> MarkerLog:
     meta = {"format": "c3d", "format_version": f"{info['processor']} {'float' if pscale < 0 else 'integer'}",
             "processor": info["processor"], "storage": "float" if pscale < 0 else "integer",
             "point_scale": pscale, "length_unit": unit, "axes": f"{up}-up (POINT:Y_SCREEN {y_screen})",
-            "invalid_fraction": float(invalid.mean()), "residual_source": residual_source, "warnings": warnings}
+            "invalid_fraction": float(invalid.mean()), "residual_source": residual_source, "warnings": warnings,
+            "up_stated": _param(params, "POINT", "Y_SCREEN") is not None}
     return MarkerLog(t_s=t, frame=frame, names=tuple(names), xyz_m=xyz, residual_m=residual, rate_hz=rate,
                      up_axis=up, analog=analog, meta=meta)

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from samara_cli.errors import FormatError, InputError, SamaraError
+from samara_cli.errors import FormatError, InputError
+from samara_cli.formats.common import TextFile, check_file, csv_head, read_csv_block
 from samara_cli.formats.markerlog import AnalogChannel, MarkerLog
 
 THETA_NAMES = ("theta0", "theta_0", "θ0", "θ_0", "θ₀", "collective")
@@ -111,6 +112,7 @@ def find_columns(headers: list[str], units: list[str] | None = None, channel: st
         raise InputError(f"time column {bad!r} has an unknown unit (s or ms)" if bad else
                          f"no time column (t, time or 'time (s)'; has: {', '.join(map(str, headers))})")
     tscale = time_scale(headers[ti], units[ti])
+    assert tscale is not None           # ti was chosen for it
     if channel is not None:
         cand = [i for i, h in enumerate(headers) if h == channel] or \
                [i for i, h in enumerate(headers) if str(h).lower() == channel.lower()]
@@ -124,8 +126,8 @@ def find_columns(headers: list[str], units: list[str] | None = None, channel: st
                 raise InputError(f"column {channel!r} does not say deg or rad")
             s = ANGLE_UNITS[u]
         return ti, tscale, i, s
-    found = [(i, theta_scale(h, units[i])) for i, h in enumerate(headers)]
-    found = [(i, s) for i, s in found if s is not None]
+    scales = [(i, theta_scale(h, units[i])) for i, h in enumerate(headers)]
+    found = [(i, s) for i, s in scales if s is not None]
     if not found:
         raise InputError(f"no θ0 column (theta0_deg, theta0_rad, 'theta0 (rad)'...; has: {', '.join(map(str, headers))})")
     if len(found) > 1:
@@ -151,47 +153,28 @@ def _check(t: np.ndarray, th: np.ndarray, path: str, source: str, first_line: in
         raise FormatError(f"time goes backwards ({t[i]:.6g} s after {t[i - 1]:.6g} s)", path, where(i))
 
 
-def read_inputs(path: str | os.PathLike, channel: str | None = None) -> ControlInput:
-    """Read θ0 from an inputs log (CSV, Parquet, MCAP or C3D; format by content).
+def read_table_inputs(path: str, channel: str | None = None, parquet: bool = False) -> ControlInput:
+    """θ0 from a CSV or (``parquet`` True) Parquet inputs log.
+
+    :func:`samara_cli.formats.detect.read_inputs` chooses the format by content and calls
+    this for the two table formats.
 
     Parameters
     ----------
-    path : str or path-like
+    path : str
     channel : str, optional
-        Column (CSV/Parquet), topic or field (MCAP), analog label (C3D) holding θ0.
+        The column holding θ0 (found by its name when omitted).
+    parquet : bool
+        The file is Parquet (else delimited text).
 
     Returns
     -------
     ControlInput
     """
-    p = os.fspath(path)
-    from samara_cli.formats.detect import check_file
-
-    check_file(p)
-    with open(p, "rb") as f:
-        head = f.read(8)
-    try:
-        if head.startswith(b"PAR1"):
-            return _read_parquet(p, channel)
-        if head.startswith(b"\x89MCAP"):
-            from samara_cli.formats.ros2_mcap import read_mcap_inputs
-
-            return read_mcap_inputs(p, channel)
-        if len(head) >= 2 and head[1] == 0x50 and 0 < head[0] < 0x20:
-            from samara_cli.formats.c3d import read_c3d
-
-            log = read_c3d(p)
-            if channel is None:
-                raise InputError("a C3D inputs log needs --input-channel (the analog label holding θ0)")
-            return pick_channel(log, channel, p)
-        return _read_csv(p, channel)
-    except SamaraError as e:
-        raise e.with_path(p) from None
+    return _read_parquet(path, channel) if parquet else _read_csv(path, channel)
 
 
 def _read_csv(path: str, channel: str | None) -> ControlInput:
-    from samara_cli.formats.detect import TextFile, check_file, csv_head, read_csv_block
-
     tf = TextFile(path, check_file(path))
     try:
         headers, delim, start, n_fields = csv_head(tf)

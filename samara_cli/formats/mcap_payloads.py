@@ -125,8 +125,8 @@ def indexed_batches(f, summary, topic: str, path: str):
         if buf.size < nbytes:
             buf = np.empty(nbytes, dtype=np.uint8)
         starts, sizes, pos = [], [], 0
-        for c in range(i, j):
-            ci, (t, o, cid) = cis[c], per_chunk[c]
+        for ic in range(i, j):
+            ci, (t, o, cid) = cis[ic], per_chunk[ic]
             f.seek(ci.chunk_start_offset)
             if f.read(9)[:1] != b"\x06":
                 raise NoIndex

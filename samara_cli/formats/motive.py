@@ -24,7 +24,7 @@ from __future__ import annotations
 import re
 
 from samara_cli.errors import FormatError
-from samara_cli.formats.detect import (
+from samara_cli.formats.common import (
     TextFile,
     check_file,
     count_fields,
@@ -183,6 +183,6 @@ def _read(tf: TextFile, path: str) -> MarkerLog:
         warnings.append(f"header says {int(stated)} exported frames, the file has {n}")
     meta = {"format": "motive", "format_version": kv.get("Format Version", ""), "length_unit": unit,
             "length_unit_text": units_text, "axes": f"{up}-up", "first_data_line": first_line,
-            "header": kv, "ignored_columns": ignored, "warnings": warnings}
+            "header": kv, "ignored_columns": ignored, "warnings": warnings, "up_stated": bool(kv.get("Up Axis"))}
     return MarkerLog(t_s=t, frame=frame, names=tuple(mnames), xyz_m=xyz, residual_m=None, rate_hz=rate,
                      up_axis=up, analog=(), meta=meta)

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from samara_cli.errors import FormatError
-from samara_cli.formats.detect import (
+from samara_cli.formats.common import (
     TextFile,
     check_file,
     csv_head,
@@ -141,7 +142,8 @@ def build_log(cols: dict[int, np.ndarray], lay: dict, n: int, path: str, fmt: st
                 residual[:, j] = cols[r] * scales[j]
     analog = tuple(AnalogChannel(name, t, np.asarray(cols[i], dtype=np.float64), u)
                    for i, name, u in lay["analog"] if i in cols)
-    meta = {"format": fmt, "format_version": "", "length_unit": unit, "axes": "z-up", "warnings": []}
+    meta: dict[str, Any] = {"format": fmt, "format_version": "", "length_unit": unit, "axes": "z-up", "warnings": [],
+                            "frame_counter": lay["frame"] is not None}
     if first_line:
         meta["first_data_line"] = first_line
     meta.update(extra_meta or {})

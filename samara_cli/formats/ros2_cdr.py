@@ -30,6 +30,7 @@ as :func:`samara_cli.formats.ros2_mcap._marker_name` uses them.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -251,7 +252,7 @@ class _Cursor:
     def take(self, sel: np.ndarray) -> _Cursor:
         return _Cursor(self.ctx, self.org[sel], self.end[sel], self.be[sel], self.msg[sel], self.rel[sel])
 
-    def fail(self, bad: np.ndarray, what: str) -> None:
+    def fail(self, bad: np.ndarray, what: str | Callable[..., str]) -> None:
         if bad.any():
             j = int(np.argmax(bad))
             self.ctx.fail(int(self.msg[j]), what(j) if callable(what) else f"{what} (payload {int(self.end[j]) + 4} bytes)")
@@ -270,7 +271,7 @@ class _Cursor:
             vals[self.be] = view(self.ctx.buf, _struct(codes, ">"))[at[self.be]]
         else:
             vals = view(self.ctx.buf, le)[at]
-        return [vals[f] for f in le.names]
+        return [vals[f] for f in le.names or ()]
 
     def string(self, what: str) -> tuple[np.ndarray, np.ndarray]:
         """(absolute start, length without the NUL) of a string field."""

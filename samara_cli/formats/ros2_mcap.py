@@ -1,7 +1,8 @@
 """Marker logs recorded to MCAP: samara's own markers channel, or ROS 2 ``mocap4r2_msgs``.
 
 - ``/samara/markers`` (a samara markers table written by ``samara ingest -o x.mcap``):
-  read with :func:`samara_cli.artifacts.read_table`.
+  read with :func:`samara_cli.mcap_rows.read_table_mcap` (the table layout, shared with
+  :mod:`samara_cli.artifacts`; this package does not import that one).
 - ROS 2 ``mocap4r2_msgs/msg/Markers`` (``std_msgs/Header header``, ``uint32 frame_number``,
   ``mocap4r2_msgs/Marker[] markers``; each Marker has ``int8 id_type`` (USE_NAME=0,
   USE_INDEX=1, USE_BOTH=2), ``int32 marker_index``, ``string marker_name``,
@@ -17,12 +18,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from samara_cli.errors import FormatError, SamaraError
-from samara_cli.formats.detect import check_file
+from samara_cli.formats.common import check_file
 from samara_cli.formats.markerlog import MarkerLog
 from samara_cli.formats.mcap_payloads import NoIndex, indexed_batches, record_batches
+
+if TYPE_CHECKING:  # pragma: no cover
+    from samara_cli.table import Table
 
 OWN_TOPIC = "/samara/markers"
 ROS_MARKERS = ("mocap4r2_msgs/msg/Markers", "mocap4r2_msgs/Markers")
@@ -91,12 +97,12 @@ def read_mcap_markers(path: str) -> MarkerLog:
     return _read_ros2(path, ros[0][0], origin)
 
 
-def _read_own(path: str, channel: str | None = None):
+def _read_own(path: str, channel: str | None = None) -> Table:
     """A samara table from an MCAP file; any decoding failure is a FormatError."""
-    from samara_cli.artifacts import read_table
+    from samara_cli.mcap_rows import read_table_mcap
 
     try:
-        return read_table(path, channel=channel)
+        return read_table_mcap(path, channel=channel)
     except SamaraError:
         raise
     except MemoryError:
@@ -159,7 +165,9 @@ def _read_ros2_numpy(path: str, topic: str, origin_ns: int) -> MarkerLog | str:
             reader = make_reader(f, validate_crcs=True)
             summary = reader.get_summary()
             for indexed in (True, False):
-                parts, times, layout = [], [], None
+                parts: list[Any] = []
+                times: list[np.ndarray] = []
+                layout = None
                 try:
                     for schema, buf, start, size, log_ns in (indexed_batches(f, summary, topic, path) if indexed
                                                              else record_batches(reader, topic)):
@@ -255,9 +263,9 @@ def _ros2_log(path: str, topic: str, origin_ns: int, stamps: np.ndarray, log_ns:
         frame = np.arange(n, dtype=np.int64)
         frame_source = "message index (frame_number is constant)"
     xyz[~np.isfinite(xyz)] = np.nan
-    meta = {"format": "ros2-mcap", "format_version": "mocap4r2_msgs/msg/Markers", "topic": topic,
+    meta: dict[str, Any] = {"format": "ros2-mcap", "format_version": "mocap4r2_msgs/msg/Markers", "topic": topic,
             "length_unit": "m", "axes": "z-up (REP 103)", "time_source": source, "frame_source": frame_source,
-            "decoder": decoder, "warnings": []}
+            "decoder": decoder, "warnings": [], "up_stated": True}
     meta["time_origin_ns"] = origin_ns
     return MarkerLog(t_s=(ns - origin_ns) / 1e9, frame=frame, names=names, xyz_m=xyz, residual_m=None, rate_hz=None,
                      up_axis="z", analog=(), meta=meta)

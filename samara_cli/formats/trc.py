@@ -19,7 +19,7 @@ OpenSim's convention, y-up. Units from ``Units`` (required).
 from __future__ import annotations
 
 from samara_cli.errors import FormatError
-from samara_cli.formats.detect import (
+from samara_cli.formats.common import (
     TextFile,
     check_file,
     count_fields,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import re
 
 from samara_cli.errors import FormatError
-from samara_cli.formats.detect import (
+from samara_cli.formats.common import (
     VICON_SECTIONS,
     TextFile,
     check_file,
@@ -101,12 +101,12 @@ def _read(tf: TextFile, path: str) -> MarkerLog:
     for j, (name, axis) in enumerate(zip(names, axes, strict=True)):
         if not name or axis not in ("X", "Y", "Z"):
             continue
-        g = index.get(name)
-        if g is None or axis in groups[g][1]:
-            label = name if g is None else f"{name}#{sum(1 for n, _ in groups if n.split('#')[0] == name) + 1}"
+        gi = index.get(name)
+        if gi is None or axis in groups[gi][1]:
+            label = name if gi is None else f"{name}#{sum(1 for n, _ in groups if n.split('#')[0] == name) + 1}"
             groups.append((label, {}))
-            g = index[name] = len(groups) - 1
-        groups[g][1][axis] = j
+            gi = index[name] = len(groups) - 1
+        groups[gi][1][axis] = j
     if not groups:
         raise FormatError("no marker columns (names row with X, Y, Z under each name)", path, f"line {hdr_line}")
     scales, unit = [], None

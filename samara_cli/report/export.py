@@ -40,14 +40,13 @@ from typing import Any
 import numpy as np
 
 from samara_cli import __version__
+from samara_cli.artifacts import foxglove as fx
 from samara_cli.artifacts.mcap_writer import McapWriter, MessageBlock, write_streams
 from samara_cli.atomic import atomic_path
-from samara_cli.report import foxglove as fx
 from samara_cli.report import scene as sc
-from samara_cli.report.run import STAGES, Run
+from samara_cli.report.run_view import Run
 from samara_cli.table import Table, canonical_json
 
-SIGNAL_STAGES = STAGES
 MARKER_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.20, 0.65, 0.95, 1.0), (0.30, 0.85, 0.35, 1.0), (0.95, 0.80, 0.20, 1.0),
                  (0.75, 0.40, 0.95, 1.0), (0.95, 0.55, 0.15, 1.0))
 SEG_RGBA = ((0.12, 0.47, 0.71, 1.0), (0.17, 0.63, 0.17, 1.0), (0.58, 0.40, 0.74, 1.0), (0.55, 0.34, 0.29, 1.0))
@@ -372,7 +371,7 @@ def channels(run: Run, p: ExportParameters) -> list[Channel]:
     c = scene_channel(run, p)
     if c is not None:
         out.append(c)
-    for stage in SIGNAL_STAGES:
+    for stage in run.table_names():
         t = run.get(stage)
         if t is not None:
             out.append(signal_channel(f"/samara/{stage}", f"samara.{stage}", t))
@@ -397,7 +396,7 @@ def write_export(run: Run, path: str | os.PathLike, params: ExportParameters | N
                     schemas[key] = w.add_schema(c.schema_name, "jsonschema", c.schema)
                 ids.append(w.add_channel(c.topic, "json", schemas[key]))
             write_streams(w, [(cid, c.blocks) for cid, c in zip(ids, chans, strict=True)])
-            for stage in STAGES:
+            for stage in run.table_names():
                 t = run.get(stage)
                 if t is not None:
                     w.add_metadata(f"samara.{stage}", {"provenance": canonical_json(t.meta),

@@ -19,10 +19,14 @@ import numpy as np
 
 from samara_cli.atomic import atomic_open, write_text_atomic
 from samara_cli.report import figures as F
+from samara_cli.report import figures_fit as FT
+from samara_cli.report import figures_flight as FF
 from samara_cli.report import figures_model as FM
+from samara_cli.report import figures_quality as FQ
 from samara_cli.report import model_view as M
 from samara_cli.report import modelfit as MF
-from samara_cli.report.run import STAGES, Run
+from samara_cli.report.run_view import Run
+from samara_cli.report.summary import SUMMARY_CSS, fit_from_r2, summary_html
 
 
 @dataclass(frozen=True)
@@ -66,24 +70,30 @@ class ReportResult:
 
 #: (key, section, title, builder, caption)
 FIGURES: tuple[tuple[str, str, str, Callable, str], ...] = (
-    ("quality", "quality", "Data quality", F.fig_quality,
+    ("quality", "quality", "Data quality", FQ.fig_quality,
      "Marker fit residuals, marker dropouts and pose validity per time bin, frame intervals and dropped frames."),
-    ("track", "track", "CG track", F.fig_track,
+    ("track", "track", "CG track", FF.fig_track,
      "CG path in 3-D and in plan; revolutions of each steady segment coloured, with the turn circle fitted to them."),
-    ("fig7_turn", "turn", "Helical turn (Fig. 7)", F.fig_turn,
+    ("fig7_turn", "turn", "Helical turn (Fig. 7)", FF.fig_turn,
      "Turn radius and turn rate per revolution; turn rate and forward acceleration against turn radius with their "
      "least-squares lines."),
-    ("fig8_states", "states", "State trajectories (Fig. 8)", F.fig_states,
+    ("fig8_states", "states", "State trajectories (Fig. 8)", FF.fig_states,
      "u, w, Ω, β0, β1c and θ0 per revolution (angles in degrees) with the trim of each steady segment."),
-    ("fig9_equation_error", "model", "Equation-error fit (Fig. 9, ẋ)", FM.fig_equation_error,
-     "Measured state derivatives (solid; central differences of the perturbations) and the equation-error "
-     "model A x + B u (dashed)."),
-    ("fig9_output_error", "model", "Output-error fit (Fig. 9, x)", FM.fig_output_error,
-     "Measured perturbations (solid) and the output-error model simulated from the measured θ0 (dashed, per "
-     "record from its first measured state)."),
-    ("residual_acf", "model", "Residual autocorrelation", FM.fig_autocorrelation,
-     "Autocorrelation of the model residuals per state; values outside the grey band mean colored residuals, "
-     "for which the conventional standard errors are too small."),
+    ("fig9_equation_error", "model", "Equation-error fit (Fig. 9, ẋ)", FT.fig_equation_error,
+     "Measured state derivatives (solid; the sysid stage's smoothed derivative of the perturbations) and the "
+     "equation-error model A x + B u (dashed), with each output's fit (as MATLAB's compare: 100 (1 − ‖y − ŷ‖ / "
+     "‖y − ȳ‖)) and R²; the input below; hatched: revolutions sysid did not use."),
+    ("fig9_output_error", "model", "Output-error fit (Fig. 9, x)", FT.fig_output_error,
+     "Measured perturbations (solid; grey where sysid did not use them) and the output-error model simulated "
+     "from the measured θ0 (dashed), with each output's fit (as MATLAB's compare) and R²; the input below."),
+    ("residual_acf", "model", "Residual analysis", FT.fig_residuals,
+     "As MATLAB's resid: autocorrelation of the model residuals per output (left) and their cross-correlation "
+     "with the input (right), 99 % bands shaded. Autocorrelation outside the band means colored residuals, for "
+     "which the conventional standard errors are too small (hence the corrected ones); cross-correlation "
+     "outside its band means input dynamics the model has not captured."),
+    ("pole_zero", "model", "Pole–zero map", FT.fig_pole_zero,
+     "Eigenvalues of A (×) and transmission zeros from θ0 to each output (○; filled: right-half-plane zero, "
+     "non-minimum phase; large grey rings: zeros that cancel a pole) for each method."),
 )
 
 CSS = """
@@ -99,7 +109,7 @@ font-family:ui-monospace,Menlo,Consolas,monospace}
 .ok{color:#2e7d32}.bad{color:#c62828;font-weight:600}figure{margin:.8em 0}figure img{width:100%;height:auto;
 border:1px solid #eee}figcaption{font-size:.88em;color:#555}nav a{margin-right:.8em}
 pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.8em}small{color:#666}.poor{color:#888}
-"""
+""" + SUMMARY_CSS
 
 _GREEK = (("theta0", "θ0"), ("beta1c", "β1c"), ("beta1s", "β1s"), ("beta0", "β0"), ("Omega", "Ω"),
           ("omega", "Ω"), ("theta", "θ"), ("beta", "β"), ("psi", "ψ"))
@@ -149,7 +159,7 @@ def note(text: str) -> str:
 
 def artifacts_section(run: Run) -> str:
     rows = []
-    for s in STAGES:
+    for s in run.table_names():
         t = run.get(s)
         if t is None:
             rows.append([esc(s), "—", "—", "—", f'<span class="bad">{esc(run.problems.get(s, "missing"))}</span>'])
@@ -173,7 +183,7 @@ def warnings_section(warnings: list[tuple[str, str]]) -> str:
 
 
 def quality_table(run: Run) -> str:
-    st = F.quality_stats(run)
+    st = FQ.quality_stats(run)
     if not st:
         return ""
     labels = {"frames": "frames", "duration_s": "duration [s]", "rate_hz": "frame rate [Hz]",
@@ -186,25 +196,50 @@ def quality_table(run: Run) -> str:
     return table_html(["quantity", "value"], rows, {1})
 
 
+def weak_r2(r2: Any) -> str:
+    """R² of a Fig. 7 line, marked "weak: no linear relation" below :data:`FF.WEAK_R2`."""
+    try:
+        v = float(r2)
+    except (TypeError, ValueError):
+        return "—"
+    if not np.isfinite(v):
+        return "—"
+    return fmt(v, 4) + (' <span class="bad">weak: no linear relation</span>' if v < FF.WEAK_R2 else "")
+
+
+def fit_cell(r2: Any) -> str:
+    """An R² with its fit percentage (as MATLAB's compare), and "poor fit" when it is poor."""
+    try:
+        v = float(r2)
+    except (TypeError, ValueError):
+        return "—"
+    if not np.isfinite(v):
+        return "—"
+    word = FT.quality_word(v)
+    fit = fit_from_r2(v)
+    txt = fmt(v, 3) + (f" <small>({fit:.0f} %)</small>" if np.isfinite(fit) else "")
+    return txt + (f' <span class="bad">{esc(word)}</span>' if word else "")
+
+
 def turn_table(run: Run) -> str:
     trim = run.get("trim")
     if trim is None or not all(c in trim for c in ("r_turn", "psi_cg_dot", "u", "t")):
         return ""
     r, pd = (np.asarray(trim[c], dtype=np.float64) for c in ("r_turn", "psi_cg_dot"))
-    ud = F.forward_acceleration(trim)
+    ud = FF.forward_acceleration(trim)
     rel = trim.summary.get("relationships")
     rel = rel if isinstance(rel, dict) else {}
     rows = []
     for key, lab, y in (("psi_cg_dot_vs_r_turn", "ψ̇_cg on r_turn [rad/s per m]", pd),
                         ("u_dot_vs_r_turn", "u̇ on r_turn [m/s² per m]", ud)):
         f = F.line_fit(r, y)
-        rows.append([esc(lab), "this report"] + ([fmt(f[0]), fmt(f[1]), fmt(f[2], 4)] if f else ["—"] * 3))
+        rows.append([esc(lab), "this report"] + ([fmt(f[0]), fmt(f[1]), weak_r2(f[2])] if f else ["—"] * 3))
         st = rel.get(key)
         if isinstance(st, dict):
             def pm(v, se):
                 return fmt(v) + (f" ± {fmt(se, 3)}" if isinstance(se, (int, float)) else "")
             rows.append([esc(lab), "trim stage", pm(st.get("slope"), st.get("slope_se")),
-                         pm(st.get("intercept"), st.get("intercept_se")), fmt(st.get("r2"), 4)])
+                         pm(st.get("intercept"), st.get("intercept_se")), weak_r2(st.get("r2"))])
     return table_html(["regression", "source", "slope", "intercept", "R²"], rows, {2, 3, 4})
 
 
@@ -239,21 +274,23 @@ def table2_section(run: Run) -> str:
     model = run.model
     if model is None:
         return note("No model: " + run.why_missing("model"))
+    if M.problem(model):
+        return note(f"Model not shown: {M.problem(model)}")
     rows2 = M.table2(model)
     parts = []
     if rows2:
-        def cell(e: M.Estimate | None) -> str:
+        def cell(e: M.ParameterEstimate | None) -> str:
             if e is None:
                 return "—"
-            se = e.se_corrected if e.se_corrected is not None else e.se_raw
-            s = f"{e.value:+.5g}" + (f" ± {se:.5g}" if se is not None else "")
-            if e.se_raw is not None and e.se_corrected is not None:
-                s += f" <small>(raw ± {e.se_raw:.3g})</small>"
+            se = e.se_corrected if e.se_corrected is not None else e.se
+            s = f"{e.estimate:+.5g}" + (f" ± {se:.5g}" if se is not None else "")
+            if e.se is not None and e.se_corrected is not None:
+                s += f" <small>(raw ± {e.se:.3g})</small>"
             return f'<span class="poor" title="poorly identified">{s} ?</span>' if e.poorly_identified else s
         parts.append(table_html(["parameter", "equation error θ̂ ± s(θ̂)", "output error θ̂ ± s(θ̂)"],
                                 [[pretty_name(n), cell(a), cell(b)] for n, a, b in rows2], {1, 2}))
         poor_note = (" ? = poorly identified: corrected s.e. over "
-                     f"{100 * float((model.get('parameters') or {}).get('poor_rel_se', 0.25)):.0f} % of the estimate."
+                     f"{100 * (M.poor_rel_se(model) or 0.0):.0f} % of the estimate."
                      if any(e is not None and e.poorly_identified for _, a, b in rows2 for e in (a, b)) else "")
         parts.append("<p><small>s(θ̂): standard error corrected for colored residuals (the raw, white-residual "
                      f"value in brackets).{poor_note}</small></p>")
@@ -271,12 +308,16 @@ def table2_section(run: Run) -> str:
     fe, fo = M.fits(model, "equation_error"), M.fits(model, "output_error")
     fex = M.fits(model, "equation_error", "x")
     for j, s in enumerate(states):
-        fit_rows.append([esc(s), fmt(fe.get(s), 3), fmt(ee_re[j], 3) if ee_re is not None else "—",
-                         fmt(fex.get(s), 3), fmt(fo.get(s), 3), fmt(oe_re[j], 3) if oe_re is not None else "—"])
-    parts.append("<h3>Model fits (R²)</h3>")
+        fit_rows.append([esc(s), fit_cell(fe.get(s)), fit_cell(ee_re[j]) if ee_re is not None else "—",
+                         fit_cell(fex.get(s)), fit_cell(fo.get(s)), fit_cell(oe_re[j]) if oe_re is not None else "—"])
+    parts.append("<h3>Model fits: R² (fit %, as MATLAB's compare)</h3>")
     parts.append(table_html(["state", "equation error ẋ (model.json)", "equation error ẋ (recomputed)",
                              "equation-error model x (model.json)", "output error x (model.json)",
                              "output error x (recomputed)"], fit_rows, {1, 2, 3, 4, 5}))
+    parts.append(f"<p><small>Fit = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) = 100 (1 − √(1 − R²)). Poor fit: R² below "
+                 f"{FT.POOR_R2:g}; a negative R² means the model's output is further from the data than their "
+                 "mean (the equation-error model simulated as x often is: an unstable or badly damped mode "
+                 "grows over the record).</small></p>")
     for method in M.METHODS:
         why = M.unavailable(model, method)
         if why:
@@ -285,60 +326,47 @@ def table2_section(run: Run) -> str:
     parts.append("<h3>Eigenvalues</h3>")
     ev_rows = []
     for method in M.METHODS:
-        ev = M.eigenvalues(model, method)
-        if ev is None:
+        modes = M.modes(model, method)
+        if modes is None:
             continue
-        for e in sorted(ev, key=lambda z: (z.real, z.imag)):
-            wn = abs(e)
-            zeta = -e.real / wn if wn > 0 else float("nan")
-            stab = '<span class="bad">unstable</span>' if e.real > 0 else "stable"
-            ev_rows.append([esc(method.replace("_", " ")), f"{e.real:+.5g} {'+' if e.imag >= 0 else '−'} "
-                            f"{abs(e.imag):.5g}j", fmt(wn, 4), fmt(zeta, 3) if e.imag != 0 else "—", stab])
+        for mode in sorted(modes, key=lambda m: (m.re, m.im)):
+            stab = '<span class="bad">unstable</span>' if mode.stability == "unstable" else esc(mode.stability)
+            ev_rows.append([esc(method.replace("_", " ")), f"{mode.re:+.5g} {'+' if mode.im >= 0 else '−'} "
+                            f"{abs(mode.im):.5g}j", fmt(mode.natural_frequency_rad_s, 4),
+                            fmt(mode.damping, 3) if mode.im != 0 and mode.damping is not None else "—", stab])
     parts.append(table_html(["method", "λ", "|λ| [rad/s]", "ζ", ""], ev_rows, {1, 2, 3}) if ev_rows
                  else note("No eigenvalues (no A matrix in model.json)."))
     parts.append("<h3>Transmission zeros (θ0 to each output)</h3>")
     z_rows = []
-    seen: list[dict] = []
+    one_input = len(M.structure(model)[1]) == 1
     for method in M.METHODS:
-        zeros = M.transmission_zeros(model, method)
-        if not zeros or zeros in seen:
-            continue
-        seen.append(zeros)
-        blk = M.method_block(model, method)
-        listed = isinstance(blk.get("zeros", blk.get("transmission_zeros")), dict)
-        src = method.replace("_", " ") if listed or not (model.get("zeros") or model.get("transmission_zeros")) \
-            else "model.json"
-        for out, zs in zeros.items():
-            txt = ", ".join(f"{z.real:+.4g}{'+' if z.imag >= 0 else '−'}{abs(z.imag):.4g}j"
-                            + (' <span class="bad">RHP</span>' if rhp else "") for z, rhp in zs) or "none"
-            z_rows.append([esc(src), esc(out), txt])
+        for zr in M.zeros(model, method):
+            # a zero at a pole is cancelled ("=pole"); RHP marks exactly the non-minimum-phase zeros
+            txt = ", ".join(f"{z.re:+.4g}{'+' if z.im >= 0 else '−'}{abs(z.im):.4g}j"
+                            + (" (=pole)" if z.cancels_pole else "")
+                            + (' <span class="bad">RHP</span>' if z.non_minimum_phase else "")
+                            for z in zr.channel.zeros or ()) or esc(zr.channel.note or "none")
+            z_rows.append([esc(method.replace("_", " ")), esc(zr.output if one_input else f"{zr.input} → {zr.output}"),
+                           txt])
     parts.append(table_html(["method", "output", "zeros"], z_rows) if z_rows else note("No zeros."))
     return "\n".join(parts)
 
 
-def structure_table(model: dict) -> str:
-    """Stepwise regression's choice beside the model file's structure (sysid ``structure.equations``)."""
-    st = model.get("structure")
-    eqs = st.get("equations") if isinstance(st, dict) else None
-    if not isinstance(eqs, dict) or not eqs:
+def structure_table(model: M.ModelSource) -> str:
+    """Stepwise regression's choice beside the model file's structure, equations in the model's order."""
+    st = M.structure_check(model)
+    if st is None or not st.rows:
         return ""
-    rows = []
-    for name, e in eqs.items():
-        if not isinstance(e, dict):
-            continue
-        agrees = e.get("agrees")
-        rows.append([esc(name), esc(", ".join(map(str, e.get("model") or [])) or "—"),
-                     esc(", ".join(map(str, e.get("stepwise") or [])) or "—"),
-                     '<span class="ok">yes</span>' if agrees else ('<span class="bad">no</span>' if agrees is not None
-                                                                   else "—")])
-    f_in, f_out = st.get("f_enter"), st.get("f_remove")
+    rows = [[esc(name), esc(", ".join(e.model) or "—"), esc(", ".join(e.stepwise) or "—"),
+             '<span class="ok">yes</span>' if e.agrees else '<span class="bad">no</span>'] for name, e in st.rows]
+    f_in, f_out = st.f_enter, st.f_remove
     head = f"<h3>Structure: model file and stepwise regression (F-to-enter {fmt(f_in)}, F-to-remove {fmt(f_out)})</h3>"
     return head + table_html(["equation", "model file regressors", "stepwise regressors", "agree"], rows)
 
 
 def provenance_section(run: Run) -> str:
     out = []
-    for s in STAGES:
+    for s in run.table_names():
         t = run.get(s)
         if t is None:
             continue
@@ -376,11 +404,19 @@ def render_figures(run: Run, p: ReportParameters, strict: bool = False) -> list[
     return out
 
 
+def png_size(png: bytes) -> tuple[int, int]:
+    """(width, height) in pixels from a PNG's IHDR chunk."""
+    if png[:8] != b"\x89PNG\r\n\x1a\n" or png[12:16] != b"IHDR":
+        raise ValueError("not a PNG")
+    return int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+
+
 def figure_html(fo: FigureOutput, caption: str, embed: bool) -> str:
     if fo.png is None:
         return note(fo.note or f"{fo.title} not drawn")
     src = "data:image/png;base64," + base64.b64encode(fo.png).decode() if embed else fo.file
-    return (f'<figure id="fig-{esc(fo.key)}"><img src="{esc(src)}" alt="{esc(fo.title)}">'
+    w, h = png_size(fo.png)
+    return (f'<figure id="fig-{esc(fo.key)}"><img src="{esc(src)}" width="{w}" height="{h}" alt="{esc(fo.title)}">'
             f"<figcaption><b>{esc(fo.title)}.</b> {esc(caption)}</figcaption></figure>")
 
 
@@ -405,7 +441,8 @@ def page(run: Run, figs: list[FigureOutput], p: ReportParameters, warnings: list
             f'<meta name="viewport" content="width=device-width, initial-scale=1">'
             f"<title>samara report: {esc(name)}</title><style>{CSS}</style></head><body>\n"
             f"<h1>samara flight report: {esc(name)}</h1>\n<p><small>Run folder {esc(name)}; angles in degrees, "
-            f"rates in rad/s, lengths in m.</small></p>\n{artifacts_section(run)}\n<nav>{nav}</nav>\n{body}\n"
+            f"rates in rad/s, lengths in m.</small></p>\n{summary_html(run, warnings)}\n<nav>{nav}</nav>\n"
+            f"<h2>Artifacts</h2>\n{artifacts_section(run)}\n{body}\n"
             "</body></html>\n")
 
 
@@ -416,7 +453,7 @@ def build_report(run: Run, output: str | os.PathLike, params: ReportParameters |
     Parameters
     ----------
     run : Run
-        The run folder's artifacts (:func:`samara_cli.report.run.load_run`).
+        The run folder's artifacts (:func:`samara_cli.runfolder.load_run`).
     output : path
         The HTML file; PNGs go to ``figures/`` beside it.
     params : ReportParameters, optional

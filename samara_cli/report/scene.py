@@ -1,5 +1,5 @@
 """Foxglove ``SceneUpdate`` pieces as JSON text: entities, line, triangle-list and sphere primitives
-(the schema is :data:`samara_cli.report.foxglove.SCENE_UPDATE`). Numbers as ``%.9g``; points that
+(the schema is :data:`samara_cli.artifacts.foxglove.SCENE_UPDATE`). Numbers as ``%.9g``; points that
 are not finite are left out. Imports only numpy and json."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from samara_cli.report.foxglove import _XYZ, format_rows
+from samara_cli.artifacts.foxglove import XYZ_FORMAT as _XYZ
+from samara_cli.artifacts.foxglove import format_rows
 
 
 def color_json(rgba: Sequence[float]) -> str:

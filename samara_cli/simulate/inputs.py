@@ -86,8 +86,8 @@ def input_shape(t_s: np.ndarray, shape: str, amplitude_rad: float, start_s: floa
     elif shape == "multisine":
         f = multisine_frequencies(length_s, f_min_hz, f_max_hz)
         K = f.size
-        k = np.arange(1, K + 1)
-        phase = -np.pi * k * (k - 1) / K
+        harm = np.arange(1, K + 1)
+        phase = -np.pi * harm * (harm - 1) / K
         inside = (tau >= -eps) & (tau < length_s - eps)
         # peak normalisation on a fine grid of one period (independent of the sample grid)
         tg = np.linspace(0.0, length_s, 4096, endpoint=False)

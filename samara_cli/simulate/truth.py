@@ -51,39 +51,12 @@ from samara_cli.simulate import dynamics as _m
 from samara_cli.simulate.geometry import body_rotation, quaternion_from_matrix
 from samara_cli.simulate.inputs import SHAPES, input_shape, shape_duration_s
 from samara_cli.simulate.measure import Measurement, measure_markers
+from samara_cli.simulate.truthdoc import REVOLUTION_DEFINITION, TURN_RELATION
 from samara_cli.vehicle import DEFAULT_VEHICLE, Vehicle
 
 __all__ = ["FlightSpec", "Measurement", "Flight", "simulate_flight", "G_M_S2", "TURN_RELATION", "REVOLUTION_DEFINITION"]
 
 G_M_S2 = 9.80665
-
-TURN_RELATION = (
-    "f = dtheta0 through a first-order lag of time constant turn_lag_s (f = dtheta0 if 0); heading rate "
-    "(CCW-positive) psi_cg_dot = s_turn*(u + u0*k*f)/r0 with u = u0 + du, s_turn = +1 left / -1 right, "
-    "k = turn_gain_per_rad (default 1/theta0_trim); hence r_turn = u/|psi_cg_dot| = r0*u/(u + u0*k*f): at "
-    "constant speed the turn radius is inversely proportional to the lagged collective, "
-    "r_turn = r0*theta0_trim/(theta0_trim + f). Coordinated turn: beta1s = atan(u*psi_dot_aero/g), "
-    "psi_dot_aero = -psi_cg_dot (clockwise-positive).")
-
-REVOLUTION_DEFINITION = (
-    "Revolution k spans the truth wing azimuth psi_w from one multiple-of-2*pi crossing to the next "
-    "(complete 2*pi turns, either spin sense); t_start/t_end are the exact crossing times (cubic Hermite "
-    "root on the exact states), t = (t_start+t_end)/2, period = t_end - t_start, omega = 2*pi/period. "
-    "vbar = (CG(t_end) - CG(t_start))/period, the exact mean CG velocity over the revolution; "
-    "vx, vy, vz = vbar; u = |vbar_xy|, w = -vbar_z, V = |vbar|, gamma = atan2(vbar_z, u); "
-    "psi_cg = atan2(vbar_y, vbar_x), unwrapped. beta0, beta1s, beta1c = time averages over the revolution "
-    "of the model's flap harmonics beta0(t), beta1s(t), beta1c(t) (the simulated flap angle is exactly "
-    "beta = beta0(t) + beta1s(t) sin psi + beta1c(t) cos psi, psi = psi_w - psi_cg_model(t), the "
-    "instantaneous heading of the CG velocity); eq11_beta0, eq11_beta1s, eq11_beta1c = least squares of the "
-    "noiseless beta on [1, sin psi, cos psi] with constant coefficients (Eq. 11 as written, which leaks the "
-    "change of the harmonics within a revolution into beta0); both on 64 samples uniform in time over the "
-    "revolution (midpoint rule). x, y, z = CG at t; x_mean, y_mean, "
-    "z_mean = time average of the CG over the revolution. theta0 = time average of the applied theta0 over "
-    "the revolution; d_theta0 = theta0 - theta0_trim. psi_cg_dot = (psi_cg_model(t_end) - "
-    "psi_cg_model(t_start))/period (CCW-positive; psi_cg_dot_cw = -psi_cg_dot is the aerospace rate); "
-    "r_turn = model radius of curvature u_model/|psi_cg_dot_model| at t; p, q, r from Eqs. 14-16 with "
-    "psi_cg_dot_cw and the fitted beta1s, beta1c. model_* = continuous model values at t; "
-    "d_u, d_w, d_omega, d_beta0, d_beta1c = the perturbation states of Eq. 25 at t.")
 
 
 def _deg(x: float) -> float:

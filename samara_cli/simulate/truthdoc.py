@@ -20,6 +20,34 @@ from samara_cli.simulate import dynamics as _m
 TRUTH_FORMAT = "samara-truth"
 TRUTH_VERSION = 1
 
+TURN_RELATION = (
+    "f = dtheta0 through a first-order lag of time constant turn_lag_s (f = dtheta0 if 0); heading rate "
+    "(CCW-positive) psi_cg_dot = s_turn*(u + u0*k*f)/r0 with u = u0 + du, s_turn = +1 left / -1 right, "
+    "k = turn_gain_per_rad (default 1/theta0_trim); hence r_turn = u/|psi_cg_dot| = r0*u/(u + u0*k*f): at "
+    "constant speed the turn radius is inversely proportional to the lagged collective, "
+    "r_turn = r0*theta0_trim/(theta0_trim + f). Coordinated turn: beta1s = atan(u*psi_dot_aero/g), "
+    "psi_dot_aero = -psi_cg_dot (clockwise-positive).")
+
+REVOLUTION_DEFINITION = (
+    "Revolution k spans the truth wing azimuth psi_w from one multiple-of-2*pi crossing to the next "
+    "(complete 2*pi turns, either spin sense); t_start/t_end are the exact crossing times (cubic Hermite "
+    "root on the exact states), t = (t_start+t_end)/2, period = t_end - t_start, omega = 2*pi/period. "
+    "vbar = (CG(t_end) - CG(t_start))/period, the exact mean CG velocity over the revolution; "
+    "vx, vy, vz = vbar; u = |vbar_xy|, w = -vbar_z, V = |vbar|, gamma = atan2(vbar_z, u); "
+    "psi_cg = atan2(vbar_y, vbar_x), unwrapped. beta0, beta1s, beta1c = time averages over the revolution "
+    "of the model's flap harmonics beta0(t), beta1s(t), beta1c(t) (the simulated flap angle is exactly "
+    "beta = beta0(t) + beta1s(t) sin psi + beta1c(t) cos psi, psi = psi_w - psi_cg_model(t), the "
+    "instantaneous heading of the CG velocity); eq11_beta0, eq11_beta1s, eq11_beta1c = least squares of the "
+    "noiseless beta on [1, sin psi, cos psi] with constant coefficients (Eq. 11 as written, which leaks the "
+    "change of the harmonics within a revolution into beta0); both on 64 samples uniform in time over the "
+    "revolution (midpoint rule). x, y, z = CG at t; x_mean, y_mean, "
+    "z_mean = time average of the CG over the revolution. theta0 = time average of the applied theta0 over "
+    "the revolution; d_theta0 = theta0 - theta0_trim. psi_cg_dot = (psi_cg_model(t_end) - "
+    "psi_cg_model(t_start))/period (CCW-positive; psi_cg_dot_cw = -psi_cg_dot is the aerospace rate); "
+    "r_turn = model radius of curvature u_model/|psi_cg_dot_model| at t; p, q, r from Eqs. 14-16 with "
+    "psi_cg_dot_cw and the fitted beta1s, beta1c. model_* = continuous model values at t; "
+    "d_u, d_w, d_omega, d_beta0, d_beta1c = the perturbation states of Eq. 25 at t.")
+
 CONVENTIONS = (
     "Inertial frame x, y horizontal, z up (metres). Body x = span root->tip, y = chordwise toward the leading "
     "edge, z = x cross y. Quaternions qw, qx, qy, qz rotate body to inertial, qw >= 0. psi_w = atan2(e_s,y, "
@@ -106,7 +134,9 @@ def _lists(d: dict) -> dict:
             if np.all(np.isfinite(arr)):
                 out[k] = _Clean(arr.tolist())
             else:
-                out[k] = _Clean(np.where(np.isfinite(arr), arr, None).tolist())
+                out[k] = _Clean([v if np.isfinite(v) else None for v in arr.ravel().tolist()]
+                                if arr.ndim == 1 else np.where(np.isfinite(arr), arr.astype(object),
+                                                               np.array(None, dtype=object)).tolist())
     return out
 
 
@@ -118,8 +148,6 @@ def truth_document(spec, vehicle, mod, frames: dict, revs: dict, K, events: dict
     spec_d["turn_gain_per_rad"] = spec.turn_gain
     spec_d["A"] = [list(r) for r in spec.A]
     spec_d["B"] = list(spec.B)
-    from samara_cli.simulate.truth import REVOLUTION_DEFINITION, TURN_RELATION
-
     doc = {
         "format": TRUTH_FORMAT, "version": TRUTH_VERSION,
         "synthetic": True,

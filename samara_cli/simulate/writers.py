@@ -212,13 +212,17 @@ def write_trc(log: MarkerLog, path: str | os.PathLike) -> None:
 # --- plain CSV -------------------------------------------------------------------------------
 
 def write_plain_csv(log: MarkerLog, path: str | os.PathLike) -> None:
-    """Plain CSV ``t,frame,<name>.x,<name>.y,<name>.z``: m, z-up, LF; 9 decimals (1 nm)."""
+    """Plain CSV ``t,frame,<name>.x,<name>.y,<name>.z``: m, z-up, LF; 9 decimals (1 nm).
+
+    A host-stamped log without a frame counter (``meta["frame_counter"]`` False) has no
+    ``frame`` column, and its stamps get 9 decimals (1 ns)."""
     _check_log(log)
     m = log.n_markers
-    header = ",".join(["t", "frame"] + [f"{name}.{a}" for name in log.names for a in "xyz"])
-    cols = [np.asarray(log.t_s, dtype=np.float64), log.frame.astype(np.float64)]
+    counter = log.meta.get("frame_counter", True)
+    header = ",".join(["t"] + (["frame"] if counter else []) + [f"{name}.{a}" for name in log.names for a in "xyz"])
+    cols = [np.asarray(log.t_s, dtype=np.float64)] + ([log.frame.astype(np.float64)] if counter else [])
     cols += [log.xyz_m[:, j, a] for j in range(m) for a in range(3)]
-    body = _text_table(cols, ["%.6f", "%d"] + ["%.9f"] * (3 * m), ",", "\n")
+    body = _text_table(cols, (["%.6f", "%d"] if counter else ["%.9f"]) + ["%.9f"] * (3 * m), ",", "\n")
     _write_text(path, header + "\n" + body)
 
 
@@ -258,7 +262,7 @@ def write_c3d(log: MarkerLog, path: str | os.PathLike, *, theta0: tuple[np.ndarr
     c.add_parameter("POINT", "Y_SCREEN", "+Z")
     pts = np.ones((4, m, n))
     xyz = np.asarray(log.xyz_m, dtype=np.float64) * 1000.0
-    missing = np.isnan(xyz).any(axis=2)                        # (n, m)
+    missing = np.asarray(np.isnan(xyz).any(axis=2))            # (n, m)
     pts[:3] = np.where(missing[..., None], 0.0, xyz).transpose(2, 1, 0)
     # C3D keeps the residual in one byte times |POINT:SCALE|: with SCALE = -0.01 (float storage)
     # residuals are 0.01 mm steps from 0.01 to 2.55 mm (0 would mean "interpolated")
@@ -368,7 +372,8 @@ def write_ros2_mcap(log: MarkerLog, path: str | os.PathLike, *, topic: str = "/m
     names = list(log.names)
     xyz = log.xyz_m.tolist()
     valid = (~np.isnan(log.xyz_m).any(axis=2)).tolist()
-    frames = log.frame.tolist()
+    # a host-stamped log without a frame counter: frame_number constant (readers number by message)
+    frames = log.frame.tolist() if log.meta.get("frame_counter", True) else [0] * log.n_frames
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             w = Writer(f)

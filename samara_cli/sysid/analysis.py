@@ -21,36 +21,41 @@ Klein, V. and Morelli, E. A., *Aircraft System Identification*, AIAA, 2006, §5.
 
 from __future__ import annotations
 
-import numpy as np
+from collections.abc import Sequence
 
+import numpy as np
+import numpy.typing as npt
+
+from samara_cli.sysid.result import Channel, Fit, Mode, Responses, Zero
 from samara_cli.sysid.statespace import simulate
 
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
 
-def modes(A: np.ndarray) -> list[dict]:
-    """Eigenvalues of A with damping, natural frequency and doubling/halving time.
+#: a real part within this of zero is neutral (an integrator), neither stable nor unstable
+NEUTRAL_TOL = 1e-12
 
-    Returns
-    -------
-    list of dict
-        ``{"re", "im", "natural_frequency_rad_s", "damping", "stable", "time_to_double_s" or
-        "time_to_half_s"}``, sorted by real part then imaginary part.
-    """
+
+def modes(A: npt.ArrayLike) -> tuple[Mode, ...]:
+    """Eigenvalues of A with damping, natural frequency and doubling/halving time, sorted by
+    real part then imaginary part (:class:`~samara_cli.sysid.result.Mode`)."""
     lam = np.linalg.eigvals(np.asarray(A, dtype=float))
     lam = lam[np.lexsort((lam.imag, lam.real))]
     out = []
     for z in lam:
         wn = float(abs(z))
-        d = {"re": float(z.real), "im": float(z.imag), "natural_frequency_rad_s": wn,
-             "damping": float(-z.real / wn) if wn > 0 else None, "stable": bool(z.real < 0)}
-        if z.real > 1e-12:
-            d["time_to_double_s"] = float(np.log(2.0) / z.real)
-        elif z.real < -1e-12:
-            d["time_to_half_s"] = float(np.log(2.0) / -z.real)
-        out.append(d)
-    return out
+        re = float(z.real)
+        stability = "unstable" if re > NEUTRAL_TOL else "stable" if re < -NEUTRAL_TOL else "neutral"
+        out.append(Mode(re=re, im=float(z.imag), natural_frequency_rad_s=wn,
+                        damping=float(-re / wn) if wn > 0 else None, stable=stability == "stable",
+                        stability=stability,
+                        time_to_double_s=float(np.log(2.0) / re) if re > NEUTRAL_TOL else None,
+                        time_to_half_s=float(np.log(2.0) / -re) if re < -NEUTRAL_TOL else None))
+    return tuple(out)
 
 
-def markov_parameters(A, b, c, d, count: int | None = None) -> np.ndarray:
+def markov_parameters(A: FloatArray, b: npt.ArrayLike, c: npt.ArrayLike, d: float,
+                      count: int | None = None) -> FloatArray:
     """d, cb, cAb, ... (the first ``count`` = n + 1 Markov parameters of a SISO channel)."""
     n = A.shape[0]
     count = n + 1 if count is None else count
@@ -61,7 +66,7 @@ def markov_parameters(A, b, c, d, count: int | None = None) -> np.ndarray:
     return np.array(out)
 
 
-def transmission_zeros(A, b, c, d=0.0) -> np.ndarray:
+def transmission_zeros(A: npt.ArrayLike, b: npt.ArrayLike, c: npt.ArrayLike, d: float = 0.0) -> ComplexArray:
     """Finite zeros of the SISO channel c(sI − A)⁻¹b + d.
 
     Parameters
@@ -82,7 +87,7 @@ def transmission_zeros(A, b, c, d=0.0) -> np.ndarray:
     n = A.shape[0]
     b = np.asarray(b, dtype=float).reshape(n)
     c = np.asarray(c, dtype=float).reshape(n)
-    mk = markov_parameters(A, b, c, d)
+    mk = markov_parameters(A, b, c, float(d))
     scale = np.linalg.norm(A) + 1.0
     ref = np.linalg.norm(b) * np.linalg.norm(c) * scale ** np.arange(n) + 1e-300
     if d == 0 and np.all(np.abs(mk[1:]) <= 1e-12 * ref):
@@ -94,77 +99,76 @@ def transmission_zeros(A, b, c, d=0.0) -> np.ndarray:
     z = eigvals(P, E)
     z = z[np.isfinite(z)]
     z = z[np.abs(z) < 1e8 * scale]
-    return z[np.lexsort((z.imag, z.real))]
+    return np.asarray(z[np.lexsort((z.imag, z.real))], dtype=np.complex128)
 
 
-def zeros_per_output(A, B, C, D, outputs, inputs) -> dict:
+def zeros_per_output(A: npt.ArrayLike, B: FloatArray, C: FloatArray, D: FloatArray, outputs: Sequence[str],
+                     inputs: Sequence[str]) -> dict[str, dict[str, Channel]]:
     """Transmission zeros of every input -> output channel, with right-half-plane flags.
 
     Returns
     -------
     dict
-        ``{"<output>": {"<input>": {"zeros": [{"re", "im", "rhp", "cancels_pole"}],
-        "non_minimum_phase": bool, "dc_gain": float or None}}}``; ``cancels_pole`` marks a zero
-        at an eigenvalue of A (an uncontrollable or unobservable mode of the channel, e.g. the
-        integrators of Eq. 25); ``non_minimum_phase`` counts right-half-plane zeros that do not
-        cancel a pole. A channel with no transmission (identically zero) has ``"zeros": None``.
+        ``{output: {input: Channel}}``; ``Zero.cancels_pole`` marks a zero at an eigenvalue of
+        A (an uncontrollable or unobservable mode of the channel, e.g. the integrators of
+        Eq. 25); ``Channel.non_minimum_phase`` counts right-half-plane zeros that do not
+        cancel a pole. A channel with no transmission (identically zero) has ``zeros`` None.
     """
     A = np.asarray(A, dtype=float)
-    out: dict = {}
+    out: dict[str, dict[str, Channel]] = {}
     for i, oname in enumerate(outputs):
         out[oname] = {}
         for j, iname in enumerate(inputs):
             try:
-                z = transmission_zeros(A, B[:, j], C[i], D[i, j])
+                z = transmission_zeros(A, B[:, j], C[i], float(D[i, j]))
             except ValueError:
-                out[oname][iname] = {"zeros": None, "non_minimum_phase": False, "dc_gain": 0.0,
-                                     "note": "no transmission (identically zero)"}
+                out[oname][iname] = Channel(zeros=None, non_minimum_phase=False, dc_gain=0.0,
+                                            note="no transmission (identically zero)")
                 continue
             tol = 1e-9 * (np.linalg.norm(A) + 1.0)
             lam = np.linalg.eigvals(A)
             ctol = 1e-6 * (np.linalg.norm(A) + 1.0)
-            zs = [{"re": float(x.real), "im": float(x.imag), "rhp": bool(x.real > tol),
-                   "cancels_pole": bool(len(lam) and np.min(np.abs(lam - x)) < ctol)} for x in z]
+            zs = tuple(Zero(re=float(x.real), im=float(x.imag), rhp=bool(x.real > tol),
+                            cancels_pole=bool(len(lam) and np.min(np.abs(lam - x)) < ctol)) for x in z)
+            gain: float | None
             try:
                 gain = float(C[i] @ np.linalg.solve(-A, B[:, j]) + D[i, j])
                 if not np.isfinite(gain) or np.linalg.cond(A) > 1e12:
                     gain = None
             except np.linalg.LinAlgError:
                 gain = None
-            out[oname][iname] = {"zeros": zs, "non_minimum_phase": any(x["rhp"] and not x["cancels_pole"] for x in zs),
-                                 "dc_gain": gain}
+            out[oname][iname] = Channel(zeros=zs, non_minimum_phase=any(x.non_minimum_phase for x in zs),
+                                        dc_gain=gain)
     return out
 
 
-def responses(A, B, C, D, horizon_s: float, points: int = 201, outputs=None, inputs=None) -> dict:
-    """Unit step and unit impulse responses of every output to every input.
-
-    Returns
-    -------
-    dict
-        ``{"t_s": [...], "step": {input: {output: [...]}}, "impulse": {input: {output: [...]}}}``.
-        The impulse response is C e^{At} b (plus nothing for D).
-    """
-    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
-    n, m = B.shape
+def responses(A: npt.ArrayLike, B: npt.ArrayLike, C: npt.ArrayLike, D: npt.ArrayLike, horizon_s: float,
+              points: int = 201, outputs: Sequence[str] | None = None,
+              inputs: Sequence[str] | None = None) -> Responses:
+    """Unit step and unit impulse responses of every output to every input
+    (``step[input][output]``; the impulse response is C e^{At} b, nothing for D; None where an
+    unstable model overflows)."""
+    A2, B2, C2, D2 = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
+    n, m = B2.shape
     t = np.linspace(0.0, horizon_s, points)
-    dt = t[1] - t[0]
-    outputs = outputs or [f"y{i}" for i in range(C.shape[0])]
-    inputs = inputs or [f"u{j}" for j in range(m)]
-    res = {"t_s": t.tolist(), "step": {}, "impulse": {}}
-    for j, iname in enumerate(inputs):
+    dt = float(t[1] - t[0])
+    outs = list(outputs) if outputs else [f"y{i}" for i in range(C2.shape[0])]
+    ins = list(inputs) if inputs else [f"u{j}" for j in range(m)]
+    step: dict[str, dict[str, tuple[float | None, ...]]] = {}
+    impulse: dict[str, dict[str, tuple[float | None, ...]]] = {}
+    for j, iname in enumerate(ins):
         u = np.zeros((points, m))
         u[:, j] = 1.0
         with np.errstate(over="ignore", invalid="ignore"):    # an unstable model may overflow: None
-            _, ys = simulate(A, B, C, D, dt, u)
-            xi, _ = simulate(A, B, C, D, dt, np.zeros((points, m)), x0=B[:, j])
-            yi = xi @ C.T
-            res["step"][iname] = {o: [float(v) if np.isfinite(v) else None for v in ys[:, i]] for i, o in enumerate(outputs)}
-            res["impulse"][iname] = {o: [float(v) if np.isfinite(v) else None for v in yi[:, i]] for i, o in enumerate(outputs)}
-    return res
+            _, ys = simulate(A2, B2, C2, D2, dt, u)
+            xi, _ = simulate(A2, B2, C2, D2, dt, np.zeros((points, m)), x0=B2[:, j])
+            yi = xi @ C2.T
+            step[iname] = {o: tuple(float(v) if np.isfinite(v) else None for v in ys[:, i]) for i, o in enumerate(outs)}
+            impulse[iname] = {o: tuple(float(v) if np.isfinite(v) else None for v in yi[:, i]) for i, o in enumerate(outs)}
+    return Responses(t_s=tuple(float(x) for x in t), step=step, impulse=impulse)
 
 
-def fit_metrics(z: np.ndarray, zhat: np.ndarray) -> dict:
+def fit_metrics(z: npt.ArrayLike, zhat: npt.ArrayLike) -> Fit:
     """R², NRMSE (by range) and Theil's inequality coefficient of a model output.
 
     Parameters
@@ -181,7 +185,12 @@ def fit_metrics(z: np.ndarray, zhat: np.ndarray) -> dict:
     sst = float(np.sum((z - z.mean()) ** 2))
     rng = float(np.ptp(z))
     den = float(np.sqrt(np.mean(z**2)) + np.sqrt(np.mean(zhat**2)))
-    return {"r2": 1.0 - float(e @ e) / sst if sst > 0 else None,
-            "nrmse": rms_e / rng if rng > 0 else None,
-            "theil": rms_e / den if den > 0 else None,
-            "rms_error": rms_e, "n": int(len(z))}
+    return Fit(r2=1.0 - float(e @ e) / sst if sst > 0 else None,
+               nrmse=rms_e / rng if rng > 0 else None,
+               theil=rms_e / den if den > 0 else None,
+               rms_error=rms_e, n=int(len(z)))
+
+
+def unavailable_fit(n: int, note: str) -> Fit:
+    """The fit of a model that cannot be simulated over the data."""
+    return Fit(r2=None, nrmse=None, theil=None, rms_error=None, n=int(n), note=note)

@@ -11,15 +11,24 @@ runs within each record (:func:`samara_cli.sysid.regression.ols`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from samara_cli.sysid.regression import OLSResult, ols
 from samara_cli.sysid.stepwise import StepwiseResult, stepwise
 
+if TYPE_CHECKING:
+    from samara_cli.sysid.model_types import Equation, Model, Term
+    from samara_cli.sysid.prepare import Record
 
-def bias_name(eq, r: int) -> str:
+FloatArray = npt.NDArray[np.float64]
+
+
+def bias_name(eq: Equation, r: int) -> str:
     """Name of the bias of equation ``eq`` in record ``r`` (``bias_<state>@r`` for a state equation)."""
     return f"bias_{eq.lhs if eq.kind == 'state' else eq.name}@{r}"
 
@@ -44,26 +53,31 @@ class Design:
         Record rows.
     """
 
-    X: np.ndarray
-    z: np.ndarray
-    lhs: np.ndarray
-    names: tuple
+    X: FloatArray
+    z: FloatArray
+    lhs: FloatArray
+    names: tuple[str, ...]
     n_terms: int
-    bounds: list
+    bounds: list[tuple[int, int]]
 
 
-def _lhs(eq, rec) -> np.ndarray:
-    return rec.derivatives[eq.lhs] if eq.kind == "state" else rec.values[eq.lhs]
+def _lhs(eq: Equation, rec: Record) -> FloatArray:
+    out: FloatArray = rec.derivatives[eq.lhs] if eq.kind == "state" else rec.values[eq.lhs]
+    return out
 
 
-def _reg(rec, v, matched: bool) -> np.ndarray:
-    return rec.smoothed[v] if matched and rec.smoothed is not None and v in rec.smoothed else rec.values[v]
+def regressor_values(rec: Record, v: str, matched: bool) -> FloatArray:
+    """The values of variable ``v`` in record ``rec`` as equation error regresses on them: the
+    matched (smoothed) values with ``matched``, else the samples."""
+    out: FloatArray = rec.smoothed[v] if matched and rec.smoothed is not None and v in rec.smoothed else rec.values[v]
+    return out
 
 
-def design(eq, records, terms=None, matched: bool = False) -> Design:
+def design(eq: Equation, records: Sequence[Record], terms: Sequence[Term] | None = None,
+           matched: bool = False) -> Design:
     """Regression data of ``eq`` over ``records`` (``terms`` overrides its estimated terms).
     With ``matched`` a state equation's regressors are the values matched to the smoothed
-    derivative (:func:`samara_cli.sysid.prepare.matched_values`)."""
+    derivative (:func:`samara_cli.sysid.derivative.matched_values`)."""
     terms = eq.estimated_terms if terms is None else terms
     matched = matched and eq.kind == "state"
     lens = [r.n for r in records]
@@ -72,8 +86,9 @@ def design(eq, records, terms=None, matched: bool = False) -> Design:
     lhs = np.concatenate([_lhs(eq, r) for r in records])
     fixed = np.zeros_like(lhs)
     for t in eq.fixed_terms:
-        fixed += t.value * t.scale * np.concatenate([_reg(r, t.regressor, matched) for r in records])
-    cols = [t.scale * np.concatenate([_reg(r, t.regressor, matched) for r in records]) for t in terms]
+        assert t.value is not None
+        fixed += t.value * t.scale * np.concatenate([regressor_values(r, t.regressor, matched) for r in records])
+    cols = [t.scale * np.concatenate([regressor_values(r, t.regressor, matched) for r in records]) for t in terms]
     names = [t.name for t in terms]
     if eq.bias:
         for k, (a, b) in enumerate(bounds):
@@ -89,20 +104,21 @@ def design(eq, records, terms=None, matched: bool = False) -> Design:
 class EquationEstimate:
     """Equation-error result of one equation: its design and the OLS result."""
 
-    equation: object
+    equation: Equation
     design: Design
     result: OLSResult
 
     @property
-    def fitted(self) -> np.ndarray:
+    def fitted(self) -> FloatArray:
         """Model left side (estimated + fixed terms)."""
-        return self.result.fitted + (self.design.lhs - self.design.z)
+        out: FloatArray = self.result.fitted + (self.design.lhs - self.design.z)
+        return out
 
 
-def equation_error(records, model, matched: bool = False) -> list[EquationEstimate]:
+def equation_error(records: Sequence[Record], model: Model, matched: bool = False) -> list[EquationEstimate]:
     """OLS of every equation of ``model`` over ``records`` (raises IdentificationError naming
     the parameters when an equation is ill-posed); ``matched``: see :func:`design`."""
-    out = []
+    out: list[EquationEstimate] = []
     for eq in model.equations:
         d = design(eq, records, matched=matched)
         if d.X.shape[1] == 0:
@@ -112,12 +128,12 @@ def equation_error(records, model, matched: bool = False) -> list[EquationEstima
     return out
 
 
-def stepwise_structure(records, model, f_enter: float, f_remove: float,
+def stepwise_structure(records: Sequence[Record], model: Model, f_enter: float, f_remove: float,
                        matched: bool = False) -> dict[str, StepwiseResult]:
     """Modified stepwise regression over each equation's candidate pool (biases forced in)."""
     from samara_cli.sysid.model_file import Term
 
-    out = {}
+    out: dict[str, StepwiseResult] = {}
     for eq in model.equations:
         if not eq.candidates:
             continue
@@ -129,12 +145,13 @@ def stepwise_structure(records, model, f_enter: float, f_remove: float,
     return out
 
 
-def instrument_matrix(records, model, lags: int) -> tuple[np.ndarray, np.ndarray]:
+def instrument_matrix(records: Sequence[Record], model: Model, lags: int) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
     """Instruments for the state equations: every input at lags −p..p (the input is measured
     without the states' measurement noise, and the states respond to it, directly or through a
     feedback loop), then one indicator column per record. Returns (Z (N, ·), usable rows (N,)):
     rows within p samples of a record end are not used."""
-    cols, use = [], []
+    cols: list[FloatArray] = []
+    use: list[npt.NDArray[np.bool_]] = []
     for r in records:
         U = np.column_stack([r.values[v] for v in model.inputs]) if model.inputs else np.zeros((r.n, 0))
         Z = np.zeros((r.n, (2 * lags + 1) * U.shape[1]))
@@ -155,7 +172,7 @@ def instrument_matrix(records, model, lags: int) -> tuple[np.ndarray, np.ndarray
     return np.column_stack([Z, ind]), np.concatenate(use)
 
 
-def instrumental_variables(records, model, lags: int = 10, matched: bool = False) -> dict[str, float] | None:
+def instrumental_variables(records: Sequence[Record], model: Model, lags: int = 10, matched: bool = False) -> dict[str, float] | None:
     """Two-stage least-squares (instrumental-variable) estimates of the state equations,
     consistent when the regressors carry measurement noise (equation error is not: noisy
     regressors bias it toward zero). Used as a second starting point for output error, not

@@ -48,7 +48,9 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 from samara_cli.errors import ConfigError
 from samara_cli.sysid.model_types import NOISES, SAMPLINGS, Equation, Model, Output, Term, model_from_dict
@@ -69,7 +71,7 @@ _TOP_KEYS = {"model", "columns", "moments", "equations", "outputs"}
 
 # -- parsing ------------------------------------------------------------------------
 
-def _register(terms, pnames: dict[str, str], sec: Section, owner: str) -> None:
+def _register(terms: Iterable[Term], pnames: dict[str, str], sec: Section, owner: str) -> None:
     """Record the estimated parameters of ``terms`` as owned by ``owner``; a name used twice
     is an error at its key."""
     for t in terms:
@@ -86,7 +88,7 @@ def _flag(sec: Section, key: str) -> bool:
     return value
 
 
-def _names(sec: Section, key: str, default=...) -> tuple[str, ...]:
+def _names(sec: Section, key: str, default: Any = ...) -> tuple[str, ...]:
     v = sec.raw(key, default)
     if not isinstance(v, list) or any(not isinstance(x, str) for x in v):
         raise sec.fail(key, f"must be a list of names, got {v!r}")
@@ -97,6 +99,14 @@ def _names(sec: Section, key: str, default=...) -> tuple[str, ...]:
     if dup:
         raise sec.fail(key, f"repeats {', '.join(dup)}")
     return tuple(v)
+
+
+def _table(sec: Section, key: str, default: Any = ...) -> Section:
+    """The sub-table ``key`` of ``sec`` (``default``: the value when it is missing)."""
+    out = sec.section(key, default)
+    if out is None:
+        raise sec.fail(key, "must be a table")
+    return out
 
 
 def _unknown(sec: Section, allowed: set[str]) -> None:
@@ -140,7 +150,7 @@ def _terms(sec: Section | None, allowed_regressors: set[str] | None, what: str) 
     return tuple(out)
 
 
-def parse_model(data: dict, path: str = "model.toml") -> Model:
+def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
     """Validate a parsed model TOML document.
 
     Parameters
@@ -163,7 +173,7 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
     """
     top = Section(data, path, "")
     _unknown(top, _TOP_KEYS)
-    m = top.section("model", {})
+    m = _table(top, "model", {})
     _unknown(m, _MODEL_KEYS)
     name = m.string("name", Path(path).stem)
     description = m.string("description", "")
@@ -177,35 +187,36 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
     sampling = m.string("sampling", "sample")
     if sampling not in SAMPLINGS:
         raise m.fail("sampling", f"must be one of {', '.join(SAMPLINGS)}, got {sampling!r}")
-    interval = None
+    interval: tuple[str, str] | None = None
     if m.has("interval"):
-        interval = _names(m, "interval")
-        if len(interval) != 2:
-            raise m.fail("interval", f"must name two columns (start, end), got {list(interval)!r}")
+        ends = _names(m, "interval")
+        if len(ends) != 2:
+            raise m.fail("interval", f"must name two columns (start, end), got {list(ends)!r}")
+        interval = (ends[0], ends[1])
     sv = set(states) | set(inputs)
 
-    cols = top.section("columns", {})
+    cols = _table(top, "columns", {})
     columns: dict[str, str] = {}
     for k in cols.data:
         columns[k] = cols.string(k)
-    mom = top.section("moments", {})
-    moments: dict[str, tuple] = {}
+    mom = _table(top, "moments", {})
+    moments: dict[str, tuple[str, str]] = {}
     for k in mom.data:
         if k not in inputs:
             raise mom.fail(k, f"{k!r} is not an input of the model (inputs: {', '.join(inputs) or 'none'})")
         pair = _names(mom, k)
         if len(pair) != 2:
             raise mom.fail(k, f"must name two columns (first and second Legendre coefficient), got {list(pair)!r}")
-        moments[k] = tuple(pair)
+        moments[k] = (pair[0], pair[1])
 
-    eqs_sec = top.section("equations")
+    eqs_sec = _table(top, "equations")
     if not eqs_sec.data:
         raise ConfigError("must define at least one equation", path, "key equations")
     equations: list[Equation] = []
     pnames: dict[str, str] = {}
     derived: dict[str, str] = {}
     for ename in eqs_sec.data:
-        es = eqs_sec.section(ename)
+        es = _table(eqs_sec, ename)
         _unknown(es, _EQ_KEYS)
         if es.has("response") and es.has("derivative"):
             raise es.fail("response", "give either derivative or response, not both")
@@ -258,12 +269,12 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
     if top.has("outputs"):
         if not states:
             raise top.fail("outputs", "outputs need states")
-        osec = top.section("outputs")
+        osec = _table(top, "outputs")
         if not osec.data:
             raise top.fail("outputs", "[outputs] is empty: list the measured outputs, or leave the table out "
                                       "(every state measured)")
         for oname in osec.data:
-            os_ = osec.section(oname)
+            os_ = _table(osec, oname)
             _unknown(os_, _OUT_KEYS)
             column = os_.string("column", columns.get(oname, oname))
             if os_.has("state") and os_.has("terms"):
@@ -293,7 +304,7 @@ def parse_model(data: dict, path: str = "model.toml") -> Model:
                  tuple(outputs), path, data, sampling, interval, moments)
 
 
-def load_model(path: str | os.PathLike | None = None) -> Model:
+def load_model(path: str | os.PathLike[str] | None = None) -> Model:
     """Load and validate a ``model.toml`` (the shipped Eq. 25 default when ``path`` is None)."""
     p = os.fspath(path) if path is not None else str(DEFAULT_MODEL_PATH)
     return parse_model(load_toml(p), p)

@@ -8,6 +8,7 @@ The TOML parser and validator that builds them is :func:`samara_cli.sysid.model_
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 SAMPLINGS = ("sample", "average")
 NOISES = ("white", "differenced")
@@ -141,14 +142,14 @@ class Model:
     inputs: tuple[str, ...]
     time: str
     record: str | None
-    columns: dict
+    columns: dict[str, str]
     equations: tuple[Equation, ...]
     outputs: tuple[Output, ...]
     path: str = ""
-    source: dict = field(default_factory=dict, compare=False, repr=False)
+    source: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     sampling: str = "sample"
-    interval: tuple | None = None
-    moments: dict = field(default_factory=dict)
+    interval: tuple[str, str] | None = None
+    moments: dict[str, tuple[str, str]] = field(default_factory=dict)
 
     @property
     def is_state_space(self) -> bool:
@@ -185,7 +186,7 @@ class Model:
         Existing terms keep their names; new ones are named ``<lhs>_<regressor>``. Fixed terms
         are kept. Used to estimate the structure chosen by stepwise regression.
         """
-        eqs = []
+        eqs: list[Equation] = []
         for e in self.equations:
             if e.name not in regressors:
                 eqs.append(e)
@@ -207,7 +208,7 @@ class Model:
                      self.columns, tuple(eqs), self.outputs, self.path, self.source, self.sampling,
                      self.interval)
 
-    def with_measurement(self, sampling: str | None = None, noise: str | dict | None = None) -> Model:
+    def with_measurement(self, sampling: str | None = None, noise: str | dict[str, str] | None = None) -> Model:
         """The model with another measurement description: ``sampling`` (``"sample"`` or
         ``"average"``) and the output ``noise`` (one kind for all outputs, or a dict
         output -> kind)."""
@@ -222,9 +223,9 @@ class Model:
         outs = tuple(replace(o, noise=kinds[o.name]) for o in self.outputs)
         return replace(self, outputs=outs, sampling=sampling or self.sampling)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Canonical plain-data form (stored in model.json)."""
-        def terms(ts):
+        def terms(ts: tuple[Term, ...]) -> list[dict[str, Any]]:
             return [{"name": t.name, "regressor": t.regressor, "scale": t.scale,
                      **({"value": t.value} if t.value is not None else {})} for t in ts]
 
@@ -242,9 +243,9 @@ class Model:
         }
 
 
-def model_from_dict(d: dict) -> Model:
+def model_from_dict(d: dict[str, Any]) -> Model:
     """The :class:`Model` of :meth:`Model.to_dict` output (the ``model`` entry of model.json)."""
-    def terms(ts):
+    def terms(ts: list[dict[str, Any]]) -> tuple[Term, ...]:
         return tuple(Term(t["name"], t["regressor"], float(t.get("scale", 1.0)),
                           None if t.get("value") is None else float(t["value"])) for t in ts)
 
@@ -255,5 +256,12 @@ def model_from_dict(d: dict) -> Model:
     interval = d.get("interval")
     return Model(d.get("name", ""), d.get("description", ""), tuple(d["states"]), tuple(d["inputs"]),
                  d.get("time", "t"), d.get("record"), dict(d.get("columns", {})), eqs, outs, "", {},
-                 d.get("sampling", "sample"), tuple(interval) if interval else None,
-                 {k: tuple(v) for k, v in (d.get("moments") or {}).items()})
+                 d.get("sampling", "sample"), _pair(interval) if interval else None,
+                 {str(k): _pair(v) for k, v in (d.get("moments") or {}).items()})
+
+
+def _pair(v: Any) -> tuple[str, str]:
+    """Two column names (an ``interval`` or a ``moments`` entry)."""
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ValueError(f"expected two column names, got {v!r}")
+    return (str(v[0]), str(v[1]))

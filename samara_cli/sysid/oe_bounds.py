@@ -72,13 +72,23 @@ estimation", Handbook of Statistics 15, 1997 (VARHAC).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
-from samara_cli.sysid.oe_problem import effective_sensitivities, normal_blocks
-from samara_cli.sysid.oe_solver import crb_bounds, noise_covariance, schur_solve
-from samara_cli.sysid.regression import _fft_len, colored_sandwich
+from samara_cli.sysid.oe_linalg import noise_covariance, schur_solve
+from samara_cli.sysid.oe_problem import SegmentProblem, Sensitivities, effective_sensitivities, normal_blocks
+from samara_cli.sysid.oe_solver import crb_bounds
+from samara_cli.sysid.regression import colored_sandwich, fft_length
+from samara_cli.sysid.result import ResidualModelInfo
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+#: the normal equations (Mgg, Mgl, Mll) of :func:`samara_cli.sysid.oe_problem.normal_blocks`
+Blocks = tuple[FloatArray, FloatArray, FloatArray]
 
 #: highest order of the residual autoregression
 MAX_ORDER = 20
@@ -108,20 +118,22 @@ class ResidualModel:
     """
 
     order: int
-    A: np.ndarray
-    innovation: np.ndarray
-    acf: np.ndarray
+    A: FloatArray
+    innovation: FloatArray
+    acf: FloatArray
     max_order: int
-    lag0_bias: np.ndarray
+    lag0_bias: FloatArray
 
-    def summary(self) -> dict:
-        return {"method": "vector autoregression of the whitened residuals (Whittle / Yule-Walker), order by AIC, "
-                          "autocovariances corrected for the projection on the sensitivities",
-                "order": int(self.order), "max_order": int(self.max_order),
-                "lag0_bias": [float(x) for x in self.lag0_bias]}
+    def summary(self, note: str = "") -> ResidualModelInfo:
+        """The model as model.json describes it (``note`` appended to the method text)."""
+        return ResidualModelInfo(
+            method="vector autoregression of the whitened residuals (Whittle / Yule-Walker), order by AIC, "
+                   "autocovariances corrected for the projection on the sensitivities" + note,
+            order=int(self.order), max_order=int(self.max_order),
+            lag0_bias=tuple(float(x) for x in self.lag0_bias))
 
 
-def pooled_autocovariance(v_list: list, n_total: int, max_lag: int) -> np.ndarray:
+def pooled_autocovariance(v_list: Sequence[FloatArray], n_total: int, max_lag: int) -> FloatArray:
     """R̂(k) = (1/n_total) Σ_records Σₙ v(n+k) v(n)ᵀ, k = 0..max_lag, (max_lag+1, q, q), by FFT.
 
     ``v_list``: per record (N_r, q) or (N_r, q, d) for d draws (summed over the draws)."""
@@ -131,7 +143,7 @@ def pooled_autocovariance(v_list: list, n_total: int, max_lag: int) -> np.ndarra
     out = np.zeros((max_lag + 1, q, q))
     for v in v_list:  # over records
         n = len(v)
-        L = _fft_len(n + max_lag)
+        L = fft_length(n + max_lag)
         F = rfft(v.reshape(n, q, -1), L, axis=0)                              # (f, q, d)
         C = irfft(np.einsum("fad,fbd->fab", F, np.conj(F)), L, axis=0)        # Σ_d c_ab(k), k mod L
         k = min(max_lag + 1, n)
@@ -139,7 +151,7 @@ def pooled_autocovariance(v_list: list, n_total: int, max_lag: int) -> np.ndarra
     return out / n_total
 
 
-def toeplitz_form(W: np.ndarray, acf: np.ndarray) -> np.ndarray:
+def toeplitz_form(W: FloatArray, acf: FloatArray) -> FloatArray:
     """Σᵢ Σⱼ W(i)ᵀ Γ(i−j) W(j) for one record, W (n, q, p), Γ (K, q, q) zero beyond K lags:
     a sum over one lag when K = 1, else the convolution with the two-sided Γ by FFT on
     n + 2K points (instead of the 3n of a full-length Γ)."""
@@ -148,10 +160,10 @@ def toeplitz_form(W: np.ndarray, acf: np.ndarray) -> np.ndarray:
     n, q, p = W.shape
     K = min(len(acf), n)
     if K == 1:
-        out = np.einsum("nak,ab,nbj->kj", W, acf[0], W, optimize=True)
-        return 0.5 * (out + out.T)
+        out1: FloatArray = np.einsum("nak,ab,nbj->kj", W, acf[0], W, optimize=True)
+        return 0.5 * (out1 + out1.T)
     r = np.concatenate([np.transpose(acf[1:K], (0, 2, 1))[::-1], acf[:K]])  # Γ(−K+1..K−1)
-    L = _fft_len(n + 2 * K - 2)
+    L = fft_length(n + 2 * K - 2)
     Fr = rfft(r, L, axis=0)                                                   # (f, q, q)
     out = np.zeros((p, p))
     chunk = max(1, int(2**22 // max(L * q, 1)))
@@ -163,7 +175,7 @@ def toeplitz_form(W: np.ndarray, acf: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
-def whittle(R: np.ndarray, max_order: int) -> list:
+def whittle(R: FloatArray, max_order: int) -> list[tuple[FloatArray, FloatArray]]:
     """Multivariate Levinson–Durbin recursion (Whittle 1963).
 
     Parameters
@@ -204,7 +216,7 @@ def whittle(R: np.ndarray, max_order: int) -> list:
 MAX_RADIUS = 0.98
 
 
-def spectral_radius(A: np.ndarray) -> float:
+def spectral_radius(A: FloatArray) -> float:
     """Largest |eigenvalue| of the companion matrix of the autoregression A (p, q, q) (0 for p = 0)."""
     p = A.shape[0]
     if p == 0:
@@ -216,7 +228,7 @@ def spectral_radius(A: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(F))))
 
 
-def fit_autoregression(R: np.ndarray, n: int, max_order: int) -> tuple[np.ndarray, np.ndarray]:
+def fit_autoregression(R: FloatArray, n: int, max_order: int) -> tuple[FloatArray, FloatArray]:
     """Yule–Walker autoregression of the order minimising AIC = n ln det V + 2 m q², among the
     admissible ones: innovation covariance positive definite and companion spectral radius
     below MAX_RADIUS (a projection-corrected autocovariance need not be a positive definite
@@ -228,7 +240,8 @@ def fit_autoregression(R: np.ndarray, n: int, max_order: int) -> tuple[np.ndarra
     q = R.shape[1]
     d = np.sqrt(np.maximum(np.diag(R[0]), 1e-300))
     Rs = R / np.outer(d, d)
-    best, fit = np.inf, None
+    best = np.inf
+    fit: tuple[FloatArray, FloatArray] | None = None
     for m, (A, V) in enumerate(whittle(Rs, max_order)):
         sign, logdet = np.linalg.slogdet(V)
         if m > 0 and (sign <= 0 or np.min(np.linalg.eigvalsh(0.5 * (V + V.T))) <= 0
@@ -237,11 +250,12 @@ def fit_autoregression(R: np.ndarray, n: int, max_order: int) -> tuple[np.ndarra
         aic = n * logdet + 2.0 * m * q * q
         if fit is None or aic < best:
             best, fit = aic, (A, V)
+    assert fit is not None           # order 0 (white) is always admissible
     A, V = fit
     return A * d[None, :, None] / d[None, None, :], V * np.outer(d, d)
 
 
-def autoregression_acf(R: np.ndarray, A: np.ndarray, n_lags: int) -> np.ndarray:
+def autoregression_acf(R: FloatArray, A: FloatArray, n_lags: int) -> FloatArray:
     """Autocovariance of the Yule–Walker autoregression: R(0..p) as given (the fit reproduces
     them), then Γ(k) = Σⱼ Aⱼ Γ(k−j), up to ``n_lags`` lags or until it has decayed below
     DECAY_TOL of Γ(0). Evaluated in blocks of B lags, Γ(k+1..k+B) from the p before by the
@@ -273,12 +287,13 @@ def autoregression_acf(R: np.ndarray, A: np.ndarray, n_lags: int) -> np.ndarray:
     return np.concatenate(G)[:n_lags]
 
 
-def _var_noise(A: np.ndarray, U: np.ndarray, rng, draws: int, lengths: list, decay: int) -> list:
+def var_noise(A: FloatArray, U: FloatArray, rng: np.random.Generator, draws: int, lengths: Sequence[int],
+              decay: int) -> list[FloatArray]:
     """Stationary Gaussian draws of the autoregression, per record (N_r, q, draws): white
     innovations filtered by A(e^{iω})⁻¹ on a circle long enough for the autocovariance to have
     decayed (a periodic realisation, exactly stationary)."""
     q = U.shape[0]
-    M = _fft_len(max(lengths) + decay)
+    M = fft_length(max(lengths) + decay)
     w, Q = np.linalg.eigh(0.5 * (U + U.T))
     Lc = Q * np.sqrt(np.maximum(w, 0.0))                                      # Lc Lcᵀ = U
     if A.shape[0]:
@@ -296,7 +311,7 @@ def _var_noise(A: np.ndarray, U: np.ndarray, rng, draws: int, lengths: list, dec
     return out
 
 
-def _segment_index(P) -> np.ndarray:
+def segment_index(P: SegmentProblem) -> npt.NDArray[np.intp]:
     """Index into the concatenated records of every (segment, position), (S, L) (0 on padding)."""
     offs = np.concatenate([[0], np.cumsum([int(np.max([b for r, _, b in P.segments if r == k], initial=0))
                                            for k in range(P.nrec)])])
@@ -304,16 +319,16 @@ def _segment_index(P) -> np.ndarray:
     return np.where(P.valid, starts[:, None] + np.arange(P.L)[None], 0)
 
 
-def projection_bias(P, sens, R: np.ndarray, blocks, acf: np.ndarray, A: np.ndarray, U: np.ndarray,
-                    max_lag: int, rng_seed: int = 0, draws: int = BIAS_DRAWS) -> np.ndarray:
+def projection_bias(P: SegmentProblem, sens: Sensitivities, R: FloatArray, blocks: Blocks, acf: FloatArray, A: FloatArray, U: FloatArray,
+                    max_lag: int, rng_seed: int = 0, draws: int = BIAS_DRAWS) -> FloatArray:
     """b(k) = E[R̂_v̂(k) − R̂_e(k)], k = 0..max_lag, for noise e from the autoregression (A, U),
     v̂ = (I − H) e its residual after the fit of every parameter (global and local) by the
     normal equations ``blocks`` = (Mgg, Mgl, Mll) in the R⁻¹ metric (see the module docstring)."""
     Mgg, Mgl, Mll = blocks
     lengths = [len(x) for x in P.per_record(np.zeros((P.S, P.L)))]
     rng = np.random.default_rng(rng_seed)
-    e_rec = _var_noise(A, U, rng, draws, lengths, len(acf))
-    e = np.concatenate(e_rec)[_segment_index(P)]                              # (S, L, q, d)
+    e_rec = var_noise(A, U, rng, draws, lengths, len(acf))
+    e = np.concatenate(e_rec)[segment_index(P)]                              # (S, L, q, d)
     e = np.swapaxes(e, 0, 1) * P.m[:, :, None, None]                          # (L, S, q, d), masked
     Ri = np.linalg.inv(R)
     ew = np.einsum("ab,lsbd->lsad", Ri, e)
@@ -329,7 +344,7 @@ def projection_bias(P, sens, R: np.ndarray, blocks, acf: np.ndarray, A: np.ndarr
     return Rv - Re
 
 
-def residual_model(P, sens, V: np.ndarray, R: np.ndarray, blocks, max_order: int = MAX_ORDER,
+def residual_model(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: FloatArray, blocks: Blocks, max_order: int = MAX_ORDER,
                    passes: int = BIAS_PASSES) -> ResidualModel:
     """The autoregression of the whitened residuals V (S, L, q) with autocovariances corrected
     for the projection (steps 1–3 of the module docstring)."""
@@ -353,7 +368,9 @@ def residual_model(P, sens, V: np.ndarray, R: np.ndarray, blocks, max_order: int
     return ResidualModel(order=A.shape[0], A=A, innovation=U, acf=acf, max_order=pmax, lag0_bias=lag0)
 
 
-def colored_covariance(P, sens, V, R, blocks, St, cov: np.ndarray, alive: np.ndarray):
+def colored_covariance(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: FloatArray, blocks: Blocks,
+                       St: npt.NDArray[np.floating[Any]], cov: FloatArray, alive: BoolArray
+                       ) -> tuple[FloatArray, FloatArray, ResidualModel]:
     """Colored-residual covariance of the global parameters and the residual model.
 
     Parameters
@@ -384,10 +401,12 @@ def colored_covariance(P, sens, V, R, blocks, St, cov: np.ndarray, alive: np.nda
     Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                     # R⁻¹S̃, (S, L, q, ·)
     W_list = P.per_record(Wt)
     model = residual_model(P, sens, V, R, blocks)
-    T = sum(toeplitz_form(W, model.acf) for W in W_list)
+    T = toeplitz_form(W_list[0], model.acf)
+    for W in W_list[1:]:  # over records
+        T = T + toeplitz_form(W, model.acf)
     T_all = all_lag_sandwich(W_list, P.per_record(V), P.N)
     ca = cov[np.ix_(alive, alive)]
-    out = []
+    out: list[FloatArray] = []
     for mid in (T, T_all):
         c = np.full_like(cov, np.nan)
         c[np.ix_(alive, alive)] = ca @ mid @ ca
@@ -396,17 +415,33 @@ def colored_covariance(P, sens, V, R, blocks, St, cov: np.ndarray, alive: np.nda
     return out[0], out[1], model
 
 
-def all_lag_sandwich(W_list: list, v_list: list, n_total: int) -> np.ndarray:
+def all_lag_sandwich(W_list: Sequence[FloatArray], v_list: Sequence[FloatArray], n_total: int) -> FloatArray:
     """Σ_records Σᵢ Σⱼ W(i)ᵀ R̂(i−j) W(j) with the raw pooled residual autocorrelation over all
     lags (SIDPAC's estimate; biased low here, see the module docstring)."""
     return colored_sandwich(W_list, v_list, n_total)
 
 
-def final_bounds(P, g: np.ndarray, xs: np.ndarray, full: bool, floor: np.ndarray, names, warnings: list):
+class FinalBounds(NamedTuple):
+    """What :func:`final_bounds` returns (see there)."""
+
+    X: FloatArray
+    Y: FloatArray
+    V: FloatArray
+    R: FloatArray
+    cov: FloatArray
+    cov_colored: FloatArray
+    cov_all_lags: FloatArray
+    model: ResidualModel
+
+
+def final_bounds(P: SegmentProblem, g: FloatArray, xs: FloatArray, full: bool, floor: FloatArray,
+                 names: Sequence[str], warnings: list[str]) -> FinalBounds:
     """Statistics of the output-error estimate (g, local parameters xs) on problem P.
 
     Returns
     -------
+    FinalBounds
+        A named tuple of:
     X, Y, V : ndarray (S, L, ·)
         Model states, outputs and whitened residuals at the estimate.
     R : ndarray (q, q)
@@ -431,4 +466,4 @@ def final_bounds(P, g: np.ndarray, xs: np.ndarray, full: bool, floor: np.ndarray
     St = effective_sensitivities(P, sens, G)
     cov_c, cov_all, model = colored_covariance(P, sens, V, R, (Mgg, Mgl, Mll), St, cov, alive)
     dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl), 1)
-    return X, Y, V, R, cov * dof, cov_c, cov_all * dof, model
+    return FinalBounds(X, Y, V, R, cov * dof, cov_c, cov_all * dof, model)

@@ -37,17 +37,29 @@ outputs, (S, n + n_d), are kept separately (eliminated by a Schur complement in
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, Literal, TypeVar, overload
 
 import numpy as np
+import numpy.typing as npt
 
-from samara_cli.sysid.statespace import HOLD_OFFSETS, Structure, discretize, input_taps
+from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
+from samara_cli.sysid.statespace import HOLD_OFFSETS, Discrete, Structure, discretize, input_taps
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+#: the global sensitivities are float64, or float32 while iterating (:meth:`SegmentProblem.simulate`)
+FloatingArray = npt.NDArray[np.floating[Any]]
+F = TypeVar("F", bound=np.floating[Any])
+#: (record, start, stop) of a shooting segment
+SegmentSpan = tuple[int, int, int]
 
 
-def split_segments(lengths: list[int], segment_samples: int | None) -> list[tuple[int, int, int]]:
+def split_segments(lengths: Sequence[int], segment_samples: int | None) -> list[SegmentSpan]:
     """(record, start, stop) segments: each record cut into ⌈N/L⌉ near-equal parts of at most
     L samples (whole records when ``segment_samples`` is None or 0)."""
-    segs = []
+    segs: list[SegmentSpan] = []
     for r, n in enumerate(lengths):
         k = 1 if not segment_samples or segment_samples >= n else -(-n // int(segment_samples))
         edges = np.round(np.linspace(0, n, k + 1)).astype(int)
@@ -69,25 +81,24 @@ class Sensitivities:
         mask).
     """
 
-    Jg: np.ndarray
-    Jl: np.ndarray
+    Jg: FloatingArray
+    Jl: FloatArray
 
 
-def _dirs(dM: np.ndarray) -> np.ndarray:
+def _dirs(dM: FloatArray) -> FloatArray:
     """(K, a, b) -> (b, K·a): x (.., b) @ out gives (.., K, a)."""
     return np.transpose(dM, (2, 0, 1)).reshape(dM.shape[2], -1)
 
 
-def _thin(A: np.ndarray, M: np.ndarray) -> np.ndarray:
+def _thin(A: npt.NDArray[F], M: npt.NDArray[F]) -> npt.NDArray[F]:
     """A (r, k) @ M (k, c); with a single inner term (one input, zero-order hold) as an
     einsum: a BLAS product with k = 1 is several times slower (measured: 2.6 ms against
     0.7 ms for 28 800 × 1 × 65)."""
-    if A.shape[1] == 1:
-        return np.einsum("rk,kc->rc", A, M)
-    return A @ M
+    out: npt.NDArray[F] = np.einsum("rk,kc->rc", A, M) if A.shape[1] == 1 else A @ M
+    return out
 
 
-def _tap_dirs(dG: np.ndarray) -> np.ndarray:
+def _tap_dirs(dG: FloatArray) -> FloatArray:
     """(K, J, n, m) -> (J·m, K·n): taps (.., J·m) @ out gives (.., K, n)."""
     K, J, n, m = dG.shape
     return np.transpose(dG, (1, 3, 0, 2)).reshape(J * m, K * n)
@@ -114,8 +125,10 @@ class SegmentProblem:
         Averaged data: every interval's true length, s (see :meth:`simulate`).
     """
 
-    def __init__(self, st: Structure, dt: float, inputs, outputs, segments, hold: str = "zoh",
-                 observed=None, average: bool = False, differenced=None, durations=None):
+    def __init__(self, st: Structure, dt: float, inputs: Sequence[FloatArray], outputs: Sequence[FloatArray],
+                 segments: Sequence[SegmentSpan], hold: str = "zoh", observed: Sequence[BoolArray] | None = None,
+                 average: bool = False, differenced: Sequence[bool] | BoolArray | None = None,
+                 durations: Sequence[FloatArray | None] | None = None) -> None:
         self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
         self.diff = np.zeros(st.q, dtype=bool) if differenced is None else np.asarray(differenced, dtype=bool)
         self.idiff = np.flatnonzero(self.diff)
@@ -136,7 +149,7 @@ class SegmentProblem:
         # taps[i, s]: inputs driving the step i-1 -> i; with averages also ctaps[i, s], the
         # inputs of interval i (ctaps[i-1] = taps[i])
         taps = np.zeros((S, L, J * m))
-        ctaps = np.zeros((S, L, J * m)) if self.average else None
+        ctaps = np.zeros((S, L, J * m) if self.average else (0, 0, 0))
         rows = [input_taps(u, offs, cells=self.average, m=m).reshape(-1, J * m) for u in inputs]
         for s, (r, a, b) in enumerate(self.segments):  # over segments (a few per second of data)
             U[s, :b - a] = inputs[r][a:b, :m]            # ("legendre": the means, then the coefficients)
@@ -145,11 +158,14 @@ class SegmentProblem:
             taps[s, 1:b - a] = rows[r][a:b - 1]
             if self.average:
                 ctaps[s, :b - a] = rows[r][a:b]
-                if durations is not None and durations[r] is not None:
-                    delta[s, :b - a] = np.asarray(durations[r][a:b], dtype=float) / self.dt - 1.0
-        tm = lambda A: np.ascontiguousarray(np.swapaxes(A, 0, 1))   # noqa: E731 (position-major)
+                dur = durations[r] if durations is not None else None
+                if dur is not None:
+                    delta[s, :b - a] = np.asarray(dur[a:b], dtype=float) / self.dt - 1.0
+        tm: Callable[[npt.NDArray[Any]], npt.NDArray[Any]] = \
+            lambda A: np.ascontiguousarray(np.swapaxes(A, 0, 1))   # noqa: E731 (position-major)
         self.U, self.Z, self.m, self.taps = tm(U), tm(Z), tm(mask), tm(taps)
-        self.ctaps = tm(ctaps) if self.average else None
+        #: inputs of interval i, (L, S, J·m) (averaged data; empty otherwise)
+        self.ctaps: FloatArray = tm(ctaps)
         self.delta = tm(delta)
         self.stretch = self.average and bool(np.any(np.abs(delta) > 1e-9))
         self.length = np.array([b - a for _, a, b in self.segments])
@@ -168,17 +184,17 @@ class SegmentProblem:
                                 and np.array_equal(st.C0, np.eye(q)) and not np.any(st.D0))
 
     @property
-    def mask(self) -> np.ndarray:
+    def mask(self) -> BoolArray:
         """Observed samples, (S, L)."""
         return self.m.T
 
     @property
-    def valid(self) -> np.ndarray:
+    def valid(self) -> BoolArray:
         """Samples inside their segment, (S, L)."""
         return self.v.T
 
     # -- parameters -----------------------------------------------------------------------
-    def unpack(self, g):
+    def unpack(self, g: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Structural θ, equation biases b (R, n), output biases c (R, q) from g."""
         st = self.st
         b = np.zeros((self.nrec, st.n))
@@ -189,7 +205,7 @@ class SegmentProblem:
         c[:, list(st.bias_outputs)] = g[o:o + self.nrec * self.nc].reshape(self.nrec, self.nc)
         return g[:self.K], b, c
 
-    def initial_states(self, g) -> np.ndarray:
+    def initial_states(self, g: FloatArray) -> FloatArray:
         """Local parameters (S, n_l): x0 by least squares through C from each segment's first
         observed sample, then the best offsets of the differenced outputs."""
         th, _, c = self.unpack(g)
@@ -199,7 +215,7 @@ class SegmentProblem:
         y0 = self.Z[first, idx] - self.U[first, idx] @ D.T - c[self.rec]
         return self.with_offsets(g, (np.linalg.pinv(C) @ y0.T).T)
 
-    def with_offsets(self, g, x0) -> np.ndarray:
+    def with_offsets(self, g: FloatArray, x0: npt.ArrayLike) -> FloatArray:
         """Local parameters from initial states x0 (S, n): the offsets that minimise each
         segment's differenced-output residuals (their masked mean) appended."""
         loc = np.zeros((self.S, self.nl))
@@ -211,7 +227,7 @@ class SegmentProblem:
                 loc[:, self.st.n:] = np.nan_to_num(V.sum(axis=1) / cnt)
         return loc
 
-    def _running(self, Y: np.ndarray) -> np.ndarray:
+    def _running(self, Y: npt.NDArray[F]) -> npt.NDArray[F]:
         """Whitened form of position-major outputs (L, S, q, ...): the differenced outputs
         replaced by dt × their running sum over each segment (padding excluded)."""
         if not self.nd:
@@ -223,7 +239,7 @@ class SegmentProblem:
         return out
 
     # -- simulation -----------------------------------------------------------------------
-    def _recursion(self, Phi, x0, drive):
+    def _recursion(self, Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
         """x(0) = x0, x(i) = Φ x(i−1) + drive(i) for position-major drives (L, B, n)
         (B = S, or S·K flattened), all rows in one product per position."""
         X = np.empty(drive.shape, dtype=drive.dtype)
@@ -234,14 +250,24 @@ class SegmentProblem:
             X[i] += drive[i]
         return X
 
-    def _discrete(self, g, jac: bool):
+    def _discrete(self, g: FloatArray, jac: bool) -> tuple[Discrete, FloatArray, FloatArray, FloatArray, FloatArray]:
         th, b, c = self.unpack(g)
         A, B, C, D = self.st.matrices(th)
         d = discretize(A, B, self.dt, self.st.dA if jac else None, self.st.dB if jac else None, hold=self.hold,
                        average=self.average, step_derivative=self.stretch)
         return d, b, c, C, D
 
-    def simulate(self, g, loc, jac: bool = False, boundary: bool = False, precise: bool = True):
+    @overload
+    def simulate(self, g: FloatArray, loc: npt.ArrayLike, jac: Literal[False] = False, boundary: bool = False,
+                 precise: bool = True) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+
+    @overload
+    def simulate(self, g: FloatArray, loc: npt.ArrayLike, jac: Literal[True], boundary: bool = False,
+                 precise: bool = True) -> tuple[FloatArray, FloatArray, FloatArray, Sensitivities]: ...
+
+    def simulate(self, g: FloatArray, loc: npt.ArrayLike, jac: bool = False, boundary: bool = False,
+                 precise: bool = True) -> (tuple[FloatArray, FloatArray, FloatArray]
+                                           | tuple[FloatArray, FloatArray, FloatArray, Sensitivities]):
         """Model states X (S, L, n) at the samples (with averages: the interval means; with
         ``boundary`` the states at the interval starts), model outputs Y (S, L, q), masked
         residuals V (S, L, q) in the whitened form (views of position-major arrays), and with
@@ -271,6 +297,9 @@ class SegmentProblem:
             E *= self.v[..., None]
             X = self._recursion(d.Phi, loc[:, :n], E)                      # (L, S, n)
             if self.stretch:            # unequal intervals: first-order correction in δ
+                # (discretised with step_derivative, average: these are set)
+                assert d.Phi_T is not None and d.G_T is not None and d.G1_T is not None
+                assert d.Phib_T is not None and d.Gb_T is not None and d.G1b_T is not None
                 bT = (b @ d.G1_T.T)[self.rec]
                 GT = np.transpose(d.G_T, (0, 2, 1)).reshape(J * m, n)
                 dE = np.zeros_like(E)
@@ -282,6 +311,7 @@ class SegmentProblem:
                           .reshape(L, S, n) + (b @ d.G1b_T.T)[self.rec][None]) * (self.dt * self.delta)[..., None]
                 X = X + self._recursion(d.Phi, np.zeros((S, n)), dE)
             if self.average:
+                assert d.Phib is not None and d.Gb is not None and d.G1b is not None   # (discretised with average)
                 Gb = np.transpose(d.Gb, (0, 2, 1)).reshape(J * m, n)
                 Xm = (X.reshape(L * S, n) @ d.Phib.T + _thin(self.ctaps.reshape(L * S, J * m), Gb)).reshape(L, S, n)
                 Xm += (b @ d.G1b.T)[self.rec][None]
@@ -303,7 +333,7 @@ class SegmentProblem:
                                  self.local_jacobian(d, C))
         return (*out, sens)
 
-    def _powers(self, Phi) -> np.ndarray:
+    def _powers(self, Phi: FloatArray) -> FloatArray:
         """Φ^i, i = 0..L−1, (L, n, n)."""
         n = Phi.shape[0]
         Pw = np.empty((self.L, n, n))
@@ -312,26 +342,28 @@ class SegmentProblem:
             Pw[i] = Phi @ Pw[i - 1]
         return Pw
 
-    def local_jacobian(self, d, C) -> np.ndarray:
+    def local_jacobian(self, d: Discrete, C: FloatArray) -> FloatArray:
         """Sensitivities of the (whitened-form) outputs to a segment's local parameters,
         (L, q, n_l), the same for every segment: C Φⁱ (C Φ̄ Φⁱ for averages), running sums
         for the differenced outputs, then a unit column per differenced-output offset."""
         n = self.st.n
         Jl = np.zeros((self.L, self.st.q, self.nl))
-        Jl[..., :n] = np.einsum("an,lnk->lak", C @ d.Phib if self.average else C, self._powers(d.Phi))
+        if self.average:
+            assert d.Phib is not None          # (discretised with average)
+            C = C @ d.Phib
+        Jl[..., :n] = np.einsum("an,lnk->lak", C, self._powers(d.Phi))
         if self.nd:
             Jl[:, self.idiff, :n] = self.dt * np.cumsum(Jl[:, self.idiff, :n], axis=0)
             Jl[:, self.idiff, n + np.arange(self.nd)] = 1.0
         return Jl
 
-    def refine_locals(self, g, loc, V, N: int, concentrated: bool, full: bool, floor):
+    def refine_locals(self, g: FloatArray, loc: FloatArray, V: FloatArray, N: int, concentrated: bool, full: bool,
+                      floor: FloatArray) -> tuple[FloatArray, FloatArray]:
         """One Gauss–Newton step in the local parameters alone, for the likelihood
-        concentrated in R (the same step as :func:`samara_cli.sysid.oe_solver.lm_step` with
+        concentrated in R (the same step as :func:`samara_cli.sysid.oe_linalg.lm_step` with
         the global parameters held, undamped), from the residuals V (S, L, q) at (g, loc). The
         residuals are linear in the local parameters, so the new residuals are exact without
         another simulation. Returns (loc, V)."""
-        from samara_cli.sysid.oe_solver import lm_step, noise_covariance
-
         st = self.st
         d, _, _, C, _ = self._discrete(g, False)
         R = noise_covariance(V, N, full, floor)
@@ -345,7 +377,8 @@ class SegmentProblem:
                         N, concentrated)
         return loc + dl, V - np.einsum("laj,sj->sla", Jl, dl) * self.mask[..., None]
 
-    def _global_jacobian(self, d, X, Xm, b, C, dtype=np.float64):
+    def _global_jacobian(self, d: Discrete, X: FloatArray, Xm: FloatArray, b: FloatArray, C: FloatArray,
+                         dtype: type[np.floating[Any]] = np.float64) -> FloatingArray:
         """Jg (L, S, q, Kg) in the whitened form from position-major states X, Xm (L, S, n),
         computed in ``dtype`` (float32 halves the memory traffic of these, the largest arrays:
         ample for a Gauss–Newton direction, see :meth:`simulate`)."""
@@ -354,18 +387,23 @@ class SegmentProblem:
         J = len(d.offsets)
         LS = L * S
 
-        def f(a):
+        def f(a: npt.ArrayLike) -> FloatingArray:
             return np.asarray(a, dtype=dtype)
 
+        # discretised with the directions (and with average, their step means)
+        assert d.dPhi is not None and d.dG is not None and d.dG1 is not None
         Xf = f(X)
         # structural drives into sample i: dPhi_k x(i-1) + dG_k taps(i) + dG1_k b, (L, S, K·n)
-        ES = np.empty((L, S, K * n), dtype=dtype)
+        ES: FloatingArray = np.empty((L, S, K * n), dtype=dtype)
         ES[0] = 0.0
         ES[1:] = (Xf[:-1].reshape(-1, n) @ f(_dirs(d.dPhi))).reshape(L - 1, S, K * n)
         ES[1:] += _thin(f(self.taps[1:].reshape(-1, J * m)), f(_tap_dirs(d.dG))).reshape(L - 1, S, K * n)
         ES[1:] += f(b @ _dirs(d.dG1))[self.rec][None]
         XS = self._recursion(f(d.Phi), np.zeros((S * K, n), dtype), ES.reshape(L, S * K, n))   # (L, S·K, n)
+        XSm: FloatingArray
+        JS: FloatingArray
         if self.average:   # interval means: Phib XS + dPhib x + dGb ctaps + dG1b b
+            assert d.Phib is not None and d.dPhib is not None and d.dGb is not None and d.dG1b is not None
             XSm = (XS.reshape(-1, n) @ f(d.Phib.T)).reshape(LS, K * n)
             XSm += Xf.reshape(LS, n) @ f(_dirs(d.dPhib))
             XSm += _thin(f(self.ctaps.reshape(LS, J * m)), f(_tap_dirs(d.dGb)))
@@ -380,7 +418,7 @@ class SegmentProblem:
             JS += f(Xm).reshape(LS, n) @ f(_dirs(st.dC))
             if m:
                 JS += _thin(f(self.U.reshape(LS, m)), f(_dirs(st.dD)))
-        Jg = np.empty((L, S, q, self.Kg), dtype=dtype)
+        Jg: FloatingArray = np.empty((L, S, q, self.Kg), dtype=dtype)
         Jg[..., :K] = np.swapaxes(JS.reshape(L, S, K, q), 2, 3)
         Jg[..., K:] = 0.0
         # bias sensitivities: the response to a unit constant bias, the same in every segment
@@ -388,6 +426,7 @@ class SegmentProblem:
             ib = list(st.bias_states)
             XB = self._bias_response(d.Phi, d.G1[:, ib])                        # (L, n, nb)
             if self.average:
+                assert d.Phib is not None and d.G1b is not None
                 XB = np.einsum("an,lnk->lak", d.Phib, XB) + d.G1b[:, ib][None]
             Yb = np.einsum("an,lnk->lak", C, XB)                              # (L, q, nb)
         for r in range(self.nrec):           # over records: place each record's bias columns
@@ -406,7 +445,7 @@ class SegmentProblem:
         Jg[self._unobserved] = 0.0
         return Jg
 
-    def _bias_response(self, Phi, G1b):
+    def _bias_response(self, Phi: FloatArray, G1b: FloatArray) -> FloatArray:
         """Zero-state response to unit constant biases: (L, n, nb), xb(i) = Φ xb(i−1) + G1b."""
         L, n = self.L, Phi.shape[0]
         out = np.zeros((L, n, G1b.shape[1]))
@@ -415,7 +454,7 @@ class SegmentProblem:
         return out
 
     # -- per-record views -----------------------------------------------------------------
-    def per_record(self, A3: np.ndarray, mask: np.ndarray | None = None) -> list[np.ndarray]:
+    def per_record(self, A3: npt.NDArray[F], mask: BoolArray | None = None) -> list[npt.NDArray[F]]:
         """Concatenate a per-segment array (S, L, ...) into per-record arrays, in time order,
         keeping the samples inside segments (or those of ``mask``, (S, L))."""
         keep = self.valid if mask is None else mask
@@ -426,14 +465,15 @@ class SegmentProblem:
         return out
 
 
-def whitening(R: np.ndarray) -> np.ndarray:
+def whitening(R: FloatArray) -> FloatArray:
     """W with W R Wᵀ = I (the inverse Cholesky factor; 1/σ for a diagonal R)."""
     if np.count_nonzero(R - np.diag(np.diag(R))):
         return np.linalg.inv(np.linalg.cholesky(R))
     return np.diag(1.0 / np.sqrt(np.diag(R)))
 
 
-def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: np.ndarray, R: np.ndarray):
+def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: FloatArray
+                  ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Blocks of the information M = Σ SᵀR⁻¹S and the per-output gradients, from whitened
     sensitivities J̃ = W J and residuals ṽ = W v (W R Wᵀ = I).
 
@@ -462,9 +502,10 @@ def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: np.ndarray, R: np.n
     return Mgg, Mgl, Mll, ggq, glq
 
 
-def effective_sensitivities(P: SegmentProblem, sens: Sensitivities, G: np.ndarray) -> np.ndarray:
+def effective_sensitivities(P: SegmentProblem, sens: Sensitivities, G: FloatArray) -> FloatingArray:
     """Sensitivities to the global parameters with each segment's local directions projected
     out, S̃ = Jg − Jl Mll⁻¹Mlg: (S, L, q, Kg) (segment-major, for the per-record views), zero
     where masked."""
-    proj = np.einsum("laj,sjk->lsak", sens.Jl, G, optimize=True)
-    return np.swapaxes((sens.Jg - proj * P.m[:, :, None, None]), 0, 1)
+    proj: FloatArray = np.einsum("laj,sjk->lsak", sens.Jl, G, optimize=True)
+    out: FloatingArray = np.swapaxes((sens.Jg - proj * P.m[:, :, None, None]), 0, 1)
+    return out

@@ -1,7 +1,6 @@
-"""Linear algebra of the output-error iteration: normal equations with the per-segment
-initial states eliminated by a Schur complement, the Levenberg–Marquardt step of the likelihood
-concentrated in R (rank-q Woodbury correction), the Levenberg–Marquardt iteration on one
-segmentation (:class:`LMFit`), and the Cramér–Rao bound with identifiability checks. Used by
+"""The Levenberg–Marquardt iteration of output error on one segmentation (:class:`LMFit`, its
+outcome :class:`LMRun`) and the Cramér–Rao bound with identifiability checks
+(:func:`crb_bounds`). The linear algebra of a step is :mod:`samara_cli.sysid.oe_linalg`. Used by
 :mod:`samara_cli.sysid.output_error`.
 
 Layout: M = Σ SᵀR⁻¹S in blocks ``Mgg`` (Kg, Kg) of the global parameters (structural and
@@ -11,10 +10,17 @@ segment (from :func:`samara_cli.sysid.oe_problem.normal_blocks`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
+import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
+from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
 from samara_cli.sysid.oe_problem import SegmentProblem, normal_blocks
+
+FloatArray = npt.NDArray[np.float64]
 
 #: convergence also when the negative log-likelihood fell by less than STALL_COST over the last
 #: STALL_ITERATIONS accepted steps
@@ -22,73 +28,8 @@ STALL_ITERATIONS = 5
 STALL_COST = 1e-3
 
 
-def noise_covariance(V: np.ndarray, N: int, full: bool, floor: np.ndarray) -> np.ndarray:
-    Vf = V.reshape(-1, V.shape[-1])
-    R = Vf.T @ Vf / N
-    if not full:
-        R = np.diag(np.diag(R))
-    R[np.diag_indices_from(R)] = np.maximum(np.diag(R), floor)
-    return R
-
-
-def schur_solve(Mgg, Mgl, Mll, gg, gl, lam):
-    """Damped Schur-complement solve of M x = rhs for r right-hand sides.
-
-    ``gg`` (Kg, r) and ``gl`` (S, n, r) are the global and per-segment parts of the
-    right-hand sides. Returns (xg (Kg, r), xl (S, n, r), Schur matrix, Mll⁻¹ Mlg (S, n, Kg)).
-    """
-    n = Mll.shape[-1]
-    dii = np.einsum("sii->si", Mll)
-    # a segment without observed samples has Mll = 0: a vanishing ridge keeps it invertible
-    ridge = 1e-13 * np.max(dii, axis=1, keepdims=True) + 1e-300
-    Dll = Mll + (lam * dii + ridge)[:, :, None] * np.eye(n)
-    Dgg = Mgg + lam * np.diag(np.diag(Mgg))
-    Dinv = np.linalg.inv(Dll)                                   # (S, n, n)
-    Mlg = np.swapaxes(Mgl, 1, 2)                                # (S, n, Kg)
-    G = Dinv @ Mlg                                              # Mll^-1 Mlg
-    Sch = Dgg - np.tensordot(Mgl, G, axes=([0, 2], [0, 1]))
-    rhs = gg - np.tensordot(Mgl, Dinv @ gl, axes=([0, 2], [0, 1]))
-    if Sch.size:
-        # Jacobi-scaled: the parameters' scales differ by many orders of magnitude, and an
-        # unscaled pseudo-inverse (rcond ~ 1e-15 of the largest singular value) would drop a
-        # weakly identified but well-defined direction (condition 1e18 unscaled, 1e8 scaled in
-        # the shipped model), so that Gauss–Newton never moves along it
-        ds = np.sqrt(np.abs(np.diag(Sch)))
-        ds = np.where(ds > 0, ds, 1.0)
-        dg = np.linalg.lstsq(Sch / np.outer(ds, ds), rhs / ds[:, None], rcond=None)[0] / ds[:, None]
-    else:
-        dg = np.zeros_like(gg)
-    dl = Dinv @ (gl - Mlg @ dg)
-    return dg, dl, Sch, G
-
-
-def lm_step(Mgg, Mgl, Mll, ggq, glq, lam, N, concentrated):
-    """Levenberg–Marquardt step for the likelihood with R re-estimated.
-
-    With ``concentrated`` (diagonal R) the Gauss–Newton Hessian of the concentrated likelihood
-    (N/2) Σₐ ln σₐ²(θ) is used: M − (2/N) Σₐ gₐgₐᵀ with gₐ the per-output gradients, solved
-    through the Schur complement plus a rank-q Woodbury correction. This keeps Newton's
-    quadratic convergence where plain relaxation (M alone, R held) converges linearly.
-    """
-    q = ggq.shape[1]
-    gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
-    if not concentrated:
-        dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, gg[:, None], gl[..., None], lam)
-        return dg[:, 0], dl[..., 0]
-    c = np.sqrt(2.0 / N)
-    Ug, Ul = c * ggq, c * glq
-    Xg, Xl, _, _ = schur_solve(Mgg, Mgl, Mll, np.concatenate([gg[:, None], Ug], 1),
-                          np.concatenate([gl[..., None], Ul], 2), lam)
-    xg, xl, Yg, Yl = Xg[:, 0], Xl[..., 0], Xg[:, 1:], Xl[..., 1:]
-    cap = np.eye(q) - (Ug.T @ Yg + np.tensordot(Ul, Yl, axes=([0, 1], [0, 1])))
-    w = np.linalg.eigvalsh(0.5 * (cap + cap.T))
-    if w[0] <= 0.05:                   # far from the optimum: the plain Gauss–Newton step
-        return xg, xl
-    coef = np.linalg.solve(cap, Ug.T @ xg + np.tensordot(Ul, xl, axes=([0, 1], [0, 1])))
-    return xg + Yg @ coef, xl + Yl @ coef
-
-
-def crb_bounds(Sch: np.ndarray, g: np.ndarray, names, warnings: list) -> tuple[np.ndarray, np.ndarray]:
+def crb_bounds(Sch: FloatArray, g: FloatArray, names: Sequence[str],
+               warnings: list[str]) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
     """Cramér–Rao bound M⁻¹ of the global parameters with identifiability checks.
 
     A parameter whose 100 % change moves the fit by less than 1e-6 noise standard deviations
@@ -125,6 +66,35 @@ def crb_bounds(Sch: np.ndarray, g: np.ndarray, names, warnings: list) -> tuple[n
     return cov, alive
 
 
+@dataclass(frozen=True)
+class LMRun:
+    """Outcome of :meth:`LMFit.run`.
+
+    Attributes
+    ----------
+    theta : ndarray (Kg,)
+        Global parameters (structural, then biases).
+    local : ndarray (S, n_l)
+        Local parameters of every segment (initial states, offsets).
+    history : list of float
+        Negative log-likelihood at the start and after every accepted step.
+    converged : bool
+    reason : str
+    iterations : int
+    """
+
+    theta: FloatArray
+    local: FloatArray
+    history: list[float]
+    converged: bool
+    reason: str
+    iterations: int
+
+    @property
+    def cost(self) -> float:
+        return self.history[-1]
+
+
 class LMFit:
     """Levenberg–Marquardt on one segmentation (the inner loop of :func:`output_error`)."""
 
@@ -135,10 +105,10 @@ class LMFit:
     #: the final statistics always use double)
     precise = False
 
-    def __init__(self, P: SegmentProblem, full: bool, floor: np.ndarray):
+    def __init__(self, P: SegmentProblem, full: bool, floor: FloatArray) -> None:
         self.P, self.full, self.floor = P, full, floor
 
-    def cost(self, V) -> float:
+    def cost(self, V: FloatArray) -> float:
         if not np.all(np.isfinite(V)):
             return np.inf
         R = noise_covariance(V, self.P.N, self.full, self.floor)
@@ -147,12 +117,12 @@ class LMFit:
         return 0.5 * float(np.einsum("ia,ab,ib->", Vf, Ri, Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
 
     @staticmethod
-    def _norm2(Mgg, Mgl, Mll, dg, dl) -> float:
+    def _norm2(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, dg: FloatArray, dl: FloatArray) -> float:
         """δᵀMδ of a step (global and local parts)."""
         return float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
                      + np.einsum("si,sij,sj->", dl, Mll, dl))
 
-    def run(self, g, xs, max_iterations: int, tol: float):
+    def run(self, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float) -> LMRun:
         """Levenberg–Marquardt on the global and local parameters together, with the local
         ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
         step of their own (they enter the residuals linearly, so
@@ -162,8 +132,7 @@ class LMFit:
         ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
         doubled, then redoubled, on a failed step). Convergence is judged on the undamped
         Gauss–Newton step (Newton decrement), not on the damped one; a stop in single
-        precision switches to double-precision sensitivities and goes on. Returns (g, loc, cost history, converged,
-        reason, iterations)."""
+        precision switches to double-precision sensitivities and goes on."""
         P = self.P
         V = P.simulate(g, xs)[2]
         if not np.all(np.isfinite(V)):
@@ -235,4 +204,4 @@ class LMFit:
                 # curvature of ~1e-7 only (the weakest of the shipped model is ~1e-8): every
                 # stop is confirmed, and the iteration finished, in double precision
                 precise, since, lam, nu = True, len(history) - 1, min(lam, 1e-3), 2.0
-        return g, xs, history, converged, reason, it
+        return LMRun(g, xs, history, converged, reason, it)

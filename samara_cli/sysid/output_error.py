@@ -81,17 +81,24 @@ control problems", IFAC 1984 (multiple shooting).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
 from samara_cli.sysid.oe_bounds import final_bounds
 from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
-from samara_cli.sysid.oe_solver import LMFit as _Fit
+from samara_cli.sysid.oe_solver import LMFit, LMRun
+from samara_cli.sysid.options import OEOptions
+from samara_cli.sysid.result import ResidualModelInfo, SolverStage
 from samara_cli.sysid.statespace import Structure
 
-__all__ = ["OEResult", "output_error", "predict", "segment_length", "split_segments"]
+__all__ = ["OEOptions", "OEResult", "Prediction", "output_error", "predict", "segment_length", "split_segments"]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: iterations from each starting point before the most likely one is continued
 RACE_ITERATIONS = 3
@@ -111,7 +118,7 @@ class OEResult:
     cov_colored_all_lags : ndarray
         The correction with SIDPAC's raw residual autocorrelation over all lags (biased low for
         short records; for comparison).
-    noise_model : dict
+    noise_model : ResidualModelInfo
         The residual model of the correction (:meth:`samara_cli.sysid.oe_bounds.ResidualModel.summary`).
     n_structural : int
     segments : list of (record, start, stop)
@@ -136,50 +143,49 @@ class OEResult:
     reason : str
     segment_samples : int
         Segment length of the final stage (the longest record when whole records are used).
-    stages : list of dict
-        ``{"segment_samples", "segments", "iterations", "converged", "reason", "cost"}`` per
-        stage of the continuation.
+    stages : list of SolverStage
+        Per stage of the continuation.
     warnings : list of str
     """
 
-    names: tuple
-    theta: np.ndarray
-    cov: np.ndarray
-    cov_colored: np.ndarray
+    names: tuple[str, ...]
+    theta: FloatArray
+    cov: FloatArray
+    cov_colored: FloatArray
     n_structural: int
-    segments: list
-    x0: np.ndarray
-    bias: np.ndarray
-    out_bias: np.ndarray
-    R: np.ndarray
-    states: list
-    outputs: list
-    residuals: list
+    segments: list[tuple[int, int, int]]
+    x0: FloatArray
+    bias: FloatArray
+    out_bias: FloatArray
+    R: FloatArray
+    states: list[FloatArray]
+    outputs: list[FloatArray]
+    residuals: list[FloatArray]
     iterations: int
     cost: float
-    cost_history: list
+    cost_history: list[float]
     converged: bool
     reason: str
     segment_samples: int = 0
-    stages: list = field(default_factory=list)
-    x0_boundary: np.ndarray | None = None
-    warnings: list = field(default_factory=list)
-    cov_colored_all_lags: np.ndarray | None = None
-    noise_model: dict = field(default_factory=dict)
+    stages: list[SolverStage] = field(default_factory=list)
+    x0_boundary: FloatArray | None = None
+    warnings: list[str] = field(default_factory=list)
+    cov_colored_all_lags: FloatArray | None = None
+    noise_model: ResidualModelInfo | None = None
 
     @property
-    def se(self) -> np.ndarray:
+    def se(self) -> FloatArray:
         return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
 
     @property
-    def se_colored(self) -> np.ndarray:
+    def se_colored(self) -> FloatArray:
         return np.sqrt(np.maximum(np.diag(self.cov_colored), 0.0))
 
 
-def segment_length(A: np.ndarray, dt: float, max_growth: float = 10.0, min_samples: int = 10) -> int | None:
+def segment_length(A: npt.ArrayLike, dt: float, max_growth: float = 10.0, min_samples: int = 10) -> int | None:
     """Longest segment (samples) over which the fastest unstable mode of A grows by at most
     ``max_growth``; None when A has no growing mode (whole records are used)."""
-    lam = np.linalg.eigvals(A)
+    lam = np.linalg.eigvals(np.asarray(A, dtype=np.float64))
     sigma = float(np.max(lam.real)) if len(lam) else 0.0
     if not np.isfinite(sigma):
         return int(min_samples)
@@ -188,34 +194,33 @@ def segment_length(A: np.ndarray, dt: float, max_growth: float = 10.0, min_sampl
     return max(int(min_samples), int(np.floor(np.log(max_growth) / sigma / dt)) + 1)
 
 
-def _names(st: Structure, nrec: int) -> tuple:
+def _names(st: Structure, nrec: int) -> tuple[str, ...]:
     out = list(st.names)
     out += [f"bias_{st.states[i]}@{r}" for r in range(nrec) for i in st.bias_states]
     out += [f"bias_y_{st.outputs[j]}@{r}" for r in range(nrec) for j in st.bias_outputs]
     return tuple(out)
 
-
-
-def _problem(st, dt, inputs, outputs, L, hold, observed, average, differenced, durations=None):
+def _problem(st: Structure, dt: float, inputs: list[FloatArray], outputs: list[FloatArray], L: int | None,
+             opts: OEOptions, observed: list[BoolArray] | None,
+             durations: Sequence[FloatArray | None] | None) -> SegmentProblem:
     segs = split_segments([len(z) for z in outputs], L)
-    return SegmentProblem(st, dt, inputs, outputs, segs, hold, observed, average, differenced, durations)
+    return SegmentProblem(st, dt, inputs, outputs, segs, opts.hold, observed, opts.average, opts.differenced,
+                          durations)
 
 
-def _carry_states(P_old: SegmentProblem, X_old: np.ndarray, P_new: SegmentProblem, g) -> np.ndarray:
+def _carry_states(P_old: SegmentProblem, X_old: FloatArray, P_new: SegmentProblem, g: FloatArray) -> FloatArray:
     """Local parameters of a new segmentation: the old fit's model states at its starts, and
     the best offsets of the differenced outputs."""
     per = P_old.per_record(X_old)
     return P_new.with_offsets(g, np.array([per[r][a] for r, a, _ in P_new.segments]))
 
 
-def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: np.ndarray,
-                 bias0: np.ndarray | None = None, out_bias0: np.ndarray | None = None,
-                 segment_samples: int | None = None, max_iterations: int = 50, tol: float = 1e-3,
-                 noise: str = "diagonal", x0: np.ndarray | None = None, hold: str = "zoh",
-                 observed: list | None = None, max_growth: float | None = None,
-                 start_segment_samples: int | None = None, min_segment_samples: int = 10,
-                 average: bool = False, differenced=None, starts: list | None = None,
-                 durations: list | None = None) -> OEResult:
+def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outputs: Sequence[npt.ArrayLike],
+                 theta0: npt.ArrayLike, options: OEOptions | None = None, *,
+                 bias0: npt.ArrayLike | None = None, out_bias0: npt.ArrayLike | None = None,
+                 x0: npt.ArrayLike | None = None, observed: Sequence[npt.ArrayLike] | None = None,
+                 durations: Sequence[FloatArray | None] | None = None,
+                 starts: Sequence[tuple[FloatArray, FloatArray]] = ()) -> OEResult:
     """Maximum-likelihood output-error estimate (see the module docstring).
 
     Parameters
@@ -229,41 +234,23 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
         Measured outputs per record.
     theta0 : ndarray (K,)
         Starting structural parameters (the equation-error estimates).
+    options : OEOptions, optional
+        Segments, iteration limit and tolerance, noise form, input hold, measurement model.
     bias0 : ndarray (R, n), optional
         Starting equation biases per record (entries of equations without bias ignored).
     out_bias0 : ndarray (R, q), optional
-    segment_samples : int, optional
-        Longest shooting segment (None: whole records).
-    max_iterations : int
-        Iteration limit of the final fit (each continuation stage gets half of it).
-    tol : float
-        Convergence when the undamped Gauss–Newton step is below ``tol`` standard deviations.
-    noise : {"diagonal", "full"}
-        Form of the residual covariance R.
     x0 : ndarray (S, n), optional
         Starting initial states of the first fit's segments (default: least squares from the
         first observed sample of each segment).
-    hold : {"zoh", "linear", "cubic", "parabolic"}
-        Input between samples (:func:`samara_cli.sysid.statespace.discretize`).
-    average : bool
-        Samples are interval means (:mod:`samara_cli.sysid.oe_problem`).
-    differenced : sequence of bool (q,), optional
-        Outputs whose noise is differenced (whitened by running sums).
+    observed : list of ndarray of bool (N_r,), optional
+        Samples whose outputs are measurements (default: all). Unobserved samples (e.g. a
+        missing revolution interpolated on the grid) are simulated but carry no residual.
     durations : list of ndarray (N_r,), optional
         Averaged data: the true length of every interval, s (corrected to first order, see
         :meth:`samara_cli.sysid.oe_problem.SegmentProblem.simulate`).
     starts : list of (theta, bias), optional
         Other starting points: the first fit is run from each and from ``theta0``, and the one
         of highest likelihood is continued.
-    observed : list of ndarray of bool (N_r,), optional
-        Samples whose outputs are measurements (default: all). Unobserved samples (e.g. a
-        missing revolution interpolated on the grid) are simulated but carry no residual.
-    max_growth : float, optional
-        Segments follow the estimate: at most ``segment_length(A(θ̂), dt, max_growth)`` samples.
-    start_segment_samples : int, optional
-        Continuation: the first fit on segments this short, then doubled up to the target.
-    min_segment_samples : int
-        Shortest segment the growth rule may ask for.
 
     Returns
     -------
@@ -274,14 +261,18 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
     IdentificationError
         Too few samples, or the starting model cannot be simulated (diverges).
     """
+    opts = options or OEOptions()
+    segment_samples, max_iterations, tol = opts.segment_samples, opts.max_iterations, opts.tol
+    max_growth, start_segment_samples, min_segment_samples = (opts.max_growth, opts.start_segment_samples,
+                                                               opts.min_segment_samples)
     nrec = len(inputs)
-    inputs = [np.asarray(u, float).reshape(len(u), -1) for u in inputs]
-    outputs = [np.asarray(z, float).reshape(len(z), -1) for z in outputs]
-    observed = None if observed is None else [np.asarray(o, bool) for o in observed]
+    ins = [np.asarray(u, float).reshape(len(np.asarray(u)), -1) for u in inputs]
+    outs = [np.asarray(z, float).reshape(len(np.asarray(z)), -1) for z in outputs]
+    obs = None if observed is None else [np.asarray(o, bool) for o in observed]
     n, q = st.n, st.q
-    longest = max(len(z) for z in outputs)
+    longest = max(len(z) for z in outs)
 
-    def target(g) -> int:
+    def target(g: FloatArray) -> int:
         L = int(segment_samples) if segment_samples else longest
         if max_growth:
             A = st.matrices(g[:len(st.names)])[0]
@@ -289,15 +280,14 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
             L = min(L, Lg) if Lg else L
         return max(1, min(L, longest))
 
-    full = noise == "full"
-    Zall = np.concatenate(outputs)
+    full = opts.noise == "full"
+    Zall = np.concatenate(outs)
     floor = 1e-24 * np.maximum(np.mean(Zall ** 2, axis=0), 1e-300)
     # starting global parameters
-    args = (hold, observed, average, differenced, durations)
-    P0 = _problem(st, dt, inputs, outputs, longest, *args)
+    P0 = _problem(st, dt, ins, outs, longest, opts, obs, durations)
     c0 = np.zeros((nrec, q)) if out_bias0 is None else np.asarray(out_bias0, float)
 
-    def pack(theta, bias):
+    def pack(theta: npt.ArrayLike, bias: npt.ArrayLike | None) -> FloatArray:
         g = np.zeros(P0.Kg)
         g[:P0.K] = theta
         b0 = np.zeros((nrec, n)) if bias is None else np.asarray(bias, float)
@@ -308,56 +298,60 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
         return g
 
     g = pack(theta0, bias0)
-    candidates = [g] + [pack(t, b) for t, b in (starts or [])]
+    candidates = [g] + [pack(t, b) for t, b in starts]
 
     L_final = min(target(gc) for gc in candidates)      # the most unstable start decides
     L = L_final if not start_segment_samples else min(int(start_segment_samples), L_final)
-    P = _problem(st, dt, inputs, outputs, L, *args)
+    P = _problem(st, dt, ins, outs, L, opts, obs, durations)
     nparam = P.Kg + P.S * P.nl
     if P.N * q <= nparam:
         raise IdentificationError(f"output error: {P.N * q} measurements for {nparam} parameters "
                                   f"({P.S} segments with their initial states): too few samples")
-    stages, total_it, shrinks = [], 0, 0
+    stages: list[SolverStage] = []
+    total_it, shrinks, chosen = 0, 0, 0
     warnings: list[str] = []
     first = True
+    x0a = None if x0 is None else np.asarray(x0, float)
     while True:
         final = L >= L_final
-        fit = _Fit(P, full, floor)
+        fit = LMFit(P, full, floor)
         budget = max_iterations if final else max(5, max_iterations // 2)
         stol = tol if final else max(tol, 0.1)
         if first and len(candidates) > 1:
             # a few iterations from every starting point; the most likely one goes on
-            best = None
+            best: LMRun | None = None
             for k, gc in enumerate(candidates):
-                xc = P.initial_states(gc) if x0 is None else P.with_offsets(gc, np.asarray(x0, float))
+                xc = P.initial_states(gc) if x0a is None else P.with_offsets(gc, x0a)
                 try:
                     res = fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
                 except IdentificationError:
                     continue
-                total_it += res[5]
-                if best is None or res[2][-1] < best[2][-1]:
+                total_it += res.iterations
+                if best is None or res.cost < best.cost:
                     best, chosen = res, k
             if best is None:
                 raise IdentificationError("output error: every starting model diverges in simulation "
                                           "(unstable over the segments used); use shorter segments (--segment)")
-            g, xs, history, converged, reason, it = best
-            if not converged and best[5] < budget:
-                g, xs, more, converged, reason, it2 = fit.run(g, xs, budget - best[5], stol)
-                history, it = history + more[1:], it + it2
-                total_it += it2
+            run = best
+            if not best.converged and best.iterations < budget:
+                more = fit.run(best.theta, best.local, budget - best.iterations, stol)
+                run = LMRun(more.theta, more.local, best.history + more.history[1:], more.converged, more.reason,
+                            best.iterations + more.iterations)
+                total_it += more.iterations
             first = False
         elif first:
             chosen = 0
-            xs = P.initial_states(g) if x0 is None else P.with_offsets(g, np.asarray(x0, float))
-            g, xs, history, converged, reason, it = fit.run(g, xs, budget, stol)
-            total_it += it
+            xs = P.initial_states(g) if x0a is None else P.with_offsets(g, x0a)
+            run = fit.run(g, xs, budget, stol)
+            total_it += run.iterations
             first = False
         else:
-            g, xs, history, converged, reason, it = fit.run(g, xs, budget, stol)
-            total_it += it
-        stages.append({"segment_samples": int(P.L), "segments": int(P.S), "iterations": int(it),
-                       "converged": bool(converged), "reason": reason, "cost": float(history[-1]),
-                       **({"start": int(chosen)} if len(stages) == 0 else {})})
+            run = fit.run(g, xs, budget, stol)
+            total_it += run.iterations
+        g, xs, history, converged, reason = run.theta, run.local, run.history, run.converged, run.reason
+        stages.append(SolverStage(segment_samples=int(P.L), segments=int(P.S), iterations=int(run.iterations),
+                                  converged=bool(converged), reason=reason, cost=float(history[-1]),
+                                  start=int(chosen) if len(stages) == 0 else None))
         new_target = target(g)
         if final and (new_target >= 0.8 * L or shrinks >= 2):
             break
@@ -368,7 +362,7 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
             L_final = new_target
             L = min(2 * L, L_final)
         X = P.simulate(g, xs, boundary=True)[0]
-        P_new = _problem(st, dt, inputs, outputs, L, *args)
+        P_new = _problem(st, dt, ins, outs, L, opts, obs, durations)
         xs = _carry_states(P, X, P_new, g)
         P = P_new
     # final statistics at the estimate
@@ -383,33 +377,37 @@ def output_error(st: Structure, dt: float, inputs: list, outputs: list, theta0: 
                     outputs=P.per_record(Y), residuals=res_list, iterations=total_it, cost=history[-1],
                     cost_history=history, converged=converged, reason=reason, segment_samples=int(P.L),
                     stages=stages, warnings=warnings, cov_colored_all_lags=cov_all,
-                    noise_model=noise_model.summary())
+                    noise_model=noise_model.summary(
+                        "; the corrected bounds use its autocovariance over all lags"))
 
 
-def predict(st: Structure, dt: float, inputs: list, outputs: list, theta: np.ndarray,
-            bias: np.ndarray | None = None, out_bias: np.ndarray | None = None,
-            segment_samples: int | None = None, x0: np.ndarray | None = None, hold: str = "zoh",
-            average: bool = False, differenced=None, durations: list | None = None):
-    """Simulate a model over the records' segments, each started from the state that best
-    matches its first measured sample (least squares through C), or from ``x0`` (S, n).
-    ``average``, ``differenced``, ``durations``: as :func:`output_error`.
+@dataclass(frozen=True)
+class Prediction:
+    """Simulated model states (N_r, n) and outputs (N_r, q) per record (NaN where the
+    simulation overflows)."""
 
-    Returns
-    -------
-    states, outputs : list of ndarray per record, (N_r, n) and (N_r, q); NaN where the
-    simulation overflows.
-    """
+    states: list[FloatArray]
+    outputs: list[FloatArray]
+
+
+def predict(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outputs: Sequence[npt.ArrayLike],
+            theta: npt.ArrayLike, options: OEOptions | None = None, *, bias: npt.ArrayLike | None = None,
+            out_bias: npt.ArrayLike | None = None, x0: npt.ArrayLike | None = None,
+            durations: Sequence[FloatArray | None] | None = None) -> Prediction:
+    """Simulate a model over the records' segments (``options.segment_samples``, its hold and
+    measurement model, as :func:`output_error`), each started from the state that best matches
+    its first measured sample (least squares through C), or from ``x0`` (S, n)."""
+    opts = options or OEOptions()
     nrec = len(inputs)
-    inputs = [np.asarray(u, float).reshape(len(u), -1) for u in inputs]
-    outputs = [np.asarray(z, float).reshape(len(z), -1) for z in outputs]
-    P = _problem(st, dt, inputs, outputs, segment_samples, hold, None, average, differenced, durations)
+    ins = [np.asarray(u, float).reshape(len(np.asarray(u)), -1) for u in inputs]
+    outs = [np.asarray(z, float).reshape(len(np.asarray(z)), -1) for z in outputs]
+    P = _problem(st, dt, ins, outs, opts.segment_samples, opts, None, durations)
     b = np.zeros((nrec, st.n)) if bias is None else np.asarray(bias, float)
     c = np.zeros((nrec, st.q)) if out_bias is None else np.asarray(out_bias, float)
     g = np.concatenate([np.asarray(theta, float), b[:, list(st.bias_states)].ravel(),
                         c[:, list(st.bias_outputs)].ravel()])
-    if x0 is None:
-        x0 = P.initial_states(g)
-    X, Y, _ = P.simulate(g, x0)
+    loc = P.initial_states(g) if x0 is None else np.asarray(x0, float)
+    X, Y, _ = P.simulate(g, loc)
     X = np.where(np.isfinite(X), X, np.nan)
     Y = np.where(np.isfinite(Y), Y, np.nan)
-    return P.per_record(X), P.per_record(Y)
+    return Prediction(P.per_record(X), P.per_record(Y))

@@ -23,31 +23,9 @@ residual autocorrelation of the colored-residual correction, are defined per sam
    columns or the steps) and output error corrects for it to first order, whereas interpolating interval means onto shifted instants filters
    them with a time-varying filter (halfway between two revolutions a 3 Hz component at
    10 revolutions/s by cos(πf·dt) ≈ 0.6).
-3. **Derivatives** (equation error left sides for state equations), two methods:
 
-   - ``"savgol5"`` (default): SIDPAC's local smoothed derivative, which is the 5-point
-     quadratic Savitzky–Golay derivative (-2, -1, 0, 1, 2)/(10 dt) in the interior; at the two
-     ends of a record the quadratic fitted to the first/last 5 points is differentiated
-     (what ``scipy.signal.savgol_filter(x, 5, 2, deriv=1, mode="interp")`` computes; written
-     out here to avoid importing scipy.signal, ~1-2 s).
-   - ``"fourier"``: global Fourier smoothing (Morelli): the line through the two end points is
-     removed, the remainder is expanded in a sine series (DST-I), truncated at
-     ``fourier_cutoff_hz`` (default a quarter of the sampling rate, half the Nyquist
-     frequency), differentiated term by term (DCT-I) and the line's slope added back. Less
-     accurate within a few samples of the record ends (the odd extension has a kink there).
-
-4. **Matched regressors** (:func:`matched_values`). A smoothed derivative is not the
-   derivative at the sample: the 5-point derivative is 0.2 × the central difference over ±1
-   sample plus 0.8 × the one over ±2, and a central difference over ±h is *exactly* the mean
-   of ẋ over that window. So ẋ = Ax + Bu holds exactly between the derivative and the same
-   window means of x and u; those are formed by Simpson's rule, weights
-   (1/15, 3/10, 4/15, 3/10, 1/15) (exact for cubics; at the ends the 5-point quadratic's
-   value, matching its derivative there). For the Fourier method the matched regressor is
-   the same truncated series. Regressing the smoothed derivative on raw regressors instead
-   (SIDPAC's ``lesq`` on ``deriv`` output) mismatches them above a fraction of the sampling
-   rate: at 3 Hz with 8 samples/s the 5-point derivative keeps −11 % of the slope while a raw
-   regressor keeps all of it, which biases the estimates; the matched regressors also carry
-   less noise (variance × 0.27).
+3. **Derivatives** of the states (equation error left sides) and the regressors matched to
+   them: :mod:`samara_cli.sysid.derivative`.
 
 References
 ----------
@@ -58,16 +36,27 @@ Morelli, E. A., SIDPAC ``deriv.m`` (local smoothed derivative) and ``smoo.m``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError, InputError
+from samara_cli.sysid.derivative import DERIVATIVE_METHODS, matched_values, smoothed_derivative
+from samara_cli.sysid.result import DataInfo, RecordInfo
+
+if TYPE_CHECKING:
+    from samara_cli.sysid.model_types import Model
+    from samara_cli.table import Table
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 UNIFORM_RTOL = 1e-6
 #: averaged data: a row step within this fraction of k·dt is k consecutive intervals
 CELL_RTOL = 0.05
-DERIVATIVE_METHODS = ("savgol5", "fourier")
 
 
 @dataclass(frozen=True)
@@ -93,7 +82,7 @@ class Record:
     n_raw : int
         Usable rows before resampling.
     smoothed : dict of str -> ndarray (N,)
-        Every model variable filtered to match its derivative (module docstring, point 4).
+        Every model variable filtered to match its derivative (:func:`~samara_cli.sysid.derivative.matched_values`).
     durations : ndarray (N,) or None
         Averaged data taken as consecutive intervals: each interval's true length, s (the
         grid takes them as dt; output error corrects to first order in the difference).
@@ -109,20 +98,16 @@ class Record:
 
     name: str
     source: int
-    t: np.ndarray
-    values: dict
-    outputs: dict
-    derivatives: dict
+    t: FloatArray
+    values: dict[str, FloatArray]
+    outputs: dict[str, FloatArray]
+    derivatives: dict[str, FloatArray]
     resampled: bool
     n_raw: int
-    observed: np.ndarray | None = None
-    smoothed: dict | None = None
-    durations: np.ndarray | None = None
-    moments: np.ndarray | None = None
-
-    def __post_init__(self):
-        if self.observed is None:
-            object.__setattr__(self, "observed", np.ones(len(self.t), dtype=bool))
+    observed: BoolArray
+    smoothed: dict[str, FloatArray] | None = None
+    durations: FloatArray | None = None
+    moments: FloatArray | None = None
 
     @property
     def n(self) -> int:
@@ -133,7 +118,16 @@ class Record:
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float("nan")
 
 
-def input_matrix(record: Record, model, hold: str) -> np.ndarray:
+@dataclass(frozen=True)
+class Prepared:
+    """What :func:`prepare_records` returns."""
+
+    records: list[Record]
+    info: DataInfo
+    warnings: tuple[str, ...]
+
+
+def input_matrix(record: Record, model: Model, hold: str) -> FloatArray:
     """The inputs of a record as output error takes them: (N, m) values, or for the
     ``"legendre"`` hold (N, 3m): the interval means, then the first and the second
     shifted-Legendre coefficients (:attr:`Record.moments`)."""
@@ -147,8 +141,8 @@ def input_matrix(record: Record, model, hold: str) -> np.ndarray:
     return np.concatenate([U, record.moments[:, 0], record.moments[:, 1]], axis=1)
 
 
-def find_runs(t: np.ndarray, valid: np.ndarray, max_gap_s: float,
-              record_id: np.ndarray | None = None) -> list[tuple[int, int]]:
+def find_runs(t: FloatArray, valid: BoolArray, max_gap_s: float,
+              record_id: npt.NDArray[np.generic] | None = None) -> list[tuple[int, int]]:
     """Index ranges ``[start, stop)`` of usable rows, split at invalid rows and time gaps.
 
     Parameters
@@ -178,176 +172,39 @@ def find_runs(t: np.ndarray, valid: np.ndarray, max_gap_s: float,
     return [(int(a), int(b)) for a, b in zip(starts[keep], stops[keep], strict=True)]
 
 
-def resample_linear(t: np.ndarray, values: np.ndarray, t_grid: np.ndarray) -> np.ndarray:
+def resample_linear(t: npt.ArrayLike, values: npt.ArrayLike, t_grid: npt.ArrayLike) -> FloatArray:
     """Linear interpolation of the columns of ``values`` (N, k) at ``t_grid`` (M,)."""
-    values = np.asarray(values, dtype=float)
-    out = np.empty((len(t_grid), values.shape[1]))
-    for j in range(values.shape[1]):  # over columns (a handful), not samples
-        out[:, j] = np.interp(t_grid, t, values[:, j])
+    va = np.asarray(values, dtype=np.float64)
+    ta, tg = np.asarray(t, dtype=np.float64), np.asarray(t_grid, dtype=np.float64)
+    out = np.empty((len(tg), va.shape[1]))
+    for j in range(va.shape[1]):  # over columns (a handful), not samples
+        out[:, j] = np.interp(tg, ta, va[:, j])
     return out
 
 
-def smoothed_derivative(x: np.ndarray, dt: float, method: str = "savgol5",
-                        cutoff_hz: float | None = None) -> np.ndarray:
-    """Smoothed numerical time derivative of the columns of ``x``.
-
-    Parameters
-    ----------
-    x : ndarray (N,) or (N, k)
-        Uniformly sampled signals, N >= 5.
-    dt : float
-        Sample interval, s.
-    method : {"savgol5", "fourier"}
-        See the module docstring.
-    cutoff_hz : float, optional
-        Fourier method only: highest frequency kept, Hz (default ``0.25/dt``).
-
-    Returns
-    -------
-    ndarray, same shape as ``x``: derivative, unit/s.
-    """
-    x = np.asarray(x, dtype=float)
-    one = x.ndim == 1
-    X = x[:, None] if one else x
-    n = X.shape[0]
-    if n < 5:
-        raise IdentificationError(f"a record of {n} samples is too short to differentiate (needs 5)")
-    if method == "savgol5":
-        d = _savgol5_derivative(X, dt)
-    elif method == "fourier":
-        d = _fourier_derivative(X, dt, cutoff_hz if cutoff_hz is not None else 0.25 / dt)
-    else:
-        raise ValueError(f"unknown derivative method {method!r}")
-    return d[:, 0] if one else d
-
-
-# 5-point quadratic least squares on x = -2..2: slope b = sum(x y)/10, curvature
-# c = sum((x^2 - 2) y)/14; p'(x) = b + 2 c x
-_WB = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) / 10.0
-_WC = np.array([2.0, -1.0, -2.0, -1.0, 2.0]) / 14.0
-
-
-def _savgol5_derivative(X: np.ndarray, dt: float) -> np.ndarray:
-    """Quadratic 5-point Savitzky–Golay derivative; the end points use the quadratic fitted
-    to the first (last) 5 points (as ``scipy.signal.savgol_filter(mode="interp")``)."""
-    d = np.empty_like(X)
-    d[2:-2] = (-2.0 * X[:-4] - X[1:-3] + X[3:-1] + 2.0 * X[4:]) / (10.0 * dt)
-    head, tail = X[:5], X[-5:]
-    for i, x in ((0, -2.0), (1, -1.0)):
-        d[i] = (_WB + 2.0 * x * _WC) @ head / dt
-    for i, x in ((-2, 1.0), (-1, 2.0)):
-        d[i] = (_WB + 2.0 * x * _WC) @ tail / dt
-    return d
-
-
-#: 5-point matched (Simpson) window-mean weights, interior (see the module docstring)
-_WM = np.array([1.0 / 15.0, 0.3, 4.0 / 15.0, 0.3, 1.0 / 15.0])
-
-
-def matched_values(x: np.ndarray, dt: float, method: str = "savgol5", cutoff_hz: float | None = None) -> np.ndarray:
-    """Values of the columns of ``x`` filtered to match :func:`smoothed_derivative` (module
-    docstring, point 4): same shape as ``x``."""
-    x = np.asarray(x, dtype=float)
-    one = x.ndim == 1
-    X = x[:, None] if one else x
-    if len(X) < 5:
-        raise IdentificationError(f"a record of {len(X)} samples is too short to differentiate (needs 5)")
-    if method == "savgol5":
-        out = np.empty_like(X)
-        out[2:-2] = _WM[0] * (X[:-4] + X[4:]) + _WM[1] * (X[1:-3] + X[3:-1]) + _WM[2] * X[2:-2]
-        xs = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
-        for i, p in ((0, -2.0), (1, -1.0)):
-            out[i] = (0.2 + p * _WB + (p * p - 2.0) * _WC) @ X[:5]
-        for i, p in ((-2, 1.0), (-1, 2.0)):
-            out[i] = (0.2 + p * _WB + (p * p - 2.0) * _WC) @ X[-5:]
-        del xs
-    elif method == "fourier":
-        out = _fourier_smooth(X, dt, cutoff_hz if cutoff_hz is not None else 0.25 / dt)
-    else:
-        raise ValueError(f"unknown derivative method {method!r}")
-    return out[:, 0] if one else out
-
-
-def _fourier_smooth(X: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
-    from scipy.fft import dst
-
-    n = X.shape[0]
-    T = (n - 1) * dt
-    i = np.arange(n)[:, None]
-    line = X[0] + (X[-1] - X[0]) * i / (n - 1)
-    b = dst((X - line)[1:-1], type=1, axis=0) / (n - 1)
-    k = np.arange(1, n - 1)[:, None]
-    b = np.where(k / (2.0 * T) <= cutoff_hz, b, 0.0)
-    out = line.copy()
-    out[1:-1] += dst(b, type=1, axis=0) / 2.0
-    return out
-
-
-def _fourier_derivative(X: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
-    from scipy.fft import dct, dst
-
-    n = X.shape[0]
-    T = (n - 1) * dt
-    i = np.arange(n)[:, None]
-    slope = (X[-1] - X[0]) / T
-    D = X - (X[0] + (X[-1] - X[0]) * i / (n - 1))
-    # D[0] = D[-1] = 0: sine series D_i = sum_k b_k sin(pi k i / (n-1)), k = 1..n-2
-    b = dst(D[1:-1], type=1, axis=0) / (n - 1)
-    k = np.arange(1, n - 1)[:, None]
-    freq = k / (2.0 * T)                      # Hz of each sine term
-    b = np.where(freq <= cutoff_hz, b, 0.0)
-    c = np.zeros_like(X)
-    c[1:-1] = b * (np.pi * k / T)
-    # sum_k c_k cos(pi k i/(n-1)) = DCT-I(c)/2 with c_0 = c_{n-1} = 0
-    return dct(c, type=1, axis=0) / 2.0 + slope
-
-
-def _table_name(names: list[str] | None, i: int) -> str:
+def _table_name(names: Sequence[str] | None, i: int) -> str:
     return names[i] if names and i < len(names) else f"table{i}"
 
 
-def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: float = 1.5,
-                    min_record_samples: int = 10, derivative: str = "savgol5",
-                    fourier_cutoff_hz: float | None = None,
-                    names: list[str] | None = None) -> tuple[list[Record], dict]:
-    """Cut the tables into records on one uniform grid and differentiate the states.
+@dataclass(frozen=True)
+class _Run:
+    """A run of usable rows of one table (before the grid): time, model variables, outputs,
+    interval lengths (NaN where unknown) and Legendre moments (or None)."""
 
-    Parameters
-    ----------
-    tables : list of Table
-        Data tables holding the model's columns (``model.columns``) and its time column.
-    model : Model
-    dt_s : float, optional
-        Grid interval, s (default: the median sample interval of the usable rows).
-    max_gap : float
-        A time step above ``max_gap`` × the table's median step splits a record.
-    min_record_samples : int
-        Shorter records are dropped (with a warning).
-    derivative, fourier_cutoff_hz
-        See :func:`smoothed_derivative`.
-    names : list of str, optional
-        Table names for record names and messages.
+    table: int
+    table_name: str
+    t: FloatArray
+    V: FloatArray
+    Y: FloatArray
+    T: FloatArray
+    M: FloatArray | None
 
-    Returns
-    -------
-    records : list of Record
-    info : dict
-        ``{"dt_s", "method", "warnings": [...], "records": [...]}`` for model.json.
 
-    Raises
-    ------
-    InputError
-        A table lacks a column the model needs, or its time is not increasing.
-    IdentificationError
-        No usable record is left.
-    """
-    if derivative not in DERIVATIVE_METHODS:
-        raise ValueError(f"derivative must be one of {DERIVATIVE_METHODS}")
-    variables = list(model.variables())
-    out_names = [o.name for o in model.outputs]
-    warnings: list[str] = []
-    runs: list[tuple] = []
-    steps: list[np.ndarray] = []
+def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: float,
+          names: Sequence[str] | None, warnings: list[str]) -> tuple[list[_Run], dict[str, bool]]:
+    """The runs of usable rows of every table (:func:`find_runs`), and which variables are NaN
+    in every row of every table."""
+    runs: list[_Run] = []
     all_nan: dict[str, bool] = {}
     for ti, table in enumerate(tables):
         tname = _table_name(names, ti)
@@ -360,7 +217,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
                              f"{model.name!r} (has: {', '.join(table.names)})", tname)
         t = np.asarray(table[model.time], dtype=float)
         mcols = [model.moments[u][k] for k in (0, 1) for u in model.inputs] \
-            if model.inputs and all(u in getattr(model, "moments", {}) for u in model.inputs) else []
+            if model.inputs and all(u in model.moments for u in model.inputs) else []
         M = np.column_stack([np.asarray(table[c], dtype=float) for c in mcols]) \
             if mcols and all(c in table for c in mcols) else None
         V = np.column_stack([np.asarray(table[model.column(v)], dtype=float) for v in variables]) \
@@ -370,7 +227,7 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         valid = np.isfinite(t) & np.isfinite(V).all(axis=1) & np.isfinite(Y).all(axis=1)
         for j, v in enumerate(variables):
             all_nan[v] = all_nan.get(v, True) and not np.isfinite(V[:, j]).any()
-        interval = getattr(model, "interval", None)
+        interval = model.interval
         if interval and all(c in table for c in interval):
             T = np.asarray(table[interval[1]], dtype=float) - np.asarray(table[interval[0]], dtype=float)
             T = np.where(np.isfinite(T) & (T > 0), T, np.nan)
@@ -387,19 +244,13 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         med = float(np.median(np.diff(tv)))
         rid = np.asarray(table[model.record]) if model.record else None
         for a, b in find_runs(t, valid, max_gap * med, rid):
-            runs.append((ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b]))
-            if b - a > 1:
-                steps.append(np.diff(t[a:b]))
-    if not runs:
-        empty = [v for v, e in all_nan.items() if e]
-        if empty and len(empty) < len(variables):
-            raise IdentificationError(
-                f"no usable rows: column {model.column(empty[0])!r} ({empty[0]}) is NaN in every row"
-                + (" (no theta0 in this flight? give samara ingest --inputs)" if "theta0" in empty[0] else ""))
-        raise IdentificationError("no usable rows: every row has a NaN in a column the model needs"
-                                  " (are the perturbations d_* all NaN, i.e. no steady segment?)")
-    # a state that never varies, or an input with no excitation, cannot be identified
-    Vall = np.concatenate([r[3] for r in runs])
+            runs.append(_Run(ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b]))
+    return runs, all_nan
+
+
+def _check_excitation(runs: Sequence[_Run], model: Model, variables: list[str]) -> None:
+    """A state that never varies, or an input with no excitation, cannot be identified."""
+    Vall = np.concatenate([r.V for r in runs])
     for j, v in enumerate(variables):
         col = Vall[:, j]
         if v in model.inputs and np.max(np.abs(col)) < 1e-9:
@@ -409,119 +260,201 @@ def prepare_records(tables: list, model, dt_s: float | None = None, max_gap: flo
         if v in model.states and np.ptp(col) == 0.0:
             raise IdentificationError(f"state {v!r} (column {model.column(v)!r}) never varies: "
                                       "its equation cannot be identified")
-    cells = getattr(model, "sampling", "sample") == "average"
+
+
+def _grid_interval(runs: Sequence[_Run], dt_s: float | None, cells: bool) -> float:
+    """The grid interval: ``dt_s``, else the median step (averaged data: the mean length of
+    single intervals, so that N intervals of the model span what N rows span)."""
+    steps = [np.diff(r.t) for r in runs if len(r.t) > 1]
     dt = float(dt_s) if dt_s is not None else float(np.median(np.concatenate(steps))) if steps else float("nan")
     if cells and dt_s is None and steps:
-        # the mean length of single intervals: N intervals of the model span what N rows span
         allsteps = np.concatenate(steps)
         single = allsteps[np.abs(allsteps - dt) <= CELL_RTOL * dt]
         dt = float(np.mean(single)) if len(single) else dt
     if not np.isfinite(dt) or dt <= 0:
         raise IdentificationError("cannot determine a sample interval (every record has one sample)")
+    return dt
+
+
+@dataclass(frozen=True)
+class _Gridded:
+    """A run on the uniform grid (:func:`_to_grid`)."""
+
+    t: FloatArray
+    V: FloatArray
+    Y: FloatArray
+    resampled: bool
+    observed: BoolArray
+    durations: FloatArray | None
+    moments: FloatArray | None
+    inserted: int
+
+
+def _to_grid(run: _Run, dt: float, cells: bool) -> _Gridded:
+    """A run on the grid ``t0 + k dt`` (module docstring, point 2)."""
+    t, V, Y, T, M = run.t, run.V, run.Y, run.T, run.M
+    d = np.diff(t)
+    k = np.rint(d / dt).astype(int) if len(d) else np.zeros(0, dtype=int)
+    if cells and np.all(k >= 1) and np.all(np.abs(d - k * dt) <= CELL_RTOL * dt * np.maximum(k, 1)):
+        # consecutive intervals: one grid sample per row, missing intervals inserted
+        idx = np.concatenate([[0], np.cumsum(k)])
+        grid = np.arange(idx[-1] + 1)
+        tg = np.interp(grid, idx, t)
+        # each interval's length: the table's (start, end), else the mean of the steps to
+        # its neighbours; inserted intervals dt
+        Tk = T.copy()
+        if len(t) > 1 and not np.all(np.isfinite(Tk)):
+            step = np.diff(t) / k
+            est = np.concatenate([[step[0]], 0.5 * (step[:-1] + step[1:]), [step[-1]]])
+            Tk = np.where(np.isfinite(Tk), Tk, est)
+        dur = np.full(len(grid), dt)
+        dur[idx] = Tk
+        mom = None
+        if M is not None and np.isfinite(M).all():
+            flat = np.zeros((len(grid), M.shape[1]))
+            flat[idx] = M
+            mom = flat.reshape(len(grid), 2, -1)
+        return _Gridded(tg, resample_linear(idx, V, grid), resample_linear(idx, Y, grid), bool(np.any(k > 1)),
+                        np.isin(grid, idx), dur, mom, int(np.sum(k - 1)))
+    if len(d) and np.all(np.abs(d - dt) <= UNIFORM_RTOL * dt):
+        return _Gridded(t, V, Y, False, np.ones(len(t), dtype=bool), None, None, 0)
+    m = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
+    tg = t[0] + dt * np.arange(m)
+    j = np.clip(np.searchsorted(t, tg, side="right"), 1, len(t) - 1)
+    return _Gridded(tg, resample_linear(t, V, tg), resample_linear(t, Y, tg), True,
+                    (t[j] - t[j - 1]) <= 1.5 * dt, None, None, 0)
+
+
+def _check_lost_excitation(records: Sequence[Record], model: Model, lost: FloatArray, min_samples: int,
+                           warnings: list[str]) -> None:
+    """The manoeuvre lost with the short records (dropouts in it): say so, the input
+    derivatives are then barely identified whatever their s.e. says."""
+    kept = np.array([np.sum((np.column_stack([r.values[u] for u in model.inputs])
+                             - np.mean(np.column_stack([r.values[u] for u in model.inputs]), axis=0)) ** 2, axis=0)
+                     for r in records]).sum(axis=0)
+    for j, u in enumerate(model.inputs):
+        params = ", ".join(t.name for eq in model.equations for t in eq.terms if t.regressor == u and t.estimated)
+        if lost[j] > 0 and kept[j] <= 1e-12 * lost[j]:
+            raise IdentificationError(
+                f"input {u!r} does not vary in the records long enough to use (the manoeuvre is in records "
+                f"shorter than {min_samples} samples, cut by missing revolutions?): cannot "
+                f"estimate {params or 'its derivatives'} (try --min-record or --max-gap 3)")
+        if lost[j] > kept[j]:
+            warnings.append(f"input {u!r}: the records too short to use held {lost[j] / (kept[j] + lost[j]):.0%}"
+                            f" of its variation (the manoeuvre was cut by missing revolutions?); the estimates of "
+                            f"{params} rest on what is left")
+
+
+def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = None, max_gap: float = 1.5,
+                    min_record_samples: int = 10, derivative: str = "savgol5",
+                    fourier_cutoff_hz: float | None = None,
+                    names: Sequence[str] | None = None) -> Prepared:
+    """Cut the tables into records on one uniform grid and differentiate the states.
+
+    Parameters
+    ----------
+    tables : list of Table
+        Data tables holding the model's columns (``model.columns``) and its time column.
+    model : Model
+    dt_s : float, optional
+        Grid interval, s (default: the median sample interval of the usable rows).
+    max_gap : float
+        A time step above ``max_gap`` × the table's median step splits a record.
+    min_record_samples : int
+        Shorter records are dropped (with a warning).
+    derivative, fourier_cutoff_hz
+        See :func:`~samara_cli.sysid.derivative.smoothed_derivative`.
+    names : list of str, optional
+        Table names for record names and messages.
+
+    Returns
+    -------
+    Prepared
+        The records, their description for model.json (:class:`~samara_cli.sysid.result.DataInfo`)
+        and the warnings.
+
+    Raises
+    ------
+    InputError
+        A table lacks a column the model needs, or its time is not increasing.
+    IdentificationError
+        No usable record is left.
+    """
+    if derivative not in DERIVATIVE_METHODS:
+        raise ValueError(f"derivative must be one of {DERIVATIVE_METHODS}")
+    variables = list(model.variables())
+    out_names = [o.name for o in model.outputs]
+    warnings: list[str] = []
+    runs, all_nan = _runs(tables, model, variables, max_gap, names, warnings)
+    if not runs:
+        empty = [v for v, e in all_nan.items() if e]
+        if empty and len(empty) < len(variables):
+            raise IdentificationError(
+                f"no usable rows: column {model.column(empty[0])!r} ({empty[0]}) is NaN in every row"
+                + (" (no theta0 in this flight? give samara ingest --inputs)" if "theta0" in empty[0] else ""))
+        raise IdentificationError("no usable rows: every row has a NaN in a column the model needs"
+                                  " (are the perturbations d_* all NaN, i.e. no steady segment?)")
+    _check_excitation(runs, model, variables)
+    cells = model.sampling == "average"
+    dt = _grid_interval(runs, dt_s, cells)
     state_idx = [variables.index(s) for s in model.states]
     input_idx = [variables.index(u) for u in model.inputs]
+    min_samples = max(min_record_samples, 5)
     records: list[Record] = []
     counts: dict[int, int] = {}
     n_cells_inserted = 0
     lost_excitation = np.zeros(len(input_idx))
-    for ti, tname, t, V, Y, T, M in runs:
-        d = np.diff(t)
-        k = np.rint(d / dt).astype(int) if len(d) else np.zeros(0, dtype=int)
-        if cells and np.all(k >= 1) and np.all(np.abs(d - k * dt) <= CELL_RTOL * dt * np.maximum(k, 1)):
-            # consecutive intervals: one grid sample per row, missing intervals inserted
-            idx = np.concatenate([[0], np.cumsum(k)])
-            grid = np.arange(idx[-1] + 1)
-            tg = np.interp(grid, idx, t)
-            Vg, Yg = resample_linear(idx, V, grid), resample_linear(idx, Y, grid)
-            obs = np.isin(grid, idx)
-            res = bool(np.any(k > 1))
-            n_cells_inserted += int(np.sum(k - 1))
-            # each interval's length: the table's (start, end), else the mean of the steps to
-            # its neighbours; inserted intervals dt
-            Tk = T.copy()
-            if len(t) > 1 and not np.all(np.isfinite(Tk)):
-                step = np.diff(t) / k
-                est = np.concatenate([[step[0]], 0.5 * (step[:-1] + step[1:]), [step[-1]]])
-                Tk = np.where(np.isfinite(Tk), Tk, est)
-            dur = np.full(len(grid), dt)
-            dur[idx] = Tk
-            mom = None
-            if M is not None and np.isfinite(M).all():
-                mom = np.zeros((len(grid), M.shape[1]))
-                mom[idx] = M
-                mom = mom.reshape(len(grid), 2, -1)
-        elif len(d) and np.all(np.abs(d - dt) <= UNIFORM_RTOL * dt):
-            mom = None
-            tg, Vg, Yg, res = t, V, Y, False
-            obs = np.ones(len(t), dtype=bool)
-            dur = None
-        else:
-            mom = None
-            m = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
-            tg = t[0] + dt * np.arange(m)
-            Vg, Yg, res = resample_linear(t, V, tg), resample_linear(t, Y, tg), True
-            j = np.clip(np.searchsorted(t, tg, side="right"), 1, len(t) - 1)
-            obs = (t[j] - t[j - 1]) <= 1.5 * dt
-            dur = None
-        k = counts.get(ti, 0)
-        counts[ti] = k + 1
-        rname = f"{tname}#{k}"
-        if len(tg) < max(min_record_samples, 5):
-            warnings.append(f"{rname}: record of {len(tg)} samples (t = {t[0]:.3f}..{t[-1]:.3f} s) is shorter "
-                            f"than {max(min_record_samples, 5)} samples, not used")
+    for run in runs:
+        g = _to_grid(run, dt, cells)
+        n_cells_inserted += g.inserted
+        k = counts.get(run.table, 0)
+        counts[run.table] = k + 1
+        rname = f"{run.table_name}#{k}"
+        if len(g.t) < min_samples:
+            warnings.append(f"{rname}: record of {len(g.t)} samples (t = {run.t[0]:.3f}..{run.t[-1]:.3f} s) is "
+                            f"shorter than {min_samples} samples, not used")
             if input_idx:
-                lost_excitation += np.sum((V[:, input_idx] - np.mean(V[:, input_idx], axis=0)) ** 2, axis=0)
+                Vi = run.V[:, input_idx]
+                lost_excitation += np.sum((Vi - np.mean(Vi, axis=0)) ** 2, axis=0)
             continue
-        xdot = smoothed_derivative(Vg[:, state_idx], dt, derivative, fourier_cutoff_hz) if state_idx else None
-        Vm = matched_values(Vg, dt, derivative, fourier_cutoff_hz) if state_idx and Vg.shape[1] else None
+        xdot = smoothed_derivative(g.V[:, state_idx], dt, derivative, fourier_cutoff_hz) if state_idx else None
+        Vm = matched_values(g.V, dt, derivative, fourier_cutoff_hz) if state_idx and g.V.shape[1] else None
         records.append(Record(
-            name=rname, source=ti, t=tg,
-            values={v: Vg[:, j] for j, v in enumerate(variables)},
-            outputs={o: Yg[:, j] for j, o in enumerate(out_names)},
+            name=rname, source=run.table, t=g.t,
+            values={v: g.V[:, j] for j, v in enumerate(variables)},
+            outputs={o: g.Y[:, j] for j, o in enumerate(out_names)},
             derivatives={s: xdot[:, j] for j, s in enumerate(model.states)} if xdot is not None else {},
-            resampled=res, n_raw=len(t), observed=obs, durations=dur, moments=mom,
-            smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None))
-    # the manoeuvre lost with the short records (dropouts in it): say so, the input derivatives
-    # are then barely identified whatever their s.e. says
+            resampled=g.resampled, n_raw=len(run.t), observed=g.observed, durations=g.durations,
+            moments=g.moments, smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None))
     if input_idx and records:
-        kept = np.array([np.sum((np.column_stack([r.values[u] for u in model.inputs])
-                                 - np.mean(np.column_stack([r.values[u] for u in model.inputs]), axis=0)) ** 2, axis=0)
-                         for r in records]).sum(axis=0)
-        for j, u in enumerate(model.inputs):
-            params = ", ".join(t.name for eq in model.equations for t in eq.terms if t.regressor == u and t.estimated)
-            if lost_excitation[j] > 0 and kept[j] <= 1e-12 * lost_excitation[j]:
-                raise IdentificationError(
-                    f"input {u!r} does not vary in the records long enough to use (the manoeuvre is in records "
-                    f"shorter than {max(min_record_samples, 5)} samples, cut by missing revolutions?): cannot "
-                    f"estimate {params or 'its derivatives'} (try --min-record or --max-gap 3)")
-            if lost_excitation[j] > kept[j]:
-                warnings.append(f"input {u!r}: the records too short to use held {lost_excitation[j] / (kept[j] + lost_excitation[j]):.0%}"
-                                f" of its variation (the manoeuvre was cut by missing revolutions?); the estimates of "
-                                f"{params} rest on what is left")
+        _check_lost_excitation(records, model, lost_excitation, min_samples, warnings)
     # a table that gave a single record: name it without the #0 suffix
     single = {ti for ti, c in counts.items() if c == 1}
     records = [r if r.source not in single else replace(r, name=r.name.rsplit("#", 1)[0]) for r in records]
     if not records:
         raise IdentificationError("no record is long enough: " + "; ".join(warnings))
-    info = {
-        "dt_s": dt,
-        "sampling": "average" if cells else "sample",
-        "grid": ("one sample per row: the rows are consecutive intervals (revolutions) of about dt, used as "
-                 f"intervals of exactly dt (within {CELL_RTOL:.0%}); missing intervals inserted by interpolation "
-                 f"({n_cells_inserted}), not counted as measurements by output error; other records resampled "
-                 "linearly") if cells else
-                "uniform; linear interpolation where the samples are not already uniform at dt",
-        "derivative": derivative,
-        "derivative_method": ("5-point quadratic Savitzky-Golay derivative (SIDPAC local smoothed derivative), "
-                              "end points from the quadratic fitted to the first/last 5 points")
-        if derivative == "savgol5" else
-        (f"global Fourier smoothing: endpoint line removed, sine series truncated at "
-         f"{fourier_cutoff_hz if fourier_cutoff_hz is not None else 0.25 / dt:g} Hz, differentiated term by term"),
-        "max_gap": max_gap,
-        "min_record_samples": min_record_samples,
-        "records": [{"name": r.name, "source": r.source, "t_start_s": float(r.t[0]), "t_end_s": float(r.t[-1]),
-                     "n": r.n, "n_raw": r.n_raw, "resampled": r.resampled,
-                     "unobserved": int(r.n - np.count_nonzero(r.observed))} for r in records],
-        "warnings": warnings,
-    }
-    return records, info
+    return Prepared(records, _data_info(records, model, dt, cells, n_cells_inserted, derivative, fourier_cutoff_hz,
+                                        max_gap, min_record_samples, len(tables), names), tuple(warnings))
+
+
+def _data_info(records: Sequence[Record], model: Model, dt: float, cells: bool, n_cells_inserted: int,
+               derivative: str, fourier_cutoff_hz: float | None, max_gap: float, min_record_samples: int,
+               n_tables: int, names: Sequence[str] | None) -> DataInfo:
+    """The description of the prepared data for model.json."""
+    grid = (("one sample per row: the rows are consecutive intervals (revolutions) of about dt, used as "
+             f"intervals of exactly dt (within {CELL_RTOL:.0%}); missing intervals inserted by interpolation "
+             f"({n_cells_inserted}), not counted as measurements by output error; other records resampled "
+             "linearly") if cells else
+            "uniform; linear interpolation where the samples are not already uniform at dt")
+    method = (("5-point quadratic Savitzky-Golay derivative (SIDPAC local smoothed derivative), "
+               "end points from the quadratic fitted to the first/last 5 points")
+              if derivative == "savgol5" else
+              (f"global Fourier smoothing: endpoint line removed, sine series truncated at "
+               f"{fourier_cutoff_hz if fourier_cutoff_hz is not None else 0.25 / dt:g} Hz, differentiated term by term"))
+    return DataInfo(
+        dt_s=dt, sampling="average" if cells else "sample", grid=grid, derivative=derivative,
+        derivative_method=method, max_gap=float(max_gap), min_record_samples=int(min_record_samples),
+        records=tuple(RecordInfo(name=r.name, source=r.source, t_start_s=float(r.t[0]), t_end_s=float(r.t[-1]),
+                                 n=r.n, n_raw=r.n_raw, resampled=r.resampled,
+                                 unobserved=int(r.n - np.count_nonzero(r.observed))) for r in records),
+        tables=tuple(_table_name(names, i) for i in range(n_tables)))

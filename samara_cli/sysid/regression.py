@@ -35,11 +35,15 @@ estimates with colored residuals", NASA CR-194893, 1994.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
+
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -63,13 +67,13 @@ class OLSResult:
         Condition number of the column-normalised regressor matrix.
     """
 
-    names: tuple
-    theta: np.ndarray
-    cov: np.ndarray
-    cov_colored: np.ndarray
+    names: tuple[str, ...]
+    theta: FloatArray
+    cov: FloatArray
+    cov_colored: FloatArray
     s2: float
-    residuals: np.ndarray
-    fitted: np.ndarray
+    residuals: FloatArray
+    fitted: FloatArray
     r2: float
     press: float
     pse: float
@@ -78,11 +82,11 @@ class OLSResult:
     condition: float
 
     @property
-    def se(self) -> np.ndarray:
+    def se(self) -> FloatArray:
         return np.sqrt(np.diag(self.cov))
 
     @property
-    def se_colored(self) -> np.ndarray:
+    def se_colored(self) -> FloatArray:
         return np.sqrt(np.diag(self.cov_colored))
 
     @property
@@ -90,11 +94,11 @@ class OLSResult:
         return float(np.sqrt(self.s2))
 
     @property
-    def xtx_inv(self) -> np.ndarray:
+    def xtx_inv(self) -> FloatArray:
         return self.cov / self.s2 if self.s2 > 0 else self.cov
 
 
-def _fft_len(n: int) -> int:
+def fft_length(n: int) -> int:
     """Smallest 2^a 3^b 5^c ≥ n (a fast length for numpy's pocketfft)."""
     best = 1 << max(0, int(n - 1).bit_length())
     p5 = 1
@@ -110,7 +114,7 @@ def _fft_len(n: int) -> int:
     return best
 
 
-def residual_autocorrelation(v: np.ndarray, bounds: list[tuple[int, int]] | None = None) -> np.ndarray:
+def residual_autocorrelation(v: FloatArray, bounds: list[tuple[int, int]] | None = None) -> FloatArray:
     """Biased auto/cross-correlation of residuals over all lags, by FFT.
 
     Parameters
@@ -137,7 +141,7 @@ def residual_autocorrelation(v: np.ndarray, bounds: list[tuple[int, int]] | None
     R = np.zeros((K, m, m))
     for a, b in bounds:  # over records
         n = b - a
-        L = _fft_len(2 * n)
+        L = fft_length(2 * n)
         F = rfft(V[a:b], L, axis=0)
         # cross-correlation c_ab(k) = sum_n v_a(n+k) v_b(n) = IFFT(F_a conj(F_b))
         C = irfft(F[:, :, None] * np.conj(F[:, None, :]), L, axis=0)[:n]
@@ -145,7 +149,7 @@ def residual_autocorrelation(v: np.ndarray, bounds: list[tuple[int, int]] | None
     return R / len(V)
 
 
-def toeplitz_quadratic_form(W: np.ndarray, R: np.ndarray) -> np.ndarray:
+def toeplitz_quadratic_form(W: FloatArray, R: FloatArray) -> FloatArray:
     """Σᵢ Σⱼ W(i)ᵀ R(i−j) W(j) by FFT, for one record.
 
     Parameters
@@ -183,7 +187,7 @@ def toeplitz_quadratic_form(W: np.ndarray, R: np.ndarray) -> np.ndarray:
     r = np.zeros((2 * n - 1, m, m))
     r[n - 1:n - 1 + K] = R[:K]
     r[n - K:n - 1] = np.transpose(R[1:K], (0, 2, 1))[::-1]
-    L = _fft_len(3 * n - 2)
+    L = fft_length(3 * n - 2)
     Fr = rfft(r, L, axis=0)                                   # (f, m, m)
     out = np.zeros((p, p))
     chunk = max(1, int(2**22 // max(L * m, 1)))               # bound the memory of long records
@@ -196,7 +200,7 @@ def toeplitz_quadratic_form(W: np.ndarray, R: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
-def colored_sandwich(W_list: list, v_list: list, n_total: int | None = None) -> np.ndarray:
+def colored_sandwich(W_list: Sequence[npt.ArrayLike], v_list: Sequence[npt.ArrayLike], n_total: int | None = None) -> FloatArray:
     """Σ_records Σᵢ Σⱼ W(i)ᵀ R̂(i−j) W(j) with R̂ the residuals' own biased auto/cross-
     correlation pooled over records (as :func:`residual_autocorrelation`, normalised by
     ``n_total``, default the total sample count), without forming R̂.
@@ -234,7 +238,7 @@ def colored_sandwich(W_list: list, v_list: list, n_total: int | None = None) -> 
     if N == 0 or p == 0:
         return out
     lens = [len(v) for v in vs]
-    L = _fft_len(2 * max(lens))
+    L = fft_length(2 * max(lens))
     Fv = [rfft(v, L, axis=0) for v in vs]                                     # (f, m)
     for W, nr in zip(Ws, lens, strict=True):
         FW = np.conj(rfft(W, L, axis=0))                                       # (f, m, p)
@@ -247,14 +251,14 @@ def colored_sandwich(W_list: list, v_list: list, n_total: int | None = None) -> 
     return 0.5 * (out + out.T)
 
 
-def _scaled_svd(X: np.ndarray):
+def _scaled_svd(X: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     norms = np.linalg.norm(X, axis=0)
     safe = np.where(norms > 0, norms, 1.0)
     U, s, Vt = np.linalg.svd(X / safe, full_matrices=False)
     return norms, safe, U, s, Vt
 
 
-def check_regressors(X: np.ndarray, names, where: str = "") -> None:
+def check_regressors(X: FloatArray, names: Iterable[str], where: str = "") -> None:
     """Raise :class:`IdentificationError` when X cannot give unique estimates.
 
     Names the parameters concerned: a regressor that is identically zero (no excitation), or
@@ -278,7 +282,7 @@ def check_regressors(X: np.ndarray, names, where: str = "") -> None:
                                   "(no independent excitation): their parameters cannot be separated")
 
 
-def ols(X: np.ndarray, z: np.ndarray, names=None, bounds: list[tuple[int, int]] | None = None,
+def ols(X: npt.ArrayLike, z: npt.ArrayLike, names: Iterable[str] | None = None, bounds: list[tuple[int, int]] | None = None,
         where: str = "") -> OLSResult:
     """Ordinary least squares z ≈ Xθ with conventional and colored-residual covariances.
 

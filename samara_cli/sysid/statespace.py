@@ -32,8 +32,15 @@ error), §6.2.3 (sensitivities).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from samara_cli.sysid.model_types import Model, Term
+
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -55,20 +62,20 @@ class Structure:
     states, inputs, outputs : tuple of str
     """
 
-    names: tuple
-    A0: np.ndarray
-    B0: np.ndarray
-    C0: np.ndarray
-    D0: np.ndarray
-    dA: np.ndarray
-    dB: np.ndarray
-    dC: np.ndarray
-    dD: np.ndarray
-    bias_states: tuple
-    bias_outputs: tuple
-    states: tuple
-    inputs: tuple
-    outputs: tuple
+    names: tuple[str, ...]
+    A0: FloatArray
+    B0: FloatArray
+    C0: FloatArray
+    D0: FloatArray
+    dA: FloatArray
+    dB: FloatArray
+    dC: FloatArray
+    dD: FloatArray
+    bias_states: tuple[int, ...]
+    bias_outputs: tuple[int, ...]
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
 
     @property
     def n(self) -> int:
@@ -82,14 +89,14 @@ class Structure:
     def q(self) -> int:
         return len(self.outputs)
 
-    def matrices(self, theta: np.ndarray):
+    def matrices(self, theta: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """A, B, C, D at the structural parameters ``theta`` (K,)."""
         th = np.asarray(theta, dtype=float)
         return (self.A0 + np.tensordot(th, self.dA, 1), self.B0 + np.tensordot(th, self.dB, 1),
                 self.C0 + np.tensordot(th, self.dC, 1), self.D0 + np.tensordot(th, self.dD, 1))
 
 
-def structure(model) -> Structure:
+def structure(model: Model) -> Structure:
     """The :class:`Structure` of a state model (every state has a derivative equation)."""
     st, inp = list(model.states), list(model.inputs)
     n, m, q = len(st), len(inp), len(model.outputs)
@@ -98,13 +105,14 @@ def structure(model) -> Structure:
     A0, B0, C0, D0 = np.zeros((n, n)), np.zeros((n, m)), np.zeros((q, n)), np.zeros((q, m))
     dA, dB, dC, dD = np.zeros((K, n, n)), np.zeros((K, n, m)), np.zeros((K, q, n)), np.zeros((K, q, m))
 
-    def put(terms, row, M0, Ms, N0, Ns):
+    def put(terms: tuple[Term, ...], row: int, M0: FloatArray, Ms: FloatArray, N0: FloatArray,
+            Ns: FloatArray) -> None:
         for t in terms:
             if t.regressor in st:
                 j, fixed, var = st.index(t.regressor), M0, Ms
             else:
                 j, fixed, var = inp.index(t.regressor), N0, Ns
-            if t.estimated:
+            if t.value is None:
                 var[names.index(t.name), row, j] += t.scale
             else:
                 fixed[row, j] += t.value * t.scale
@@ -148,41 +156,43 @@ class Discrete:
         Derivatives with respect to the step length (``step_derivative``).
     """
 
-    Phi: np.ndarray
-    G: np.ndarray
-    offsets: tuple
-    G1: np.ndarray
-    dPhi: np.ndarray | None = None
-    dG: np.ndarray | None = None
-    dG1: np.ndarray | None = None
-    Phib: np.ndarray | None = None
-    Gb: np.ndarray | None = None
-    G1b: np.ndarray | None = None
-    dPhib: np.ndarray | None = None
-    dGb: np.ndarray | None = None
-    dG1b: np.ndarray | None = None
-    Phi_T: np.ndarray | None = None
-    G_T: np.ndarray | None = None
-    G1_T: np.ndarray | None = None
-    Phib_T: np.ndarray | None = None
-    Gb_T: np.ndarray | None = None
-    G1b_T: np.ndarray | None = None
+    Phi: FloatArray
+    G: FloatArray
+    offsets: tuple[int, ...]
+    G1: FloatArray
+    dPhi: FloatArray | None = None
+    dG: FloatArray | None = None
+    dG1: FloatArray | None = None
+    Phib: FloatArray | None = None
+    Gb: FloatArray | None = None
+    G1b: FloatArray | None = None
+    dPhib: FloatArray | None = None
+    dGb: FloatArray | None = None
+    dG1b: FloatArray | None = None
+    Phi_T: FloatArray | None = None
+    G_T: FloatArray | None = None
+    G1_T: FloatArray | None = None
+    Phib_T: FloatArray | None = None
+    Gb_T: FloatArray | None = None
+    G1b_T: FloatArray | None = None
 
     @property
-    def Gu(self) -> np.ndarray:
+    def Gu(self) -> FloatArray:
         """Input matrix of u(i) (offset 0)."""
-        return self.G[self.offsets.index(0)]
+        out: FloatArray = self.G[self.offsets.index(0)]
+        return out
 
     @property
-    def Gv(self) -> np.ndarray:
+    def Gv(self) -> FloatArray:
         """Input matrix of u(i+1) (zero for the zero-order hold)."""
-        return self.G[self.offsets.index(1)] if 1 in self.offsets else np.zeros_like(self.G[0])
+        out: FloatArray = self.G[self.offsets.index(1)] if 1 in self.offsets else np.zeros_like(self.G[0])
+        return out
 
 
 HOLDS = ("zoh", "linear", "cubic", "parabolic", "quartic", "legendre")
 #: samples (or cells) the input polynomial over step i passes through, offsets from i; the
 #: "legendre" hold's three taps are all of cell i: its mean and shifted-Legendre coefficients
-HOLD_OFFSETS = {"zoh": (0,), "linear": (0, 1), "cubic": (-1, 0, 1, 2), "parabolic": (-1, 0, 1),
+HOLD_OFFSETS: dict[str, tuple[int, ...]] = {"zoh": (0,), "linear": (0, 1), "cubic": (-1, 0, 1, 2), "parabolic": (-1, 0, 1),
                 "quartic": (-2, -1, 0, 1, 2), "legendre": (0, 0, 0)}
 #: holds for point samples and for cell averages
 POINT_HOLDS = ("zoh", "linear", "cubic")
@@ -191,7 +201,7 @@ AVERAGE_HOLDS = ("zoh", "parabolic", "quartic", "legendre")
 LEGENDRE = np.array([[1.0, 0.0, 0.0], [-1.0, 2.0, 0.0], [1.0, -6.0, 6.0]])
 
 
-def hold_coefficients(hold: str) -> np.ndarray:
+def hold_coefficients(hold: str) -> FloatArray:
     """Coefficients c[j, k] of the basis polynomials ℓⱼ(σ) = Σₖ c[j, k] σᵏ of a hold
     (σ = (t − tᵢ)/dt ∈ [0, 1] over step i): Lagrange polynomials through the nodes
     :data:`HOLD_OFFSETS` [hold], or for ``"parabolic"`` the polynomials whose means over the
@@ -206,7 +216,8 @@ def hold_coefficients(hold: str) -> np.ndarray:
         V = ((nodes[:, None] + 1.0) ** (k + 1) - nodes[:, None] ** (k + 1)) / (k + 1)   # ∫_o^{o+1} σ^k
     else:
         V = nodes[:, None] ** k                                    # V[i, k] = node_i^k
-    return np.linalg.inv(V).T                                      # ℓ_j(node_i) = δ_ij
+    out: FloatArray = np.linalg.inv(V).T                           # ℓ_j(node_i) = δ_ij
+    return out
 
 
 _PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
@@ -215,7 +226,7 @@ _PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353
 _THETA13 = 5.371920351148152
 
 
-def expm(A: np.ndarray) -> np.ndarray:
+def expm(A: npt.ArrayLike) -> FloatArray:
     """Matrix exponential of a matrix or a stack of matrices (..., s, s).
 
     Scaling and squaring with the degree-13 Padé approximant (Higham 2005, the algorithm of
@@ -240,14 +251,14 @@ def expm(A: np.ndarray) -> np.ndarray:
     A6 = A4 @ A2
     U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * ident)
     V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * ident
-    R = np.linalg.solve(V - U, V + U)
+    R: FloatArray = np.linalg.solve(V - U, V + U)
     for _ in range(s):
         R = R @ R
     return R
 
 
-def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = None,
-               dB: np.ndarray | None = None, hold: str = "zoh", average: bool = False,
+def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = None,
+               dB: FloatArray | None = None, hold: str = "zoh", average: bool = False,
                step_derivative: bool = False) -> Discrete:
     """Exact discretisation for a polynomial input over each step, and its parameter derivatives.
 
@@ -304,12 +315,12 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = 
     mom = np.array([float(factorial(k)) for k in range(P)])
     W = coef * mom[None, :]                                         # G_j = Σ_k W[j, k] E[x, c_k]
 
-    def parts(E, rows):
+    def parts(E: FloatArray, rows: slice) -> tuple[FloatArray, FloatArray, FloatArray]:
         Ec = E[..., rows, ic:ib].reshape(*E.shape[:-2], rows.stop - rows.start, P, m)
         return E[..., rows, :n], np.einsum("jk,...nkm->...jnm", W, Ec), E[..., rows, ib:]
 
-    def assemble(E, dE=None, ET=None):
-        out = dict(zip(("Phi", "G", "G1"), parts(E, slice(0, n)), strict=True))
+    def assemble(E: FloatArray, dE: FloatArray | None = None, ET: FloatArray | None = None) -> Discrete:
+        out: dict[str, FloatArray] = dict(zip(("Phi", "G", "G1"), parts(E, slice(0, n)), strict=True))
         if average:
             out.update(zip(("Phib", "Gb", "G1b"), (x / dt for x in parts(E, slice(n, 2 * n))), strict=True))
         if dE is not None:
@@ -324,10 +335,13 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = 
                                                                   strict=True)), strict=True))
         return Discrete(offsets=offsets, **out)
 
+    if (dA is None) != (dB is None):
+        raise ValueError("give both directions dA and dB, or neither")
     K = len(dA) if dA is not None else 0
-    active = [k for k in range(K) if np.any(dA[k]) or np.any(dB[k])]
-    dirs = []
+    active = [k for k in range(K) if np.any(dA[k]) or np.any(dB[k])] if dA is not None and dB is not None else []
+    dirs: list[FloatArray] = []
     for k in active:
+        assert dA is not None and dB is not None
         dM = np.zeros((s, s))
         dM[:n, :n] = dA[k] * dt
         dM[:n, ic:ic + m] = dB[k] * dt
@@ -354,7 +368,7 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, dA: np.ndarray | None = 
     return assemble(E, dE, Eb[-1, :s, s:] if step_derivative else None)
 
 
-def input_taps(u: np.ndarray, offsets: tuple, cells: bool = False, m: int | None = None) -> np.ndarray:
+def input_taps(u: npt.ArrayLike, offsets: tuple[int, ...], cells: bool = False, m: int | None = None) -> FloatArray:
     """Inputs at i + oⱼ for every step i → i+1 of a record, (N−1, J, m); with ``cells`` for
     every cell i of averaged data (the last sample is a cell too), (N, J, m).
 
@@ -363,12 +377,12 @@ def input_taps(u: np.ndarray, offsets: tuple, cells: bool = False, m: int | None
     ``"legendre"`` hold (offsets (0, 0, 0)) ``u`` is (N, 3m): every cell's means, then its
     first and its second shifted-Legendre coefficients (``m`` inputs each).
     """
+    ua = np.asarray(u, dtype=np.float64)
     if tuple(offsets) == HOLD_OFFSETS["legendre"]:
-        u = np.asarray(u, dtype=float)
-        k = u.shape[1] // 3 if m is None else m
-        taps = u.reshape(len(u), 3, k)
+        k = ua.shape[1] // 3 if m is None else m
+        taps = ua.reshape(len(ua), 3, k)
         return taps if cells else taps[:-1]
-    u = np.asarray(u, dtype=float).reshape(len(u), -1)
+    u = ua.reshape(len(ua), -1)
     N = len(u)
     rows = N if cells else N - 1
     lo, hi = -min(0, min(offsets)), max(0, max(offsets) + rows - N)
@@ -381,7 +395,7 @@ def input_taps(u: np.ndarray, offsets: tuple, cells: bool = False, m: int | None
     return np.stack([ue[lo + o:lo + o + rows] for o in offsets], axis=1)
 
 
-def affine_scan(Phi: np.ndarray, e: np.ndarray) -> np.ndarray:
+def affine_scan(Phi: FloatArray, e: FloatArray) -> FloatArray:
     """Solve x(0) = e(0), x(i) = Φ x(i−1) + e(i) along axis 1, by a parallel prefix scan.
 
     Parameters
@@ -415,8 +429,9 @@ def affine_scan(Phi: np.ndarray, e: np.ndarray) -> np.ndarray:
     return np.moveaxis(y, -1, 2) if four else y
 
 
-def simulate(A, B, C, D, dt: float, u: np.ndarray, x0: np.ndarray | None = None,
-             bias: np.ndarray | None = None, out_bias: np.ndarray | None = None, hold: str = "zoh"):
+def simulate(A: npt.ArrayLike, B: npt.ArrayLike, C: npt.ArrayLike, D: npt.ArrayLike, dt: float, u: npt.ArrayLike,
+             x0: npt.ArrayLike | None = None, bias: npt.ArrayLike | None = None,
+             out_bias: npt.ArrayLike | None = None, hold: str = "zoh") -> tuple[FloatArray, FloatArray]:
     """Response of ẋ = Ax + Bu + b, y = Cx + Du + c on a uniform grid (exact for the hold).
 
     Parameters
@@ -432,19 +447,20 @@ def simulate(A, B, C, D, dt: float, u: np.ndarray, x0: np.ndarray | None = None,
     -------
     x : ndarray (N, n), y : ndarray (N, q)
     """
-    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
-    n = A.shape[0]
-    u = np.asarray(u, dtype=float).reshape(len(u), -1)
-    d = discretize(A, B, dt, hold=hold)
-    e = np.zeros((1, len(u), n))
+    A2, B2, C2, D2 = (np.atleast_2d(np.asarray(M, dtype=np.float64)) for M in (A, B, C, D))
+    n = A2.shape[0]
+    ua = np.asarray(u, dtype=np.float64)
+    uu = ua.reshape(len(ua), -1)
+    d = discretize(A2, B2, dt, hold=hold)
+    e = np.zeros((1, len(uu), n))
     e[0, 0] = 0.0 if x0 is None else x0
-    taps = input_taps(u, d.offsets)                          # (N-1, J, m)
+    taps = input_taps(uu, d.offsets)                          # (N-1, J, m)
     drive = np.einsum("ijm,jnm->in", taps, d.G)
     if bias is not None:
         drive = drive + d.G1 @ np.asarray(bias, dtype=float)
     e[0, 1:] = drive
     x = affine_scan(d.Phi, e)[0]
-    y = x @ C.T + u @ D.T
+    y = x @ C2.T + uu @ D2.T
     if out_bias is not None:
         y = y + out_bias
     return x, y

@@ -22,12 +22,28 @@ functions", J. Aircraft 32(2), 1995 (predicted square error).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
 
 SIDPAC_F = 20.0
 TEXTBOOK_F = 4.0
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of the search: a regressor entered or removed, its partial F, and r² and the
+    predicted square error of the model after the step."""
+
+    action: str
+    regressor: str
+    F: float
+    r2: float
+    pse: float
 
 
 @dataclass(frozen=True)
@@ -42,21 +58,21 @@ class StepwiseResult:
         Partial F of each selected regressor in the final model.
     r2, pse : float
         Of the final model.
-    steps : list of dict
-        ``{"action": "enter"|"remove", "regressor", "F", "r2", "pse"}`` in order.
+    steps : tuple of Step
+        In order.
     reason : str
         Why the search stopped.
     """
 
-    selected: tuple
-    partial_f: dict
+    selected: tuple[str, ...]
+    partial_f: dict[str, float]
     r2: float
     pse: float
-    steps: list
+    steps: tuple[Step, ...]
     reason: str
 
 
-def _fit(X: np.ndarray, z: np.ndarray):
+def _fit(X: FloatArray, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, float]:
     """θ, residuals, partial F of each column (t²), SSE."""
     n, p = X.shape
     if p == 0:
@@ -74,7 +90,7 @@ def _fit(X: np.ndarray, z: np.ndarray):
     return theta, v, f, sse
 
 
-def stepwise(z: np.ndarray, candidates: np.ndarray, names, forced: np.ndarray | None = None,
+def stepwise(z: npt.ArrayLike, candidates: npt.ArrayLike, names: Iterable[str], forced: npt.ArrayLike | None = None,
              f_enter: float = SIDPAC_F, f_remove: float = SIDPAC_F, max_steps: int | None = None) -> StepwiseResult:
     """Modified stepwise regression of ``z`` on ``candidates`` (see the module docstring).
 
@@ -97,8 +113,8 @@ def stepwise(z: np.ndarray, candidates: np.ndarray, names, forced: np.ndarray | 
     -------
     StepwiseResult
     """
-    z = np.asarray(z, dtype=float)
-    Xc = np.asarray(candidates, dtype=float)
+    z = np.asarray(z, dtype=np.float64)
+    Xc = np.asarray(candidates, dtype=np.float64)
     names = list(names)
     n, c = Xc.shape
     F0 = np.zeros((n, 0)) if forced is None else np.asarray(forced, dtype=float)
@@ -107,7 +123,7 @@ def stepwise(z: np.ndarray, candidates: np.ndarray, names, forced: np.ndarray | 
     sst = float(zc @ zc)
     nf = F0.shape[1]
 
-    def evaluate(sel: list[int]):
+    def evaluate(sel: list[int]) -> tuple[FloatArray, FloatArray, float, float, float]:
         X = np.column_stack([F0, Xc[:, sel]]) if sel else F0
         theta, v, f, sse = _fit(X, z)
         p = X.shape[1]
@@ -115,7 +131,7 @@ def stepwise(z: np.ndarray, candidates: np.ndarray, names, forced: np.ndarray | 
 
     sel: list[int] = []
     v, fpart, sse, pse, r2 = evaluate(sel)
-    steps: list[dict] = []
+    steps: list[Step] = []
     seen = {tuple(sel)}
     reason = "no candidate left"
     max_steps = max_steps if max_steps is not None else 4 * c + 4
@@ -155,7 +171,7 @@ def stepwise(z: np.ndarray, candidates: np.ndarray, names, forced: np.ndarray | 
             break
         sel, v, fpart, sse, pse, r2 = trial, v2, f2, sse2, pse2, r22
         seen.add(tuple(sel))
-        steps.append({"action": "enter", "regressor": names[jb], "F": fj, "r2": r2, "pse": pse})
+        steps.append(Step("enter", names[jb], fj, r2, pse))
         while sel:
             k = int(np.argmin(fpart))
             if fpart[k] >= f_remove:
@@ -165,9 +181,9 @@ def stepwise(z: np.ndarray, candidates: np.ndarray, names, forced: np.ndarray | 
             sel = [j for j in sel if j != jr]
             v, fpart, sse, pse, r2 = evaluate(sel)
             seen.add(tuple(sel))
-            steps.append({"action": "remove", "regressor": names[jr], "F": fr, "r2": r2, "pse": pse})
+            steps.append(Step("remove", names[jr], fr, r2, pse))
     else:
         reason = "step limit reached"
     return StepwiseResult(selected=tuple(names[j] for j in sorted(sel)),
                           partial_f={names[j]: float(fpart[i]) for i, j in enumerate(sel)},
-                          r2=float(r2), pse=float(pse), steps=steps, reason=reason)
+                          r2=float(r2), pse=float(pse), steps=tuple(steps), reason=reason)

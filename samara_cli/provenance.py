@@ -14,7 +14,7 @@ from samara_cli.errors import FormatError
 OBJECT_KEYS = ("parameters", "summary")
 
 
-def check_provenance(meta: Any, path: str) -> dict:
+def check_provenance(meta: Any, path: str) -> dict[str, Any]:
     """Return ``meta`` if it has the shape :class:`~samara_cli.table.Table` expects, else raise.
 
     Parameters

@@ -4,22 +4,18 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import tempfile
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parents[1]))  # run as a script from anywhere: the repository's package
-sys.path.insert(0, str(HERE))  # the corpus_* modules beside this script
+import numpy as np
 
-import numpy as np  # noqa: E402
-from corpus_common import OUT, OUT_JSON, Corpus, bytes_of  # noqa: E402
-from corpus_ingest import _middle_of_chunk, _middle_of_column  # noqa: E402
+from samara_cli.artifacts import read_table, write_table
+from samara_cli.simulate import writers as W
+from samara_cli.table import Table
+from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
 
-from samara_cli.artifacts import read_table, write_table  # noqa: E402
-from samara_cli.simulate import writers as W  # noqa: E402
-from samara_cli.table import Table  # noqa: E402
-from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml  # noqa: E402
+from support.corpus.common import OUT, OUT_JSON, Corpus, bytes_of
+from support.corpus.ingest import _middle_of_chunk, _middle_of_column
 
 # -- pose -----------------------------------------------------------------------------------------
 

@@ -4,19 +4,20 @@ Built independently of the stages: a known stable linear model (states u, w, Ω,
 integrated with an exact zero-order-hold discretisation (scipy.linalg.expm of the augmented
 matrix, stepped sample by sample) drives a samara spinning at ~8 Hz in a descending helical
 turn; markers, pose, kinematics, revolutions and trim tables are derived from it by the column
-list of DESIGN §3.2 and written with samara_cli.artifacts.write_table, plus model.json.
+list of DESIGN §3.2 and written with samara_cli.artifacts.write_table, plus model.json: the
+sysid stage's own result on that trim table (:func:`identified_model`), not a hand-made file.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from samara_cli.artifacts import write_table
-from samara_cli.table import stage_table
+from samara_cli.sysid.result import IdentificationResult
+from samara_cli.table import Table, stage_table
 
 STATES = ("u", "w", "omega", "beta0", "beta1c")
 MARKERS = ("root", "tip_le", "tip_te")
@@ -129,7 +130,7 @@ def make_run(folder: str | os.PathLike, seconds: float = 8.0, rate: float = 500.
     swapped[rng.choice(n, 5, replace=False)] = True
     seg_time = np.where(t < 2.8, 0, np.where(t > 6.4, 1, -1)).astype(np.int64)
 
-    warn = {"warnings": []}
+    warn: dict[str, list[str]] = {"warnings": []}
     markers_cols = {"t": t, "frame": frame, "segment": seg_time}
     units = {"t": "s", "frame": "", "segment": "", "theta0": "rad"}
     for j, name in enumerate(MARKERS):
@@ -216,64 +217,25 @@ def make_run(folder: str | os.PathLike, seconds: float = 8.0, rate: float = 500.
         if name not in omit:
             write_table(tab, os.path.join(folder, name + fmt))
     if model and "model" not in omit:
-        d = np.column_stack([trim_cols[f"d_{s}"] for s in STATES])
-        recs, x0 = [], []
-        for j in (0, 1):                     # one record per reference segment, as sysid would cut them
-            rows = np.flatnonzero(ref_seg == j) if j else np.flatnonzero((ref >= 0) & (ref_seg == 0))
-            if len(rows) >= 5:
-                recs.append((f"trim#{j}", float(rev_t[rows[0]]), float(rev_t[rows[-1]])))
-                x0.append(d[rows[0]])
-        with open(os.path.join(folder, "model.json"), "w") as f:
-            json.dump(model_json(recs, x0, dt=float(np.median(np.diff(rev_t)))), f, indent=1)
+        text = identified_model(trim, "trim" + fmt).to_json()
+        with open(os.path.join(folder, "model.json"), "w", encoding="utf-8") as f:
+            f.write(text)
     return Run(folder, t, rev_t, d_true, n, nrev)
 
 
-_NAMES = {("u", "u"): "X_u", ("u", "w"): "X_w", ("u", "theta0"): "X_theta0", ("w", "omega"): "Z_Omega",
-          ("w", "beta0"): "Z_beta0", ("w", "theta0"): "Z_theta0", ("omega", "omega"): "Omega_Omega",
-          ("omega", "beta0"): "Omega_beta0", ("beta0", "omega"): "beta0_Omega", ("beta0", "beta0"): "beta0_beta0",
-          ("beta0", "theta0"): "beta0_theta0", ("beta1c", "u"): "beta1c_u", ("beta1c", "omega"): "beta1c_Omega",
-          ("beta1c", "beta0"): "beta1c_beta0", ("beta1c", "beta1c"): "beta1c_beta1c", ("w", "w"): "Z_w"}
+_MODELS: dict[tuple[str, bytes], IdentificationResult] = {}
 
 
-def model_json(records: list[tuple[str, float, float]] | None = None, x0: list | None = None,
-               scale_ee: float = 1.05, dt: float | None = None) -> dict:
-    """A model.json in the layout `samara sysid` writes (samara_cli.sysid.identify.identify):
-    EE estimates = truth x ``scale_ee``, OE = truth; one OE shooting segment per record from ``x0``."""
-    regs = STATES + ("theta0",)
-    records = records or []
+def identified_model(trim: Table, name: str = "trim.parquet") -> IdentificationResult:
+    """The model.json of ``trim`` as ``samara sysid`` writes it: :func:`samara_cli.sysid.identify`
+    with the default (Eq. 25) model and options, validated against the shipped schema
+    (cached per trim content: the tests build the same run many times)."""
+    from samara_cli.sysid.identify import identify
+    from samara_cli.sysid.result import validate
 
-    def method(a, b, r2):
-        params = {}
-        for (eq, reg), name in _NAMES.items():
-            i, j = STATES.index(eq), regs.index(reg)
-            val = float(a[i, j] if j < 5 else b[i, 0])
-            params[name] = {"estimate": val, "se": abs(val) * 0.05 + 1e-4, "se_corrected": abs(val) * 0.1 + 2e-4,
-                            "equation": eq, "regressor": reg, "scale": 1.0}
-        ev = np.linalg.eigvals(a)
-        return {"parameters": params, "A": a.tolist(), "B": b.tolist(), "C": np.eye(5).tolist(),
-                "D": np.zeros((5, 1)).tolist(),
-                "fits": {"xdot": {s: {"r2": r2, "nrmse": 0.1} for s in STATES},
-                         "x": {s: {"r2": r2 - 0.05} for s in STATES}},
-                "eigenvalues": [{"re": float(e.real), "im": float(e.imag), "stable": bool(e.real < 0)} for e in ev],
-                "zeros": {"w": {"theta0": {"zeros": [{"re": 2.5, "im": 0.0, "rhp": True}], "non_minimum_phase": True}},
-                          "u": {"theta0": {"zeros": [{"re": -1.0, "im": 0.0, "rhp": False}]}},
-                          "omega": {"theta0": {"zeros": None, "note": "no transmission"}}}}
-
-    ee = method(A_TRUE * scale_ee, B_TRUE * scale_ee, 0.9)
-    ee["equations"] = {s: {"lhs": s, "kind": "state", "r2": 0.9,
-                           "biases": [{"record": r[0], "estimate": 0.0, "se": 1e-3, "se_corrected": 2e-3}
-                                      for r in records]} for s in STATES}
-    oe = method(A_TRUE, B_TRUE, 0.95)
-    oe["biases"] = [{"name": f"{s}@{k}", "record": r[0], "variable": s, "estimate": 0.0, "se": 1e-3,
-                     "se_corrected": 2e-3} for k, r in enumerate(records) for s in STATES]
-    oe["solver"] = {"iterations": 5, "converged": True, "reason": "step below tolerance",
-                    "segments": [{"record": r[0], "t_start_s": r[1], "t_end_s": r[2], "n": 0,
-                                  "x0": {s: float(v) for s, v in zip(STATES, x0[k], strict=True)}}
-                                 for k, r in enumerate(records)] if x0 is not None else []}
-    return {"stage": "sysid",
-            "model": {"name": "samara-eq25", "states": list(STATES), "inputs": ["theta0"], "time": "t",
-                      "columns": {s: f"d_{s}" for s in STATES + ("theta0",)}},
-            "data": {"dt_s": dt, "records": [{"name": r[0], "source": 0, "t_start_s": r[1], "t_end_s": r[2]}
-                                               for r in records]},
-            "equation_error": ee, "output_error": oe,
-            "warnings": ["beta1c_Omega poorly identified (corrected s.e. > 50 %)"]}
+    key = (name, b"".join(np.ascontiguousarray(trim[c], dtype=np.float64).tobytes() for c in trim.columns))
+    if key not in _MODELS:
+        result = identify([trim], names=[name])
+        validate(result.to_dict())
+        _MODELS[key] = result
+    return _MODELS[key]

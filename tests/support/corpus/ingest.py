@@ -4,19 +4,14 @@ from __future__ import annotations
 
 import io
 import os
-import sys
 import tempfile
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parents[1]))  # run as a script from anywhere: the repository's package
-sys.path.insert(0, str(HERE))  # the corpus_* modules beside this script
+from samara_cli.formats.markerlog import MarkerLog
+from samara_cli.simulate import writers as W
+from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
 
-from corpus_common import OUT, Corpus, bytes_of, text_of  # noqa: E402
-
-from samara_cli.formats.markerlog import MarkerLog  # noqa: E402
-from samara_cli.simulate import writers as W  # noqa: E402
-from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml  # noqa: E402
+from support.corpus.common import OUT, Corpus, bytes_of, text_of
 
 # -- ingest ---------------------------------------------------------------------------------------
 

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tests/bad_inputs/make_corpus.py [DEST]      # default DEST: this folder
+    python -m support.corpus.make [DEST]      # with PYTHONPATH=.:tests; default DEST: tests/bad_inputs
 
 writes ``DEST/corpus/`` (the files) and ``DEST/manifest.json`` (one entry per case). The files are
 generated once and kept in the repository; ``tests/test_bad_inputs.py`` runs every case and also
@@ -33,17 +33,17 @@ import sys
 import tempfile
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parents[1]))  # run as a script from anywhere: the repository's package
+from samara_cli.simulate import writers as W
+from samara_cli.simulate.truth import simulate_flight
+from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
 
-from samara_cli.simulate import writers as W  # noqa: E402
-from samara_cli.simulate.truth import simulate_flight  # noqa: E402
-from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml  # noqa: E402
+from support.corpus.common import RAW_FRAMES, SHORT_S, Corpus, cli, model_toml, spec
+from support.corpus.ingest import make_ingest
+from support.corpus.stages import make_artifacts, make_pose, make_trim_sysid, make_velocity_flap
 
-sys.path.insert(0, str(HERE))  # the corpus_* modules beside this script
-from corpus_common import RAW_FRAMES, SHORT_S, Corpus, cli, model_toml, spec  # noqa: E402
-from corpus_ingest import make_ingest  # noqa: E402
-from corpus_stages import make_artifacts, make_pose, make_trim_sysid, make_velocity_flap  # noqa: E402
+#: where the corpus is kept: tests/bad_inputs/
+BAD_INPUTS = Path(__file__).resolve().parents[2] / "bad_inputs"
+
 
 # -- valid inputs (the bases) ---------------------------------------------------------------------
 
@@ -121,7 +121,7 @@ def make(dest: Path) -> Corpus:
 
 
 if __name__ == "__main__":
-    out = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
+    out = Path(sys.argv[1]) if len(sys.argv) > 1 else BAD_INPUTS
     corpus = make(out)
     size = sum(p.stat().st_size for p in corpus.root.rglob("*") if p.is_file())
     print(f"{len(corpus.cases)} cases, {size / 1024:.0f} KiB in {corpus.root}")

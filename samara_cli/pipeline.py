@@ -1,0 +1,338 @@
+"""A whole flight in one process: raw log -> every artifact of a run folder -> the model.
+
+:func:`run_flight` is ``samara run`` as a library call (for notebooks and tests)::
+
+    from samara_cli.pipeline import FlightOptions, run_flight
+    from samara_cli.trim import TrimParams
+
+    res = run_flight("flight.csv", "vehicle.toml", "flight.inputs.csv", "build/flight",
+                     FlightOptions(trim=TrimParams(min_revs=12)))
+    res.tables["trim"]          # the trim table, as written to build/flight/trim.parquet
+    res.model.oe.parameters     # the typed identification result (model.json)
+
+Each stage runs on the previous stage's table in memory, through the same function as its
+stage command (:mod:`samara_cli.steps`); each artifact is written as soon as it is computed,
+atomically, by one writer thread while the next stage computes. Provenance is the stage
+command's (input file names and sha256 -- the previous artifact as written -- library versions,
+canonical parameters, summary), so the folder holds the same bytes as the stage chain
+``samara ingest ... | pose | velocity | flap | trim | sysid`` with the same parameters. File
+names come from :mod:`samara_cli.runfolder`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+from samara_cli import runfolder, steps
+from samara_cli.flap import FlapParams
+from samara_cli.ingest import IngestParameters
+from samara_cli.pose import PoseParams
+from samara_cli.report.run_view import Run
+from samara_cli.sysid import SysidParameters
+from samara_cli.sysid.result import IdentificationResult
+from samara_cli.table import Table
+from samara_cli.trim import TrimParams
+from samara_cli.velocity import VelocityParams
+
+__all__ = ["FlightOptions", "FlightResult", "StageDone", "run_flight"]
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """The parameters of every stage of :func:`run_flight` (the defaults are the commands').
+
+    Attributes
+    ----------
+    ingest, pose, velocity, flap, trim : frozen parameter dataclasses
+        Each stage's parameters (:class:`~samara_cli.ingest.IngestParameters`,
+        :class:`~samara_cli.pose.PoseParams`, :class:`~samara_cli.velocity.VelocityParams`,
+        :class:`~samara_cli.flap.FlapParams`, :class:`~samara_cli.trim.TrimParams`).
+        ``ingest.vehicle`` is set from the vehicle.
+    sysid : SysidParameters or None
+        The identification's parameters (:class:`~samara_cli.sysid.SysidParameters`); None
+        stops after the trim table (no model.json).
+    spin : {"auto", "ccw", "cw"} or None
+        Spin sense the velocity stage expects (None: the vehicle file's, as ``samara velocity``).
+    model : str or None
+        ``model.toml`` for sysid (None: the shipped Eq. 25 model).
+    table_ext : {".parquet", ".mcap"}
+        Format of the table artifacts.
+    overlap_writes : bool
+        Write each artifact on a second thread while the next stage computes.
+    """
+
+    ingest: IngestParameters = field(default_factory=IngestParameters)
+    pose: PoseParams = field(default_factory=PoseParams)
+    velocity: VelocityParams = field(default_factory=VelocityParams)
+    spin: str | None = None
+    flap: FlapParams = field(default_factory=FlapParams)
+    trim: TrimParams = field(default_factory=TrimParams)
+    sysid: SysidParameters | None = field(default_factory=SysidParameters)
+    model: str | None = None
+    table_ext: str = runfolder.TABLE_EXTENSIONS[0]
+    overlap_writes: bool = True
+
+
+@dataclass(frozen=True)
+class StageDone:
+    """What :func:`run_flight` reports to its ``progress`` callback.
+
+    Attributes
+    ----------
+    stage : str
+        ``ingest`` ... ``sysid``.
+    index, total : int
+        Position (1-based) and number of stages.
+    path : str
+        The artifact (being) written.
+    seconds : float
+        Wall time of the stage's computation (the write overlaps the next stage).
+    summary : dict
+        The stage's summary (``model.json``'s ``summary`` for sysid).
+    warnings : tuple of str
+        The stage's warnings.
+    skipped : str or None
+        Why the stage did not run (then nothing was written at ``path``).
+    """
+
+    stage: str
+    index: int
+    total: int
+    path: str
+    seconds: float
+    summary: Mapping[str, Any]
+    warnings: tuple[str, ...]
+    skipped: str | None = None
+
+
+@dataclass
+class FlightResult:
+    """What :func:`run_flight` computed and wrote.
+
+    Attributes
+    ----------
+    folder : str
+        The run folder.
+    paths : dict of str to str
+        Stage -> artifact written (every stage that ran).
+    tables : dict of str to Table
+        Stage (``ingest`` ... ``trim``) -> its table as written (provenance included); only
+        the revolutions and trim tables when ``keep_tables=False``.
+    model : IdentificationResult or None
+        The identified model, as written to ``model.json`` (None when sysid did not run).
+    warnings : dict of str to tuple of str
+        Stage -> the warnings it raised (also in each artifact's summary).
+    seconds : dict of str to float
+        Stage -> wall time of its computation.
+    skipped : dict of str to str
+        Stage -> why it did not run (``sysid`` on a flight whose inputs are absent or never
+        vary, DESIGN.md §3.1d; the reason is also its warning).
+    """
+
+    folder: str
+    paths: dict[str, str] = field(default_factory=dict)
+    tables: dict[str, Table] = field(default_factory=dict)
+    model: IdentificationResult | None = None
+    warnings: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    def run(self) -> Run:
+        """The tables kept, as :func:`samara_cli.runfolder.load_run` would read them (for
+        :func:`samara_cli.report.html.build_report` and the export without re-reading)."""
+        out = Run(self.folder, stages=runfolder.TABLE_NAMES,
+                  model=self.model.to_dict() if self.model is not None else None)
+        for stage in runfolder.TABLE_STAGES:
+            a = runfolder.artifact(stage)
+            if stage in self.tables:
+                out.tables[a.name] = self.tables[stage]
+                out.files[a.name] = os.path.basename(self.paths[stage])
+            else:
+                out.problems[a.name] = "not kept in memory" if stage in self.paths else "missing"
+        if self.model is not None:
+            out.files["model"] = os.path.basename(self.paths["sysid"])
+        else:
+            out.problems["model"] = "missing"
+        return out
+
+
+def _write_and_record(table: Table, path: str) -> dict[str, str]:
+    """Write one table artifact; return its input record (for the next stage's provenance)."""
+    from samara_cli.artifacts import write_table
+
+    write_table(table, path)
+    return steps.input_record(path)
+
+
+class _Writer:
+    """Writes each table artifact on one thread (or inline) and hands back its record."""
+
+    def __init__(self, overlap: bool) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="samara-writer") if overlap else None
+
+    def submit(self, table: Table, path: str) -> Callable[[], dict[str, str]]:
+        if self._pool is None:
+            record = _write_and_record(table, path)
+            return lambda: record
+        fut: Future[dict[str, str]] = self._pool.submit(_write_and_record, table, path)
+        return fut.result
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+
+
+def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
+               inputs: str | os.PathLike[str] | None, out_dir: str | os.PathLike[str],
+               options: FlightOptions | None = None, *,
+               progress: Callable[[StageDone], None] | None = None, keep_tables: bool = True) -> FlightResult:
+    """Run every stage on the raw log ``log`` and write each artifact into ``out_dir``.
+
+    Parameters
+    ----------
+    log : path
+        Raw marker log (any format ``samara ingest`` reads).
+    vehicle : path
+        ``vehicle.toml``.
+    inputs : path or None
+        θ0 input log (CSV/Parquet/MCAP/C3D), or None.
+    out_dir : path
+        The run folder (created if missing); file names from :mod:`samara_cli.runfolder`.
+    options : FlightOptions, optional
+    progress : callable, optional
+        Called with a :class:`StageDone` after each stage's computation.
+    keep_tables : bool
+        Keep the markers, pose and kinematics tables in the result (False frees each as soon as
+        the next stage has used it: the least memory on long logs).
+
+    Returns
+    -------
+    FlightResult
+
+    Raises
+    ------
+    SamaraError
+        As the failing stage command: one line naming the file. The artifacts of the stages
+        before it are complete on disk; nothing partial is left of the failing one.
+    """
+    from samara_cli.vehicle import load_vehicle
+
+    opt = options or FlightOptions()
+    log, vehicle_path = os.fspath(log), os.fspath(vehicle)
+    inputs = os.fspath(inputs) if inputs else None
+    folder = os.fspath(out_dir)
+    paths = runfolder.stage_paths(folder, opt.table_ext)
+    _refuse_overwriting_inputs(paths, [p for p in (log, inputs, vehicle_path, opt.model) if p])
+    os.makedirs(folder, exist_ok=True)
+    plan = runfolder.PIPELINE_STAGES if opt.sysid is not None else runfolder.TABLE_STAGES
+    result = FlightResult(folder)
+    veh = load_vehicle(vehicle_path)
+    vehicle_record = steps.input_record(vehicle_path)
+
+    def done(stage: str, t0: float, summary: Mapping[str, Any], warnings: Any, skipped: str | None = None) -> None:
+        dt = time.perf_counter() - t0
+        result.seconds[stage] = dt
+        result.warnings[stage] = tuple(str(w) for w in (warnings or ()))
+        if skipped is None:
+            result.paths[stage] = paths[stage]
+        else:
+            result.skipped[stage] = skipped
+        if progress is not None:
+            progress(StageDone(stage, plan.index(stage) + 1, len(plan), paths[stage], dt, summary,
+                               result.warnings[stage], skipped))
+
+    writer = _Writer(opt.overlap_writes)
+    try:
+        # each stage: compute on the previous table (its write still running), then wait for that
+        # write, whose record completes this table's provenance, and hand this table to the writer
+        t0 = time.perf_counter()
+        table = steps.ingest_step(log, opt.ingest, veh, inputs)
+        table = steps.with_provenance(table, [p for p in (log, inputs) if p] + [vehicle_record])
+        record = writer.submit(table, paths["ingest"])
+        _keep(result, "ingest", table, keep_tables)
+        done("ingest", t0, table.summary, table.summary.get("warnings"))
+
+        def next_stage(stage: str, compute: Callable[[Table], Table], extra: list[Mapping[str, str]]) -> None:
+            nonlocal table, record
+            t0 = time.perf_counter()
+            out = compute(table)
+            out = steps.with_provenance(out, [record()] + extra)
+            record = writer.submit(out, paths[stage])
+            table = out
+            _keep(result, stage, table, keep_tables)
+            done(stage, t0, table.summary, table.summary.get("warnings"))
+
+        src = paths
+        next_stage("pose", lambda t: steps.pose_step(t, veh, opt.pose, src["ingest"]), [vehicle_record])
+        next_stage("velocity", lambda t: steps.velocity_step(t, opt.velocity, opt.spin, src["pose"]), [])
+        next_stage("flap", lambda t: steps.flap_step(t, opt.flap, src["velocity"]), [])
+        next_stage("trim", lambda t: steps.trim_step(t, opt.trim, src["flap"]), [])
+        record()                       # the trim table is on disk before sysid reads its record
+        if opt.sysid is not None:
+            t0 = time.perf_counter()
+            why = sysid_skip_reason(table, opt.model)
+            if why is None:
+                result.model = _identify(table, paths["trim"], paths["sysid"], opt.sysid, opt.model)
+                done("sysid", t0, dataclasses.asdict(result.model.summary), result.model.warnings)
+            else:                     # no stale model.json beside the new trim table
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(paths["sysid"])
+                done("sysid", t0, {}, [f"sysid skipped: {why}"], skipped=why)
+    finally:
+        writer.close()
+    return result
+
+
+def sysid_skip_reason(trim: Table, model_path: str | None = None) -> str | None:
+    """Why the model cannot be identified from this flight's trim table, or None.
+
+    A flight without an input log, or whose inputs never vary, still gives the trim table;
+    ``samara run`` then skips sysid with this reason as its warning (DESIGN.md §3.1d). Other
+    problems of the data are the identification's own errors.
+    """
+    import numpy as np
+
+    from samara_cli.sysid import load_model
+
+    model = load_model(model_path)
+    for name in model.inputs:
+        col = str(model.columns.get(name, name))
+        if col not in trim:
+            return f"the trim table has no column {col!r} for the input {name} (give samara run --inputs)"
+        v = np.asarray(trim[col], dtype=np.float64)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return f"input {name} ({col}) is NaN in every row (no input log? give samara run --inputs)"
+        if float(np.ptp(v)) == 0.0:
+            return f"input {name} ({col}) never varies: no manoeuvre to identify a model from"
+    return None
+
+
+def _refuse_overwriting_inputs(paths: Mapping[str, str], inputs: list[str]) -> None:
+    """An artifact path that is one of the inputs is an error before any work (as each stage command)."""
+    from samara_cli.errors import InputError
+
+    given = {os.path.abspath(p) for p in inputs}
+    for path in paths.values():
+        if os.path.abspath(path) in given:
+            raise InputError("output would overwrite an input", path)
+
+
+def _keep(result: FlightResult, stage: str, table: Table, keep_all: bool) -> None:
+    if keep_all or stage in ("flap", "trim"):
+        result.tables[stage] = table
+
+
+def _identify(trim: Table, trim_path: str, out: str, params: SysidParameters,
+              model: str | None) -> IdentificationResult:
+    """Identify the model from the trim table and write ``model.json`` (as ``samara sysid``)."""
+    result = steps.sysid_step([trim], [trim_path], params, model)
+    steps.write_model(result, out)
+    return result

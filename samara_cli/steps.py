@@ -1,0 +1,228 @@
+"""Each stage's output from its input, computed once for the stage commands and the pipeline.
+
+``samara pose MARKERS -o pose.parquet`` and :func:`samara_cli.pipeline.run_flight` call the same
+function here, so a run folder written in one process holds the same bytes as the chain of
+stage commands. A step takes the in-memory input table and the stage's frozen parameters and
+returns the output table without its input records; :func:`write_artifact` adds those (file
+names and sha256 of what the stage read, library versions) and writes the file atomically.
+
+Numeric libraries are imported inside the functions (a stage command's ``--help`` stays fast).
+
+Errors are :class:`~samara_cli.errors.SamaraError` naming ``source``, the file the input came
+from (the message a stage command prints for that file).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, TypeAlias
+
+from samara_cli.errors import InputError, SamaraError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from samara_cli.flap import FlapParams
+    from samara_cli.ingest import IngestParameters
+    from samara_cli.pose import PoseParams
+    from samara_cli.sysid import Model, SysidParameters
+    from samara_cli.sysid.result import IdentificationResult
+    from samara_cli.table import Table
+    from samara_cli.trim import TrimParams
+    from samara_cli.vehicle import Vehicle
+    from samara_cli.velocity import VelocityParams
+
+#: an input of an artifact: a file path, or its record ``{"name", "sha256"}`` computed already
+InputFile: TypeAlias = "str | os.PathLike[str] | Mapping[str, str]"
+
+
+@contextlib.contextmanager
+def naming(source: str | os.PathLike[str] | None) -> Iterator[None]:
+    """Errors raised inside name ``source`` (when they name no file), and absurd values in a
+    damaged table give NaN/inf (invalid frames) rather than numpy warnings."""
+    import numpy as np
+
+    try:
+        with np.errstate(all="ignore"):
+            yield
+    except SamaraError as e:
+        if source is None:
+            raise
+        raise e.with_path(os.fspath(source)) from None
+
+
+def input_record(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The provenance record of one input file: ``{"name": basename, "sha256": ...}``."""
+    from samara_cli.table import input_record as record
+
+    return record(path)
+
+
+def with_provenance(table: Table, inputs: Sequence[InputFile]) -> Table:
+    """``table`` with the records of ``inputs`` and the library versions in its provenance
+    (what every artifact carries besides its stage, parameters and summary;
+    :func:`samara_cli.table.with_inputs`)."""
+    from samara_cli.table import with_inputs
+
+    return with_inputs(table, inputs)
+
+
+def write_artifact(table: Table, path: str | os.PathLike[str], inputs: Sequence[InputFile]) -> Table:
+    """Add the input records and versions (:func:`with_provenance`), write atomically by
+    extension (``.parquet`` or ``.mcap``); returns the table as written."""
+    from samara_cli.artifacts import write_table
+
+    table = with_provenance(table, inputs)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)   # as `samara run -o` does
+    write_table(table, path)
+    return table
+
+
+# -- the stages ---------------------------------------------------------------------------------
+
+def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle | None = None,
+                inputs: str | os.PathLike[str] | None = None) -> Table:
+    """The ingest stage: the raw marker log ``src`` (and the input log ``inputs``) -> markers table.
+
+    Parameters
+    ----------
+    src : path
+        Raw marker log (format from ``params.format`` or the content).
+    params : IngestParameters
+        ``params.vehicle`` is set from ``vehicle``.
+    vehicle : Vehicle, optional
+        Keep (and rename to) its markers.
+    inputs : path, optional
+        θ0 log; without one, ``params.input_channel`` names a channel of ``src`` itself.
+    """
+    import dataclasses
+
+    from samara_cli.formats.detect import read_inputs, read_marker_log
+    from samara_cli.formats.inputs import pick_channel
+    from samara_cli.ingest import ingest
+
+    src = os.fspath(src)
+    params = dataclasses.replace(params, vehicle=vehicle.name if vehicle is not None else None)
+    from samara_cli.formats.rigidbody import read_rigid_body_log, sniff_rigid_body
+
+    rb_kind = sniff_rigid_body(src) if params.format in (None, "motive", "plain", "mcap") else None
+    if rb_kind is not None:  # a rigid-body pose log (DESIGN.md §3.1b; samara_cli.rigidingest)
+        from samara_cli.rigidingest import ingest_rigid_body
+
+        rb = read_rigid_body_log(src, rb_kind, params.rigid_body)
+        rb_control = read_inputs(os.fspath(inputs), params.input_channel) if inputs else None
+        try:
+            return ingest_rigid_body(rb, params, rb_control, src)
+        except SamaraError as e:
+            raise e.with_path(src) from None
+    if params.rigid_body:
+        raise InputError("--rigid-body: this file is a marker log, not a rigid-body pose log", src)
+    log = read_marker_log(src, params.format)
+    control = None
+    if inputs:
+        control = read_inputs(os.fspath(inputs), params.input_channel)
+    elif params.input_channel:
+        if log.meta.get("format") in ("ros2-mcap",):
+            control = read_inputs(src, params.input_channel)
+        else:
+            control = pick_channel(log, params.input_channel, src)
+    try:
+        return ingest(log, params, vehicle, control, src)
+    except SamaraError as e:
+        raise e.with_path(src) from None
+
+
+def pose_step(markers: Table, vehicle: Vehicle, params: PoseParams,
+              source: str | os.PathLike[str] | None = None) -> Table:
+    """The pose stage: markers table -> pose table (:func:`samara_cli.pose.pose_stage`)."""
+    from samara_cli.pose import pose_stage
+
+    with naming(source):
+        return pose_stage(markers, vehicle, params)
+
+
+def vehicle_spin(pose: Table) -> str:
+    """The spin sense the vehicle file states, as the pose stage recorded it (else "auto")."""
+    vehicle = pose.summary.get("vehicle")
+    return str(vehicle.get("spin", "auto")) if isinstance(vehicle, dict) else "auto"
+
+
+def velocity_step(pose: Table, params: VelocityParams, spin: str | None = None,
+                  source: str | os.PathLike[str] | None = None) -> Table:
+    """The velocity stage: pose table -> kinematics table; ``spin`` None: the vehicle's."""
+    from samara_cli.velocity import velocity_stage
+
+    with naming(source):
+        return velocity_stage(pose, params, expected_spin=vehicle_spin(pose) if spin is None else spin)
+
+
+def flap_step(kinematics: Table, params: FlapParams, source: str | os.PathLike[str] | None = None) -> Table:
+    """The flap stage: kinematics table -> revolutions table."""
+    from samara_cli.flap import revolutions_table
+
+    with naming(source):
+        result: Table = revolutions_table(kinematics, params)
+    return result
+
+
+def trim_step(revolutions: Table, params: TrimParams, source: str | os.PathLike[str] | None = None) -> Table:
+    """The trim stage: revolutions table -> trim table."""
+    from samara_cli.trim import trim_table
+
+    with naming(source):
+        result: Table = trim_table(revolutions, params)
+    return result
+
+
+# -- sysid --------------------------------------------------------------------------------------
+
+def sysid_step(tables: Sequence[Table], inputs: Sequence[str | os.PathLike[str]], params: SysidParameters,
+               model_path: str | os.PathLike[str] | None = None, model: Model | None = None) -> IdentificationResult:
+    """The sysid stage: data tables read from ``inputs`` -> the identification result.
+
+    Parameters
+    ----------
+    tables : sequence of Table
+        One table per file of ``inputs`` (trim tables, or any table with the model's columns).
+    inputs : sequence of path
+        The files, for the records and error messages (basenames go into the records).
+    params : SysidParameters
+    model_path : path, optional
+        ``model.toml`` (default: the shipped Eq. 25 model).
+    model : Model, optional
+        ``model_path`` loaded already (:func:`samara_cli.sysid.load_model`).
+
+    Returns
+    -------
+    IdentificationResult
+        :func:`samara_cli.sysid.identify`'s result with its provenance: the records of
+        ``inputs``, of the model file (and whether it is the default), library versions.
+    """
+    from samara_cli.sysid import DEFAULT_MODEL_PATH, identify, load_model
+    from samara_cli.table import input_record, library_versions
+
+    paths = [os.fspath(p) for p in inputs]
+    mp = os.fspath(model_path) if model_path is not None else None
+    if model is None:
+        model = load_model(mp)
+    names = [os.path.basename(p) for p in paths]
+    try:
+        result = identify(list(tables), model, params, names)
+    except InputError as e:
+        if e.path in names:  # records carry basenames (deterministic provenance); errors name the path given
+            e.path = paths[names.index(e.path)]
+        raise e.with_path(e.path or (paths[0] if len(paths) == 1 else ", ".join(paths))) from None
+    except SamaraError as e:
+        raise e.with_path(", ".join(paths)) from None
+    return result.with_provenance([input_record(p) for p in paths],
+                                  {**input_record(mp or str(DEFAULT_MODEL_PATH)), "default": mp is None},
+                                  library_versions())
+
+
+def write_model(result: IdentificationResult, path: str | os.PathLike[str]) -> str:
+    """Write ``model.json`` atomically (:meth:`IdentificationResult.to_json`); returns the text."""
+    from samara_cli.atomic import write_text_atomic
+
+    text = result.to_json()
+    write_text_atomic(os.fspath(path), text)
+    return text

@@ -1,0 +1,183 @@
+"""Option objects of the identification: :class:`SysidParameters` (the options of
+``samara sysid``, stored in model.json as ``parameters``) and :class:`OEOptions` (the options of
+one :func:`samara_cli.sysid.output_error.output_error` call).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: longest default step/impulse response, s
+MAX_HORIZON_S = 20.0
+
+
+@dataclass(frozen=True)
+class SysidParameters:
+    """Parameters of ``samara sysid`` (defaults are SIDPAC's where it has one).
+
+    Attributes
+    ----------
+    stepwise : bool
+        Run modified stepwise regression on every equation with candidates.
+    f_enter, f_remove : float
+        Partial F to enter / to remove (SIDPAC 20; textbook 4).
+    use_stepwise_structure : bool
+        Estimate the structure chosen by stepwise regression instead of the model file's.
+    derivative : {"savgol5", "fourier"}
+        Smoothed differentiation (see :mod:`samara_cli.sysid.prepare`).
+    ee_regressors : {"matched", "raw"}
+        Regressors of the state equations in equation error (and stepwise regression): the
+        window means that match the smoothed derivative (exact identity; default), or the raw
+        samples (SIDPAC's ``lesq`` on ``deriv``; biased where the derivative smooths).
+    fourier_cutoff_hz : float or None
+        Cutoff of the Fourier method, Hz (default a quarter of the sampling rate).
+    dt_s : float or None
+        Uniform grid interval, s (default the median sample interval).
+    max_gap : float
+        Time step, in median steps, above which a record is split (1.5: at every missing
+        revolution). Larger values bridge short gaps with inserted unobserved intervals
+        whose input is interpolated; measured on simulated flights with marker dropouts
+        (benchmarks/bench_e2e.py, 30 flights) that biases output error -- the missing θ0
+        and, for differenced outputs, the running-sum whitening across the inserted
+        interval -- (multisine flight: X_u sd 1.77 with 3.0, 0.10 with 1.5; coverage of
+        the well-excited parameters 0.67 -> 0.87), while a split costs little: the
+        shooting segments have free initial states anyway.
+    min_record_samples : int
+        Shorter records are not used.
+    output_error : bool
+        Run output error (state models only).
+    input_hold : {"auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"}
+        Inputs between samples for output error and simulation. Point samples (model
+        ``sampling = "sample"``): held (zero-order hold), linear between samples (first-order
+        hold) or the cubic through the four nearest samples. Interval means (``"average"``,
+        the per-revolution trim table): constant over each interval at its mean (``"zoh"``),
+        the parabola whose means over the interval and its two neighbours are their measured
+        means (``"parabolic"``; every interval keeps its mean), or the quadratic with the
+        interval's own mean and shifted-Legendre coefficients from the data (``"legendre"``,
+        the model's ``[moments]`` columns: a θ0 step inside a revolution stays where it was;
+        the parabola from the neighbours spreads it over three revolutions, which biased X_θ0
+        by −3 to −4 sd on the doublet flight). ``"auto"``: legendre for interval means where the
+        data has the moments, else parabolic; linear for point samples.
+    segment_s : float or None
+        Output-error shooting segment length, s; None chooses it from the fastest unstable
+        mode of the estimate (re-checked as the estimate moves) and ``max_growth``, at most
+        ``max_segment_samples``; 0 forces whole records.
+    max_growth : float
+        Largest growth of an unstable mode over one segment (automatic segments).
+    max_segment_samples : int
+        Longest automatic segment, samples (a stable model still gets segments of this length:
+        the n initial states per segment cost little information, and a long log is simulated
+        as many segments in parallel).
+    start_segment_samples : int or None
+        Output error starts on segments this short and doubles them up to the target
+        (continuation in the shooting horizon, robust to a poor equation-error start); None
+        starts on the target segments.
+    iv_lags : int
+        Output error is also started from instrumental-variable estimates of the state
+        equations (inputs at lags −p..p as instruments; 0: not), and goes on from the more
+        likely of the two starts (equation error is biased toward zero by noisy regressors,
+        badly so when most of the data is quiet trim).
+    max_iterations : int
+        Output-error iteration limit.
+    tolerance : float
+        Output-error convergence: undamped Gauss–Newton step below this many standard deviations.
+    noise_covariance : {"diagonal", "full"}
+        Output-error residual covariance form.
+    response_horizon_s : float or None
+        Step/impulse response length, s (default the longest record, at most
+        ``MAX_HORIZON_S``).
+    response_points : int
+    poor_rel_se : float
+        A parameter is named poorly identified when its corrected standard error exceeds this
+        fraction of its estimate's magnitude (0.25, i.e. |θ̂|/s(θ̂) < 4): its value is not
+        determined by the data, whatever the fit (Klein & Morelli, §5.4, the relative
+        standard error as the measure of identifiability).
+    """
+
+    stepwise: bool = True
+    f_enter: float = 20.0
+    f_remove: float = 20.0
+    use_stepwise_structure: bool = False
+    derivative: str = "savgol5"
+    ee_regressors: str = "matched"
+    fourier_cutoff_hz: float | None = None
+    dt_s: float | None = None
+    max_gap: float = 1.5
+    min_record_samples: int = 10
+    output_error: bool = True
+    input_hold: str = "auto"
+    segment_s: float | None = None
+    max_growth: float = 10.0
+    max_segment_samples: int = 256
+    start_segment_samples: int | None = None
+    iv_lags: int = 10
+    max_iterations: int = 50
+    tolerance: float = 1e-3
+    noise_covariance: str = "diagonal"
+    response_horizon_s: float | None = None
+    response_points: int = 201
+    poor_rel_se: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.derivative not in ("savgol5", "fourier"):
+            raise ValueError("derivative must be 'savgol5' or 'fourier'")
+        if self.ee_regressors not in ("matched", "raw"):
+            raise ValueError("ee_regressors must be 'matched' or 'raw'")
+        if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"):
+            raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic', 'parabolic', 'quartic' or 'legendre'")
+        if self.noise_covariance not in ("diagonal", "full"):
+            raise ValueError("noise_covariance must be 'diagonal' or 'full'")
+        if self.f_enter <= 0 or self.f_remove <= 0 or self.f_remove > self.f_enter:
+            raise ValueError("need 0 < f_remove <= f_enter")
+        if self.max_segment_samples < 2 or (self.start_segment_samples is not None and self.start_segment_samples < 2):
+            raise ValueError("shooting segments need at least 2 samples")
+        if self.iv_lags < 0:
+            raise ValueError("iv_lags must be >= 0")
+        if not self.poor_rel_se > 0:
+            raise ValueError("poor_rel_se must be > 0")
+
+
+@dataclass(frozen=True)
+class OEOptions:
+    """Options of one output-error estimate (:func:`samara_cli.sysid.output_error.output_error`).
+
+    Attributes
+    ----------
+    segment_samples : int or None
+        Longest shooting segment, samples (None: whole records).
+    max_iterations : int
+        Iteration limit of the final fit (each continuation stage gets half of it).
+    tol : float
+        Convergence when the undamped Gauss–Newton step is below ``tol`` standard deviations.
+    noise : {"diagonal", "full"}
+        Form of the residual covariance R.
+    hold : str
+        Input between samples (:func:`samara_cli.sysid.statespace.discretize`).
+    average : bool
+        Samples are interval means (:mod:`samara_cli.sysid.oe_problem`).
+    differenced : tuple of bool or None
+        Outputs whose noise is differenced (whitened by running sums); None: none.
+    max_growth : float or None
+        Segments follow the estimate: at most ``segment_length(A(θ̂), dt, max_growth)`` samples.
+    start_segment_samples : int or None
+        Continuation: the first fit on segments this short, then doubled up to the target.
+    min_segment_samples : int
+        Shortest segment the growth rule may ask for.
+    """
+
+    segment_samples: int | None = None
+    max_iterations: int = 50
+    tol: float = 1e-3
+    noise: str = "diagonal"
+    hold: str = "zoh"
+    average: bool = False
+    differenced: tuple[bool, ...] | None = None
+    max_growth: float | None = None
+    start_segment_samples: int | None = None
+    min_segment_samples: int = 10
+
+    def __post_init__(self) -> None:
+        if self.noise not in ("diagonal", "full"):
+            raise ValueError("noise must be 'diagonal' or 'full'")
+        if self.differenced is not None:
+            object.__setattr__(self, "differenced", tuple(bool(d) for d in self.differenced))

@@ -1,0 +1,63 @@
+"""The sysid tests' reference cases: the note's Table 2 parameters and point-sampled flights
+of the default model simulated independently of the engine (``scipy.signal`` ZOH)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from samara_cli.sysid import default_model
+from samara_cli.sysid.statespace import structure
+from samara_cli.table import Table
+
+#: Table 2 output-error column with X_u made stable (the Monte Carlo truth of bench_sysid.py)
+STABLE = {"X_u": -0.8978, "X_w": 1.6108, "X_theta0": 114.35, "Z_Omega": 0.2237, "Z_beta0": -17.695,
+          "Z_theta0": 38.942, "Omega_Omega": -2.2649, "Omega_beta0": 1231.1, "beta0_Omega": -0.0063,
+          "beta0_theta0": -2.3455, "beta1c_u": 0.5628, "beta1c_Omega": 0.0872, "beta1c_beta0": -22.543}
+#: Table 2 output-error column as printed (X_u > 0: unstable forward-speed mode)
+TABLE2_OE = dict(STABLE, X_u=0.8978)
+#: sample interval, s
+DT = 0.1
+STATES = ("u", "w", "omega", "beta0", "beta1c")
+
+
+def sim_record(A: np.ndarray, B: np.ndarray, n: int, rng: np.random.Generator, noise_rel: float, rho: float = 0.0,
+               bias: np.ndarray | None = None, x0: np.ndarray | None = None, dt: float = DT,
+               amp: float = 0.004) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One record: multistep θ0 (amplitude ``amp`` rad, holds of 3-8 samples), ZOH simulation by
+    ``scipy.signal.dlsim``, outputs y = x + v with v white (or AR(1) with coefficient ``rho``)
+    scaled to ``noise_rel`` of each state's standard deviation. Returns (u (n, 1), y, x)."""
+    from scipy.signal import cont2discrete, dlsim, lfilter
+
+    u = np.repeat(rng.choice([-1.0, 1.0], size=n) * amp, rng.integers(3, 9, size=n))[:n]
+    b = np.zeros(5) if bias is None else np.asarray(bias, float)
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, np.column_stack([B, b]), np.eye(5), np.zeros((5, 2))), dt)
+    x0 = rng.normal(size=5) * np.array([0.02, 0.02, 0.3, 0.002, 0.002]) if x0 is None else x0
+    _, y, x = dlsim((Ad, Bd, Cd, Dd, dt), np.column_stack([u, np.ones(n)]), x0=x0)
+    e = rng.normal(size=y.shape)
+    if rho:
+        e = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], e, axis=0)
+    return u[:, None], y + noise_rel * e * y.std(axis=0), x
+
+
+def trim_tables(n_records: int = 2, n: int = 200, seed: int = 0, noise: float = 0.02, jitter: float = 0.0,
+                nan_head: int = 0) -> list[Table]:
+    """Trim-like tables (``rev, t, segment, d_theta0, d_<state>``) of the default model with
+    :data:`STABLE` parameters, point samples, white noise; ``jitter`` moves the sample times
+    (the ZOH truth sampled at non-uniform times), ``nan_head`` blanks the first rows."""
+    st = structure(default_model())
+    A, B, _, _ = st.matrices(np.array([STABLE[k] for k in st.names]))
+    rng = np.random.default_rng(seed)
+    tabs = []
+    for _ in range(n_records):
+        u, y, _ = sim_record(A, B[:, 0], n, rng, noise)
+        t = np.arange(n) * DT
+        if jitter:   # per-revolution times are not uniform: sample the ZOH truth at jittered times
+            t = t + jitter * DT * np.concatenate([[0.0], rng.uniform(-1, 1, n - 2), [0.0]])
+        cols = {"rev": np.arange(n), "t": t, "d_theta0": u[:, 0], "segment": np.zeros(n, dtype=np.int64)}
+        for i, s in enumerate(STATES):
+            cols[f"d_{s}"] = y[:, i].copy()
+            cols[f"d_{s}"][:nan_head] = np.nan
+        cols["d_theta0"] = cols["d_theta0"].copy()
+        cols["d_theta0"][:nan_head] = np.nan
+        tabs.append(Table(cols))
+    return tabs
