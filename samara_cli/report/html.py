@@ -196,24 +196,27 @@ def quality_table(run: Run) -> str:
     return table_html(["quantity", "value"], rows, {1})
 
 
+def _finite(x: Any) -> float | None:
+    """``x`` as a finite float, or None (missing, not a number, NaN, inf)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
+
+
 def weak_r2(r2: Any) -> str:
     """R² of a Fig. 7 line, marked "weak: no linear relation" below :data:`FF.WEAK_R2`."""
-    try:
-        v = float(r2)
-    except (TypeError, ValueError):
-        return "—"
-    if not np.isfinite(v):
+    v = _finite(r2)
+    if v is None:
         return "—"
     return fmt(v, 4) + (' <span class="bad">weak: no linear relation</span>' if v < FF.WEAK_R2 else "")
 
 
 def fit_cell(r2: Any) -> str:
     """An R² with its fit percentage (as MATLAB's compare), and "poor fit" when it is poor."""
-    try:
-        v = float(r2)
-    except (TypeError, ValueError):
-        return "—"
-    if not np.isfinite(v):
+    v = _finite(r2)
+    if v is None:
         return "—"
     word = FT.quality_word(v)
     fit = fit_from_r2(v)

@@ -33,6 +33,7 @@ import numpy as np
 
 from samara_cli.atomic import atomic_path
 from samara_cli.formats.rigidbody import RigidBodyLog
+from samara_cli.simulate.writers import ROS_HEADER_MSGDEF as _HEADER
 
 RB_FORMATS = ("rb-csv", "rb-parquet", "rb-motive", "rb-ros2", "rb-tf", "rb-mocap4r2")
 RB_EXTENSIONS = {"rb-csv": ".csv", "rb-parquet": ".parquet", "rb-motive": ".csv", "rb-ros2": ".mcap",
@@ -188,15 +189,6 @@ def write_rb_motive(logs: list[RigidBodyLog], path: str | os.PathLike[str], *, r
     _text(path, nl.join(lines) + nl + body)
 
 
-_HEADER = """================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
 _POSE = """================================================================================
 MSG: geometry_msgs/Pose
 geometry_msgs/Point position

@@ -329,10 +329,8 @@ def write_markers_mcap(log: MarkerLog, path: str | os.PathLike, *,
     write_table(markers_table(log, theta0), path)
 
 
-MOCAP4R2_MARKERS_MSGDEF = """std_msgs/Header header
-uint32 frame_number
-mocap4r2_msgs/Marker[] markers
-================================================================================
+#: the std_msgs/Header part of a ROS 2 message definition (shared by every stamped message written)
+ROS_HEADER_MSGDEF = """================================================================================
 MSG: std_msgs/Header
 builtin_interfaces/Time stamp
 string frame_id
@@ -340,7 +338,12 @@ string frame_id
 MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
-================================================================================
+"""
+
+MOCAP4R2_MARKERS_MSGDEF = """std_msgs/Header header
+uint32 frame_number
+mocap4r2_msgs/Marker[] markers
+""" + ROS_HEADER_MSGDEF + """================================================================================
 MSG: mocap4r2_msgs/Marker
 int8 USE_NAME=0
 int8 USE_INDEX=1
