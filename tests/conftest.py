@@ -34,3 +34,26 @@ def samara_env() -> dict:
     env = dict(os.environ)
     env.pop("COLUMNS", None)
     return env
+
+
+@pytest.fixture(autouse=True)
+def _every_model_json_matches_the_schema(request: pytest.FixtureRequest):
+    """After every test that used ``tmp_path``: each ``model.json`` written below it validates
+    against the shipped schema (issue 16: every test that writes one checks it), whoever wrote
+    it — ``samara sysid``, ``samara run``, ``pipeline.run_flight`` or ``samara campaign``."""
+    if "tmp_path" not in request.fixturenames:
+        yield
+        return
+    root = request.getfixturevalue("tmp_path")   # set up now, so it is torn down after this check
+    yield
+    import json
+
+    from samara_cli.sysid.result import validate
+
+    for p in sorted(Path(root).rglob("model.json")):
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue  # a test that writes a damaged model.json on purpose
+        if isinstance(data, dict) and "schema_version" in data:
+            validate(data)
