@@ -34,6 +34,19 @@ RAW := $(sort $(filter-out %.inputs.csv,$(wildcard $(LOGS)/*.csv $(LOGS)/*.c3d $
 FLIGHTS := $(basename $(notdir $(RAW)))
 MODELS := $(foreach f,$(FLIGHTS),$(BUILD)/$(f)/model.json)
 
+# a typo in LOGS fails at once with one line (not "Nothing to be done"); make itself exits 2
+ifneq ($(filter all demo smoke,$(MAKECMDGOALS) $(if $(MAKECMDGOALS),,all)),)
+ifeq ($(wildcard $(LOGS)/.),)
+$(error LOGS=$(LOGS): no such folder)
+endif
+ifeq ($(RAW),)
+$(error LOGS=$(LOGS): no raw logs (*.csv, *.c3d, *.trc, *.mcap) in that folder)
+endif
+endif
+
+# stage tables on stdout only with `make all VERBOSE=1`; warnings and errors (stderr) always show
+STAGE_OUT := $(if $(VERBOSE),,>/dev/null)
+
 CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard samara_cli/artifacts/*.py) samara_cli/commands/_common.py
 FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/vehicle.py
 SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
@@ -54,9 +67,20 @@ $(INSTALLED): pyproject.toml | $(VENV)/bin/python
 install: $(INSTALLED)
 
 # -- parameter stamps: rewritten only when the arguments change --------------------
+# `make -n` writes nothing: a stamp that would change becomes a rule whose recipe -n prints,
+# so the plan still shows the stages the new arguments rebuild
+DRY_RUN := $(findstring n,$(firstword -$(MAKEFLAGS)))
+ifeq ($(DRY_RUN),n)
+define stamp
+$(if $(shell printf '%s\n' '$(2)' | cmp -s - $(BUILD)/.params/$(1) 2>/dev/null || echo changed),$(eval $(BUILD)/.params/$(1): .stamp-force ; mkdir -p $$(@D); printf '%s\n' '$(2)' > $$@))
+endef
+.PHONY: .stamp-force
+.stamp-force: ;
+else
 define stamp
 $(shell mkdir -p $(BUILD)/.params; f=$(BUILD)/.params/$(1); printf '%s\n' '$(2)' | cmp -s - $$f 2>/dev/null || printf '%s\n' '$(2)' > $$f)
 endef
+endif
 ifneq ($(filter all demo smoke $(BUILD)/%,$(MAKECMDGOALS) $(if $(MAKECMDGOALS),,all)),)
 $(call stamp,ingest,$(INGEST_ARGS))
 $(call stamp,pose,$(POSE_ARGS))
@@ -76,24 +100,24 @@ args_of = $(if $(call args_file,$(1)),$(shell cat $(call args_file,$(1))))
 define ingest_rule
 $(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1)) $(call args_file,$(1)) $(VEHICLE) $(P)/ingest $(FORMATS_SRC) $(CORE) | $(INSTALLED)
 	@mkdir -p $$(@D)
-	$(SAMARA) ingest $(1) $(if $(call inputs_of,$(1)),--inputs $(call inputs_of,$(1))) $(call args_of,$(1)) --vehicle $(VEHICLE) $(INGEST_ARGS) -o $$@
+	$(STAGE_OUT) $(SAMARA) ingest $(1) $(if $(call inputs_of,$(1)),--inputs $(call inputs_of,$(1))) $(call args_of,$(1)) --vehicle $(VEHICLE) $(INGEST_ARGS) -o $$@
 endef
 $(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
 
-$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/quaternion.py samara_cli/vehicle.py $(CORE) | $(INSTALLED)
-	$(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
+$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/vehicle.py $(CORE) | $(INSTALLED)
+	$(STAGE_OUT) $(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
 
-$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/quaternion.py $(CORE) | $(INSTALLED)
-	$(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
+$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py $(CORE) | $(INSTALLED)
+	$(STAGE_OUT) $(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
-$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/harmonics.py samara_cli/revsplit.py $(CORE) | $(INSTALLED)
-	$(SAMARA) flap $< $(FLAP_ARGS) -o $@
+$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/harmonics.py samara_cli/revmeans.py samara_cli/revsplit.py $(CORE) | $(INSTALLED)
+	$(STAGE_OUT) $(SAMARA) flap $< $(FLAP_ARGS) -o $@
 
-$(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/trim_steady.py samara_cli/turn.py $(CORE) | $(INSTALLED)
-	$(SAMARA) trim $< $(TRIM_ARGS) -o $@
+$(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/trim_steady.py samara_cli/turn.py samara_cli/consistency.py $(CORE) | $(INSTALLED)
+	$(STAGE_OUT) $(SAMARA) trim $< $(TRIM_ARGS) -o $@
 
 $(BUILD)/%/model.json: $(BUILD)/%/trim.parquet $(P)/sysid $(SYSID_SRC) $(CORE) | $(INSTALLED)
-	$(SAMARA) sysid $< $(SYSID_ARGS) -o $@
+	$(STAGE_OUT) $(SAMARA) sysid $< $(SYSID_ARGS) -o $@
 
 all: $(MODELS)
 

@@ -239,7 +239,13 @@ def bench_long_logs(repeats: int = 2) -> dict:
 def run(results: dict, tmpdir=None, flights: int = 100) -> None:
     """Entry point for benchmarks/bench.py: fills ``results["sysid"]``."""
     sys.modules.setdefault("bench_sysid", sys.modules[__name__])     # one module when run as a script
-    from sysid_honesty import linearised_bias, monte_carlo, monte_carlo_averaged, monte_carlo_regression
+    from sysid_honesty import (
+        linearised_bias,
+        monte_carlo,
+        monte_carlo_averaged,
+        monte_carlo_first_order,
+        monte_carlo_regression,
+    )
 
     res: dict = {"truth_system": "Table 2 output-error values with X_u = -0.8978 (stable forward-speed mode)"}
     bench_timing(res)
@@ -250,6 +256,11 @@ def run(results: dict, tmpdir=None, flights: int = 100) -> None:
     res["linearised_variance_bias"] = {c: linearised_bias(c, 2 * flights) for c in ("white", "ar1", "averaged")}
     res["monte_carlo_regression_colored"] = monte_carlo_regression(2 * flights, rho=0.8)
     res["monte_carlo_regression_white"] = monte_carlo_regression(2 * flights, rho=0.0, seed=10)
+    # residuals near a unit root (real flight data: lag-1 autocorrelation 0.96–0.997): the
+    # residual autoregression is rejected and the all-lag double sum is used
+    res["monte_carlo_colored_ar099"] = monte_carlo(flights, rho=0.99, seed=13)
+    res["monte_carlo_first_order_ar099"] = monte_carlo_first_order(flights, rho=0.99)
+    res["monte_carlo_regression_ar099"] = monte_carlo_regression(2 * flights, rho=0.99, seed=14)
     results["sysid"] = res
 
 

@@ -8,6 +8,9 @@
 - :func:`linearised_bias`: the bias of the output-error colored-residual variance estimates
   where the estimator is exactly linear in the noise.
 - :func:`monte_carlo_regression`: equation-error bounds where least squares is unbiased.
+- :func:`monte_carlo_first_order`: output error of a first-order model with residuals near a
+  unit root (AR(1) 0.99, as real flight data), where the residual autoregression is rejected
+  and the all-lag double sum is used.
 
 Each reports, per parameter, the fraction of estimates within ±2 standard errors of the
 truth and the mean standard error over the empirical sd of the estimates
@@ -154,7 +157,7 @@ def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int =
     est = {"equation_error": [], "output_error": []}
     se = {"equation_error": [], "output_error": []}
     sec = {"equation_error": [], "output_error": []}
-    sea, orders = [], []
+    sea, orders, kinds = [], [], []
     converged = 0
     t0 = time.perf_counter()
     for _ in range(flights):
@@ -168,11 +171,13 @@ def monte_carlo(flights: int = 100, rho: float = 0.0, records: int = 2, n: int =
             sec[m].append([_num(p[k].se_corrected) for k in names])
         sea.append(_oe_arrays(cap.results[-1], st_names, names)[3])
         orders.append(_order(cap.results[-1]))
+        kinds.append(str(cap.results[-1].noise_model.correction))
     wall = time.perf_counter() - t0
     out = {"flights": flights, "records_per_flight": records, "samples_per_record": n, "dt_s": DT,
            "noise": {"relative_std": NOISE_REL, "ar1_rho": rho}, "oe_converged": converged,
            "wall_s": round(wall, 2), "truth": dict(zip(names, truth.tolist(), strict=True)),
-           "oe_residual_model_orders": np.bincount(orders).tolist()}
+           "oe_residual_model_orders": np.bincount(orders).tolist(),
+           "oe_corrections": {k: kinds.count(k) for k in sorted(set(kinds))}}
     for m in est:
         out[m] = coverage_stats(np.array(est[m]), np.array(se[m]), np.array(sec[m]), truth, names,
                                 np.array(sea) if m == "output_error" else None)
@@ -360,3 +365,44 @@ def monte_carlo_regression(flights: int = 200, n: int = 400, rho: float = 0.8, s
     return {"flights": flights, "samples": n, "ar1_rho": rho,
             "within_2se_corrected": dict(zip(names, np.mean(hits_c, axis=0).round(3).tolist(), strict=True)),
             "within_2se_conventional": dict(zip(names, np.mean(hits_conv, axis=0).round(3).tolist(), strict=True))}
+
+
+def monte_carlo_first_order(flights: int = 100, rho: float = 0.99, n: int = 500, seed: int = 0) -> dict:
+    """Output error of ẋ = a x + b u + bias, y = x + v (a = −8 1/s, b = 5, dt = 0.02 s, random
+    binary input held 1–4 samples, ZOH by scipy.signal), v AR(1) with coefficient ``rho``
+    (0.99: correlation time 100 samples, residuals near a unit root as on real flight data):
+    coverage of ±2 corrected / Cramér–Rao / all-lag standard errors, and how often the
+    residual autoregression was rejected (the all-lag double sum used instead)."""
+    from scipy.signal import cont2discrete, dlsim, lfilter
+
+    from samara_cli.sysid import parse_model
+    from samara_cli.sysid.output_error import OEOptions, output_error
+    from samara_cli.sysid.statespace import structure
+
+    st = structure(parse_model({"model": {"time": "t", "states": ["x"], "inputs": ["u"]},
+                                "equations": {"x": {"bias": True, "terms": {"a": "x", "b": "u"}}}}))
+    dt, a, b = 0.02, -8.0, 5.0
+    sysd = cont2discrete((np.array([[a]]), np.array([[b, 1.0]]), np.eye(1), np.zeros((1, 2))), dt)[:4]
+    rng = np.random.default_rng(seed)
+    E, S, SC, SA, kinds = [], [], [], [], []
+    converged = 0
+    t0 = time.perf_counter()
+    for _ in range(flights):
+        u = np.repeat(rng.choice([-1.0, 1.0], size=n), rng.integers(1, 5, size=n))[:n]
+        _, y, _ = dlsim((*sysd, dt), np.column_stack([u, np.full(n, 0.1)]), x0=[0.1])
+        e = lfilter([np.sqrt(1 - rho ** 2)], [1.0, -rho], rng.normal(size=n + 2000))[2000:]
+        r = output_error(st, dt, [u[:, None]], [y + 0.1 * e[:, None]], np.array([0.9 * a, 1.1 * b]),
+                         OEOptions(hold="zoh"))
+        converged += bool(r.converged)
+        E.append(r.theta[:2])
+        S.append(r.se[:2])
+        SC.append(r.se_colored[:2])
+        assert r.cov_colored_all_lags is not None and r.noise_model is not None
+        SA.append(np.sqrt(np.diag(r.cov_colored_all_lags))[:2])
+        kinds.append(str(r.noise_model.correction))
+    out = {"flights": flights, "samples": n, "dt_s": dt, "ar1_rho": rho, "oe_converged": converged,
+           "wall_s": round(time.perf_counter() - t0, 2), "truth": {"a": a, "b": b},
+           "oe_corrections": {k: kinds.count(k) for k in sorted(set(kinds))},
+           "output_error": coverage_stats(np.array(E), np.array(S), np.array(SC), np.array([a, b]), ["a", "b"],
+                                          np.array(SA))}
+    return out

@@ -15,11 +15,12 @@ revolutions or samples):
   parabolically, off the mean by about Ω̈T²/60);
 * mean CG position and mean central-difference velocity: time averages over exactly
   ``[t_start, t_end]`` (trapezoid rule between samples, linear interpolation at the two
-  crossings), so any once-per-revolution motion of the CG about the spin axis averages
-  out and, on a circular path, ``v̄ = displacement / period`` exactly;
-* θ0, held from frame to frame as ingest attaches it: its exact mean over the revolution and
-  the two next shifted-Legendre coefficients ``theta0_l1``, ``theta0_l2`` (where in the
-  revolution it changed; :func:`samara_cli.revsplit.held_input_moments`);
+  crossings; holes as below), so any once-per-revolution motion of the CG about the spin
+  axis averages out and, on a circular path, ``v̄ = displacement / period`` exactly;
+* θ0 and every other input channel (DESIGN.md §3.1d), held from frame to frame as ingest
+  attaches them: the exact mean over the revolution and the two next shifted-Legendre
+  coefficients ``<input>_l1``, ``<input>_l2`` (where in the revolution it changed;
+  :func:`samara_cli.revsplit.held_input_moments`);
 * heading ψ_cg = atan2(v̄_y, v̄_x) (the chord direction), unwrapped over the revolutions,
   stored per revolution. The reference heading inside a revolution (the ψ_cg of
   ψ = ψ_w − ψ_cg) is the direction of the velocity itself, not of the chord: the velocity
@@ -40,11 +41,19 @@ revolutions or samples):
   agree with β1c and β1s up to third-order terms in the flap angles (β1³, β0²β1) in a
   steady turn; their largest difference is in the summary.
 
-Revolutions are dropped, reason counted in the summary, when they contain an invalid or
-non-finite sample or a time step over ``max_step_factor`` frame intervals (``gap``),
-fewer than ``min_samples`` samples, coverage under ``min_coverage_deg``, or a fit RMS over
-``max_fit_rms_deg``. The summary's ``dropped_revolutions`` lists each dropped revolution
-whose two crossings are known (``rev, t_start, t_end`` and the reason).
+Missing samples (DESIGN.md §4). Every estimate uses the valid, finite samples only: the
+harmonic fit, the tip-path plane, the sample count ``n`` and the coverage (from the valid
+samples' azimuths, so a hole shows as an azimuth gap); the position means bridge a hole
+linearly and the velocity means add the CG displacement across it
+(:mod:`samara_cli.revmeans`: the same numbers as the plain trapezoid where nothing is
+missing). Rows missing from the series (a time step over ``max_step_factor`` frame
+intervals) are a hole like invalid frames. One invalid frame therefore does not drop a
+revolution: it is dropped, reason counted in the summary, when a 2π crossing is not timed
+from valid samples or a turn is skipped (``crossing``), it has fewer than ``min_samples``
+valid samples, coverage under ``min_coverage_deg``, or a fit RMS over ``max_fit_rms_deg``.
+The summary's ``dropped_revolutions`` lists each dropped revolution whose two crossings are
+known (``rev, t_start, t_end`` and the reason), ``kept_with_missing_samples`` the kept ones
+with frames missing inside and how many.
 
 References
 ----------
@@ -55,7 +64,7 @@ The note, Eqs. 1, 11 and Fig. 7; W. Johnson, "Helicopter Theory", Dover 1994, §
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,7 +72,8 @@ import numpy as np
 
 from samara_cli.errors import InputError, StageError
 from samara_cli.harmonics import fit_revolutions, group_sums, heading_at, normal3
-from samara_cli.revsplit import TWO_PI, find_revolutions, held_input_moments, solve_batched
+from samara_cli.revmeans import velocity_means, window_means
+from samara_cli.revsplit import TWO_PI, azimuth_coverage, find_revolutions, held_input_moments, solve_batched
 
 #: output columns and their units
 REVOLUTION_UNITS = {
@@ -72,7 +82,7 @@ REVOLUTION_UNITS = {
     "x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz": "m/s", "psi_cg": "rad",
     "theta0": "rad", "theta0_l1": "rad", "theta0_l2": "rad", "segment": "", "tpp_pitch": "rad", "tpp_roll": "rad",
 }
-DROP_REASONS = ("gap", "few_samples", "low_coverage", "bad_fit")
+DROP_REASONS = ("crossing", "few_samples", "low_coverage", "bad_fit")
 
 
 @dataclass(frozen=True)
@@ -82,14 +92,16 @@ class FlapParams:
     Attributes
     ----------
     min_samples : int
-        Fewest samples in a revolution (DESIGN.md §4: 20).
+        Fewest valid samples in a revolution (DESIGN.md §4: 8; a 100 Hz tracker sees 10
+        samples of a 10 Hz spin).
     min_coverage_deg : float
         Smallest azimuth coverage, degrees: 360 minus the largest azimuth step (300).
     max_fit_rms_deg : float
         Largest RMS residual of the harmonic fit, degrees (1.0; marker noise of 0.2 mm
         gives about 0.2°, 2/rev flapping adds to it).
     max_step_factor : float
-        A time step longer than this many median frame intervals is a gap (1.5).
+        A time step longer than this many median frame intervals means rows are missing
+        there: a hole, as invalid frames are (1.5).
     tpp_warn_deg : float
         Warn when the tip-path-plane check differs from β1c/β1s by more, degrees (0.5).
     spin : {"auto", "ccw", "cw"}
@@ -103,7 +115,7 @@ class FlapParams:
         with constant coefficients). See :mod:`samara_cli.harmonics`.
     """
 
-    min_samples: int = 20
+    min_samples: int = 8
     min_coverage_deg: float = 300.0
     max_fit_rms_deg: float = 1.0
     max_step_factor: float = 1.5
@@ -123,29 +135,6 @@ class FlapParams:
             raise ValueError("drift_passes must be >= 0")
         if self.spin not in ("auto", "ccw", "cw"):
             raise ValueError("spin must be 'auto', 'ccw' or 'cw'")
-
-
-def _time_means(t, cols, a, b, ts, te, starts, sel, inside):
-    """Time averages over [ts, te] of each 1-D array in ``cols`` for the selected groups
-    (first/last samples a, b): trapezoid rule between samples, linear interpolation at the
-    two crossings. ``inside[i]`` is True when samples i and i+1 are in the same group."""
-    n = len(t)
-    dt = np.diff(t)
-    bn = np.minimum(b + 1, n - 1)
-    fs = (ts - t[a - 1]) / (t[a] - t[a - 1])
-    fe = (te - t[b]) / (t[bn] - t[b])
-    out = []
-    for f in cols:  # a handful of columns, each fully vectorised
-        trap = np.empty(n)
-        np.multiply(0.5 * (f[:-1] + f[1:]), dt, out=trap[:-1])
-        trap[-1] = 0.0
-        trap[:-1][~inside] = 0.0
-        interior = np.add.reduceat(trap, starts)[sel]
-        f_ts = f[a - 1] + fs * (f[a] - f[a - 1])
-        f_te = f[b] + fe * (f[bn] - f[b])
-        total = interior + (t[a] - ts) * 0.5 * (f_ts + f[a]) + (te - t[b]) * 0.5 * (f[b] + f_te)
-        out.append(total / (te - ts))
-    return out
 
 
 def reference_heading(t, group, cand, usable, tmid, vbar_xy, psi_chord) -> np.ndarray:
@@ -206,7 +195,8 @@ def _col(cols: Mapping[str, Any], name: str, n: int | None = None, default: floa
     return np.asarray(cols[name], float)
 
 
-def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams()) -> tuple[dict, dict]:
+def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams(),
+                        inputs: Sequence[str] | None = None) -> tuple[dict, dict]:
     """Per-revolution harmonics and CG motion from a kinematics table's columns.
 
     Parameters
@@ -216,11 +206,15 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
         optionally ``valid, segment, theta0, qw, qx, qy, qz`` (the last four for the
         tip-path-plane check).
     params : FlapParams
+    inputs : sequence of str, optional
+        Input columns (DESIGN.md §3.1d) carried as their per-revolution mean ``<name>`` and
+        moments ``<name>_l1, <name>_l2`` (:func:`~samara_cli.revsplit.held_input_moments`);
+        ``theta0`` always is (NaN when the table has none).
 
     Returns
     -------
     columns : dict
-        The revolutions table's columns (:data:`REVOLUTION_UNITS`), kept revolutions only.
+        The revolutions table's columns (:data:`REVOLUTION_UNITS` and the inputs'), kept revolutions only.
     summary : dict
         Counts (kept, dropped by reason), spin sense, typical Ω, samples per revolution,
         fit RMS, the tip-path-plane check and warnings.
@@ -243,72 +237,72 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     vx, vy, vz = (_col(cols, k) for k in ("vx", "vy", "vz"))
     valid = np.asarray(cols["valid"], bool) if "valid" in cols else np.ones(n, bool)
     seg = np.asarray(cols["segment"], np.int64) if "segment" in cols else np.zeros(n, np.int64)
-    theta0 = _col(cols, "theta0", n, np.nan)
+    names = ["theta0", *(c for c in (inputs or ()) if c != "theta0")]
+    missing_inputs = [c for c in names[1:] if c not in cols]
+    if missing_inputs:
+        raise InputError(f"kinematics table has no input column {missing_inputs[0]!r}")
+    inputs_held = {c: _col(cols, c, n, np.nan) for c in names}
     warnings: list[str] = []
 
     idx = find_revolutions(t, psi_w, seg, valid, params.crossing_half_window)
     g, phi = idx.group, idx.phi
-    good = valid & np.isfinite(psi_w) & np.isfinite(beta)
-    for arr in (px, py, pz, vx, vy, vz):
-        good &= np.isfinite(arr)
+    # the samples each estimate uses: only valid, finite ones (DESIGN.md §4: one invalid
+    # frame does not drop a revolution that still has the samples and the coverage)
+    use_fit = valid & np.isfinite(psi_w) & np.isfinite(beta) & np.isfinite(phi)
+    use_pos = valid & np.isfinite(px) & np.isfinite(py) & np.isfinite(pz)
     dt = np.diff(t)
     same = seg[1:] == seg[:-1]
     med_dt = float(np.median(dt[same])) if same.any() else float(np.median(dt))
-    big = np.concatenate([dt > params.max_step_factor * med_dt, [False]])
+    big = dt > params.max_step_factor * med_dt        # rows missing from the series: a hole
+    use_vel = use_pos & np.isfinite(vx) & np.isfinite(vy) & np.isfinite(vz)
+    use_vel[:-1] &= ~big
+    use_vel[1:] &= ~big
     starts = idx.start
     cand = np.flatnonzero(idx.candidate)
     if cand.size == 0:
         raise StageError("no complete revolution of the wing in the log")
     a, stop = starts[cand], idx.stop[cand]
-    b = stop - 1
-    bad = (~good).astype(np.int64)
-    n_bad = np.add.reduceat(bad, starts)[cand] + bad[a - 1] + bad[np.minimum(stop, n - 1)]
-    n_big = np.add.reduceat(big.astype(np.int64), starts)[cand] + big[a - 1]
     ts, te = idx.t_start[cand], idx.t_end[cand]
-    gap = (n_bad > 0) | (n_big > 0) | ~idx.step_ok[cand] | ~np.isfinite(ts) | ~np.isfinite(te)
-    nsamp = (stop - a).astype(np.int64)
-    inside = g[1:] == g[:-1]
+    # both crossings timed from valid samples, no turn skipped
+    crossing = ~idx.step_ok[cand] | ~np.isfinite(ts) | ~np.isfinite(te)
+    nsamp = np.add.reduceat(use_fit.astype(np.int64), starts)[cand]
 
-    # time means of position, velocity, theta0 over [t_start, t_end]
+    # time means of position and velocity over [t_start, t_end], holes bridged (samara_cli.revmeans)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mx, my, mz, mvx, mvy, mvz = _time_means(t, (px, py, pz, vx, vy, vz), a, b, ts, te, starts, cand, inside)
-        # θ0 is held from frame to frame: its exact mean and where in the revolution it changed
-        th0, th0_l1, th0_l2 = held_input_moments(t, theta0, g, starts, cand, ts, te).T
+        mx, my, mz = window_means(t, (px, py, pz), use_pos, ts, te)
+        mvx, mvy, mvz = velocity_means(t, (px, py, pz), (vx, vy, vz), use_vel, ts, te)
+        # inputs are held from frame to frame: exact means and where in the revolution they changed
+        moments = {name: held_input_moments(t, u, g, starts, cand, ts, te).T for name, u in inputs_held.items()}
     vbar = np.column_stack([mvx, mvy, mvz])
     # Ω: mean rate over the revolution, 2π / period (crossings timed by local fits)
     tmid = 0.5 * (ts + te)
     omega = TWO_PI / (te - ts)
     # heading of each usable revolution, unwrapped, then per sample
-    hv = ~gap & np.isfinite(mvx) & np.isfinite(mvy)
+    hv = ~crossing & np.isfinite(mvx) & np.isfinite(mvy)
     if not hv.any():
-        raise StageError("no complete revolution without a gap: cannot form a heading")
+        raise StageError("no complete revolution with both crossings timed: cannot form a heading")
     psi_rev = np.full(len(cand), np.nan)
     psi_rev[hv] = np.unwrap(np.arctan2(mvy[hv], mvx[hv]))
     psi_cg_t = reference_heading(t, g, cand, hv, tmid, vbar[:, :2], psi_rev)
-    # harmonic fit beta ~ [1, sin psi, cos psi], corrected for the coefficients' change
-    # within the revolution (rates from the neighbouring revolutions: samara_cli.harmonics)
+    # harmonic fit beta ~ [1, sin psi, cos psi] on the valid samples, corrected for the
+    # coefficients' change within the revolution (rates from the neighbours: samara_cli.harmonics)
     psi = psi_w - psi_cg_t
     contiguous = np.diff(cand) == 1
     coef, _, fit, resid = fit_revolutions(t, beta, psi, g, starts, cand, hv & (nsamp >= 3), tmid, contiguous,
-                                          params.drift_passes)
+                                          params.drift_passes, use=use_fit)
     ssr = np.add.reduceat(np.where(np.isfinite(resid), resid * resid, 0.0), starts)[cand]
     fit_rms = np.where(fit, np.sqrt(ssr / np.maximum(nsamp - 3, 1)), np.nan)
-    # azimuth coverage: 2π − largest gap (inside the revolution, or across its two ends)
-    dphi = np.empty(n)
-    dphi[:-1] = np.where(inside, np.diff(phi), -np.inf)
-    dphi[-1] = -np.inf
-    dphi[np.isnan(dphi)] = np.inf
-    gin = np.maximum.reduceat(dphi, starts)[cand]
-    wrap = TWO_PI - (phi[b] - phi[a])
-    coverage = TWO_PI - np.fmax(gin, np.maximum(wrap, 0.0))
-    # independent tip-path-plane check
+    coverage = azimuth_coverage(phi, g, use_fit, len(starts))[cand]
+    # independent tip-path-plane check (valid samples)
     tpp_pitch = tpp_roll = np.full(len(cand), np.nan)
     if all(k in cols for k in ("qw", "qx", "qy", "qz")):
         ex, ey, ez = span_vector(*(np.asarray(cols[k], float) for k in ("qw", "qx", "qy", "qz")))
         ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
-        xp = ex * ch + ey * sh
-        yp = ey * ch - ex * sh
-        one = np.ones(n)
+        use_q = use_fit & np.isfinite(ex) & np.isfinite(ey) & np.isfinite(ez) & np.isfinite(ch)
+        one = use_q.astype(float)
+        xp = np.where(use_q, ex * ch + ey * sh, 0.0)
+        yp = np.where(use_q, ey * ch - ex * sh, 0.0)
+        ez = np.where(use_q, ez, 0.0)
         ps = group_sums((one, xp, yp, xp * xp, xp * yp, yp * yp, ez, ez * xp, ez * yp), starts, cand)
         pl = np.full((len(cand), 3), np.nan)
         m, rhs = normal3(ps[fit])
@@ -320,7 +314,7 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     few = nsamp < params.min_samples
     low = coverage < math.radians(params.min_coverage_deg)
     badfit = ~fit | ~(fit_rms <= math.radians(params.max_fit_rms_deg))
-    for name, flag in zip(DROP_REASONS, (gap, few, low, badfit), strict=True):
+    for name, flag in zip(DROP_REASONS, (crossing, few, low, badfit), strict=True):
         reason[(reason == "") & flag] = name
     keep = reason == ""
     dropped = {name: int(np.sum(reason == name)) for name in DROP_REASONS}
@@ -333,10 +327,12 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
         "omega": omega[k], "beta0": coef[k, 0], "beta1s": coef[k, 1], "beta1c": coef[k, 2],
         "fit_rms": fit_rms[k], "n": nsamp[k], "coverage": coverage[k],
         "x": mx[k], "y": my[k], "z": mz[k], "vx": mvx[k], "vy": mvy[k], "vz": mvz[k],
-        "psi_cg": psi_rev[k], "theta0": th0[k], "theta0_l1": th0_l1[k], "theta0_l2": th0_l2[k],
+        "psi_cg": psi_rev[k],
         "segment": seg[a[k]].astype(np.int64),
         "tpp_pitch": tpp_pitch[k], "tpp_roll": tpp_roll[k],
     }
+    for name, (m0, m1, m2) in moments.items():
+        out[name], out[f"{name}_l1"], out[f"{name}_l2"] = m0[k], m1[k], m2[k]
     spin = "ccw" if idx.spin > 0 else "cw"
     if params.spin != "auto" and params.spin != spin:
         warnings.append(f"the wing spins {spin} seen from above, the vehicle file says {params.spin}")
@@ -361,10 +357,18 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     frac_drop = 1.0 - keep.mean()
     if frac_drop > 0.2:
         warnings.append(f"{100 * frac_drop:.0f}% of the complete revolutions were dropped")
+    # kept with frames missing inside: unusable rows, and rows missing from the series
+    lost_rows = np.zeros(n, np.int64)
+    lost_rows[:-1] = np.where(big & same, np.rint(dt / med_dt).astype(np.int64) - 1, 0)
+    lost_rows[:-1][g[1:] != g[:-1]] = 0
+    holes = (stop - a) - nsamp + np.add.reduceat(lost_rows, starts)[cand]
+    short = keep & (holes > 0)
     summary = {
         "revolutions": int(keep.sum()),
         "complete_revolutions": int(len(cand)),
         "dropped": dropped,
+        "kept_with_missing_samples": {"revolutions": int(short.sum()),
+                                      "samples": int(np.sum(holes[short]))},
         "partial_turns_at_segment_ends": int(np.sum(~idx.candidate)),
         "spin": spin,
         "rotation_rate_hz": float(np.median(out["omega"]) / TWO_PI),

@@ -90,7 +90,8 @@ def rates_across(c: np.ndarray, t: np.ndarray, prev_ok: np.ndarray, next_ok: np.
     return d
 
 
-def fit_revolutions(t, beta, psi, group, starts, sel, fit, tmid, contiguous, passes: int = 8, tol: float = 1e-13):
+def fit_revolutions(t, beta, psi, group, starts, sel, fit, tmid, contiguous, passes: int = 8, tol: float = 1e-13,
+                    use: np.ndarray | None = None):
     """Per-revolution Eq. 11 coefficients, corrected for their change within the revolution.
 
     Parameters
@@ -114,6 +115,9 @@ def fit_revolutions(t, beta, psi, group, starts, sel, fit, tmid, contiguous, pas
         Most rate re-estimates from the corrected coefficients (0 = the plain constant fit).
     tol : float
         Stop re-estimating when no coefficient changes by more, rad.
+    use : ndarray of bool, shape (n,), optional
+        Samples that enter the fit (default: all); the others (invalid frames) count for
+        nothing and get a NaN residual.
 
     Returns
     -------
@@ -135,9 +139,13 @@ def fit_revolutions(t, beta, psi, group, starts, sel, fit, tmid, contiguous, pas
     tm = np.zeros(len(starts))
     tm[sel] = tmid
     tau = np.where(j >= 0, t - tm[gid], 0.0)
-    s_, c_ = np.sin(psi), np.cos(psi)
-    one = np.ones(n)
-    sums = group_sums((one, s_, c_, s_ * s_, s_ * c_, c_ * c_, beta, beta * s_, beta * c_), starts, sel)
+    use = np.ones(n, bool) if use is None else np.asarray(use, bool) & np.isfinite(beta) & np.isfinite(psi)
+    s_ = np.where(use, np.sin(np.where(use, psi, 0.0)), 0.0)
+    c_ = np.where(use, np.cos(np.where(use, psi, 0.0)), 0.0)
+    one = use.astype(float)
+    bz = np.where(use, beta, 0.0)
+    tau = tau * one
+    sums = group_sums((one, s_, c_, s_ * s_, s_ * c_, c_ * c_, bz, bz * s_, bz * c_), starts, sel)
     # Σ τ x_i x_j: the response of the constant fit to a unit rate of each coefficient
     tsums = group_sums((tau, tau * s_, tau * c_, tau * s_ * s_, tau * s_ * c_, tau * c_ * c_), starts, sel)
     coef = np.full((k, 3), np.nan)
@@ -169,7 +177,7 @@ def fit_revolutions(t, beta, psi, group, starts, sel, fit, tmid, contiguous, pas
     rg = np.zeros((len(starts), 3))
     cg[sel], rg[sel] = coef, rates
     cj = cg[gid] + rg[gid] * tau[:, None]
-    resid = beta - (cj[:, 0] + cj[:, 1] * s_ + cj[:, 2] * c_)
+    resid = np.where(use, beta - (cj[:, 0] + cj[:, 1] * s_ + cj[:, 2] * c_), np.nan)
     return coef, rates, ok, resid
 
 

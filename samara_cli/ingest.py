@@ -447,6 +447,10 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
         summary["markers_never_seen"] = never
     if theta_summary:
         summary["theta0"] = theta_summary
+    origin = log.meta.get("time_origin_ns")
+    if isinstance(origin, int | np.integer) and n:     # absolute time of t = 0 (samara export's time base)
+        summary["start_time"] = {"unix_ns": int(origin) + int(round(float(t_raw[0]) * 1e9)),
+                                 "source": f"{log.meta.get('format')} {log.meta.get('time_source', 'clock')}"}
     return stage_table("markers", cols, units, parameters=params, summary=summary)
 
 

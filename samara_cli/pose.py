@@ -337,7 +337,8 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     InputError
         A table from another stage, missing columns, time not increasing within a segment.
     StageError
-        Not one frame could be fitted.
+        Not one frame could be fitted, or fewer than :data:`MIN_VALID_FRACTION` of the frames
+        have a pose (the message names the marker pair the vehicle file gets most wrong).
     """
     params = params or PoseParams()
     params.validate()
@@ -395,7 +396,8 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     fitted = reason == posefit.REASON_OK
     if not fitted.any():
         counts = {v: int(np.sum(reason == k)) for k, v in _REASON_NAMES.items()}
-        raise StageError(f"no frame could be fitted (frames without a pose: {counts})")
+        raise StageError(f"no frame could be fitted (frames without a pose: {counts})"
+                         + mismatch_hint(derr, names, params.residual_threshold_mm))
     dropped = {v: int(np.sum(reason == k)) for k, v in _REASON_NAMES.items()}
     if swapped.any() or over.size:   # the fit's chain of signs was broken: chain again
         sign_continuous_soa(qs, fitted)
@@ -408,6 +410,9 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         cgs[:, f] = cgs[:, p] + u * (cgs[:, nx] - cgs[:, p])
         qs[:, f] = slerp(qs[:, p].T, qs[:, nx].T, u).T
     valid = fitted | fill
+    if valid.sum() < MIN_VALID_FRACTION * n:   # fail here, naming the cause, not later in velocity
+        raise StageError(f"only {int(valid.sum())} of {n} frames have a pose (dropped: {dropped})"
+                         + mismatch_hint(derr, names, params.residual_threshold_mm))
     n_gaps = int(np.sum(fill[1:] & ~fill[:-1]) + (fill[0] if n else 0))
 
     columns = {"t": t, "frame": frame, "segment": segment,
@@ -427,6 +432,28 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
 
         summary.update(spin_axis_summary(qs.T, str(markers.summary.get("up_axis", "z"))))
     return stage_table("pose", columns, units, parameters=params, summary=summary)
+
+
+#: fewer valid frames than this fraction fail the stage (StageError naming the worst marker pair)
+MIN_VALID_FRACTION = 0.1
+
+
+def mismatch_hint(derr: np.ndarray, names: tuple[str, ...], threshold_mm: float) -> str:
+    """``": marker distance A-B is measured 5.0 mm longer than in the vehicle file ..."``: the
+    pair whose median measured-minus-model distance (``derr``, m, from :func:`distance_errors`)
+    is largest in magnitude, when that exceeds a quarter of the residual threshold; else ``""``."""
+    if derr.size == 0 or not np.isfinite(derr).any():
+        return ""
+    med = np.array([np.nanmedian(derr[:, p]) if np.isfinite(derr[:, p]).any() else 0.0
+                    for p in range(derr.shape[1])])
+    k = int(np.argmax(np.abs(med)))
+    mm = float(med[k]) * 1e3
+    if not abs(mm) > 0.25 * threshold_mm:
+        return ""
+    i, j = marker_pairs(len(names))[k]
+    return (f": marker distance {names[i]}-{names[j]} is measured {abs(mm):.1f} mm "
+            f"{'longer' if mm > 0 else 'shorter'} than in the vehicle file (median over the frames): "
+            f"check the positions of {names[i]!r} and {names[j]!r} in its [markers]")
 
 
 def _pct(x: np.ndarray, p: Any) -> Any:
@@ -451,7 +478,8 @@ def _summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dropped
     warnings = []
     lost = n - int(valid.sum())
     if lost > 0.05 * n:
-        warnings.append(f"{lost} of {n} frames ({100.0 * lost / n:.1f} %) have no pose")
+        warnings.append(f"{lost} of {n} frames ({100.0 * lost / n:.1f} %) have no pose"
+                        + mismatch_hint(derr, names, params.residual_threshold_mm))
     if swapped.any():
         warnings.append(f"{int(swapped.sum())} frames had swapped marker labels (repaired)")
     if np.isfinite(sigma) and sigma > 0.25 * params.residual_threshold_mm * 1e-3:

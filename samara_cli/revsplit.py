@@ -23,7 +23,7 @@ from samara_cli.errors import StageError
 
 TWO_PI = 2.0 * math.pi
 
-__all__ = ["RevolutionIndex", "find_revolutions", "run_starts", "solve_batched", "TWO_PI"]
+__all__ = ["RevolutionIndex", "azimuth_coverage", "find_revolutions", "run_starts", "solve_batched", "TWO_PI"]
 
 
 @dataclass(frozen=True)
@@ -144,12 +144,16 @@ def find_revolutions(
     # crossing times of phi = 2π level at each group start (not first in run): linear
     # interpolation, then a local quadratic over 2m samples around it where possible
     a = np.maximum(start, 1)
-    p0, p1 = phi[a - 1], phi[a]
+    # the usable sample before the crossing: a - 1, or the last usable one before a hole
+    # in the same run (a itself is usable: the level only steps at a usable sample)
+    prev = ff[a - 1] if not use.all() else a - 1
+    prev = np.where((prev >= rstarts[run[a]]) & (prev >= 0), prev, a - 1)
+    p0, p1 = phi[prev], phi[a]
     with np.errstate(invalid="ignore", divide="ignore"):
         frac = np.clip((TWO_PI * glev - p0) / (p1 - p0), 0.0, 1.0)
-    tc = np.where(first_in_run, np.nan, t[a - 1] + frac * (t[a] - t[a - 1]))
+    tc = np.where(first_in_run, np.nan, t[prev] + frac * (t[a] - t[prev]))
     if half_window > 1:
-        tc = np.where(first_in_run, tc, _refine_crossings(t, phi, run, a, glev, tc, half_window))
+        tc = np.where(first_in_run, tc, _refine_crossings(t, phi, run, a, prev, glev, tc, half_window))
         # samples belong to the revolution whose (refined) crossing precedes them
         moved = np.searchsorted(t, tc, side="left")
         rs, re = rstarts[run[start]], run_ends[run[start]]
@@ -165,23 +169,27 @@ def find_revolutions(
     return RevolutionIndex(start, stop, glev, candidate, step_ok, tc, t_end, group, phi, spin)
 
 
-def _refine_crossings(t, phi, run, a, level, t_lin, m):
+def _refine_crossings(t, phi, run, a, prev, level, t_lin, m):
     """Crossing times of ``phi = 2π level`` from a least-squares cubic in time over the
-    2m samples around each linear-interpolation estimate ``t_lin`` (the sample ``a`` is the
-    first one past it). Falls back to ``t_lin`` where the window leaves the run, holds an
-    unusable sample, or the root is not within two frame intervals."""
+    usable samples among the 2m around each linear-interpolation estimate ``t_lin`` (the
+    sample ``a`` is the first usable one past it, ``prev`` the last usable one before it).
+    Falls back to ``t_lin`` where the window leaves the run, holds fewer than m usable
+    samples or fewer than two on either side, or the root is not within two intervals
+    ``t[a] - t[prev]``."""
     n = len(t)
     off = np.arange(-m, m)
     idx = a[:, None] + off[None, :]
     inb = ((idx >= 0) & (idx < n)).all(1)
     idx = np.clip(idx, 0, n - 1)
-    ok = inb & (run[idx] == run[a][:, None]).all(1) & np.isfinite(phi[idx]).all(1) & np.isfinite(t_lin)
-    h = np.maximum(t[np.minimum(a, n - 1)] - t[np.maximum(a - 1, 0)], 1e-300)
+    w = np.isfinite(phi[idx])
+    ok = (inb & (run[idx] == run[a][:, None]).all(1) & np.isfinite(t_lin) & (w.sum(1) >= max(m, 4))
+          & (w[:, :m].sum(1) >= 2) & (w[:, m:].sum(1) >= 2))
+    h = np.maximum(t[np.minimum(a, n - 1)] - t[np.clip(prev, 0, n - 1)], 1e-300)
     s = (t[idx] - np.where(np.isfinite(t_lin), t_lin, 0.0)[:, None]) / h[:, None]
     y = phi[idx] - TWO_PI * level[:, None]
-    s = np.where(ok[:, None], s, 0.0)
-    y = np.where(ok[:, None], y, 0.0)
-    pw = [np.ones_like(s), s]
+    s = np.where(ok[:, None] & w, s, 0.0)
+    y = np.where(ok[:, None] & w, y, 0.0)
+    pw = [w.astype(float), s]
     for _ in range(5):
         pw.append(pw[-1] * s)
     p = [x.sum(1) for x in pw]
@@ -267,4 +275,42 @@ def held_input_moments(t: np.ndarray, u: np.ndarray, group: np.ndarray, starts: 
     a = starts[sel]                                   # the sample before a holds over [t_start, t_a)
     total += u[a - 1, None] * (F((t[a] - t_start) / (t_end - t_start)) - F(np.zeros(k)))
     out[:] = total * np.array([1.0, 3.0, 5.0])
+    return out
+
+
+def azimuth_coverage(phi: np.ndarray, group: np.ndarray, use: np.ndarray, n_groups: int) -> np.ndarray:
+    """Azimuth coverage of each group from its usable samples: 2π minus the largest azimuth
+    step between consecutive usable samples, the step across the group's two ends (from its
+    last usable sample round to its first) included.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (n,)
+        ``s ψ_w`` (:attr:`RevolutionIndex.phi`), rad.
+    group : ndarray of int, shape (n,)
+        Group of every sample (non-decreasing).
+    use : ndarray of bool, shape (n,)
+        Usable samples (a non-finite ``phi`` is never usable).
+    n_groups : int
+        Number of groups.
+
+    Returns
+    -------
+    ndarray, shape (n_groups,)
+        Coverage, rad, in [0, 2π] (0 for a group with fewer than two usable samples).
+    """
+    i = np.flatnonzero(np.asarray(use, bool) & np.isfinite(phi))
+    out = np.zeros(n_groups)
+    if i.size < 2:
+        return out
+    gu, ph = group[i], phi[i]
+    lo = np.searchsorted(gu, np.arange(n_groups), side="left")
+    hi = np.searchsorted(gu, np.arange(n_groups), side="right")
+    step = np.append(np.where(gu[1:] == gu[:-1], np.diff(ph), -np.inf), -np.inf)
+    inner = np.maximum.reduceat(step, np.minimum(lo, len(step) - 1))
+    ok = hi - lo >= 2
+    last = np.maximum(hi - 1, 0)
+    first = np.minimum(lo, len(ph) - 1)
+    wrap = np.maximum(TWO_PI - (ph[last] - ph[first]), 0.0)
+    out[ok] = np.clip(TWO_PI - np.maximum(inner[ok], wrap[ok]), 0.0, TWO_PI)
     return out

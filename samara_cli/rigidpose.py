@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from samara_cli.consistency import spin_sense_warning
 from samara_cli.errors import ConfigError, StageError
 from samara_cli.table import Table, stage_table
 from samara_cli.vehicle import RigidBodyFrame, Vehicle, rotation_quaternion
@@ -232,12 +233,17 @@ def rigid_body_pose(markers: Table, vehicle: Vehicle, params: Any = None) -> Tab
     if summary["spin_axis_body"] is None:
         raise StageError("the rigid body shows no steady rotation: not a spinning samara")
     axis_b = np.asarray(summary["spin_axis_body"])
+    e_s = rotate(q_wb, np.array([1.0, 0.0, 0.0]))
+    ok = np.isfinite(e_s).all(axis=1)
+    psi = np.unwrap(np.arctan2(e_s[ok, 1], e_s[ok, 0]))
+    rate = abs(float((psi[-1] - psi[0]) / (t[ok][-1] - t[ok][0])))
+    # DESIGN.md §4: the spin sense of the orientation against the circle the tracker origin (an
+    # off-axis point, from the positions alone) traces
+    sense_check = spin_sense_warning(t, p_o, 2 * np.pi / rate, 1.0 if summary["spin_sense"] == "ccw" else -1.0,
+                                     "tracker origin")
+    summary["spin_sense_check"] = {k: v for k, v in sense_check.items() if k != "warning"}
     if rb.origin_to_cg_m is None:
         a_t = rb.rotation_tb.T @ axis_b
-        e_s = rotate(q_wb, np.array([1.0, 0.0, 0.0]))
-        ok = np.isfinite(e_s).all(axis=1)
-        psi = np.unwrap(np.arctan2(e_s[ok, 1], e_s[ok, 0]))
-        rate = abs(float((psi[-1] - psi[0]) / (t[ok][-1] - t[ok][0])))
         est = estimate_origin_to_cg(t, p_o, q_wt, a_t, rb.axial_m, 2 * np.pi / rate)
         c_t = np.asarray(est["estimated_m"])
         est["note"] = ("all three components estimated: flapping makes the axial one observable"
@@ -262,6 +268,6 @@ def rigid_body_pose(markers: Table, vehicle: Vehicle, params: Any = None) -> Tab
         units["theta0"] = markers.units.get("theta0", "rad") or "rad"
     summary["frames"] = n
     summary["valid"] = int(valid.sum())
-    summary["warnings"] = []
+    summary["warnings"] = [sense_check["warning"]] if sense_check["warning"] else []
     return stage_table("pose", columns, units, parameters={"vehicle": vehicle.name,
                                                           "rigid_body": rb.to_dict()}, summary=summary)

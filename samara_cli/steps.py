@@ -78,6 +78,33 @@ def write_artifact(table: Table, path: str | os.PathLike[str], inputs: Sequence[
     return table
 
 
+# -- a user's own table (DESIGN.md §3.1d) --------------------------------------------------------
+
+#: what each stage reads, for the warning about a table without provenance
+READS = {"pose": "markers", "velocity": "pose", "flap": "kinematics", "trim": "revolutions", "sysid": "trim"}
+
+
+def unknown_provenance_warning(table: Table, stage: str, source: str | os.PathLike[str] | None) -> str | None:
+    """The warning for an input table with no samara provenance (a CSV/Parquet written by
+    another program: ``table.stage`` is None), else None. The stage proceeds on its columns."""
+    if table.stage is not None:
+        return None
+    name = os.path.basename(os.fspath(source)) if source is not None else "the input table"
+    return (f"{name}: no samara provenance (a table written by another program): the provenance is unknown; "
+            f"its columns are read as a {READS.get(stage, stage)} table (SI units, angles in rad, z up)")
+
+
+def _warned(out: Table, warning: str | None) -> Table:
+    """``out`` with ``warning`` first among its summary's warnings."""
+    if warning is None:
+        return out
+    meta = dict(out.meta)
+    summary = dict(meta.get("summary") or {})
+    summary["warnings"] = [warning, *list(summary.get("warnings") or [])]
+    meta["summary"] = summary
+    return out.replace(meta=meta)
+
+
 # -- the stages ---------------------------------------------------------------------------------
 
 def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle | None = None,
@@ -105,7 +132,10 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
     params = dataclasses.replace(params, vehicle=vehicle.name if vehicle is not None else None)
     from samara_cli.formats.rigidbody import read_rigid_body_log, sniff_rigid_body
 
-    rb_kind = sniff_rigid_body(src) if params.format in (None, "motive", "plain", "mcap") else None
+    # a Motive export with rigid bodies and markers: the vehicle file (or --rigid-body) says which
+    prefer_rb = params.rigid_body is not None or (
+        vehicle is not None and vehicle.rigid_body is not None and not vehicle.marker_names)
+    rb_kind = sniff_rigid_body(src, prefer_rb) if params.format in (None, "motive", "plain", "mcap") else None
     if rb_kind is not None:  # a rigid-body pose log (DESIGN.md §3.1b; samara_cli.rigidingest)
         from samara_cli.rigidingest import ingest_rigid_body
 
@@ -136,9 +166,14 @@ def pose_step(markers: Table, vehicle: Vehicle, params: PoseParams,
               source: str | os.PathLike[str] | None = None) -> Table:
     """The pose stage: markers table -> pose table (:func:`samara_cli.pose.pose_stage`)."""
     from samara_cli.pose import pose_stage
+    from samara_cli.rigidpose import is_rigid_body_table
 
+    if vehicle.rigid_body is not None and not vehicle.marker_names and not is_rigid_body_table(markers):
+        raise InputError("this markers table holds markers, but the vehicle file has only a [rigid_body] section: "
+                         "ingest the log again with --vehicle (or --rigid-body NAME) to read its rigid body",
+                         os.fspath(source) if source is not None else None)
     with naming(source):
-        return pose_stage(markers, vehicle, params)
+        return _warned(pose_stage(markers, vehicle, params), unknown_provenance_warning(markers, "pose", source))
 
 
 def vehicle_spin(pose: Table) -> str:
@@ -153,7 +188,8 @@ def velocity_step(pose: Table, params: VelocityParams, spin: str | None = None,
     from samara_cli.velocity import velocity_stage
 
     with naming(source):
-        return velocity_stage(pose, params, expected_spin=vehicle_spin(pose) if spin is None else spin)
+        out = velocity_stage(pose, params, expected_spin=vehicle_spin(pose) if spin is None else spin)
+    return _warned(out, unknown_provenance_warning(pose, "velocity", source))
 
 
 def flap_step(kinematics: Table, params: FlapParams, source: str | os.PathLike[str] | None = None) -> Table:
@@ -162,7 +198,7 @@ def flap_step(kinematics: Table, params: FlapParams, source: str | os.PathLike[s
 
     with naming(source):
         result: Table = revolutions_table(kinematics, params)
-    return result
+    return _warned(result, unknown_provenance_warning(kinematics, "flap", source))
 
 
 def trim_step(revolutions: Table, params: TrimParams, source: str | os.PathLike[str] | None = None) -> Table:
@@ -171,7 +207,7 @@ def trim_step(revolutions: Table, params: TrimParams, source: str | os.PathLike[
 
     with naming(source):
         result: Table = trim_table(revolutions, params)
-    return result
+    return _warned(result, unknown_provenance_warning(revolutions, "trim", source))
 
 
 # -- sysid --------------------------------------------------------------------------------------
@@ -198,6 +234,8 @@ def sysid_step(tables: Sequence[Table], inputs: Sequence[str | os.PathLike[str]]
         :func:`samara_cli.sysid.identify`'s result with its provenance: the records of
         ``inputs``, of the model file (and whether it is the default), library versions.
     """
+    import dataclasses
+
     from samara_cli.sysid import DEFAULT_MODEL_PATH, identify, load_model
     from samara_cli.table import input_record, library_versions
 
@@ -206,14 +244,23 @@ def sysid_step(tables: Sequence[Table], inputs: Sequence[str | os.PathLike[str]]
     if model is None:
         model = load_model(mp)
     names = [os.path.basename(p) for p in paths]
+    import numpy as np
+
     try:
-        result = identify(list(tables), model, params, names)
+        with np.errstate(all="ignore"):   # absurd values in a damaged table give inf/NaN, not numpy warnings
+            result = identify(list(tables), model, params, names)
     except InputError as e:
         if e.path in names:  # records carry basenames (deterministic provenance); errors name the path given
             e.path = paths[names.index(e.path)]
         raise e.with_path(e.path or (paths[0] if len(paths) == 1 else ", ".join(paths))) from None
     except SamaraError as e:
         raise e.with_path(", ".join(paths)) from None
+    own = [w for t, p in zip(tables, paths, strict=True)
+           if (w := unknown_provenance_warning(t, "sysid", p)) is not None]
+    if own:
+        result = dataclasses.replace(result, warnings=(*own, *result.warnings),
+                                     summary=dataclasses.replace(result.summary,
+                                                                 warnings=result.summary.warnings + len(own)))
     return result.with_provenance([input_record(p) for p in paths],
                                   {**input_record(mp or str(DEFAULT_MODEL_PATH)), "default": mp is None},
                                   library_versions())
@@ -224,5 +271,6 @@ def write_model(result: IdentificationResult, path: str | os.PathLike[str]) -> s
     from samara_cli.atomic import write_text_atomic
 
     text = result.to_json()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)   # as write_artifact does
     write_text_atomic(os.fspath(path), text)
     return text

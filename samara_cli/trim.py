@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from samara_cli.consistency import trim_warnings
 from samara_cli.errors import InputError, StageError
 from samara_cli.trim_steady import estimate_se, linear_fit, noise_scale, segment_index, steady_segments, window_steady
 from samara_cli.turn import (
@@ -382,6 +383,7 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     sgn = np.sign(c["psi_cg_dot"])
     both = (side != 0) & np.isfinite(sgn) & (sgn != 0)
     checks["turn_direction_agreement"] = float(np.mean(side[both] == sgn[both])) if both.any() else None
+    warnings += trim_warnings(checks, c["beta1s"], np.arctan(c["u"] * -c["psi_cg_dot"] / g))   # DESIGN.md §4
     rate = c["psi_cg_dot"][np.isfinite(c["psi_cg_dot"])]
     med = float(np.median(rate)) if rate.size else math.nan
     turn = ("left (ccw)" if med > params.floor_turn_rate_rad_s else "right (cw)" if med < -params.floor_turn_rate_rad_s

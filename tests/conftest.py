@@ -40,8 +40,9 @@ def samara_env() -> dict:
 def _every_model_json_matches_the_schema(request: pytest.FixtureRequest):
     """After every test that used ``tmp_path``: each ``model.json`` written below it validates
     against the shipped schema (issue 16: every test that writes one checks it), whoever wrote
-    it — ``samara sysid``, ``samara run``, ``pipeline.run_flight`` or ``samara campaign``."""
-    if "tmp_path" not in request.fixturenames:
+    it — ``samara sysid``, ``samara run``, ``pipeline.run_flight`` or ``samara campaign``. A test that
+    damages one on purpose says so with ``@pytest.mark.damaged_model_json``."""
+    if "tmp_path" not in request.fixturenames or request.node.get_closest_marker("damaged_model_json"):
         yield
         return
     root = request.getfixturevalue("tmp_path")   # set up now, so it is torn down after this check

@@ -19,7 +19,7 @@ from samara_cli.report.export import ExportParameters, scene_stride, write_expor
 from samara_cli.runfolder import load_run
 from samara_cli.table import canonical_json
 
-from support.synthetic_run import CG_BODY, MARKERS_BODY, make_run
+from support.synthetic_run import CG_BODY, MARKERS, MARKERS_BODY, make_run
 
 
 def strict_loads(b: bytes):
@@ -84,14 +84,16 @@ def test_channels_and_counts_match_the_artifacts(exported):
     pose = run.get("pose")
     t = np.asarray(pose["t"])
     k = math.ceil(500.0 / 60.0)
-    assert scene_stride(t, 60.0) == k == 9
-    rows = np.arange(0, pose.n_rows, k)
-    assert len(msgs["/samara/markers_3d"]) == len(rows)
-    assert [x[0] for x in msgs["/samara/markers_3d"]] == np.round(t[rows] * 1e9).astype(np.int64).tolist()
-    finite = np.isfinite(np.asarray(pose["qw"])[rows])
+    assert scene_stride(t, 60.0) == k == 9 and scene_stride(t, None) == 1
+    # default: the 3-D scene at the log rate (every frame), not decimated
+    assert len(msgs["/samara/markers_3d"]) == pose.n_rows
+    assert [x[0] for x in msgs["/samara/markers_3d"]] == np.round(t * 1e9).astype(np.int64).tolist()
+    finite = np.isfinite(np.asarray(pose["qw"]))
     assert len(msgs["/tf"]) == len(msgs["/samara/cg_pose"]) == finite.sum()
     rates = 1e9 / np.diff([x[0] for x in msgs["/tf"]])
-    assert rates.max() <= 60.0 + 1e-9
+    assert np.median(rates) == pytest.approx(500.0)
+    spin_hz = np.nanmedian(np.abs(np.asarray(run.get("kinematics")["omega"]))) / (2 * np.pi)
+    assert 7.0 < spin_hz < 9.0 and np.median(rates) / spin_hz > 50  # > 50 scene frames per revolution
     assert len(msgs["/samara/scene"]) == 1 and msgs["/samara/scene"][0][0] == 0
     assert order == sorted(order)                                 # merged in log-time order
     for topic, info in summary.items():
@@ -135,7 +137,7 @@ def test_metadata_holds_every_provenance(exported):
         assert meta[f"samara.{stage}"]["provenance"] == canonical_json(t.meta)
     assert json.loads(meta["samara.model"]["model"]) == json.loads(canonical_json(run.model))
     exp = json.loads(meta["samara.export"]["parameters"])
-    assert exp["scene_rate_hz"] == 60.0
+    assert exp["scene_rate_hz"] is None and exp["start_time_ns"] is None
 
 
 def test_scene_wing_is_the_marker_geometry(exported):
@@ -160,6 +162,10 @@ def test_scene_rate_parameter_and_determinism(exported, tmp_path):
     write_export(run, a, ExportParameters(scene_rate_hz=10.0))
     _s, msgs, *_ = read_all(a)
     assert len(msgs["/samara/markers_3d"]) == len(range(0, run.get("markers").n_rows, 50))
+    rows = np.arange(0, run.get("pose").n_rows, 50)
+    finite = np.isfinite(np.asarray(run.get("pose")["qw"])[rows])
+    assert len(msgs["/tf"]) == len(msgs["/samara/cg_pose"]) == finite.sum()
+    assert (1e9 / np.diff([x[0] for x in msgs["/tf"]])).max() <= 10.0 + 1e-9
     b = tmp_path / "b.mcap"
     write_export(load_run(run.folder), b)
     assert b.read_bytes() == out.read_bytes()
@@ -187,3 +193,185 @@ def test_cli(exported, tmp_path):
                       ((str(tmp_path / "none"), "-o", str(out)), "run folder not found")):
         p = _samara("export", *args)
         assert p.returncode == 1 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+# -- issue 15: time base, scene rate, wing planform -------------------------------------------
+
+def _with_start(run, unix_ns: int, source: str):
+    """The run with its markers table recording an absolute start time (as ingest does for ROS 2)."""
+    from samara_cli.report.run_view import Run
+    from samara_cli.table import Table
+
+    m = run.get("markers")
+    meta = dict(m.meta)
+    meta["summary"] = {**m.summary, "start_time": {"unix_ns": unix_ns, "source": source}}
+    tables = {**run.tables, "markers": Table(dict(m.columns), dict(m.units), meta)}
+    return Run(run.folder, run.stages, tables, run.files, run.problems, run.model, run.truth)
+
+
+def test_log_times_use_the_recorded_start_time(exported, tmp_path):
+    run, _out, _summary, (_s, base_msgs, *_r) = exported
+    start = 1_714_559_400_250_000_000                             # 2024-05-01T10:30:00.25Z
+    from samara_cli.report.export import export_run
+
+    res = export_run(_with_start(run, start, "ros2-mcap header.stamp"), tmp_path / "s.mcap")
+    assert res.start_ns == start and res.time_base == "log start time from ros2-mcap header.stamp"
+    _s, msgs, _sc, meta, order = read_all(tmp_path / "s.mcap")
+    assert order == sorted(order)
+    for topic, m in msgs.items():                                 # every channel shifted by the start time
+        assert [x[0] for x in m] == [x[0] + start for x in base_msgs[topic]], topic
+        assert res.channels[topic]["first_ns"] == m[0][0]
+    tf = strict_loads(msgs["/tf"][0][1])
+    assert tf["timestamp"]["sec"] * 10**9 + tf["timestamp"]["nsec"] == msgs["/tf"][0][0]
+    mk = strict_loads(msgs["/samara/markers_3d"][3][1])["entities"][0]
+    assert mk["timestamp"]["sec"] * 10**9 + mk["timestamp"]["nsec"] == msgs["/samara/markers_3d"][3][0]
+    sc0 = strict_loads(msgs["/samara/scene"][0][1])["entities"][0]
+    assert sc0["timestamp"]["sec"] == start // 10**9
+    assert meta["samara.export"]["time_base"] == res.time_base and meta["samara.export"]["start_ns"] == str(start)
+
+
+def test_no_start_time_recorded_is_said(exported):
+    from samara_cli.report.export import NO_TIME_BASE, ExportParameters, time_base
+
+    run, *_ = exported
+    assert time_base(run, ExportParameters()) == (0, NO_TIME_BASE)
+    assert "1970-01-01" in NO_TIME_BASE and "--start-time" in NO_TIME_BASE
+    assert time_base(_with_start(run, 5, "x"), ExportParameters(start_time_ns=7)) == (7, "--start-time")
+
+
+@pytest.mark.parametrize("text", ["2024-05-01T10:30:00.25Z", "2024-05-01T12:30:00.250+02:00",
+                                  "2024-05-01 10:30:00.25", "1714559400.25"])
+def test_parse_start_time(text):
+    import calendar
+
+    from samara_cli.report.export import parse_start_time
+
+    expected = calendar.timegm((2024, 5, 1, 10, 30, 0)) * 10**9 + 250_000_000
+    assert parse_start_time(text) == expected
+
+
+def test_parse_start_time_rejects():
+    from samara_cli.errors import InputError
+    from samara_cli.report.export import parse_start_time
+
+    for bad in ("yesterday", "-5", "1969-12-31T00:00:00Z", "nan"):
+        with pytest.raises(InputError):
+            parse_start_time(bad)
+
+
+def test_ingest_records_the_ros2_start_time(tmp_path):
+    """A ROS 2 MCAP stamped in epoch time: the markers table records the first frame's absolute time."""
+    from mcap_ros2.writer import Writer
+
+    from samara_cli.formats.detect import read_marker_log
+    from samara_cli.ingest import ingest
+    from samara_cli.simulate.writers import MOCAP4R2_MARKERS_MSGDEF
+
+    t0 = 1_714_559_400_123_456_789
+    path = tmp_path / "f.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef("mocap4r2_msgs/msg/Markers", MOCAP4R2_MARKERS_MSGDEF)
+        for i in range(200):
+            ns = t0 + i * 2_000_000
+            mks = [{"id_type": 2, "marker_index": j, "marker_name": n,
+                    "translation": {"x": 0.1 * j + 1e-4 * i, "y": 0.02 * j, "z": 1.0}}
+                   for j, n in enumerate(("root", "tip_le", "tip_te"))]
+            w.write_message("/markers", schema, {"header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9},
+                                                            "frame_id": "world"}, "frame_number": i, "markers": mks},
+                            log_time=ns, publish_time=ns, sequence=i)
+        w.finish()
+    table = ingest(read_marker_log(path))
+    rec = table.summary["start_time"]
+    assert abs(rec["unix_ns"] - t0) <= 1000 and rec["source"].startswith("ros2-mcap")
+    assert table["t"][0] == 0.0
+
+
+def _vehicle_toml(path, wing: bool) -> str:
+    text = ('[vehicle]\nname = "t"\nmass = 0.038\nspin = "auto"\n[markers]\nroot = [0.0, 0.0, 0.0]\n'
+            'tip_le = [0.085, 0.012, 0.0]\ntip_te = [0.080, -0.020, 0.0]\n[cg]\nposition = [0.010, 0.0, -0.004]\n')
+    if wing:
+        text += "[wing]\nradius = 0.18\nchord = 0.035\nlift_slope = 3.5\nflap_inertia = 23.3e-6\n"
+    path.write_text(text)
+    return str(path)
+
+
+def test_wing_plate_is_the_vehicle_planform(exported, tmp_path):
+    """With a vehicle [wing]: a rectangle 0..R along the span, chord c wide, in the body frame about the CG."""
+    from samara_cli.report.export import export_run
+    from samara_cli.vehicle import load_vehicle
+
+    run, *_ = exported
+    veh = load_vehicle(_vehicle_toml(tmp_path / "v.toml", wing=True))
+    res = export_run(run, tmp_path / "w.mcap", vehicle=veh)
+    assert res.wing.startswith("planform from the vehicle's [wing]") and "0.18" in res.wing
+    _s, msgs, *_ = read_all(tmp_path / "w.mcap")
+    wing = {e["id"]: e for e in strict_loads(msgs["/samara/scene"][0][1])["entities"]}["wing"]
+    assert wing["frame_id"] == "samara" and wing["frame_locked"] is True
+    pts = np.array([[p[k] for k in "xyz"] for p in wing["triangles"][0]["points"]]) + CG_BODY
+    assert len(pts) == 6
+    np.testing.assert_allclose(pts[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose([pts[:, 0].min(), pts[:, 0].max()], [0.0, 0.18], atol=1e-12)   # root -> tip
+    np.testing.assert_allclose([pts[:, 1].min(), pts[:, 1].max()], [-0.0175, 0.0175], atol=1e-12)
+    tri = pts.reshape(2, 3, 3)
+    area = 0.5 * np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2]).sum()
+    assert area == pytest.approx(0.18 * 0.035, rel=1e-9)          # the planform area R c, no overlap
+
+
+def test_wing_falls_back_to_the_marker_triangle_and_says_so(exported, tmp_path):
+    from samara_cli.report.export import export_run
+    from samara_cli.vehicle import load_vehicle
+
+    run, *_ = exported
+    veh = load_vehicle(_vehicle_toml(tmp_path / "v.toml", wing=False))
+    res = export_run(run, tmp_path / "n.mcap", vehicle=veh)
+    assert res.wing == "marker triangle (the vehicle file has no [wing])"
+    assert export_run(run, tmp_path / "m.mcap").wing == "marker triangle (no vehicle file given (--vehicle))"
+
+
+def test_marker_scene_messages_hold_every_finite_marker(exported):
+    """Column-wise markers messages equal a per-frame json build, with markers missing in some frames."""
+    from samara_cli.report.export import MARKER_COLORS, ExportParameters, markers_channel
+
+    markers = exported[0].get("markers")
+    cols = dict(markers.columns)
+    rng = np.random.default_rng(3)
+    for name in MARKERS:
+        gone = rng.random(markers.n_rows) < 0.3
+        for a in "xyz":
+            cols[f"{name}.{a}"] = np.where(gone, np.nan, cols[f"{name}.{a}"])
+    from samara_cli.table import Table
+
+    m = Table(cols, dict(markers.units), dict(markers.meta))
+    ch = markers_channel(m, ExportParameters())
+    got = [strict_loads(d) for b in ch.blocks for d in b.data.to_pylist()]
+    assert len(got) == m.n_rows
+    v = jsonschema.Draft7Validator(fx.SCHEMAS["foxglove.SceneUpdate"])
+    for i in range(0, m.n_rows, 7):
+        v.validate(got[i])
+        ent = got[i]["entities"][0]
+        pts = [[float(cols[f"{n}.{a}"][i]) for a in "xyz"] for n in MARKERS if np.isfinite(cols[f"{n}.x"][i])]
+        assert [[s["pose"]["position"][a] for a in "xyz"] for s in ent["spheres"]] == pts
+        cols_rgba = [MARKER_COLORS[j] for j, n in enumerate(MARKERS) if np.isfinite(cols[f"{n}.x"][i])]
+        np.testing.assert_allclose(np.array([[s["color"][c] for c in "rgba"] for s in ent["spheres"]]).reshape(-1, 4),
+                                   np.array(cols_rgba).reshape(-1, 4), atol=1e-3)
+        if len(pts) >= 2:
+            assert [[p[a] for a in "xyz"] for p in ent["lines"][0]["points"]] == pts
+        else:
+            assert ent["lines"] == []
+
+
+def test_cli_start_time_and_vehicle(exported, tmp_path):
+    run, *_ = exported
+    out = tmp_path / "c.mcap"
+    p = _samara("export", run.folder, "-o", str(out), "--start-time", "2024-05-01T10:30:00Z",
+                "--vehicle", _vehicle_toml(tmp_path / "v.toml", wing=True), "--json")
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout)
+    assert info["start_ns"] == 1_714_559_400 * 10**9 and info["time_base"] == "--start-time"
+    assert info["channels"]["/tf"]["first_ns"] >= info["start_ns"] and info["wing"].startswith("planform")
+    p = _samara("export", run.folder, "-o", str(tmp_path / "d.mcap"))
+    assert p.returncode == 0, p.stderr
+    assert "none recorded: t = 0 at 1970-01-01, give --start-time" in p.stdout
+    p = _samara("export", run.folder, "-o", str(tmp_path / "e.mcap"), "--start-time", "soon")
+    assert p.returncode == 1 and "--start-time" in p.stderr and not (tmp_path / "e.mcap").exists()

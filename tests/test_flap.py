@@ -59,34 +59,76 @@ def test_noiseless_helix_equals_closed_form(spin, turn):
     assert np.all(np.diff(out["rev"]) == 1)
 
 
-def test_drop_reasons_are_counted():
-    h = Helix(duration_s=4.0)
-    kin, tr = helix_kinematics(h)
-    n = len(kin["t"])
+def _invalidate(kin, frames):
+    """Invalid frames as the velocity stage leaves them: no pose, no angles, and no central
+    difference at the frame or its two neighbours (written here, not by the stage)."""
     kin = {k: np.array(v) for k, v in kin.items()}
-    # an invalid frame inside the 5th complete revolution, a NaN velocity in the 9th
-    r5 = np.flatnonzero((kin["t"] > tr["t_start"][5]) & (kin["t"] < tr["t_end"][5]))
-    kin["valid"][r5[10]] = False
-    kin["psi_w"][r5[10]] = kin["beta"][r5[10]] = np.nan  # as the velocity stage leaves invalid frames
-    r9 = np.flatnonzero((kin["t"] > tr["t_start"][9]) & (kin["t"] < tr["t_end"][9]))
+    frames = np.asarray(frames)
+    kin["valid"][frames] = False
+    for c in ("x", "y", "z", "qw", "qx", "qy", "qz", "psi_w", "beta", "omega"):
+        kin[c][frames] = np.nan
+    near = np.unique(np.clip(np.concatenate([frames - 1, frames, frames + 1]), 0, len(kin["t"]) - 1))
+    for c in ("vx", "vy", "vz"):
+        kin[c][near] = np.nan
+    return kin
+
+
+def test_drop_reasons_are_counted():
+    """DESIGN.md §4 (issue 14): an invalid frame, a NaN velocity or a row missing from the series
+    no longer drops a revolution (the old rule dropped all three as "gap"); a crossing that falls
+    on an invalid frame does, as "crossing"; a bad fit still does."""
+    h = Helix(duration_s=4.0)
+    kin0, tr = helix_kinematics(h)
+    ref, _ = compute_revolutions(kin0)
+    n = len(kin0["t"])
+    r5 = np.flatnonzero((kin0["t"] > tr["t_start"][5]) & (kin0["t"] < tr["t_end"][5]))
+    r9 = np.flatnonzero((kin0["t"] > tr["t_start"][9]) & (kin0["t"] < tr["t_end"][9]))
+    # an invalid frame inside the 5th complete revolution, a NaN velocity in the 9th, the
+    # frame just after the crossing that starts the 7th (timed across the hole: kept), and a
+    # hole from mid-revolution 11 to a fifth into 13 (turn 12 is never seen: 11 and 13 lose a
+    # crossing and 12 is no revolution)
+    first7 = int(np.searchsorted(kin0["t"], tr["t_start"][7]))
+    T = tr["t_end"][0] - tr["t_start"][0]
+    hole = np.flatnonzero((kin0["t"] > tr["t_start"][11] + 0.5 * T) & (kin0["t"] < tr["t_start"][13] + 0.2 * T))
+    kin = _invalidate(kin0, np.concatenate([[r5[10], first7], hole]))
     kin["vx"][r9[3]] = np.nan
     # a 2/rev flapping burst (2 deg) in revolutions 14-15: bad fit
     sel = (kin["t"] > tr["t_start"][14]) & (kin["t"] < tr["t_end"][15])
     kin["beta"] = kin["beta"] + np.where(sel, math.radians(2.0) * np.sin(2 * kin["psi_w"]), 0.0)
     out, summ = compute_revolutions(kin)
     d = summ["dropped"]
-    assert d["gap"] == 2 and d["bad_fit"] == 2 and d["few_samples"] == 0 and d["low_coverage"] == 0
+    assert d == {"crossing": 2, "few_samples": 0, "low_coverage": 0, "bad_fit": 2}
     lost = summ["dropped_revolutions"]
-    assert sorted(zip(lost["rev"], lost["reason"], strict=True)) == [(5, "gap"), (9, "gap"), (14, "bad_fit"), (15, "bad_fit")]
-    assert np.allclose(lost["t_start"], tr["t_start"][[5, 9, 14, 15]], atol=1e-6)
-    assert summ["revolutions"] + sum(d.values()) == summ["complete_revolutions"] == len(tr["t"])
-    assert set(np.arange(len(tr["t"]))) - set(out["rev"]) == {5, 9, 14, 15}
-    # a frame missing from the time series is a gap too
+    assert sorted(zip(lost["rev"], lost["reason"], strict=True)) == [(11, "crossing"), (12, "crossing"), (13, "bad_fit"), (14, "bad_fit")]
+    assert summ["revolutions"] + sum(d.values()) == summ["complete_revolutions"] == len(tr["t"]) - 1
+    kept_t = out["t"]
+    i, j = match(kept_t, tr["t"], 1e-6)
+    assert len(i) == len(kept_t) and set(np.arange(len(tr["t"]))) - set(j) == {11, 12, 13, 14, 15}
+    # the kept revolutions with a hole: one sample fewer, the same numbers (noiseless helix)
+    assert summ["kept_with_missing_samples"] == {"revolutions": 2, "samples": 2}   # revs 5 and 7 (9 has all its samples)
+    k5, k9 = int(np.flatnonzero(j == 5)[0]), int(np.flatnonzero(j == 9)[0])
+    assert out["n"][k5] == ref["n"][5] - 1 and out["n"][k9] == ref["n"][9]
+    for r in (6, 7):   # the crossing timed across the invalid frame (cubic phase: exact)
+        k = int(np.flatnonzero(j == r)[0])
+        assert abs(out["t_start"][k] - tr["t_start"][r]) < 1e-11 and abs(out["t_end"][k] - tr["t_end"][r]) < 1e-11
+    # the position mean bridges the hole by a chord: off by a (2h)³/(12 T) with a = u²/r (4e-8 m);
+    # the velocity mean adds the displacement across it: exact to round-off
+    hdt = 1.0 / h.rate_hz
+    tol_x = 2 * (h.u**2 / h.r) * (2 * hdt) ** 3 / (12 * ref["period"][5])
+    # the harmonics: both within b1 (ψ̇_cg h)² of the truth (the heading reference's sampling error)
+    tol_b = 2 * math.hypot(h.beta1s, h.beta1c) * (abs(h.psi_dot) * hdt) ** 2
+    tol = {"x": tol_x, "y": tol_x, "beta0": tol_b, "beta1s": tol_b, "beta1c": tol_b}
+    for k, r in ((k5, 5), (k9, 9)):
+        for c in ("beta0", "beta1s", "beta1c", "omega", "vx", "vy", "vz", "x", "y"):
+            assert out[c][k] == pytest.approx(ref[c][r], abs=tol[c] if c in tol else 1e-9), c
+    # a frame missing from the time series is a hole too, not a reason to drop
     keep = np.ones(n, bool)
     keep[r5[20]] = False
-    kin2 = {k: v[keep] for k, v in kin.items()}
-    _, s2 = compute_revolutions(kin2)
-    assert s2["dropped"]["gap"] == 2
+    kin2 = {k: v[keep] for k, v in kin0.items()}
+    kin2["vx"][r5[20] - 1:r5[20] + 1] = np.nan        # no central difference across the missing row
+    out2, s2 = compute_revolutions(kin2)
+    assert sum(s2["dropped"].values()) == 0 and s2["kept_with_missing_samples"]["samples"] == 1
+    assert out2["vx"][5] == pytest.approx(ref["vx"][5], abs=1e-9)
 
 
 def test_few_samples_and_low_coverage():
@@ -221,10 +263,11 @@ def test_linearly_drifting_harmonics_are_exact_at_mid_revolution(spin):
     rates = np.array([0.02, -0.05, 0.03])  # rad/s: 2-5 mrad per revolution at 10 Hz
     c0 = np.array([h.beta0, 0.01, h.beta1c])
     beta = (c0[0] + rates[0] * t) + (c0[1] + rates[1] * t) * np.sin(psi) + (c0[2] + rates[2] * t) * np.cos(psi)
-    beta[np.searchsorted(t, tr["t"][13])] = np.nan  # drops one revolution
+    beta[np.searchsorted(t, tr["t"][13])] = np.nan  # one missing sample (dropped the revolution before issue 14)
     kin = dict(kin, beta=beta)
     out, summ = compute_revolutions(kin)
-    assert summ["dropped"]["gap"] == 1 and summ["revolutions"] == len(tr["t"]) - 1
+    assert sum(summ["dropped"].values()) == 0 and summ["revolutions"] == len(tr["t"])
+    assert summ["kept_with_missing_samples"]["revolutions"] == 1
     plain, _ = compute_revolutions(kin, FlapParams(drift_passes=0))
     for k, name in enumerate(("beta0", "beta1s", "beta1c")):
         want = c0[k] + rates[k] * out["t"]
@@ -269,7 +312,7 @@ def test_table_and_spin_warning():
     tab = revolutions_table(Table(kin, meta={"stage": "velocity"}), replace(FlapParams(), spin="ccw"))
     assert tab.stage == "revolutions" and tab.units["omega"] == "rad/s" and tab["rev"].dtype == np.int64
     assert any("spins cw" in w for w in tab.summary["warnings"])
-    assert tab.parameters["min_samples"] == 20
+    assert tab.parameters["min_samples"] == 8   # DESIGN.md §4 (was 20 before issue 14)
 
 
 @settings(max_examples=40, deadline=None)
@@ -293,6 +336,7 @@ def test_held_theta0_moments_equal_dense_quadrature(t_step, height, seed):
             assert out[name][k] == pytest.approx(c * np.mean(held * L), abs=2e-4 * max(abs(height), 1e-4) + 1e-12), name
     t_sw = t[min(np.searchsorted(t, t_step), len(t) - 1)]  # the held signal switches at the first frame at or after t_step
     k = int(np.searchsorted(out["t_end"], t_sw))
-    if k < len(out["t"]) and t_sw < 1.7 and out["t_start"][k] < t_sw:
+    # (the revolution must end before the noise step at 1.7 s, a second change of the held signal)
+    if k < len(out["t"]) and out["t_end"][k] <= 1.7 and out["t_start"][k] < t_sw:
         ss = (t_sw - out["t_start"][k]) / out["period"][k]
         assert out["theta0_l1"][k] == pytest.approx(3 * height * ss * (1 - ss), abs=1e-12)

@@ -39,7 +39,7 @@ def test_flap_then_trim(kin_file):
     doc = json.loads(p.stdout)
     assert doc["summary"]["spin"] == "cw" and doc["summary"]["revolutions"] > 20
     t = artifacts.read_table(str(rev))
-    assert t.stage == "revolutions" and t.units["beta0"] == "rad" and t.summary["dropped"]["gap"] == 0
+    assert t.stage == "revolutions" and t.units["beta0"] == "rad" and t.summary["dropped"]["crossing"] == 0
     assert t.meta["inputs"][0]["name"] == "kinematics.parquet"
     trim = d / "trim.mcap"
     p = run("trim", str(rev), "-o", str(trim), "--min-revs", "8")

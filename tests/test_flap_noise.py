@@ -99,7 +99,7 @@ def test_scatter_matches_propagated_marker_noise(noisy_run):
     h, kin, tr, out, summ = noisy_run
     exp = expected_scatter(h)
     i, j = match(out["t"], tr["t"], 0.01)
-    assert len(i) == len(tr["t"]) and summ["dropped"] == {"gap": 0, "few_samples": 0, "low_coverage": 0, "bad_fit": 0}
+    assert len(i) == len(tr["t"]) and summ["dropped"] == {"crossing": 0, "few_samples": 0, "low_coverage": 0, "bad_fit": 0}
     N = len(i)
     err = {k: out[k][i] - tr[k][j] for k in ("beta0", "beta1s", "beta1c", "omega")}
     err["u"] = np.hypot(out["vx"][i], out["vy"][i]) - np.hypot(tr["vx"][j], tr["vy"][j])

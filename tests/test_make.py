@@ -72,9 +72,9 @@ def test_changing_one_parameter_rebuilds_that_stage_and_after(campaign):
     planned = _stages_planned(r.stdout)
     assert sorted({s for s, _ in planned}) == sorted({"flap", "trim", "sysid"})
     assert {f for _, f in planned} == set(flights)
-    # the stamp reverts: the old parameters rebuild the same stages again, nothing else
+    # `make -n` wrote no stamp (issue 15): the old parameters plan nothing
     planned = _stages_planned(_make("-n", "all", f"LOGS={logs}", f"BUILD={build}").stdout)
-    assert sorted({s for s, _ in planned}) == sorted({"flap", "trim", "sysid"})
+    assert planned == []
 
 
 def _imports(path: Path, repo: Path) -> set[str]:

@@ -68,6 +68,7 @@ def test_fig9_series_are_the_stage_replay(run: tuple[Run, SyntheticRun]) -> None
         np.testing.assert_array_equal(fs.x_model[mine], rec.x_output_error)
 
 
+@pytest.mark.damaged_model_json
 def test_a_model_that_does_not_parse_is_the_figure_note(tmp_path: Path) -> None:
     """A hand-made model.json (the old fallback drew Fig. 9 from it another way) is an error whose
     reason names the key, shown as the figures' note; the typed result is never guessed at."""

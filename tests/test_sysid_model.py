@@ -68,7 +68,7 @@ def test_terms_scale_value_and_structure():
 @pytest.mark.parametrize("edit, key", [
     (lambda d: d["model"].update(states=["x", "y", "z"]), "key equations"),
     (lambda d: d["equations"]["x"]["terms"].update(q="nope"), "key equations.x.terms.q"),
-    (lambda d: d["equations"]["y"]["terms"].update(a="d"), "key equations.y.terms.a"),
+    (lambda d: d["equations"]["y"]["terms"].update(a={"regressor": "d", "value": 1.0}), "key equations"),
     (lambda d: d["equations"]["x"].update(colour=1), "key equations.x.colour"),
     (lambda d: d["equations"]["x"].update(fixed_zero=["x"]), "key equations.x.fixed_zero"),
     (lambda d: d["equations"]["y"].update(bias="yes"), "key equations.y.bias"),

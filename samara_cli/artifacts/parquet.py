@@ -39,14 +39,23 @@ def write_parquet(table: Table, path: str | os.PathLike[str]) -> None:
 
 
 def from_arrow(at: pa.Table, path: str) -> Table:
+    """The table of a samara artifact, or of a user's own Parquet table (DESIGN.md §3.1d).
+
+    A file without the ``samara`` schema metadata (written by pandas, polars, DuckDB...) is
+    read as a plain table: numeric and boolean columns (nulls become NaN, integer and boolean
+    columns with nulls become float), text and other columns skipped, units from the fields'
+    ``unit`` metadata where present, and no provenance (``stage`` None: the stages warn that
+    the provenance is unknown and proceed).
+    """
     meta_raw = (at.schema.metadata or {}).get(META_KEY)
-    if meta_raw is None:
-        raise FormatError("Parquet file has no 'samara' metadata: not a samara artifact", path)
-    try:
-        meta = json.loads(meta_raw)
-    except ValueError:
-        raise FormatError("corrupt 'samara' metadata (not JSON)", path) from None
-    meta = check_provenance(meta, path)
+    own = meta_raw is None
+    meta: dict[str, object] = {}
+    if meta_raw is not None:
+        try:
+            meta = json.loads(meta_raw)
+        except ValueError:
+            raise FormatError("corrupt 'samara' metadata (not JSON)", path) from None
+        meta = check_provenance(meta, path)
     cols, units = {}, {}
     for i, field in enumerate(at.schema):
         chunked = at.column(i)
@@ -57,12 +66,20 @@ def from_arrow(at: pa.Table, path: str) -> Table:
                 col = chunked.fill_null(np.nan).to_numpy()
         elif pa.types.is_integer(t) or pa.types.is_boolean(t):
             if chunked.null_count:
-                raise FormatError(f"column {field.name!r} has nulls", path)
-            col = chunked.to_numpy()
+                if not own:
+                    raise FormatError(f"column {field.name!r} has nulls", path)
+                col = np.array(chunked.to_pylist(), dtype=np.float64)      # None -> NaN
+            else:
+                col = chunked.to_numpy()
+        elif own:
+            continue   # a user's text or date column: not a signal any stage reads
         else:
             raise FormatError(f"column {field.name!r} has unsupported type {t}", path)
         cols[field.name] = col
         units[field.name] = (field.metadata or {}).get(b"unit", b"").decode()
+    if own and not cols:
+        raise FormatError("Parquet file has no 'samara' metadata and no numeric column: not a table any stage "
+                          "reads", path)
     return Table(cols, units, meta)
 
 

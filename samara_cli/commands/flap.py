@@ -11,14 +11,15 @@ from samara_cli.commands._common import json_option, output_option
 @click.argument("kinematics", type=click.Path(dir_okay=False))
 @output_option
 @json_option
-@click.option("--min-samples", type=click.IntRange(3), default=20, show_default=True,
-              help="Fewest samples in a revolution.")
+@click.option("--min-samples", type=click.IntRange(3), default=8, show_default=True,
+              help="Fewest valid samples in a revolution (DESIGN.md §4).")
 @click.option("--min-coverage-deg", type=click.FloatRange(0, 360, min_open=True), default=300.0, show_default=True,
               help="Smallest azimuth coverage of a revolution, degrees.")
 @click.option("--max-fit-rms-deg", type=click.FloatRange(0, min_open=True), default=1.0, show_default=True,
               help="Largest RMS residual of the harmonic fit, degrees.")
 @click.option("--max-step-factor", type=click.FloatRange(1, min_open=True), default=1.5, show_default=True,
-              help="A time step longer than this many frame intervals is a gap.")
+              help="A time step longer than this many frame intervals means rows are missing (a hole, "
+                   "as invalid frames are).")
 @click.option("--spin", type=click.Choice(["auto", "ccw", "cw"]), default="auto", show_default=True,
               help="Expected spin sense (a disagreement with the data is a warning).")
 @click.option("--rate-correction/--no-rate-correction", default=True, show_default=True,

@@ -45,8 +45,15 @@ def describe(path: str) -> dict:
                 "provenance": {k: d[k] for k in ("inputs", "versions", "parameters") if k in d}}
 
     from samara_cli.artifacts import read_table
+    from samara_cli.errors import FormatError as _FormatError
 
-    table = read_table(path)
+    try:
+        table = read_table(path)
+    except _FormatError:
+        export = describe_export_mcap(path)        # `samara export`'s MCAP: channels and metadata
+        if export is None:
+            raise
+        return export
     out: dict = {"file": path, "kind": os.path.splitext(path)[1].lstrip(".").lower(),
                  "stage": table.stage, "rows": table.n_rows}
     cols = []
@@ -74,11 +81,60 @@ def describe(path: str) -> dict:
     return out
 
 
+def describe_export_mcap(path: str) -> dict | None:
+    """The channels and metadata records of an MCAP written by ``samara export`` (a
+    ``samara.export`` metadata record), or None when ``path`` is not one."""
+    import json
+
+    try:
+        from mcap.reader import make_reader
+
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if head[:5] != b"\x89MCAP":
+                return None
+            f.seek(0)
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except Exception:  # a damaged file: the artifact reader's error stands
+        return None
+    if summary is None or "samara.export" not in meta:
+        return None
+
+    def parsed(v: str) -> object:
+        try:
+            return json.loads(v)
+        except ValueError:
+            return v
+
+    metadata = {name: {k: parsed(v) for k, v in rec.items()} for name, rec in meta.items()}
+    spans = metadata["samara.export"].get("channels")
+    spans = spans if isinstance(spans, dict) else {}
+    counts = summary.statistics.channel_message_counts if summary.statistics else {}
+    channels = []
+    for cid, ch in sorted(summary.channels.items()):
+        schema = summary.schemas.get(ch.schema_id)
+        got = spans.get(ch.topic)
+        span: dict = got if isinstance(got, dict) else {}
+        first, last = span.get("first_ns"), span.get("last_ns")
+        channels.append({"topic": ch.topic, "schema": schema.name if schema else "",
+                         "encoding": ch.message_encoding, "messages": int(counts.get(cid, 0)),
+                         "t_start_s": None if first is None else first / 1e9,
+                         "t_end_s": None if last is None else last / 1e9})
+    stats = summary.statistics
+    return {"file": path, "kind": "export-mcap", "stage": "export",
+            "messages": int(stats.message_count) if stats else None,
+            "t_start_s": stats.message_start_time / 1e9 if stats else None,
+            "t_end_s": stats.message_end_time / 1e9 if stats else None,
+            "channels": channels, "metadata": metadata}
+
+
 @click.command("info")
 @click.argument("file", type=click.Path(dir_okay=False))
 @json_option
 def cmd(file: str, as_json: bool) -> None:
-    """Describe an artifact FILE (.parquet, .mcap or model .json)."""
+    """Describe an artifact FILE (.parquet, .mcap, model .json, or the MCAP of `samara export`)."""
     d = describe(file)
     if as_json:
         print_json(d)
@@ -92,7 +148,7 @@ def cmd(file: str, as_json: bool) -> None:
     head = RichTable(title=f"{file}", show_header=False, title_justify="left")
     head.add_column("key", style="bold")
     head.add_column("value")
-    for k in ("stage", "rows", "t_start_s", "t_end_s", "duration_s", "rate_hz"):
+    for k in ("stage", "rows", "messages", "t_start_s", "t_end_s", "duration_s", "rate_hz"):
         if k in d and d[k] is not None:
             head.add_row(k, _fmt(d[k]))
     prov = d.get("provenance", {})
@@ -103,6 +159,24 @@ def cmd(file: str, as_json: bool) -> None:
     if prov.get("parameters"):
         head.add_row("parameters", _fmt(prov["parameters"]))
     console.print(head)
+    if "channels" in d:
+        ch = RichTable(title="channels", title_justify="left")
+        for h in ("topic", "schema", "messages", "time [s]"):
+            ch.add_column(h, justify="right" if h == "messages" else "left", no_wrap=True)
+        for c in d["channels"]:
+            span = "—" if c["t_start_s"] is None else f"{c['t_start_s']:.3f}–{c['t_end_s']:.3f}"
+            ch.add_row(c["topic"], c["schema"], str(c["messages"]), span)
+        console.print(ch)
+        mt = RichTable(title="metadata records", title_justify="left")
+        for h in ("record", "key", "value"):
+            mt.add_column(h)
+        for name, rec in d["metadata"].items():
+            for k, v in rec.items():
+                text = _fmt(v) if not isinstance(v, (dict, list)) else f"{type(v).__name__} of {len(v)}"
+                if isinstance(v, dict) and k == "provenance":
+                    text = f"stage {v.get('stage')!r}, summary: {_fmt(v.get('summary') or {})}"
+                mt.add_row(name, k, text[:160])
+        console.print(mt)
     if "columns" in d:
         ct = RichTable(title="columns", title_justify="left")
         for h in ("name", "dtype", "unit", "missing"):

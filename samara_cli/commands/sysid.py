@@ -42,8 +42,13 @@ def _check_output(output: str, inputs) -> None:
     for p in inputs:
         if p and os.path.abspath(p) == out:
             raise InputError("output would overwrite an input", output)
-    if not os.path.isdir(os.path.dirname(out)):
-        raise InputError("output folder does not exist", output)
+    # a missing output folder is created when the model is written (as the other stages do);
+    # a file in the way is refused now
+    anc = os.path.dirname(out)
+    while not os.path.exists(anc):
+        anc = os.path.dirname(anc)
+    if not os.path.isdir(anc):
+        raise InputError(f"cannot create the output folder: {anc} is a file", output)
 
 
 @click.command("sysid", help="Identify ẋ = Ax + Bu from trim tables: stepwise structure check, "

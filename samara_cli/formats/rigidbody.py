@@ -110,8 +110,13 @@ def _plain_bodies(cells: list[str]) -> list[str] | None:
     return bodies or None
 
 
-def sniff_rigid_body(path: str) -> str | None:
-    """"plain", "motive" or "ros2" when ``path`` is a rigid-body pose log, else None."""
+def sniff_rigid_body(path: str, prefer_rigid_body: bool = False) -> str | None:
+    """"plain", "motive" or "ros2" when ``path`` is a rigid-body pose log, else None.
+
+    A Motive export holding rigid bodies *and* labelled markers (Motive's default export
+    options) is a marker log unless ``prefer_rigid_body`` (the vehicle file has a
+    ``[rigid_body]`` section and no markers, or ``--rigid-body`` was given).
+    """
     try:
         with open(path, "rb") as f:
             head = f.read(65536)
@@ -146,7 +151,7 @@ def sniff_rigid_body(path: str) -> str | None:
     if lines[0].strip().startswith("Format Version"):
         types = next((ln for ln in lines[:12] if ln.startswith(",Type,") or ln.startswith("Type,")), "")
         cells = [c.strip() for c in types.split(",")]
-        return "motive" if "Rigid Body" in cells and "Marker" not in cells else None
+        return "motive" if "Rigid Body" in cells and ("Marker" not in cells or prefer_rigid_body) else None
     return "plain" if _plain_bodies(_csv_header_cells(lines[0])) else None
 
 

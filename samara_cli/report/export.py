@@ -1,28 +1,34 @@
 """``samara export``: one Foxglove-ready MCAP of a run folder.
 
-Channels (JSON encoding; log time = ``t`` in ns in the log's time base, ≥ 0):
+Channels (JSON encoding; log time = start + ``t``, ns since the Unix epoch, where start is the log's
+absolute start time that the markers table records (``summary["start_time"]``, e.g. a ROS 2 MCAP's
+first frame), else ``--start-time``, else 0 (Foxglove shows 1970; the summary says which,
+:func:`time_base`):
 
 =============================  =========================  ==================================================
 topic                          schema                     content
 =============================  =========================  ==================================================
-``/samara/markers_3d``         foxglove.SceneUpdate       marker spheres + wing outline, every k-th frame
+``/samara/markers_3d``         foxglove.SceneUpdate       marker spheres + marker outline, every k-th frame
 ``/tf``                        foxglove.FrameTransform    ``world`` -> ``samara`` (body axes at the CG), k-th
 ``/samara/cg_pose``            foxglove.PoseInFrame       CG pose in ``world``, every k-th frame
 ``/samara/scene``              foxglove.SceneUpdate       one message at the first time: CG track line, steady
                                                           segments, turn circles, wing plate locked to
-                                                          ``samara`` (so it spins with the body frame)
+                                                          ``samara`` (so it spins with the body frame): the
+                                                          planform of the vehicle's ``[wing]``, else the
+                                                          marker triangle
 ``/samara/<stage>``            jsonschema ``samara.<s>``  every row of each artifact at full rate; dotted
                                                           column names nested (``root.x`` -> ``root: {x}``)
                                                           so Foxglove's plot paths reach them
 ``/samara/model/<method>``     jsonschema                 measured and model output per state (Fig. 9)
 =============================  =========================  ==================================================
 
-k = ceil(frame rate / ``scene_rate_hz``) (frame rate from the median frame interval), so the 3-D
-channels run at ≤ ``scene_rate_hz``; frames without a finite pose are left out of ``/tf`` and
+k = 1 by default (every frame: the log rate), or k = ceil(frame rate / ``scene_rate_hz``) (frame rate
+from the median frame interval) so the 3-D channels run at ≤ ``scene_rate_hz``; frames without a finite pose are left out of ``/tf`` and
 ``/samara/cg_pose``. Metadata records ``samara.<stage>`` hold each artifact's provenance,
 ``samara.model`` the model file, ``samara.export`` the parameters and channel list.
 
-Messages are built in blocks of rows and handed to :mod:`samara_cli.artifacts.mcap_writer` a block
+Messages are built column-wise (Arrow string kernels or one ``%`` per block, no Python per message)
+in blocks of rows and handed to :mod:`samara_cli.artifacts.mcap_writer` a block
 at a time (no Python call per message in the writer), merged in log-time order (ties by the
 channel order above; memory stays bounded on 1-hour logs). Deterministic: the same run folder
 gives the same bytes.
@@ -46,6 +52,7 @@ from samara_cli.atomic import atomic_path
 from samara_cli.report import scene as sc
 from samara_cli.report.run_view import Run
 from samara_cli.table import Table, canonical_json
+from samara_cli.vehicle import Vehicle
 
 MARKER_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.20, 0.65, 0.95, 1.0), (0.30, 0.85, 0.35, 1.0), (0.95, 0.80, 0.20, 1.0),
                  (0.75, 0.40, 0.95, 1.0), (0.95, 0.55, 0.15, 1.0))
@@ -58,17 +65,46 @@ class ExportParameters:
 
     Parameters
     ----------
-    scene_rate_hz : float
-        Highest message rate of the 3-D scene channels (markers, /tf, CG pose), Hz.
+    scene_rate_hz : float or None
+        Highest message rate of the 3-D scene channels (markers, /tf, CG pose), Hz; None (the
+        default): every frame, the log rate (an 8 Hz wing at 500 Hz is drawn 60 times per turn).
     marker_diameter_m : float
         Sphere diameter drawn for each marker, m.
     track_points : int
         Most points in the CG track line.
+    start_time_ns : int or None
+        Absolute time of the log's ``t = 0``, ns since the Unix epoch (``--start-time``); overrides
+        the start time the markers table records (:func:`time_base`).
     """
 
-    scene_rate_hz: float = 60.0
+    scene_rate_hz: float | None = None
     marker_diameter_m: float = 0.012
     track_points: int = 20000
+    start_time_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What :func:`export_run` wrote.
+
+    Attributes
+    ----------
+    channels : dict
+        topic -> {schema, messages, first_ns, last_ns, note} (log times, ns since the Unix epoch).
+    start_ns : int
+        Log time of the run's ``t = 0``, ns since the Unix epoch (0 when none is known).
+    time_base : str
+        Which base was used: ``"log start time from <source>"``, ``"--start-time"`` or
+        ``"none recorded: t = 0 at 1970-01-01, give --start-time"``.
+    wing : str
+        What the wing plate is: ``"planform from the vehicle's [wing] (R = ..., c = ...)"``, or the
+        marker triangle and why.
+    """
+
+    channels: dict[str, dict[str, Any]]
+    start_ns: int
+    time_base: str
+    wing: str
 
 
 @dataclass
@@ -83,8 +119,62 @@ class Channel:
     note: str = ""
 
 
-def scene_stride(t: np.ndarray, rate_hz: float) -> int:
-    """k = ceil(frame rate / rate_hz), frame rate from the median positive frame interval (≥ 1)."""
+NO_TIME_BASE = "none recorded: t = 0 at 1970-01-01, give --start-time"
+
+
+def time_base(run: Run, p: ExportParameters) -> tuple[int, str]:
+    """The absolute time of ``t = 0`` (ns since the Unix epoch) and where it comes from.
+
+    ``p.start_time_ns`` if given; else the ``start_time`` the ingest stage records in the markers
+    table's summary (``{"unix_ns": int, "source": str}``: e.g. a ROS 2 MCAP's first frame time);
+    else 0 (Foxglove then shows 1970-01-01).
+    """
+    if p.start_time_ns is not None:
+        return int(p.start_time_ns), "--start-time"
+    for stage in ("markers", "pose", "kinematics"):
+        t = run.get(stage)
+        rec = t.summary.get("start_time") if t is not None else None
+        if isinstance(rec, dict) and isinstance(rec.get("unix_ns"), int) and rec["unix_ns"] >= 0:
+            return int(rec["unix_ns"]), f"log start time from {rec.get('source') or stage}"
+    return 0, NO_TIME_BASE
+
+
+def parse_start_time(text: str) -> int:
+    """``--start-time``: ISO 8601 (``2024-05-01T10:30:00.25Z``, ``+02:00``; no zone = UTC) or Unix epoch
+    seconds (``1714559400.25``) -> ns since the Unix epoch; InputError otherwise."""
+    import datetime as dt
+    from decimal import Decimal, InvalidOperation
+
+    from samara_cli.errors import InputError
+
+    s = text.strip()
+    try:
+        sec = Decimal(s)
+    except InvalidOperation:
+        sec = None
+    if sec is not None:
+        if not sec.is_finite() or sec < 0 or sec >= Decimal(9e9):
+            raise InputError(f"--start-time {text!r}: epoch seconds must be in [0, 9e9)")
+        return int((sec * 1_000_000_000).to_integral_value())
+    try:
+        when = dt.datetime.fromisoformat(s[:-1] + "+00:00" if s.endswith(("Z", "z")) else s)
+    except ValueError:
+        raise InputError(f"--start-time {text!r} is neither ISO 8601 (2024-05-01T10:30:00Z) nor epoch seconds") \
+            from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=dt.UTC)
+    delta = when - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    ns = (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+    if ns < 0:
+        raise InputError(f"--start-time {text!r} is before 1970-01-01")
+    return ns
+
+
+def scene_stride(t: np.ndarray, rate_hz: float | None) -> int:
+    """k = ceil(frame rate / rate_hz), frame rate from the median positive frame interval (≥ 1);
+    1 when ``rate_hz`` is None (every frame)."""
+    if rate_hz is None:
+        return 1
     d = np.diff(np.asarray(t, dtype=np.float64))
     d = d[np.isfinite(d) & (d > 0)]
     if not len(d):
@@ -184,14 +274,15 @@ def list_blocks(times: Sequence[int], data: Sequence[bytes], block: int = fx.BLO
         yield MessageBlock.from_list(np.asarray(times[a:a + block], dtype=np.int64), data[a:a + block])
 
 
-def table_times(table: Table) -> np.ndarray:
+def table_times(table: Table, base_ns: int = 0) -> np.ndarray:
+    """Log times of the rows, ns: ``base_ns + round(t * 1e9)`` (the row index where ``t`` is not usable)."""
     if "t" in table and table.columns["t"].dtype.kind == "f":
-        return fx.times_ns(table["t"])
-    return np.arange(table.n_rows, dtype=np.int64)
+        return fx.times_ns(table["t"]) + np.int64(base_ns)
+    return np.arange(table.n_rows, dtype=np.int64) + np.int64(base_ns)
 
 
-def signal_channel(topic: str, title: str, table: Table) -> Channel:
-    ns = table_times(table)
+def signal_channel(topic: str, title: str, table: Table, base_ns: int = 0) -> Channel:
+    ns = table_times(table, base_ns)
     return Channel(topic, title, canonical_json(signal_schema(table, title)).encode(),
                    signal_messages(table, ns), table.n_rows, int(ns.min()) if len(ns) else None,
                    int(ns.max()) if len(ns) else None, "every row")
@@ -207,43 +298,86 @@ def _markers_xyz(markers: Table) -> tuple[list[str], list[np.ndarray]]:
                    for n in names]
 
 
-def markers_channel(markers: Table, p: ExportParameters) -> Channel | None:
+def _numbers(col: np.ndarray, ok: np.ndarray):
+    """``col`` as JSON number text (shortest round-trip) in an Arrow string array, null where not ``ok``."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    return pc.cast(pa.array(np.where(ok, col, 0.0), mask=~ok), pa.string())
+
+
+def _split_template(template: str, keys: Sequence[str]) -> list[str]:
+    """``template`` cut at each ``@key@`` (in ``keys`` order): the literals around the values."""
+    out = []
+    for k in keys:
+        head, _, template = template.partition(f"@{k}@")
+        out.append(head)
+    return out + [template]
+
+
+def _join_present(texts: Sequence[Any]) -> Any:
+    """Row-wise ``",".join`` of the non-null texts ("" when none). (``binary_join_element_wise``'s
+    ``null_handling="skip"`` drops rows whose values are all null in pyarrow 1x, so each present
+    text gets a leading comma and the first one is trimmed.)"""
+    import pyarrow.compute as pc
+
+    parts = [pc.fill_null(pc.binary_join_element_wise(",", t, ""), "") for t in texts]
+    return pc.utf8_ltrim(pc.binary_join_element_wise(*parts, ""), characters=",")
+
+
+def marker_scene_messages(ns: np.ndarray, xyz: Sequence[np.ndarray], colors: Sequence[Sequence[float]],
+                          diameter_m: float) -> Iterator[MessageBlock]:
+    """``foxglove.SceneUpdate`` messages of the markers (one sphere per finite marker, a line through the
+    finite markers when there are two or more), built column-wise by Arrow a block of rows at a time:
+    no Python work per message. Entity ``markers`` in ``world``, stamped with ``ns``."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    line_lits = _split_template(
+        '[{"type":1,"pose":{"position":{"x":0,"y":0,"z":0},"orientation":{"x":0,"y":0,"z":0,"w":1}},'
+        '"thickness":2,"scale_invariant":true,"points":[@P@],"color":' + sc.color_json((0.85, 0.85, 0.85, 0.9))
+        + ',"colors":[],"indices":[]}]', ["P"])
+    ent = sc.entity_json(0, fx.WORLD, "markers", spheres="[@S@]", lines="@L@").replace(
+        '"timestamp":{"sec":0,"nsec":0}', '"timestamp":{"sec":@s@,"nsec":@n@}', 1)
+    lits = _split_template(sc.scene_update([ent]).decode(), ["s", "n", "S", "L"])
+    d = f"{diameter_m:.6g}"
+    sphere_tail = [',"orientation":{"x":0,"y":0,"z":0,"w":1}},"size":{"x":' + d + ',"y":' + d + ',"z":' + d
+                   + '},"color":' + sc.color_json(c) + "}" for c in colors]
+    for a, b in fx.iter_blocks(len(ns)):
+        spheres, points, n_ok = [], [], np.zeros(b - a, dtype=np.int64)
+        for m, tail in zip(xyz, sphere_tail, strict=True):
+            blk = m[a:b]
+            ok = np.isfinite(blk).all(axis=1)
+            n_ok += ok
+            x, y, z = (_numbers(blk[:, j], ok) for j in range(3))
+            pt = pc.binary_join_element_wise('{"x":', x, ',"y":', y, ',"z":', z, "}", "")   # null if not finite
+            points.append(pt)
+            spheres.append(pc.binary_join_element_wise('{"pose":{"position":', pt, tail, ""))
+        sphere_text, point_text = _join_present(spheres), _join_present(points)
+        line = pc.if_else(pa.array(n_ok >= 2),
+                          pc.binary_join_element_wise(line_lits[0], point_text, line_lits[1], ""), pa.scalar("[]"))
+        t = ns[a:b]
+        sec = pc.cast(pa.array(t // 1_000_000_000), pa.string())
+        nsec = pc.cast(pa.array(t % 1_000_000_000), pa.string())
+        msgs = pc.binary_join_element_wise(lits[0], sec, lits[1], nsec, lits[2], sphere_text, lits[3], line,
+                                           lits[4], "")
+        yield MessageBlock.from_arrow(t, msgs)
+
+
+def markers_channel(markers: Table, p: ExportParameters, base_ns: int = 0) -> Channel | None:
     names, xyz = _markers_xyz(markers)
     if not names or "t" not in markers:
         return None
     t = np.asarray(markers["t"], dtype=np.float64)
     k = scene_stride(t, p.scene_rate_hz)
     rows = np.arange(0, markers.n_rows, k)
-    ns = fx.times_ns(t[rows], rows)
-    sub = [x[rows] for x in xyz]
+    ns = fx.times_ns(t[rows], rows) + np.int64(base_ns)
+    sub = [x[rows] for x in xyz] if k > 1 else xyz
     colors = [MARKER_COLORS[i % len(MARKER_COLORS)] for i in range(len(names))]
-
-    def gen() -> Iterator[MessageBlock]:
-        for a, b in fx.iter_blocks(len(rows), 8192):
-            spheres = sc.sphere_lists([s[a:b] for s in sub], colors, p.marker_diameter_m)
-            pts = []
-            for s in sub:
-                ok = np.isfinite(s[a:b]).all(axis=1)
-                txt = [""] * (b - a)
-                idx = np.flatnonzero(ok)
-                for i, m in zip(idx.tolist(), fx.format_rows('{"x":%.9g,"y":%.9g,"z":%.9g}', list(s[a:b][idx].T),
-                                                              len(idx)), strict=True):
-                    txt[i] = m.decode()
-                pts.append(txt)
-            msgs = []
-            for i in range(b - a):
-                p_row = [x[i] for x in pts if x[i]]
-                line = ('[{"type":1,"pose":{"position":{"x":0,"y":0,"z":0},"orientation":{"x":0,"y":0,"z":0,'
-                        '"w":1}},"thickness":2,"scale_invariant":true,"points":[' + ",".join(p_row) + '],"color":'
-                        + sc.color_json((0.85, 0.85, 0.85, 0.9)) + ',"colors":[],"indices":[]}]'
-                        if len(p_row) >= 2 else "[]")
-                ent = sc.entity_json(int(ns[a + i]), fx.WORLD, "markers", spheres=f"[{spheres[i]}]", lines=line)
-                msgs.append(sc.scene_update([ent]))
-            yield MessageBlock.from_list(ns[a:b], msgs)
-
-    return Channel("/samara/markers_3d", "foxglove.SceneUpdate", fx.schema_bytes("foxglove.SceneUpdate"), gen(),
+    return Channel("/samara/markers_3d", "foxglove.SceneUpdate", fx.schema_bytes("foxglove.SceneUpdate"),
+                   marker_scene_messages(ns, sub, colors, p.marker_diameter_m),
                    len(rows), int(ns[0]) if len(ns) else None, int(ns[-1]) if len(ns) else None,
-                   f"every {k}th frame")
+                   "every frame" if k == 1 else f"every {k}th frame")
 
 
 def wing_body_points(run: Run) -> np.ndarray | None:
@@ -272,7 +406,35 @@ def wing_body_points(run: Run) -> np.ndarray | None:
     return out if np.isfinite(out).all() and len(out) >= 3 else None
 
 
-def scene_channel(run: Run, p: ExportParameters) -> Channel | None:
+def wing_planform(radius_m: float, chord_m: float, cg_body_m: np.ndarray) -> np.ndarray:
+    """The wing planform as two triangles (6, 3) in the ``samara`` frame (body axes at the CG), m.
+
+    A rectangle in the body x-y plane (DESIGN.md §4: x = span root->tip, y = toward the leading
+    edge): x from the root (body origin) to ``radius_m``, y from ``-chord_m/2`` (trailing edge)
+    to ``+chord_m/2`` (leading edge), z = 0; shifted by ``-cg_body_m`` because the frame's origin
+    is the CG. The vehicle file gives no chord position, so the chord is centred on the x axis.
+    """
+    R, h = float(radius_m), 0.5 * float(chord_m)
+    corners = np.array([[0.0, -h, 0.0], [R, -h, 0.0], [R, h, 0.0], [0.0, h, 0.0]])
+    return corners[[0, 1, 2, 0, 2, 3]] - np.asarray(cg_body_m, dtype=np.float64)[None, :]
+
+
+def wing_geometry(run: Run, vehicle: Vehicle | None) -> tuple[np.ndarray | None, str]:
+    """Triangles (3k, 3) of the wing plate in the ``samara`` frame and a note saying what they are."""
+    if vehicle is not None and vehicle.wing is not None:
+        w = vehicle.wing
+        return (wing_planform(w.radius_m, w.chord_m, vehicle.cg_body_m),
+                f"planform from the vehicle's [wing] (radius {w.radius_m:.6g} m, chord {w.chord_m:.6g} m)")
+    why = "no vehicle file given (--vehicle)" if vehicle is None else "the vehicle file has no [wing]"
+    wing = wing_body_points(run)
+    if wing is None:
+        return None, f"no wing drawn: {why} and no marker geometry (markers + pose)"
+    tri = wing[[0, 1, 2]] if len(wing) == 3 else np.vstack([wing[[0, i, i + 1]] for i in range(1, len(wing) - 1)])
+    return tri, f"marker triangle ({why})"
+
+
+def scene_channel(run: Run, p: ExportParameters, base_ns: int = 0,
+                  wing: np.ndarray | None = None) -> Channel | None:
     from samara_cli.report.figures import steady_circles
 
     pose, revs = run.get("pose"), run.get("revolutions")
@@ -280,7 +442,7 @@ def scene_channel(run: Run, p: ExportParameters) -> Channel | None:
              and "t" in t]
     if not times or (pose is None and revs is None):
         return None
-    ns0 = int(min(fx.times_ns(np.array([np.nanmin(t)]))[0] for t in times if np.isfinite(t).any()))
+    ns0 = int(min(fx.times_ns(np.array([np.nanmin(t)]))[0] for t in times if np.isfinite(t).any())) + int(base_ns)
     ents = []
     if pose is not None and all(c in pose for c in "xyz"):
         xyz = np.column_stack([np.asarray(pose[c], dtype=np.float64) for c in "xyz"])
@@ -297,36 +459,42 @@ def scene_channel(run: Run, p: ExportParameters) -> Channel | None:
                                        metadata={"segment": str(j), "r_turn_fit_m": f"{r:.6g}"},
                                        lines="[" + sc.line_json(xr[rows], rgba, 4.0) + ","
                                        + sc.line_json(circle, rgba[:3] + (0.6,), 2.0, loop=True) + "]"))
-    wing = wing_body_points(run)
     if wing is not None:
-        tri = wing[[0, 1, 2]] if len(wing) == 3 else np.vstack([wing[[0, i, i + 1]] for i in range(1, len(wing) - 1)])
         ents.append(sc.entity_json(ns0, fx.BODY, "wing", frame_locked=True,
-                                   triangles="[" + sc.triangles_json(tri, (0.9, 0.75, 0.3, 0.8)) + "]"))
+                                   triangles="[" + sc.triangles_json(wing, (0.9, 0.75, 0.3, 0.8)) + "]"))
     if not ents:
         return None
     return Channel("/samara/scene", "foxglove.SceneUpdate", fx.schema_bytes("foxglove.SceneUpdate"),
                    list_blocks([ns0], [sc.scene_update(ents)]), 1, ns0, ns0, "one message")
 
 
-def pose_scene_channels(pose: Table, p: ExportParameters) -> list[Channel]:
+def _pose_blocks(ns: np.ndarray, xyz: np.ndarray, q: np.ndarray, which: int) -> Iterator[MessageBlock]:
+    """FrameTransform (``which`` 0) or PoseInFrame (1) messages, formatted a block at a time (bounded memory)."""
+    for a, b in fx.iter_blocks(len(ns)):
+        yield MessageBlock.from_list(ns[a:b], fx.pose_messages(ns[a:b], xyz[a:b], q[a:b])[which])
+
+
+def pose_scene_channels(pose: Table, p: ExportParameters, base_ns: int = 0) -> list[Channel]:
+    got = fx.pose_rows(pose)
+    if got is None:
+        return []
+    idx, _, xyz, q = got
     t = np.asarray(pose["t"], dtype=np.float64)
     k = scene_stride(t, p.scene_rate_hz)
-    rows = np.arange(0, pose.n_rows, k)
-    out = []
-    for topic, name, schema, msgs in fx.pose_channels(pose, rows=rows):
-        if isinstance(msgs, fx.Messages):
-            times, data = msgs.times, msgs.data
-        else:
-            times, data = [m[0] for m in msgs], [m[1] for m in msgs]
-        out.append(Channel(topic, name, schema, list_blocks(times, data), len(msgs),
-                           times[0] if len(msgs) else None, times[-1] if len(msgs) else None,
-                           f"every {k}th frame with a finite pose"))
-    return out
+    if k > 1:
+        keep = idx % k == 0
+        idx, xyz, q = idx[keep], xyz[keep], q[keep]
+    ns = fx.times_ns(t[idx], idx) + np.int64(base_ns)
+    note = "every frame with a finite pose" if k == 1 else f"every {k}th frame with a finite pose"
+    first, last = (int(ns[0]), int(ns[-1])) if len(ns) else (None, None)
+    return [Channel(topic, name, fx.schema_bytes(name), _pose_blocks(ns, xyz, q, j), len(ns), first, last, note)
+            for j, (topic, name) in enumerate(((fx.TF_TOPIC, "foxglove.FrameTransform"),
+                                               (fx.POSE_TOPIC, "foxglove.PoseInFrame")))]
 
 
 # -- model outputs ------------------------------------------------------------------------------
 
-def model_channels(run: Run) -> list[Channel]:
+def model_channels(run: Run, base_ns: int = 0) -> list[Channel]:
     from samara_cli.report.figures import Missing
     from samara_cli.report.figures_model import fit_series
 
@@ -349,7 +517,7 @@ def model_channels(run: Run) -> list[Channel]:
                 cols[f"{kind}.{s}"] = arr[:, j]
                 units[f"{kind}.{s}"] = u
         tab = Table(cols, units, {})
-        out.append(signal_channel(f"/samara/model/{method}", f"samara.model.{method}", tab))
+        out.append(signal_channel(f"/samara/model/{method}", f"samara.model.{method}", tab, base_ns))
         out[-1].note = ("measured ẋ (central differences) vs A x + B u" if rate
                         else "measured x vs simulated from the measured θ0")
     return out
@@ -357,37 +525,56 @@ def model_channels(run: Run) -> list[Channel]:
 
 # -- the file -------------------------------------------------------------------------------------
 
-def channels(run: Run, p: ExportParameters) -> list[Channel]:
+def channels(run: Run, p: ExportParameters, base_ns: int = 0, wing: np.ndarray | None = None) -> list[Channel]:
     out: list[Channel] = []
     markers, pose = run.get("markers"), run.get("pose")
     if pose is None:
         pose = run.get("kinematics")
     if markers is not None:
-        c = markers_channel(markers, p)
+        c = markers_channel(markers, p, base_ns)
         if c is not None:
             out.append(c)
     if pose is not None and "t" in pose:
-        out.extend(pose_scene_channels(pose, p))
-    c = scene_channel(run, p)
+        out.extend(pose_scene_channels(pose, p, base_ns))
+    c = scene_channel(run, p, base_ns, wing)
     if c is not None:
         out.append(c)
     for stage in run.table_names():
         t = run.get(stage)
         if t is not None:
-            out.append(signal_channel(f"/samara/{stage}", f"samara.{stage}", t))
-    out.extend(model_channels(run))
+            out.append(signal_channel(f"/samara/{stage}", f"samara.{stage}", t, base_ns))
+    out.extend(model_channels(run, base_ns))
     return out
 
 
-def write_export(run: Run, path: str | os.PathLike, params: ExportParameters | None = None) -> dict[str, Any]:
-    """Write the MCAP atomically; returns {topic: {schema, messages, first_ns, last_ns, note}}."""
+def export_run(run: Run, path: str | os.PathLike, params: ExportParameters | None = None,
+               vehicle: Vehicle | None = None) -> ExportSummary:
+    """Write the MCAP of ``run`` atomically.
+
+    Parameters
+    ----------
+    run : Run
+    path : path
+        The ``.mcap`` to write.
+    params : ExportParameters, optional
+    vehicle : Vehicle, optional
+        Its ``[wing]`` (radius, chord) is drawn as the wing plate; without one, the marker triangle.
+
+    Returns
+    -------
+    ExportSummary
+        The channels, the time base used and what the wing plate is (also in the
+        ``samara.export`` metadata record).
+    """
     p = params or ExportParameters()
-    chans = channels(run, p)
+    base_ns, base_note = time_base(run, p)
+    wing, wing_note = wing_geometry(run, vehicle)
+    chans = channels(run, p, base_ns, wing)
     summary = {c.topic: {"schema": c.schema_name, "messages": c.count, "first_ns": c.first_ns, "last_ns": c.last_ns,
                          "note": c.note} for c in chans}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            w = McapWriter(f, library=f"samara {__version__}")
+            w = McapWriter(f, library=f"samara {__version__}", level=1)   # zstd 1: ~2x faster than 3 on this JSON
             schemas: dict[tuple[str, bytes], int] = {}     # one record per distinct schema
             ids = []
             for c in chans:
@@ -406,6 +593,13 @@ def write_export(run: Run, path: str | os.PathLike, params: ExportParameters | N
             if run.truth is not None:
                 w.add_metadata("samara.truth", {"truth": canonical_json(run.truth)})
             w.add_metadata("samara.export", {"parameters": canonical_json(asdict(p)),
-                                             "channels": canonical_json(summary)})
+                                             "channels": canonical_json(summary),
+                                             "time_base": base_note, "start_ns": str(base_ns), "wing": wing_note})
             w.finish()
-    return summary
+    return ExportSummary(summary, base_ns, base_note, wing_note)
+
+
+def write_export(run: Run, path: str | os.PathLike, params: ExportParameters | None = None,
+                 vehicle: Vehicle | None = None) -> dict[str, Any]:
+    """:func:`export_run`, returning only {topic: {schema, messages, first_ns, last_ns, note}}."""
+    return export_run(run, path, params, vehicle).channels

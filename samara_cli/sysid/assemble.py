@@ -42,6 +42,8 @@ HOLD_TEXT = {
     (False, "zoh"): "point samples, input held over each step (zero-order hold)",
     (False, "linear"): "point samples, input linear between samples (first-order hold)",
     (False, "cubic"): "point samples, input cubic through the four nearest samples",
+    (False, "rk2"): "point samples, SIDPAC's second-order Runge-Kutta step (k1 = A x + B u(i), "
+                    "k2 = A (x + dt/2 k1) + B (u(i) + u(i+1))/2, x+ = x + dt k2)",
     (True, "zoh"): "interval means (the model output is the exact mean over each interval), input constant "
                    "over each interval at its mean",
     (True, "quartic"): "interval means (the model output is the exact mean over each interval), input over each "
@@ -153,8 +155,9 @@ def oe_method_text(model: Model, meas: Measurement) -> str:
 
 def output_error_result(oe: OEResult, st: Structure, model: Model, records: Sequence[Record], dt: float,
                         horizon: float, points: int, poor_rel_se: float, noise_form: str, matched: bool,
-                        meas: Measurement) -> OutputErrorResult:
-    """The output-error block of the result."""
+                        meas: Measurement, shooting_reason: str = "") -> OutputErrorResult:
+    """The output-error block of the result (``shooting_reason``: why whole records or
+    segments were chosen, completed with the solver's own changes of the segments)."""
     K = oe.n_structural
     se, sec = oe.se, oe.se_colored
     terms = {t.name: (e.name, t) for e in model.equations for t in e.estimated_terms}
@@ -182,7 +185,8 @@ def output_error_result(oe: OEResult, st: Structure, model: Model, records: Sequ
         shooting=("whole records, one initial state each" if len(oe.segments) == len(records) else
                   f"multiple shooting without continuity constraints: records cut into segments of "
                   f"at most {seg} samples ({seg * dt:.3g} s), each with its own initial state"),
-        segment_samples=seg, segments=segs, stages=tuple(oe.stages), residual_model=oe.noise_model)
+        segment_samples=seg, segments=segs, stages=tuple(oe.stages), residual_model=oe.noise_model,
+        shooting_reason="; ".join([x for x in [shooting_reason, *oe.shooting_notes] if x]) or None)
     an = analysis(A, B, C, D, model, horizon, points)
     cov, cov_c, corr = covariances(oe.cov, oe.cov_colored)
     return OutputErrorResult(

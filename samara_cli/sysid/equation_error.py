@@ -6,7 +6,11 @@ estimated terms θₖ sₖ xₖ, fixed terms vₗ sₗ xₗ and a bias per recor
     z − Σₗ vₗ sₗ xₗ = Σₖ θₖ (sₖ xₖ) + Σ_r b_r 1_r + v,
 
 where 1_r is the indicator of record r. Records are stacked; the colored-residual double sum
-runs within each record (:func:`samara_cli.sysid.regression.ols`).
+runs within each record (:func:`samara_cli.sysid.regression.ols`). A term whose scale or value
+is an expression over the model's constants takes each record's value
+(:func:`samara_cli.sysid.prepare.record_scale`); terms of one parameter on several regressors
+add up to one column. Equations that share parameters are estimated together
+(:mod:`samara_cli.sysid.ee_stacked`).
 """
 
 from __future__ import annotations
@@ -86,10 +90,15 @@ def design(eq: Equation, records: Sequence[Record], terms: Sequence[Term] | None
     lhs = np.concatenate([_lhs(eq, r) for r in records])
     fixed = np.zeros_like(lhs)
     for t in eq.fixed_terms:
-        assert t.value is not None
-        fixed += t.value * t.scale * np.concatenate([regressor_values(r, t.regressor, matched) for r in records])
-    cols = [t.scale * np.concatenate([regressor_values(r, t.regressor, matched) for r in records]) for t in terms]
-    names = [t.name for t in terms]
+        fixed += term_column(t, records, matched, fixed=True)
+    names = list(dict.fromkeys(t.name for t in terms))
+    cols = []
+    for name in names:
+        group = [t for t in terms if t.name == name]
+        col = term_column(group[0], records, matched)
+        for t in group[1:]:
+            col = col + term_column(t, records, matched)
+        cols.append(col)
     if eq.bias:
         for k, (a, b) in enumerate(bounds):
             ind = np.zeros(len(lhs))
@@ -97,7 +106,24 @@ def design(eq: Equation, records: Sequence[Record], terms: Sequence[Term] | None
             cols.append(ind)
             names.append(bias_name(eq, k))
     X = np.column_stack(cols) if cols else np.zeros((len(lhs), 0))
-    return Design(X, lhs - fixed, lhs, tuple(names), len(terms), bounds)
+    return Design(X, lhs - fixed, lhs, tuple(names), len(names) - (len(records) if eq.bias else 0), bounds)
+
+
+def term_column(t: Term, records: Sequence[Record], matched: bool, fixed: bool = False) -> FloatArray:
+    """scale × regressor over the records (with ``fixed``: value × scale × regressor), each
+    record with its own scale and value when they are expressions of its constants."""
+    from samara_cli.sysid.prepare import record_scale
+
+    parts = []
+    for r in records:
+        x = regressor_values(r, t.regressor, matched)
+        scale, value = record_scale(t, r) if (t.scale_expr or t.value_expr) else (t.scale, t.value)
+        if fixed:
+            assert value is not None
+            parts.append(value * scale * x)
+        else:
+            parts.append(scale * x)
+    return np.concatenate(parts)
 
 
 @dataclass(frozen=True)
@@ -184,8 +210,8 @@ def instrumental_variables(records: Sequence[Record], model: Model, lags: int = 
     Söderström, T. and Stoica, P., *Instrumental Variable Methods for System
     Identification*, Springer, 1983.
     """
-    if not model.inputs or not records:
-        return None
+    if not model.inputs or not records or model.shared:
+        return None            # (shared parameters: no stacked instrumental-variable estimate yet)
     lags = max(1, min(int(lags), (min(r.n for r in records) - 1) // 8))   # short records: fewer lags
     Z, use = instrument_matrix(records, model, lags)
     Z = Z[use]

@@ -199,12 +199,20 @@ class SolverStage:
 
 @dataclass(frozen=True)
 class ResidualModelInfo:
-    """The residual model of the colored-residual correction of output error."""
+    """The residual model of the colored-residual correction of output error.
+
+    ``correction``: ``"autoregression"`` (the bounds use the fitted model's autocovariance) or
+    ``"all-lag autocorrelation"`` (the model was rejected, ``rejected`` says why, and the
+    bounds are Morelli's double sum over the raw residual autocorrelation at all lags);
+    ``method`` says the same in words (it is also the block's ``covariance_corrected_method``).
+    """
 
     method: str
     order: int
     max_order: int
     lag0_bias: tuple[float, ...]
+    correction: str | None = None
+    rejected: str | None = None
 
 
 @dataclass(frozen=True)
@@ -213,7 +221,11 @@ class SolverDiagnostics:
 
     ``shooting`` says how the records were simulated (whole records, or multiple shooting and
     its segment length); ``segment_samples`` the segment length of the final stage;
-    ``segments`` every segment with its initial state (replay simulates exactly these).
+    ``segments`` every segment with its initial state (replay simulates exactly these);
+    ``shooting_reason`` why: whole records when the equation-error model's free simulation
+    stays bounded over the records, else segments set by its unstable mode's doubling time
+    (:func:`samara_cli.sysid.identify.shooting_plan`), and any change the solver made as the
+    estimate moved.
     """
 
     iterations: int
@@ -230,6 +242,7 @@ class SolverDiagnostics:
     segments: tuple[Segment, ...]
     stages: tuple[SolverStage, ...]
     residual_model: ResidualModelInfo
+    shooting_reason: str | None = None
 
 
 @dataclass(frozen=True)

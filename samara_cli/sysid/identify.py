@@ -39,7 +39,8 @@ from samara_cli.sysid.assemble import (
     output_error_result,
     parameter_entry,
 )
-from samara_cli.sysid.equation_error import EquationEstimate
+from samara_cli.sysid.ee_step import EquationErrorStep
+from samara_cli.sysid.ee_step import finite_or_none as _opt
 from samara_cli.sysid.model_types import Model
 from samara_cli.sysid.options import MAX_HORIZON_S, OEOptions, SysidParameters
 from samara_cli.sysid.prepare import Record
@@ -47,7 +48,6 @@ from samara_cli.sysid.result import (
     SCHEMA_VERSION,
     EquationErrorResult,
     EquationStats,
-    Fit,
     Fits,
     IdentificationResult,
     OutputErrorResult,
@@ -62,7 +62,8 @@ from samara_cli.sysid.result import (
 from samara_cli.sysid.statespace import Structure
 from samara_cli.table import Table
 
-__all__ = ["MAX_HORIZON_S", "SysidParameters", "identify", "resolve_input_hold", "shooting_segment_samples"]
+__all__ = ["MAX_HORIZON_S", "ShootingPlan", "SysidParameters", "identify", "resolve_input_hold", "shooting_plan",
+           "shooting_segment_samples"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -130,34 +131,17 @@ def structure_step(records: list[Record], model: Model, params: SysidParameters)
     return check, model
 
 
-def _opt(x: float | None) -> float | None:
-    return None if x is None or not np.isfinite(x) else float(x)
-
-
 # -- equation error -------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class EquationErrorStep:
-    """Equation-error estimates: per equation, the entries of the result, the starting values
-    for output error and the state-equation biases (R, n)."""
-
-    estimates: list[EquationEstimate]
-    parameters: dict[str, ParameterEstimate]
-    equations: dict[str, EquationStats]
-    start: dict[str, float]
-    bias: FloatArray
-    covariance_names: tuple[str, ...]
-    covariance: FloatArray
-    covariance_corrected: FloatArray
-    response_fits: dict[str, Fit]
-
 
 def equation_error_step(records: list[Record], model: Model, params: SysidParameters,
                         warnings: list[str]) -> EquationErrorStep:
     """Ordinary least squares per equation (:func:`samara_cli.sysid.equation_error.equation_error`)."""
     from samara_cli.sysid.analysis import fit_metrics
+    from samara_cli.sysid.ee_stacked import shared_groups, stacked_equation_error_step
     from samara_cli.sysid.equation_error import bias_name, equation_error
 
+    if shared_groups(model):            # parameters shared between equations: stacked (H11)
+        return stacked_equation_error_step(records, model, params, warnings)
     ee = equation_error(records, model, params.ee_regressors == "matched")
     pars: dict[str, ParameterEstimate] = {}
     eqs: dict[str, EquationStats] = {}
@@ -217,7 +201,10 @@ def resolve_input_hold(model: Model, params: SysidParameters, records: Sequence[
 
     average = model.sampling == "average"
     with_moments = average and bool(model.inputs) and all(r.moments is not None for r in records)
+    from samara_cli.sysid.model_types import DISCRETIZATIONS
+
     hold = (params.input_hold if params.input_hold != "auto" else
+            DISCRETIZATIONS[model.discretization] if model.discretization else
             ("legendre" if with_moments else "parabolic") if average else "linear")
     allowed = AVERAGE_HOLDS if average else POINT_HOLDS
     if hold not in allowed:
@@ -226,16 +213,61 @@ def resolve_input_hold(model: Model, params: SysidParameters, records: Sequence[
     return hold
 
 
-def shooting_segment_samples(A: FloatArray, dt: float, params: SysidParameters, n_states: int,
-                             longest: int) -> int | None:
-    """Segment length (samples) of a simulation of the model A over the records: ``segment_s``
-    when given (0: whole records, None), else from the fastest unstable mode and ``max_growth``,
-    at most ``max_segment_samples``."""
+@dataclass(frozen=True)
+class ShootingPlan:
+    """How a model is simulated over the records: ``segment_samples`` None for whole records,
+    and why (the text model.json carries in ``solver.shooting_reason``)."""
+
+    segment_samples: int | None
+    reason: str
+
+
+def shooting_plan(A: FloatArray, dt: float, params: SysidParameters, n_states: int, longest: int) -> ShootingPlan:
+    """Whole records or multiple shooting for the model A (the equation-error model).
+
+    ``segment_s`` when given (0: whole records). Otherwise by the free simulation's growth
+    over the longest record, G = exp(σ T) with σ the largest real part of A's eigenvalues and
+    T the record's duration: G ≤ ``max_growth`` (the simulation stays bounded, within a factor
+    10 by default: stable, neutral or slowly divergent modes) gives whole records; a larger G
+    gives segments over which the fastest mode grows by at most ``max_growth``
+    (log₂(max_growth) doubling times, :func:`samara_cli.sysid.output_error.segment_length`),
+    at most ``max_segment_samples``. Cutting a record that simulates stably costs the
+    information of the continuity between segments, and moved the Twin Otter estimates by
+    up to 12.7 Cramér–Rao standard errors.
+    """
     from samara_cli.sysid.output_error import segment_length
 
     if params.segment_s is not None:
-        return int(round(params.segment_s / dt)) if params.segment_s > 0 else None
-    return min(segment_length(A, dt, params.max_growth, max(10, 2 * n_states)) or longest, params.max_segment_samples)
+        if params.segment_s > 0:
+            L = int(round(params.segment_s / dt))
+            return ShootingPlan(L, f"segments of {L} samples ({params.segment_s:g} s), as asked (segment_s)")
+        return ShootingPlan(None, "whole records, as asked (segment_s = 0)")
+    lam = np.linalg.eigvals(A) if np.all(np.isfinite(A)) else np.array([np.inf])
+    sigma = float(np.max(lam.real)) if len(lam) else 0.0
+    T = max(longest - 1, 1) * dt
+    min_samples = max(10, 2 * n_states)
+    if not np.isfinite(sigma):
+        return ShootingPlan(min(min_samples, longest), "the equation-error model is not finite: shortest segments")
+    growth = float(np.exp(min(sigma * T, 700.0)))
+    if growth <= params.max_growth:
+        return ShootingPlan(None, (
+            f"whole records: the equation-error model's free simulation stays bounded over the records (largest "
+            f"real part of its eigenvalues {sigma:.4g} 1/s, growth factor {growth:.3g} over the longest record "
+            f"of {T:.4g} s, at most max_growth {params.max_growth:g})"))
+    Lg = segment_length(A, dt, params.max_growth, min_samples) or longest
+    L = min(Lg, params.max_segment_samples, longest)
+    return ShootingPlan(L, (
+        f"multiple shooting: the equation-error model's free simulation diverges over the records (fastest "
+        f"unstable mode {sigma:.4g} 1/s, time to double {np.log(2.0) / sigma:.3g} s, growth factor {growth:.3g} "
+        f"over the longest record of {T:.4g} s, above max_growth {params.max_growth:g}): segments of at most "
+        f"{L} samples ({L * dt:.3g} s), over which it grows by at most max_growth"
+        + (f" (capped at max_segment_samples {params.max_segment_samples})" if L < Lg else "")))
+
+
+def shooting_segment_samples(A: FloatArray, dt: float, params: SysidParameters, n_states: int,
+                             longest: int) -> int | None:
+    """Segment length (samples) of :func:`shooting_plan` (None: whole records)."""
+    return shooting_plan(A, dt, params, n_states, longest).segment_samples
 
 
 @dataclass(frozen=True)
@@ -250,6 +282,7 @@ class SimulationSetup:
     durations: list[FloatArray | None] | None
     segment_ee: int | None
     horizon: float
+    shooting_reason: str = ""
 
 
 def simulation_setup(records: list[Record], model: Model, params: SysidParameters, dt: float,
@@ -269,12 +302,12 @@ def simulation_setup(records: list[Record], model: Model, params: SysidParameter
     hold = resolve_input_hold(model, params, records)
     average = model.sampling == "average"
     meas = Measurement(hold, average, tuple(o.noise == "differenced" for o in model.outputs))
+    plan = shooting_plan(A, dt, params, len(model.states), max(r.n for r in records))
     return SimulationSetup(
         st=st, theta_ee=th_ee, meas=meas, inputs=[input_matrix(r, model, hold) for r in records],
         outputs=[np.column_stack([r.outputs[o.name] for o in model.outputs]) for r in records],
         durations=[r.durations for r in records] if average else None,
-        segment_ee=shooting_segment_samples(A, dt, params, len(model.states), max(r.n for r in records)),
-        horizon=float(horizon))
+        segment_ee=plan.segment_samples, horizon=float(horizon), shooting_reason=plan.reason)
 
 
 def equation_error_analysis(records: list[Record], model: Model, params: SysidParameters, dt: float,
@@ -283,8 +316,10 @@ def equation_error_analysis(records: list[Record], model: Model, params: SysidPa
     from samara_cli.sysid.output_error import predict
 
     A, B, C, D = sim.st.matrices(sim.theta_ee)
+    from samara_cli.sysid.prepare import fixed_initial_states
+
     opts = OEOptions(segment_samples=sim.segment_ee, hold=sim.meas.hold, average=sim.meas.average,
-                     differenced=sim.meas.differenced)
+                     differenced=sim.meas.differenced, initial_state=fixed_initial_states(records, model))
     pred = predict(sim.st, dt, sim.inputs, sim.outputs, sim.theta_ee, opts, bias=ee.bias, durations=sim.durations)
     fits = Fits(x=fits_x(records, model, pred.outputs),
                 xdot=fits_xdot(records, model, A, B, ee.bias, params.ee_regressors == "matched"),
@@ -300,6 +335,7 @@ def output_error_step(records: list[Record], model: Model, params: SysidParamete
     """Output error from the equation-error (and instrumental-variable) start, or why not."""
     from samara_cli.sysid.equation_error import bias_name, instrumental_variables
     from samara_cli.sysid.output_error import output_error
+    from samara_cli.sysid.prepare import fixed_initial_states
 
     if not params.output_error:
         return Skipped("disabled (--no-output-error)")
@@ -319,12 +355,15 @@ def output_error_step(records: list[Record], model: Model, params: SysidParamete
     auto = params.segment_s is None
     seg = sim.segment_ee
     opts = OEOptions(
-        segment_samples=params.max_segment_samples if auto else seg, max_iterations=params.max_iterations,
+        # auto: whole records when the start's simulation stays bounded, else the growth rule
+        # (following the estimate) within max_segment_samples
+        segment_samples=(None if seg is None else params.max_segment_samples) if auto else seg,
+        max_iterations=params.max_iterations,
         tol=params.tolerance, noise=params.noise_covariance, hold=sim.meas.hold, average=sim.meas.average,
         differenced=sim.meas.differenced, max_growth=params.max_growth if auto else None,
         start_segment_samples=params.start_segment_samples if seg is None or
         (params.start_segment_samples or 0) < seg else None,
-        min_segment_samples=max(10, 2 * n))
+        min_segment_samples=max(10, 2 * n), initial_state=fixed_initial_states(records, model))
     try:
         oe = output_error(st, dt, sim.inputs, sim.outputs, sim.theta_ee, opts, bias0=ee.bias,
                           observed=[r.observed for r in records], starts=alt, durations=sim.durations)
@@ -333,7 +372,7 @@ def output_error_step(records: list[Record], model: Model, params: SysidParamete
         return Skipped(exc.message)
     warnings.extend(oe.warnings)
     return output_error_result(oe, st, model, records, dt, sim.horizon, params.response_points, params.poor_rel_se,
-                               params.noise_covariance, matched, sim.meas)
+                               params.noise_covariance, matched, sim.meas, sim.shooting_reason)
 
 
 # -- the stage --------------------------------------------------------------------------------
@@ -350,6 +389,12 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
     records = prep.records
     warnings = list(prep.warnings)
     dt = prep.info.dt_s
+    model = prep.model or model          # the model file's constants evaluated over the records
+    if model.initial_state != "estimate" and (params.segment_s != 0 or params.start_segment_samples):
+        if params.segment_s or params.start_segment_samples:
+            warnings.append(f"initial_state = {model.initial_state!r} fixes each record's initial state: output "
+                            "error on whole records (shooting segments ignored)")
+        params = replace(params, segment_s=0.0, start_segment_samples=None)
     structure, est_model = structure_step(records, model, params)
     ee = equation_error_step(records, est_model, params, warnings)
     oe: OutputErrorResult | Skipped

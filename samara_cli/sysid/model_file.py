@@ -49,11 +49,25 @@ from __future__ import annotations
 import os
 import re
 from collections.abc import Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from samara_cli.errors import ConfigError
-from samara_cli.sysid.model_types import NOISES, SAMPLINGS, Equation, Model, Output, Term, model_from_dict
+from samara_cli.sysid.model_expr import ExpressionError, affine, names, parse, unparse
+from samara_cli.sysid.model_types import (
+    CONSTANT,
+    DISCRETIZATIONS,
+    INITIAL_STATES,
+    NOISES,
+    PERTURBATIONS,
+    SAMPLINGS,
+    Equation,
+    Model,
+    Output,
+    Term,
+    model_from_dict,
+)
 from samara_cli.tomlfile import Section, load_toml
 
 __all__ = ["DEFAULT_MODEL_PATH", "NOISES", "SAMPLINGS", "Equation", "Model", "Output", "Term", "default_model",
@@ -62,23 +76,106 @@ __all__ = ["DEFAULT_MODEL_PATH", "NOISES", "SAMPLINGS", "Equation", "Model", "Ou
 DEFAULT_MODEL_PATH = Path(__file__).with_name("default_model.toml")
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
-_MODEL_KEYS = {"name", "description", "states", "inputs", "time", "record", "sampling", "interval"}
-_EQ_KEYS = {"derivative", "response", "bias", "terms", "candidates", "fixed_zero"}
-_OUT_KEYS = {"column", "state", "terms", "bias", "noise"}
+_MODEL_KEYS = {"name", "description", "states", "inputs", "time", "record", "sampling", "interval", "perturbation",
+               "absolute", "initial_state", "discretization"}
+_EQ_KEYS = {"derivative", "response", "bias", "terms", "entries", "candidates", "fixed_zero"}
+_OUT_KEYS = {"column", "state", "terms", "entries", "bias", "noise"}
 _TERM_KEYS = {"regressor", "scale", "value", "start"}
-_TOP_KEYS = {"model", "columns", "moments", "equations", "outputs"}
+_TOP_KEYS = {"model", "columns", "moments", "constants", "equations", "outputs"}
 
 
 # -- parsing ------------------------------------------------------------------------
 
 def _register(terms: Iterable[Term], pnames: dict[str, str], sec: Section, owner: str) -> None:
-    """Record the estimated parameters of ``terms`` as owned by ``owner``; a name used twice
-    is an error at its key."""
+    """Record the estimated parameters of ``terms`` (first owner kept): a parameter may appear
+    in several equations and outputs (shared), a fixed term's label may not be a parameter."""
     for t in terms:
         if t.estimated:
-            if t.name in pnames:
-                raise sec.fail(f"terms.{t.name}", f"parameter name already used in {pnames[t.name]}")
-            pnames[t.name] = owner
+            pnames.setdefault(t.name, owner)
+
+
+def _constants(sec: Section) -> dict[str, float | str]:
+    """``[constants]``: numbers, or expressions over earlier constants and ``mean(column)``."""
+    out: dict[str, float | str] = {}
+    for k, v in sec.data.items():
+        if not _NAME.match(k) or "." in k:
+            raise sec.fail(k, "is not a valid constant name (letters, digits and _)")
+        if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+            raise sec.fail(k, f"must be a number or an expression string, got {v!r}")
+        if isinstance(v, str):
+            try:
+                outer, _ = names(parse(v))
+            except ExpressionError as e:
+                raise sec.fail(k, str(e)) from None
+            unknown = sorted(n for n in outer if n not in out and n != "pi")
+            if unknown:
+                raise sec.fail(k, f"{unknown[0]!r} is not a constant defined before {k!r} (columns go inside mean())")
+            out[k] = v
+        else:
+            out[k] = float(v)
+    return out
+
+
+def _expr_or_number(ts: Section, key: str, constants: dict[str, float | str], default: float | None
+                    ) -> tuple[float | None, str]:
+    """A term's ``scale`` or ``value``: (number, "") or (placeholder, expression text)."""
+    if not ts.has(key):
+        return default, ""
+    v = ts.raw(key)
+    if isinstance(v, str):
+        try:
+            outer, cols = names(parse(v))
+        except ExpressionError as e:
+            raise ts.fail(key, str(e)) from None
+        unknown = sorted(n for n in outer if n not in constants and n != "pi")
+        if unknown:
+            raise ts.fail(key, f"{unknown[0]!r} is not a constant of [constants]")
+        if cols:
+            raise ts.fail(key, "mean() belongs in [constants]: name the constant here")
+        return 1.0, v
+    return ts.number(key), ""
+
+
+def _entries(sec: Section | None, allowed: set[str], constants: dict[str, float | str], owner: str,
+             taken: set[str]) -> tuple[Term, ...]:
+    """``entries``: regressor -> number or expression affine in the parameters (any name that
+    is not a constant), compiled to terms: one per parameter (its coefficient as the scale)
+    and a fixed term for the constant part (labelled ``<owner>.<regressor>``)."""
+    if sec is None:
+        return ()
+    out: list[Term] = []
+    for reg, spec in sec.data.items():
+        if reg not in allowed:
+            raise sec.fail(reg, f"{reg!r} is neither a state nor an input of the model (nor \"1\", the constant)")
+        if isinstance(spec, bool) or not isinstance(spec, (int, float, str)):
+            raise sec.fail(reg, f"must be a number or an expression string, got {spec!r}")
+        if not isinstance(spec, str):
+            if spec != 0:
+                out.append(Term(f"{owner}.{reg}", reg, 1.0, float(spec)))
+            continue
+        try:
+            form = affine(spec, lambda n: n not in constants and n != "pi")
+        except ExpressionError as e:
+            raise sec.fail(reg, str(e)) from None
+        for p, coef in form.items():
+            if p is None:
+                continue
+            if not _NAME.match(p) or "." in p:
+                raise sec.fail(reg, f"{p!r} is not a valid parameter name")
+            if p in taken:
+                raise sec.fail(reg, f"parameter {p!r} is also a column or variable name: rename it")
+            text = unparse(coef)
+            if coef.kind == "num":
+                out.append(Term(p, reg, coef.value))
+            else:
+                out.append(Term(p, reg, 1.0, None, None, text))
+        if None in form:
+            c = form[None]
+            if c.kind == "num":
+                out.append(Term(f"{owner}.{reg}", reg, 1.0, c.value))
+            else:
+                out.append(Term(f"{owner}.{reg}", reg, 1.0, 1.0, None, "", unparse(c)))
+    return tuple(out)
 
 
 def _flag(sec: Section, key: str) -> bool:
@@ -115,11 +212,12 @@ def _unknown(sec: Section, allowed: set[str]) -> None:
         raise sec.fail(extra[0], f"unknown key (expected one of {', '.join(sorted(allowed))})")
 
 
-def _terms(sec: Section | None, allowed_regressors: set[str] | None, what: str) -> tuple[Term, ...]:
+def _terms(sec: Section | None, allowed_regressors: set[str] | None, what: str,
+           constants: dict[str, float | str] | None = None) -> tuple[Term, ...]:
     if sec is None:
         return ()
     out: list[Term] = []
-    seen: dict[str, str] = {}
+    consts = constants or {}
     for name, spec in sec.data.items():
         if not _NAME.match(name):
             raise sec.fail(name, "is not a valid parameter name (letters, digits, _ and .)")
@@ -130,23 +228,24 @@ def _terms(sec: Section | None, allowed_regressors: set[str] | None, what: str) 
             ts = Section(spec, sec.path, sec.key(name))
             _unknown(ts, _TERM_KEYS)
             reg = ts.string("regressor")
-            scale = ts.number("scale", 1.0)
+            sc, scale_expr = _expr_or_number(ts, "scale", consts, 1.0)
+            scale = 1.0 if sc is None else sc
             if scale == 0.0:
                 raise ts.fail("scale", "must not be zero")
-            value = ts.number("value") if ts.has("value") else None
+            value, value_expr = _expr_or_number(ts, "value", consts, None)
             start = ts.number("start") if ts.has("start") else None
             if value is not None and start is not None:
                 raise ts.fail("start", "a fixed term (value) has no start")
         else:
             raise sec.fail(name, f"must be a regressor name or a table {{regressor, scale, value}}, got {spec!r}")
-        if not _NAME.match(reg):
+        if not _NAME.match(reg) and not (reg == CONSTANT and allowed_regressors is not None):
             raise sec.fail(name, f"regressor {reg!r} is not a valid name")
         if allowed_regressors is not None and reg not in allowed_regressors:
             raise sec.fail(name, f"regressor {reg!r} is neither a state nor an input of the model ({what})")
-        if reg in seen:
-            raise sec.fail(name, f"regressor {reg!r} already appears in term {seen[reg]}")
-        seen[reg] = name
-        out.append(Term(name, reg, scale, value, start))
+        if isinstance(spec, str):
+            out.append(Term(name, reg, scale, value, start))
+        else:
+            out.append(Term(name, reg, scale, value, start, scale_expr, value_expr))
     return tuple(out)
 
 
@@ -193,7 +292,26 @@ def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
         if len(ends) != 2:
             raise m.fail("interval", f"must name two columns (start, end), got {list(ends)!r}")
         interval = (ends[0], ends[1])
+    perturbation = m.string("perturbation", "none")
+    if perturbation not in PERTURBATIONS:
+        raise m.fail("perturbation", f"must be one of {', '.join(PERTURBATIONS)}, got {perturbation!r}")
+    absolute = _names(m, "absolute", [])
+    initial_state = m.string("initial_state", "estimate")
+    if initial_state not in INITIAL_STATES:
+        raise m.fail("initial_state", f"must be one of {', '.join(INITIAL_STATES)}, got {initial_state!r}")
+    discretization = m.string("discretization") if m.has("discretization") else None
+    if discretization is not None and discretization not in DISCRETIZATIONS:
+        raise m.fail("discretization", f"must be one of {', '.join(DISCRETIZATIONS)}, got {discretization!r}")
+    if discretization in ("foh", "rk2") and sampling == "average":
+        raise m.fail("discretization", f"{discretization} applies to point samples (sampling = \"sample\")")
+    if initial_state != "estimate" and not states:
+        raise m.fail("initial_state", "needs states")
     sv = set(states) | set(inputs)
+    svc = sv | {CONSTANT}
+    constants = _constants(_table(top, "constants", {}))
+    clash = sorted(set(constants) & (sv | {time}))
+    if clash:
+        raise top.fail("constants", f"{clash[0]!r} is both a constant and a variable of the model")
 
     cols = _table(top, "columns", {})
     columns: dict[str, str] = {}
@@ -232,8 +350,12 @@ def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
             if lhs in derived:
                 raise es.fail("derivative", f"state {lhs!r} already has equation {derived[lhs]}")
             derived[lhs] = ename
-            allowed = sv
-        terms = _terms(es.section("terms", {}), allowed, f"equation {ename}")
+            allowed = svc
+        terms = _terms(es.section("terms", {}), allowed, f"equation {ename}", constants)
+        if es.has("entries"):
+            if kind != "state":
+                raise es.fail("entries", "entries are the A and B entries of a state equation (use terms)")
+            terms = terms + _entries(_table(es, "entries"), svc, constants, ename, sv | set(columns.values()))
         _register(terms, pnames, es, f"equation {ename}")
         bias = _flag(es, "bias")
         fixed_zero = _names(es, "fixed_zero", [])
@@ -257,7 +379,8 @@ def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
         else:
             pool = list(states) + list(inputs) if kind == "state" else []
             cand = tuple(v for v in pool if v not in fixed_zero)
-        cand = tuple(cand) + tuple(t.regressor for t in terms if t.estimated and t.regressor not in cand)
+        cand = tuple(dict.fromkeys(tuple(cand) + tuple(t.regressor for t in terms if t.estimated
+                                                        and t.regressor != CONSTANT)))
         equations.append(Equation(ename, lhs, kind, terms, bias, cand, fixed_zero))
 
     missing = [s for s in states if s not in derived]
@@ -277,15 +400,20 @@ def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
             os_ = _table(osec, oname)
             _unknown(os_, _OUT_KEYS)
             column = os_.string("column", columns.get(oname, oname))
-            if os_.has("state") and os_.has("terms"):
-                raise os_.fail("state", "give either state or terms, not both")
+            if os_.has("state") and (os_.has("terms") or os_.has("entries")):
+                raise os_.fail("state", "give either state or terms/entries, not both")
             if os_.has("state"):
                 st = os_.string("state")
                 if st not in states:
                     raise os_.fail("state", f"{st!r} is not a state")
                 terms = (Term(f"C_{oname}_{st}", st, 1.0, 1.0),)
             else:
-                terms = _terms(os_.section("terms"), sv, f"output {oname}")
+                if not os_.has("terms") and not os_.has("entries"):
+                    raise os_.fail("terms", "missing (give state, terms or entries)")
+                terms = _terms(os_.section("terms", {}), svc, f"output {oname}", constants)
+                if os_.has("entries"):
+                    terms = terms + _entries(_table(os_, "entries"), svc, constants, f"output.{oname}",
+                                             sv | set(columns.values()))
                 if not any(t.regressor in states for t in terms):
                     raise os_.fail("terms", "an output must depend on at least one state")
             _register(terms, pnames, os_, f"output {oname}")
@@ -297,11 +425,18 @@ def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
     elif states:
         outputs = [Output(s, columns.get(s, s), (Term(f"C_{s}", s, 1.0, 1.0),), False) for s in states]
 
+    all_terms = [t for e in equations for t in e.terms] + [t for o in outputs for t in o.terms]
+    labels = {t.name for t in all_terms if not t.estimated}
+    both = sorted(labels & set(pnames))
+    if both:
+        raise ConfigError(f"{both[0]!r} names both an estimated parameter and a fixed term", path, "key equations")
+    if any(t.regressor == CONSTANT for t in all_terms):
+        inputs = inputs + (CONSTANT,)
     model = Model(name, description, states, inputs, time, record, {}, tuple(equations), tuple(outputs),
-                  path, data, sampling, interval, moments)
-    full_cols = {v: columns.get(v, v) for v in model.variables()}
-    return Model(name, description, states, inputs, time, record, full_cols, tuple(equations),
-                 tuple(outputs), path, data, sampling, interval, moments)
+                  path, data, sampling, interval, moments, constants, perturbation, absolute, initial_state,
+                  discretization)
+    full_cols = {v: columns.get(v, v) for v in model.variables() if v != CONSTANT}
+    return replace(model, columns=full_cols)
 
 
 def load_model(path: str | os.PathLike[str] | None = None) -> Model:

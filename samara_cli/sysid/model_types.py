@@ -12,6 +12,15 @@ from typing import Any
 
 SAMPLINGS = ("sample", "average")
 NOISES = ("white", "differenced")
+#: ``[model] perturbation``: variables as given, or minus their first sample / their mean per record
+PERTURBATIONS = ("none", "first", "mean")
+#: ``[model] initial_state``: output error estimates each segment's initial state, or fixes each
+#: record's at zero, or at the first sample of the states
+INITIAL_STATES = ("estimate", "zero", "first")
+#: ``[model] discretization`` -> the input hold of the simulation (:mod:`.statespace`)
+DISCRETIZATIONS = {"zoh": "zoh", "foh": "linear", "rk2": "rk2"}
+#: the regressor of a constant (a named bias): the implicit input whose value is 1
+CONSTANT = "1"
 
 
 @dataclass(frozen=True)
@@ -30,6 +39,11 @@ class Term:
         Known coefficient; None means the coefficient is estimated.
     start : float or None
         Starting value for output error where equation error gives none (output terms).
+    scale_expr, value_expr : str
+        The expressions of ``scale`` and ``value`` over the model's constants
+        (:mod:`.model_expr`), evaluated per record (:func:`samara_cli.sysid.prepare.prepare_records`);
+        empty when given as numbers. ``scale`` and ``value`` then hold the values the model's
+        single state-space form uses (the sample-weighted mean over the records).
     """
 
     name: str
@@ -37,6 +51,8 @@ class Term:
     scale: float = 1.0
     value: float | None = None
     start: float | None = None
+    scale_expr: str = ""
+    value_expr: str = ""
 
     @property
     def estimated(self) -> bool:
@@ -134,6 +150,21 @@ class Model:
         Input -> (column of its first, column of its second shifted-Legendre coefficient over
         each interval) (averaged data, optional: the ``"legendre"`` input hold; the trim
         stage's ``theta0_l1``, ``theta0_l2``).
+    constants : dict
+        ``[constants]``: name -> number, or expression text over the earlier constants and
+        ``mean(column)`` (:mod:`.model_expr`), in file order; evaluated per record.
+    perturbation : {"none", "first", "mean"}
+        Every variable and output the model reads is taken minus its first sample, or minus
+        its mean, per record — except the ``absolute`` ones.
+    absolute : tuple of str
+        Variables (and output names) not perturbed (default: those whose column starts with
+        ``d_``, already perturbations of a trim table).
+    initial_state : {"estimate", "zero", "first"}
+        Output error: each segment's initial state estimated, or each record's fixed at zero
+        or at its first sample (whole records, no shooting segments).
+    discretization : {"zoh", "foh", "rk2"} or None
+        Simulation: exact zero- or first-order hold, or SIDPAC's second-order Runge–Kutta
+        (:func:`samara_cli.sysid.statespace.discretize`); None: the ``input_hold`` option.
     """
 
     name: str
@@ -150,6 +181,11 @@ class Model:
     sampling: str = "sample"
     interval: tuple[str, str] | None = None
     moments: dict[str, tuple[str, str]] = field(default_factory=dict)
+    constants: dict[str, float | str] = field(default_factory=dict)
+    perturbation: str = "none"
+    absolute: tuple[str, ...] = ()
+    initial_state: str = "estimate"
+    discretization: str | None = None
 
     @property
     def is_state_space(self) -> bool:
@@ -161,9 +197,32 @@ class Model:
 
     @property
     def parameters(self) -> tuple[str, ...]:
-        """Names of the estimated structural parameters, in equation order."""
-        return tuple(t.name for e in self.equations for t in e.estimated_terms) + tuple(
-            t.name for o in self.outputs for t in o.terms if t.estimated)
+        """Names of the estimated structural parameters, in equation order (a parameter shared by
+        several equations or outputs once, at its first use)."""
+        return tuple(dict.fromkeys(tuple(t.name for e in self.equations for t in e.estimated_terms) + tuple(
+            t.name for o in self.outputs for t in o.terms if t.estimated)))
+
+    @property
+    def shared(self) -> bool:
+        """Whether a parameter appears in more than one equation or output."""
+        seen: set[str] = set()
+        for ts in [e.estimated_terms for e in self.equations] + [tuple(t for t in o.terms if t.estimated)
+                                                                  for o in self.outputs]:
+            mine = {t.name for t in ts}
+            if mine & seen:
+                return True
+            seen |= mine
+        return False
+
+    def is_absolute(self, var: str) -> bool:
+        """Whether ``var`` (a variable or an output name) is taken as given by the perturbation."""
+        if var == CONSTANT:
+            return True
+        col = self.columns.get(var, var)
+        for o in self.outputs:
+            if o.name == var:
+                col = o.column
+        return var in self.absolute or (not self.absolute and col.startswith("d_"))
 
     def equation(self, name: str) -> Equation:
         for e in self.equations:
@@ -204,9 +263,9 @@ class Model:
                 taken.add(name)
                 terms.append(Term(name, r))
             eqs.append(Equation(e.name, e.lhs, e.kind, tuple(terms), e.bias, e.candidates, e.fixed_zero))
-        return Model(self.name, self.description, self.states, self.inputs, self.time, self.record,
-                     self.columns, tuple(eqs), self.outputs, self.path, self.source, self.sampling,
-                     self.interval)
+        from dataclasses import replace
+
+        return replace(self, equations=tuple(eqs))
 
     def with_measurement(self, sampling: str | None = None, noise: str | dict[str, str] | None = None) -> Model:
         """The model with another measurement description: ``sampling`` (``"sample"`` or
@@ -227,7 +286,21 @@ class Model:
         """Canonical plain-data form (stored in model.json)."""
         def terms(ts: tuple[Term, ...]) -> list[dict[str, Any]]:
             return [{"name": t.name, "regressor": t.regressor, "scale": t.scale,
-                     **({"value": t.value} if t.value is not None else {})} for t in ts]
+                     **({"value": t.value} if t.value is not None else {}),
+                     **({"scale_expr": t.scale_expr} if t.scale_expr else {}),
+                     **({"value_expr": t.value_expr} if t.value_expr else {})} for t in ts]
+
+        extra: dict[str, Any] = {}
+        if self.constants:
+            extra["constants"] = dict(self.constants)
+        if self.perturbation != "none":
+            extra["perturbation"] = self.perturbation
+        if self.absolute:
+            extra["absolute"] = list(self.absolute)
+        if self.initial_state != "estimate":
+            extra["initial_state"] = self.initial_state
+        if self.discretization is not None:
+            extra["discretization"] = self.discretization
 
         return {
             "name": self.name, "description": self.description,
@@ -240,6 +313,7 @@ class Model:
                            "fixed_zero": list(e.fixed_zero)} for e in self.equations],
             "outputs": [{"name": o.name, "column": o.column, "bias": o.bias, "noise": o.noise,
                          "terms": terms(o.terms)} for o in self.outputs],
+            **extra,
         }
 
 
@@ -247,7 +321,8 @@ def model_from_dict(d: dict[str, Any]) -> Model:
     """The :class:`Model` of :meth:`Model.to_dict` output (the ``model`` entry of model.json)."""
     def terms(ts: list[dict[str, Any]]) -> tuple[Term, ...]:
         return tuple(Term(t["name"], t["regressor"], float(t.get("scale", 1.0)),
-                          None if t.get("value") is None else float(t["value"])) for t in ts)
+                          None if t.get("value") is None else float(t["value"]), None,
+                          str(t.get("scale_expr", "")), str(t.get("value_expr", ""))) for t in ts)
 
     eqs = tuple(Equation(e["name"], e["lhs"], e["kind"], terms(e["terms"]), bool(e["bias"]),
                          tuple(e.get("candidates", ())), tuple(e.get("fixed_zero", ()))) for e in d["equations"])
@@ -257,7 +332,10 @@ def model_from_dict(d: dict[str, Any]) -> Model:
     return Model(d.get("name", ""), d.get("description", ""), tuple(d["states"]), tuple(d["inputs"]),
                  d.get("time", "t"), d.get("record"), dict(d.get("columns", {})), eqs, outs, "", {},
                  d.get("sampling", "sample"), _pair(interval) if interval else None,
-                 {str(k): _pair(v) for k, v in (d.get("moments") or {}).items()})
+                 {str(k): _pair(v) for k, v in (d.get("moments") or {}).items()},
+                 {str(k): (v if isinstance(v, str) else float(v)) for k, v in (d.get("constants") or {}).items()},
+                 str(d.get("perturbation", "none")), tuple(d.get("absolute", ())),
+                 str(d.get("initial_state", "estimate")), d.get("discretization"))
 
 
 def _pair(v: Any) -> tuple[str, str]:

@@ -79,10 +79,26 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from samara_cli.sysid.oe_autoregression import (
+    DECAY_TOL,
+    MAX_RADIUS,
+    ARFit,
+    autoregression_acf,
+    choose_autoregression,
+    fit_autoregression,
+    spectral_radius,
+    var_noise,
+    whittle,
+)
 from samara_cli.sysid.oe_linalg import noise_covariance, schur_solve
 from samara_cli.sysid.oe_problem import SegmentProblem, Sensitivities, effective_sensitivities, normal_blocks
 from samara_cli.sysid.oe_solver import crb_bounds
 from samara_cli.sysid.regression import colored_sandwich, fft_length
+
+__all__ = ["CORRECTION_ALL_LAGS", "CORRECTION_AR", "DECAY_TOL", "MAX_ORDER", "MAX_RADIUS", "ARFit", "FinalBounds",
+           "ResidualModel", "all_lag_sandwich", "autoregression_acf", "choose_autoregression", "colored_covariance",
+           "final_bounds", "fit_autoregression", "pooled_autocovariance", "projection_bias", "residual_model",
+           "segment_index", "spectral_radius", "toeplitz_form", "var_noise", "whittle"]
 from samara_cli.sysid.result import ResidualModelInfo
 
 FloatArray = npt.NDArray[np.float64]
@@ -96,8 +112,11 @@ MAX_ORDER = 20
 BIAS_DRAWS = 8
 #: passes of (bias of the autocovariances, autoregression)
 BIAS_PASSES = 3
-#: relative size below which the model autocovariance is taken as decayed
-DECAY_TOL = 1e-12
+
+
+#: the correction's name in model.json (``ResidualModelInfo.correction``)
+CORRECTION_AR = "autoregression"
+CORRECTION_ALL_LAGS = "all-lag autocorrelation"
 
 
 @dataclass(frozen=True)
@@ -115,6 +134,9 @@ class ResidualModel:
     max_order : int
     lag0_bias : ndarray (q,)
         Relative bias of the residual variances from the projection, b(0)/Γ(0) (diagonal).
+    rejected_order, rejected_radius : int, float or None
+        The model is rejected (:func:`choose_autoregression`): Akaike's order and its spectral
+        radius; the corrected bounds are then the all-lag double sum.
     """
 
     order: int
@@ -123,14 +145,30 @@ class ResidualModel:
     acf: FloatArray
     max_order: int
     lag0_bias: FloatArray
+    rejected_order: int | None = None
+    rejected_radius: float | None = None
 
-    def summary(self, note: str = "") -> ResidualModelInfo:
-        """The model as model.json describes it (``note`` appended to the method text)."""
-        return ResidualModelInfo(
-            method="vector autoregression of the whitened residuals (Whittle / Yule-Walker), order by AIC, "
-                   "autocovariances corrected for the projection on the sensitivities" + note,
-            order=int(self.order), max_order=int(self.max_order),
-            lag0_bias=tuple(float(x) for x in self.lag0_bias))
+    @property
+    def rejected(self) -> bool:
+        return self.rejected_order is not None
+
+    def summary(self) -> ResidualModelInfo:
+        """The model and the correction it led to, as model.json describes them."""
+        ar = ("vector autoregression of the whitened residuals (Whittle / Yule-Walker), order by AIC, "
+              "autocovariances corrected for the projection on the sensitivities")
+        if self.rejected:
+            why = (f"residual autoregression rejected: AIC chose order {self.rejected_order} with spectral radius "
+                   f"{self.rejected_radius:.4f} >= {MAX_RADIUS} (near a unit root: its long-run variance is not "
+                   "determined, and the admissible fits miss the coloring)")
+            method = ("Morelli's double sum over the raw residual autocorrelation at all lags, within records "
+                      "(Klein & Morelli §6.4; SIDPAC m_colores), scaled by Nq/(Nq - p): " + why)
+            correction, rejected = CORRECTION_ALL_LAGS, why
+        else:
+            method, correction, rejected = ar + "; the corrected bounds use its autocovariance over all lags", \
+                CORRECTION_AR, None
+        return ResidualModelInfo(method=method, order=int(self.order), max_order=int(self.max_order),
+                                 lag0_bias=tuple(float(x) for x in self.lag0_bias), correction=correction,
+                                 rejected=rejected)
 
 
 def pooled_autocovariance(v_list: Sequence[FloatArray], n_total: int, max_lag: int) -> FloatArray:
@@ -173,142 +211,6 @@ def toeplitz_form(W: FloatArray, acf: FloatArray) -> FloatArray:
         TW = irfft(Fr @ rfft(W[..., cols], L, axis=0), L, axis=0)[K - 1:K - 1 + n]
         out[:, cols] = Wf.T @ np.ascontiguousarray(TW).reshape(n * q, -1)
     return 0.5 * (out + out.T)
-
-
-def whittle(R: FloatArray, max_order: int) -> list[tuple[FloatArray, FloatArray]]:
-    """Multivariate Levinson–Durbin recursion (Whittle 1963).
-
-    Parameters
-    ----------
-    R : ndarray (≥ max_order+1, q, q)
-        Autocovariances R(k) = E[v(n+k) v(n)ᵀ].
-    max_order : int
-
-    Returns
-    -------
-    list of (A (m, q, q), V (q, q)) for m = 0, 1, ...: the Yule–Walker autoregression of order
-    m and its innovation covariance (stops early when the backward or forward innovation
-    covariance becomes singular).
-    """
-    q = R.shape[1]
-    A = np.zeros((0, q, q))
-    Bk = np.zeros((0, q, q))
-    V, Vb = R[0].copy(), R[0].copy()
-    out = [(A, V)]
-    for m in range(max_order):  # over orders
-        D = R[m + 1] - (np.einsum("jab,jbc->ac", A, R[m:0:-1]) if m else 0.0)
-        try:
-            Am = np.linalg.solve(Vb.T, D.T).T                                 # D Vb⁻¹
-            Bm = np.linalg.solve(V.T, D).T                                    # Dᵀ V⁻¹
-        except np.linalg.LinAlgError:
-            break
-        A, Bk = (np.concatenate([A - np.einsum("ab,jbc->jac", Am, Bk[::-1]), Am[None]]),
-                 np.concatenate([Bk - np.einsum("ab,jbc->jac", Bm, A[::-1]), Bm[None]]))
-        V, Vb = V - Am @ D.T, Vb - Bm @ D
-        V, Vb = 0.5 * (V + V.T), 0.5 * (Vb + Vb.T)
-        if np.linalg.slogdet(V)[0] <= 0 or np.linalg.slogdet(Vb)[0] <= 0:
-            break
-        out.append((A, V))
-    return out
-
-
-#: largest spectral radius of an admissible residual autoregression
-MAX_RADIUS = 0.98
-
-
-def spectral_radius(A: FloatArray) -> float:
-    """Largest |eigenvalue| of the companion matrix of the autoregression A (p, q, q) (0 for p = 0)."""
-    p = A.shape[0]
-    if p == 0:
-        return 0.0
-    q = A.shape[1]
-    F = np.zeros((p * q, p * q))
-    F[:q] = np.concatenate(list(A), axis=1)
-    F[q:, :-q] = np.eye((p - 1) * q)
-    return float(np.max(np.abs(np.linalg.eigvals(F))))
-
-
-def fit_autoregression(R: FloatArray, n: int, max_order: int) -> tuple[FloatArray, FloatArray]:
-    """Yule–Walker autoregression of the order minimising AIC = n ln det V + 2 m q², among the
-    admissible ones: innovation covariance positive definite and companion spectral radius
-    below MAX_RADIUS (a projection-corrected autocovariance need not be a positive definite
-    sequence, and a fit to one can be explosive: its long-run variance is then meaningless;
-    order 0, white, is always admissible).
-
-    The autocovariances are scaled to unit variances first (the criterion is invariant; the
-    recursion better conditioned). Returns (A (m, q, q), V (q, q)) in the original units."""
-    q = R.shape[1]
-    d = np.sqrt(np.maximum(np.diag(R[0]), 1e-300))
-    Rs = R / np.outer(d, d)
-    best = np.inf
-    fit: tuple[FloatArray, FloatArray] | None = None
-    for m, (A, V) in enumerate(whittle(Rs, max_order)):
-        sign, logdet = np.linalg.slogdet(V)
-        if m > 0 and (sign <= 0 or np.min(np.linalg.eigvalsh(0.5 * (V + V.T))) <= 0
-                      or spectral_radius(A) >= MAX_RADIUS):
-            continue
-        aic = n * logdet + 2.0 * m * q * q
-        if fit is None or aic < best:
-            best, fit = aic, (A, V)
-    assert fit is not None           # order 0 (white) is always admissible
-    A, V = fit
-    return A * d[None, :, None] / d[None, None, :], V * np.outer(d, d)
-
-
-def autoregression_acf(R: FloatArray, A: FloatArray, n_lags: int) -> FloatArray:
-    """Autocovariance of the Yule–Walker autoregression: R(0..p) as given (the fit reproduces
-    them), then Γ(k) = Σⱼ Aⱼ Γ(k−j), up to ``n_lags`` lags or until it has decayed below
-    DECAY_TOL of Γ(0). Evaluated in blocks of B lags, Γ(k+1..k+B) from the p before by the
-    stacked powers of the companion matrix (one product per block)."""
-    p, q = A.shape[0], R.shape[1]
-    if p == 0 or n_lags <= p + 1:
-        return R[:min(max(p, 0) + 1, n_lags)].copy()
-    F = np.zeros((p * q, p * q))
-    F[:q] = np.concatenate(list(A), axis=1)
-    F[q:, :-q] = np.eye((p - 1) * q)
-    B = max(p, 64)
-    rows = np.empty((B, q, p * q))                                            # first block row of F¹..F^B
-    Fk = np.eye(p * q)
-    for i in range(B):  # over the block length
-        Fk = F @ Fk
-        rows[i] = Fk[:q]
-    rows = rows.reshape(B * q, p * q)
-    G = [R[:p + 1]]
-    state = np.concatenate(list(R[p:0:-1]), axis=0)                          # [Γ(p); …; Γ(1)]
-    scale = np.abs(R[0]).max() + 1e-300
-    k = p + 1
-    while k < n_lags:  # over blocks of B lags
-        nxt = (rows @ state).reshape(B, q, q)                                 # Γ(p+1..p+B) past the state
-        G.append(nxt)
-        k += B
-        if np.abs(nxt).max() < DECAY_TOL * scale:
-            break
-        state = np.concatenate(list(nxt[::-1][:p]), axis=0)
-    return np.concatenate(G)[:n_lags]
-
-
-def var_noise(A: FloatArray, U: FloatArray, rng: np.random.Generator, draws: int, lengths: Sequence[int],
-              decay: int) -> list[FloatArray]:
-    """Stationary Gaussian draws of the autoregression, per record (N_r, q, draws): white
-    innovations filtered by A(e^{iω})⁻¹ on a circle long enough for the autocovariance to have
-    decayed (a periodic realisation, exactly stationary)."""
-    q = U.shape[0]
-    M = fft_length(max(lengths) + decay)
-    w, Q = np.linalg.eigh(0.5 * (U + U.T))
-    Lc = Q * np.sqrt(np.maximum(w, 0.0))                                      # Lc Lcᵀ = U
-    if A.shape[0]:
-        z = np.exp(-2j * np.pi * np.arange(M // 2 + 1) / M)
-        Hw = np.linalg.inv(np.eye(q) - np.einsum("jab,fj->fab", A, z[:, None] ** np.arange(1, A.shape[0] + 1)))
-    out = []
-    for n in lengths:  # over records
-        u = rng.standard_normal((draws, M, q)) @ Lc.T
-        if A.shape[0]:
-            F = np.fft.rfft(u, axis=1)                                        # (d, f, q)
-            e = np.fft.irfft(np.einsum("fab,dfb->dfa", Hw, F), M, axis=1)[:, :n]
-        else:
-            e = u[:, :n]
-        out.append(np.ascontiguousarray(np.transpose(e, (1, 2, 0))))           # (n, q, d)
-    return out
 
 
 def segment_index(P: SegmentProblem) -> npt.NDArray[np.intp]:
@@ -362,10 +264,12 @@ def residual_model(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: Flo
         Rc[0] = 0.5 * (Rc[0] + Rc[0].T)
         if np.any(np.diag(Rc[0]) <= 0):          # degenerate (noise-free outputs): no correction
             Rc = Rh
-        A, U = fit_autoregression(Rc, P.N, pmax)
+        choice = choose_autoregression(Rc, P.N, pmax)
+        A, U = choice.A, choice.V
     acf = autoregression_acf(Rc, A, longest)
     lag0 = np.diag(bias[0]) / np.maximum(np.diag(Rc[0]), 1e-300)
-    return ResidualModel(order=A.shape[0], A=A, innovation=U, acf=acf, max_order=pmax, lag0_bias=lag0)
+    return ResidualModel(order=A.shape[0], A=A, innovation=U, acf=acf, max_order=pmax, lag0_bias=lag0,
+                         rejected_order=choice.rejected_order, rejected_radius=choice.rejected_radius)
 
 
 def colored_covariance(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: FloatArray, blocks: Blocks,
@@ -394,17 +298,23 @@ def colored_covariance(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R:
     -------
     cov_colored, cov_all_lags : ndarray (Kg, Kg)
         With the autoregressive residual model, and with SIDPAC's raw autocorrelation over all
-        lags (for comparison).
+        lags. When the residual model is rejected (``model.rejected``: Akaike's criterion wants
+        a near-unit-root autoregression) ``cov_colored`` *is* the all-lag sum: never white
+        by default (the admissible order is then 0, whose bounds are the Cramér–Rao ones,
+        while such residuals call for bounds several times larger).
     model : ResidualModel
     """
     Rinv = np.linalg.inv(R)
     Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                     # R⁻¹S̃, (S, L, q, ·)
     W_list = P.per_record(Wt)
     model = residual_model(P, sens, V, R, blocks)
-    T = toeplitz_form(W_list[0], model.acf)
-    for W in W_list[1:]:  # over records
-        T = T + toeplitz_form(W, model.acf)
     T_all = all_lag_sandwich(W_list, P.per_record(V), P.N)
+    if model.rejected:
+        T = T_all
+    else:
+        T = toeplitz_form(W_list[0], model.acf)
+        for W in W_list[1:]:  # over records
+            T = T + toeplitz_form(W, model.acf)
     ca = cov[np.ix_(alive, alive)]
     out: list[FloatArray] = []
     for mid in (T, T_all):
@@ -451,7 +361,8 @@ def final_bounds(P: SegmentProblem, g: FloatArray, xs: FloatArray, full: bool, f
         local; R̂ = Σvvᵀ/N is low by that share for white residuals).
     cov_colored : ndarray (Kg, Kg)
         Colored-residual correction (:func:`colored_covariance`; its residual autocovariances
-        carry their own projection correction, so no degrees-of-freedom factor).
+        carry their own projection correction, so no degrees-of-freedom factor; the all-lag
+        sum when the residual model is rejected, with the factor).
     cov_all_lags : ndarray (Kg, Kg)
         SIDPAC's all-lag estimate with the same Nq/(Nq − p) factor (for comparison).
     model : ResidualModel
@@ -466,4 +377,4 @@ def final_bounds(P: SegmentProblem, g: FloatArray, xs: FloatArray, full: bool, f
     St = effective_sensitivities(P, sens, G)
     cov_c, cov_all, model = colored_covariance(P, sens, V, R, (Mgg, Mgl, Mll), St, cov, alive)
     dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl), 1)
-    return FinalBounds(X, Y, V, R, cov * dof, cov_c, cov_all * dof, model)
+    return FinalBounds(X, Y, V, R, cov * dof, cov_c * dof if model.rejected else cov_c, cov_all * dof, model)

@@ -123,13 +123,24 @@ class SegmentProblem:
         Outputs with differenced noise.
     durations : list of ndarray (N_r,), optional
         Averaged data: every interval's true length, s (see :meth:`simulate`).
+    initial : sequence of (n,) per record, optional
+        Fixed initial states (model ``initial_state = "zero"`` or ``"first"``): each record is
+        one segment started from its own, not estimated (the initial-state sensitivities are
+        zero, so the local step leaves them where they are).
     """
 
     def __init__(self, st: Structure, dt: float, inputs: Sequence[FloatArray], outputs: Sequence[FloatArray],
                  segments: Sequence[SegmentSpan], hold: str = "zoh", observed: Sequence[BoolArray] | None = None,
                  average: bool = False, differenced: Sequence[bool] | BoolArray | None = None,
-                 durations: Sequence[FloatArray | None] | None = None) -> None:
+                 durations: Sequence[FloatArray | None] | None = None,
+                 initial: Sequence[Sequence[float]] | None = None) -> None:
         self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
+        #: fixed initial states per record (R, n), or None (estimated per segment)
+        self.x0_fixed: FloatArray | None = None
+        if initial is not None:
+            self.x0_fixed = np.asarray(initial, dtype=float).reshape(len(inputs), st.n)
+            if len(segments) != len(inputs) or any(a != 0 or b != len(outputs[r]) for r, a, b in segments):
+                raise ValueError("fixed initial states need whole records (one segment per record)")
         self.diff = np.zeros(st.q, dtype=bool) if differenced is None else np.asarray(differenced, dtype=bool)
         self.idiff = np.flatnonzero(self.diff)
         self.nd = len(self.idiff)
@@ -210,6 +221,8 @@ class SegmentProblem:
         observed sample, then the best offsets of the differenced outputs."""
         th, _, c = self.unpack(g)
         _, _, C, D = self.st.matrices(th)
+        if self.x0_fixed is not None:
+            return self.with_offsets(g, self.x0_fixed[self.rec])
         first = np.argmax(self.m, axis=0)
         idx = np.arange(self.S)
         y0 = self.Z[first, idx] - self.U[first, idx] @ D.T - c[self.rec]
@@ -219,7 +232,7 @@ class SegmentProblem:
         """Local parameters from initial states x0 (S, n): the offsets that minimise each
         segment's differenced-output residuals (their masked mean) appended."""
         loc = np.zeros((self.S, self.nl))
-        loc[:, :self.st.n] = x0
+        loc[:, :self.st.n] = x0 if self.x0_fixed is None else self.x0_fixed[self.rec]
         if self.nd:
             V = self.simulate(g, loc)[2][..., self.idiff]                # (S, L, nd)
             cnt = np.maximum(self.m.sum(axis=0), 1)[:, None]
@@ -295,7 +308,8 @@ class SegmentProblem:
             E = _thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
             E[1:] += (b @ d.G1.T)[self.rec][None]
             E *= self.v[..., None]
-            X = self._recursion(d.Phi, loc[:, :n], E)                      # (L, S, n)
+            x0 = loc[:, :n] if self.x0_fixed is None else self.x0_fixed[self.rec]
+            X = self._recursion(d.Phi, x0, E)                              # (L, S, n)
             if self.stretch:            # unequal intervals: first-order correction in δ
                 # (discretised with step_derivative, average: these are set)
                 assert d.Phi_T is not None and d.G_T is not None and d.G1_T is not None
@@ -351,7 +365,8 @@ class SegmentProblem:
         if self.average:
             assert d.Phib is not None          # (discretised with average)
             C = C @ d.Phib
-        Jl[..., :n] = np.einsum("an,lnk->lak", C, self._powers(d.Phi))
+        if self.x0_fixed is None:            # (fixed initial states: no sensitivity)
+            Jl[..., :n] = np.einsum("an,lnk->lak", C, self._powers(d.Phi))
         if self.nd:
             Jl[:, self.idiff, :n] = self.dt * np.cumsum(Jl[:, self.idiff, :n], axis=0)
             Jl[:, self.idiff, n + np.arange(self.nd)] = 1.0

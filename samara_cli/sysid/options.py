@@ -46,10 +46,12 @@ class SysidParameters:
         Shorter records are not used.
     output_error : bool
         Run output error (state models only).
-    input_hold : {"auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"}
+    input_hold : {"auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre", "rk2"}
         Inputs between samples for output error and simulation. Point samples (model
         ``sampling = "sample"``): held (zero-order hold), linear between samples (first-order
-        hold) or the cubic through the four nearest samples. Interval means (``"average"``,
+        hold), the cubic through the four nearest samples, or SIDPAC's second-order
+        Runge–Kutta step with the input averaged over the step (``"rk2"``); ``"auto"`` takes
+        the model file's ``discretization`` when it names one. Interval means (``"average"``,
         the per-revolution trim table): constant over each interval at its mean (``"zoh"``),
         the parabola whose means over the interval and its two neighbours are their measured
         means (``"parabolic"``; every interval keeps its mean), or the quadratic with the
@@ -123,8 +125,9 @@ class SysidParameters:
             raise ValueError("derivative must be 'savgol5' or 'fourier'")
         if self.ee_regressors not in ("matched", "raw"):
             raise ValueError("ee_regressors must be 'matched' or 'raw'")
-        if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"):
-            raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic', 'parabolic', 'quartic' or 'legendre'")
+        if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre", "rk2"):
+            raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic', 'parabolic', 'quartic', "
+                             "'legendre' or 'rk2'")
         if self.noise_covariance not in ("diagonal", "full"):
             raise ValueError("noise_covariance must be 'diagonal' or 'full'")
         if self.f_enter <= 0 or self.f_remove <= 0 or self.f_remove > self.f_enter:
@@ -163,6 +166,9 @@ class OEOptions:
         Continuation: the first fit on segments this short, then doubled up to the target.
     min_segment_samples : int
         Shortest segment the growth rule may ask for.
+    initial_state : tuple of (tuple of float) or None
+        Fixed initial state of every record (model ``initial_state`` ``"zero"`` or
+        ``"first"``; whole records); None: estimated per segment.
     """
 
     segment_samples: int | None = None
@@ -175,6 +181,7 @@ class OEOptions:
     max_growth: float | None = None
     start_segment_samples: int | None = None
     min_segment_samples: int = 10
+    initial_state: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         if self.noise not in ("diagonal", "full"):

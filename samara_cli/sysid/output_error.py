@@ -23,7 +23,8 @@ What it does
   estimates beside the equation-error ones): a few iterations run from each and the most
   likely one goes on (equation error is attenuated toward zero by noisy regressors, badly
   so when most of a long log is quiet trim; the shortest segment length any start asks for
-  is used). With ``start_segment_samples`` the first fit uses short segments and doubles them
+  is used, and the final fit is repeated once on longer segments when the estimate allows
+  ``REGROW`` times longer ones). With ``start_segment_samples`` the first fit uses short segments and doubles them
   up to the target (continuation in the shooting horizon; optional).
 - **Measurement model** (:mod:`.oe_problem`): point samples, or interval means (the exact
   mean of the simulated output over each interval, inputs reconstructed from the interval
@@ -102,6 +103,8 @@ BoolArray = npt.NDArray[np.bool_]
 
 #: iterations from each starting point before the most likely one is continued
 RACE_ITERATIONS = 3
+#: the final fit is repeated on longer segments (once) when the estimate allows this factor more
+REGROW = 1.25
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,9 @@ class OEResult:
         Segment length of the final stage (the longest record when whole records are used).
     stages : list of SolverStage
         Per stage of the continuation.
+    shooting_notes : list of str
+        Why the segments changed from the first target (a more unstable start, an estimate
+        more unstable than the segments allow, or one that allows longer ones).
     warnings : list of str
     """
 
@@ -172,6 +178,7 @@ class OEResult:
     warnings: list[str] = field(default_factory=list)
     cov_colored_all_lags: FloatArray | None = None
     noise_model: ResidualModelInfo | None = None
+    shooting_notes: list[str] = field(default_factory=list)
 
     @property
     def se(self) -> FloatArray:
@@ -205,7 +212,7 @@ def _problem(st: Structure, dt: float, inputs: list[FloatArray], outputs: list[F
              durations: Sequence[FloatArray | None] | None) -> SegmentProblem:
     segs = split_segments([len(z) for z in outputs], L)
     return SegmentProblem(st, dt, inputs, outputs, segs, opts.hold, observed, opts.average, opts.differenced,
-                          durations)
+                          durations, opts.initial_state)
 
 
 def _carry_states(P_old: SegmentProblem, X_old: FloatArray, P_new: SegmentProblem, g: FloatArray) -> FloatArray:
@@ -301,6 +308,9 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
     candidates = [g] + [pack(t, b) for t, b in starts]
 
     L_final = min(target(gc) for gc in candidates)      # the most unstable start decides
+    notes: list[str] = []
+    if L_final < target(g):
+        notes.append(f"another start is more unstable than the first: segments of at most {L_final} samples to begin")
     L = L_final if not start_segment_samples else min(int(start_segment_samples), L_final)
     P = _problem(st, dt, ins, outs, L, opts, obs, durations)
     nparam = P.Kg + P.S * P.nl
@@ -308,7 +318,7 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
         raise IdentificationError(f"output error: {P.N * q} measurements for {nparam} parameters "
                                   f"({P.S} segments with their initial states): too few samples")
     stages: list[SolverStage] = []
-    total_it, shrinks, chosen = 0, 0, 0
+    total_it, shrinks, regrows, chosen = 0, 0, 0, 0
     warnings: list[str] = []
     first = True
     x0a = None if x0 is None else np.asarray(x0, float)
@@ -353,10 +363,17 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
                                   converged=bool(converged), reason=reason, cost=float(history[-1]),
                                   start=int(chosen) if len(stages) == 0 else None))
         new_target = target(g)
-        if final and (new_target >= 0.8 * L or shrinks >= 2):
+        if final and new_target >= REGROW * L and regrows < 1 and shrinks == 0:
+            # the estimate allows longer segments than a more unstable start did: refit on them
+            # (segments cost the information of the continuity between them)
+            regrows += 1
+            notes.append(f"the estimate allows segments of {new_target} samples (the start {L}): refitted on them")
+            L_final = L = new_target
+        elif final and (new_target >= 0.8 * L or shrinks >= 2):
             break
-        if final:                        # the estimate is more unstable than these segments allow
+        elif final:                      # the estimate is more unstable than these segments allow
             shrinks += 1
+            notes.append(f"the estimate is more unstable than segments of {L} samples allow: cut to {new_target}")
             L_final = L = new_target
         else:
             L_final = new_target
@@ -376,9 +393,8 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
                     segments=P.segments, x0=X[:, 0].copy(), x0_boundary=xs[:, :n].copy(), bias=b, out_bias=c, R=R, states=P.per_record(X),
                     outputs=P.per_record(Y), residuals=res_list, iterations=total_it, cost=history[-1],
                     cost_history=history, converged=converged, reason=reason, segment_samples=int(P.L),
-                    stages=stages, warnings=warnings, cov_colored_all_lags=cov_all,
-                    noise_model=noise_model.summary(
-                        "; the corrected bounds use its autocovariance over all lags"))
+                    stages=stages, warnings=warnings, cov_colored_all_lags=cov_all, shooting_notes=notes,
+                    noise_model=noise_model.summary())
 
 
 @dataclass(frozen=True)

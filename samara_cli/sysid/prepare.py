@@ -24,7 +24,17 @@ residual autocorrelation of the colored-residual correction, are defined per sam
    them with a time-varying filter (halfway between two revolutions a 3 Hz component at
    10 revolutions/s by cos(πf·dt) ≈ 0.6).
 
-3. **Derivatives** of the states (equation error left sides) and the regressors matched to
+3. **Perturbations** (model ``perturbation``): every variable and output the model reads,
+   minus its first sample or its mean over the record, except the model's ``absolute``
+   variables (default: columns named ``d_*``, already perturbations of a trim table) and the
+   constant regressor ``"1"``.
+4. **Constants** (model ``[constants]``): evaluated per record, ``mean(...)`` over the
+   record's rows of the raw table columns (:mod:`samara_cli.sysid.model_expr`); every term
+   whose scale or value is an expression gets its value per record (equation error uses
+   them per record) and, in the model returned (:attr:`Prepared.model`), their mean over the
+   records weighted by samples (the one state-space form output error simulates; a warning
+   when the records differ).
+5. **Derivatives** of the states (equation error left sides) and the regressors matched to
    them: :mod:`samara_cli.sysid.derivative`.
 
 References
@@ -37,18 +47,19 @@ Morelli, E. A., SIDPAC ``deriv.m`` (local smoothed derivative) and ``smoo.m``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from samara_cli.errors import IdentificationError, InputError
+from samara_cli.errors import ConfigError, IdentificationError, InputError
 from samara_cli.sysid.derivative import DERIVATIVE_METHODS, matched_values, smoothed_derivative
+from samara_cli.sysid.model_expr import ExpressionError, columns, evaluate, parse
+from samara_cli.sysid.model_types import CONSTANT, Model, Term
 from samara_cli.sysid.result import DataInfo, RecordInfo
 
 if TYPE_CHECKING:
-    from samara_cli.sysid.model_types import Model
     from samara_cli.table import Table
 
 FloatArray = npt.NDArray[np.float64]
@@ -108,6 +119,7 @@ class Record:
     smoothed: dict[str, FloatArray] | None = None
     durations: FloatArray | None = None
     moments: FloatArray | None = None
+    constants: dict[str, float] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -125,6 +137,8 @@ class Prepared:
     records: list[Record]
     info: DataInfo
     warnings: tuple[str, ...]
+    #: the model with every term's scale and value evaluated (mean over the records)
+    model: Model | None = None
 
 
 def input_matrix(record: Record, model: Model, hold: str) -> FloatArray:
@@ -198,6 +212,7 @@ class _Run:
     Y: FloatArray
     T: FloatArray
     M: FloatArray | None
+    C: dict[str, FloatArray] = field(default_factory=dict)
 
 
 def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: float,
@@ -208,7 +223,9 @@ def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: 
     all_nan: dict[str, bool] = {}
     for ti, table in enumerate(tables):
         tname = _table_name(names, ti)
-        needed = [model.time] + [model.column(v) for v in variables] + [o.column for o in model.outputs]
+        ccols = constant_columns(model)
+        needed = ([model.time] + [model.column(v) for v in variables if v != CONSTANT]
+                  + [o.column for o in model.outputs] + ccols)
         if model.record:
             needed.append(model.record)
         missing = [c for c in dict.fromkeys(needed) if c not in table]
@@ -220,8 +237,8 @@ def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: 
             if model.inputs and all(u in model.moments for u in model.inputs) else []
         M = np.column_stack([np.asarray(table[c], dtype=float) for c in mcols]) \
             if mcols and all(c in table for c in mcols) else None
-        V = np.column_stack([np.asarray(table[model.column(v)], dtype=float) for v in variables]) \
-            if variables else np.zeros((len(t), 0))
+        V = np.column_stack([np.asarray(table[model.column(v)], dtype=float) if v != CONSTANT else np.ones(len(t))
+                             for v in variables]) if variables else np.zeros((len(t), 0))
         Y = np.column_stack([np.asarray(table[o.column], dtype=float) for o in model.outputs]) \
             if model.outputs else np.zeros((len(t), 0))
         valid = np.isfinite(t) & np.isfinite(V).all(axis=1) & np.isfinite(Y).all(axis=1)
@@ -244,7 +261,8 @@ def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: 
         med = float(np.median(np.diff(tv)))
         rid = np.asarray(table[model.record]) if model.record else None
         for a, b in find_runs(t, valid, max_gap * med, rid):
-            runs.append(_Run(ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b]))
+            runs.append(_Run(ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b],
+                             {c: np.asarray(table[c], dtype=float)[a:b] for c in ccols}))
     return runs, all_nan
 
 
@@ -417,6 +435,9 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
                 Vi = run.V[:, input_idx]
                 lost_excitation += np.sum((Vi - np.mean(Vi, axis=0)) ** 2, axis=0)
             continue
+        if model.perturbation != "none":
+            g = _perturbed(g, model, variables, out_names)
+        consts = record_constants(model, run.C, rname)
         xdot = smoothed_derivative(g.V[:, state_idx], dt, derivative, fourier_cutoff_hz) if state_idx else None
         Vm = matched_values(g.V, dt, derivative, fourier_cutoff_hz) if state_idx and g.V.shape[1] else None
         records.append(Record(
@@ -425,7 +446,8 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
             outputs={o: g.Y[:, j] for j, o in enumerate(out_names)},
             derivatives={s: xdot[:, j] for j, s in enumerate(model.states)} if xdot is not None else {},
             resampled=g.resampled, n_raw=len(run.t), observed=g.observed, durations=g.durations,
-            moments=g.moments, smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None))
+            moments=g.moments, smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None,
+            constants=consts))
     if input_idx and records:
         _check_lost_excitation(records, model, lost_excitation, min_samples, warnings)
     # a table that gave a single record: name it without the #0 suffix
@@ -433,8 +455,106 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
     records = [r if r.source not in single else replace(r, name=r.name.rsplit("#", 1)[0]) for r in records]
     if not records:
         raise IdentificationError("no record is long enough: " + "; ".join(warnings))
+    bound = bind_model(model, records, warnings)
     return Prepared(records, _data_info(records, model, dt, cells, n_cells_inserted, derivative, fourier_cutoff_hz,
-                                        max_gap, min_record_samples, len(tables), names), tuple(warnings))
+                                        max_gap, min_record_samples, len(tables), names), tuple(warnings), bound)
+
+
+def _perturbed(g: _Gridded, model: Model, variables: list[str], outputs: list[str]) -> _Gridded:
+    """The record's variables and outputs minus their first sample or mean (module docstring,
+    point 3), the ``absolute`` ones as given."""
+    def ref(X: FloatArray) -> FloatArray:
+        out: FloatArray = X[0] if model.perturbation == "first" else np.mean(X, axis=0)
+        return out
+
+    V, Y = g.V.copy(), g.Y.copy()
+    pv = np.array([not model.is_absolute(v) for v in variables], dtype=bool)
+    py = np.array([not model.is_absolute(o) for o in outputs], dtype=bool)
+    if V.shape[1]:
+        V[:, pv] -= ref(V)[pv]
+    if Y.shape[1]:
+        Y[:, py] -= ref(Y)[py]
+    return replace(g, V=V, Y=Y)
+
+
+def constant_columns(model: Model) -> list[str]:
+    """The table columns the model's constants average."""
+    out: list[str] = []
+    for v in model.constants.values():
+        if isinstance(v, str):
+            out += sorted(columns(parse(v)) - set(out))
+    return out
+
+
+def record_constants(model: Model, data: dict[str, FloatArray], where: str = "") -> dict[str, float]:
+    """The model's constants over one record's rows of the raw columns (in file order)."""
+    env: dict[str, float] = {}
+    for k, v in model.constants.items():
+        if isinstance(v, str):
+            try:
+                env[k] = evaluate(v, env, data)
+            except ExpressionError as e:
+                raise ConfigError(f"constant {k} = {v!r}: {e}", model.path or None,
+                                  f"record {where}" if where else None) from None
+        else:
+            env[k] = float(v)
+    return env
+
+
+def term_value(expr: str, constants: dict[str, float], what: str) -> float:
+    """A term's scale or value expression over a record's constants."""
+    try:
+        return evaluate(expr, constants)
+    except ExpressionError as e:
+        raise ConfigError(f"{what} = {expr!r}: {e}") from None
+
+
+def record_scale(t: Term, rec: Record) -> tuple[float, float | None]:
+    """(scale, value) of term ``t`` in record ``rec`` (its expressions over the record's constants)."""
+    scale = term_value(t.scale_expr, rec.constants, f"scale of {t.name}") if t.scale_expr else t.scale
+    value = term_value(t.value_expr, rec.constants, f"value of {t.name}") if t.value_expr else t.value
+    return scale, value
+
+
+def bind_model(model: Model, records: Sequence[Record], warnings: list[str] | None = None) -> Model:
+    """The model with every term's expressions evaluated: the sample-weighted mean over the
+    records (the single state-space form of output error), with a warning when the records
+    give values more than 1e-9 apart."""
+    if not any(t.scale_expr or t.value_expr for e in model.equations for t in e.terms) and \
+            not any(t.scale_expr or t.value_expr for o in model.outputs for t in o.terms):
+        return model
+    w = np.array([r.n for r in records], dtype=float)
+    w = w / w.sum()
+    spread: list[str] = []
+
+    def bind(t: Term) -> Term:
+        if not (t.scale_expr or t.value_expr):
+            return t
+        vals = [record_scale(t, r) for r in records]
+        sc = np.array([v[0] for v in vals])
+        scale = float(w @ sc)
+        value = None if t.value is None else float(w @ np.array([float(v[1] or 0.0) for v in vals]))
+        for arr in (sc, None if value is None else np.array([float(v[1] or 0.0) for v in vals])):
+            if arr is not None and np.ptp(arr) > 1e-9 * max(np.max(np.abs(arr)), 1e-300):
+                spread.append(t.name)
+        return replace(t, scale=scale, value=value)
+
+    eqs = tuple(replace(e, terms=tuple(bind(t) for t in e.terms)) for e in model.equations)
+    outs = tuple(replace(o, terms=tuple(bind(t) for t in o.terms)) for o in model.outputs)
+    if spread and warnings is not None:
+        warnings.append(f"the constants differ between records ({', '.join(sorted(set(spread)))}): equation error "
+                        "uses each record's, the simulation (output error) their mean over the records")
+    return replace(model, equations=eqs, outputs=outs)
+
+
+def fixed_initial_states(records: Sequence[Record], model: Model) -> tuple[tuple[float, ...], ...] | None:
+    """Each record's fixed initial state (model ``initial_state``: ``"zero"``, or the states'
+    first samples for ``"first"``); None when output error estimates it."""
+    if model.initial_state == "estimate":
+        return None
+    if model.initial_state == "zero":
+        return tuple(tuple(0.0 for _ in model.states) for _ in records)
+    return tuple(tuple(float(r.values[s][0]) for s in model.states) for r in records)
 
 
 def _data_info(records: Sequence[Record], model: Model, dt: float, cells: bool, n_cells_inserted: int,

@@ -344,5 +344,8 @@ def validate(data: dict[str, Any]) -> None:
     try:
         jsonschema.validate(data, shipped_schema())
     except jsonschema.ValidationError as e:
-        where = "/".join(str(x) for x in e.absolute_path) or "top level"
-        raise FormatError(f"model file does not match schema model-1.json at {where}: {e.message}") from None
+        best = jsonschema.exceptions.best_match([e]) or e
+        deepest = max([best, *best.context], key=lambda x: len(x.absolute_path))
+        where = "/".join(str(x) for x in deepest.absolute_path) or "top level"
+        what = deepest.message if len(deepest.message) <= 200 else f"fails its '{deepest.validator}' rule"
+        raise FormatError(f"model file does not match schema model-1.json at {where}: {what}") from None

@@ -189,13 +189,14 @@ class Discrete:
         return out
 
 
-HOLDS = ("zoh", "linear", "cubic", "parabolic", "quartic", "legendre")
+HOLDS = ("zoh", "linear", "cubic", "parabolic", "quartic", "legendre", "rk2")
 #: samples (or cells) the input polynomial over step i passes through, offsets from i; the
 #: "legendre" hold's three taps are all of cell i: its mean and shifted-Legendre coefficients
 HOLD_OFFSETS: dict[str, tuple[int, ...]] = {"zoh": (0,), "linear": (0, 1), "cubic": (-1, 0, 1, 2), "parabolic": (-1, 0, 1),
-                "quartic": (-2, -1, 0, 1, 2), "legendre": (0, 0, 0)}
-#: holds for point samples and for cell averages
-POINT_HOLDS = ("zoh", "linear", "cubic")
+                "quartic": (-2, -1, 0, 1, 2), "legendre": (0, 0, 0), "rk2": (0, 1)}
+#: holds for point samples and for cell averages ("rk2" is not a hold but SIDPAC's integration
+#: rule, :func:`rk2_discretize`)
+POINT_HOLDS = ("zoh", "linear", "cubic", "rk2")
 AVERAGE_HOLDS = ("zoh", "parabolic", "quartic", "legendre")
 #: the "legendre" hold: u(σ) = a0 + a1 (2σ − 1) + a2 (6σ² − 6σ + 1) over each cell, σ ∈ [0, 1]
 LEGENDRE = np.array([[1.0, 0.0, 0.0], [-1.0, 2.0, 0.0], [1.0, -6.0, 6.0]])
@@ -293,6 +294,10 @@ def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = 
     """
     if hold not in HOLDS:
         raise ValueError(f"hold must be one of {HOLDS}")
+    if hold == "rk2":
+        if average or step_derivative:
+            raise ValueError("the rk2 discretisation is for point samples (no interval means, no stretched steps)")
+        return rk2_discretize(A, B, dt, dA, dB)
     from math import factorial
 
     n, m = B.shape
@@ -366,6 +371,37 @@ def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = 
         dE = np.zeros((K, s, s))
         dE[active] = Eb[:len(active), :s, s:]
     return assemble(E, dE, Eb[-1, :s, s:] if step_derivative else None)
+
+
+def rk2_discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = None,
+                   dB: FloatArray | None = None) -> Discrete:
+    """SIDPAC's second-order Runge–Kutta step as a discrete model, and its exact derivatives.
+
+    The step of ẋ = Ax + Bu + b from sample i to i+1 (Klein & Morelli; SIDPAC ``oe``'s
+    integration, the input averaged over the step at the midpoint)::
+
+        k1 = A x + B uᵢ + b
+        k2 = A (x + dt/2·k1) + B (uᵢ + uᵢ₊₁)/2 + b
+        x⁺ = x + dt·k2
+
+    is x⁺ = Φ x + G₀ uᵢ + G₁ uᵢ₊₁ + Γ₁ b with Φ = I + dt A + dt²/2 A², G₀ = dt/2 B + dt²/2 AB,
+    G₁ = dt/2 B, Γ₁ = dt I + dt²/2 A (offsets (0, 1), like the first-order hold). The
+    derivatives along (dA, dB) are those of these polynomials (exact: product rule).
+    """
+    n, m = B.shape
+    eye = np.eye(n)
+    h = float(dt)
+    Phi = eye + h * A + 0.5 * h * h * (A @ A)
+    G = np.stack([0.5 * h * B + 0.5 * h * h * (A @ B), 0.5 * h * B])
+    G1 = h * eye + 0.5 * h * h * A
+    if (dA is None) != (dB is None):
+        raise ValueError("give both directions dA and dB, or neither")
+    if dA is None or dB is None:
+        return Discrete(Phi, G, HOLD_OFFSETS["rk2"], G1)
+    dPhi = h * dA + 0.5 * h * h * (dA @ A + A @ dA)
+    dG = np.stack([0.5 * h * dB + 0.5 * h * h * (dA @ B + A @ dB), 0.5 * h * dB], axis=1)
+    dG1 = 0.5 * h * h * dA
+    return Discrete(Phi, G, HOLD_OFFSETS["rk2"], G1, dPhi, dG, dG1)
 
 
 def input_taps(u: npt.ArrayLike, offsets: tuple[int, ...], cells: bool = False, m: int | None = None) -> FloatArray:

@@ -213,12 +213,14 @@ def make_artifacts(c: Corpus, v: dict) -> None:
     c.case("artifacts/mcap_bit_flip", "a pose MCAP with one bit flipped in its chunk (the chunk CRC tells)",
            ["velocity", p, "-o", OUT], p, "MCAP")
 
-    # Parquet without the samara metadata (a table some other tool wrote)
+    # Parquet without the samara metadata (a table some other tool wrote): read with a warning
+    # (DESIGN.md §3.1d, tests/test_own_tables.py); one without the pose columns is an error
     at = pa.table({k: pose[k] for k in pose.names})
-    pq.write_table(at, c.path("artifacts/pose_no_metadata.parquet"), compression="zstd")
+    pq.write_table(at.drop(["qw", "qx", "qy", "qz"]), c.path("artifacts/pose_no_metadata.parquet"),
+                   compression="zstd")
     p = c.rel("artifacts/pose_no_metadata.parquet")
-    c.case("artifacts/parquet_without_metadata", "a Parquet with the pose columns but no 'samara' metadata",
-           ["velocity", p, "-o", OUT], p, "no 'samara' metadata")
+    c.case("artifacts/parquet_without_metadata", "a Parquet without 'samara' metadata nor the quaternion columns",
+           ["velocity", p, "-o", OUT], p, "no column 'qw'")
     at = at.replace_schema_metadata({b"samara": b"{not json"})
     pq.write_table(at, c.path("artifacts/pose_bad_metadata.parquet"), compression="zstd")
     p = c.rel("artifacts/pose_bad_metadata.parquet")
