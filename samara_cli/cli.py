@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "campaign": ("samara_cli.commands.campaign", "Every flight of a folder of logs into its run folder, on all cores."),
     "report": ("samara_cli.commands.report", "HTML report with the note's figures for a run folder."),
     "export": ("samara_cli.commands.export", "One Foxglove-ready MCAP of a run folder."),
+    "validate": ("samara_cli.commands.validate", "Predict other flights with an identified model held fixed: fits, verdicts."),
     "simulate": ("samara_cli.commands.simulate", "Synthetic flights with known truth, in any log format."),
     "info": ("samara_cli.commands.info", "Schema, rows, units, provenance and summary of an artifact."),
 }

@@ -247,3 +247,18 @@ def test_stacked_equation_error_against_independent_weighted_least_squares():
     assert res["equations"]["e1"]["s2"] == pytest.approx(w[0], rel=1e-8)
     # the separate regression of e2 alone would weigh its noisier samples as much as e1's
     assert abs(got[0] - 1.5) < 0.01
+
+
+def test_constants_come_back_from_model_json_in_an_order_that_evaluates():
+    """model.json is written with sorted keys: `Gam` (which names `Ixx`) comes before `Ixx`;
+    reading it back puts every constant after the ones it names."""
+    from samara_cli.sysid.model_types import constants_in_order
+
+    sorted_keys = {"Gam": "Ixx*Izz - Ixz**2", "Ixx": 5368.4, "Ixz": "0.1*Ixx", "Izz": 10000.0, "k": "Gam/Izz"}
+    order = list(constants_in_order(sorted_keys))
+    assert order.index("Ixx") < order.index("Ixz") < order.index("Gam") < order.index("k")
+    assert order.index("Izz") < order.index("Gam")
+    env: dict[str, float] = {}
+    for name, v in constants_in_order(sorted_keys).items():
+        env[name] = v if isinstance(v, float) else evaluate(parse(v), env)
+    assert env["k"] == pytest.approx((5368.4 * 10000.0 - 536.84**2) / 10000.0)

@@ -333,9 +333,28 @@ def model_from_dict(d: dict[str, Any]) -> Model:
                  d.get("time", "t"), d.get("record"), dict(d.get("columns", {})), eqs, outs, "", {},
                  d.get("sampling", "sample"), _pair(interval) if interval else None,
                  {str(k): _pair(v) for k, v in (d.get("moments") or {}).items()},
-                 {str(k): (v if isinstance(v, str) else float(v)) for k, v in (d.get("constants") or {}).items()},
+                 constants_in_order({str(k): (v if isinstance(v, str) else float(v))
+                                     for k, v in (d.get("constants") or {}).items()}),
                  str(d.get("perturbation", "none")), tuple(d.get("absolute", ())),
                  str(d.get("initial_state", "estimate")), d.get("discretization"))
+
+
+def constants_in_order(constants: dict[str, float | str]) -> dict[str, float | str]:
+    """The ``[constants]`` table in an order that evaluates: each after the constants it names,
+    ties in the order given. model.json is written with sorted keys, so the table comes back
+    alphabetically (``Gam`` before ``Ixx``); a cycle is left as it is, for the evaluation to name."""
+    from samara_cli.sysid.model_expr import names, parse
+
+    deps = {k: (names(parse(v))[0] & set(constants)) - {k} if isinstance(v, str) else set()
+            for k, v in constants.items()}
+    order: list[str] = []
+    while len(order) < len(deps):
+        ready = [k for k in deps if k not in order and deps[k] <= set(order)]
+        if not ready:
+            order += [k for k in deps if k not in order]
+            break
+        order.append(ready[0])
+    return {k: constants[k] for k in order}
 
 
 def _pair(v: Any) -> tuple[str, str]:
