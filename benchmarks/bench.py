@@ -2,11 +2,17 @@
 
 Runs each stage's benchmark module (``bench_*.py`` beside this file, each with a
 ``run(results, tmpdir)`` function), then the whole pipeline on a one-hour 500 Hz log
-(``samara run``, wall time and peak memory) and a campaign of 50 one-minute logs with
-``make -j2 all``. Writes ``benchmarks/results.json``.
+(``samara run``, wall time and peak memory; per stage: import, read, compute, write and the
+command's wall time and peak), ``samara export`` of that run (wall, peak, and in-process import /
+read / setup / stream), and a campaign of 50 one-minute logs with ``make -j2 all`` and
+``samara campaign``. Updates the keys it measured in ``benchmarks/results.json`` (with the
+machine: CPU, cores, load average at the start).
 
 Options: ``--quick`` (10-minute log, 6-flight campaign) for a fast look;
-``--only NAME`` to run one part (ingest, pose, flap_trim, sysid, e2e, help, pipeline, campaign).
+``--only NAME`` to run one part (ingest, pose, flap_trim, sysid, e2e, help, pipeline, export,
+campaign; export needs pipeline's run folder, so ``--only export`` runs the pipeline too);
+``--baseline DIR``: also time ``samara export`` from another source tree (e.g. ``git archive
+HEAD | tar -x -C DIR``), side by side in the same run.
 """
 
 from __future__ import annotations
@@ -33,10 +39,70 @@ from common import run_measured  # noqa: E402
 STAGE_BENCHES = ("ingest", "pose", "flap_trim", "sysid", "e2e")
 
 
+HELP_COMMANDS = ("ingest", "pose", "velocity", "flap", "trim", "sysid", "run", "export", "campaign", "report")
+#: stage -> (library module, input artifact, output artifact) for the per-stage breakdown
+STAGE_PARTS = {"ingest": ("samara_cli.ingest", None, "markers.parquet"),
+               "pose": ("samara_cli.pose", "markers.parquet", "pose.parquet"),
+               "velocity": ("samara_cli.velocity", "pose.parquet", "kinematics.parquet"),
+               "flap": ("samara_cli.flap", "kinematics.parquet", "revolutions.parquet"),
+               "trim": ("samara_cli.trim", "revolutions.parquet", "trim.parquet"),
+               "sysid": ("samara_cli.sysid.identify", "trim.parquet", None)}
+
+_PARTS_CHILD = """
+import json, sys, time
+t0 = time.perf_counter()
+import importlib
+importlib.import_module(sys.argv[1])
+from samara_cli.artifacts import read_table, write_table
+t1 = time.perf_counter()
+out = {"import_s": t1 - t0}
+if sys.argv[2]:
+    read_table(sys.argv[2]); out["read_s"] = time.perf_counter() - t1
+if sys.argv[3]:
+    t = read_table(sys.argv[3]); t2 = time.perf_counter(); write_table(t, sys.argv[4])
+    out["write_s"] = time.perf_counter() - t2
+print(json.dumps(out))
+"""
+
+_EXPORT_CHILD = """
+import json, resource, sys, time
+def peak(): return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+t0 = time.perf_counter()
+from samara_cli.report import export as ex
+from samara_cli.runfolder import load_run
+from samara_cli.vehicle import load_vehicle
+t1 = time.perf_counter(); out = {"import_s": t1 - t0, "peak_after_import_mb": peak()}
+run = load_run(sys.argv[1]); veh = load_vehicle(sys.argv[3])
+t2 = time.perf_counter(); out.update(read_s=t2 - t1, peak_after_read_mb=peak())
+ex.model_channels(run)
+t3 = time.perf_counter(); out.update(model_replay_s=t3 - t2, peak_after_model_replay_mb=peak())
+ex.export_run(run, sys.argv[2], ex.ExportParameters(), veh)
+t4 = time.perf_counter(); out.update(build_compress_write_s=t4 - t3, peak_mb=peak())
+print(json.dumps({k: round(v, 3) for k, v in out.items()}))
+"""
+
+
+def machine() -> dict:
+    """Python, platform, CPU model and count, memory, load average when the benchmark starts."""
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+        mem = next(int(x.split()[1]) for x in Path("/proc/meminfo").read_text().splitlines()
+                   if x.startswith("MemTotal")) / 1e6
+    except (OSError, StopIteration):
+        mem = float("nan")
+    return {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+            "cpu": cpu, "mem_gb": round(mem, 1), "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
+            "note": "shared machine: other sessions run at the same time; compare figures of one run only"}
+
+
 def bench_help(results: dict) -> None:
     exe = [sys.executable, "-m", "samara_cli"]
     times = {}
-    for args in (["--help"], ["pose", "--help"], ["sysid", "--help"], ["ingest", "--help"]):
+    for args in (["--help"], *([c, "--help"] for c in HELP_COMMANDS)):
         best = float("inf")
         for _ in range(5):
             t0 = time.perf_counter()
@@ -75,12 +141,60 @@ def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
                         ("sysid", ["sysid", str(tmp / "s_trim.parquet"), "-o", str(tmp / "s_model.json")])):
         w, r = _run_timed(samara + args + ["--json"])
         stages[stage] = {"wall_s": round(w, 3), "peak_rss_mb": round(r, 1), "frames_per_s": round(frames / w)}
+    run_json = subprocess.run(samara + ["run", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle),
+                                        "-o", str(tmp / "hour_j"), "--json"], capture_output=True, text=True)
+    in_run = {}
+    if run_json.returncode == 0:
+        in_run = {k: v.get("seconds") for k, v in json.loads(run_json.stdout).get("stages", {}).items()}
+    for stage, (module, src, dst) in STAGE_PARTS.items():
+        args = [module, str(tmp / "hour" / src) if src else "", str(tmp / "hour" / dst) if dst else "",
+                str(tmp / f"rewrite_{dst}") if dst else ""]
+        r = subprocess.run([sys.executable, "-c", _PARTS_CHILD, *args], capture_output=True, text=True, check=True)
+        parts = json.loads(r.stdout.strip().splitlines()[-1])
+        if in_run.get(stage) is not None:
+            parts["compute_and_write_in_samara_run_s"] = in_run[stage]
+            if "write_s" in parts:
+                parts["compute_s"] = max(0.0, in_run[stage] - parts["write_s"])
+        stages[stage].update({k: round(v, 3) for k, v in parts.items()})
     results["pipeline"] = {
         "log_minutes": minutes, "frames": frames, "csv_mb": round(log.stat().st_size / 1e6, 1),
         "simulate_s": round(sim_s, 2), "samara_run_wall_s": round(wall, 2), "samara_run_peak_rss_mb": round(rss, 1),
         "per_stage_commands": stages,
         "budget": "one-hour log: samara run < 15 s, peak memory < 1.5 GB",
     }
+
+
+def bench_export(results: dict, tmp: Path, baseline: str | None) -> None:
+    """``samara export`` of the pipeline's run folder: wall and peak of the command (and of a
+    baseline source tree, side by side), and the in-process parts."""
+    folder, vehicle = tmp / "hour", REPO / "sample_logs" / "vehicle.toml"
+    if not folder.is_dir():
+        results["export"] = {"skipped": "no run folder (run the pipeline part)"}
+        return
+    out: dict = {"run_folder_mb": round(sum(f.stat().st_size for f in folder.iterdir()) / 1e6, 1)}
+    trees = [("current", str(REPO))] + ([("baseline", str(Path(baseline).resolve()))] if baseline else [])
+    for name, tree in trees:
+        cmd = ["env", f"PYTHONPATH={tree}", sys.executable, "-m", "samara_cli", "export", str(folder), "-o",
+               str(tmp / f"export_{name}.mcap"), "--vehicle", str(vehicle), "--json"]
+        wall, rss = _run_timed(cmd, cwd=tmp)    # not from the repo: `-m` puts the cwd first on sys.path
+        out[name] = {"wall_s": round(wall, 2), "peak_rss_mb": round(rss, 1),
+                     "mcap_mb": round((tmp / f"export_{name}.mcap").stat().st_size / 1e6, 1)}
+    r = subprocess.run([sys.executable, "-c", _EXPORT_CHILD, str(folder), str(tmp / "export_parts.mcap"), str(vehicle)],
+                       capture_output=True, text=True, check=True)
+    out["current_in_process"] = json.loads(r.stdout.strip().splitlines()[-1])
+    out["budget"] = "one-hour run: samara export < 10 s, peak < 1.5 GB"
+    results["export"] = out
+
+
+def bench_samara_campaign(results: dict, tmp: Path) -> None:
+    """``samara campaign`` on the logs bench_campaign made: one pool, imports once per worker."""
+    logs, build = tmp / "campaign", tmp / "build_pool"
+    wall, rss = _run_timed([sys.executable, "-m", "samara_cli", "campaign", str(logs), "-o", str(build), "-j", "2"])
+    n = len(list(logs.glob("f*.csv")))
+    again, _ = _run_timed([sys.executable, "-m", "samara_cli", "campaign", str(logs), "-o", str(build), "-j", "2"])
+    results["campaign"].update({"samara_campaign_j2_wall_s": round(wall, 2), "samara_campaign_s_per_flight":
+                                round(wall / max(n, 1), 3), "samara_campaign_peak_rss_mb": round(rss, 1),
+                                "samara_campaign_up_to_date_wall_s": round(again, 2)})
 
 
 def bench_campaign(results: dict, tmp: Path, n: int) -> None:
@@ -103,9 +217,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", action="append")
     ap.add_argument("-o", "--output", default=str(HERE / "results.json"))
+    ap.add_argument("--baseline", help="another source tree whose `samara export` is timed beside this one")
     a = ap.parse_args()
     only = set(a.only or [])
-    results: dict = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()}}
+    if "export" in only:
+        only.add("pipeline")
+    results: dict = {"machine": machine()}
     with tempfile.TemporaryDirectory(prefix="samara-bench-") as d:
         tmp = Path(d)
         for name in STAGE_BENCHES:
@@ -128,12 +245,19 @@ def main() -> None:
         if not only or "pipeline" in only:
             print("bench: pipeline …", flush=True)
             bench_pipeline(results, tmp, 10.0 if a.quick else 60.0)
+        if not only or "export" in only:
+            print("bench: export …", flush=True)
+            bench_export(results, tmp, a.baseline)
         if not only or "campaign" in only:
             print("bench: campaign …", flush=True)
             bench_campaign(results, tmp, 6 if a.quick else 50)
-    text = json.dumps(results, indent=2, sort_keys=True)
-    Path(a.output).write_text(text + "\n")
-    print(text)
+            bench_samara_campaign(results, tmp)
+    out = Path(a.output)
+    stored = json.loads(out.read_text()) if out.exists() else {}
+    stored.update(results)                       # keep the parts this run did not measure
+    text = json.dumps(stored, indent=2, sort_keys=True)
+    out.write_text(text + "\n")
+    print(json.dumps(results, indent=2, sort_keys=True))
 
 
 if __name__ == "__main__":

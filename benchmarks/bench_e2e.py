@@ -26,7 +26,22 @@ bias / 1.4826 MAD). A parameter is *well excited* in a spec when the median over
 its corrected s.e. is at most 25 % of |truth| (:data:`samara_cli.check.WELL_IDENTIFIED_REL_SE`).
 Also: output-error convergence count, failures (with the stage's message), wall time per stage.
 
-Run: ``python benchmarks/bench_e2e.py [--flights 40] [--spec NAME ...] [--clean] [--raw] [-o results_e2e.json]``
+Cases (``--cases``): ``samples`` (the five sample flights' small manoeuvres), ``realistic``
+(:data:`samara_cli.simulate.samples.REALISTIC`: 1–3° doublet, 3-2-1-1, multisine and step with
+the logged stabilising loop, each with marker noise only and with 1 % burst dropouts) or ``all``.
+Per case also: revolutions sysid used over the complete revolutions flown, and the coverage
+pooled over the (well-excited) parameters with a Clopper–Pearson 95 % interval; every
+parameter's coverage carries its own interval (``within_2se_corrected_ci95``).
+
+Staleness: the results record ``code.samara_cli_sha256``, a sha256 over every ``samara_cli/**``
+``.py`` and ``.toml`` file (sorted by path; path and bytes hashed, the default model file counts:
+it changes what is measured). A test does not compare it with the working tree (that would fail
+on every commit that touches the package); instead ``--check`` prints a loud ``STALE`` line
+(exit 1) when the stored hash is not the current source's, ``bench.py --only e2e`` prints the
+same line for the file it replaces, and ``--table`` (the README table) refuses a stale file
+unless ``--allow-stale``.
+
+Run: ``python benchmarks/bench_e2e.py [--flights 40] [--cases realistic] [--spec NAME ...] [--clean] [--raw] [-o results_e2e.json]``
 (``--clean``: marker noise only, no dropouts/bursts/swaps; ``--raw``: every flight's estimates too),
 or ``python benchmarks/bench.py --only e2e`` (function :func:`run`, fills ``results["e2e"]``).
 About 0.2 s per flight on this machine (one core): the default 5 x 40 flights take under a minute.
@@ -68,6 +83,7 @@ from samara_cli.simulate.montecarlo import (  # noqa: E402
     flight_seed,
     identify_trim,
     monte_carlo_spec,
+    pooled_coverage,
     sample_named,
     stage_tables,
     truth_parameters,
@@ -112,18 +128,38 @@ def summarise(results: dict) -> None:
                 "biased": [k for k, s in sp[key].items() if s.get("biased")],
                 "se_too_small": [k for k, s in sp[key].items() if s.get("se_too_small")],
                 "se_too_large": [k for k, s in sp[key].items() if s.get("se_too_large")],
+                "bias_over_half_sd": [k for k, s in sp[key].items() if s.get("n", 0) >= 3
+                                      and abs(s["bias_over_sd"]) > 0.5],
+                "pooled_all": pooled_coverage(sp[key], list(sp[key])),
+                "pooled_well": pooled_coverage(sp[key], [k for k, s in sp[key].items() if s.get("well_excited")]),
             }
 
 
-def code_state() -> dict:
-    """git HEAD, whether the package has uncommitted changes, and a hash of the package source
-    (so a result can be tied to the code it measured even with uncommitted edits)."""
+def source_hash() -> str:
+    """sha256 (first 16 hex digits) over the package source: every ``samara_cli/**`` ``.py`` and
+    ``.toml`` file, sorted by path, each path then its bytes."""
     h = hashlib.sha256()
     for p in sorted((REPO / "samara_cli").rglob("*")):
         if p.is_file() and p.suffix in (".py", ".toml"):
             h.update(str(p.relative_to(REPO)).encode())
             h.update(p.read_bytes())
-    out = {"samara_cli_sha256": h.hexdigest()[:16]}
+    return h.hexdigest()[:16]
+
+
+def stale_line(results: dict, path: str | Path = "results_e2e.json") -> str | None:
+    """A loud one-line warning when ``results`` were measured on another source, else None."""
+    stored = results.get("code", {}).get("samara_cli_sha256")
+    now = source_hash()
+    if stored == now:
+        return None
+    return (f"STALE: {path} was measured on samara_cli source {stored} ({results.get('code', {}).get('measured_at_utc')}), "
+            f"the working tree is {now}: its figures are no figures until `make bench BENCH_ARGS='--only e2e'` reruns it")
+
+
+def code_state() -> dict:
+    """git HEAD, whether the package has uncommitted changes, and a hash of the package source
+    (so a result can be tied to the code it measured even with uncommitted edits)."""
+    out: dict = {"samara_cli_sha256": source_hash()}
     try:
         out["git_head"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
                                          text=True, check=True).stdout.strip()
@@ -136,16 +172,29 @@ def code_state() -> dict:
     return out
 
 
-def monte_carlo(n_flights: int = 40, specs: list[str] | None = None, seed_base: int = SEED_BASE,
-                progress: bool = False, keep_flights: bool = True, clean: bool = False) -> dict:
-    """The whole benchmark: every (or the named) sample spec, ``n_flights`` each."""
-    from samara_cli.simulate.samples import SAMPLES
+def case_list(cases: str = "samples") -> list:
+    """The Monte Carlo cases: ``samples``, ``realistic`` or ``all`` (samples first)."""
+    from samara_cli.simulate.samples import REALISTIC, SAMPLES
 
-    results: dict = {"code": code_state(), "flights_per_spec": n_flights, "seed_base": seed_base,
-                     "poor_rel_se": POOR_REL_SE, "measurement": "noise only (--clean)" if clean else "the samples'",
+    if cases not in ("samples", "realistic", "all"):
+        raise ValueError(f"cases must be samples, realistic or all, not {cases!r}")
+    return (list(SAMPLES) if cases in ("samples", "all") else []) + (list(REALISTIC) if cases in ("realistic", "all")
+                                                                     else [])
+
+
+def monte_carlo(n_flights: int = 40, specs: list[str] | None = None, seed_base: int = SEED_BASE,
+                progress: bool = False, keep_flights: bool = True, clean: bool = False,
+                cases: str = "samples") -> dict:
+    """The whole benchmark: every (or the named) case of ``cases``, ``n_flights`` each (the
+    noise seeds of a case depend on its index in :func:`case_list` ``("all")``, so a case gets
+    the same seeds whichever selection runs it)."""
+    everything = case_list("all")
+    results: dict = {"code": code_state(), "flights_per_spec": n_flights, "seed_base": seed_base, "cases": cases,
+                     "poor_rel_se": POOR_REL_SE, "measurement": "noise only (--clean)" if clean else "the cases'",
                      "specs": {}}
     t0 = time.perf_counter()
-    for i, s in enumerate(SAMPLES):
+    for s in case_list(cases):
+        i = everything.index(s)
         if specs and s.name not in specs:
             continue
         if progress:
@@ -290,19 +339,22 @@ def format_diagnosis(name: str, d: dict) -> str:
 
 def format_table(results: dict) -> str:
     """Compact text: per spec, per parameter, OE figures then EE figures."""
-    from samara_cli.simulate.samples import SAMPLES
-
     lines = [f"measurement: {results.get('measurement', 'the samples')}, {results['flights_per_spec']} flights per spec"]
     tests = results.get("tests", {})
-    order = [s.name for s in SAMPLES if s.name in results["specs"]]
+    order = [s.name for s in case_list("all") if s.name in results["specs"]]
     order += [n for n in results["specs"] if n not in order]
     for name in order:
         sp = results["specs"][name]
         lines.append(f"\n{name}: {sp['ok']}/{sp['flights']} ok, OE converged {sp['oe_converged']}, "
                      f"{sp['s_per_flight']:.3f} s/flight, {sp['wall_s']:.1f} s"
                      + "".join(f"\n    failed x{n}: {msg}" for msg, n in _failure_kinds(sp["failures"]).items()))
+        rv = sp.get("revolutions", {})
+        if rv.get("n"):
+            lines.append(f"  revolutions used / available: {rv['used_mean']:.1f} / {rv['available_mean']:.1f} "
+                         f"(mean fraction {rv['used_fraction_mean']:.3f}, min {rv['used_fraction_min']:.3f}, "
+                         f"{rv['runs_below_90pct']} runs below 90 %)")
         lines.append(f"  {'param':<13} {'truth':>9} | OE {'bias/sd':>7} {'t':>6} {'t_med':>6} {'sd':>9} {'se_c':>9} "
-                     f"{'se':>9} {'sec/sd':>6} {'med/MAD':>7} {'cov_c':>5} {'cov_n':>5} {'poor':>4} | EE {'bias/sd':>7} "
+                     f"{'se':>9} {'sec/sd':>6} {'med/MAD':>7} {'cov_c':>5} {'ci95':>11} {'cov_n':>5} {'poor':>4} | EE {'bias/sd':>7} "
                      f"{'t':>6} {'sec/sd':>6} {'cov_c':>5}")
         for pname, o in sp["output_error"].items():
             e = sp["equation_error"].get(pname, {})
@@ -317,12 +369,17 @@ def format_table(results: dict) -> str:
                          f"{o['median_bias_t']:+6.1f} {o['sd']:9.3g} {o['mean_se_corrected']:9.3g} "
                          f"{o['mean_se_conventional']:9.3g} {o['se_corrected_over_sd']:6.2f} "
                          f"{o['median_se_corrected_over_mad']:7.2f} {o['within_2se_corrected']:5.2f} "
+                         f"{_ci(o.get('within_2se_corrected_ci95')):>11} "
                          f"{o['within_2se_conventional']:5.2f} {o['poorly_identified']:4.2f} | {ee}")
-        h = sp.get("headline", {}).get("output_error", {})
-        if h:
-            mw = h.get("mean_within_2se_corrected_well")
-            lines.append(f"  OE well excited (*): {len(h['well_excited'])}, coverage {mw:.3f}" if mw is not None
-                         else "  OE: no well-excited parameter")
+        for key, lab in (("output_error", "OE"), ("equation_error", "EE (uncalibrated)")):
+            h = sp.get("headline", {}).get(key, {})
+            if not h:
+                continue
+            pa, pw = h.get("pooled_all", {}), h.get("pooled_well", {})
+            lines.append(f"  {lab} coverage ±2 se_c: all {pa.get('parameters', 0)} parameters "
+                         f"{_pct(pa.get('coverage'))} {_ci(pa.get('ci95'))}; well excited {pw.get('parameters', 0)} "
+                         f"{_pct(pw.get('coverage'))} {_ci(pw.get('ci95'))}; |bias| > 0.5 sd: "
+                         f"{', '.join(h.get('bias_over_half_sd', [])) or 'none'}")
     oe_t = tests.get("output_error")
     if oe_t:
         lines.append(f"\nflags: B = |t| > {oe_t['t_critical']:.2f} (Bonferroni over {oe_t['bonferroni_tests']} tests), "
@@ -336,6 +393,36 @@ def format_table(results: dict) -> str:
                  f"source sha256 {results['code']['samara_cli_sha256']}), {results['code']['measured_at_utc']}, "
                  f"total {results['wall_s']:.1f} s")
     return "\n".join(lines)
+
+
+def _cell(p: dict) -> str:
+    return f"{_pct(p.get('coverage'))} {_ci(p.get('ci95'))}" if p else "—"
+
+
+def _ci(ci: list | None) -> str:
+    return f"[{ci[0]:.2f},{ci[1]:.2f}]" if ci and all(isinstance(v, float) and v == v for v in ci) else ""
+
+
+def _pct(v: float | None) -> str:
+    return f"{v:.3f}" if v is not None else "—"
+
+
+def readme_table(results: dict) -> str:
+    """Markdown rows for the README: per case, OE coverage of ±2 corrected s.e. (all parameters
+    and the well-excited ones, with Clopper–Pearson 95 % intervals), parameters biased by more
+    than 0.5 sd, revolutions used / available, EE coverage (uncalibrated)."""
+    rows = [f"N = {results['flights_per_spec']} flights per case; source {results['code']['samara_cli_sha256']}, "
+            f"{results['code']['measured_at_utc']}", "",
+            "| case | OE coverage (all) | OE coverage (well excited) | OE bias over 0.5 sd | revolutions used | "
+            "EE coverage (uncalibrated) |", "|---|---|---|---|---|---|"]
+    for name in [s.name for s in case_list("all") if s.name in results["specs"]]:
+        sp = results["specs"][name]
+        ho, he = sp.get("headline", {}).get("output_error", {}), sp.get("headline", {}).get("equation_error", {})
+        rv = sp.get("revolutions", {})
+        rev = f"{rv['used_mean']:.1f} / {rv['available_mean']:.1f}" if rv.get("n") else "—"
+        rows.append(f"| {name} | {_cell(ho.get('pooled_all', {}))} | {_cell(ho.get('pooled_well', {}))} | "
+                    f"{', '.join(ho.get('bias_over_half_sd', [])) or 'none'} | {rev} | {_cell(he.get('pooled_all', {}))} |")
+    return "\n".join(rows)
 
 
 def _failure_kinds(failures: list[dict]) -> dict:
@@ -353,11 +440,20 @@ def _compact(results: dict) -> dict:
     return out
 
 
-def run(results: dict, tmpdir=None, flights: int = 100) -> None:
+def run(results: dict, tmpdir=None, flights: int | None = None, cases: str | None = None) -> None:
     """Entry point for benchmarks/bench.py (``--only e2e``): fills ``results["e2e"]`` and writes
-    ``benchmarks/results_e2e.json``."""
-    res = monte_carlo(flights, progress=True, keep_flights=False)
-    Path(__file__).with_name("results_e2e.json").write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+    ``benchmarks/results_e2e.json``. Flights per case: ``flights``, else the environment's
+    ``SAMARA_E2E_FLIGHTS`` (``make bench E2E_FLIGHTS=10``), else 100; cases: ``cases``, else
+    ``SAMARA_E2E_CASES``, else ``all``."""
+    flights = flights or int(os.environ.get("SAMARA_E2E_FLIGHTS") or 100)
+    cases = cases or os.environ.get("SAMARA_E2E_CASES") or "all"
+    path = Path(__file__).with_name("results_e2e.json")
+    if path.exists():
+        old = stale_line(json.loads(path.read_text()), path.name)
+        if old:
+            print(old, flush=True)
+    res = monte_carlo(flights, progress=True, keep_flights=False, cases=cases)
+    path.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
     print(format_table(res), flush=True)
     results["e2e"] = _compact(res)
 
@@ -365,7 +461,12 @@ def run(results: dict, tmpdir=None, flights: int = 100) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=40, help="flights per sample spec (default 40)")
-    ap.add_argument("--spec", action="append", help="only this sample flight (repeatable)")
+    ap.add_argument("--spec", action="append", help="only this case (repeatable)")
+    ap.add_argument("--cases", default="samples", choices=("samples", "realistic", "all"),
+                    help="samples: the sample flights; realistic: 1-3 deg stabilised manoeuvres ± 1 %% burst dropouts")
+    ap.add_argument("--check", action="store_true", help="only say whether the results file is stale (exit 1 if so)")
+    ap.add_argument("--table", action="store_true", help="print the README table of the results file (refuses a stale one)")
+    ap.add_argument("--allow-stale", action="store_true", help="with --table: print it even when stale (marked)")
     ap.add_argument("--seed-base", type=int, default=SEED_BASE)
     ap.add_argument("--raw", action="store_true", help="also write every flight's estimates into the JSON (large)")
     ap.add_argument("--clean", action="store_true",
@@ -374,6 +475,17 @@ def main() -> None:
                     help="run the targeted experiments instead (deviations in the sd units of this results file)")
     ap.add_argument("-o", "--output", default=str(Path(__file__).with_name("results_e2e.json")))
     a = ap.parse_args()
+    if a.check or a.table:
+        stored = json.loads(Path(a.output).read_text())
+        line = stale_line(stored, a.output)
+        if a.check:
+            print(line or f"{a.output}: measured on the current source ({source_hash()})")
+            raise SystemExit(1 if line else 0)
+        if line and not a.allow_stale:
+            print(line + " (--table refuses it; --allow-stale to print anyway)", file=sys.stderr)
+            raise SystemExit(1)
+        print(("<!-- " + line + " -->\n" if line else "") + readme_table(stored))
+        return
     if a.diagnose:
         from samara_cli.simulate.samples import SAMPLES
 
@@ -394,7 +506,7 @@ def main() -> None:
                     print(f"    seed {r['seed']}: lost {r['lost_revolutions']} ({r['lost_where_theta0_changes']} where "
                           f"θ0 changes)\n      " + "\n      ".join(cells))
         return
-    res = monte_carlo(a.flights, a.spec, a.seed_base, progress=True, keep_flights=a.raw, clean=a.clean)
+    res = monte_carlo(a.flights, a.spec, a.seed_base, progress=True, keep_flights=a.raw, clean=a.clean, cases=a.cases)
     Path(a.output).write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
     print(format_table(res))
 

@@ -299,7 +299,7 @@ def linearised_bias(case: str = "white", draws: int = 200, seed: int = 21) -> di
     Z = np.zeros((P.S, P.L, 5, P.Kg + P.S * P.nl))
     Z[..., :P.Kg] = np.swapaxes(sens.Jg, 0, 1)
     for s in range(P.S):   # over segments: each segment's local columns
-        Z[s, :, :, P.Kg + s * P.nl:P.Kg + (s + 1) * P.nl] = sens.Jl * P.mask[s][:, None, None]
+        Z[s, :, :, P.Kg + s * P.nl:P.Kg + (s + 1) * P.nl] = sens.Jl[:, s] * P.mask[s][:, None, None]
     Zf = np.concatenate([z.reshape(-1, Z.shape[-1]) for z in P.per_record(Z)])
     w = np.tile(np.diag(Ri), len(Zf) // 5)
     H = Zf @ np.linalg.solve(Zf.T @ (Zf * w[:, None]), (Zf * w[:, None]).T)

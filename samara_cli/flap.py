@@ -382,18 +382,30 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     return out, summary
 
 
-def revolutions_table(kin, params: FlapParams = FlapParams()):
+def revolutions_table(kin, params: FlapParams = FlapParams(), inputs: Sequence[str] | None = None):
     """The ``flap`` stage on a kinematics :class:`~samara_cli.table.Table`.
+
+    ``inputs``: the input columns to carry (None: those the table's summary lists,
+    :func:`samara_cli.ingest_inputs.input_names`); the summary's ``inputs`` passes them on.
 
     Returns
     -------
     Table
-        Stage ``revolutions`` (the table name, like ``kinematics``), columns :data:`REVOLUTION_UNITS`, summary of
-        :func:`compute_revolutions`.
+        Stage ``revolutions`` (the table name, like ``kinematics``), columns :data:`REVOLUTION_UNITS`
+        and the inputs' (mean, ``_l1``, ``_l2`` in the input's unit), summary of :func:`compute_revolutions`.
     """
+    from samara_cli.ingest_inputs import input_names
     from samara_cli.table import stage_table
 
     if kin.stage not in (None, "velocity", "kinematics"):
         raise InputError(f"this is a {kin.stage} table; flap reads a kinematics table (from samara velocity)")
-    cols, summary = compute_revolutions(kin.columns, params)
-    return stage_table("revolutions", cols, REVOLUTION_UNITS, parameters=params, summary=summary)
+    names = list(input_names(kin) if inputs is None else inputs)
+    cols, summary = compute_revolutions(kin.columns, params, names)
+    units = dict(REVOLUTION_UNITS)
+    listed = kin.summary.get("inputs") or {}
+    for name in names:
+        u = kin.units.get(name, "") or ("rad" if name == "theta0" else "")
+        units.update({name: u, f"{name}_l1": u, f"{name}_l2": u})
+    if names:
+        summary["inputs"] = {k: listed.get(k, {"unit": units[k]}) for k in names}
+    return stage_table("revolutions", cols, units, parameters=params, summary=summary)

@@ -27,9 +27,11 @@ Pure functions on numpy arrays (the readers in :mod:`samara_cli.formats` do the 
    case-insensitive, against the full then the stripped names; a missing one is an error
    listing what the file has. Without a vehicle every marker is kept. A kept marker with no
    data at all is an error.
-5. **θ0** (:func:`hold_input`): zero-order hold of the input log onto frame times
-   (``np.searchsorted``), after shifting the log by ``input_delay_s``; a log that does not
-   cover the flight is an error (see :func:`hold_input`).
+5. **Inputs** (:mod:`samara_cli.ingest_inputs`): each named channel of the input log (θ0 in
+   rad, a motor command in % or counts, any other in its own unit) held onto the frame times
+   (zero-order hold, after shifting the log by ``input_delay_s``); a flight longer than the log
+   is cropped to the overlap with a warning (``crop_to_inputs`` False: an error); implausible
+   θ0 units warn.
 6. **Provenance summary**: format and version, original units and axes, stated vs measured
    rate (warning above ``rate_tolerance``), frames, duration, per-marker missing fraction and
    longest gap, breaks.
@@ -45,6 +47,7 @@ from samara_cli.clock import Clock
 from samara_cli.errors import FormatError, InputError
 from samara_cli.formats.markerlog import MarkerLog
 from samara_cli.ingest_clock import _subset, has_frame_counter, log_clock, up_axis_source
+from samara_cli.ingest_inputs import attach_inputs, hold_input  # noqa: F401  (hold_input: re-exported)
 from samara_cli.table import Table, stage_table
 
 #: the rotation applied to a y-up file, as stored in the summary
@@ -68,6 +71,13 @@ class IngestParameters:
         t_in + delay).
     input_channel : str or None
         Analog channel / column / topic carrying θ0.
+    input_columns : tuple of str
+        ``--inputs FILE:COL,...``: the input log's channels to carry (θ0 alone when empty).
+    input_delay_estimate : bool
+        ``--input-delay estimate``: estimate the delay (:mod:`samara_cli.input_delay`) and
+        apply it in a second pass of the ingest step.
+    crop_to_inputs : bool
+        Crop a flight longer than the input log to the overlap (False, ``--no-crop``: an error).
     vehicle : str or None
         Vehicle name when markers were selected by a vehicle.
     gap_factor : float
@@ -87,6 +97,9 @@ class IngestParameters:
     up: str | None = None
     input_delay_s: float = 0.0
     input_channel: str | None = None
+    input_columns: tuple[str, ...] = ()
+    input_delay_estimate: bool = False
+    crop_to_inputs: bool = True
     vehicle: str | None = None
     gap_factor: float = 1.5
     rate_tolerance: float = 1e-3
@@ -261,49 +274,6 @@ def nominal_step(dt: np.ndarray, df: np.ndarray) -> float:
     return float(np.median(d[ok] / f[ok]))
 
 
-def hold_input(t_frames: np.ndarray, t_in: np.ndarray, values: np.ndarray, delay_s: float = 0.0,
-               path: str | None = None, tolerance_s: float = 1e-6) -> np.ndarray:
-    """Zero-order hold of an input log onto frame times.
-
-    The sample at ``t_in[k] + delay_s`` holds until the next one. The log must cover the
-    flight: a sample at or before the first frame, and its last sample no more than one
-    input interval (the median) before the last frame. Both with ``tolerance_s`` slack
-    for decimal rounding (a sample up to ``tolerance_s`` after a frame time counts for it).
-
-    Parameters
-    ----------
-    t_frames : ndarray, shape (n,)
-        Frame times, s (same time base as ``t_in``).
-    t_in, values : ndarray, shape (k,)
-        Input sample times (non-decreasing), s, and values.
-    delay_s : float
-        Added to ``t_in``, s.
-
-    Returns
-    -------
-    ndarray, shape (n,)
-
-    Raises
-    ------
-    InputError
-        The input log does not cover the flight.
-    """
-    ts = np.asarray(t_in, dtype=np.float64) + float(delay_s)
-    tf = np.asarray(t_frames, dtype=np.float64)
-    if ts.size == 0:
-        raise InputError("the inputs log has no samples", path)
-    step = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
-    tol = tolerance_s
-    if ts[0] > tf[0] + tol:
-        raise InputError(f"the inputs log starts at {ts[0]:.6g} s (after delay), after the flight's first frame at "
-                         f"{tf[0]:.6g} s: θ0 is not known there (does the log's clock need --input-delay?)", path)
-    if ts[-1] + step < tf[-1] - tol:
-        raise InputError(f"the inputs log ends at {ts[-1]:.6g} s (after delay), before the flight's last frame at "
-                         f"{tf[-1]:.6g} s: θ0 is not known there (does the log's clock need --input-delay?)", path)
-    k = np.searchsorted(ts, tf + tol, side="right") - 1
-    return np.asarray(values, dtype=np.float64)[np.clip(k, 0, ts.size - 1)]
-
-
 def longest_run(mask: np.ndarray) -> int:
     """Longest run of consecutive True in a 1-D boolean array (cost ~ its True count)."""
     idx = np.flatnonzero(mask)
@@ -432,21 +402,14 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
             cols[f"{name}.residual"] = r
             units[f"{name}.residual"] = "m"
 
-    theta_summary = None
-    if control is not None:
-        t_ref = t if control.time_base == "log" else t_raw
-        cols["theta0"] = hold_input(t_ref, control.t_s, control.theta0_rad, params.input_delay_s, control.path)
-        units["theta0"] = "rad"
-        theta_summary = {"source": control.source, "delay_s": params.input_delay_s, "time_base": control.time_base,
-                         "min_rad": float(cols["theta0"].min()), "max_rad": float(cols["theta0"].max())}
-
     summary = _summary(log, t, frame, segment, breaks, out_names, [full[i] for i in idx], missing, up, params,
                        clock)
     if never_warning:
         summary["warnings"].append(never_warning)
         summary["markers_never_seen"] = never
-    if theta_summary:
-        summary["theta0"] = theta_summary
+    if control is not None:
+        attach_inputs(cols, units, summary, control, params.input_delay_s, params.crop_to_inputs,
+                      float(t_raw[0]), path)
     origin = log.meta.get("time_origin_ns")
     if isinstance(origin, int | np.integer) and n:     # absolute time of t = 0 (samara export's time base)
         summary["start_time"] = {"unix_ns": int(origin) + int(round(float(t_raw[0]) * 1e9)),

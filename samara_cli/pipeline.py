@@ -227,9 +227,12 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
     opt = options or FlightOptions()
     log, vehicle_path = os.fspath(log), os.fspath(vehicle)
     inputs = os.fspath(inputs) if inputs else None
+    from samara_cli.formats.inputs import split_inputs_spec
+
+    in_file = split_inputs_spec(inputs)[0] if inputs else None     # FILE[:COL,...] (DESIGN.md §3.1d)
     folder = os.fspath(out_dir)
     paths = runfolder.stage_paths(folder, opt.table_ext)
-    _refuse_overwriting_inputs(paths, [p for p in (log, inputs, vehicle_path, opt.model) if p])
+    _refuse_overwriting_inputs(paths, [p for p in (log, in_file, vehicle_path, opt.model) if p])
     os.makedirs(folder, exist_ok=True)
     plan = runfolder.PIPELINE_STAGES if opt.sysid is not None else runfolder.TABLE_STAGES
     result = FlightResult(folder)
@@ -254,7 +257,7 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
         # write, whose record completes this table's provenance, and hand this table to the writer
         t0 = time.perf_counter()
         table = steps.ingest_step(log, opt.ingest, veh, inputs)
-        table = steps.with_provenance(table, [p for p in (log, inputs) if p] + [vehicle_record])
+        table = steps.with_provenance(table, [p for p in (log, in_file) if p] + [vehicle_record])
         record = writer.submit(table, paths["ingest"])
         _keep(result, "ingest", table, keep_tables)
         done("ingest", t0, table.summary, table.summary.get("warnings"))

@@ -37,6 +37,7 @@ import numpy as np
 
 from samara_cli import posefit
 from samara_cli.errors import InputError, StageError
+from samara_cli.ingest_inputs import copy_inputs
 from samara_cli.quaternion import sign_continuous_soa
 from samara_cli.table import Table, stage_table
 from samara_cli.vehicle import Vehicle
@@ -420,9 +421,8 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
                "qw": qs[0], "qx": qs[1], "qy": qs[2], "qz": qs[3],
                "rms": rms, "n_markers": nmk, "valid": valid, "filled": fill, "swapped": swapped}
     units = {"t": "s", "x": "m", "y": "m", "z": "m", "rms": "m"}
-    if "theta0" in markers:
-        columns["theta0"] = np.asarray(markers["theta0"], dtype=np.float64)
-        units["theta0"] = markers.units.get("theta0", "rad") or "rad"
+    in_summary: dict[str, Any] = {}
+    copy_inputs(markers, columns, units, in_summary)       # every input channel (DESIGN.md §3.1d)
     for i, name in enumerate(names):
         columns[f"{name}.res"] = res[:, i]
         units[f"{name}.res"] = "m"
@@ -431,6 +431,7 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         from samara_cli.rigidpose import spin_axis_summary
 
         summary.update(spin_axis_summary(qs.T, str(markers.summary.get("up_axis", "z"))))
+    summary.update(in_summary)
     return stage_table("pose", columns, units, parameters=params, summary=summary)
 
 

@@ -20,7 +20,8 @@ import numpy as np
 from samara_cli.clock import ClockOptions, duplicate_rows, repair_clock
 from samara_cli.errors import FormatError
 from samara_cli.formats.rigidbody import RigidBodyLog
-from samara_cli.ingest import X_UP_ROTATION, Y_UP_ROTATION, IngestParameters, hold_input, to_z_up, up_axis_source
+from samara_cli.ingest import X_UP_ROTATION, Y_UP_ROTATION, IngestParameters, to_z_up, up_axis_source
+from samara_cli.ingest_inputs import attach_inputs
 from samara_cli.table import Table, stage_table
 
 #: world rotation to z-up as a quaternion, per source up axis
@@ -110,13 +111,9 @@ def ingest_rigid_body(rb: RigidBodyLog, params: IngestParameters = IngestParamet
         warnings.append(f"{clock.summary['duplicates_dropped']} exact duplicate sample(s) dropped")
     if clock.breaks:
         warnings.append(f"{len(clock.breaks)} break(s) in the log; segments {summary['segments']}")
-    if control is not None:
-        t_ref = t if control.time_base == "log" else clock.t_s
-        cols["theta0"] = hold_input(t_ref, control.t_s, control.theta0_rad, params.input_delay_s, control.path)
-        units["theta0"] = "rad"
-        summary["theta0"] = {"source": control.source, "delay_s": params.input_delay_s,
-                             "time_base": control.time_base, "min_rad": float(cols["theta0"].min()),
-                             "max_rad": float(cols["theta0"].max())}
     summary["warnings"] = warnings
+    if control is not None:   # input channels held onto the frames, flight cropped to their log
+        attach_inputs(cols, units, summary, control, params.input_delay_s, params.crop_to_inputs,
+                      float(clock.t_s[0]), path)
     params = dataclasses.replace(params)
     return stage_table("markers", cols, units, parameters=params, summary=summary)

@@ -36,6 +36,7 @@ import numpy as np
 
 from samara_cli.consistency import spin_sense_warning
 from samara_cli.errors import ConfigError, StageError
+from samara_cli.ingest_inputs import copy_inputs
 from samara_cli.table import Table, stage_table
 from samara_cli.vehicle import RigidBodyFrame, Vehicle, rotation_quaternion
 
@@ -263,9 +264,7 @@ def rigid_body_pose(markers: Table, vehicle: Vehicle, params: Any = None) -> Tab
         "rms": rms, "n_markers": np.full(n, -1, dtype=np.int64), "valid": valid,
         "filled": np.zeros(n, bool), "swapped": np.zeros(n, bool)}
     units = {"t": "s", "x": "m", "y": "m", "z": "m", "rms": "m"}
-    if "theta0" in markers:
-        columns["theta0"] = np.asarray(markers["theta0"], dtype=np.float64)
-        units["theta0"] = markers.units.get("theta0", "rad") or "rad"
+    copy_inputs(markers, columns, units, summary)      # every input channel (DESIGN.md §3.1d)
     summary["frames"] = n
     summary["valid"] = int(valid.sum())
     summary["warnings"] = [sense_check["warning"]] if sense_check["warning"] else []

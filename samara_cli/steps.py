@@ -23,6 +23,7 @@ from samara_cli.errors import InputError, SamaraError
 
 if TYPE_CHECKING:  # pragma: no cover
     from samara_cli.flap import FlapParams
+    from samara_cli.formats.inputs import ControlInput
     from samara_cli.ingest import IngestParameters
     from samara_cli.pose import PoseParams
     from samara_cli.sysid import Model, SysidParameters
@@ -120,17 +121,66 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
     vehicle : Vehicle, optional
         Keep (and rename to) its markers.
     inputs : path, optional
-        θ0 log; without one, ``params.input_channel`` names a channel of ``src`` itself.
+        Input log, ``FILE`` or ``FILE:COL,...`` (its channels, DESIGN.md §3.1d; also
+        ``params.input_columns``); without one, ``params.input_channel`` names a channel of
+        ``src`` itself.
+
+    With an input log and a vehicle, the input delay is estimated
+    (:func:`samara_cli.input_delay.delay_from_markers`) and reported in the summary's
+    ``input_delay``; ``params.input_delay_estimate`` applies it (a second pass).
     """
     import dataclasses
 
+    from samara_cli.formats.inputs import split_inputs_spec
+
+    params = dataclasses.replace(params, vehicle=vehicle.name if vehicle is not None else None)
+    in_path: str | None = None
+    if inputs:
+        in_path, cols = split_inputs_spec(os.fspath(inputs))
+        if cols and not params.input_columns:
+            params = dataclasses.replace(params, input_columns=cols)
+    table, control = _ingest_once(os.fspath(src), params, vehicle, in_path)
+    if control is None or vehicle is None:
+        if params.input_delay_estimate:
+            raise InputError("--input-delay estimate needs an input log and --vehicle (the response it is "
+                             "estimated from is the pose)")
+        return table
+    from samara_cli.input_delay import delay_from_markers
+
+    try:
+        est = delay_from_markers(table, vehicle, control, params.input_delay_s)
+    except SamaraError as e:
+        if params.input_delay_estimate:
+            raise
+        est = {"identified": False, "reason": f"pose/velocity failed: {e.message}"}
+    if params.input_delay_estimate:
+        if not est.get("identified"):
+            raise InputError(f"--input-delay estimate: the delay is not identified ({est.get('reason')}); "
+                             "give it in seconds", in_path)
+        params = dataclasses.replace(params, input_delay_s=float(est["estimate_s"]))
+        table, control = _ingest_once(os.fspath(src), params, vehicle, in_path)
+        est["applied_s"] = float(est["estimate_s"])
+    meta = dict(table.meta)
+    summary = dict(meta.get("summary") or {})
+    summary["input_delay"] = est
+    if est.get("identified") and not params.input_delay_estimate:
+        se = float(est["se_s"])
+        if abs(float(est["estimate_s"]) - params.input_delay_s) > max(3 * se, 1e-3):
+            summary["warnings"] = [*list(summary.get("warnings") or []),
+                                   f"the input log's delay is estimated at {est['estimate_s'] * 1e3:.1f} ± "
+                                   f"{se * 1e3:.1f} ms, {params.input_delay_s * 1e3:g} ms is applied "
+                                   "(--input-delay estimate applies the estimate)"]
+    meta["summary"] = summary
+    return table.replace(meta=meta)
+
+
+def _ingest_once(src: str, params: IngestParameters, vehicle: Vehicle | None,
+                 inputs: str | None) -> tuple[Table, ControlInput | None]:
+    """One pass of :func:`ingest_step`: the table and the input log read (None without one)."""
     from samara_cli.formats.detect import read_inputs, read_marker_log
     from samara_cli.formats.inputs import pick_channel
-    from samara_cli.ingest import ingest
-
-    src = os.fspath(src)
-    params = dataclasses.replace(params, vehicle=vehicle.name if vehicle is not None else None)
     from samara_cli.formats.rigidbody import read_rigid_body_log, sniff_rigid_body
+    from samara_cli.ingest import ingest
 
     # a Motive export with rigid bodies and markers: the vehicle file (or --rigid-body) says which
     prefer_rb = params.rigid_body is not None or (
@@ -140,9 +190,9 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
         from samara_cli.rigidingest import ingest_rigid_body
 
         rb = read_rigid_body_log(src, rb_kind, params.rigid_body)
-        rb_control = read_inputs(os.fspath(inputs), params.input_channel) if inputs else None
+        rb_control = read_inputs(inputs, params.input_channel, params.input_columns) if inputs else None
         try:
-            return ingest_rigid_body(rb, params, rb_control, src)
+            return ingest_rigid_body(rb, params, rb_control, src), rb_control
         except SamaraError as e:
             raise e.with_path(src) from None
     if params.rigid_body:
@@ -150,14 +200,14 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
     log = read_marker_log(src, params.format)
     control = None
     if inputs:
-        control = read_inputs(os.fspath(inputs), params.input_channel)
+        control = read_inputs(inputs, params.input_channel, params.input_columns)
     elif params.input_channel:
         if log.meta.get("format") in ("ros2-mcap",):
             control = read_inputs(src, params.input_channel)
         else:
             control = pick_channel(log, params.input_channel, src)
     try:
-        return ingest(log, params, vehicle, control, src)
+        return ingest(log, params, vehicle, control, src), control
     except SamaraError as e:
         raise e.with_path(src) from None
 
@@ -193,11 +243,13 @@ def velocity_step(pose: Table, params: VelocityParams, spin: str | None = None,
 
 
 def flap_step(kinematics: Table, params: FlapParams, source: str | os.PathLike[str] | None = None) -> Table:
-    """The flap stage: kinematics table -> revolutions table."""
+    """The flap stage: kinematics table -> revolutions table, carrying every input channel the
+    kinematics table lists (:func:`samara_cli.ingest_inputs.input_names`)."""
     from samara_cli.flap import revolutions_table
+    from samara_cli.ingest_inputs import input_names
 
     with naming(source):
-        result: Table = revolutions_table(kinematics, params)
+        result: Table = revolutions_table(kinematics, params, input_names(kinematics))
     return _warned(result, unknown_provenance_warning(kinematics, "flap", source))
 
 

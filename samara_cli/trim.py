@@ -212,7 +212,8 @@ def _segment_trim(rows: slice, c: dict, psi: np.ndarray, period: np.ndarray, p: 
     return trim
 
 
-def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> tuple[dict, dict]:
+def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
+                 inputs: tuple[str, ...] = ()) -> tuple[dict, dict]:
     """Virtual-body states, turn, rates, forces, steady segments, trim and perturbations.
 
     Parameters
@@ -221,11 +222,14 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
         A revolutions table's columns: ``t, t_start, t_end, period, x, y, vx, vy, vz,
         psi_cg, omega, beta0, beta1s, beta1c`` (``rev, theta0`` optional).
     params : TrimParams
+    inputs : tuple of str
+        Input channels besides ``theta0`` (DESIGN.md §3.1d): each is carried (``<name>``,
+        ``<name>_l1``, ``<name>_l2``) with its perturbation ``d_<name>`` from its segment mean.
 
     Returns
     -------
     columns : dict
-        Trim table columns (:data:`TRIM_UNITS`).
+        Trim table columns (:data:`TRIM_UNITS` and the inputs').
     summary : dict
         Segments with trim values ± se, Eq. 21 check, linear relationships, consistency
         checks, noise scales, warnings.
@@ -334,6 +338,16 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams()) -> 
     for k in PERTURBED:
         ref = np.array([tr.get(k, {}).get("value", np.nan) for tr in trims] + [np.nan])
         out[f"d_{k}"] = np.where(prev >= 0, c[k] - ref[prev], np.nan)
+    for name in (k for k in inputs if k != "theta0" and k in cols):      # other input channels
+        val = np.asarray(cols[name], float)
+        ref = np.array([float(np.mean(val[a:b + 1])) for a, b in segments] + [np.nan])
+        for j, tr in enumerate(trims):
+            tr[name] = {"value": float(ref[j]), "se": float("nan")}
+        out[name] = val
+        for k in (f"{name}_l1", f"{name}_l2"):
+            if k in cols:
+                out[k] = np.asarray(cols[k], float)
+        out[f"d_{name}"] = np.where(prev >= 0, val - ref[prev], np.nan)
 
     if not segments:
         warnings.append(f"no steady segment of at least {params.min_revs} revolutions: the d_* perturbation "
@@ -461,8 +475,19 @@ def trim_table(revs, params: TrimParams = TrimParams()):
 
     if revs.stage not in (None, "flap", "revolutions"):
         raise InputError(f"this is a {revs.stage} table; trim reads a revolutions table (from samara flap)")
-    cols, summary = compute_trim(revs.columns, params)
-    return stage_table("trim", cols, TRIM_UNITS, parameters=params, summary=summary)
+    from samara_cli.ingest_inputs import input_names
+
+    names = tuple(input_names(revs))
+    cols, summary = compute_trim(revs.columns, params, names)
+    units = dict(TRIM_UNITS)
+    for name in names:
+        if name != "theta0":
+            u = revs.units.get(name, "")
+            units.update({name: u, f"{name}_l1": u, f"{name}_l2": u, f"d_{name}": u})
+    if names:
+        listed = revs.summary.get("inputs") or {}
+        summary["inputs"] = {k: listed.get(k, {"unit": units.get(k, "")}) for k in names}
+    return stage_table("trim", cols, units, parameters=params, summary=summary)
 
 
 __all__ = ["TrimParams", "virtual_body", "body_rates", "specific_forces", "compute_trim", "trim_table",

@@ -435,4 +435,6 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
         "vehicle": pose.summary.get("vehicle"),
         "warnings": warnings,
     }
+    if pose.summary.get("inputs"):    # the input channels (copied with the pose columns)
+        summary["inputs"] = pose.summary["inputs"]
     return stage_table("kinematics", columns, units, parameters=params, summary=summary)

@@ -112,3 +112,112 @@ def test_monte_carlo_of_one_spec_is_near_the_truth():
     assert oe["X_u"]["within_2se_corrected"] == pytest.approx(np.mean(np.abs(z) <= 2))
     # equation error ran too
     assert all(np.isfinite(v["mean"]) for v in res["equation_error"].values())
+
+
+# -- issue 14: realistic manoeuvre sizes, binomial intervals, staleness, the EE flag -------------
+
+REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def test_binomial_interval_is_clopper_pearson():
+    from scipy.stats import binomtest
+
+    for k, n in ((95, 100), (40, 40), (0, 10), (7, 13)):
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+        assert B.binomial_ci95(k, n) == pytest.approx([ci.low, ci.high], abs=1e-9)
+    # closed forms at the ends: k = 0 -> upper 1 - 0.025^(1/n); k = n -> lower 0.025^(1/n)
+    assert B.binomial_ci95(0, 10)[1] == pytest.approx(1 - 0.025 ** (1 / 10), rel=1e-9)
+    assert B.binomial_ci95(40, 40)[0] == pytest.approx(0.025 ** (1 / 40), rel=1e-9)
+
+
+def test_pooled_coverage_counts_runs_times_parameters():
+    stats = {"a": {"n": 10, "within_2se_corrected": 0.9}, "b": {"n": 20, "within_2se_corrected": 1.0},
+             "c": {"n": 2}}
+    p = B.pooled_coverage(stats, ["a", "b", "c"])
+    assert (p["parameters"], p["trials"], p["within"]) == (2, 30, 29)
+    assert p["coverage"] == pytest.approx(29 / 30)
+
+
+def test_realistic_cases_are_what_issue_14_asks():
+    from samara_cli.simulate.samples import REALISTIC
+
+    assert {s.spec.input for s in REALISTIC} == {"doublet", "3211", "multisine", "step"}
+    assert len(REALISTIC) == 8 and len({s.name for s in REALISTIC}) == 8
+    for s in REALISTIC:
+        assert 1.0 - 1e-9 <= np.degrees(s.spec.amplitude_rad) <= 3.0 + 1e-9 and s.spec.loop == "stabilised"
+        m = s.spec.measurement
+        assert m.dropout_rate == 0 and m.swap_rate_hz == 0
+        if s.name.endswith("_dropouts"):
+            assert m.burst_rate_hz * m.burst_mean_s == pytest.approx(0.01)
+        else:
+            assert m.burst_rate_hz == 0
+    # the seeds of a case do not depend on which selection runs it; the samples keep theirs
+    assert [s.name for s in SAMPLES] == [s.name for s in (*SAMPLES, *REALISTIC)][:len(SAMPLES)]
+
+
+def test_one_percent_burst_dropouts_lose_one_percent_of_the_samples():
+    """Independent of the pipeline: the NaN fraction the dropout cases' measurement model gives
+    on a long log (800 bursts expected: 1 % ± 0.05 %·√2 relative sd ≈ ±0.05 %)."""
+    from samara_cli.simulate.measure import measure_markers
+    from samara_cli.simulate.samples import BURST_1PCT
+
+    xyz = np.zeros((100_000, 4, 3))                     # 1000 s at 100 Hz, 4 markers
+    out, ev = measure_markers(xyz, BURST_1PCT, 100.0, np.random.SeedSequence(3))
+    frac = float(np.mean(np.isnan(out[..., 0])))
+    assert 0.0085 < frac < 0.0115, frac                 # 1 - exp(-0.01) ≈ 0.00995 (bursts overlap)
+    assert ev["missing_fraction"] == pytest.approx(frac, rel=1e-6, abs=1e-9)
+
+
+def test_realistic_flight_counts_revolutions_and_flags_equation_error():
+    from samara_cli.simulate.samples import REALISTIC
+
+    s = next(s for s in REALISTIC if s.name == "real_3211_1.5deg")
+    rec = B.simulate_and_identify(s, 77)
+    assert rec["ok"], rec.get("error")
+    assert 0 < rec["revs_used"] <= rec["revs_trim"] <= rec["revs_available"]
+    assert rec["revs_available"] >= 40
+    use = B.revolution_use([rec])
+    assert use["used_fraction_mean"] == pytest.approx(rec["revs_used"] / rec["revs_available"])
+
+
+def test_equation_error_block_says_uncalibrated(capsys):
+    """A state model's EE block carries calibrated = false and a reason; it survives model.json
+    and the terminal table labels the column."""
+    from samara_cli.commands.sysid import print_tables
+    from samara_cli.sysid.result import IdentificationResult
+
+    f = simulate_flight(B.sample_named("impulse_left_cw").spec)
+    doc = B.identify_trim(B.stage_tables(f)["trim"])
+    assert doc.ee.calibrated is False and "errors-in-variables" in (doc.ee.calibration or "")
+    back = IdentificationResult.from_json(doc.to_json())
+    assert back.ee.calibrated is False and back.ee.calibration == doc.ee.calibration
+    print_tables(back, "model.json")
+    out = capsys.readouterr().out
+    assert "uncalibrated" in out
+    # the report's Table 2 reads the flag (its label: report/html.py table2_section)
+    from samara_cli.report import model_view
+
+    assert model_view.ee_uncalibrated(back) == doc.ee.calibration
+    assert model_view.ee_uncalibrated(back.to_dict()) == doc.ee.calibration
+
+
+def _bench_e2e(*args: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_e2e.py"), *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_stale_results_are_named_and_refused(tmp_path):
+    import json
+
+    good = {"code": {"samara_cli_sha256": None, "measured_at_utc": "x"}, "flights_per_spec": 3, "specs": {}}
+    stale = tmp_path / "stale.json"
+    stale.write_text(json.dumps({**good, "code": {"samara_cli_sha256": "0" * 16, "measured_at_utc": "x"}}))
+    r = _bench_e2e("--check", "-o", str(stale))
+    assert r.returncode == 1 and r.stdout.startswith("STALE:"), r.stdout + r.stderr
+    r = _bench_e2e("--table", "-o", str(stale))
+    assert r.returncode == 1 and "STALE" in r.stderr and "| case |" not in r.stdout
+    r = _bench_e2e("--table", "--allow-stale", "-o", str(stale))
+    assert r.returncode == 0 and "| case |" in r.stdout

@@ -85,9 +85,9 @@ def test_channels_and_counts_match_the_artifacts(exported):
     t = np.asarray(pose["t"])
     k = math.ceil(500.0 / 60.0)
     assert scene_stride(t, 60.0) == k == 9 and scene_stride(t, None) == 1
-    # default: the 3-D scene at the log rate (every frame), not decimated
-    assert len(msgs["/samara/markers_3d"]) == pose.n_rows
-    assert [x[0] for x in msgs["/samara/markers_3d"]] == np.round(t * 1e9).astype(np.int64).tolist()
+    # default: the markers once, locked to the body frame that /tf moves at the log rate
+    first_pose = np.round(t[np.isfinite(np.asarray(pose["qw"]))][0] * 1e9)
+    assert [x[0] for x in msgs["/samara/markers_3d"]] == [first_pose]
     finite = np.isfinite(np.asarray(pose["qw"]))
     assert len(msgs["/tf"]) == len(msgs["/samara/cg_pose"]) == finite.sum()
     rates = 1e9 / np.diff([x[0] for x in msgs["/tf"]])
@@ -156,10 +156,38 @@ def test_scene_wing_is_the_marker_geometry(exported):
     assert abs(r - 0.75) < 0.01                                   # the fixture's turn radius in segment 0
 
 
+def test_body_markers_are_the_marker_geometry_locked_to_the_body(exported):
+    """Default markers_3d: one SceneUpdate, spheres at the markers' body coordinates about the CG
+    (the fixture's geometry), in ``samara`` with frame_locked, so /tf carries them at the log rate."""
+    _run, _out, summary, (_s, msgs, _sc, _m, _o) = exported
+    (ent,) = strict_loads(msgs["/samara/markers_3d"][0][1])["entities"]
+    assert ent["frame_id"] == "samara" and ent["frame_locked"] is True and ent["id"] == "markers"
+    pts = np.array([[sp["pose"]["position"][k] for k in "xyz"] for sp in ent["spheres"]])
+    np.testing.assert_allclose(pts, MARKERS_BODY - CG_BODY, atol=1e-7)
+    line = ent["lines"][0]
+    assert line["type"] == 1 and len(line["points"]) == len(MARKERS)
+    assert summary["/samara/markers_3d"]["messages"] == 1
+
+
+def test_measured_markers_every_frame(exported, tmp_path):
+    run, *_ = exported
+    a = tmp_path / "m.mcap"
+    write_export(run, a, ExportParameters(measured_markers=True))
+    _s, msgs, schemas, _m, order = read_all(a)
+    t = np.asarray(run.get("markers")["t"])
+    assert [x[0] for x in msgs["/samara/markers_3d"]] == np.round(t * 1e9).astype(np.int64).tolist()
+    assert order == sorted(order)
+    v = jsonschema.Draft7Validator(fx.SCHEMAS["foxglove.SceneUpdate"])
+    for _t, d in msgs["/samara/markers_3d"][::97]:
+        ent = strict_loads(d)["entities"][0]
+        v.validate(strict_loads(d))
+        assert ent["frame_id"] == "world" and ent["frame_locked"] is False
+
+
 def test_scene_rate_parameter_and_determinism(exported, tmp_path):
     run, out, _summary, _ = exported
     a = tmp_path / "a.mcap"
-    write_export(run, a, ExportParameters(scene_rate_hz=10.0))
+    write_export(run, a, ExportParameters(scene_rate_hz=10.0, measured_markers=True))
     _s, msgs, *_ = read_all(a)
     assert len(msgs["/samara/markers_3d"]) == len(range(0, run.get("markers").n_rows, 50))
     rows = np.arange(0, run.get("pose").n_rows, 50)
@@ -223,8 +251,8 @@ def test_log_times_use_the_recorded_start_time(exported, tmp_path):
         assert res.channels[topic]["first_ns"] == m[0][0]
     tf = strict_loads(msgs["/tf"][0][1])
     assert tf["timestamp"]["sec"] * 10**9 + tf["timestamp"]["nsec"] == msgs["/tf"][0][0]
-    mk = strict_loads(msgs["/samara/markers_3d"][3][1])["entities"][0]
-    assert mk["timestamp"]["sec"] * 10**9 + mk["timestamp"]["nsec"] == msgs["/samara/markers_3d"][3][0]
+    mk = strict_loads(msgs["/samara/markers_3d"][0][1])["entities"][0]
+    assert mk["timestamp"]["sec"] * 10**9 + mk["timestamp"]["nsec"] == msgs["/samara/markers_3d"][0][0]
     sc0 = strict_loads(msgs["/samara/scene"][0][1])["entities"][0]
     assert sc0["timestamp"]["sec"] == start // 10**9
     assert meta["samara.export"]["time_base"] == res.time_base and meta["samara.export"]["start_ns"] == str(start)
@@ -375,3 +403,45 @@ def test_cli_start_time_and_vehicle(exported, tmp_path):
     assert "none recorded: t = 0 at 1970-01-01, give --start-time" in p.stdout
     p = _samara("export", run.folder, "-o", str(tmp_path / "e.mcap"), "--start-time", "soon")
     assert p.returncode == 1 and "--start-time" in p.stderr and not (tmp_path / "e.mcap").exists()
+
+
+def test_pose_texts_equal_the_per_row_messages():
+    """The export's one-template pose formatting gives the bytes of fx.pose_messages, also in a
+    block that falls back to %.9g (a value beyond 1e9)."""
+    rng = np.random.default_rng(5)
+    n = 300
+    ns = np.arange(n, dtype=np.int64) * 2_000_000 + 1_714_559_400 * 10**9
+    xyz = rng.normal(size=(n, 3))
+    q = fx.unit_quaternions(*rng.normal(size=(4, n)))
+    for big in (False, True):
+        if big:
+            xyz[7, 1] = 3e9
+        ref = fx.pose_messages(ns, xyz, q)
+        for which in (0, 1):
+            data, off = fx.pose_texts(ns, xyz, q, which)
+            raw = data.tobytes()
+            assert [raw[off[i]:off[i + 1]] for i in range(n)] == ref[which]
+
+
+def test_shared_columns_keep_their_own_values(exported):
+    """The kinematics channel reuses the pose table's column texts (equal values) and formats its
+    own where they differ: every value still round-trips exactly."""
+    from samara_cli.report.export import TextCache, signal_messages, table_times
+
+    run, _out, _summary, (_s, msgs, _sc, _m, _o) = exported
+    kin = run.get("kinematics")
+    rows = [strict_loads(d) for _, d in msgs["/samara/kinematics"]]
+    for name in ("x", "qw", "vx", "omega", "t"):
+        got = np.array([np.nan if r[name] is None else r[name] for r in rows])
+        np.testing.assert_array_equal(got, np.asarray(kin[name], dtype=float))
+    cache = TextCache()
+    pose = run.get("pose")
+    list(signal_messages(pose, table_times(pose), cache))          # fills the cache with pose's texts
+    cols = dict(kin.columns)
+    cols["x"] = np.asarray(cols["x"]) + 1.0                         # same name, other values
+    from samara_cli.table import Table
+
+    k2 = Table(cols, dict(kin.units), dict(kin.meta))
+    out = [strict_loads(d) for b in signal_messages(k2, table_times(k2), cache) for d in b.data.to_pylist()]
+    np.testing.assert_array_equal([r["x"] for r in out], cols["x"])
+    np.testing.assert_array_equal([r["qw"] for r in out], np.asarray(kin["qw"]))

@@ -168,11 +168,11 @@ def test_bad_vehicle_and_inputs(files):
     assert code == 1 and "vehicle marker 'nose' is not in the file; it has: root, tip_le, tip_te" in one_line(err, files["src"])
     short = files["tmp"] / "short.csv"
     short.write_text("t,theta0_deg\n0,8\n0.01,8\n")
-    code, _, err = run_cli(["ingest", files["src"], "--inputs", short, "-o", out])
+    code, _, err = run_cli(["ingest", files["src"], "--inputs", short, "--no-crop", "-o", out])
     assert code == 1 and "ends at" in one_line(err, short)
     late = files["tmp"] / "late.csv"
     late.write_text("time (s),theta0 (rad)\n0.01,0.1\n10,0.1\n")
-    code, _, err = run_cli(["ingest", files["src"], "--inputs", late, "-o", out])
+    code, _, err = run_cli(["ingest", files["src"], "--inputs", late, "--no-crop", "-o", out])
     assert code == 1 and "starts at" in one_line(err, late)
     code, _, err = run_cli(["ingest", files["src"], "--inputs", late, "--input-delay", "-0.01", "-o",
                             files["tmp"] / "delayed.parquet"])

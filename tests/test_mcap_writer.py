@@ -51,14 +51,15 @@ def _blocks(c):
         yield MessageBlock.from_list(c["times"][a:b], c["data"][a:b], publish_time=np.array(c["pub"][a:b], np.int64))
 
 
-def ours(content) -> bytes:
+def ours(content, threads: int = 0, prefetch: bool = False) -> bytes:
     f = io.BytesIO()
-    w = McapWriter(f, library="lib", profile="p", chunk_size=content["chunk_size"], compression=content["compression"])
+    w = McapWriter(f, library="lib", profile="p", chunk_size=content["chunk_size"], compression=content["compression"],
+                   threads=threads)
     sids = [w.add_schema(*s) for s in SCHEMAS]
     cids = [w.add_channel(c["topic"], "json", sids[c["schema"] - 1] if c["schema"] else 0, c["meta"])
             for c in content["chans"]]
     if content["streams"]:
-        write_streams(w, [(cid, _blocks(c)) for cid, c in zip(cids, content["chans"], strict=True)])
+        write_streams(w, [(cid, _blocks(c)) for cid, c in zip(cids, content["chans"], strict=True)], prefetch=prefetch)
     else:
         w.write_blocks([(cid, MessageBlock.from_list(c["times"], c["data"], publish_time=np.array(c["pub"], np.int64)))
                         for cid, c in zip(cids, content["chans"], strict=True)])
@@ -152,6 +153,27 @@ def test_same_as_mcap_writer(content):
 def test_streams_equal_one_call(content):
     """write_streams (block by block) gives the bytes of one write_blocks call on everything."""
     assert ours({**content, "streams": True}) == ours({**content, "streams": False})
+
+
+@settings(max_examples=30, deadline=None)
+@given(content=contents())
+def test_threads_and_prefetch_give_the_same_bytes(content):
+    """Compressing on worker threads and building each stream on its own thread change no byte."""
+    ref = ours(content)
+    assert ours(content, threads=2) == ref
+    if content["streams"]:
+        assert ours(content, threads=1, prefetch=True) == ref
+
+
+def test_prefetch_raises_the_producers_error():
+    def bad():
+        yield MessageBlock.from_list(np.array([1, 2]), [b"a", b"b"])
+        raise RuntimeError("producer failed")
+
+    w = McapWriter(io.BytesIO(), library="lib", threads=1)
+    cid = w.add_channel("/a", "json", w.add_schema(*SCHEMAS[0]))
+    with pytest.raises(RuntimeError, match="producer failed"):
+        write_streams(w, [(cid, bad())], prefetch=True)
 
 
 def test_chunks_sized_and_indexed():

@@ -59,7 +59,7 @@ def test_sensitivities_match_finite_differences(st, hold, average, differenced):
     g = np.concatenate([_theta(st, STABLE) * (1 + 0.05 * rng.normal(size=13)), rng.normal(size=P.Kg - 13) * 0.01])
     loc = rng.normal(size=(P.S, P.nl)) * 0.01
     _, _, _, sens = P.simulate(g, loc, jac=True)
-    Jg, Jl = np.swapaxes(sens.Jg, 0, 1), sens.Jl[None] * P.mask[:, :, None, None]
+    Jg, Jl = np.swapaxes(sens.Jg, 0, 1), np.swapaxes(sens.Jl, 0, 1) * P.mask[:, :, None, None]
     for k in list(range(13)) + [13, 17, 20, P.Kg - 1]:
         h = 1e-6 * max(abs(g[k]), 1e-3)
         gp, gm = g.copy(), g.copy()
@@ -255,7 +255,7 @@ def test_projection_bias_equals_the_exact_expectation(st):
     Z = np.zeros((P.S, P.L, 5, P.Kg + P.S * P.nl))
     Z[..., :P.Kg] = np.swapaxes(sens.Jg, 0, 1)
     for s in range(P.S):
-        Z[s, :, :, P.Kg + s * P.nl:P.Kg + (s + 1) * P.nl] = sens.Jl * P.mask[s][:, None, None]
+        Z[s, :, :, P.Kg + s * P.nl:P.Kg + (s + 1) * P.nl] = sens.Jl[:, s] * P.mask[s][:, None, None]
     Zr = P.per_record(Z)
     Zf = np.concatenate([z.reshape(-1, Z.shape[-1]) for z in Zr])
     w = np.tile(1.0 / np.diag(R), len(Zf) // 5)

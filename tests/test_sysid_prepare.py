@@ -168,13 +168,15 @@ def test_interval_rows_are_consecutive_cells_and_gaps_are_unobserved():
     keep = np.ones(41, bool)
     keep[17] = False                                     # a dropped revolution
     cols = {"t": 0.5 * (edges[:-1] + edges[1:]), "t_start": edges[:-1], "t_end": edges[1:]}
-    for s in ("u", "w", "omega", "beta0", "beta1c", "theta0"):
+    for s in ("u", "w", "omega", "beta0", "beta1c"):
         cols[f"d_{s}"] = rng.normal(size=41)
+    cols["d_theta0"] = 0.01 * np.sin(0.2 * np.arange(41))     # smooth: bridged across the gap
     tab = Table({k: v[keep] for k, v in cols.items()})
-    # by default (max_gap 1.5) a missing revolution splits the record
-    recs = prepare_records([tab], m).records
+    # without bridging (bridge 0, max_gap 1.5) a missing revolution splits the record
+    recs = prepare_records([tab], m, bridge=0).records
     assert [r.n for r in recs] == [17, 23] and all(r.observed.all() for r in recs)
-    prep = prepare_records([tab], m, max_gap=3.0)
+    assert prepare_records([tab], m, max_gap=3.0, bridge=0).records[0].n == 41
+    prep = prepare_records([tab], m)                    # by default, bridged
     recs, info = prep.records, prep.info
     r = recs[0]
     assert r.n == 41 and info.records[0].unobserved == 1
@@ -201,8 +203,10 @@ def test_manoeuvre_lost_in_short_records_is_named():
     cols["d_theta0"] = th
     keep = np.ones(n, bool)
     keep[[24, 28, 32]] = False                   # dropouts around and in it: records of 3 and 3
-    with pytest.raises(IdentificationError, match="X_theta0.*--max-gap"):
-        prepare_records([Table({k: v[keep] for k, v in cols.items()})], m)
+    # (the input alternates every revolution: it cannot be bridged across those gaps)
+    for bridge in (0, 3):
+        with pytest.raises(IdentificationError, match="X_theta0.*--max-gap"):
+            prepare_records([Table({k: v[keep] for k, v in cols.items()})], m, bridge=bridge)
     th[50:53] = 0.002                            # some excitation left in a long record
     cols["d_theta0"] = th
     warnings = prepare_records([Table({k: v[keep] for k, v in cols.items()})], m).warnings

@@ -360,6 +360,41 @@ def pose_messages(ns: np.ndarray, xyz: np.ndarray, quat_xyzw: np.ndarray, parent
     return ft, pif
 
 
+def _pose_flat(ns: np.ndarray, vals: np.ndarray) -> tuple[bool, tuple[Any, ...]]:
+    """The ``%`` arguments of one block of pose rows (sec, nsec, 7 values per row) and whether the
+    values are written as integer nanos (all below 1e9 in magnitude)."""
+    nano = bool(np.all(np.abs(vals) < 1e9))
+    sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
+    if nano:
+        return True, tuple(np.column_stack([sec, nsec, np.rint(vals * 1e9).astype(np.int64)]).ravel().tolist())
+    lst: list[Any] = [None] * (len(ns) * 9)
+    lst[0::9], lst[1::9] = sec.tolist(), nsec.tolist()
+    for j in range(7):
+        lst[2 + j::9] = vals[:, j].tolist()
+    return False, tuple(lst)
+
+
+def split_lines(text: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Newline-separated messages -> (bytes without the newlines as uint8, offsets (n + 1,))."""
+    raw = np.frombuffer(text, dtype=np.uint8)
+    nl = np.flatnonzero(raw == 10)
+    ends = np.append(nl, len(raw)) - np.arange(len(nl) + 1)
+    return raw[raw != 10], np.concatenate([[0], ends]).astype(np.int64)
+
+
+def pose_texts(ns: np.ndarray, xyz: np.ndarray, quat_xyzw: np.ndarray, which: int, parent: str = WORLD,
+               child: str = BODY, frame: str = WORLD) -> tuple[np.ndarray, np.ndarray]:
+    """One of :func:`pose_messages`' two lists (``which`` 0: FrameTransform, 1: PoseInFrame) as
+    concatenated bytes and offsets (n + 1,), formatting only that template (same text)."""
+    ns = np.asarray(ns, dtype=np.int64)
+    if not len(ns):
+        return np.zeros(0, dtype=np.uint8), np.zeros(1, dtype=np.int64)
+    vals = np.column_stack([xyz, quat_xyzw]).astype(np.float64)
+    nano, flat = _pose_flat(ns, vals)
+    tpl = _pose_templates(parent, child, frame, nano)[which]
+    return split_lines(("\n".join([tpl] * len(ns)) % flat).encode())
+
+
 def frame_transforms(ns: np.ndarray, xyz: np.ndarray, quat_xyzw: np.ndarray,
                      parent: str = WORLD, child: str = BODY) -> list[bytes]:
     """``foxglove.FrameTransform`` messages (all inputs finite), one per row."""

@@ -30,7 +30,9 @@ for time-sorted channels this is the order of :func:`heapq.merge` on ``(log_time
 from __future__ import annotations
 
 import struct
+import threading
 import zlib
+from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import IO, Any
@@ -45,6 +47,7 @@ MESSAGE_HEADER = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), 
                            ("log_time", "<u8"), ("publish_time", "<u8")])   # packed: 31 bytes
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 CHUNK_SIZE = 1 << 20
+_THREAD = threading.local()     # one zstd compressor per worker thread
 
 
 def _string(s: str) -> bytes:
@@ -133,10 +136,15 @@ class McapWriter:
         Chunk compression.
     level : int
         zstd level (3 = ``zstandard.compress``'s default, as ``mcap`` writes).
+    threads : int
+        0: compress each chunk in the calling thread. ≥ 1: compress (and CRC) chunks on that many
+        worker threads (zstd releases the GIL) while the caller builds the next messages; up to
+        ``2 * threads`` chunks are in flight and they are written in order, so the bytes are the
+        same as with 0.
     """
 
     def __init__(self, stream: IO[bytes], *, library: str, profile: str = "", chunk_size: int = CHUNK_SIZE,
-                 compression: str = "zstd", level: int = 3):
+                 compression: str = "zstd", level: int = 3, threads: int = 0):
         if compression not in ("zstd", ""):
             raise ValueError(f"unsupported compression {compression!r}")
         self._f, self._pos, self._crc = stream, 0, 0
@@ -156,6 +164,14 @@ class McapWriter:
         self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []   # records, starts, log, ch
         self._pending_bytes = 0
         self._finished = False
+        self._level = level
+        self._pool: Any = None
+        self._inflight: deque[tuple[Any, int, int, int, np.ndarray, np.ndarray, np.ndarray]] = deque()
+        self._max_inflight = 2 * max(0, int(threads))
+        if threads > 0:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=int(threads), thread_name_prefix="mcap-zstd")
         self._write(MAGIC)
         self._write(_record(OP_HEADER, _string(profile) + _string(library)))
 
@@ -163,6 +179,7 @@ class McapWriter:
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Register a schema; returns its id (1, 2, ...)."""
+        self._drain()
         sid = len(self._schemas) + 1
         rec = _record(OP_SCHEMA, struct.pack("<H", sid) + _string(name) + _string(encoding)
                       + struct.pack("<I", len(data)) + bytes(data))
@@ -173,6 +190,7 @@ class McapWriter:
     def add_channel(self, topic: str, message_encoding: str, schema_id: int,
                     metadata: dict[str, str] | None = None) -> int:
         """Register a channel; returns its id (1, 2, ...)."""
+        self._drain()
         cid = len(self._channels) + 1
         rec = _record(OP_CHANNEL, struct.pack("<HH", cid, schema_id) + _string(topic) + _string(message_encoding)
                       + _string_map(metadata or {}))
@@ -181,7 +199,8 @@ class McapWriter:
         return cid
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        """Write a Metadata record (and index it in the summary)."""
+        """Write a Metadata record (and index it in the summary), after the chunks cut so far."""
+        self._drain()
         offset = self._pos
         rec = _record(OP_METADATA, _string(name) + _string_map(data))
         self._write(rec)
@@ -235,24 +254,31 @@ class McapWriter:
             datas.append(b.data)
             key_parts.append(np.maximum.accumulate(lt) if keys is None else np.asarray(keys[j], dtype=np.int64))
         log, pub, seq, ch = (np.concatenate(x) for x in (logs, pubs, seqs, chans))
-        data = pa.concat_arrays(datas) if len(datas) > 1 else datas[0]
-        if len(blocks) > 1:
-            order = np.argsort(np.concatenate(key_parts), kind="stable")
-            log, pub, seq, ch = log[order], pub[order], seq[order], ch[order]
-            data = data.take(pa.array(order))
         n = len(log)
         self._start = int(log.min()) if self._start is None else min(self._start, int(log.min()))
         self._end = max(self._end, int(log.max()))
-        lens = np.diff(np.frombuffer(data.buffers()[1], dtype=np.int64, count=n + 1, offset=8 * data.offset))
-        hdr = np.empty(n, dtype=MESSAGE_HEADER)
+        lens = np.concatenate([np.diff(np.frombuffer(d.buffers()[1], dtype=np.int64, count=len(d) + 1,
+                                                     offset=8 * d.offset)) for d in datas])
+        hdr = np.empty(n, dtype=MESSAGE_HEADER)     # headers in the given order, reordered with the data
         hdr["op"], hdr["length"], hdr["channel"] = OP_MESSAGE, lens + 22, ch
         hdr["sequence"] = (seq & 0xFFFFFFFF).astype(np.uint32)
         hdr["log_time"], hdr["publish_time"] = log, pub
         hdr_arr = pa.LargeBinaryArray.from_buffers(pa.large_binary(), n, [
             None, pa.py_buffer(np.arange(n + 1, dtype=np.int64) * MESSAGE_HEADER.itemsize), pa.py_buffer(hdr)])
-        rec = pc.binary_join_element_wise(hdr_arr, data, pa.scalar(b"", pa.large_binary()))
-        roff = np.frombuffer(rec.buffers()[1], dtype=np.int64, count=n + 1, offset=8 * rec.offset)
-        buf = np.frombuffer(rec.buffers()[2], dtype=np.uint8)[roff[0]:roff[-1]]
+        if len(blocks) > 1:
+            # one gather builds the records in merged order: [headers..., data...] taken as
+            # header(order[0]), data(order[0]), header(order[1]), ... (two copies of the bytes, not three)
+            order = np.argsort(np.concatenate(key_parts), kind="stable")
+            log, ch = log[order], ch[order]
+            idx = np.empty(2 * n, dtype=np.int64)
+            idx[0::2], idx[1::2] = order, order + n
+            both = pa.concat_arrays([hdr_arr, *datas]).take(pa.array(idx))
+            roff = np.frombuffer(both.buffers()[1], dtype=np.int64, count=2 * n + 1, offset=8 * both.offset)[0::2]
+            buf = np.frombuffer(both.buffers()[2], dtype=np.uint8)[roff[0]:roff[-1]]
+        else:
+            rec = pc.binary_join_element_wise(hdr_arr, datas[0], pa.scalar(b"", pa.large_binary()))
+            roff = np.frombuffer(rec.buffers()[1], dtype=np.int64, count=n + 1, offset=8 * rec.offset)
+            buf = np.frombuffer(rec.buffers()[2], dtype=np.uint8)[roff[0]:roff[-1]]
         self._pending.append((buf, roff - roff[0], log, ch))
         self._pending_bytes += len(buf)
         if self._pending_bytes > self._chunk_size:
@@ -299,11 +325,45 @@ class McapWriter:
         return b"".join(pieces[k][0][max(lo - base[k], 0):min(hi - base[k], base[k + 1] - base[k])].data
                         for k in range(k0, k1 + 1))
 
-    def _chunk(self, raw_bytes: memoryview | bytes, starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
+    def _compress(self, raw_bytes: memoryview | bytes) -> tuple[int, memoryview | bytes]:
+        """CRC-32 and zstd payload of one chunk's records (thread-safe: one compressor per thread)."""
         crc = zlib.crc32(raw_bytes)
-        payload = self._zstd.compress(raw_bytes) if self._zstd is not None else raw_bytes
+        if self._compression != "zstd":
+            return crc, raw_bytes
+        if self._pool is None:
+            assert self._zstd is not None
+            return crc, self._zstd.compress(raw_bytes)
+        comps: dict[int, Any] | None = getattr(_THREAD, "zstd", None)
+        if comps is None:
+            comps = _THREAD.zstd = {}
+        comp = comps.get(self._level)
+        if comp is None:
+            import zstandard
+
+            comp = comps[self._level] = zstandard.ZstdCompressor(level=self._level)
+        return crc, comp.compress(raw_bytes)
+
+    def _chunk(self, raw_bytes: memoryview | bytes, starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
+        if self._pool is None:
+            crc, payload = self._compress(raw_bytes)
+            self._emit_chunk(len(raw_bytes), crc, payload, starts, log, ch)
+            return
+        self._inflight.append((self._pool.submit(self._compress, raw_bytes), len(raw_bytes), 0, 0, starts, log, ch))
+        while len(self._inflight) > self._max_inflight:
+            self._drain(1)
+
+    def _drain(self, k: int | None = None) -> None:
+        """Write the oldest ``k`` (default all) chunks being compressed, in order."""
+        while self._inflight and (k is None or k > 0):
+            fut, size, _, _, starts, log, ch = self._inflight.popleft()
+            crc, payload = fut.result()
+            self._emit_chunk(size, crc, payload, starts, log, ch)
+            k = None if k is None else k - 1
+
+    def _emit_chunk(self, raw_size: int, crc: int, payload: memoryview | bytes, starts: np.ndarray,
+                    log: np.ndarray, ch: np.ndarray) -> None:
         t0, t1 = int(log.min()), int(log.max())
-        body_head = struct.pack("<QQQI", t0, t1, len(raw_bytes), crc) + _string(self._compression) \
+        body_head = struct.pack("<QQQI", t0, t1, raw_size, crc) + _string(self._compression) \
             + struct.pack("<Q", len(payload))
         chunk_start = self._pos
         self._write(struct.pack("<BQ", OP_CHUNK, len(body_head) + len(payload)) + body_head)
@@ -324,7 +384,7 @@ class McapWriter:
         self._chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQI", t0, t1, chunk_start, chunk_length,
                                                                        10 * len(offsets)) + b"".join(offsets)
                                            + struct.pack("<Q", index_length) + _string(self._compression)
-                                           + struct.pack("<QQ", len(payload), len(raw_bytes))))
+                                           + struct.pack("<QQ", len(payload), raw_size)))
 
     # -- the end --------------------------------------------------------------------------------
 
@@ -333,6 +393,10 @@ class McapWriter:
         if self._finished:
             return
         self._cut_chunks(final=True)
+        self._drain()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
         summary_start = self._pos
         counts = {c: k for c, k in sorted(self._counts.items()) if k}
@@ -362,7 +426,64 @@ class McapWriter:
         self._pos += len(b)
 
 
-def write_streams(writer: McapWriter, streams: Sequence[tuple[int, Iterable[MessageBlock]]]) -> None:
+class _Prefetch(Iterator[MessageBlock]):
+    """Run a block iterator on its own thread, ``depth`` blocks ahead (Arrow kernels, ``%`` on
+    big strings and zstd release the GIL, so building channels overlaps). Same items, same order;
+    an exception in the producer is raised in the consumer."""
+
+    _END = object()
+
+    def __init__(self, it: Iterable[MessageBlock], depth: int = 2) -> None:
+        import queue
+
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._done = False
+        self._thread = threading.Thread(target=self._run, args=(iter(it),), daemon=True, name="mcap-prefetch")
+        self._thread.start()
+
+    def _run(self, it: Iterator[MessageBlock]) -> None:
+        import queue
+
+        try:
+            for b in it:
+                while not self._stop.is_set():
+                    try:
+                        self._q.put(b, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self._stop.is_set():
+                    return
+            item: Any = self._END
+        except BaseException as e:  # handed to the consumer
+            item = e
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def __next__(self) -> MessageBlock:
+        if self._done:
+            raise StopIteration
+        item = self._q.get()
+        if item is self._END:
+            self._done = True
+            raise StopIteration
+        if isinstance(item, BaseException):
+            self._done = True
+            raise item
+        b: MessageBlock = item
+        return b
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+def write_streams(writer: McapWriter, streams: Sequence[tuple[int, Iterable[MessageBlock]]],
+                  prefetch: bool = False) -> None:
     """Write several channels' block iterators merged in log-time order, holding only a few blocks.
 
     Parameters
@@ -373,7 +494,18 @@ def write_streams(writer: McapWriter, streams: Sequence[tuple[int, Iterable[Mess
         :meth:`McapWriter.write_blocks` call on all messages at once (running-maximum log time,
         ties by stream order then position), but blocks are written as soon as no later block can
         precede them.
+    prefetch : bool
+        Build each stream's blocks on its own thread, a few blocks ahead (:class:`_Prefetch`);
+        the bytes written are the same.
     """
+    if prefetch:
+        pre = [_Prefetch(s, depth=1) for _, s in streams]
+        try:
+            write_streams(writer, [(cid, p) for (cid, _), p in zip(streams, pre, strict=True)])
+        finally:
+            for p in pre:
+                p.close()
+        return
     its: list[Iterator[MessageBlock] | None] = [iter(s) for _, s in streams]
     pend: list[list[tuple[MessageBlock, np.ndarray]]] = [[] for _ in streams]
     last = [0] * len(streams)           # merge key of each channel's last pulled message

@@ -24,9 +24,12 @@ from samara_cli.commands._common import json_option, print_json
 @click.option("--start-time", "start_time", metavar="TIME",
               help="Absolute time of the log's t = 0: ISO 8601 (2024-05-01T10:30:00Z; no zone = UTC) or epoch "
                    "seconds; overrides a start time the log records.")
+@click.option("--measured-markers", is_flag=True,
+              help="Draw the measured marker positions every scene frame (large) instead of the body-frame "
+                   "markers once, moved by /tf.")
 @json_option
 def cmd(folder: str, output: str, scene_rate: float | None, marker_size: float, vehicle_path: str | None,
-        start_time: str | None, as_json: bool) -> None:
+        start_time: str | None, measured_markers: bool, as_json: bool) -> None:
     """Write every artifact of FOLDER into one MCAP that opens in Foxglove: the 3D panel shows the
     wing spinning along its helix; every column is plot-able."""
     from samara_cli.errors import InputError
@@ -44,12 +47,17 @@ def cmd(folder: str, output: str, scene_rate: float | None, marker_size: float, 
         raise InputError("output folder does not exist", output)
     start_ns = parse_start_time(start_time) if start_time is not None else None
     vehicle = load_vehicle(vehicle_path) if vehicle_path is not None else None
+    from samara_cli.report.export import model_fits_first
+
+    fits = model_fits_first(folder)     # before the big tables are read: peak memory
     run = load_run(folder)
+    run.cache.update(fits)
     inputs = {os.path.abspath(os.path.join(folder, f)) for f in run.files.values()}
     if out in inputs:
         raise InputError("output would overwrite an input", output)
     res = export_run(run, output, ExportParameters(scene_rate_hz=scene_rate, marker_diameter_m=marker_size,
-                                                   start_time_ns=start_ns), vehicle)
+                                                   start_time_ns=start_ns, measured_markers=measured_markers),
+                     vehicle)
     summary = res.channels
     size = os.path.getsize(output)
     if as_json:

@@ -1,5 +1,7 @@
 """``samara ingest SRC -o markers.parquet``: read a raw marker log (Motive, Vicon, C3D, TRC,
-MCAP, plain CSV/Parquet), normalise to SI and z-up, select the vehicle's markers and attach θ0."""
+MCAP, plain CSV/Parquet), normalise to SI and z-up, select the vehicle's markers and attach the
+input channels (θ0, a motor command, ...: ``--inputs FILE[:COL,...]``), with the input delay
+estimated (``--vehicle``) and, with ``--input-delay estimate``, applied."""
 
 from __future__ import annotations
 
@@ -45,18 +47,30 @@ def display_summary(summary: dict) -> dict:
     if "theta0" in summary:
         th = summary["theta0"]
         out["theta0"] = f"{th['source']} (delay {th['delay_s']:g} s), {th['min_rad']:.4g} … {th['max_rad']:.4g} rad"
+    for name, ch in (summary.get("inputs") or {}).items():
+        out[f"input {name}"] = (f"[{ch.get('unit') or 'no unit'}] {ch.get('source')}, {ch.get('min', 0):.4g} … "
+                                f"{ch.get('max', 0):.4g}" + ("" if ch.get("varies", True) else " (never varies)"))
+    est = summary.get("input_delay")
+    if isinstance(est, dict):
+        out["input delay"] = (f"estimated {est['estimate_s'] * 1e3:.2f} ± {est['se_s'] * 1e3:.2f} ms (from {est.get('response')}),"
+                              f" applied {est.get('applied_s', 0) * 1e3:.2f} ms" if est.get("identified")
+                              else f"not estimated ({est.get('reason')})")
     return out
 
 
 @click.command("ingest")
 @click.argument("src", type=click.Path(dir_okay=False))
 @click.option("--format", "fmt", type=click.Choice(_FORMATS), help="Force the log format (default: from the content).")
-@click.option("--inputs", "inputs", type=click.Path(dir_okay=False),
-              help="θ0 log: CSV/Parquet with a time and a θ0 column (t,theta0_deg / 'time (s),theta0 (rad)'), "
-                   "an MCAP with a θ0 topic, or a C3D (with --input-channel).")
+@click.option("--inputs", "inputs", metavar="FILE[:COL,...]",
+              help="Input log: CSV/Parquet with a time and a θ0 column (t,theta0_deg / 'time (s),theta0 (rad)'), "
+                   "an MCAP with a θ0 topic, or a C3D (with --input-channel). FILE:COL,COL carries those "
+                   "channels instead (θ0 in deg/rad; a motor command in % or counts; any other: the header's unit).")
 @click.option("--input-channel", help="Column, topic or C3D analog channel holding θ0 (of --inputs, else of SRC).")
-@click.option("--input-delay", type=float, default=0.0, show_default=True,
-              help="Delay added to the θ0 log's times, s.")
+@click.option("--input-delay", default="0", show_default=True, metavar="SECONDS|estimate",
+              help="Delay added to the input log's times, s; 'estimate': estimated from the flight "
+                   "(needs --vehicle) and applied. The summary always reports the estimate.")
+@click.option("--no-crop", is_flag=True, help="A flight longer than the input log is an error (default: cropped "
+              "to the overlap with a warning).")
 @click.option("--vehicle", type=click.Path(dir_okay=False), help="vehicle.toml: keep (and rename to) its markers.")
 @click.option("--up", type=click.Choice(["y", "z"]), help="Override the source's up axis.")
 @click.option("--clock", type=click.Choice(["auto", "frames", "fitted", "stamps"]), default="auto", show_default=True,
@@ -69,19 +83,26 @@ def display_summary(summary: dict) -> dict:
 @click.option("--rigid-body", "rigid_body", help="Rigid-body pose logs: the body to read when the file holds several.")
 @output_option
 @json_option
-def cmd(src, fmt, inputs, input_channel, input_delay, vehicle, up, clock, max_gap_factor, markers, rigid_body,
+def cmd(src, fmt, inputs, input_channel, input_delay, no_crop, vehicle, up, clock, max_gap_factor, markers, rigid_body,
         output, as_json) -> None:
-    """Read the raw marker log SRC into a markers table (SI units, z-up, θ0 attached)."""
+    """Read the raw marker log SRC into a markers table (SI units, z-up, input channels attached)."""
     import math
 
     from samara_cli.commands._common import check_output_path
     from samara_cli.errors import InputError
+    from samara_cli.formats.inputs import split_inputs_spec
     from samara_cli.ingest import IngestParameters
     from samara_cli.steps import ingest_step, write_artifact
 
-    used = [p for p in (src, inputs, vehicle) if p]
+    in_path, in_cols = split_inputs_spec(inputs) if inputs else (None, ())
+    used = [p for p in (src, in_path, vehicle) if p]
     check_output_path(output, used)
-    if not math.isfinite(input_delay):
+    estimate = str(input_delay).strip().lower() == "estimate"
+    try:
+        delay = 0.0 if estimate else float(input_delay)
+    except ValueError:
+        raise InputError(f"--input-delay {input_delay!r}: a number of seconds or 'estimate'") from None
+    if not math.isfinite(delay):
         raise InputError("--input-delay must be a finite number of seconds")
     if not (math.isfinite(max_gap_factor) and max_gap_factor > 1.0):
         raise InputError("--max-gap-factor must be a number above 1")
@@ -90,10 +111,11 @@ def cmd(src, fmt, inputs, input_channel, input_delay, vehicle, up, clock, max_ga
         from samara_cli.vehicle import load_vehicle
 
         veh = load_vehicle(vehicle)
-    params = IngestParameters(format=fmt, up=up, input_delay_s=float(input_delay), input_channel=input_channel,
+    params = IngestParameters(format=fmt, up=up, input_delay_s=delay, input_channel=input_channel,
+                              input_columns=in_cols, input_delay_estimate=estimate, crop_to_inputs=not no_crop,
                               vehicle=veh.name if veh is not None else None, gap_factor=float(max_gap_factor),
                               clock=clock, rigid_body=rigid_body,
                               markers=tuple(m.strip() for m in markers.split(",") if m.strip()) if markers else ())
-    table = write_artifact(ingest_step(src, params, veh, inputs), output, used)
+    table = write_artifact(ingest_step(src, params, veh, in_path), output, used)
     emit_warnings(table.summary)
     print_summary("ingest", table.summary if as_json else display_summary(table.summary), as_json, output)

@@ -89,12 +89,15 @@ def _stem(path: str) -> str:
               help="rb-* formats: the vehicle file with its [rigid_body] section [default: <stem>.vehicle.toml].")
 @click.option("--input-clock-offset", type=float, default=0.0, show_default=True,
               help="The input log's clock reads this much more than the tracker's, s.")
+@click.option("--motor-command", "motor_command", type=(float, float), default=None, metavar="OFFSET GAIN",
+              help="Log a motor command instead of θ0: motor_pct = OFFSET + GAIN·(θ0 − θ0_trim) in %/deg "
+                   "(the actuator turns it into θ0); the truth gives the model's B for that input.")
 @json_option
 def cmd(output, fmt, inputs_out, truth_out, truth_frames, vehicle_path, seed, duration, trim_s, manoeuvre_s, rate,
         input_rate, speed, radius, turn, climb, spin_hz, spin, beta0_deg, beta1c_deg, theta0_deg, input_shape,
         amplitude_deg, pulse, loop, noise_mm, dropouts, bursts, swaps, input_delay, length_unit, delimiter,
         host_clock, lost_frames, host_frame_counter, tracker_rotation_deg, origin_to_cg, decoy_bodies, vehicle_out,
-        input_clock_offset, as_json):
+        input_clock_offset, motor_command, as_json):
     """Simulate a flight with known truth: marker log + θ0 log + truth JSON.
 
     A steady coordinated helical turn, then a manoeuvre driving the linear model of Eq. 25
@@ -169,7 +172,15 @@ def cmd(output, fmt, inputs_out, truth_out, truth_frames, vehicle_path, seed, du
     if fmt.startswith("rb-") and vehicle_out is None:
         vehicle_out = stem + ".vehicle.toml"
     flight = write_variant(flight, output, fmt, variant, seed, options, vehicle_out)
-    W.write_inputs_csv(flight.inputs_t_s, flight.theta0_rad, inputs_out)
+    if motor_command is None:
+        W.write_inputs_csv(flight.inputs_t_s, flight.theta0_rad, inputs_out)
+    else:
+        offset, gain = motor_command
+        if not (math.isfinite(offset) and math.isfinite(gain) and gain != 0):
+            raise InputError("--motor-command needs a finite OFFSET and a finite, non-zero GAIN")
+        flight = W.with_motor_command(flight, offset, gain)
+        W.write_motor_csv(flight.inputs_t_s, flight.theta0_rad, offset, gain,
+                          float(flight.truth["trim"]["theta0"]), inputs_out)
     W.write_truth_json(flight, truth_out, frames=truth_frames)
     tr = flight.truth
     summary = {

@@ -182,7 +182,7 @@ def print_tables(result: IdentificationResult | dict, output: str) -> None:
               f"{sum(r.n for r in recs)} samples, dt {result.data.dt_s:.4g} s")
     t = Table(title="Parameter estimates ± standard errors corrected for colored residuals", title_justify="left")
     t.add_column("Parameter", style="bold")
-    t.add_column("Equation error θ̂ ± s(θ̂)", justify="right")
+    t.add_column("Equation error θ̂ ± s(θ̂)" + (" uncalibrated" if ee.calibrated is False else ""), justify="right")
     if oe is not None:
         t.add_column("Output error θ̂ ± s(θ̂)", justify="right")
     else:
@@ -195,6 +195,9 @@ def print_tables(result: IdentificationResult | dict, output: str) -> None:
             for b in v.biases:
                 t.add_row(f"{k}: bias", _pm(b), _num(b.se, ".5g"))
     con.print(t)
+    if ee.calibrated is False:
+        con.print("Equation-error s(θ̂) are uncalibrated (errors in the regressors; model.json "
+                  "equation_error.calibration): use the output-error bounds.")
     if ee.poorly_identified or (oe is not None and oe.poorly_identified):
         con.print(f"? = poorly identified: corrected s.e. over {100 * result.options.poor_rel_se:.0f} % of the estimate")
 

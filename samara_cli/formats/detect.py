@@ -124,14 +124,19 @@ def read_marker_log(path: str | os.PathLike[str], fmt: str | None = None) -> Mar
         raise FormatError(f"not a {fmt} file: sizes in its header are implausible", p) from None
 
 
-def read_inputs(path: str | os.PathLike[str], channel: str | None = None) -> ControlInput:
-    """Read θ0 from an inputs log (CSV, Parquet, MCAP or C3D; format by content).
+def read_inputs(path: str | os.PathLike[str], channel: str | None = None,
+                columns: tuple[str, ...] = ()) -> ControlInput:
+    """Read θ0, or the named input channels, from an inputs log (CSV, Parquet, MCAP or C3D;
+    format by content).
 
     Parameters
     ----------
     path : str or path-like
     channel : str, optional
         Column (CSV/Parquet), topic or field (MCAP), analog label (C3D) holding θ0.
+    columns : tuple of str
+        ``--inputs FILE:COL,...``: the channels to carry (any units; CSV/Parquet, or one
+        C3D analog label / MCAP topic); θ0 alone when empty.
 
     Returns
     -------
@@ -142,6 +147,15 @@ def read_inputs(path: str | os.PathLike[str], channel: str | None = None) -> Con
     with open(p, "rb") as f:
         head = f.read(8)
     try:
+        is_c3d = len(head) >= 2 and head[1] == 0x50 and 0 < head[0] < 0x20
+        if columns and not (head.startswith(b"\x89MCAP") or is_c3d):
+            from samara_cli.formats.inputs import read_table_channels
+
+            return read_table_channels(p, columns, parquet=head.startswith(b"PAR1"))
+        if len(columns) > 1:
+            raise InputError("several input channels (FILE:COL,COL): a CSV or Parquet input log only")
+        if columns:
+            channel = columns[0]
         if head.startswith(b"\x89MCAP"):
             from samara_cli.formats.ros2_mcap import read_mcap_inputs
 

@@ -8,7 +8,10 @@ first frame), else ``--start-time``, else 0 (Foxglove shows 1970; the summary sa
 =============================  =========================  ==================================================
 topic                          schema                     content
 =============================  =========================  ==================================================
-``/samara/markers_3d``         foxglove.SceneUpdate       marker spheres + marker outline, every k-th frame
+``/samara/markers_3d``         foxglove.SceneUpdate       one message: marker spheres + outline at their
+                                                          body-frame positions, locked to ``samara`` (moved
+                                                          by ``/tf``); ``measured_markers``: the measured
+                                                          positions in ``world``, every k-th frame
 ``/tf``                        foxglove.FrameTransform    ``world`` -> ``samara`` (body axes at the CG), k-th
 ``/samara/cg_pose``            foxglove.PoseInFrame       CG pose in ``world``, every k-th frame
 ``/samara/scene``              foxglove.SceneUpdate       one message at the first time: CG track line, steady
@@ -28,10 +31,13 @@ from the median frame interval) so the 3-D channels run at ≤ ``scene_rate_hz``
 ``samara.model`` the model file, ``samara.export`` the parameters and channel list.
 
 Messages are built column-wise (Arrow string kernels or one ``%`` per block, no Python per message)
-in blocks of rows and handed to :mod:`samara_cli.artifacts.mcap_writer` a block
-at a time (no Python call per message in the writer), merged in log-time order (ties by the
-channel order above; memory stays bounded on 1-hour logs). Deterministic: the same run folder
-gives the same bytes.
+in blocks of :data:`EXPORT_BLOCK_ROWS` rows and handed to :mod:`samara_cli.artifacts.mcap_writer` a
+block at a time (no Python call per message in the writer), merged in log-time order (ties by the
+channel order above). Each channel's blocks are built on its own thread one block ahead and the
+chunks are compressed on a worker thread (:func:`write_streams` ``prefetch``, ``McapWriter(threads=1)``);
+a column block another table already formatted with equal values (the kinematics table repeats the
+pose columns) reuses its text (:class:`TextCache`). Memory stays bounded: the tables plus a few blocks
+per channel. Deterministic: the same run folder gives the same bytes, whatever the thread timing.
 """
 
 from __future__ import annotations
@@ -56,6 +62,8 @@ from samara_cli.vehicle import Vehicle
 
 MARKER_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.20, 0.65, 0.95, 1.0), (0.30, 0.85, 0.35, 1.0), (0.95, 0.80, 0.20, 1.0),
                  (0.75, 0.40, 0.95, 1.0), (0.95, 0.55, 0.15, 1.0))
+#: rows per message block: ~5 MB of text for the widest table, so memory stays bounded
+EXPORT_BLOCK_ROWS = 8192
 SEG_RGBA = ((0.12, 0.47, 0.71, 1.0), (0.17, 0.63, 0.17, 1.0), (0.58, 0.40, 0.74, 1.0), (0.55, 0.34, 0.29, 1.0))
 
 
@@ -75,12 +83,18 @@ class ExportParameters:
     start_time_ns : int or None
         Absolute time of the log's ``t = 0``, ns since the Unix epoch (``--start-time``); overrides
         the start time the markers table records (:func:`time_base`).
+    measured_markers : bool
+        ``/samara/markers_3d`` as the measured marker positions in ``world``, one SceneUpdate per scene
+        frame (``--measured-markers``; ~1.2 kB per frame). Default False: one SceneUpdate of the
+        markers' body-frame positions locked to ``samara``, moved by ``/tf`` at the log rate (the
+        measured positions stay plot-able in ``/samara/markers``); without a pose, the measured ones.
     """
 
     scene_rate_hz: float | None = None
     marker_diameter_m: float = 0.012
     track_points: int = 20000
     start_time_ns: int | None = None
+    measured_markers: bool = False
 
 
 @dataclass(frozen=True)
@@ -240,13 +254,46 @@ def _text(col: np.ndarray):
 
     text = pc.cast(pa.array(col), pa.string())
     if col.dtype.kind == "f":
-        text = pc.if_else(pa.array(~np.isfinite(col)), pa.scalar("null"), text)
+        bad = ~np.isfinite(col)
+        if bad.any():
+            text = pc.if_else(pa.array(bad), pa.scalar("null"), text)
     return text
 
 
-def signal_messages(table: Table, ns: np.ndarray) -> Iterator[MessageBlock]:
+class TextCache:
+    """Column texts shared between tables: the kinematics table repeats every pose column, and
+    ``t``, ``frame``, ``segment``, ``theta0`` recur in markers, pose and kinematics. A block's text
+    is formatted once (the first table to ask; a concurrent asker waits for it) and reused where
+    the values are equal (checked, NaN == NaN); the ``size`` newest entries are kept."""
+
+    def __init__(self, size: int = 96) -> None:
+        self._entries: dict[tuple[str, int, int, str], Any] = {}
+        self._size = size
+
+    def text(self, name: str, a: int, values: np.ndarray) -> Any:
+        from concurrent.futures import Future
+
+        key = (name, a, len(values), values.dtype.str)
+        mine: Future[tuple[np.ndarray, Any]] = Future()
+        fut = self._entries.setdefault(key, mine)       # atomic under the GIL
+        if fut is mine:
+            try:
+                mine.set_result((values, _text(values)))
+            except BaseException as e:
+                mine.set_exception(e)
+                raise
+            while len(self._entries) > self._size:
+                self._entries.pop(next(iter(self._entries)), None)
+        src, text = fut.result()
+        if src is values or np.array_equal(src, values, equal_nan=values.dtype.kind == "f"):
+            return text
+        return _text(values)
+
+
+def signal_messages(table: Table, ns: np.ndarray, cache: TextCache | None = None) -> Iterator[MessageBlock]:
     """Nested JSON row messages, built column-wise by Arrow one block of rows at a time (no Python
-    per row or value): floats in their shortest round-trip form, NaN and ±inf as null."""
+    per row or value): floats in their shortest round-trip form, NaN and ±inf as null. With a
+    ``cache``, a column block equal to one another table already formatted reuses its text."""
     import pyarrow as pa
     import pyarrow.compute as pc
 
@@ -254,15 +301,15 @@ def signal_messages(table: Table, ns: np.ndarray) -> Iterator[MessageBlock]:
     lits = [""]
     _pieces(_tree(table.names), lits, order)
     cols = [np.asarray(table.columns[n]) for n in order]
-    for a, b in fx.iter_blocks(table.n_rows):
+    for a, b in fx.iter_blocks(table.n_rows, EXPORT_BLOCK_ROWS):
         if not cols:
             yield MessageBlock.from_list(ns[a:b], [lits[0].encode()] * (b - a))
             continue
         parts: list = []
-        for lit, c in zip(lits, cols, strict=False):
+        for lit, name, c in zip(lits, order, cols, strict=False):
             if lit:
                 parts.append(pa.scalar(lit))
-            parts.append(_text(c[a:b]))
+            parts.append(_text(c[a:b]) if cache is None else cache.text(name, a, c[a:b]))
         if lits[-1]:
             parts.append(pa.scalar(lits[-1]))
         yield MessageBlock.from_arrow(ns[a:b], pc.binary_join_element_wise(*parts, ""))
@@ -281,10 +328,10 @@ def table_times(table: Table, base_ns: int = 0) -> np.ndarray:
     return np.arange(table.n_rows, dtype=np.int64) + np.int64(base_ns)
 
 
-def signal_channel(topic: str, title: str, table: Table, base_ns: int = 0) -> Channel:
+def signal_channel(topic: str, title: str, table: Table, base_ns: int = 0, cache: TextCache | None = None) -> Channel:
     ns = table_times(table, base_ns)
     return Channel(topic, title, canonical_json(signal_schema(table, title)).encode(),
-                   signal_messages(table, ns), table.n_rows, int(ns.min()) if len(ns) else None,
+                   signal_messages(table, ns, cache), table.n_rows, int(ns.min()) if len(ns) else None,
                    int(ns.max()) if len(ns) else None, "every row")
 
 
@@ -343,7 +390,7 @@ def marker_scene_messages(ns: np.ndarray, xyz: Sequence[np.ndarray], colors: Seq
     d = f"{diameter_m:.6g}"
     sphere_tail = [',"orientation":{"x":0,"y":0,"z":0,"w":1}},"size":{"x":' + d + ',"y":' + d + ',"z":' + d
                    + '},"color":' + sc.color_json(c) + "}" for c in colors]
-    for a, b in fx.iter_blocks(len(ns)):
+    for a, b in fx.iter_blocks(len(ns), EXPORT_BLOCK_ROWS):
         spheres, points, n_ok = [], [], np.zeros(b - a, dtype=np.int64)
         for m, tail in zip(xyz, sphere_tail, strict=True):
             blk = m[a:b]
@@ -378,6 +425,34 @@ def markers_channel(markers: Table, p: ExportParameters, base_ns: int = 0) -> Ch
                    marker_scene_messages(ns, sub, colors, p.marker_diameter_m),
                    len(rows), int(ns[0]) if len(ns) else None, int(ns[-1]) if len(ns) else None,
                    "every frame" if k == 1 else f"every {k}th frame")
+
+
+def body_markers_channel(run: Run, p: ExportParameters, base_ns: int = 0) -> Channel | None:
+    """``/samara/markers_3d`` as one SceneUpdate: a sphere per marker at its body-frame position
+    (:func:`wing_body_points`) and the marker outline, in ``samara`` with ``frame_locked``, so
+    Foxglove moves them with ``/tf`` at the log rate; None without markers and a pose."""
+    from samara_cli.report.figures import marker_names
+
+    markers, pose = run.get("markers"), run.get("pose")
+    body = wing_body_points(run)
+    if markers is None or pose is None or body is None or "t" not in pose:
+        return None
+    names = marker_names(markers)
+    got = fx.pose_rows(pose)
+    if got is None or not len(got[0]) or len(names) != len(body):
+        return None
+    ns0 = int(got[1][0]) + int(base_ns)
+    colors = [MARKER_COLORS[i % len(MARKER_COLORS)] for i in range(len(names))]
+    spheres = sc.sphere_lists([pt[None, :] for pt in body], colors, p.marker_diameter_m)[0]
+    ent = sc.entity_json(ns0, fx.BODY, "markers", frame_locked=True,
+                         metadata={"what": "markers at their body-frame positions (median over frames), "
+                                           "moved by /tf", "names": ",".join(names)},
+                         spheres=f"[{spheres}]",
+                         lines="[" + sc.line_json(body, (0.85, 0.85, 0.85, 0.9), 2.0, loop=True) + "]")
+    return Channel("/samara/markers_3d", "foxglove.SceneUpdate", fx.schema_bytes("foxglove.SceneUpdate"),
+                   list_blocks([ns0], [sc.scene_update([ent])]), 1, ns0, ns0,
+                   "one message: body-frame markers locked to samara, moved by /tf (--measured-markers: "
+                   "measured positions every frame)")
 
 
 def wing_body_points(run: Run) -> np.ndarray | None:
@@ -469,9 +544,10 @@ def scene_channel(run: Run, p: ExportParameters, base_ns: int = 0,
 
 
 def _pose_blocks(ns: np.ndarray, xyz: np.ndarray, q: np.ndarray, which: int) -> Iterator[MessageBlock]:
-    """FrameTransform (``which`` 0) or PoseInFrame (1) messages, formatted a block at a time (bounded memory)."""
-    for a, b in fx.iter_blocks(len(ns)):
-        yield MessageBlock.from_list(ns[a:b], fx.pose_messages(ns[a:b], xyz[a:b], q[a:b])[which])
+    """FrameTransform (``which`` 0) or PoseInFrame (1) messages, formatted a block at a time (bounded
+    memory); only this channel's template is formatted."""
+    for a, b in fx.iter_blocks(len(ns), EXPORT_BLOCK_ROWS):
+        yield MessageBlock.from_buffer(ns[a:b], *fx.pose_texts(ns[a:b], xyz[a:b], q[a:b], which))
 
 
 def pose_scene_channels(pose: Table, p: ExportParameters, base_ns: int = 0) -> list[Channel]:
@@ -523,6 +599,28 @@ def model_channels(run: Run, base_ns: int = 0) -> list[Channel]:
     return out
 
 
+def model_fits_first(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """The model replay of a run folder from its trim table and model file alone, as entries for
+    :attr:`Run.cache` (empty when either is missing, unreadable or the replay fails: the full run
+    then computes it and says why). Done before :func:`samara_cli.runfolder.load_run` reads the
+    big tables, its working memory (~0.4 GB on a one-hour log) does not add to theirs."""
+    from samara_cli.artifacts import read_table
+    from samara_cli.errors import SamaraError
+    from samara_cli.report.figures_model import fit_series
+    from samara_cli.runfolder import TABLE_NAMES, artifact, find_artifact, read_json_object
+
+    trim_path, model_path = find_artifact(folder, "trim"), find_artifact(folder, "sysid")
+    if trim_path is None or model_path is None:
+        return {}
+    try:
+        small = Run(os.fspath(folder), stages=TABLE_NAMES, tables={artifact("trim").name: read_table(trim_path)},
+                    model=read_json_object(model_path))
+        fit_series(small)
+    except (SamaraError, OSError, ValueError):     # the full run computes it again and says why
+        return {}
+    return {k: v for k, v in small.cache.items() if not isinstance(v, Exception)}
+
+
 # -- the file -------------------------------------------------------------------------------------
 
 def channels(run: Run, p: ExportParameters, base_ns: int = 0, wing: np.ndarray | None = None) -> list[Channel]:
@@ -531,7 +629,8 @@ def channels(run: Run, p: ExportParameters, base_ns: int = 0, wing: np.ndarray |
     if pose is None:
         pose = run.get("kinematics")
     if markers is not None:
-        c = markers_channel(markers, p, base_ns)
+        c = None if p.measured_markers else body_markers_channel(run, p, base_ns)
+        c = markers_channel(markers, p, base_ns) if c is None else c
         if c is not None:
             out.append(c)
     if pose is not None and "t" in pose:
@@ -539,10 +638,11 @@ def channels(run: Run, p: ExportParameters, base_ns: int = 0, wing: np.ndarray |
     c = scene_channel(run, p, base_ns, wing)
     if c is not None:
         out.append(c)
+    cache = TextCache()
     for stage in run.table_names():
         t = run.get(stage)
         if t is not None:
-            out.append(signal_channel(f"/samara/{stage}", f"samara.{stage}", t, base_ns))
+            out.append(signal_channel(f"/samara/{stage}", f"samara.{stage}", t, base_ns, cache))
     out.extend(model_channels(run, base_ns))
     return out
 
@@ -574,7 +674,9 @@ def export_run(run: Run, path: str | os.PathLike, params: ExportParameters | Non
                          "note": c.note} for c in chans}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            w = McapWriter(f, library=f"samara {__version__}", level=1)   # zstd 1: ~2x faster than 3 on this JSON
+            # zstd 1: ~2x faster than 3 on this JSON; compressed on a worker thread while the next
+            # blocks are built (each channel on its own thread): the same bytes as one thread
+            w = McapWriter(f, library=f"samara {__version__}", level=1, threads=1)
             schemas: dict[tuple[str, bytes], int] = {}     # one record per distinct schema
             ids = []
             for c in chans:
@@ -582,7 +684,7 @@ def export_run(run: Run, path: str | os.PathLike, params: ExportParameters | Non
                 if key not in schemas:
                     schemas[key] = w.add_schema(c.schema_name, "jsonschema", c.schema)
                 ids.append(w.add_channel(c.topic, "json", schemas[key]))
-            write_streams(w, [(cid, c.blocks) for cid, c in zip(ids, chans, strict=True)])
+            write_streams(w, [(cid, c.blocks) for cid, c in zip(ids, chans, strict=True)], prefetch=True)
             for stage in run.table_names():
                 t = run.get(stage)
                 if t is not None:

@@ -290,13 +290,17 @@ def table2_section(run: Run) -> str:
             if e.se is not None and e.se_corrected is not None:
                 s += f" <small>(raw ± {e.se:.3g})</small>"
             return f'<span class="poor" title="poorly identified">{s} ?</span>' if e.poorly_identified else s
-        parts.append(table_html(["parameter", "equation error θ̂ ± s(θ̂)", "output error θ̂ ± s(θ̂)"],
+        ee_why = M.ee_uncalibrated(model)
+        ee_label = "equation error θ̂ ± s(θ̂) (uncalibrated)" if ee_why else "equation error θ̂ ± s(θ̂)"
+        parts.append(table_html(["parameter", ee_label, "output error θ̂ ± s(θ̂)"],
                                 [[pretty_name(n), cell(a), cell(b)] for n, a, b in rows2], {1, 2}))
         poor_note = (" ? = poorly identified: corrected s.e. over "
                      f"{100 * (M.poor_rel_se(model) or 0.0):.0f} % of the estimate."
                      if any(e is not None and e.poorly_identified for _, a, b in rows2 for e in (a, b)) else "")
         parts.append("<p><small>s(θ̂): standard error corrected for colored residuals (the raw, white-residual "
                      f"value in brackets).{poor_note}</small></p>")
+        if ee_why:
+            parts.append(f"<p><small>Equation-error s(θ̂) are uncalibrated: {esc(ee_why)}</small></p>")
     else:
         parts.append(note("model.json lists no parameter estimates."))
     states, _ = M.structure(model)

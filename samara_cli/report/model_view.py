@@ -161,6 +161,15 @@ def table2(model: ModelSource) -> list[Table2Row]:
     return [Table2Row(n, ee.get(n), oe.get(n)) for n in names if n in ee or n in oe]
 
 
+def ee_uncalibrated(model: ModelSource) -> str | None:
+    """Why the equation-error standard errors are not calibrated (model.json's
+    ``equation_error.calibration`` when ``calibrated`` is false), else None."""
+    res = result_of(model)
+    if res is None or res.ee.calibrated is not False:
+        return None
+    return res.ee.calibration or "not calibrated"
+
+
 def poor_rel_se(model: ModelSource) -> float | None:
     """The relative standard error above which a parameter is called poorly identified."""
     res = result_of(model)

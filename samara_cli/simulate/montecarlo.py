@@ -165,6 +165,8 @@ def simulate_and_identify(sample: str | Sample, seed: int, vehicle: Vehicle | No
         stage = "ingest..trim"
         tabs = stage_tables(flight, sample.spec.measurement.input_delay_s, veh, rec["times"])
         rec["n_revolutions"] = int(tabs["revolutions"].n_rows)
+        rec["revs_available"] = int(flight.truth["n_revolutions"])      # complete revolutions flown
+        rec["revs_trim"] = int(tabs["trim"].n_rows)
         stage = "sysid"
         t0 = time.perf_counter()
         doc = identify_trim(tabs["trim"], sample.name + ".trim.parquet")
@@ -179,6 +181,7 @@ def simulate_and_identify(sample: str | Sample, seed: int, vehicle: Vehicle | No
     rec["oe_iterations"] = doc.oe.solver.iterations if doc.oe is not None else None
     rec["oe_skipped"] = doc.oe_skipped
     rec["n_records"] = len(doc.data.records)
+    rec["revs_used"] = int(sum(r.n_raw for r in doc.data.records))     # trim rows inside sysid's records
     return rec
 
 
@@ -201,6 +204,17 @@ def truth_parameters(sample: str | Sample) -> dict[str, float]:
 
 
 # -- statistics -------------------------------------------------------------------------------
+
+def binomial_ci95(k: int, n: int) -> list[float]:
+    """Clopper–Pearson (exact) 95 % interval of a proportion ``k / n``."""
+    from scipy import stats
+
+    if n <= 0:
+        return [float("nan"), float("nan")]
+    lo = float(stats.beta.ppf(0.025, k, n - k + 1)) if k > 0 else 0.0
+    hi = float(stats.beta.ppf(0.975, k + 1, n - k)) if k < n else 1.0
+    return [lo, hi]
+
 
 def parameter_stats(est: np.ndarray, se: np.ndarray, sec: np.ndarray, truth: float) -> dict[str, Any]:
     """Monte Carlo figures of one parameter (finite runs only)."""
@@ -239,6 +253,7 @@ def parameter_stats(est: np.ndarray, se: np.ndarray, sec: np.ndarray, truth: flo
         # robust pairing for heavy tails: the typical run's s.e. against the robust spread
         "median_se_corrected_over_mad": float(np.median(sec)) / mad if mad > 0 else float("nan"),
         "within_2se_corrected": float(np.mean(np.abs(err) <= 2 * sec)),
+        "within_2se_corrected_ci95": binomial_ci95(int(np.sum(np.abs(err) <= 2 * sec)), n),
         "within_2se_conventional": float(np.mean(np.abs(err) <= 2 * se)),
         "within_2se_corrected_of_mean": float(np.mean(np.abs(est - est.mean()) <= 2 * sec)),
         "mean_abs_z": float(np.mean(np.abs(z))), "sd_z": float(z.std(ddof=1)),
@@ -258,6 +273,34 @@ def summarise_method(records: list[dict[str, Any]], key: str, truth: dict[str, f
         s["well_excited"] = bool(s.get("n", 0) >= 3 and s["median_rel_se"] <= POOR_REL_SE)
         out[name] = s
     return out
+
+
+def revolution_use(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Revolutions used by sysid (trim rows inside its records) over the complete revolutions
+    flown (the simulator's count), over the runs that identified: mean, min and the counts."""
+    rows = [(r["revs_used"], r["revs_available"], r.get("revs_trim")) for r in records
+            if r.get("revs_used") is not None and r.get("revs_available")]
+    if not rows:
+        return {"n": 0}
+    used = np.array([u for u, _, _ in rows], dtype=np.float64)
+    avail = np.array([a for _, a, _ in rows], dtype=np.float64)
+    frac = used / avail
+    return {"n": len(rows), "available_mean": float(avail.mean()), "used_mean": float(used.mean()),
+            "trim_rows_mean": float(np.mean([t for _, _, t in rows if t is not None])),
+            "used_fraction_mean": float(frac.mean()), "used_fraction_min": float(frac.min()),
+            "runs_below_90pct": int(np.sum(frac < 0.9))}
+
+
+def pooled_coverage(stats_: dict[str, dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    """Coverage of ±2 corrected s.e. pooled over the parameters ``names`` (every run × parameter
+    a trial) with its Clopper–Pearson 95 % interval. The trials of one run are correlated (one
+    noise draw), so the interval is narrower than an exact one would be: read it as a lower bound
+    on the uncertainty."""
+    ok = [stats_[k] for k in names if stats_.get(k, {}).get("n", 0) >= 3]
+    n = int(sum(s["n"] for s in ok))
+    k = int(round(sum(s["within_2se_corrected"] * s["n"] for s in ok)))
+    return {"parameters": len(ok), "trials": n, "within": k, "coverage": k / n if n else None,
+            "ci95": binomial_ci95(k, n)}
 
 
 # -- the Monte Carlo --------------------------------------------------------------------------
@@ -290,10 +333,12 @@ def monte_carlo_spec(sample: str | Sample, n_flights: int, sample_index: int = 0
                  "duration_s": sample.spec.total_s, "spin_hz": sample.spec.omega0_rad_s / (2 * math.pi)},
         "wall_s": round(wall, 2), "s_per_flight": round(wall / max(n_flights, 1), 4),
         "stage_mean_s": {k: (round(v, 5) if v is not None else None) for k, v in stage_t.items()},
+        "revolutions": revolution_use(ok),
         "output_error": summarise_method(records, "oe", truth),
         "equation_error": summarise_method(records, "ee", truth),
     }
     if keep_flights:
         out["flights_raw"] = [{k: r.get(k) for k in ("seed", "ok", "error", "oe_converged", "oe_iterations",
-                                                      "n_revolutions", "oe", "ee") if k in r} for r in records]
+                                                      "n_revolutions", "revs_available", "revs_trim", "revs_used", "oe", "ee")
+                               if k in r} for r in records]
     return out

@@ -156,3 +156,33 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+# -- the end-to-end Monte Carlo at realistic manoeuvre sizes (issue 14) ------------------------
+
+#: 1 % of marker samples lost in bursts: per marker, 50 ms bursts at 0.2 /s (0.2 × 0.05 = 0.01)
+BURST_1PCT = Measurement(noise_m=2e-4, burst_rate_hz=0.2, burst_mean_s=0.05)
+
+
+def _realistic(name: str, spin_hz: float, input: str, amplitude_deg: float, manoeuvre_s: float,
+               pulse_s: float | None, dropouts: bool) -> Sample:
+    m = BURST_1PCT if dropouts else Measurement(noise_m=2e-4)
+    spec = _spec(spin_hz, turn="left", spin="ccw", input=input, amplitude_rad=math.radians(amplitude_deg),
+                 pulse_s=pulse_s, manoeuvre_s=manoeuvre_s, loop="stabilised", seed=1, measurement=m)
+    what = f"{amplitude_deg:g}° {input}, stabilising loop logged, " + ("1 % burst dropouts" if dropouts
+                                                                      else "marker noise only")
+    return Sample(name + ("_dropouts" if dropouts else ""), "motive", ".csv", spec, {}, what)
+
+
+#: Monte Carlo cases (not written as sample logs): 1–3° collective manoeuvres of a real flight
+#: test with the logged stabilising LQR loop (``--loop stabilised``), each with marker noise only
+#: and with 1 % burst dropouts. ``benchmarks/bench_e2e.py --cases realistic`` runs them.
+REALISTIC: tuple[Sample, ...] = tuple(
+    _realistic(name, hz, inp, amp, man, pulse, drop)
+    for name, hz, inp, amp, man, pulse in (
+        ("real_doublet_2deg", 8.0, "doublet", 2.0, 3.0, 0.5),
+        ("real_3211_1.5deg", 9.0, "3211", 1.5, 3.0, 0.3),
+        ("real_multisine_1deg", 10.0, "multisine", 1.0, 6.0, None),
+        ("real_step_3deg", 7.0, "step", 3.0, 3.0, None),
+    )
+    for drop in (False, True))

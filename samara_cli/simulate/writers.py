@@ -43,6 +43,7 @@ from __future__ import annotations
 import json
 import os
 import zlib
+from typing import Any
 
 import numpy as np
 
@@ -434,6 +435,42 @@ def write_inputs_csv(t_s: np.ndarray, theta0_rad: np.ndarray, path: str | os.Pat
     v = np.degrees(theta0_rad) if unit == "deg" else np.asarray(theta0_rad, dtype=np.float64)
     body = _text_table([np.asarray(t_s, dtype=np.float64), v], ["%.6f", "%.10f"], ",", "\n")
     _write_text(path, f"t,theta0_{unit}\n" + body)
+
+
+def motor_pct(theta0_rad: np.ndarray, offset_pct: float, gain_pct_per_deg: float, trim_theta0_rad: float) -> np.ndarray:
+    """The motor command a flight computer logs for θ0: ``OFFSET + GAIN·(θ0 − θ0_trim)``, % (GAIN in %/deg)."""
+    return offset_pct + gain_pct_per_deg * np.degrees(np.asarray(theta0_rad, dtype=np.float64) - trim_theta0_rad)
+
+
+def write_motor_csv(t_s: np.ndarray, theta0_rad: np.ndarray, offset_pct: float, gain_pct_per_deg: float,
+                    trim_theta0_rad: float, path: str | os.PathLike) -> None:
+    """A motor-command input log instead of θ0: CSV ``t,motor_pct`` (:func:`motor_pct`), LF."""
+    v = motor_pct(theta0_rad, offset_pct, gain_pct_per_deg, trim_theta0_rad)
+    body = _text_table([np.asarray(t_s, dtype=np.float64), v], ["%.6f", "%.10f"], ",", "\n")
+    _write_text(path, "t,motor_pct\n" + body)
+
+
+def with_motor_command(flight: Any, offset_pct: float, gain_pct_per_deg: float) -> Any:
+    """The flight with its truth saying the input log holds a motor command: the column, the map
+    to θ0, and the model's B for the motor input (B_θ0 · dθ0/dmotor, rad per %)."""
+    import dataclasses
+
+    truth = dict(flight.truth)
+    rad_per_pct = float(np.radians(1.0 / gain_pct_per_deg))
+    truth["motor_command"] = {
+        "column": "motor_pct", "unit": "%", "offset_pct": offset_pct, "gain_pct_per_deg": gain_pct_per_deg,
+        "definition": "motor_pct = offset_pct + gain_pct_per_deg * (theta0 - theta0_trim) [deg]; the actuator "
+                      "turns it into theta0, so d_motor_pct = d_theta0 / rad_per_pct",
+        "rad_per_pct": rad_per_pct,
+        "B_motor": {k: float(v) * rad_per_pct for k, v in _b_column(truth).items()},
+    }
+    return dataclasses.replace(flight, truth=truth)
+
+
+def _b_column(truth: dict[str, Any]) -> dict[str, float]:
+    """The truth model's θ0 column of B by parameter name (X_theta0, ...)."""
+    params = truth.get("model", {}).get("parameters", {})
+    return {k: float(v) for k, v in params.items() if k.endswith("_theta0")}
 
 
 def write_truth_json(flight, path: str | os.PathLike, *, frames: bool = False) -> None:

@@ -34,6 +34,16 @@ from samara_cli.sysid.statespace import Structure
 
 FloatArray = npt.NDArray[np.float64]
 
+#: why the equation-error standard errors of a state model are flagged uncalibrated (model.json's
+#: ``equation_error.calibration``; measured by benchmarks/bench_e2e.py, results_e2e.json)
+EE_UNCALIBRATED = (
+    "errors-in-variables: the regressors are the measured per-revolution states (noisy) and the "
+    "left side a smoothed derivative of them, while least squares treats the regressors as exact; "
+    "the estimates are biased toward zero and their s.e. do not cover it. Measured by the "
+    "end-to-end Monte Carlo (benchmarks/bench_e2e.py): 33-73 % of the estimates within ±2 "
+    "corrected s.e. on the sample flights, 39-71 % at 1-3 deg manoeuvres (95 % expected). "
+    "Use the output-error bounds.")
+
 #: the colored-residual correction of equation error
 EE_COLORED_METHOD = ("Morelli's double sum over the residual autocorrelation at all lags, within records "
                      "(Klein & Morelli §5.5; SIDPAC m_colores), by FFT")

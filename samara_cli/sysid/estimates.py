@@ -294,9 +294,15 @@ class MethodResult:
 
 @dataclass(frozen=True)
 class EquationErrorResult(MethodResult):
-    """Equation error: also the statistics of every equation (with its per-record biases)."""
+    """Equation error: also the statistics of every equation (with its per-record biases).
+
+    ``calibrated``: whether the standard errors were shown by Monte Carlo to cover the truth as
+    stated (False: they do not, ``calibration`` says why and what was measured; None: not
+    measured for this kind of model). Optional, additive: older files read as None."""
 
     equations: dict[str, EquationStats]
+    calibrated: bool | None = None
+    calibration: str | None = None
 
     def state_biases(self, states: tuple[str, ...], records: tuple[str, ...]) -> npt.NDArray[np.float64]:
         """Equation biases (R, n) of the state equations, records × states."""

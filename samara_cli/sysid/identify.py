@@ -29,6 +29,7 @@ import numpy.typing as npt
 from samara_cli.errors import IdentificationError
 from samara_cli.sysid.assemble import (
     EE_COLORED_METHOD,
+    EE_UNCALIBRATED,
     Measurement,
     analysis,
     bias_entry,
@@ -385,7 +386,7 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
     model = model or default_model()
     params = params or SysidParameters()
     prep = prepare_records(tables, model, params.dt_s, params.max_gap, params.min_record_samples,
-                           params.derivative, params.fourier_cutoff_hz, names)
+                           params.derivative, params.fourier_cutoff_hz, names, bridge=params.bridge_revolutions)
     records = prep.records
     warnings = list(prep.warnings)
     dt = prep.info.dt_s
@@ -402,6 +403,7 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
     if est_model.is_state_space:
         sim = simulation_setup(records, est_model, params, dt, ee)
         ee_result = equation_error_analysis(records, est_model, params, dt, ee, sim)
+        ee_result = replace(ee_result, calibrated=False, calibration=EE_UNCALIBRATED)
         oe = output_error_step(records, est_model, params, dt, ee, sim, warnings)
         simulation = Simulation(input_hold=sim.meas.hold, equation_error_segment_samples=sim.segment_ee,
                                 response_horizon_s=sim.horizon)

@@ -45,6 +45,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
+from samara_cli.sysid.oe_steps import SensitivityNodes, StepMatrices, sensitivity_nodes, step_matrices
 from samara_cli.sysid.statespace import HOLD_OFFSETS, Discrete, Structure, discretize, input_taps
 
 FloatArray = npt.NDArray[np.float64]
@@ -75,10 +76,9 @@ class Sensitivities:
     ----------
     Jg : ndarray (L, S, q, Kg)
         To the global parameters, position-major, zero on masked samples.
-    Jl : ndarray (L, q, n_l)
-        To a segment's local parameters (initial state: C Φⁱ, or C Φ̄ Φⁱ for averaged data;
-        then the offsets of the differenced outputs), the same for every segment (apply the
-        mask).
+    Jl : ndarray (L, S, q, n_l)
+        To each segment's local parameters (initial state: C Φⁱ, or C Φ̄ Φⁱ for averaged data;
+        then the offsets of the differenced outputs; apply the mask).
     """
 
     Jg: FloatingArray
@@ -156,7 +156,7 @@ class SegmentProblem:
         U = np.zeros((S, L, m))
         Z = np.zeros((S, L, q))
         mask = np.zeros((S, L), dtype=bool)
-        delta = np.zeros((S, L))
+        dur = np.full((S, L), float(dt))
         # taps[i, s]: inputs driving the step i-1 -> i; with averages also ctaps[i, s], the
         # inputs of interval i (ctaps[i-1] = taps[i])
         taps = np.zeros((S, L, J * m))
@@ -169,16 +169,25 @@ class SegmentProblem:
             taps[s, 1:b - a] = rows[r][a:b - 1]
             if self.average:
                 ctaps[s, :b - a] = rows[r][a:b]
-                dur = durations[r] if durations is not None else None
-                if dur is not None:
-                    delta[s, :b - a] = np.asarray(dur[a:b], dtype=float) / self.dt - 1.0
+                dr = durations[r] if durations is not None else None
+                if dr is not None:
+                    dur[s, :b - a] = np.asarray(dr[a:b], dtype=float)
         tm: Callable[[npt.NDArray[Any]], npt.NDArray[Any]] = \
             lambda A: np.ascontiguousarray(np.swapaxes(A, 0, 1))   # noqa: E731 (position-major)
         self.U, self.Z, self.m, self.taps = tm(U), tm(Z), tm(mask), tm(taps)
         #: inputs of interval i, (L, S, J·m) (averaged data; empty otherwise)
         self.ctaps: FloatArray = tm(ctaps)
-        self.delta = tm(delta)
-        self.stretch = self.average and bool(np.any(np.abs(delta) > 1e-9))
+        #: every interval's own length, s (L, S) (averaged data; dt on padding)
+        self.dur = tm(dur)
+        self.stretch = self.average and bool(np.any(np.abs(dur / self.dt - 1.0) > 1e-12))
+        #: the distinct interval lengths and each interval's index into them (``stretch``)
+        self.dur_values, inv = np.unique(self.dur, return_inverse=True)
+        self.dur_index = inv.reshape(self.dur.shape)
+        self._steps_cache: tuple[bytes, StepMatrices] | None = None
+        #: sensitivities of unequal intervals: nodes of interval length, each interval's lower
+        #: node and its fraction of the way to the next (:meth:`binned`)
+        self.node_values, self.node_index, self.node_frac = sensitivity_nodes(self.dur_values, self.dur_index)
+        self._bins_cache: tuple[bytes, SensitivityNodes] | None = None
         self.length = np.array([b - a for _, a, b in self.segments])
         self.v = np.arange(L)[:, None] < self.length[None, :]           # (L, S) inside the segment
         self.mf = self.m.astype(float)
@@ -242,13 +251,16 @@ class SegmentProblem:
 
     def _running(self, Y: npt.NDArray[F]) -> npt.NDArray[F]:
         """Whitened form of position-major outputs (L, S, q, ...): the differenced outputs
-        replaced by dt × their running sum over each segment (padding excluded)."""
+        replaced by dt × their running sum over each segment's observed samples (padding and
+        unobserved samples excluded: a missing revolution's output is not data, so it adds no
+        term; the sum after it then carries that sample's unknown error difference, a zero-mean
+        offset, instead of the interpolation error of an invented measurement)."""
         if not self.nd:
             return Y
         out = Y.copy()
-        v = self.v.reshape(self.v.shape + (1,) * (Y.ndim - 2))
+        m = self.m.reshape(self.m.shape + (1,) * (Y.ndim - 2))     # (unobserved samples: no term)
         with np.errstate(over="ignore", invalid="ignore"):
-            out[:, :, self.idiff] = self.dt * np.cumsum(np.where(v, Y[:, :, self.idiff], 0.0), axis=0)
+            out[:, :, self.idiff] = self.dt * np.cumsum(np.where(m, Y[:, :, self.idiff], 0.0), axis=0)
         return out
 
     # -- simulation -----------------------------------------------------------------------
@@ -267,7 +279,7 @@ class SegmentProblem:
         th, b, c = self.unpack(g)
         A, B, C, D = self.st.matrices(th)
         d = discretize(A, B, self.dt, self.st.dA if jac else None, self.st.dB if jac else None, hold=self.hold,
-                       average=self.average, step_derivative=self.stretch)
+                       average=self.average)
         return d, b, c, C, D
 
     @overload
@@ -287,16 +299,17 @@ class SegmentProblem:
         ``jac`` the :class:`Sensitivities`. ``loc`` (S, n_l), or initial states (S, n).
         Overflowing simulations give inf/NaN (not raised).
 
-        Intervals of unequal length (``durations``): interval i lasts dt (1 + δᵢ), and every
-        transition and interval mean is corrected to first order in δ, x(i+1) += δᵢ dt
-        (Φ_T x(i) + G_T u + G1_T b) and likewise the mean (the derivatives with respect to
-        the step length from :func:`~samara_cli.sysid.statespace.discretize`; |δ| ~ 1 %, so
-        the neglected terms are ~1e-4). With ``precise=False`` the sensitivities to the
+        Intervals of unequal length (``durations``): every interval is discretised exactly over
+        its own length Tᵢ (one matrix exponential per distinct length, batched,
+        :func:`step_matrices`; the input polynomial of the hold stretched with the interval),
+        whatever the spread of the lengths. Their sensitivities propagate with the same Φ(Tᵢ);
+        the parameter directions of the discretisation are computed at every distinct length
+        when there are at most :data:`~samara_cli.sysid.oe_steps.SENSITIVITY_MAX_NODES`, else at nodes 1 % apart and
+        interpolated linearly (relative error ~1e-5; the residuals, hence the optimum, are
+        exact either way). With ``precise=False`` the sensitivities to the
         global parameters are computed in single precision (relative error ~1e-7: a step
         direction changed by far less than the 1e-3 standard deviations of the convergence
-        test; the final bounds use double precision). The sensitivities are those of the equal-interval
-        model (the δ terms change them by O(δ), which moves the converged estimate by O(δ)
-        of a standard error, not the residuals)."""
+        test; the final bounds use double precision)."""
         st = self.st
         n, m, S, L = st.n, st.m, self.S, self.L
         loc = np.asarray(loc, dtype=float)
@@ -305,34 +318,21 @@ class SegmentProblem:
         d, b, c, C, D = self._discrete(g, jac)
         J = len(d.offsets)
         with np.errstate(over="ignore", invalid="ignore"):
-            E = _thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
-            E[1:] += (b @ d.G1.T)[self.rec][None]
-            E *= self.v[..., None]
             x0 = loc[:, :n] if self.x0_fixed is None else self.x0_fixed[self.rec]
-            X = self._recursion(d.Phi, x0, E)                              # (L, S, n)
-            if self.stretch:            # unequal intervals: first-order correction in δ
-                # (discretised with step_derivative, average: these are set)
-                assert d.Phi_T is not None and d.G_T is not None and d.G1_T is not None
-                assert d.Phib_T is not None and d.Gb_T is not None and d.G1b_T is not None
-                bT = (b @ d.G1_T.T)[self.rec]
-                GT = np.transpose(d.G_T, (0, 2, 1)).reshape(J * m, n)
-                dE = np.zeros_like(E)
-                dE[1:] = (X[:-1].reshape(-1, n) @ d.Phi_T.T + _thin(self.ctaps[:-1].reshape(-1, J * m), GT)).reshape(L - 1, S, n)
-                dE[1:] += bT[None]
-                dE[1:] *= (self.dt * self.delta[:-1] * self.v[:-1])[..., None]     # interval i-1 -> boundary i
-                mean_T = ((X.reshape(L * S, n) @ d.Phib_T.T
-                           + _thin(self.ctaps.reshape(L * S, J * m), np.transpose(d.Gb_T, (0, 2, 1)).reshape(J * m, n)))
-                          .reshape(L, S, n) + (b @ d.G1b_T.T)[self.rec][None]) * (self.dt * self.delta)[..., None]
-                X = X + self._recursion(d.Phi, np.zeros((S, n)), dE)
-            if self.average:
-                assert d.Phib is not None and d.Gb is not None and d.G1b is not None   # (discretised with average)
-                Gb = np.transpose(d.Gb, (0, 2, 1)).reshape(J * m, n)
-                Xm = (X.reshape(L * S, n) @ d.Phib.T + _thin(self.ctaps.reshape(L * S, J * m), Gb)).reshape(L, S, n)
-                Xm += (b @ d.G1b.T)[self.rec][None]
-                if self.stretch:
-                    Xm += mean_T
+            if self.stretch:            # intervals of unequal length: each with its own matrices
+                X, Xm = self._simulate_steps(g, b, x0)
             else:
-                Xm = X
+                E = _thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
+                E[1:] += (b @ d.G1.T)[self.rec][None]
+                E *= self.v[..., None]
+                X = self._recursion(d.Phi, x0, E)                              # (L, S, n)
+                if self.average:
+                    assert d.Phib is not None and d.Gb is not None and d.G1b is not None   # (discretised with average)
+                    Gb = np.transpose(d.Gb, (0, 2, 1)).reshape(J * m, n)
+                    Xm = (X.reshape(L * S, n) @ d.Phib.T + _thin(self.ctaps.reshape(L * S, J * m), Gb)).reshape(L, S, n)
+                    Xm += (b @ d.G1b.T)[self.rec][None]
+                else:
+                    Xm = X
             Y = (Xm.reshape(L * S, n) @ C.T + _thin(self.U.reshape(L * S, m), D.T)).reshape(L, S, -1)
             Y += c[self.rec][None]
             Yt = self._running(Y)
@@ -343,9 +343,71 @@ class SegmentProblem:
         if not jac:
             return out
         with np.errstate(over="ignore", invalid="ignore"):
-            sens = Sensitivities(self._global_jacobian(d, X, Xm, b, C, np.float64 if precise else np.float32),
-                                 self.local_jacobian(d, C))
+            sm = self.steps(g) if self.stretch else None
+            bins = (sm, self.binned(g)) if sm is not None else None
+            sens = Sensitivities(self._global_jacobian(d, X, Xm, b, C, np.float64 if precise else np.float32, bins),
+                                 self.local_jacobian(d, C, sm))
         return (*out, sens)
+
+    def steps(self, g: FloatArray) -> StepMatrices:
+        """The discretisation over every distinct interval length at the structural
+        parameters of g (:func:`step_matrices`; the last one is kept)."""
+        th = g[:self.K]
+        key = np.ascontiguousarray(th, dtype=float).tobytes()
+        if self._steps_cache is not None and self._steps_cache[0] == key:
+            return self._steps_cache[1]
+        A, B, _, _ = self.st.matrices(th)
+        sm = step_matrices(A, B, self.dur_values, self.hold, self.average)
+        self._steps_cache = (key, sm)
+        return sm
+
+    def binned(self, g: FloatArray) -> SensitivityNodes:
+        """The parameter directions of the discretisation at nodes of interval length (every
+        distinct length when there are few, else a geometric grid :data:`SENSITIVITY_NODE_RTOL`
+        apart, interpolated linearly in between: relative error ~(rtol/2)²/2); the last one is
+        kept."""
+        th = g[:self.K]
+        key = np.ascontiguousarray(th, dtype=float).tobytes()
+        if self._bins_cache is not None and self._bins_cache[0] == key:
+            return self._bins_cache[1]
+        st = self.st
+        A, B, _, _ = st.matrices(th)
+        ds = [discretize(A, B, float(T), st.dA, st.dB, hold=self.hold, average=self.average) for T in self.node_values]
+
+        def stack(name: str, fn: Callable[[FloatArray], FloatArray]) -> FloatArray:
+            return np.array([fn(getattr(d, name)) for d in ds])
+
+        avg = self.average
+        out = SensitivityNodes(index=self.node_index, frac=self.node_frac, dPhi=stack("dPhi", _dirs), dG=stack("dG", _tap_dirs),
+                      dG1=stack("dG1", _dirs), dPhib=stack("dPhib", _dirs) if avg else None,
+                      dGb=stack("dGb", _tap_dirs) if avg else None, dG1b=stack("dG1b", _dirs) if avg else None)
+        self._bins_cache = (key, out)
+        return out
+
+    def _simulate_steps(self, g: FloatArray, b: FloatArray, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """States at the interval starts X and interval means Xm (L, S, n) with every interval
+        discretised over its own length (exact: one matrix exponential per distinct length,
+        batched, :meth:`steps`), x(i) = Φ(Tᵢ₋₁) x(i−1) + G(Tᵢ₋₁) taps(i) + G1(Tᵢ₋₁) b."""
+        n, L, S = self.st.n, self.L, self.S
+        sm = self.steps(g)
+        idx = self.dur_index                                              # (L, S)
+        bb = b[self.rec]                                                  # (S, n)
+        E = np.zeros((L, S, n))
+        E[1:] = np.einsum("lsnk,lsk->lsn", sm.G[idx[:-1]], self.taps[1:], optimize=True)
+        E[1:] += np.einsum("lsnk,sk->lsn", sm.G1[idx[:-1]], bb, optimize=True)
+        E *= self.v[..., None]
+        PhiI = sm.Phi[idx]                                                # (L, S, n, n)
+        X = np.empty((L, S, n))
+        X[0] = x0
+        for i in range(1, L):      # over positions within a segment; all segments at once
+            X[i] = np.einsum("snk,sk->sn", PhiI[i - 1], X[i - 1]) + E[i]
+        if not self.average:
+            return X, X
+        assert sm.Phib is not None and sm.Gb is not None and sm.G1b is not None
+        Xm = (np.einsum("lsnk,lsk->lsn", sm.Phib[idx], X, optimize=True)
+              + np.einsum("lsnk,lsk->lsn", sm.Gb[idx], self.ctaps, optimize=True)
+              + np.einsum("lsnk,sk->lsn", sm.G1b[idx], bb, optimize=True))
+        return X, Xm
 
     def _powers(self, Phi: FloatArray) -> FloatArray:
         """Φ^i, i = 0..L−1, (L, n, n)."""
@@ -356,21 +418,38 @@ class SegmentProblem:
             Pw[i] = Phi @ Pw[i - 1]
         return Pw
 
-    def local_jacobian(self, d: Discrete, C: FloatArray) -> FloatArray:
-        """Sensitivities of the (whitened-form) outputs to a segment's local parameters,
-        (L, q, n_l), the same for every segment: C Φⁱ (C Φ̄ Φⁱ for averages), running sums
-        for the differenced outputs, then a unit column per differenced-output offset."""
+    def local_jacobian(self, d: Discrete, C: FloatArray, steps: StepMatrices | None = None) -> FloatArray:
+        """Sensitivities of the (whitened-form) outputs to each segment's local parameters,
+        (L, S, q, n_l): C Φⁱ (C Φ̄ Φⁱ for averages, Φ over the nominal dt), running sums over
+        the segment's observed samples for the differenced outputs, then a unit column per
+        differenced-output offset."""
         n = self.st.n
-        Jl = np.zeros((self.L, self.st.q, self.nl))
-        if self.average:
-            assert d.Phib is not None          # (discretised with average)
-            C = C @ d.Phib
-        if self.x0_fixed is None:            # (fixed initial states: no sensitivity)
-            Jl[..., :n] = np.einsum("an,lnk->lak", C, self._powers(d.Phi))
+        if steps is not None:                # unequal intervals: C Φ̄(Tᵢ) Φ(Tᵢ₋₁)···Φ(T₀) per segment
+            out = np.zeros((self.L, self.S, self.st.q, self.nl))
+            if self.x0_fixed is None:
+                di = self.dur_index
+                Pw = np.empty((self.L, self.S, n, n))
+                Pw[0] = np.eye(n)
+                for i in range(1, self.L):   # over positions within a segment
+                    Pw[i] = np.matmul(steps.Phi[di[i - 1]], Pw[i - 1])
+                if self.average:
+                    assert steps.Phib is not None
+                    Pw = np.matmul(steps.Phib[di], Pw)
+                out[..., :n] = np.einsum("an,lsnk->lsak", C, Pw)
+        else:
+            Jl = np.zeros((self.L, self.st.q, self.nl))
+            if self.average:
+                assert d.Phib is not None          # (discretised with average)
+                C = C @ d.Phib
+            if self.x0_fixed is None:            # (fixed initial states: no sensitivity)
+                Jl[..., :n] = np.einsum("an,lnk->lak", C, self._powers(d.Phi))
+            out = np.repeat(Jl[:, None], self.S, axis=1)
         if self.nd:
-            Jl[:, self.idiff, :n] = self.dt * np.cumsum(Jl[:, self.idiff, :n], axis=0)
-            Jl[:, self.idiff, n + np.arange(self.nd)] = 1.0
-        return Jl
+            # running sums over each segment's observed samples (:meth:`_running`)
+            blk = out[:, :, self.idiff, :n] * self.m[:, :, None, None]
+            out[:, :, self.idiff, :n] = self.dt * np.cumsum(blk, axis=0)
+            out[:, :, self.idiff, n + np.arange(self.nd)] = 1.0
+        return out
 
     def refine_locals(self, g: FloatArray, loc: FloatArray, V: FloatArray, N: int, concentrated: bool, full: bool,
                       floor: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -382,21 +461,68 @@ class SegmentProblem:
         st = self.st
         d, _, _, C, _ = self._discrete(g, False)
         R = noise_covariance(V, N, full, floor)
-        Jl = self.local_jacobian(d, C)
+        Jl = self.local_jacobian(d, C, self.steps(g) if self.stretch else None)
         w = whitening(R)
-        Jw = np.einsum("ab,lbn->lan", w, Jl)
+        Jw = np.einsum("ab,lsbn->lsan", w, Jl)
         Vw = np.swapaxes(V, 0, 1).reshape(-1, st.q) @ w.T                   # (L·S, q)
-        Mll = (self.mf.T @ np.einsum("lan,lak->lnk", Jw, Jw).reshape(self.L, -1)).reshape(self.S, self.nl, self.nl)
-        glq = np.einsum("lan,lsa->sna", Jw, Vw.reshape(self.L, self.S, st.q))
+        Mll = np.einsum("lsan,lsak,ls->snk", Jw, Jw, self.mf, optimize=True)
+        glq = np.einsum("lsan,lsa->sna", Jw, Vw.reshape(self.L, self.S, st.q))
         _, dl = lm_step(np.zeros((0, 0)), np.zeros((self.S, 0, self.nl)), Mll, np.zeros((0, st.q)), glq, 0.0,
                         N, concentrated)
-        return loc + dl, V - np.einsum("laj,sj->sla", Jl, dl) * self.mask[..., None]
+        return loc + dl, V - np.einsum("lsaj,sj->sla", Jl, dl) * self.mask[..., None]
+
+    def _state_sensitivities_binned(self, sm: StepMatrices, bn: SensitivityNodes, X: FloatArray, b: FloatArray) -> FloatArray:
+        """Intervals of unequal length: the sensitivities of the states (interval means for
+        averaged data) to the structural parameters, (L, S, K·n): propagated with every
+        interval's own Φ (:meth:`steps`), driven by the parameter directions of its bin of
+        lengths (:meth:`binned`)."""
+        n, K, S, L = self.st.n, self.K, self.S, self.L
+        di = self.dur_index
+        bb = b[self.rec]
+        ES = np.zeros((L, S, K * n))
+        head = slice(0, L - 1)
+        ES[1:] = (np.einsum("lsn,lsnk->lsk", X[:-1], bn.at(bn.dPhi, head), optimize=True)
+                  + np.einsum("lsj,lsjk->lsk", self.taps[1:], bn.at(bn.dG, head), optimize=True)
+                  + np.einsum("sn,lsnk->lsk", bb, bn.at(bn.dG1, head), optimize=True))
+        ES *= self.v[..., None]
+        PhiT = np.swapaxes(sm.Phi, 1, 2)[di]                               # (L, S, n, n)
+        XS = np.zeros((L, S, K, n))
+        ES4 = ES.reshape(L, S, K, n)
+        for i in range(1, L):      # over positions within a segment
+            XS[i] = np.matmul(XS[i - 1], PhiT[i - 1]) + ES4[i]
+        if not self.average:
+            return XS.reshape(L, S, K * n)
+        assert sm.Phib is not None and bn.dPhib is not None and bn.dGb is not None and bn.dG1b is not None
+        XSm = np.matmul(XS, np.swapaxes(sm.Phib, 1, 2)[di]).reshape(L, S, K * n)
+        XSm += np.einsum("lsn,lsnk->lsk", X, bn.at(bn.dPhib), optimize=True)
+        XSm += np.einsum("lsj,lsjk->lsk", self.ctaps, bn.at(bn.dGb), optimize=True)
+        XSm += np.einsum("sn,lsnk->lsk", bb, bn.at(bn.dG1b), optimize=True)
+        out: FloatArray = XSm
+        return out
+
+    def _bias_response_steps(self, sm: StepMatrices, C: FloatArray) -> FloatArray:
+        """Unequal intervals: the output response to unit constant biases per segment,
+        (L, S, q, n_b), every interval with its own matrices."""
+        L, S, n = self.L, self.S, self.st.n
+        di = self.dur_index
+        ib = list(self.st.bias_states)
+        G1 = sm.G1[:, :, ib]
+        XB = np.zeros((L, S, n, len(ib)))
+        for i in range(1, L):      # over positions within a segment
+            XB[i] = np.matmul(sm.Phi[di[i - 1]], XB[i - 1]) + G1[di[i - 1]]
+        if self.average:
+            assert sm.Phib is not None and sm.G1b is not None
+            XB = np.matmul(sm.Phib[di], XB) + sm.G1b[:, :, ib][di]
+        out: FloatArray = np.einsum("an,lsnk->lsak", C, XB)
+        return out
 
     def _global_jacobian(self, d: Discrete, X: FloatArray, Xm: FloatArray, b: FloatArray, C: FloatArray,
-                         dtype: type[np.floating[Any]] = np.float64) -> FloatingArray:
+                         dtype: type[np.floating[Any]] = np.float64,
+                         bins: tuple[StepMatrices, SensitivityNodes] | None = None) -> FloatingArray:
         """Jg (L, S, q, Kg) in the whitened form from position-major states X, Xm (L, S, n),
         computed in ``dtype`` (float32 halves the memory traffic of these, the largest arrays:
-        ample for a Gauss–Newton direction, see :meth:`simulate`)."""
+        ample for a Gauss–Newton direction, see :meth:`simulate`); with ``bins``, every interval
+        with the matrices of its bin of lengths (unequal intervals)."""
         st = self.st
         n, q, m, K, S, L = st.n, st.q, st.m, self.K, self.S, self.L
         J = len(d.offsets)
@@ -408,24 +534,27 @@ class SegmentProblem:
         # discretised with the directions (and with average, their step means)
         assert d.dPhi is not None and d.dG is not None and d.dG1 is not None
         Xf = f(X)
-        # structural drives into sample i: dPhi_k x(i-1) + dG_k taps(i) + dG1_k b, (L, S, K·n)
-        ES: FloatingArray = np.empty((L, S, K * n), dtype=dtype)
-        ES[0] = 0.0
-        ES[1:] = (Xf[:-1].reshape(-1, n) @ f(_dirs(d.dPhi))).reshape(L - 1, S, K * n)
-        ES[1:] += _thin(f(self.taps[1:].reshape(-1, J * m)), f(_tap_dirs(d.dG))).reshape(L - 1, S, K * n)
-        ES[1:] += f(b @ _dirs(d.dG1))[self.rec][None]
-        XS = self._recursion(f(d.Phi), np.zeros((S * K, n), dtype), ES.reshape(L, S * K, n))   # (L, S·K, n)
         XSm: FloatingArray
         JS: FloatingArray
-        if self.average:   # interval means: Phib XS + dPhib x + dGb ctaps + dG1b b
-            assert d.Phib is not None and d.dPhib is not None and d.dGb is not None and d.dG1b is not None
-            XSm = (XS.reshape(-1, n) @ f(d.Phib.T)).reshape(LS, K * n)
-            XSm += Xf.reshape(LS, n) @ f(_dirs(d.dPhib))
-            XSm += _thin(f(self.ctaps.reshape(LS, J * m)), f(_tap_dirs(d.dGb)))
-            XSm = XSm.reshape(L, S, K * n)
-            XSm += f(b @ _dirs(d.dG1b))[self.rec][None]
+        if bins is not None:
+            XSm = f(self._state_sensitivities_binned(bins[0], bins[1], X, b))
         else:
-            XSm = XS
+            # structural drives into sample i: dPhi_k x(i-1) + dG_k taps(i) + dG1_k b, (L, S, K·n)
+            ES: FloatingArray = np.empty((L, S, K * n), dtype=dtype)
+            ES[0] = 0.0
+            ES[1:] = (Xf[:-1].reshape(-1, n) @ f(_dirs(d.dPhi))).reshape(L - 1, S, K * n)
+            ES[1:] += _thin(f(self.taps[1:].reshape(-1, J * m)), f(_tap_dirs(d.dG))).reshape(L - 1, S, K * n)
+            ES[1:] += f(b @ _dirs(d.dG1))[self.rec][None]
+            XS = self._recursion(f(d.Phi), np.zeros((S * K, n), dtype), ES.reshape(L, S * K, n))   # (L, S·K, n)
+            if self.average:   # interval means: Phib XS + dPhib x + dGb ctaps + dG1b b
+                assert d.Phib is not None and d.dPhib is not None and d.dGb is not None and d.dG1b is not None
+                XSm = (XS.reshape(-1, n) @ f(d.Phib.T)).reshape(LS, K * n)
+                XSm += Xf.reshape(LS, n) @ f(_dirs(d.dPhib))
+                XSm += _thin(f(self.ctaps.reshape(LS, J * m)), f(_tap_dirs(d.dGb)))
+                XSm = XSm.reshape(L, S, K * n)
+                XSm += f(b @ _dirs(d.dG1b))[self.rec][None]
+            else:
+                XSm = XS
         if self.identity_output:           # y = x: no product with C, no C or D parameters
             JS = XSm.reshape(LS, K * q)
         else:
@@ -438,21 +567,25 @@ class SegmentProblem:
         Jg[..., K:] = 0.0
         # bias sensitivities: the response to a unit constant bias, the same in every segment
         if self.nb:
-            ib = list(st.bias_states)
-            XB = self._bias_response(d.Phi, d.G1[:, ib])                        # (L, n, nb)
-            if self.average:
-                assert d.Phib is not None and d.G1b is not None
-                XB = np.einsum("an,lnk->lak", d.Phib, XB) + d.G1b[:, ib][None]
-            Yb = np.einsum("an,lnk->lak", C, XB)                              # (L, q, nb)
+            if bins is not None:
+                Yb = self._bias_response_steps(bins[0], C)                    # (L, S, q, nb)
+            else:
+                ib = list(st.bias_states)
+                XB = self._bias_response(d.Phi, d.G1[:, ib])                    # (L, n, nb)
+                if self.average:
+                    assert d.Phib is not None and d.G1b is not None
+                    XB = np.einsum("an,lnk->lak", d.Phib, XB) + d.G1b[:, ib][None]
+                Yb = np.broadcast_to(np.einsum("an,lnk->lak", C, XB)[:, None], (L, S, q, self.nb))
         for r in range(self.nrec):           # over records: place each record's bias columns
             segs = np.flatnonzero(self.rec == r)
             if self.nb:
                 o = K + r * self.nb
-                Jg[:, segs, :, o:o + self.nb] = Yb[:, None]
+                Jg[:, segs, :, o:o + self.nb] = Yb[:, segs]
             for j, a in enumerate(st.bias_outputs):
                 Jg[:, segs, a, K + self.nrec * self.nb + r * self.nc + j] = 1.0
         # running sums of the differenced outputs (padding follows the samples of a segment,
         # so it does not enter the sums of the samples), in place on contiguous output runs
+        Jg[self._unobserved] = 0.0          # (before the running sums: no term, :meth:`_running`)
         for a0, a1 in self._diff_runs:
             blk = Jg[:, :, a0:a1]
             np.cumsum(blk, axis=0, out=blk)
@@ -504,16 +637,14 @@ def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: Floa
     L, S, q, Kg = sens.Jg.shape
     dt = sens.Jg.dtype                   # the global blocks in the sensitivities' precision
     Jw = sens.Jg * np.diag(W).astype(dt)[:, None] if diag else np.einsum("ab,lsbk->lsak", W.astype(dt), sens.Jg)
-    Jlw = np.einsum("ab,lbn->lan", W, sens.Jl)
+    Jlw = np.einsum("ab,lsbn->lsan", W, sens.Jl)
     Vw = np.swapaxes(V, 0, 1).reshape(-1, q) @ W.T                          # (L·S, q)
-    nl = Jlw.shape[-1]
     J2 = Jw.reshape(-1, Kg)
     Mgg = (J2.T @ J2).astype(np.float64)
-    Mgl = np.einsum("lsak,laj->skj", Jw, Jlw.astype(dt), optimize=True).astype(np.float64)
-    Q = np.einsum("lan,lak->lnk", Jlw, Jlw).reshape(L, nl * nl)
-    Mll = (P.mf.T @ Q).reshape(S, nl, nl)
+    Mgl = np.einsum("lsak,lsaj->skj", Jw, (Jlw * P.mf[:, :, None, None]).astype(dt), optimize=True).astype(np.float64)
+    Mll = np.einsum("lsan,lsak,ls->snk", Jlw, Jlw, P.mf, optimize=True)
     ggq = np.einsum("xak,xa->ka", Jw.reshape(L * S, q, Kg), Vw.astype(dt)).astype(np.float64)
-    glq = np.einsum("laj,lsa->sja", Jlw, Vw.reshape(L, S, q))
+    glq = np.einsum("lsaj,lsa->sja", Jlw, Vw.reshape(L, S, q))
     return Mgg, Mgl, Mll, ggq, glq
 
 
@@ -521,6 +652,6 @@ def effective_sensitivities(P: SegmentProblem, sens: Sensitivities, G: FloatArra
     """Sensitivities to the global parameters with each segment's local directions projected
     out, S̃ = Jg − Jl Mll⁻¹Mlg: (S, L, q, Kg) (segment-major, for the per-record views), zero
     where masked."""
-    proj: FloatArray = np.einsum("laj,sjk->lsak", sens.Jl, G, optimize=True)
+    proj: FloatArray = np.einsum("lsaj,sjk->lsak", sens.Jl, G, optimize=True)
     out: FloatingArray = np.swapaxes((sens.Jg - proj * P.m[:, :, None, None]), 0, 1)
     return out

@@ -34,14 +34,15 @@ class SysidParameters:
     dt_s : float or None
         Uniform grid interval, s (default the median sample interval).
     max_gap : float
-        Time step, in median steps, above which a record is split (1.5: at every missing
-        revolution). Larger values bridge short gaps with inserted unobserved intervals
-        whose input is interpolated; measured on simulated flights with marker dropouts
-        (benchmarks/bench_e2e.py, 30 flights) that biases output error -- the missing θ0
-        and, for differenced outputs, the running-sum whitening across the inserted
-        interval -- (multisine flight: X_u sd 1.77 with 3.0, 0.10 with 1.5; coverage of
-        the well-excited parameters 0.67 -> 0.87), while a split costs little: the
-        shooting segments have free initial states anyway.
+        Time step, in median steps, above which a record of point samples is split (1.5: at
+        every missing sample). Averaged (per-revolution) data split above
+        ``max(max_gap, bridge_revolutions + 1.5)`` median steps.
+    bridge_revolutions : int
+        Averaged data: a gap of up to this many missing revolutions does not split the record
+        where the input can be bridged across it (its jump matches the slopes at both ends;
+        a step or pulse edge inside the gap still splits): output error propagates the state
+        through the missing intervals with the bridged input and has no residual there (3;
+        0 splits at every missing revolution, as before).
     min_record_samples : int
         Shorter records are not used.
     output_error : bool
@@ -105,6 +106,7 @@ class SysidParameters:
     fourier_cutoff_hz: float | None = None
     dt_s: float | None = None
     max_gap: float = 1.5
+    bridge_revolutions: int = 3
     min_record_samples: int = 10
     output_error: bool = True
     input_hold: str = "auto"
@@ -125,6 +127,8 @@ class SysidParameters:
             raise ValueError("derivative must be 'savgol5' or 'fourier'")
         if self.ee_regressors not in ("matched", "raw"):
             raise ValueError("ee_regressors must be 'matched' or 'raw'")
+        if self.bridge_revolutions < 0:
+            raise ValueError("bridge_revolutions must be >= 0")
         if self.input_hold not in ("auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre", "rk2"):
             raise ValueError("input_hold must be 'auto', 'zoh', 'linear', 'cubic', 'parabolic', 'quartic', "
                              "'legendre' or 'rk2'")

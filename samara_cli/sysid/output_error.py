@@ -28,7 +28,8 @@ What it does
   up to the target (continuation in the shooting horizon; optional).
 - **Measurement model** (:mod:`.oe_problem`): point samples, or interval means (the exact
   mean of the simulated output over each interval, inputs reconstructed from the interval
-  means, intervals of unequal length corrected to first order); white or differenced noise
+  means, every interval of unequal length discretised over its own length, missing samples
+  propagated through without a residual); white or differenced noise
   (whitened exactly by running sums with a free offset per segment).
 - **Closed-loop data.** An input computed by feedback of the states (a stabilising loop) is
   still a known, measured input: with measurement noise only (no process noise), the output
@@ -253,7 +254,7 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
         Samples whose outputs are measurements (default: all). Unobserved samples (e.g. a
         missing revolution interpolated on the grid) are simulated but carry no residual.
     durations : list of ndarray (N_r,), optional
-        Averaged data: the true length of every interval, s (corrected to first order, see
+        Averaged data: the true length of every interval, s (each discretised over its own, see
         :meth:`samara_cli.sysid.oe_problem.SegmentProblem.simulate`).
     starts : list of (theta, bias), optional
         Other starting points: the first fit is run from each and from ``theta0``, and the one

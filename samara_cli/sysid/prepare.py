@@ -6,23 +6,36 @@ residual autocorrelation of the colored-residual correction, are defined per sam
 
 1. **Records.** Rows where any variable the model reads is NaN are not used; a record is a
    maximal run of usable rows, split where the time step exceeds ``max_gap`` times the table's
-   median step (a dropped revolution or a cut in the log), and where the optional record
-   column changes value. Records shorter than ``min_record_samples`` are dropped (warning).
+   median step (a dropped revolution or a cut in the log), where the optional record column
+   changes value, and where the trim table's ``reference`` column (the steady segment each
+   row's ``d_*`` are taken from) changes: one linearisation per record. For averaged data a
+   gap of up to ``bridge`` missing intervals (default :data:`BRIDGE_INTERVALS`) does not split
+   the record where the input can be bridged across it (:func:`~samara_cli.sysid.prepare_cells.loud_gaps`: its jump across
+   the gap is what the slopes at the two ends predict; a step or pulse edge inside the
+   missing revolutions, whose timing the table has lost, splits the record there): the
+   missing intervals are inserted, unobserved (below). Records shorter than
+   ``min_record_samples`` are dropped (warning).
 2. **Uniform grid.** Each record is resampled by *linear interpolation* onto
    ``t0 + k·dt`` with ``dt`` the median sample interval over all records (or the user's
    ``dt_s``). A record already uniform at that ``dt`` (steps within 1e-6 relative) is kept
    sample for sample, so regular data (the Twin Otter) is used exactly as given.
    For averaged data (model ``sampling = "average"``: each row is the mean over one
-   revolution) a row is an interval, not an instant: rows whose steps are within
-   ``CELL_RTOL`` of a multiple of ``dt`` (``dt`` then the mean single step) are taken as
-   consecutive intervals of exactly ``dt``, one grid sample each, with no interpolation; a
-   missing interval (a dropped revolution, a step of about 2·dt) is inserted, its values
-   interpolated, and marked unobserved. Taking the revolutions as equal intervals changes the
-   time base by the relative change of the period, δΩ/Ω (about 1 % in a manoeuvre): each
-   interval's true length is kept (``Record.durations``, from the model's ``interval``
-   columns or the steps) and output error corrects for it to first order, whereas interpolating interval means onto shifted instants filters
-   them with a time-varying filter (halfway between two revolutions a 3 Hz component at
-   10 revolutions/s by cos(πf·dt) ≈ 0.6).
+   revolution) a row is an interval, not an instant: one grid sample per row, no
+   interpolation, ``dt`` the mean single step. The number of intervals a row step spans is
+   measured against the *local* period (with the interval columns: the pause between one
+   revolution's end and the next one's start against the two neighbours' mean length;
+   without: the median single step of the 7 nearest steps), so any spread of the period is
+   allowed; a missing interval (a dropped revolution) is inserted, its length its share of
+   the pause, its state values interpolated (equation error uses them: its records are not
+   split there either), its input bridged (:func:`~samara_cli.sysid.prepare_cells.bridge_inputs`), and marked unobserved:
+   output error propagates the state through it with the known (bridged) input and counts
+   no residual there. Each interval's true length is kept (``Record.durations``, from the
+   model's ``interval`` columns or the steps) and output error discretises every interval
+   over its own length (exact whatever the spread), whereas interpolating interval means
+   onto shifted instants filters them with a time-varying filter (halfway between two
+   revolutions a 3 Hz component at 10 revolutions/s by cos(πf·dt) ≈ 0.6). Only when a step
+   is not a whole number of local periods (within ``CELL_RTOL``) is an averaged record
+   resampled linearly, with a warning (it then has no Legendre moments).
 
 3. **Perturbations** (model ``perturbation``): every variable and output the model reads,
    minus its first sample or its mean over the record, except the model's ``absolute``
@@ -57,6 +70,15 @@ from samara_cli.errors import ConfigError, IdentificationError, InputError
 from samara_cli.sysid.derivative import DERIVATIVE_METHODS, matched_values, smoothed_derivative
 from samara_cli.sysid.model_expr import ExpressionError, columns, evaluate, parse
 from samara_cli.sysid.model_types import CONSTANT, Model, Term
+from samara_cli.sysid.prepare_cells import (
+    BRIDGE_INTERVALS,
+    CELL_RTOL,
+    Run,
+    bridge_inputs,
+    intervals,
+    loud_gaps,
+    split_run,
+)
 from samara_cli.sysid.result import DataInfo, RecordInfo
 
 if TYPE_CHECKING:
@@ -66,8 +88,8 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 UNIFORM_RTOL = 1e-6
-#: averaged data: a row step within this fraction of k·dt is k consecutive intervals
-CELL_RTOL = 0.05
+#: the trim table's column naming the steady segment each row's perturbations are taken from
+REFERENCE_COLUMN = "reference"
 
 
 @dataclass(frozen=True)
@@ -95,11 +117,11 @@ class Record:
     smoothed : dict of str -> ndarray (N,)
         Every model variable filtered to match its derivative (:func:`~samara_cli.sysid.derivative.matched_values`).
     durations : ndarray (N,) or None
-        Averaged data taken as consecutive intervals: each interval's true length, s (the
-        grid takes them as dt; output error corrects to first order in the difference).
+        Averaged data taken as consecutive intervals: each interval's true length, s (output
+        error discretises each over its own length).
     moments : ndarray (N, 2, m) or None
         Averaged data with the model's ``[moments]`` columns: every interval's first and
-        second shifted-Legendre coefficients of each input (zero in an inserted interval);
+        second shifted-Legendre coefficients of each input (bridged in an inserted interval);
         None where the data has no such columns (or NaN in them).
     observed : ndarray of bool (N,)
         Grid samples that interpolate between two consecutive usable rows at most 1.5 grid
@@ -200,26 +222,24 @@ def _table_name(names: Sequence[str] | None, i: int) -> str:
     return names[i] if names and i < len(names) else f"table{i}"
 
 
-@dataclass(frozen=True)
-class _Run:
-    """A run of usable rows of one table (before the grid): time, model variables, outputs,
-    interval lengths (NaN where unknown) and Legendre moments (or None)."""
-
-    table: int
-    table_name: str
-    t: FloatArray
-    V: FloatArray
-    Y: FloatArray
-    T: FloatArray
-    M: FloatArray | None
-    C: dict[str, FloatArray] = field(default_factory=dict)
+def _record_id(table: Table, model: Model) -> npt.NDArray[np.generic] | None:
+    """Per row, what a record must not change: the model's ``record`` column and the trim
+    table's :data:`REFERENCE_COLUMN` (the steady segment the row's perturbations are taken
+    from), where present; None when neither is."""
+    cols = [c for c in dict.fromkeys((model.record, REFERENCE_COLUMN)) if c and c in table]
+    if not cols:
+        return None
+    ids = [np.unique(np.asarray(table[c]).astype(str), return_inverse=True)[1] for c in cols]
+    out: npt.NDArray[np.generic] = ids[0] if len(ids) == 1 else ids[0] * (int(ids[1].max()) + 1) + ids[1]
+    return out
 
 
-def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: float,
-          names: Sequence[str] | None, warnings: list[str]) -> tuple[list[_Run], dict[str, bool]]:
+def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: float, bridge: int,
+          names: Sequence[str] | None, warnings: list[str]) -> tuple[list[Run], dict[str, bool]]:
     """The runs of usable rows of every table (:func:`find_runs`), and which variables are NaN
-    in every row of every table."""
-    runs: list[_Run] = []
+    in every row of every table. Averaged data are split only at gaps of more than ``bridge``
+    missing intervals (and above ``max_gap``): shorter gaps are bridged (:func:`_to_grid`)."""
+    runs: list[Run] = []
     all_nan: dict[str, bool] = {}
     for ti, table in enumerate(tables):
         tname = _table_name(names, ti)
@@ -246,10 +266,11 @@ def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: 
             all_nan[v] = all_nan.get(v, True) and not np.isfinite(V[:, j]).any()
         interval = model.interval
         if interval and all(c in table for c in interval):
-            T = np.asarray(table[interval[1]], dtype=float) - np.asarray(table[interval[0]], dtype=float)
+            S0 = np.asarray(table[interval[0]], dtype=float)
+            T = np.asarray(table[interval[1]], dtype=float) - S0
             T = np.where(np.isfinite(T) & (T > 0), T, np.nan)
         else:
-            T = np.full(len(t), np.nan)
+            S0 = T = np.full(len(t), np.nan)
         tv = t[valid]
         if len(tv) > 1 and np.any(np.diff(tv) <= 0):
             k = int(np.flatnonzero(np.diff(tv) <= 0)[0])
@@ -259,14 +280,15 @@ def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: 
             warnings.append(f"{tname}: fewer than 2 usable rows (all NaN?), not used")
             continue
         med = float(np.median(np.diff(tv)))
-        rid = np.asarray(table[model.record]) if model.record else None
-        for a, b in find_runs(t, valid, max_gap * med, rid):
-            runs.append(_Run(ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b],
-                             {c: np.asarray(table[c], dtype=float)[a:b] for c in ccols}))
+        rid = _record_id(table, model)
+        gap = max(max_gap, bridge + 1.5) if model.sampling == "average" else max_gap
+        for a, b in find_runs(t, valid, gap * med, rid):
+            runs.append(Run(ti, tname, t[a:b], V[a:b], Y[a:b], T[a:b], None if M is None else M[a:b],
+                             {c: np.asarray(table[c], dtype=float)[a:b] for c in ccols}, S0[a:b]))
     return runs, all_nan
 
 
-def _check_excitation(runs: Sequence[_Run], model: Model, variables: list[str]) -> None:
+def _check_excitation(runs: Sequence[Run], model: Model, variables: list[str]) -> None:
     """A state that never varies, or an input with no excitation, cannot be identified."""
     Vall = np.concatenate([r.V for r in runs])
     for j, v in enumerate(variables):
@@ -280,7 +302,7 @@ def _check_excitation(runs: Sequence[_Run], model: Model, variables: list[str]) 
                                       "its equation cannot be identified")
 
 
-def _grid_interval(runs: Sequence[_Run], dt_s: float | None, cells: bool) -> float:
+def _grid_interval(runs: Sequence[Run], dt_s: float | None, cells: bool) -> float:
     """The grid interval: ``dt_s``, else the median step (averaged data: the mean length of
     single intervals, so that N intervals of the model span what N rows span)."""
     steps = [np.diff(r.t) for r in runs if len(r.t) > 1]
@@ -308,31 +330,34 @@ class _Gridded:
     inserted: int
 
 
-def _to_grid(run: _Run, dt: float, cells: bool) -> _Gridded:
+def _to_grid(run: Run, dt: float, cells: bool, input_idx: Sequence[int] = ()) -> _Gridded:
     """A run on the grid ``t0 + k dt`` (module docstring, point 2)."""
     t, V, Y, T, M = run.t, run.V, run.Y, run.T, run.M
     d = np.diff(t)
-    k = np.rint(d / dt).astype(int) if len(d) else np.zeros(0, dtype=int)
-    if cells and np.all(k >= 1) and np.all(np.abs(d - k * dt) <= CELL_RTOL * dt * np.maximum(k, 1)):
+    spans = intervals(run, dt) if cells else None
+    if spans is not None:
         # consecutive intervals: one grid sample per row, missing intervals inserted
+        k, missing = spans
         idx = np.concatenate([[0], np.cumsum(k)])
         grid = np.arange(idx[-1] + 1)
         tg = np.interp(grid, idx, t)
         # each interval's length: the table's (start, end), else the mean of the steps to
-        # its neighbours; inserted intervals dt
+        # its neighbours; inserted intervals their share of the gap
         Tk = T.copy()
         if len(t) > 1 and not np.all(np.isfinite(Tk)):
             step = np.diff(t) / k
             est = np.concatenate([[step[0]], 0.5 * (step[:-1] + step[1:]), [step[-1]]])
             Tk = np.where(np.isfinite(Tk), Tk, est)
-        dur = np.full(len(grid), dt)
+        dur = np.repeat(np.concatenate([missing, [dt]]), np.concatenate([k, [1]]))
         dur[idx] = Tk
+        Vg = resample_linear(idx, V, grid)
         mom = None
         if M is not None and np.isfinite(M).all():
             flat = np.zeros((len(grid), M.shape[1]))
             flat[idx] = M
             mom = flat.reshape(len(grid), 2, -1)
-        return _Gridded(tg, resample_linear(idx, V, grid), resample_linear(idx, Y, grid), bool(np.any(k > 1)),
+            bridge_inputs(Vg, mom, idx, k, input_idx)
+        return _Gridded(tg, Vg, resample_linear(idx, Y, grid), bool(np.any(k > 1)),
                         np.isin(grid, idx), dur, mom, int(np.sum(k - 1)))
     if len(d) and np.all(np.abs(d - dt) <= UNIFORM_RTOL * dt):
         return _Gridded(t, V, Y, False, np.ones(len(t), dtype=bool), None, None, 0)
@@ -366,7 +391,7 @@ def _check_lost_excitation(records: Sequence[Record], model: Model, lost: FloatA
 def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = None, max_gap: float = 1.5,
                     min_record_samples: int = 10, derivative: str = "savgol5",
                     fourier_cutoff_hz: float | None = None,
-                    names: Sequence[str] | None = None) -> Prepared:
+                    names: Sequence[str] | None = None, bridge: int = BRIDGE_INTERVALS) -> Prepared:
     """Cut the tables into records on one uniform grid and differentiate the states.
 
     Parameters
@@ -377,13 +402,20 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
     dt_s : float, optional
         Grid interval, s (default: the median sample interval of the usable rows).
     max_gap : float
-        A time step above ``max_gap`` × the table's median step splits a record.
+        A time step above ``max_gap`` × the table's median step splits a record (averaged
+        data: above the larger of ``max_gap`` and ``bridge`` + 1.5).
     min_record_samples : int
         Shorter records are dropped (with a warning).
     derivative, fourier_cutoff_hz
         See :func:`~samara_cli.sysid.derivative.smoothed_derivative`.
     names : list of str, optional
         Table names for record names and messages.
+    bridge : int
+        Averaged data: gaps of up to this many missing intervals (revolutions) do not split
+        a record where the input can be bridged (:func:`~samara_cli.sysid.prepare_cells.loud_gaps`); the missing intervals
+        are inserted, unobserved (output error propagates the state through them, with no
+        residual there; their input is bridged by :func:`~samara_cli.sysid.prepare_cells.bridge_inputs`). 0: split at every
+        missing interval.
 
     Returns
     -------
@@ -403,7 +435,7 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
     variables = list(model.variables())
     out_names = [o.name for o in model.outputs]
     warnings: list[str] = []
-    runs, all_nan = _runs(tables, model, variables, max_gap, names, warnings)
+    runs, all_nan = _runs(tables, model, variables, max_gap, bridge, names, warnings)
     if not runs:
         empty = [v for v, e in all_nan.items() if e]
         if empty and len(empty) < len(variables):
@@ -422,8 +454,15 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
     counts: dict[int, int] = {}
     n_cells_inserted = 0
     lost_excitation = np.zeros(len(input_idx))
+    if cells:   # gaps where the input cannot be bridged split the record after all
+        pieces: list[Run] = []
+        for run in runs:
+            spans = intervals(run, dt)
+            loud = loud_gaps(run, spans[0], input_idx) if spans is not None else np.zeros(0, dtype=int)
+            pieces += split_run(run, loud) if len(loud) else [run]
+        runs = pieces
     for run in runs:
-        g = _to_grid(run, dt, cells)
+        g = _to_grid(run, dt, cells, input_idx)
         n_cells_inserted += g.inserted
         k = counts.get(run.table, 0)
         counts[run.table] = k + 1
@@ -435,6 +474,11 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
                 Vi = run.V[:, input_idx]
                 lost_excitation += np.sum((Vi - np.mean(Vi, axis=0)) ** 2, axis=0)
             continue
+        if cells and g.durations is None and g.resampled:
+            warnings.append(f"{rname}: the rows are not consecutive intervals (a step is not a whole number of "
+                            f"revolutions within {CELL_RTOL:.0%} of the local period): resampled linearly onto the "
+                            "grid; the interval means are interpolated and carry no Legendre moments, so the "
+                            "'auto' input hold is parabolic for this data")
         if model.perturbation != "none":
             g = _perturbed(g, model, variables, out_names)
         consts = record_constants(model, run.C, rname)
@@ -561,10 +605,10 @@ def _data_info(records: Sequence[Record], model: Model, dt: float, cells: bool, 
                derivative: str, fourier_cutoff_hz: float | None, max_gap: float, min_record_samples: int,
                n_tables: int, names: Sequence[str] | None) -> DataInfo:
     """The description of the prepared data for model.json."""
-    grid = (("one sample per row: the rows are consecutive intervals (revolutions) of about dt, used as "
-             f"intervals of exactly dt (within {CELL_RTOL:.0%}); missing intervals inserted by interpolation "
-             f"({n_cells_inserted}), not counted as measurements by output error; other records resampled "
-             "linearly") if cells else
+    grid = (("one sample per row: the rows are consecutive intervals (revolutions), each discretised over its "
+             f"own length by output error (a step within {CELL_RTOL:.0%} of a whole number of local periods); "
+             f"missing intervals inserted ({n_cells_inserted}: states interpolated, input bridged), not counted as "
+             "measurements by output error; other records resampled linearly") if cells else
             "uniform; linear interpolation where the samples are not already uniform at dt")
     method = (("5-point quadratic Savitzky-Golay derivative (SIDPAC local smoothed derivative), "
                "end points from the quadratic fitted to the first/last 5 points")

@@ -72,7 +72,7 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     from samara_cli.sysid.equation_error import regressor_values
     from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import predict
-    from samara_cli.sysid.prepare import input_matrix, prepare_records
+    from samara_cli.sysid.prepare import fixed_initial_states, input_matrix, prepare_records
     from samara_cli.sysid.statespace import structure
 
     sim = result.simulation
@@ -80,7 +80,7 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
         raise IdentificationError("the model has no states: there are no time histories to simulate")
     model, p = result.model, result.options
     prep = prepare_records(list(tables), model, p.dt_s, p.max_gap, p.min_record_samples, p.derivative,
-                           p.fourier_cutoff_hz, list(names) if names is not None else list(result.data.tables))
+                           p.fourier_cutoff_hz, list(names) if names is not None else list(result.data.tables), bridge=p.bridge_revolutions)
     records = prep.records
     rnames = tuple(r.name for r in records)
     if rnames != result.record_names:
@@ -101,8 +101,11 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
                       (starts.get(k) if starts.get(k) is not None else 1.0) for k in st.names], dtype=float)
     b_ee = ee.state_biases(tuple(model.states), rnames)
     A, B, _, _ = st.matrices(th_ee)
+    # a model whose initial state is fixed (initial_state "zero" or "first") is simulated from
+    # it, as the stage did, not from a least-squares fit to the first sample
+    initial = fixed_initial_states(records, model)
     opts = OEOptions(segment_samples=sim.equation_error_segment_samples, hold=sim.input_hold, average=average,
-                     differenced=differenced)
+                     differenced=differenced, initial_state=initial)
     y_ee = predict(st, dt, ins, outs, th_ee, opts, bias=b_ee, durations=durations).outputs
     # output error: the final segments from their estimated initial states
     y_oe: list[FloatArray | None] = [None] * len(records)
@@ -115,7 +118,7 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
         x0 = np.array([[(s.x0_interval_start if average and s.x0_interval_start is not None else s.x0)[v]
                         for v in model.states] for s in segs])
         oe_opts = OEOptions(segment_samples=oe.solver.segment_samples, hold=sim.input_hold, average=average,
-                            differenced=differenced)
+                            differenced=differenced, initial_state=initial)
         y_oe = list(predict(st, dt, ins, outs, th, oe_opts, bias=b_oe, out_bias=c_oe, x0=x0,
                             durations=durations).outputs)
     out = []

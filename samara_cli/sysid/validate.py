@@ -362,7 +362,7 @@ def _validate(result: IdentificationResult, tables: list[Table], names: list[str
         raise IdentificationError("validate needs a state model (the model has no states: nothing to simulate)")
     model, p = result.model, result.options
     prep = prepare_records(tables, model, p.dt_s, p.max_gap, p.min_record_samples, p.derivative,
-                           p.fourier_cutoff_hz, names)
+                           p.fourier_cutoff_hz, names, bridge=p.bridge_revolutions)
     warnings = [w for w in prep.warnings if not w.startswith("the constants differ")]
     dt = prep.info.dt_s
     oe = result.oe

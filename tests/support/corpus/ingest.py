@@ -134,11 +134,11 @@ def make_ingest(c: Corpus, v: dict) -> None:
         W.write_inputs_csv(t_in[~keep], th[~keep], os.path.join(d, "x.csv"))
         late = Path(d, "x.csv").read_text()
     p = c.text("ingest/inputs_end_early.csv", short)
-    c.case("ingest/inputs_end_early", "a θ0 log that stops half way through the flight",
-           ["ingest", v["raw"], "--inputs", p, "-o", OUT], p, "ends at")
+    c.case("ingest/inputs_end_early", "a θ0 log that stops half way through the flight (--no-crop: else cropped)",
+           ["ingest", v["raw"], "--inputs", p, "--no-crop", "-o", OUT], p, "ends at")
     p = c.text("ingest/inputs_start_late.csv", late)
-    c.case("ingest/inputs_start_late", "a θ0 log that starts half way through the flight",
-           ["ingest", v["raw"], "--inputs", p, "-o", OUT], p, "starts at")
+    c.case("ingest/inputs_start_late", "a θ0 log that starts half way through the flight (--no-crop: else cropped)",
+           ["ingest", v["raw"], "--inputs", p, "--no-crop", "-o", OUT], p, "starts at")
     p = c.text("ingest/inputs_no_unit.csv", "t,theta0\n" + "\n".join(short.splitlines()[1:]) + "\n")
     c.case("ingest/inputs_unit_missing", "a θ0 log whose header does not say deg or rad",
            ["ingest", v["raw"], "--inputs", p, "-o", OUT], p, "deg or rad")
