@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from samara_cli.errors import InputError, SamaraError
-from samara_cli.sysid.result import IdentificationResult, ParameterEstimate
+from samara_cli.errors import InputError
+from samara_cli.sysid.result import ParameterEstimate
 
 TRIM_SE_FACTOR = 4.0
 TRIM_REL_FLOOR = 1e-4
@@ -153,18 +153,12 @@ def check_run(run_dir: str, truth_path: str, enforce_model: bool = True) -> tupl
         raise InputError(f"truth file is not valid JSON ({e})", truth_path) from None
     if truth.get("format") != "samara-truth":
         raise InputError("not a samara truth file (no \"format\": \"samara-truth\")", truth_path)
-    from samara_cli.runfolder import input_path
+    from samara_cli.runfolder import input_path, read_identification
 
     trim = read_table(input_path(run_dir, "trim"))
     revs = read_table(input_path(run_dir, "flap"))
     model_path = input_path(run_dir, "sysid")
-    try:
-        with open(model_path, encoding="utf-8") as f:
-            model = IdentificationResult.from_json(f.read())
-    except OSError as e:
-        raise InputError(f"cannot read the model ({e})", model_path) from None
-    except SamaraError as e:
-        raise e.with_path(model_path) from None
+    model = read_identification(model_path)
     rev_cols = dict(revs.columns)
     # per-revolution u from the trim table (same rows as the revolutions it kept)
     if "u" in trim and "t" in trim:

@@ -26,10 +26,13 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from samara_cli.errors import InputError, SamaraError
 from samara_cli.report.run_view import Run
+
+if TYPE_CHECKING:
+    from samara_cli.sysid.result import IdentificationResult
 
 #: the extensions of a table artifact; the first is what ``samara run`` writes
 TABLE_EXTENSIONS: tuple[str, ...] = (".parquet", ".mcap")
@@ -146,6 +149,20 @@ def read_json_object(path: str) -> dict[str, Any]:
     if not isinstance(obj, dict):
         raise InputError("expected a JSON object", path)
     return obj
+
+
+def read_identification(path: str | os.PathLike[str]) -> IdentificationResult:
+    """A ``model.json`` through the typed result; errors are one line naming the file."""
+    from samara_cli.sysid.result import IdentificationResult
+
+    p = os.fspath(path)
+    try:
+        with open(p, encoding="utf-8") as f:
+            return IdentificationResult.from_json(f.read())
+    except OSError as e:
+        raise InputError(f"cannot read the model file ({e.strerror})", p) from None
+    except SamaraError as e:
+        raise e.with_path(p) from None
 
 
 def load_run(folder: str | os.PathLike[str]) -> Run:

@@ -118,12 +118,9 @@ def test_model_with_a_motor_command(flight: dict[str, Path], chain: dict[str, Pa
     """The default model with θ0 replaced by the motor command: the same fit, B scaled."""
     from samara_cli.sysid.model_file import DEFAULT_MODEL_PATH
 
-    text = Path(DEFAULT_MODEL_PATH).read_text()
-    motor = (text.replace('inputs = ["theta0"]', 'inputs = ["motor"]')
-             .replace('theta0 = "d_theta0"', 'motor = "d_motor_cmd"')
-             .replace('theta0 = ["theta0_l1", "theta0_l2"]', 'motor = ["motor_cmd_l1", "motor_cmd_l2"]')
-             .replace('_theta0 = "theta0"', '_theta0 = "motor"'))
-    assert "theta0\"" not in motor.split("[equations.u]")[1]
+    from support.sysid_cases import motor_model_text
+
+    motor = motor_model_text("motor_cmd")
     d = flight["dir"]
     (d / "motor.toml").write_text(motor)
     results = {}

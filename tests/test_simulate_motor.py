@@ -7,21 +7,10 @@ import json
 import math
 from pathlib import Path
 
-from samara_cli.sysid.model_file import DEFAULT_MODEL_PATH
-
 from support.clihelp import run_cli
+from support.sysid_cases import motor_model_text
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _motor_model() -> str:
-    text = Path(DEFAULT_MODEL_PATH).read_text()
-    motor = (text.replace('inputs = ["theta0"]', 'inputs = ["motor"]')
-             .replace('theta0 = "d_theta0"', 'motor = "d_motor"')
-             .replace('theta0 = ["theta0_l1", "theta0_l2"]', 'motor = ["motor_l1", "motor_l2"]')
-             .replace('_theta0 = "theta0"', '_theta0 = "motor"'))
-    assert '"theta0"' not in motor.split("[equations.u]")[1]
-    return motor
 
 
 def test_motor_command_flight_identifies_the_motor_input(tmp_path: Path) -> None:
@@ -33,7 +22,7 @@ def test_motor_command_flight_identifies_the_motor_input(tmp_path: Path) -> None
     truth = json.loads((tmp_path / "f.truth.json").read_text())
     motor = truth["motor_command"]
     assert motor["rad_per_pct"] == math.radians(1 / 10)
-    (tmp_path / "motor.toml").write_text(_motor_model())
+    (tmp_path / "motor.toml").write_text(motor_model_text("motor"))
     code, _, err = run_cli(["run", log, "--inputs", f"{tmp_path / 'f.inputs.csv'}:motor_pct",
                             "--vehicle", REPO / "sample_logs" / "vehicle.toml", "--model", tmp_path / "motor.toml",
                             "-o", tmp_path / "run", "--quiet"])

@@ -34,7 +34,7 @@ def cmd(model_json, inputs, output, as_json, min_fit, max_theil, max_lag):
     from samara_cli.atomic import write_text_atomic
     from samara_cli.commands.sysid import _read_any
     from samara_cli.errors import InputError, SamaraError
-    from samara_cli.sysid.result import IdentificationResult
+    from samara_cli.runfolder import read_identification
     from samara_cli.sysid.validate import ValidateOptions, validate
 
     try:
@@ -43,13 +43,7 @@ def cmd(model_json, inputs, output, as_json, min_fit, max_theil, max_lag):
         raise click.UsageError(str(e)) from None
     if output is not None and os.path.exists(output) and not os.path.isdir(output):
         raise InputError("output folder is a file", output)
-    try:
-        with open(model_json, encoding="utf-8") as f:
-            result = IdentificationResult.from_json(f.read())
-    except OSError as e:
-        raise InputError(f"cannot read the model file ({e.strerror})", model_json) from None
-    except SamaraError as e:
-        raise e.with_path(model_json) from None
+    result = read_identification(model_json)
     tables = []
     for p in inputs:
         try:

@@ -61,3 +61,19 @@ def trim_tables(n_records: int = 2, n: int = 200, seed: int = 0, noise: float = 
         cols["d_theta0"][:nan_head] = np.nan
         tabs.append(Table(cols))
     return tabs
+
+
+def motor_model_text(column: str) -> str:
+    """The shipped Eq. 25 model file with the input θ0 replaced by a motor command whose trim
+    table columns are ``d_<column>`` and ``<column>_l1``, ``<column>_l2`` (parameter names kept)."""
+    from pathlib import Path
+
+    from samara_cli.sysid.model_file import DEFAULT_MODEL_PATH
+
+    text = Path(DEFAULT_MODEL_PATH).read_text()
+    motor = (text.replace('inputs = ["theta0"]', 'inputs = ["motor"]')
+             .replace('theta0 = "d_theta0"', f'motor = "d_{column}"')
+             .replace('theta0 = ["theta0_l1", "theta0_l2"]', f'motor = ["{column}_l1", "{column}_l2"]')
+             .replace('_theta0 = "theta0"', '_theta0 = "motor"'))
+    assert '"theta0"' not in motor.split("[equations.u]")[1]
+    return motor
