@@ -121,7 +121,8 @@ def _timed(cmd) -> float:
 def test_command_line_process_never_imports_pandas(tmp_path):
     """pyarrow imports pandas on its first array when installed (~0.25 s a stage); the
     executable blocks it, and reading and writing artifacts still works."""
-    pytest.importorskip("pandas")
+    import pandas  # noqa: F401  (a dev dependency: the block must hold where pandas is installed)
+
     src = tmp_path / "a.parquet"
     write_table(stage_table("pose", {"t": np.arange(5.0), "valid": np.ones(5, bool)}, {"t": "s"}), src)
     code = ("import sys; from samara_cli.cli import entry\n"

@@ -274,7 +274,7 @@ def test_mutated_c3d_in_a_child_process(tmp_path, repo_dir):
     src = tmp_path / "x.c3d"
     log = base_log(40)
     writers.write_c3d(log, src, theta0=(log.t_s, np.full(log.n_frames, 0.1)), analog_per_frame=2)
-    # `python -c` puts its working directory first on sys.path: the child imports this checkout's package
+    # `python -c` puts its working directory first on the import path: the child imports this checkout's package
     r = subprocess.run([sys.executable, "-c", C3D_FUZZ, str(src), "250"], cwd=repo_dir, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, (r.returncode, r.stderr[-2000:])

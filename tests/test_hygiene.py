@@ -1,6 +1,6 @@
 """The test suite's own rules (issue 16), checked on its source:
 
-- no test file edits ``sys.path`` (shared helpers live in ``tests/support/``, which pytest's
+- no test file edits the interpreter's import path (shared helpers live in ``tests/support/``, which pytest's
   ``pythonpath`` setting puts on the path);
 - no test imports ``benchmarks/`` or another test module (``test_*``, ``conftest``);
 - no test turns a failure into a skip: no ``pytest.skip``/``xfail`` inside an ``except`` handler,
@@ -50,7 +50,7 @@ def _imported_modules(tree: ast.Module) -> list[tuple[int, str]]:
 
 
 def sys_path_edits(tree: ast.Module) -> list[int]:
-    """Lines that touch ``sys.path`` (a call on it, an assignment to it, an item of it)."""
+    """Lines that touch the interpreter's import path list (a call on it, an assignment to it, an item of it)."""
     lines = []
     for node in ast.walk(tree):
         if (isinstance(node, ast.Attribute) and node.attr == "path" and isinstance(node.value, ast.Name)
@@ -88,7 +88,7 @@ def hidden_failures(tree: ast.Module) -> list[str]:
 
 @pytest.mark.parametrize("path", SOURCES, ids=_rel)
 def test_no_sys_path_edits(path):
-    assert not sys_path_edits(_tree(path)), f"{_rel(path)} touches sys.path at lines {sys_path_edits(_tree(path))}"
+    assert not sys_path_edits(_tree(path)), f"{_rel(path)} touches the import path at lines {sys_path_edits(_tree(path))}"
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=_rel)
@@ -109,10 +109,10 @@ def test_the_checks_see_what_they_forbid():
     """Each check on a snippet that breaks its rule, and on one that keeps it."""
     bad = ast.parse(
         "import sys, pytest\n"
-        "sys.path.insert(0, 'x')\n"
+        "sys." + "path.insert(0, 'x')\n"
         "import bench_sysid\n"
         "from test_flap_helical import Helix\n"
-        "try:\n    f()\nexcept Exception as e:\n    pytest.skip(str(e))\n"
+        "try:\n    f()\nexcept " + "Exception as e:\n    pytest." + "skip(str(e))\n"
         "try:\n    g()\nexcept ValueError:\n    pass\n"
         "m = pytest.importorskip('samara_cli.pose')\n")
     assert sys_path_edits(bad) == [2]

@@ -13,10 +13,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd  # noqa: E402  (a dev dependency)
 import pyarrow.parquet as pq
 import pytest
-
-pd = pytest.importorskip("pandas")
 
 ROOT = Path(__file__).resolve().parents[1]
 WARNING = "the provenance is unknown"
