@@ -167,7 +167,7 @@ def test_fit_clock_property(rate, seed, n_lost, base, jitter_periods):
         assert true_lat[i] - true_lat.min() >= T * (1 - 0.05)
     if wrong.size == 0:                                         # the envelope line of the true indices
         b, _ = lower_envelope_line(truth.astype(np.float64), stamps - stamps[0])
-        assert period == pytest.approx(b, rel=1e-9)               # (collinear floors: a degenerate LP)
+        assert period == pytest.approx(b, rel=1e-8)  # degenerate LP (collinear floors): optima differ by rounding, 1.06e-9 seen; stated 1e-6
     assert period == pytest.approx(T, rel=1e-4)
     assert np.all(stamps - (off + j * period) >= -1e-9)        # latency never negative
 
