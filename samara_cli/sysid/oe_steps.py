@@ -165,25 +165,6 @@ TAYLOR_TOL = 1e-18
 TAYLOR_MAX_DEGREE = 40
 
 
-def _augmented(A: FloatArray, B: FloatArray, P: int, average: bool) -> tuple[FloatArray, FloatArray, int, int]:
-    """Mx (the part scaled by the step) and Mc (the input chain) of the augmented matrix of
-    :func:`~samara_cli.sysid.statespace.discretize`, and the first chain and bias columns."""
-    n, m = B.shape
-    ic = n + (n if average else 0)
-    ib = ic + P * m
-    s = ib + n
-    Mx = np.zeros((s, s))
-    Mx[:n, :n] = A
-    Mx[:n, ic:ic + m] = B
-    Mx[:n, ib:] = np.eye(n)
-    if average:
-        Mx[n:2 * n, :n] = np.eye(n)
-    Mc = np.zeros((s, s))
-    for k in range(P - 1):
-        Mc[ic + k * m:ic + (k + 1) * m, ic + (k + 1) * m:ic + (k + 2) * m] = np.eye(m)
-    return Mx, Mc, ic, ib
-
-
 def step_matrices(A: FloatArray, B: FloatArray, steps: FloatArray, hold: str, average: bool) -> StepMatrices:
     """:func:`~samara_cli.sysid.statespace.discretize` (without parameter directions) for
     every step length in ``steps`` (U,).
@@ -216,12 +197,12 @@ def step_matrices(A: FloatArray, B: FloatArray, steps: FloatArray, hold: str, av
     """
     from math import comb, factorial
 
-    from samara_cli.sysid.statespace import HOLD_OFFSETS, expm, hold_coefficients
+    from samara_cli.sysid.statespace import HOLD_OFFSETS, augmented_parts, expm, hold_coefficients
 
     n, m = B.shape
     P = len(HOLD_OFFSETS[hold])
     Jm = P * m
-    Mx, Mc, ic, ib = _augmented(A, B, P, average)
+    Mx, Mc, ic, ib = augmented_parts(A, B, P, average)
     rows = 2 * n if average else n
     W = hold_coefficients(hold) * np.array([float(factorial(k)) for k in range(P)])[None, :]    # (J, P)
     st = np.asarray(steps, dtype=float)

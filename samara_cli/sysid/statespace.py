@@ -258,6 +258,25 @@ def expm(A: npt.ArrayLike) -> FloatArray:
     return R
 
 
+def augmented_parts(A: FloatArray, B: FloatArray, P: int, average: bool) -> tuple[FloatArray, FloatArray, int, int]:
+    """Mx (the part scaled by the step) and Mc (the input chain) of the augmented matrix of
+    :func:`discretize` (it is T·Mx + Mc for a step T), and the first chain and bias columns."""
+    n, m = B.shape
+    ic = n + (n if average else 0)
+    ib = ic + P * m
+    s = ib + n
+    Mx = np.zeros((s, s))
+    Mx[:n, :n] = A
+    Mx[:n, ic:ic + m] = B
+    Mx[:n, ib:] = np.eye(n)
+    if average:
+        Mx[n:2 * n, :n] = np.eye(n)
+    Mc = np.zeros((s, s))
+    for k in range(P - 1):
+        Mc[ic + k * m:ic + (k + 1) * m, ic + (k + 1) * m:ic + (k + 2) * m] = np.eye(m)
+    return Mx, Mc, ic, ib
+
+
 def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = None,
                dB: FloatArray | None = None, hold: str = "zoh", average: bool = False,
                step_derivative: bool = False) -> Discrete:
@@ -303,19 +322,9 @@ def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = 
     n, m = B.shape
     offsets = HOLD_OFFSETS[hold]
     P = len(offsets)                       # polynomial degree + 1
-    na = n if average else 0               # integral states
-    ic = n + na                            # first input-chain column
-    ib = ic + P * m                        # first bias column
-    s = ib + n
-    M = np.zeros((s, s))
-    M[:n, :n] = A
-    M[:n, ic:ic + m] = B
-    M[:n, ib:] = np.eye(n)
-    if average:
-        M[n:2 * n, :n] = np.eye(n)
-    for k in range(P - 1):
-        M[ic + k * m:ic + (k + 1) * m, ic + (k + 1) * m:ic + (k + 2) * m] = np.eye(m) / dt
-    M *= dt
+    Mx, Mc, ic, ib = augmented_parts(A, B, P, average)
+    M = dt * Mx + Mc
+    s = M.shape[0]
     coef = hold_coefficients(hold)                                  # (J, P)
     mom = np.array([float(factorial(k)) for k in range(P)])
     W = coef * mom[None, :]                                         # G_j = Σ_k W[j, k] E[x, c_k]
