@@ -23,8 +23,12 @@
    Per parameter: the multisine's predicted s.e. against the Monte Carlo standard deviation of
    the output-error estimates and the mean corrected s.e. (pass: within 25 %); the median over the
    parameters of the doublet's standard deviation over the multisine's (pass: at least 2).
-   Diagnostic: the residual covariance of the Monte Carlo flights against the model's (the
-   prediction takes the model's residual levels; a low R̂ of the model shows as a low prediction).
+   Diagnostics: the residual covariance of the Monte Carlo flights against the model's (the
+   prediction takes the model's residual levels; a low R̂ of the model shows as a low prediction),
+   the Monte Carlo mean of the conventional (uncorrected) s.e. over the predicted one and the mean
+   colored-residual factor (corrected over conventional s.e.), which the prediction takes as 1,
+   and the prediction's own 10-90 % range over the model's uncertainty (``samara design``'s
+   ``prediction.over_model_uncertainty``).
 
 Writes ``benchmarks/results_design.json`` with ``code.samara_cli_sha256`` (the source hash of
 ``bench_e2e.py``, taken when the run starts: ``--check`` prints STALE when the package changed
@@ -109,12 +113,16 @@ def _stats(recs: list[dict], names: list[str]) -> dict:
     ok = [r for r in recs if r.get("ok") and r.get("oe")]
     est = np.array([[r["oe"][k][0] for k in names] for r in ok])
     se = np.array([[r["oe"][k][2] for k in names] for r in ok])
+    raw = np.array([[r["oe"][k][1] for k in names] for r in ok])
     return {"n_ok": len(ok), "n_failed": len(recs) - len(ok),
             "converged": int(sum(bool(r.get("oe_converged")) for r in ok)),
             "failures": [r.get("error") for r in recs if not r.get("ok")][:5],
             "mean": dict(zip(names, est.mean(axis=0).tolist(), strict=True)) if len(ok) else {},
             "sd": dict(zip(names, est.std(axis=0, ddof=1).tolist(), strict=True)) if len(ok) > 1 else {},
             "mean_se_corrected": dict(zip(names, np.nanmean(se, axis=0).tolist(), strict=True)) if len(ok) else {},
+            "mean_se_conventional": dict(zip(names, np.nanmean(raw, axis=0).tolist(), strict=True)) if len(ok) else {},
+            "mean_colored_factor": dict(zip(names, np.nanmean(se / raw, axis=0).tolist(), strict=True))
+            if len(ok) else {},
             "R_diag": None}
 
 
@@ -213,6 +221,7 @@ def main() -> None:
     st_ms["R_over_model"] = noise_ratio(ms_sample, R_model, [SEED_BASE + k for k in range(3)])
     st_d["R_over_model"] = noise_ratio(d_sample, R_model, [SEED_BASE + 10000 + k for k in range(3)])
     rows, within = {}, 0
+    unc = (design.get("prediction") or {}).get("over_model_uncertainty") or {}
     for k in names:
         pred = ms["se"][k]
         sd, mse = st_ms["sd"].get(k, math.nan), st_ms["mean_se_corrected"].get(k, math.nan)
@@ -220,6 +229,9 @@ def main() -> None:
         within += ok
         rows[k] = {"predicted_se": pred, "mc_sd": sd, "mc_mean_se_corrected": mse, "sd_over_predicted": sd / pred,
                    "mean_se_over_predicted": mse / pred, "within_25pct": bool(ok),
+                   "mean_conventional_se_over_predicted": st_ms["mean_se_conventional"].get(k, math.nan) / pred,
+                   "mc_colored_factor": st_ms["mean_colored_factor"].get(k),
+                   "predicted_q10_q90": [unc.get("se_q10", {}).get(k), unc.get("se_q90", {}).get(k)],
                    "doublet_sd": st_d["sd"].get(k), "doublet_over_multisine": st_d["sd"].get(k, math.nan) / sd}
     ratios = [r["doublet_over_multisine"] for r in rows.values() if math.isfinite(r["doublet_over_multisine"])]
     med = float(np.median(ratios)) if ratios else math.nan

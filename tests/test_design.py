@@ -347,3 +347,35 @@ def test_loop_and_shapes_are_the_simulators():
     tau = np.arange(400) * 0.01
     for name, p in (("doublet", 0.37), ("3211", 0.23)):
         np.testing.assert_array_equal(_unit_command(name, tau, None, p), input_shape(tau, name, 1.0, 0.0, p))
+
+
+def test_loop_and_prediction_over_the_models_uncertainty(scipy_model):
+    from samara_cli.sysid.design_information import zoh_matrices
+    from samara_cli.sysid.design_loop import SIM_INPUT_SCALE_RAD, SIM_STATE_SCALE, lqr_gain
+    from samara_cli.sysid.design_robust import loop_spread, model_samples, prediction_band
+
+    res = design_input(scipy_model, DesignOptions(duration_s=6.0, starts=1, candidates=("multisine",)), TRIM)
+    view = dataclasses.replace(model_view(scipy_model), dt_s=res.dt_rev_s)
+    samples = model_samples(view)
+    f = np.linspace(res.f_max_hz / 25, res.f_max_hz, 25)
+    F, G = zoh_matrices(view.A, view.B, 0.01)
+    sim = lqr_gain(F, G[:, 0], SIM_STATE_SCALE, SIM_INPUT_SCALE_RAD)
+    # the chosen loop's applied input varies no more over the model's uncertainty than the simulator's LQR's
+    assert "relaxation" in res.loop.source
+    assert loop_spread(view, res.loop.gain, samples, 0.01, f) <= loop_spread(view, sim, samples, 0.01, f) * 1.02 + 1e-12
+    unc = res.uncertainty
+    assert unc is not None and unc.samples == len(samples)
+    for k in res.parameters:
+        assert unc.se_q10[k] <= unc.se_q50[k] <= unc.se_q90[k]
+    doc = res.to_dict()["prediction"]["over_model_uncertainty"]
+    assert doc["candidate"] == "multisine" and set(doc["se_q50"]) == set(res.parameters)
+    # every sample at the estimate: the band is the point prediction
+    J0 = int(round(res.lead_in_s / 0.01))
+    cmd = np.concatenate([np.zeros(J0), res.planned.command_rad])
+    R = view.R * res.dof_factor
+    point = prediction_band(view, cmd, 0.01, res.loop.gain, res.n_revolutions, R,
+                            {k: v.value for k, v in res.limits.items()}, np.tile(view.theta, (2, 1)))
+    for k in res.parameters:
+        assert point.se_q10[k] == pytest.approx(res.planned.se[k], rel=1e-9)
+        assert point.se_q90[k] == pytest.approx(res.planned.se[k], rel=1e-9)
+    assert point.peak_q90 == pytest.approx(1.0, rel=1e-6)        # the amplitude puts the binding peak at its limit

@@ -193,14 +193,23 @@ def _print(res, chosen: str, doc: dict) -> None:  # (DesignResult, str, dict) ->
         t.add_row("fly it", "the samara simulate line below the tables")
     con.print(t)
     tab = RichTable(title="Predicted Cramér–Rao standard errors (same peak perturbation)", title_justify="left")
-    for col in ("parameter", "today", "today @ equal T", *res.candidates, "gain"):
+    unc = res.uncertainty
+    band_col = f"{res.planned.name} q10–q90" if unc is not None else None
+    for col in ("parameter", "today", "today @ equal T", *res.candidates, *((band_col,) if band_col else ()), "gain"):
         tab.add_column(col, justify="left" if col == "parameter" else "right")
     for row in summary_rows(res):
         cells = [row["parameter"]] + [f"{row[k]:.3g}" if isinstance(row[k], float) and math.isfinite(row[k]) else "—"
                                       for k in ("today", "today_equal", *res.candidates)]
+        if unc is not None:
+            lo, hi = unc.se_q10.get(row["parameter"], math.nan), unc.se_q90.get(row["parameter"], math.nan)
+            cells.append(f"{lo:.3g}–{hi:.3g}" if math.isfinite(lo) and math.isfinite(hi) else "—")
         cells.append(f"{row['gain']:.2g}×" if row["gain"] else "—")
         tab.add_row(*cells)
     con.print(tab)
+    if unc is not None:
+        click.echo(f"q10–q90: the {res.planned.name} flown on {unc.samples} parameter sets drawn from the model's "
+                   "corrected covariance, each with residual levels drawn about today's (their degrees of freedom): "
+                   "how far the prediction moves with the model's own uncertainty")
     if sch.get("path"):     # whole, on one line of its own: a command to copy is never cut by a table
         click.echo(sch["simulate"])
     for w in res.warnings:

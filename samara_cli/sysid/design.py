@@ -9,8 +9,10 @@
    else designed the simulator's way on the *current model*: a discrete LQR at the control
    rate with Bryson weights (:func:`samara_cli.sysid.design_loop.lqr_gain`; for the states of
    Eq. 25 the simulator's scales ``FlightSpec.loop_state_scale`` and
-   ``loop_input_scale_rad``, otherwise the state and input limits). The applied input, which
-   the flight logs, is what output error will be given.
+   ``loop_input_scale_rad`` with the flap states' scales relaxed to the factor whose flight the
+   model predicts best, :func:`samara_cli.sysid.design_robust.robust_lqr`; otherwise the state
+   and input limits). The applied input, which the flight logs, is what output error will be
+   given.
 2. **Band.** From the features of the model as flown: the magnitudes |s|/2π of its poles
    (open and closed loop) and of the transmission zeros of every output (poles cancelled by a
    zero and the origin excluded); f_lo = max(1/T, ½ min), f_hi = min(f_rev·``rev_fraction``,
@@ -27,7 +29,10 @@
    (steady lead-in + manoeuvre), from the output sensitivities of the current model and its
    residual levels (:mod:`.design_information`), the residual covariance scaled by today's
    degrees-of-freedom factor Nq/(Nq − p) (R̂ of a fit is low by that share); next to today's
-   corrected standard errors at equal duration (scaled by √(T_today/T_plan)).
+   corrected standard errors at equal duration (scaled by √(T_today/T_plan)). It assumes the
+   vehicle flies as the current model and white residuals at today's levels; the planned
+   command flown on parameter sets drawn from the model's corrected covariance gives the
+   10–90 % range of each prediction (:func:`samara_cli.sysid.design_robust.prediction_band`).
 6. **Candidates.** Doublet and 3-2-1-1 (time units from the band's centre f_c: 0.37/f_c for
    the doublet's pulse, the peak of its spectrum, and 0.23/f_c for the 3-2-1-1's unit) and the
    multisine, each flown in the same loop, over the same record and at its own largest
@@ -64,6 +69,7 @@ from samara_cli.sysid.design_information import (
 from samara_cli.sysid.design_limits import Limit, TrimInfo, resolve_limits
 from samara_cli.sysid.design_loop import LoopPlan, band, loop_plan
 from samara_cli.sysid.design_multisine import Multisine
+from samara_cli.sysid.design_robust import PredictionBand, model_samples, prediction_band
 from samara_cli.sysid.result import IdentificationResult
 
 FloatArray = npt.NDArray[np.float64]
@@ -204,6 +210,7 @@ class DesignResult:
     theta0_trim_rad: float | None
     warnings: tuple[str, ...] = field(default_factory=tuple)
     revolution_source: str = ""
+    uncertainty: PredictionBand | None = None
 
     @property
     def planned(self) -> Candidate:
@@ -243,7 +250,21 @@ class DesignResult:
                       "duration_s": self.duration_today_s},
             "prediction": {"method": "Cramér–Rao bound M^-1, M = sum S^T R^-1 S (output-error sensitivities of the "
                                      "current model; R = today's residual covariance times today's Nq/(Nq-p))",
-                           "dof_factor": self.dof_factor},
+                           "assumes": "the vehicle flies as the current model (its estimates), the residuals of the "
+                                      "next flight are white at today's levels (R); the colored-residual factor "
+                                      "of a flown record is not predicted (1)",
+                           "dof_factor": self.dof_factor,
+                           "over_model_uncertainty": None if self.uncertainty is None else {
+                               "method": f"the planned command flown on {self.uncertainty.samples} parameter sets "
+                                         "drawn from the model's corrected covariance, each with residual "
+                                         "variances R_jj nu/chi2_nu (nu = (Nq - p)/q today's residual degrees of "
+                                         "freedom per output; fixed seed): quantiles of the predicted s.e.",
+                               "residual_dof": fin(self.uncertainty.residual_dof),
+                               "candidate": self.planned.name, "unstable": self.uncertainty.unstable,
+                               "se_q10": {k: fin(v) for k, v in self.uncertainty.se_q10.items()},
+                               "se_q50": {k: fin(v) for k, v in self.uncertainty.se_q50.items()},
+                               "se_q90": {k: fin(v) for k, v in self.uncertainty.se_q90.items()},
+                               "peak_over_limit_q90": fin(self.uncertainty.peak_q90)}},
             "warnings": list(self.warnings),
         }
 
@@ -295,6 +316,12 @@ def _candidate(view: ModelView, name: str, unit_cmd: FloatArray, J0: int, dt_c: 
 
 def _dof_factor(view: ModelView) -> float:
     """Today's Nq/(Nq − p): R̂ = Σvvᵀ/N of the fit is low by this factor."""
+    return _dof(view)[0]
+
+
+def _dof(view: ModelView) -> tuple[float, float]:
+    """(Nq/(Nq − p), (Nq − p)/q): today's degrees-of-freedom factor and residual degrees of
+    freedom per output."""
     oe = view.result.oe
     assert oe is not None
     st = view.st
@@ -303,7 +330,7 @@ def _dof_factor(view: ModelView) -> float:
     nl = st.n + sum(view.differenced) if view.initial_state == "estimate" else sum(view.differenced)
     p = len(st.names) + nrec * (len(st.bias_states) + len(st.bias_outputs)) + len(oe.solver.segments) * nl
     Nq = N * st.q
-    return float(Nq / (Nq - p)) if Nq > p else 1.0
+    return (float(Nq / (Nq - p)), float((Nq - p) / st.q)) if Nq > p else (1.0, math.inf)
 
 
 # -- the plan --------------------------------------------------------------------------------------
@@ -343,7 +370,7 @@ def design_input(result: IdentificationResult, options: DesignOptions | None = N
         dt_note = f"the trim's rotation rate ({omega0:.4g} rad/s)"
     inp = view.st.inputs[0]
     limits = resolve_limits(opts.limits, (*view.st.states, inp), trim)
-    loop = loop_plan(view, opts.loop, opts.loop_gain, opts.control_rate_hz, limits)
+    loop = loop_plan(view, opts.loop, opts.loop_gain, opts.control_rate_hz, limits, opts.rev_fraction / view.dt_s)
     (lo, hi), reason, f_max = band(view, loop, opts.duration_s, opts.band_hz, opts.rev_fraction)
     dt_c = 1.0 / opts.control_rate_hz
     J0 = int(math.ceil(opts.lead_in_revolutions * view.dt_s / dt_c - 1e-9))
@@ -362,7 +389,7 @@ def design_input(result: IdentificationResult, options: DesignOptions | None = N
             warnings.append(f"only {len(ms.harmonics)} harmonics of 1/T in the band: lengthen the manoeuvre")
     fc = math.sqrt(lo * hi)
     pulses = {"doublet": 0.37 / fc, "3211": 0.23 / fc, "multisine": None}
-    dof = _dof_factor(view)
+    dof, nu = _dof(view)
     R = view.R * dof
     scale_today = math.sqrt(view.duration_today_s / record_s)
     se_eq = {k: v * scale_today for k, v in view.se_today.items()}
@@ -380,12 +407,21 @@ def design_input(result: IdentificationResult, options: DesignOptions | None = N
     best = min(cands, key=lambda k: cands[k].median_relative_se if math.isfinite(cands[k].median_relative_se)
                else math.inf)
     theta0_trim = None if trim is None else trim.values.get(inp)
+    planned = cands.get("multisine") or cands[best]
+    unc = prediction_band(view, np.concatenate([np.zeros(J0), planned.command_rad]), dt_c, loop.gain, n_rev, R,
+                          {k: v.value for k, v in limits.items()}, model_samples(view), nu)
+    if math.isfinite(unc.peak_q90) and unc.peak_q90 > 1.25:
+        warnings.append(f"{planned.name}: over the model's uncertainty its peak reaches {unc.peak_q90:.2f} times "
+                        "the limits (q90)")
+    if unc.unstable:
+        warnings.append(f"{planned.name}: {unc.unstable} of {unc.samples} parameter sets drawn from the model's "
+                        "covariance diverge in the planned loop")
     return DesignResult(options=opts, parameters=view.names, input_name=inp, dt_rev_s=view.dt_s,
                         f_rev_hz=1.0 / view.dt_s, f_max_hz=f_max, band_hz=(lo, hi), band_reason=reason,
                         lead_in_s=J0 * dt_c, record_s=record_s, n_revolutions=n_rev, loop=loop, limits=limits,
                         multisine=ms, candidates=cands, best=best, se_today=view.se_today, se_today_equal=se_eq,
                         duration_today_s=view.duration_today_s, dof_factor=dof, theta0_trim_rad=theta0_trim,
-                        warnings=tuple(warnings), revolution_source=dt_note)
+                        warnings=tuple(warnings), revolution_source=dt_note, uncertainty=unc)
 
 
 def schedule_points(candidate: Candidate, control_rate_hz: float) -> tuple[FloatArray, FloatArray]:

@@ -20,6 +20,7 @@ import numpy.typing as npt
 from samara_cli.errors import ConfigError, IdentificationError
 from samara_cli.sysid.design_information import ModelView, zoh_matrices
 from samara_cli.sysid.design_limits import Limit
+from samara_cli.sysid.design_robust import lqr_gain, model_samples, robust_lqr
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -32,32 +33,6 @@ EQ25_STATES = ("u", "w", "omega", "beta0", "beta1c")
 #: ``loop_input_scale_rad``; a test keeps them equal): [m/s, m/s, rad/s, rad, rad] and rad
 SIM_STATE_SCALE = (0.05, 0.1, 3.0, 0.01, 0.03)
 SIM_INPUT_SCALE_RAD = math.radians(0.5)
-
-
-def lqr_gain(F: npt.ArrayLike, G: npt.ArrayLike, state_scale: Sequence[float], input_scale: float) -> FloatArray:
-    """Discrete LQR state feedback K (u = cmd − K x) with Bryson weights Q = diag(1/scale²),
-    R = 1/input_scale² -- the simulator's law (:func:`samara_cli.simulate.dynamics.lqr_gain`,
-    written again here: sysid does not import the simulator; a test keeps them equal).
-
-    Parameters
-    ----------
-    F : (n, n)
-        Discrete transition over one control period.
-    G : (n,)
-    state_scale : n floats
-        Acceptable excursion of each state (its unit).
-    input_scale : float
-        Acceptable input, rad.
-    """
-    from scipy.linalg import solve_discrete_are
-
-    Fm = np.asarray(F, dtype=np.float64)
-    Gm = np.asarray(G, dtype=np.float64).reshape(Fm.shape[0], 1)
-    Q = np.diag(1.0 / np.asarray(state_scale, dtype=np.float64) ** 2)
-    Rm = np.array([[1.0 / input_scale**2]])
-    P = solve_discrete_are(Fm, Gm, Q, Rm)
-    K: FloatArray = np.linalg.solve(Rm + Gm.T @ P @ Gm, Gm.T @ P @ Fm).ravel()
-    return K
 
 
 @dataclass(frozen=True)
@@ -74,7 +49,7 @@ class LoopPlan:
 
 
 def loop_plan(view: ModelView, loop: str, gain: Sequence[float] | None, control_rate_hz: float,
-              limits: Mapping[str, Limit]) -> LoopPlan:
+              limits: Mapping[str, Limit], f_max_hz: float | None = None) -> LoopPlan:
     """The loop of the planned flight (module docstring of :mod:`samara_cli.sysid.design`, 1).
 
     Parameters
@@ -86,6 +61,17 @@ def loop_plan(view: ModelView, loop: str, gain: Sequence[float] | None, control_
     control_rate_hz : float
     limits : mapping
         Bryson weights of the LQR for a model other than Eq. 25.
+    f_max_hz : float, optional
+        Top of the band the loop is judged over (:func:`samara_cli.sysid.design_robust.robust_lqr`;
+        default f_rev/6).
+
+    Notes
+    -----
+    For the states of Eq. 25 the LQR is the simulator's with the flap states' (β0, β1c) scales
+    relaxed by the factor, of 1, 3, 10, 30 and 100, whose command-to-applied-input gain varies
+    least over parameter sets drawn from the model's corrected covariance
+    (:func:`samara_cli.sysid.design_robust.robust_lqr`): a loop whose flight the current model
+    predicts. The source line states the factor and the spreads.
     """
     unstable = view.unstable
     dt_c = 1.0 / control_rate_hz
@@ -115,12 +101,23 @@ def loop_plan(view: ModelView, loop: str, gain: Sequence[float] | None, control_
             scale = tuple(limits[s].value for s in view.st.states)
             in_scale = limits[view.st.inputs[0]].value
             w = "Bryson weights from the limits"
+        robust = ""
         try:
-            K = lqr_gain(F, G[:, 0], scale, in_scale)
+            if tuple(view.st.states) == EQ25_STATES:
+
+                f_top = f_max_hz if f_max_hz is not None else 1.0 / (6.0 * view.dt_s)
+                K, relax, spreads = robust_lqr(view, dt_c, scale, in_scale, (3, 4), model_samples(view),
+                                               np.linspace(f_top / 25, f_top, 25))
+                robust = (f"; the flap states' scales (beta0, beta1c) x{relax:g}: the relaxation, of "
+                          f"{', '.join(f'{m:g}' for m in spreads)}, whose command-to-applied-theta0 gain varies "
+                          "least over parameter sets drawn from the model's corrected covariance (q90/q10 up to "
+                          f"{f_top / 25:.3g}-{f_top:.3g} Hz: {', '.join(f'{v:.3g}' for v in spreads.values())})")
+            else:
+                K = lqr_gain(F, G[:, 0], scale, in_scale)
         except (np.linalg.LinAlgError, ValueError) as e:
             raise IdentificationError(f"design: no stabilising LQR gain for the current model ({e})") from None
         source = (f"designed: discrete LQR on the current model at {control_rate_hz:g} Hz, {w} -- the method "
-                  "of the simulator's --loop stabilised; the vehicle file carries no gains")
+                  f"of the simulator's --loop stabilised{robust}; the vehicle file carries no gains")
     F, G = zoh_matrices(view.A, view.B, dt_c)
     evd = np.linalg.eigvals(F - np.outer(G[:, 0], K))
     ev = tuple(complex(np.log(z) / dt_c) if z != 0 else complex(-np.inf) for z in evd)
