@@ -10,7 +10,13 @@ Per frame (DESIGN.md §3.2, issue 5):
    (m <= 4; the transpositions for more markers) — only those frames. The best permutation is kept
    (``swapped``) when its RMS is at most half the original and within ``residual_threshold_mm``;
 3. frames whose RMS residual still exceeds ``residual_threshold_mm`` are invalid;
-4. gaps of at most ``max_gap_frames`` invalid frames, inside one segment and with valid frames on
+4. frames with exactly two valid markers: the angle about the line through them, which two
+   points leave free, bridged from the full fits around them (between the two brackets for a
+   short gap, least squares with a once-per-revolution term over about a revolution on each side
+   for a long one), for pairs along the span and gaps up to ``two_marker_max_gap_s``
+   (:mod:`samara_cli.posepair`; flagged
+   ``two_marker``, ``valid``, ``n_markers = 2``);
+5. gaps of at most ``max_gap_frames`` invalid frames, inside one segment and with valid frames on
    both sides, are filled (``filled``, ``valid``): CG linearly in time, orientation by slerp;
    longer gaps stay NaN. A gap is never filled across a segment change.
 
@@ -38,6 +44,7 @@ import numpy as np
 from samara_cli import posefit
 from samara_cli.errors import InputError, StageError
 from samara_cli.ingest_inputs import copy_inputs
+from samara_cli.posepair import solve_two_marker_frames
 from samara_cli.posequality import (
     distance_errors,
     marker_noise_estimate,
@@ -45,6 +52,7 @@ from samara_cli.posequality import (
     mismatch_hint,
     noise_model,
     pose_summary,
+    two_marker_summary,
 )
 from samara_cli.quaternion import sign_continuous_soa
 from samara_cli.table import Table, stage_table
@@ -75,6 +83,19 @@ class PoseParams:
         Try label permutations at all.
     min_spread_mm : float
         Valid markers closer than this to a common line make a frame collinear (no pose), mm.
+    two_marker_max_gap_s : float
+        Frames with only two valid markers are solved (:mod:`samara_cli.posepair`) when the
+        full fits before and after them are at most this far apart in time, s (0: never).
+    two_marker_max_span_angle_deg : float
+        Marker pairs whose body axis is within this angle of the span resolve the free angle by
+        bridging it from the full fits around the gap (the span then stays within this angle of
+        the pair axis),
+        degrees; the other pairs by the CG (``two_marker_cg``).
+    two_marker_cg : bool
+        Resolve the other pairs by the rotation that puts the vehicle's CG nearest the CG
+        bridged from the full fits around the gap; False: leave them invalid.
+    two_marker_cg_lever_mm : float
+        The CG method needs the CG at least this far from the pair's axis, mm.
     """
 
     residual_threshold_mm: float = 2.0
@@ -82,13 +103,23 @@ class PoseParams:
     swap_check_mm: float = 1.0
     repair_swaps: bool = True
     min_spread_mm: float = 1.0
+    two_marker_max_gap_s: float = 0.2
+    two_marker_max_span_angle_deg: float = 20.0
+    two_marker_cg: bool = True
+    two_marker_cg_lever_mm: float = 20.0
 
     def validate(self) -> None:
         """Raise :class:`InputError` for a nonsensical value."""
-        for name in ("residual_threshold_mm", "swap_check_mm", "min_spread_mm"):
+        for name in ("residual_threshold_mm", "swap_check_mm", "min_spread_mm", "two_marker_cg_lever_mm"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise InputError(f"pose parameter {name} must be a positive number, not {v!r}")
+        if not (np.isfinite(self.two_marker_max_gap_s) and self.two_marker_max_gap_s >= 0):
+            raise InputError(f"pose parameter two_marker_max_gap_s must be a number >= 0, not "
+                             f"{self.two_marker_max_gap_s!r}")
+        if not (0 <= self.two_marker_max_span_angle_deg <= 90):
+            raise InputError(f"pose parameter two_marker_max_span_angle_deg must be in [0, 90], not "
+                             f"{self.two_marker_max_span_angle_deg!r}")
         if int(self.max_gap_frames) != self.max_gap_frames or self.max_gap_frames < 0:
             raise InputError(f"pose parameter max_gap_frames must be an integer >= 0, not {self.max_gap_frames!r}")
 
@@ -259,8 +290,9 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     -------
     Table
         Stage ``pose``: ``t, frame, segment, x, y, z`` (CG, m), ``qw, qx, qy, qz``, ``rms`` (m),
-        ``n_markers``, ``valid``, ``filled``, ``swapped``, ``theta0`` (if given), ``<name>.res``
-        (m). The summary counts frames dropped by reason, swaps repaired, gaps filled, the RMS
+        ``n_markers``, ``valid``, ``filled``, ``swapped``, ``two_marker``, ``theta0`` (if given),
+        ``<name>.res`` (m). The summary counts frames dropped by reason (no full fit), frames
+        solved from two markers (``two_marker``), swaps repaired, gaps filled, the RMS
         distribution, distance errors, the marker-noise estimate and the noise model.
 
     Raises
@@ -330,17 +362,31 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         raise StageError(f"no frame could be fitted (frames without a pose: {counts})"
                          + mismatch_hint(derr, names, params.residual_threshold_mm))
     dropped = {v: int(np.sum(reason == k)) for k, v in _REASON_NAMES.items()}
-    if swapped.any() or over.size:   # the fit's chain of signs was broken: chain again
-        sign_continuous_soa(qs, fitted)
+    two = np.zeros(n, bool)
+    cand = np.flatnonzero((nmk == 2) & (reason == posefit.REASON_MISSING))
+    two_summary = two_marker_summary(None, names, cand.size, enabled=params.two_marker_max_gap_s > 0)
+    if params.two_marker_max_gap_s > 0:   # frames with two valid markers (samara_cli.posepair)
+        if cand.size:
+            lever = params.two_marker_cg_lever_mm * 1e-3 if params.two_marker_cg else None
+            sol = solve_two_marker_frames(B, cols, t, segment, qs, cgs, fitted, cand, cgb[0], threshold_m=thr,
+                                          max_gap_s=float(params.two_marker_max_gap_s),
+                                          max_span_angle_deg=float(params.two_marker_max_span_angle_deg),
+                                          cg_min_lever_m=lever)
+            f2 = sol.frames
+            qs[:, f2], cgs[:, f2], res[f2], rms[f2] = sol.quat_wxyz, sol.track_m, sol.residual_m.T, sol.rms_m
+            two[f2] = True
+            two_summary = two_marker_summary(sol, names, cand.size)
+    if swapped.any() or over.size or two.any():   # the fit's chain of signs was broken: chain again
+        sign_continuous_soa(qs, fitted | two)
 
-    f, p, nx = gap_fill_plan(fitted, segment, int(params.max_gap_frames))
+    f, p, nx = gap_fill_plan(fitted | two, segment, int(params.max_gap_frames))
     fill = np.zeros(n, bool)
     if f.size:   # slerp keeps the sign of the frame before: the chain stays continuous
         fill[f] = True
         u = (t[f] - t[p]) / (t[nx] - t[p])
         cgs[:, f] = cgs[:, p] + u * (cgs[:, nx] - cgs[:, p])
         qs[:, f] = slerp(qs[:, p].T, qs[:, nx].T, u).T
-    valid = fitted | fill
+    valid = fitted | two | fill
     if valid.sum() < MIN_VALID_FRACTION * n:   # fail here, naming the cause, not later in velocity
         raise StageError(f"only {int(valid.sum())} of {n} frames have a pose (dropped: {dropped})"
                          + mismatch_hint(derr, names, params.residual_threshold_mm))
@@ -349,7 +395,8 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     columns = {"t": t, "frame": frame, "segment": segment,
                "x": cgs[0], "y": cgs[1], "z": cgs[2],
                "qw": qs[0], "qx": qs[1], "qy": qs[2], "qz": qs[3],
-               "rms": rms, "n_markers": nmk, "valid": valid, "filled": fill, "swapped": swapped}
+               "rms": rms, "n_markers": nmk, "valid": valid, "filled": fill, "swapped": swapped,
+               "two_marker": two}
     units = {"t": "s", "x": "m", "y": "m", "z": "m", "rms": "m"}
     in_summary: dict[str, Any] = {}
     copy_inputs(markers, columns, units, in_summary)       # every input channel (DESIGN.md §3.1d)
@@ -361,6 +408,7 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         from samara_cli.rigidpose import spin_axis_summary
 
         summary.update(spin_axis_summary(qs.T, str(markers.summary.get("up_axis", "z"))))
+    summary["two_marker"] = two_summary
     summary.update(in_summary)
     return stage_table("pose", columns, units, parameters=params, summary=summary)
 

@@ -158,3 +158,30 @@ def pose_summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dro
         "vehicle": {"name": vehicle.name, "spin": vehicle.spin, "markers": list(names)},
         "warnings": warnings,
     }
+
+
+def two_marker_summary(sol: Any, names: tuple[str, ...], n_candidates: int, enabled: bool = True) -> dict:
+    """The pose summary's ``two_marker`` entry: frames solved from two markers
+    (:mod:`samara_cli.posepair`; ``sol`` a ``PairSolve``, None when none was tried), per pair and
+    method, the bracketing gap's median and largest length (s; None without frames), and the
+    two-marker frames left without a pose by reason (all of them ``disabled`` when turned off)."""
+    from samara_cli.posepair import METHOD_ANGLE, METHOD_CG, NOT_SOLVED
+
+    pairs = marker_pairs(len(names))
+    frames = 0 if sol is None else int(sol.frames.size)
+    pair = np.zeros(0, np.int64) if sol is None else sol.pair
+    method = np.zeros(0, np.int8) if sol is None else sol.method
+    gap = np.zeros(0) if sol is None else np.asarray(sol.gap_s, dtype=np.float64)
+    not_solved = dict.fromkeys(NOT_SOLVED, 0) if sol is None else dict(sol.not_solved)
+    if not enabled:
+        not_solved = {"disabled": int(n_candidates)}
+    by_pair = {f"{names[i]}-{names[j]}": int(np.sum(pair == k)) for k, (i, j) in enumerate(pairs)}
+    return {
+        "frames": frames,
+        "candidates": int(n_candidates),
+        "by_pair": {k: v for k, v in by_pair.items() if v},
+        "by_method": {"angle": int(np.sum(method == METHOD_ANGLE)), "cg": int(np.sum(method == METHOD_CG))},
+        "bracket_gap_s": {"median": float(np.median(gap)) if gap.size else None,
+                          "max": float(gap.max()) if gap.size else None},
+        "not_solved": not_solved,
+    }

@@ -276,7 +276,7 @@ def rigid_body_pose(markers: Table, vehicle: Vehicle, params: Any = None) -> Tab
         "t": t, "frame": frame, "segment": segment, "x": cg[:, 0].copy(), "y": cg[:, 1].copy(), "z": cg[:, 2].copy(),
         "qw": q_wb[:, 0].copy(), "qx": q_wb[:, 1].copy(), "qy": q_wb[:, 2].copy(), "qz": q_wb[:, 3].copy(),
         "rms": rms, "n_markers": np.full(n, -1, dtype=np.int64), "valid": valid,
-        "filled": np.zeros(n, bool), "swapped": np.zeros(n, bool)}
+        "filled": np.zeros(n, bool), "swapped": np.zeros(n, bool), "two_marker": np.zeros(n, bool)}
     units = {"t": "s", "x": "m", "y": "m", "z": "m", "rms": "m"}
     copy_inputs(markers, columns, units, summary)      # every input channel (DESIGN.md §3.1d)
     summary["frames"] = n

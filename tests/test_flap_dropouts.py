@@ -3,7 +3,7 @@ revolution, and a revolution kept with samples missing gives what the same fligh
 dropouts gives, within the sampling error of losing those samples.
 
 Each flight is simulated twice with the same seed (same marker noise), once with dropouts,
-and run through ingest, pose (no gap filling, so a dropout is a hole and the two fits are
+and run through ingest, pose (no gap filling, no two-marker frames, so a dropout is a hole and the two fits are
 nested least-squares problems), velocity and flap. Tolerances, none tuned:
 
 * β0, β1s, β1c: the estimate from a subset of the same samples differs from the full one by
@@ -44,7 +44,7 @@ NOISE = 2e-4
 def _tables(meas: Measurement):
     fl = simulate_flight(BASE.replace(measurement=meas))
     with np.errstate(all="ignore"):
-        pose = pose_stage(markers_from_flight(fl), DEFAULT_VEHICLE, PoseParams(max_gap_frames=0))
+        pose = pose_stage(markers_from_flight(fl), DEFAULT_VEHICLE, PoseParams(max_gap_frames=0, two_marker_max_gap_s=0))
         kin = velocity_stage(pose)
         rev = revolutions_table(kin, FlapParams())
     return kin, rev

@@ -63,7 +63,7 @@ def test_noiseless_log_gives_the_true_pose(clean):
     assert np.all(np.sum(q[1:] * q[:-1], axis=1) > 0)
     assert np.nanmax(p["rms"]) < 1e-9
     assert p.names == ["t", "frame", "segment", "x", "y", "z", "qw", "qx", "qy", "qz", "rms", "n_markers",
-                       "valid", "filled", "swapped", "root.res", "tip_le.res", "tip_te.res"]
+                       "valid", "filled", "swapped", "two_marker", "root.res", "tip_le.res", "tip_te.res"]
     assert p.units["x"] == "m" and p.units["rms"] == "m" and p.units["root.res"] == "m"
     s = p.summary
     assert s["frames"] == clean.log.n_frames == s["valid"]
@@ -81,7 +81,9 @@ def test_columns_and_theta0_pass_through(clean):
     assert p.units["theta0"] == "rad"
     assert p["n_markers"].dtype == np.int64 and p["valid"].dtype == bool
     assert p.parameters == {"residual_threshold_mm": 2.0, "max_gap_frames": 3, "swap_check_mm": 1.0,
-                            "repair_swaps": True, "min_spread_mm": 1.0}
+                            "repair_swaps": True, "min_spread_mm": 1.0, "two_marker_max_gap_s": 0.2,
+                            "two_marker_max_span_angle_deg": 20.0, "two_marker_cg": True,
+                            "two_marker_cg_lever_mm": 20.0}
 
 
 def test_noise_estimate_and_accuracy_with_noise(noisy):
@@ -121,7 +123,7 @@ def test_residual_threshold_and_short_gap_filling(clean):
     xyz[600:603, 0] = np.nan                            # 3-frame gap: filled
     xyz[800:804, 1] = np.nan                            # 4-frame gap: stays
     bad = type(log)(log.t_s, log.frame, log.names, xyz)
-    p = pose_stage(markers_table(bad), V)
+    p = pose_stage(markers_table(bad), V, PoseParams(two_marker_max_gap_s=0))   # gaps only
     s = p.summary
     assert s["dropped"] == {"missing_markers": 7, "collinear": 0, "residual": 2}
     assert s["gaps_filled"] == {"gaps": 2, "frames": 5}
@@ -138,7 +140,7 @@ def test_residual_threshold_and_short_gap_filling(clean):
     assert np.isnan(p["root.res"][600:603]).all()
     assert p["tip_te.res"][300] > 2e-3
     # no filling at all
-    p0 = pose_stage(markers_table(bad), V, PoseParams(max_gap_frames=0))
+    p0 = pose_stage(markers_table(bad), V, PoseParams(max_gap_frames=0, two_marker_max_gap_s=0))
     assert p0.summary["gaps_filled"]["frames"] == 0 and p0["valid"].sum() == log.n_frames - 9
 
 
@@ -235,7 +237,7 @@ def test_simulated_measurement_events_noiseless():
     have = np.isfinite(fl.log.xyz_m).all(axis=(1, 2))
     assert truth_swapped.sum() > 20
     np.testing.assert_array_equal(p["swapped"], truth_swapped & have)
-    fitted = p["valid"] & ~p["filled"]
+    fitted = p["valid"] & ~p["filled"] & ~p["two_marker"]
     assert cg_err(p, fl.frames, fitted).max() < 1e-9 and quat_err(p, fl.frames, fitted).max() < 1e-9
     assert p.summary["swaps_repaired"] == int((truth_swapped & have).sum())
     assert p.summary["dropped"]["missing_markers"] == int((np.isfinite(fl.log.xyz_m).all(axis=2).sum(axis=1) < 3).sum())

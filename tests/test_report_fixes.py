@@ -215,11 +215,25 @@ def test_a_negative_r2_is_called_a_poor_fit(runs: dict[str, Path]) -> None:
 
 # -- 7. gaps and unused records ------------------------------------------------------------------------
 
-def test_fig8_lines_break_at_missing_revolutions(runs: dict[str, Path]) -> None:
-    run = load_run(runs["3211_right_ccw"])
+def test_fig8_lines_break_at_missing_revolutions(runs: dict[str, Path], tmp_path: Path) -> None:
+    import shutil
+
+    from samara_cli.artifacts import read_table, write_table
+    from samara_cli.table import Table
+
+    # the sample's burst dropouts no longer cost revolutions (the pose stage solves frames with
+    # two markers): take two revolutions out of its trim table, as a longer dropout would
+    folder = tmp_path / "3211"
+    shutil.copytree(runs["3211_right_ccw"], folder)
+    trim = read_table(folder / "trim.parquet")
+    keep = np.ones(trim.n_rows, bool)
+    keep[[10, 20]] = False
+    write_table(Table({k: np.asarray(v)[keep] for k, v in trim.columns.items()}, trim.units, trim.meta),
+                folder / "trim.parquet")
+    run = load_run(folder)
     rev = np.asarray(run.get("trim")["rev"], dtype=np.int64)
     n_gaps = int(np.sum(np.diff(rev) > 1))
-    assert n_gaps >= 1                                               # burst dropouts lost revolutions
+    assert n_gaps >= 2                                               # the revolutions taken out
     fig = draw(FF.fig_states, run)
     for ln in lines_labelled(fig, "per revolution"):
         assert int(np.sum(np.isnan(np.asarray(ln.get_ydata(), dtype=float)))) >= n_gaps

@@ -17,11 +17,16 @@ from samara_cli.commands._common import json_option, output_option
 @click.option("--swap-check-mm", type=float, default=None,
               help="Try permuted marker labels where the residual or a distance error exceeds this, mm [default 1.0].")
 @click.option("--no-swap-repair", is_flag=True, help="Do not try to repair swapped marker labels.")
+@click.option("--two-marker-max-gap-s", type=float, default=None,
+              help="Solve frames with two markers when the full fits around them are at most this far apart, s "
+                   "(0: never; docs/pose.md) [default 0.2].")
 @output_option
 @json_option
-def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, no_swap_repair, output, as_json) -> None:
+def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, no_swap_repair, two_marker_max_gap_s,
+        output, as_json) -> None:
     """Fit the vehicle's marker model to every frame of MARKERS: CG position, orientation
-    (quaternion body→inertial), residuals, swaps repaired, short gaps filled."""
+    (quaternion body→inertial), residuals, swaps repaired, frames with two markers solved,
+    short gaps filled."""
     import dataclasses
 
     from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
@@ -32,7 +37,8 @@ def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, 
 
     check_output_path(output, [markers, vehicle])
     changes = {k: v for k, v in (("residual_threshold_mm", residual_threshold_mm), ("max_gap_frames", max_gap_frames),
-                                 ("swap_check_mm", swap_check_mm)) if v is not None}
+                                 ("swap_check_mm", swap_check_mm), ("two_marker_max_gap_s", two_marker_max_gap_s))
+               if v is not None}
     if no_swap_repair:
         changes["repair_swaps"] = False
     params = dataclasses.replace(PoseParams(), **changes)
