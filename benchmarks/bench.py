@@ -3,9 +3,10 @@
 Runs each stage's benchmark module (``bench_*.py`` beside this file, each with a
 ``run(results, tmpdir)`` function), then the whole pipeline on a one-hour 500 Hz log
 (``samara run``, wall time and peak memory; per stage: import, read, compute, write and the
-command's wall time and peak), ``samara export`` of that run (wall, peak, and in-process import /
-read / setup / stream), and a campaign of 50 one-minute logs with ``make -j2 all`` and
-``samara campaign``. Updates the keys it measured in ``benchmarks/results.json`` (with the
+command's wall time and peak; ``samara run`` in process: each stage's wall and CPU seconds, the
+input delay's estimate overlapping the pose and each write the next stage), ``samara export``
+of that run (wall, peak, and in-process import / read / setup / stream), and a campaign of 50
+one-minute logs with ``make -j2 all`` and ``samara campaign``. Updates the keys it measured in ``benchmarks/results.json`` (with the
 machine: CPU, cores, load average at the start).
 
 Options: ``--quick`` (10-minute log, 6-flight campaign) for a fast look;
@@ -81,6 +82,25 @@ ex.export_run(run, sys.argv[2], ex.ExportParameters(encoding=sys.argv[4]), veh)
 t4, c4 = time.perf_counter(), cpu(); out.update(build_compress_write_s=t4 - t3, build_compress_write_cpu_s=c4 - c3,
                                                 peak_mb=peak())
 print(json.dumps({k: round(v, 3) for k, v in out.items()}))
+"""
+
+#: ``samara run`` as a library call: per stage, its wall seconds and the process's CPU seconds
+#: over the same span (every thread: the writer's work on the previous artifact is in it)
+_RUN_CHILD = """
+import json, os, resource, sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+from samara_cli.pipeline import FlightOptions, run_flight
+out = {"import": {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}}
+last = [time.perf_counter(), time.process_time()]
+def progress(ev):
+    w, c = time.perf_counter(), time.process_time()
+    out[ev.stage] = {"wall_s": w - last[0], "cpu_s": c - last[1], "stage_seconds": ev.seconds}
+    last[:] = [w, c]
+load = os.getloadavg()[0]
+run_flight(sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4], FlightOptions(), progress=progress, keep_tables=False)
+out["total"] = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "load_1min_at_start": load}
+print(json.dumps({k: {kk: round(vv, 3) for kk, vv in v.items()} for k, v in out.items()}))
 """
 
 #: like benchmarks/common.py's launcher, and the command's CPU time (user + system, children included)
@@ -182,21 +202,25 @@ def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
     in_run = {}
     if run_json.returncode == 0:
         in_run = {k: v.get("seconds") for k, v in json.loads(run_json.stdout).get("stages", {}).items()}
+    r = subprocess.run([sys.executable, "-c", _RUN_CHILD, str(log), str(vehicle), str(inputs), str(tmp / "hour_cpu")],
+                       capture_output=True, text=True, cwd=REPO)
+    in_process = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else {"error": r.stderr[-400:]}
     for stage, (module, src, dst) in STAGE_PARTS.items():
         args = [module, str(tmp / "hour" / src) if src else "", str(tmp / "hour" / dst) if dst else "",
                 str(tmp / f"rewrite_{dst}") if dst else ""]
         r = subprocess.run([sys.executable, "-c", _PARTS_CHILD, *args], capture_output=True, text=True, check=True)
         parts = json.loads(r.stdout.strip().splitlines()[-1])
-        if in_run.get(stage) is not None:
-            parts["compute_and_write_in_samara_run_s"] = in_run[stage]
-            if "write_s" in parts:
-                parts["compute_s"] = max(0.0, in_run[stage] - parts["write_s"])
+        if in_run.get(stage) is not None:       # the writes are on the writer thread, overlapping the next stage
+            parts["compute_in_samara_run_s"] = in_run[stage]
+        if stage in in_process:
+            parts["in_process_wall_s"] = in_process[stage]["wall_s"]
+            parts["in_process_cpu_s"] = in_process[stage]["cpu_s"]
         stages[stage].update({k: round(v, 3) for k, v in parts.items()})
     results["pipeline"] = {
         "log_minutes": minutes, "frames": frames, "csv_mb": round(log.stat().st_size / 1e6, 1),
         "simulate_s": round(sim_s, 2), "samara_run_wall_s": round(wall, 2), "samara_run_cpu_s": round(cpu, 2),
         "samara_run_peak_rss_mb": round(rss, 1), "load_average_around_samara_run": [round(x, 2) for x in load0],
-        "per_stage_commands": stages,
+        "per_stage_commands": stages, "samara_run_in_process": in_process,
         "budget": "one-hour log: samara run < 8 s wall, peak memory < 1 GB (wall on an unloaded machine: "
                   "compare cpu_s when the load average is above the core count)",
     }
@@ -235,7 +259,7 @@ def bench_samara_campaign(results: dict, tmp: Path) -> None:
     logs, build = tmp / "campaign", tmp / "build_pool"
     cmd = [sys.executable, "-m", "samara_cli", "campaign", str(logs), "-o", str(build), "-j", "2", "--json"]
     first = _run_cpu(cmd, stdout=tmp / "campaign.json")
-    n = len(list(logs.glob("f*.csv")))
+    n = len([p for p in logs.glob("f*.csv") if not p.name.endswith(".inputs.csv")])   # the flights, not their inputs
     again = _run_cpu(cmd)
     p = json.loads((tmp / "campaign.json").read_text())["profile"]
     # the workers are children of the pool's fork server, which the command does not wait for: their

@@ -40,12 +40,14 @@ ARGS_SUFFIX = ".args"
 VEHICLE_FILE = "vehicle.toml"
 STAMP_FILE = ".campaign.json"
 #: modules the pool's fork server imports once, so each worker starts with them (a flight imports
-#: ~800 modules: numpy, scipy.linalg, pyarrow.parquet, the formats and the stages)
+#: ~800 modules: numpy, scipy.linalg, pyarrow.parquet, the formats and the stages; pandas is what
+#: pyarrow imports on its first numpy conversion, ~340 modules, 0.3-0.8 CPU-s a worker otherwise)
 PRELOAD: tuple[str, ...] = ("samara_cli.pipeline", "samara_cli.campaign", "samara_cli.steps", "samara_cli.ingest",
                             "samara_cli.input_delay", "samara_cli.formats.detect", "samara_cli.pose",
                             "samara_cli.rigidpose", "samara_cli.velocity", "samara_cli.flap", "samara_cli.trim",
-                            "samara_cli.sysid.identify", "samara_cli.sysid.blas", "samara_cli.artifacts.parquet",
-                            "pyarrow.parquet", "scipy.linalg", "threadpoolctl")
+                            "samara_cli.trim_missing", "samara_cli.sysid.identify", "samara_cli.sysid.blas",
+                            "samara_cli.artifacts.parquet", "pyarrow.parquet", "pyarrow.csv", "pyarrow.compute",
+                            "pyarrow.pandas_compat", "pandas", "ctypes.util", "scipy.linalg", "threadpoolctl")
 
 
 @dataclass(frozen=True)

@@ -72,7 +72,7 @@ import numpy as np
 
 from samara_cli.errors import InputError, StageError
 from samara_cli.flap_spline import fit_revolutions_spline
-from samara_cli.harmonics import fit_revolutions, group_sums, heading_at, normal3
+from samara_cli.harmonics import fit_revolutions, heading_at, normal3
 from samara_cli.revmeans import velocity_means, window_means
 from samara_cli.revsplit import TWO_PI, azimuth_coverage, find_revolutions, held_input_moments, solve_batched
 
@@ -196,6 +196,28 @@ def span_vector(qw, qx, qy, qz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)
 
 
+def tip_path_plane(cols: Mapping[str, Any], psi_cg_t: np.ndarray, use_fit: np.ndarray, starts: np.ndarray,
+                   cand: np.ndarray, fit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``tpp_pitch, tpp_roll`` per revolution (NaN where not fitted): the plane z' = a + b x' + c y'
+    through the span-vector tips in the heading frame, by per-revolution sums (module docstring).
+    Each product is formed, summed and freed in turn (one sample-length temporary at a time)."""
+    ex, ey, ez = span_vector(*(np.asarray(cols[k], float) for k in ("qw", "qx", "qy", "qz")))
+    ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
+    use_q = use_fit & np.isfinite(ex) & np.isfinite(ey) & np.isfinite(ez) & np.isfinite(ch)
+    xp = np.where(use_q, ex * ch + ey * sh, 0.0)
+    yp = np.where(use_q, ey * ch - ex * sh, 0.0)
+    del ex, ch, sh
+    ez = np.where(use_q, ez, 0.0)
+    del ey
+    terms = (lambda: use_q.astype(float), lambda: xp, lambda: yp, lambda: xp * xp, lambda: xp * yp, lambda: yp * yp,
+             lambda: ez, lambda: ez * xp, lambda: ez * yp)
+    ps = np.stack([np.add.reduceat(f(), starts)[cand] for f in terms], -1)   # = harmonics.group_sums
+    pl = np.full((len(cand), 3), np.nan)
+    m, rhs = normal3(ps[fit])
+    pl[fit] = solve_batched(m, rhs)[0]
+    return np.arctan(pl[:, 1]), np.arctan(pl[:, 2])
+
+
 def _col(cols: Mapping[str, Any], name: str, n: int | None = None, default: float | None = None) -> np.ndarray:
     if name not in cols:
         if default is None:
@@ -305,24 +327,16 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     else:
         coef, _, fit, resid = fit_revolutions(t, beta, psi, g, starts, cand, hv & (nsamp >= 3), tmid, contiguous,
                                               params.drift_passes, use=use_fit)
+    del psi                        # free the per-sample arrays as soon as they are used (peak memory)
     ssr = np.add.reduceat(np.where(np.isfinite(resid), resid * resid, 0.0), starts)[cand]
+    del resid
     fit_rms = np.where(fit, np.sqrt(ssr / np.maximum(nsamp - 3, 1)), np.nan)
     coverage = azimuth_coverage(phi, g, use_fit, len(starts))[cand]
     # independent tip-path-plane check (valid samples)
     tpp_pitch = tpp_roll = np.full(len(cand), np.nan)
     if all(k in cols for k in ("qw", "qx", "qy", "qz")):
-        ex, ey, ez = span_vector(*(np.asarray(cols[k], float) for k in ("qw", "qx", "qy", "qz")))
-        ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
-        use_q = use_fit & np.isfinite(ex) & np.isfinite(ey) & np.isfinite(ez) & np.isfinite(ch)
-        one = use_q.astype(float)
-        xp = np.where(use_q, ex * ch + ey * sh, 0.0)
-        yp = np.where(use_q, ey * ch - ex * sh, 0.0)
-        ez = np.where(use_q, ez, 0.0)
-        ps = group_sums((one, xp, yp, xp * xp, xp * yp, yp * yp, ez, ez * xp, ez * yp), starts, cand)
-        pl = np.full((len(cand), 3), np.nan)
-        m, rhs = normal3(ps[fit])
-        pl[fit] = solve_batched(m, rhs)[0]
-        tpp_pitch, tpp_roll = np.arctan(pl[:, 1]), np.arctan(pl[:, 2])
+        tpp_pitch, tpp_roll = tip_path_plane(cols, psi_cg_t, use_fit, starts, cand, fit)
+    del psi_cg_t
 
     # drop reasons, first one wins
     reason = np.full(len(cand), "", dtype=object)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -65,7 +66,13 @@ class FlightOptions:
     table_ext : {".parquet", ".mcap"}
         Format of the table artifacts.
     overlap_writes : bool
-        Write each artifact on a second thread while the next stage computes.
+        Write each artifact on a second thread while the next stage computes (the provenance,
+        which names the previous artifact's sha256, is added there once that one is written).
+    delay_beside_pose : bool
+        With ``overlap_writes``: estimate the input delay (the markers table's summary) on a
+        third thread while the pose computes (the same tables; on a one-hour log up to ~0.8 s
+        less wall time on an idle 2-core machine, none when the cores are busy, and ~100-150 MB
+        more peak memory: the markers and pose writes then run during the velocity and flap).
     """
 
     ingest: IngestParameters = field(default_factory=IngestParameters)
@@ -78,6 +85,7 @@ class FlightOptions:
     model: str | None = None
     table_ext: str = runfolder.TABLE_EXTENSIONS[0]
     overlap_writes: bool = True
+    delay_beside_pose: bool = True
 
 
 @dataclass(frozen=True)
@@ -187,13 +195,25 @@ def release_memory() -> None:
     if pool is not None:
         pool().release_unused()
     if sys.platform.startswith("linux"):
-        import ctypes
-        import ctypes.util
-
-        name = ctypes.util.find_library("c")
-        if name:
+        libc = _libc()
+        if libc is not None:
             with contextlib.suppress(OSError, AttributeError):
-                ctypes.CDLL(name).malloc_trim(0)
+                libc.malloc_trim(0)
+
+
+@functools.lru_cache(maxsize=1)
+def _libc() -> Any:
+    """The C library (found once: ``find_library`` runs ``ldconfig``), or None."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not name:
+        return None
+    try:
+        return ctypes.CDLL(name)
+    except OSError:
+        return None
 
 
 class _Writer:
@@ -207,6 +227,22 @@ class _Writer:
             record = _write_and_record(table, path)
             return lambda: record
         fut: Future[dict[str, str]] = self._pool.submit(_write_and_record, table, path)
+        return fut.result
+
+    def submit_after(self, table: Table, path: str, inputs: Callable[[], list[Mapping[str, str]]],
+                     keep: Callable[[Table], None]) -> Callable[[], dict[str, str]]:
+        """Write ``table`` with the provenance of ``inputs()`` -- called on the writer thread, after
+        the writes before it (the previous artifact's record): the next stage computes meanwhile
+        instead of waiting for that write. ``keep`` gets the table as written."""
+        def job() -> dict[str, str]:
+            out = steps.with_provenance(table, inputs())
+            keep(out)
+            return _write_and_record(out, path)
+
+        if self._pool is None:
+            record = job()
+            return lambda: record
+        fut: Future[dict[str, str]] = self._pool.submit(job)
         return fut.result
 
     def close(self) -> None:
@@ -264,8 +300,9 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
     veh = load_vehicle(vehicle_path)
     vehicle_record = steps.input_record(vehicle_path)
 
-    def done(stage: str, t0: float, summary: Mapping[str, Any], warnings: Any, skipped: str | None = None) -> None:
-        dt = time.perf_counter() - t0
+    def done(stage: str, t0: float, summary: Mapping[str, Any], warnings: Any, skipped: str | None = None,
+             seconds: float | None = None) -> None:
+        dt = time.perf_counter() - t0 if seconds is None else seconds
         result.seconds[stage] = dt
         result.warnings[stage] = tuple(str(w) for w in (warnings or ()))
         if skipped is None:
@@ -281,26 +318,47 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
         # each stage: compute on the previous table (its write still running), then wait for that
         # write, whose record completes this table's provenance, and hand this table to the writer
         t0 = time.perf_counter()
-        table = steps.ingest_step(log, opt.ingest, veh, inputs)
+        table, finish = steps.ingest_begin(log, opt.ingest, veh, inputs)
         release_memory()                # the raw log's parse buffers
-        table = steps.with_provenance(table, [p for p in (log, in_file) if p] + [vehicle_record])
-        record = writer.submit(table, paths["ingest"])
-        _keep(result, "ingest", table, keep_tables)
-        done("ingest", t0, table.summary, table.summary.get("warnings"))
+        record: Callable[[], dict[str, str]] = _no_record
 
-        def next_stage(stage: str, compute: Callable[[Table], Table], extra: list[Mapping[str, str]]) -> None:
+        def finish_ingest(markers: Table, seconds: float | None = None) -> None:
+            nonlocal table, record
+            table = steps.with_provenance(markers, [p for p in (log, in_file) if p] + [vehicle_record])
+            record = writer.submit(table, paths["ingest"])
+            _keep(result, "ingest", table, keep_tables)
+            done("ingest", t0, table.summary, table.summary.get("warnings"), seconds=seconds)
+
+        def next_stage(stage: str, compute: Callable[[Table], Table], extra: list[Mapping[str, str]],
+                       seconds: float | None = None) -> None:
             nonlocal table, record
             t0 = time.perf_counter()
             out = compute(table)
             release_memory()
-            out = steps.with_provenance(out, [record()] + extra)
-            record = writer.submit(out, paths[stage])
+            prev = record
+            # the provenance (the previous artifact's record) is added on the writer thread once
+            # that artifact is written: this stage's table is computed on meanwhile
+            record = writer.submit_after(out, paths[stage], lambda: [prev()] + extra,
+                                         functools.partial(_keep, result, stage, keep_all=keep_tables))
             table = out
-            _keep(result, stage, table, keep_tables)
-            done(stage, t0, table.summary, table.summary.get("warnings"))
+            done(stage, t0, table.summary, table.summary.get("warnings"), seconds=seconds)
 
         src = paths
-        next_stage("pose", lambda t: steps.pose_step(t, veh, opt.pose, src["ingest"]), [vehicle_record])
+
+        def pose(t: Table) -> Table:
+            return steps.pose_step(t, veh, opt.pose, src["ingest"])
+
+        if finish is None or not (opt.overlap_writes and opt.delay_beside_pose):
+            finish_ingest(table if finish is None else finish())
+            del finish                 # it holds the markers table: no reference left once written
+            next_stage("pose", pose, [vehicle_record])
+        else:
+            # the input delay's estimate (the markers table's summary) on a second thread while the
+            # pose computes on the same columns: the same tables as one after the other
+            out, pose_s = _pose_beside(table, finish, finish_ingest, pose, time.perf_counter() - t0)
+            box = [out]
+            del finish, out
+            next_stage("pose", lambda _: box.pop(), [vehicle_record], seconds=pose_s)
         next_stage("velocity", lambda t: steps.velocity_step(t, opt.velocity, opt.spin, src["pose"]), [])
         next_stage("flap", lambda t: steps.flap_step(t, opt.flap, src["velocity"]), [])
         next_stage("trim", lambda t: steps.trim_step(t, opt.trim, src["flap"]), [])
@@ -318,6 +376,37 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
     finally:
         writer.close()
     return result
+
+
+def _no_record() -> dict[str, str]:
+    raise RuntimeError("no artifact written yet")
+
+
+def _pose_beside(markers: Table, finish: Callable[[], Table], finish_ingest: Callable[[Table, float], None],
+                 pose: Callable[[Table], Table], parse_s: float) -> tuple[Table, float]:
+    """The pose stage's table and its wall seconds, computed while ``finish`` (the ingest's
+    input-delay estimate, which reads the same columns) runs on a second thread; then
+    ``finish_ingest`` with the final markers table and the ingest's seconds: ``parse_s`` plus
+    the estimate's time beyond the pose's (the stages' seconds still add up to the flight's).
+    When the pose fails, the markers table is still completed and handed on first (the stage
+    chain leaves it on disk), then the pose's error is raised."""
+    def timed() -> tuple[Table, float]:
+        out = finish()
+        return out, time.perf_counter()
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="samara-ingest") as ex:
+        fut = ex.submit(timed)
+        t1 = time.perf_counter()
+        try:
+            out = pose(markers)
+        except BaseException:
+            done_markers, t_done = fut.result()
+            finish_ingest(done_markers, parse_s + max(0.0, t_done - time.perf_counter()))
+            raise
+        t2 = time.perf_counter()
+        done_markers, t_done = fut.result()
+        finish_ingest(done_markers, parse_s + max(0.0, t_done - t2))
+    return out, t2 - t1
 
 
 def sysid_skip_reason(trim: Table, model_path: str | None = None) -> str | None:
@@ -356,6 +445,7 @@ def _refuse_overwriting_inputs(paths: Mapping[str, str], inputs: list[str]) -> N
 
 
 def _keep(result: FlightResult, stage: str, table: Table, keep_all: bool) -> None:
+    """Keep a stage's table (as written, provenance included) in the result."""
     if keep_all or stage in ("flap", "trim"):
         result.tables[stage] = table
 

@@ -269,9 +269,16 @@ def held_input_moments(t: np.ndarray, u: np.ndarray, group: np.ndarray, starts: 
     def F(s):  # antiderivatives of L0, L1, L2 on [0, 1]
         return np.stack([s, s * s - s, 2 * s**3 - 3 * s * s + s], -1)
 
-    piece = np.where(np.isfinite(lo)[:, None], u[:, None] * (F(hi) - F(lo)), 0.0)
-    piece[np.isnan(u)] = np.nan
-    total = np.add.reduceat(piece, starts, axis=0)[sel]
+    def Fk(s, j):  # component j of F, one sample-length array at a time
+        return s if j == 0 else (s * s - s if j == 1 else 2 * s**3 - 3 * s * s + s)
+
+    inside = np.isfinite(lo)
+    nan_u = np.isnan(u)
+    total = np.empty((k, 3))
+    for j in range(3):
+        piece = np.where(inside, u * (Fk(hi, j) - Fk(lo, j)), 0.0)
+        piece[nan_u] = np.nan
+        total[:, j] = np.add.reduceat(piece, starts)[sel]
     a = starts[sel]                                   # the sample before a holds over [t_start, t_a)
     total += u[a - 1, None] * (F((t[a] - t_start) / (t_end - t_start)) - F(np.zeros(k)))
     out[:] = total * np.array([1.0, 3.0, 5.0])

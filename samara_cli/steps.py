@@ -15,8 +15,9 @@ from (the message a stage command prints for that file).
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, TypeAlias
 
 from samara_cli.errors import InputError, SamaraError
@@ -129,6 +130,25 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
     (:func:`samara_cli.input_delay.delay_from_markers`) and reported in the summary's
     ``input_delay``; ``params.input_delay_estimate`` applies it (a second pass).
     """
+    table, finish = ingest_begin(src, params, vehicle, inputs)
+    return table if finish is None else finish()
+
+
+def ingest_begin(src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle | None = None,
+                 inputs: str | os.PathLike[str] | None = None) -> tuple[Table, Callable[[], Table] | None]:
+    """:func:`ingest_step` in two parts: the markers table as parsed, and the rest.
+
+    Returns
+    -------
+    table : Table
+        The markers table without the input delay's estimate (its columns, units and every
+        other summary entry are final).
+    finish : callable or None
+        Estimates the input delay and returns the final table, ``ingest_step``'s result (None:
+        ``table`` is final already). It reads ``table`` only, so it may run on another thread
+        while the pose stage computes on ``table`` (``samara run``); with
+        ``params.input_delay_estimate`` the second pass is done here and ``finish`` is None.
+    """
     import dataclasses
 
     from samara_cli.formats.inputs import split_inputs_spec
@@ -144,7 +164,19 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
         if params.input_delay_estimate:
             raise InputError("--input-delay estimate needs an input log and --vehicle (the response it is "
                              "estimated from is the pose)")
-        return table
+        return table, None
+    finish = functools.partial(_ingest_finish, table, src, params, vehicle, control, in_path)
+    if params.input_delay_estimate:
+        return finish(), None
+    return table, finish
+
+
+def _ingest_finish(table: Table, src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle,
+                   control: ControlInput, in_path: str | None) -> Table:
+    """The input delay of :func:`ingest_step`: estimated (and with ``input_delay_estimate``
+    applied by a second pass), reported in the summary."""
+    import dataclasses
+
     from samara_cli.input_delay import delay_from_markers
 
     try:
@@ -158,7 +190,7 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
             raise InputError(f"--input-delay estimate: the delay is not identified ({est.get('reason')}); "
                              "give it in seconds", in_path)
         params = dataclasses.replace(params, input_delay_s=float(est["estimate_s"]))
-        table, control = _ingest_once(os.fspath(src), params, vehicle, in_path)
+        table = _ingest_once(os.fspath(src), params, vehicle, in_path)[0]
         est["applied_s"] = float(est["estimate_s"])
     meta = dict(table.meta)
     summary = dict(meta.get("summary") or {})

@@ -120,28 +120,52 @@ def central_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray) -> tuple[
     """
     x = np.asarray(x, dtype=np.float64)
     if x.ndim == 2:
-        pairs = [central_derivatives(t, np.ascontiguousarray(x[:, j]), rid) for j in range(x.shape[1])]
+        pairs = central_derivatives_many(t, [np.ascontiguousarray(x[:, j]) for j in range(x.shape[1])], rid)
         return np.column_stack([p[0] for p in pairs]), np.column_stack([p[1] for p in pairs])
+    return central_derivatives_many(t, [x], rid)[0]
+
+
+def central_derivatives_many(t: np.ndarray, series: list[np.ndarray],
+                             rid: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`central_derivatives` of several series on one time grid: the grid's steps, their
+    sums and the run test are formed once (the same arithmetic per series, the same values).
+
+    Returns
+    -------
+    list of (d1, d2), one per series.
+    """
     n = t.shape[0]
-    d1 = np.full(n, np.nan)
-    d2 = np.full(n, np.nan)
     if n < 3:
-        return d1, d2
+        return [(np.full(n, np.nan), np.full(n, np.nan)) for _ in series]
     h = np.diff(t)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.diff(x) / h
     h1, h2 = h[:-1], h[1:]
     hs = h1 + h2
+    two_hs = 2.0 / hs
     inner = (rid[1:-1] >= 0) & (rid[:-2] == rid[1:-1]) & (rid[2:] == rid[1:-1])
-    with np.errstate(invalid="ignore"):
-        a = (h2 * s[:-1] + h1 * s[1:]) / hs
-        b = (s[1:] - s[:-1]) * (2.0 / hs)
-    if inner.all():
-        d1[1:-1], d2[1:-1] = a, b
-    else:
-        np.copyto(d1[1:-1], a, where=inner)
-        np.copyto(d2[1:-1], b, where=inner)
-    return d1, d2
+    every = bool(inner.all())
+    s = np.empty(n - 1)
+    tmp = np.empty(n - 2)
+    out = []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for x in series:
+            x = np.asarray(x, dtype=np.float64)
+            d1 = np.full(n, np.nan)
+            d2 = np.full(n, np.nan)
+            np.subtract(x[1:], x[:-1], out=s)
+            s /= h                                          # np.diff(x) / h
+            a = d1[1:-1] if every else np.empty(n - 2)
+            b = d2[1:-1] if every else np.empty(n - 2)
+            np.multiply(h2, s[:-1], out=a)
+            np.multiply(h1, s[1:], out=tmp)
+            a += tmp
+            a /= hs                                         # (h2 s[:-1] + h1 s[1:]) / hs
+            np.subtract(s[1:], s[:-1], out=b)
+            b *= two_hs                                     # (s[1:] - s[:-1]) * (2 / hs)
+            if not every:
+                np.copyto(d1[1:-1], a, where=inner)
+                np.copyto(d2[1:-1], b, where=inner)
+            out.append((d1, d2))
+    return out
 
 
 def savgol_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray, window: int, order: int):
@@ -381,7 +405,7 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
     psi, stitch = unwrap_azimuth(t, psi_raw, rid, segment, params.stitch_samples)
     series = [pos[0], pos[1], pos[2], psi]
     if params.method == "central":
-        out = [central_derivatives(t, x, rid) for x in series]
+        out = central_derivatives_many(t, series, rid)
     else:
         out = [savgol_derivatives(t, x, rid, int(params.savgol_window), int(params.savgol_order)) for x in series]
     vel = [o[0] for o in out[:3]]

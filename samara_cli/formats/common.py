@@ -235,6 +235,28 @@ def read_csv_block(tf: TextFile, start: int, end: int, first_line: int, n_fields
     return ArrowColumns(table, dict(zip(wanted, include, strict=True)))
 
 
+def float_values(chunk: Any, copy: bool = True) -> np.ndarray:
+    """A float64 pyarrow array as a numpy array, nulls as NaN, read from its buffers.
+
+    The same values as ``chunk.to_numpy(zero_copy_only=False)``, without pyarrow's pandas
+    shim (its first use imports pandas: 0.2-0.7 s of a ``samara ingest``). ``copy=False``
+    returns a read-only view of the Arrow buffer when there are no nulls.
+    """
+    import numpy as np
+
+    n, off = len(chunk), chunk.offset
+    bufs = chunk.buffers()
+    if n == 0 or bufs[1] is None:
+        return np.full(n, np.nan) if n else np.zeros(0)
+    vals = np.frombuffer(bufs[1], dtype=np.float64, count=n, offset=8 * off)
+    if chunk.null_count == 0:
+        return vals.copy() if copy else vals
+    vals = vals.copy()
+    valid = np.unpackbits(np.frombuffer(bufs[0], dtype=np.uint8), bitorder="little")[off:off + n]
+    vals[valid == 0] = np.nan
+    return vals
+
+
 class ArrowColumns(dict[int, "np.ndarray"]):
     """Field index -> float64 ndarray (NaN where blank), converted from the parsed pyarrow
     table on first access; :func:`positions_from` reads the chunks directly instead."""
@@ -252,7 +274,8 @@ class ArrowColumns(dict[int, "np.ndarray"]):
 
         if i not in self._names:
             raise KeyError(i)
-        arr = np.ascontiguousarray(self._table.column(self._names[i]).to_numpy(), dtype=np.float64)  # null -> NaN
+        parts = [float_values(c) for c in self._table.column(self._names[i]).chunks]   # null -> NaN
+        arr = np.concatenate(parts) if parts else np.zeros(0)
         self[i] = arr
         return arr
 
@@ -339,7 +362,7 @@ def positions_from(cols: dict[int, np.ndarray], index: Iterable[tuple[int, int, 
             if ci not in cols:
                 raise FormatError(f"marker {names[j]!r} has no data column", path)
             if isinstance(cols, ArrowColumns) and not dict.__contains__(cols, ci):
-                parts = [c.to_numpy(zero_copy_only=False) for c in cols.chunks(ci)]   # zero-copy without nulls
+                parts = [float_values(c, copy=False) for c in cols.chunks(ci)]   # zero-copy without nulls
             else:
                 parts = [cols[ci]]
             off = 0
