@@ -124,10 +124,13 @@ def _quiet_gaps(a: np.ndarray, count: int, every: int) -> np.ndarray:
 
 def test_noise_free_estimates_do_not_move_when_revolutions_are_removed():
     """Noise-free: the output-error optimum is the truth with and without missing revolutions
-    (a missing one carries no residual; the differenced running sums skip it)."""
+    (a missing one carries no residual; the differenced running sums restart after it with an
+    offset of their own). "Noise-free" is a 1e-8 relative noise: with none at all the
+    concentrated likelihood is degenerate (every residual variance at its floor, weights 1e20
+    apart), and whether the solver reaches the floor in every output depends on its path."""
     a = _input(N_REV, 0.02, 1)
     rows = _quiet_gaps(a, 6, 9)
-    tab = _flight(np.full(N_REV, 0.1), a)
+    tab = _noisy(_flight(np.full(N_REV, 0.1), a), 1e-8, 3)
     full = _oe(tab)
     gapped = _oe(_drop(tab, rows))
     assert len(rows) == 6

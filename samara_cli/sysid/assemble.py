@@ -160,7 +160,8 @@ def oe_method_text(model: Model, meas: Measurement) -> str:
     return ("maximum likelihood output error, residual covariance re-estimated each iteration; "
             "Levenberg-Marquardt with analytic sensitivities; exact discretisation; "
             + HOLD_TEXT[(meas.average, meas.hold)]
-            + ("; differenced measurement noise of " + ", ".join(diff) + " whitened by running sums" if diff else ""))
+            + ("; differenced measurement noise of " + ", ".join(diff) + " whitened by running sums, each run after a "
+               "missing revolution with its own free offset" if diff else ""))
 
 
 def output_error_result(oe: OEResult, st: Structure, model: Model, records: Sequence[Record], dt: float,

@@ -231,7 +231,8 @@ def projection_bias(P: SegmentProblem, sens: Sensitivities, R: FloatArray, block
     rng = np.random.default_rng(rng_seed)
     e_rec = var_noise(A, U, rng, draws, lengths, len(acf))
     e = np.concatenate(e_rec)[segment_index(P)]                              # (S, L, q, d)
-    e = np.swapaxes(e, 0, 1) * P.m[:, :, None, None]                          # (L, S, q, d), masked
+    e0 = np.swapaxes(e, 0, 1) * P.m[:, :, None, None]                         # (L, S, q, d), masked
+    e = P.restart_runs(e0.copy())            # the free offsets after gaps project the noise too
     Ri = np.linalg.inv(R)
     ew = np.einsum("ab,lsbd->lsad", Ri, e)
     rg = np.einsum("lsak,lsad->kd", sens.Jg, ew.astype(sens.Jg.dtype), optimize=True).astype(float)
@@ -240,7 +241,7 @@ def projection_bias(P: SegmentProblem, sens: Sensitivities, R: FloatArray, block
     He = (np.einsum("lsak,kd->lsad", sens.Jg, dg.astype(sens.Jg.dtype), optimize=True)
           + np.einsum("lsaj,sjd->lsad", sens.Jl, dl, optimize=True) * P.m[:, :, None, None])
     v = np.swapaxes(e - He, 0, 1)                                             # (S, L, q, d)
-    e = np.swapaxes(e, 0, 1)
+    e = np.swapaxes(e0, 0, 1)
     Rv = pooled_autocovariance(P.per_record(v), P.N * draws, max_lag)
     Re = pooled_autocovariance(P.per_record(e), P.N * draws, max_lag)
     return Rv - Re
@@ -376,5 +377,5 @@ def final_bounds(P: SegmentProblem, g: FloatArray, xs: FloatArray, full: bool, f
     # colored residuals: effective sensitivities with the local (initial-state) directions projected out
     St = effective_sensitivities(P, sens, G)
     cov_c, cov_all, model = colored_covariance(P, sens, V, R, (Mgg, Mgl, Mll), St, cov, alive)
-    dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl), 1)
+    dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl + P.gap_runs * P.nd), 1)
     return FinalBounds(X, Y, V, R, cov * dof, cov_c * dof if model.rejected else cov_c, cov_all * dof, model)

@@ -60,16 +60,20 @@ def schur_solve(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, gg: FloatArra
 
 
 def lm_step(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, ggq: FloatArray, glq: FloatArray, lam: float,
-            N: int, concentrated: bool) -> tuple[FloatArray, FloatArray]:
+            N: int, concentrated: bool, rhs: tuple[FloatArray, FloatArray] | None = None
+            ) -> tuple[FloatArray, FloatArray]:
     """Levenberg–Marquardt step for the likelihood with R re-estimated.
 
     With ``concentrated`` (diagonal R) the Gauss–Newton Hessian of the concentrated likelihood
     (N/2) Σₐ ln σₐ²(θ) is used: M − (2/N) Σₐ gₐgₐᵀ with gₐ the per-output gradients, solved
     through the Schur complement plus a rank-q Woodbury correction. This keeps Newton's
     quadratic convergence where plain relaxation (M alone, R held) converges linearly.
+
+    ``rhs`` (global (Kg,), local (S, n_l)): solve the same damped system for this right-hand
+    side instead of the gradient (the geodesic acceleration of :class:`~samara_cli.sysid.oe_solver.LMFit`).
     """
     q = ggq.shape[1]
-    gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
+    gg, gl = (ggq.sum(axis=1), glq.sum(axis=2)) if rhs is None else rhs
     if not concentrated:
         dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, gg[:, None], gl[..., None], lam)
         return dg[:, 0], dl[..., 0]

@@ -32,10 +32,17 @@ def segment_gram(A: FloatArray, B: FloatArray, w: FloatArray) -> FloatArray:
     """Σ over positions and outputs of w[l, s] A[l, s]ᵀ B[l, s], per segment: (S, a, b) from
     (L, S, q, a), (L, S, q, b) and weights (L, S) (one batched product over segments)."""
     L, S, q, a = A.shape
-    As = np.swapaxes(A * w[:, :, None, None], 0, 1).reshape(S, L * q, a)
-    Bs = np.swapaxes(B, 0, 1).reshape(S, L * q, B.shape[-1])
-    out: FloatArray = np.matmul(np.swapaxes(As, 1, 2), Bs)
-    return out
+    if S >= L:
+        # many short segments: one batched product per position, accumulated (no transposed
+        # copies of the sensitivities; twice as fast on a long log's 1 000 segments of 27)
+        out: FloatArray = np.zeros((S, a, B.shape[-1]), dtype=np.result_type(A, B))
+        for i in range(L):        # over positions within a segment
+            out += np.matmul(np.swapaxes(A[i], 1, 2), B[i] * w[i][:, None, None])
+        return out
+    As = np.swapaxes(A, 0, 1).reshape(S, L * q, a)
+    Bs = np.swapaxes(B * w[:, :, None, None], 0, 1).reshape(S, L * q, B.shape[-1])
+    whole: FloatArray = np.matmul(np.swapaxes(As, 1, 2), Bs)
+    return whole
 
 
 def whitening(R: FloatArray) -> FloatArray:

@@ -27,7 +27,9 @@ Differenced noise (outputs flagged in ``differenced``): the error of sample i is
 with e white (the mean over an interval from the values at its two ends). Its exact whitening
 is the running sum: the residuals of such an output are compared as dt·Σ_{j≤i} (z(j) − y(j))
 within each segment, minus a free offset per segment (the unknown e at the segment start),
-which joins the initial state among the segment's local parameters.
+which joins the initial state among the segment's local parameters. After a missing sample the
+running sum has an offset of its own (nothing links e before and after the gap), profiled out
+by a projection of the residuals and sensitivities (:meth:`SegmentProblem.restart_runs`).
 
 Parameter vector g = [structural θ (K) | equation biases (R·n_b) | output biases (R·n_c)];
 the local parameters of each segment, its initial state x0 and the offsets of its differenced
@@ -202,9 +204,12 @@ class SegmentProblem:
         self.node_groups = node_groups(self.node_index, self.node_frac, len(self.node_values)) if self.stretch else ()
         self._bins_cache: tuple[bytes, SensitivityNodes] | None = None
         self._jl_cache: tuple[StepMatrices, bytes, FloatArray] | None = None
+        #: the last simulation with sensitivities (the final bounds ask for the converged point's again)
+        self._jac_cache: tuple[bytes, tuple[FloatArray, FloatArray, FloatArray, Sensitivities]] | None = None
         self.length = np.array([b - a for _, a, b in self.segments])
         self.v = np.arange(L)[:, None] < self.length[None, :]           # (L, S) inside the segment
         self.mf = self.m.astype(float)
+        self._gap_runs()
         self.Zt = self._running(self.Z)                                   # measurements, whitened form
         self.rec = np.array([r for r, _, _ in self.segments], dtype=int)
         self.K = len(st.names)
@@ -258,7 +263,7 @@ class SegmentProblem:
         loc[:, :self.st.n] = x0 if self.x0_fixed is None else self.x0_fixed[self.rec]
         if self.nd:
             V = self.simulate(g, loc)[2][..., self.idiff]                # (S, L, nd)
-            cnt = np.maximum(self.m.sum(axis=0), 1)[:, None]
+            cnt = np.maximum((self.m & (self.run == 0)).sum(axis=0), 1)[:, None]   # (the first run's offset)
             with np.errstate(invalid="ignore", over="ignore"):
                 loc[:, self.st.n:] = np.nan_to_num(V.sum(axis=1) / cnt)
         return loc
@@ -267,15 +272,52 @@ class SegmentProblem:
         """Whitened form of position-major outputs (L, S, q, ...): the differenced outputs
         replaced by dt × their running sum over each segment's observed samples (padding and
         unobserved samples excluded: a missing revolution's output is not data, so it adds no
-        term; the sum after it then carries that sample's unknown error difference, a zero-mean
-        offset, instead of the interpolation error of an invented measurement)."""
+        term), with a free offset per run of observed samples after a gap (:meth:`restart_runs`)."""
         if not self.nd:
             return Y
         out = Y.copy()
         m = self.m.reshape(self.m.shape + (1,) * (Y.ndim - 2))     # (unobserved samples: no term)
         with np.errstate(over="ignore", invalid="ignore"):
             out[:, :, self.idiff] = self.dt * np.cumsum(np.where(m, Y[:, :, self.idiff], 0.0), axis=0)
-        return out
+        return self.restart_runs(out)
+
+    def _gap_runs(self) -> None:
+        """The runs of observed samples that follow a gap inside a segment (see :meth:`restart_runs`):
+        ``run`` (L, S), the index of each sample's run in its segment (0 up to the first gap), and the
+        observed samples of the later runs in segment-major order with their run's group index."""
+        m = self.m
+        before = np.zeros_like(m)
+        before[1:] = np.cumsum(m, axis=0)[:-1] > 0                        # an observed sample earlier
+        prev = np.zeros_like(m)
+        prev[1:] = m[:-1]
+        #: index of every sample's run of observed samples in its segment (0 before the first gap)
+        self.run = np.cumsum(m & ~prev & before, axis=0)
+        seg, pos = np.nonzero((m & (self.run > 0)).T)                      # segment-major: runs contiguous
+        key = seg * (self.L + 1) + self.run[pos, seg]
+        self._gap_pos, self._gap_seg = pos, seg
+        self._gap_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, np.intp)
+        self._gap_count = np.diff(np.r_[self._gap_starts, len(key)])
+        #: runs of observed samples after a gap (each a free offset per differenced output)
+        self.gap_runs = len(self._gap_starts) if self.nd else 0
+
+    def restart_runs(self, A: npt.NDArray[F]) -> npt.NDArray[F]:
+        """Remove, in place, the mean of the differenced outputs of A (L, S, q, ...) over each run of
+        observed samples after a gap: the exact likelihood of differenced noise across a missing
+        sample. The measurement of sample i is p(i+1) − p(i) of an end-point quantity p with white
+        error e (displacement, crossing time); a missing sample k loses the only link between
+        p(k) and p(k+1), so the running sum after it is the noise e(i+1) − e(k+1) about an unknown
+        offset of its own, independent of the run before: a free parameter, profiled out by this
+        projection of the residuals and of every sensitivity (without it, e(k) − e(k+1) would stay
+        as a common shift of the rest of the segment, a low-frequency error the bounds ignore).
+        Returns A."""
+        if not self.gap_runs:
+            return A
+        idx = (self._gap_pos[:, None], self._gap_seg[:, None], self.idiff[None, :])
+        vals = A[idx]                                                     # (n_sel, nd, ...)
+        cnt = self._gap_count.reshape((-1,) + (1,) * (vals.ndim - 1))
+        mean = np.add.reduceat(vals, self._gap_starts, axis=0) / cnt.astype(vals.dtype)
+        A[idx] = vals - np.repeat(mean, self._gap_count, axis=0)
+        return A
 
     # -- simulation -----------------------------------------------------------------------
     def _recursion(self, Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
@@ -292,8 +334,9 @@ class SegmentProblem:
     def _discrete(self, g: FloatArray, jac: bool) -> tuple[Discrete, FloatArray, FloatArray, FloatArray, FloatArray]:
         th, b, c = self.unpack(g)
         A, B, C, D = self.st.matrices(th)
-        d = discretize(A, B, self.dt, self.st.dA if jac else None, self.st.dB if jac else None, hold=self.hold,
-                       average=self.average)
+        with np.errstate(over="ignore", invalid="ignore"):   # a wild trial step: inf, rejected by its cost
+            d = discretize(A, B, self.dt, self.st.dA if jac else None, self.st.dB if jac else None, hold=self.hold,
+                           average=self.average)
         return d, b, c, C, D
 
     @overload
@@ -329,6 +372,11 @@ class SegmentProblem:
         loc = np.asarray(loc, dtype=float)
         if loc.shape[1] < self.nl:
             loc = np.concatenate([loc, np.zeros((S, self.nl - loc.shape[1]))], axis=1)
+        key = b""
+        if jac:                          # (the last one is kept; its arrays are read only by the callers)
+            key = np.ascontiguousarray(g, dtype=float).tobytes() + loc.tobytes() + bytes([precise, boundary])
+            if self._jac_cache is not None and self._jac_cache[0] == key:
+                return self._jac_cache[1]
         d, b, c, C, D = self._discrete(g, jac)
         J = len(d.offsets)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -351,7 +399,7 @@ class SegmentProblem:
             Y += c[self.rec][None]
             Yt = self._running(Y)
             if self.nd:
-                Yt[:, :, self.idiff] += loc[None, :, n:]
+                Yt[:, :, self.idiff] += loc[None, :, n:] * (self.run == 0)[..., None]   # (the first run's)
             V = np.where(self.m[..., None], self.Zt - Yt, 0.0)
         out = (np.swapaxes(X if boundary else Xm, 0, 1), np.swapaxes(Y, 0, 1), np.swapaxes(V, 0, 1))
         if not jac:
@@ -361,7 +409,9 @@ class SegmentProblem:
             bins = (sm, self.binned(g)) if sm is not None else None
             sens = Sensitivities(self._global_jacobian(d, X, Xm, b, C, np.float64 if precise else np.float32, bins),
                                  self.local_jacobian(d, C, sm))
-        return (*out, sens)
+        res = (*out, sens)
+        self._jac_cache = (key, res)
+        return res
 
     def steps(self, g: FloatArray) -> StepMatrices:
         """The discretisation over every distinct interval length at the structural
@@ -439,6 +489,7 @@ class SegmentProblem:
             blk = out[:, :, self.idiff, :n] * self.m[:, :, None, None]
             out[:, :, self.idiff, :n] = self.dt * np.cumsum(blk, axis=0)
             out[:, :, self.idiff, n + np.arange(self.nd)] = 1.0
+            self.restart_runs(out)            # (the first run's offset: zero after a gap)
         return out
 
     def refine_locals(self, g: FloatArray, loc: FloatArray, V: FloatArray, N: int, concentrated: bool, full: bool,
@@ -538,6 +589,7 @@ class SegmentProblem:
             np.cumsum(blk, axis=0, out=blk)
             blk *= self.dt
         Jg[self._unobserved] = 0.0
+        self.restart_runs(Jg)
         return Jg
 
     def _bias_response(self, Phi: FloatArray, G1b: FloatArray) -> FloatArray:

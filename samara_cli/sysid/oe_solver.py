@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
 from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
-from samara_cli.sysid.oe_problem import SegmentProblem, normal_blocks
+from samara_cli.sysid.oe_problem import SegmentProblem, Sensitivities, normal_blocks
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -100,10 +100,19 @@ class LMFit:
 
     #: also try the local parameters re-solved after each step (variable projection)
     varpro = True
-    #: double-precision sensitivities in all iterations (single precision is ample for a step
-    #: direction until the iteration stops; it is then confirmed and finished in double, and
-    #: the final statistics always use double)
-    precise = False
+    #: double-precision sensitivities in all iterations. Single precision (``False``) resolves
+    #: relative curvatures down to ~1e-7 only: along the weakest direction of the shipped model
+    #: (~1e-8) it stops short, and the stop has to be confirmed and the iteration finished in
+    #: double precision, several iterations more than double precision throughout on long logs
+    #: (the unequal-interval state sensitivities are float64 either way); the final statistics
+    #: always use double
+    precise = True
+    #: second-order (geodesic acceleration) correction of the trial steps, from the first
+    #: rejected one of a run on (a well-posed problem whose plain steps are accepted does not
+    #: pay the extra simulation)
+    accelerate = True
+    #: finite-difference fraction of the step for the second directional derivative
+    ACCEL_H = 0.1
 
     def __init__(self, P: SegmentProblem, full: bool, floor: FloatArray) -> None:
         self.P, self.full, self.floor = P, full, floor
@@ -122,6 +131,21 @@ class LMFit:
         return float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
                      + np.einsum("si,sij,sj->", dl, Mll, dl))
 
+    def _acceleration(self, g: FloatArray, xs: FloatArray, V: FloatArray, sens: Sensitivities, Ri: FloatArray,
+                      dg: FloatArray, dl: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """Right-hand side of the geodesic acceleration of the step (dg, dl): Jᵀ R⁻¹ r_vv with
+        r_vv the second directional derivative of the residuals along the step, by the finite
+        difference (2/h)((v(θ + hδ) − v(θ))/h + Jδ) (one simulation); None where it overflows."""
+        P, h = self.P, self.ACCEL_H
+        V1 = P.simulate(g + h * dg, xs + h * dl)[2]
+        if not np.all(np.isfinite(V1)):
+            return None
+        Jd = (np.einsum("lsak,k->sla", sens.Jg, dg.astype(sens.Jg.dtype)).astype(np.float64)
+              + np.einsum("lsaj,sj->sla", sens.Jl, dl) * P.mask[..., None])
+        rw = ((2.0 / h) * ((V1 - V) / h + Jd)) @ Ri                       # (S, L, q), R⁻¹-weighted
+        rg = np.einsum("lsak,sla->k", sens.Jg, rw.astype(sens.Jg.dtype)).astype(np.float64)
+        return rg, np.einsum("lsaj,sla->sj", sens.Jl, rw)
+
     def run(self, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float) -> LMRun:
         """Levenberg–Marquardt on the global and local parameters together, with the local
         ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
@@ -132,7 +156,28 @@ class LMFit:
         ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
         doubled, then redoubled, on a failed step). Convergence is judged on the undamped
         Gauss–Newton step (Newton decrement), not on the damped one; a stop in single
-        precision switches to double-precision sensitivities and goes on."""
+        precision switches to double-precision sensitivities and goes on.
+
+        With :attr:`accelerate`, from the first rejected trial step of the run on (a sign of a
+        curved valley; a problem whose plain steps are accepted does not pay the extra
+        simulation), every trial step δ is corrected by half its geodesic
+        acceleration a, the solution of the same damped normal equations for the second
+        directional derivative of the residuals along δ (Transtrum & Sethna 2012): the step
+        then follows the curvature of a narrow curved valley of the likelihood instead of its
+        tangent. The shipped model on a long log has one (the β0 couplings Ω_β0, β0_Ω, β0_θ0,
+        Z_β0, β1c_β0 and the biases move together, near a rescaling of β0), where the tangent
+        step of one standard error was rejected for a thousandfold cost increase and damping
+        reduced the iteration to a linear crawl (26 Jacobians on the one-hour log, 19 with the
+        correction). A step is still accepted only when it lowers the cost; the acceleration
+        is not used to reject steps (Transtrum's ratio test rejected every useful step here),
+        and convergence is judged as before on the undamped Gauss–Newton step.
+
+        References
+        ----------
+        Transtrum, M. K. and Sethna, J. P., "Improvements to the Levenberg–Marquardt algorithm
+        for nonlinear least-squares minimization", arXiv:1201.5885, 2012 (§3 geodesic
+        acceleration).
+        """
         P = self.P
         V = P.simulate(g, xs)[2]
         if not np.all(np.isfinite(V)):
@@ -144,6 +189,7 @@ class LMFit:
                                       "(unstable over the segments used); use shorter segments (--segment)")
         lam, nu = 1e-3, 2.0
         precise, since = self.precise, 0
+        accel = False                    # (from the first rejected trial step on)
         converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
         for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
             _, _, V, sens = P.simulate(g, xs, jac=True, precise=precise)
@@ -163,14 +209,19 @@ class LMFit:
                 # a direction weaker than its rounding, relative curvature below ~1e-7)
                 stop = f"Gauss–Newton step below {tol:g} standard deviations"
             else:
+                Ri: FloatArray = np.asarray(np.linalg.inv(R), dtype=np.float64)
                 for _ in range(16):
                     dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
+                    pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
+                    rhs = self._acceleration(g, xs, V, sens, Ri, dg, dl) if accel else None
+                    if rhs is not None:
+                        ag, al = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full, rhs=rhs)
+                        dg, dl = dg + 0.5 * ag, dl + 0.5 * al
                     # the linearised local update, and the exact re-solve of the locals (variable
                     # projection): the better of the two
                     xt = xs + dl
                     Vt = P.simulate(g + dg, xt)[2]
                     c_try = self.cost(Vt)
-                    pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
                     if self.varpro and np.isfinite(c_try):
                         xp, Vp = P.refine_locals(g + dg, xt, Vt, P.N, not self.full, self.full, self.floor)
                         c_p = self.cost(Vp)
@@ -183,6 +234,7 @@ class LMFit:
                         break
                     lam *= nu
                     nu *= 2.0
+                    accel = self.accelerate
                 else:
                     stop = "the cost cannot be decreased further (minimum to machine precision)"
             if stop is None:

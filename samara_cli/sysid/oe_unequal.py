@@ -76,10 +76,11 @@ def state_sensitivities(P: SegmentProblem, sm: StepMatrices, bn: SensitivityNode
     drv[:-1, :, n:n + Jm] = P.taps[1:]
     drv[-1, :, n:n + Jm] = 0.0
     drv[..., n + Jm:] = bb[None]
-    ib = list(P.st.bias_states) if with_bias else []
-    nb = len(ib)
+    ib = _columns(P.st.bias_states if with_bias else (), n)
+    nb = len(P.st.bias_states) if with_bias else 0
     # rows K.. of the recursion: the bias responses, driven by G1(Tᵢ₋₁) of each bias state
-    ES4 = np.zeros((L, S, K + nb, n))
+    ES4 = np.empty((L, S, K + nb, n))
+    ES4[0] = 0.0
     ES4[1:, :, :K] = bn.contract(drv, bn.drive)[:-1].reshape(L - 1, S, K, n)
     ES4[:, :, :K] *= P.v[..., None, None]
     if nb:
@@ -87,7 +88,8 @@ def state_sensitivities(P: SegmentProblem, sm: StepMatrices, bn: SensitivityNode
     PhiT = np.swapaxes(P.per_position(sm.Phi), 2, 3)                # (L, S, n, n)
     XS = np.zeros((L, S, K + nb, n))
     for i in range(1, L):      # over positions within a segment
-        XS[i] = np.matmul(XS[i - 1], PhiT[i - 1]) + ES4[i]
+        np.matmul(XS[i - 1], PhiT[i - 1], out=XS[i])
+        XS[i] += ES4[i]
     if P.average:
         assert sm.Phib is not None and sm.G1b is not None
         XS = np.matmul(XS, np.swapaxes(P.per_position(sm.Phib), 2, 3))
@@ -98,6 +100,12 @@ def state_sensitivities(P: SegmentProblem, sm: StepMatrices, bn: SensitivityNode
             XS[:, :, K:] += np.swapaxes(P.per_position(sm.G1b)[..., ib], 2, 3)
     out: FloatArray = np.ascontiguousarray(XS[:, :, :K]).reshape(L, S, K * n)
     return out, (XS[:, :, K:] if nb else None)
+
+
+def _columns(idx: tuple[int, ...] | list[int], n: int) -> slice | list[int]:
+    """An index of the last axis: a slice when it is every one of n in order (a view, not the
+    gather of a list index)."""
+    return slice(None) if list(idx) == list(range(n)) else list(idx)
 
 
 def initial_state_sensitivities(P: SegmentProblem, steps: StepMatrices, C: FloatArray) -> FloatArray:

@@ -44,10 +44,17 @@ What it does
   (M − (2/N)Σₐ gₐgₐᵀ, a rank-q correction of the Gauss–Newton M = Σ SᵀR⁻¹S), which converges
   quadratically where plain relaxation (R held during the step) converges linearly; a step is
   accepted when J decreases; after each step the local parameters are also re-solved by a
-  Gauss–Newton step of their own (variable projection, kept when it lowers J). The
+  Gauss–Newton step of their own (variable projection, kept when it lowers J). From the first
+  rejected trial step on, every trial step is corrected by half its geodesic acceleration (the
+  same damped normal equations solved for the second directional derivative of the residuals
+  along the step, one extra simulation; Transtrum & Sethna 2012), so that it follows the
+  curved valley of the shipped model's weakest direction instead of its tangent: on the
+  one-hour log 19 iterations instead of 26, to the same optimum
+  (:class:`~samara_cli.sysid.oe_solver.LMFit`). The
   per-segment local parameters are eliminated by a Schur complement (block-diagonal), so an
-  iteration costs O(N) whatever the number of segments; the sensitivities of the iterations
-  are single precision until the iteration stops, then double (and for the final bounds).
+  iteration costs O(N) whatever the number of segments; the sensitivities are double
+  precision (``LMFit.precise = False``: single precision until the iteration stops, then
+  double; the final bounds always double).
 - Convergence: the *undamped* Gauss–Newton step is below ``tol`` standard deviations
   (√(δᵀMδ) < tol, the Newton decrement: zero at any stationary point whatever the curvature),
   or the cost changes by less than 1e-12 relative, or by less than 1e-3 over five steps
@@ -58,9 +65,9 @@ What it does
   a curvature ~1e-8 relative to the diagonal of M, so the step along it is damped by
   ~1e-8/λ and a step-size test stopped there with the likelihood still up to several units
   short. For the same reason the step is solved Jacobi-scaled (unscaled, the condition is
-  ~1e18 and a pseudo-inverse drops that direction), and every stop of the single-precision
-  iterations (which resolve relative curvatures down to ~1e-7 only) is confirmed, and the
-  iteration finished, with double-precision sensitivities.
+  ~1e18 and a pseudo-inverse drops that direction), and with single-precision sensitivities
+  (which resolve relative curvatures down to ~1e-7 only) every stop is confirmed, and the
+  iteration finished, with double-precision ones.
 - Bounds (:mod:`.oe_bounds`): Cramér–Rao M⁻¹, M = Σ SᵀR⁻¹S, scaled by Nq/(Nq − p) for the p
   parameters fitted (with many short segments the initial states take a noticeable share of
   the degrees of freedom, and R̂ = Σvvᵀ/N is low by that share); and the colored-residual
