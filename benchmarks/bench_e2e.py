@@ -211,10 +211,13 @@ def monte_carlo(n_flights: int = 40, specs: list[str] | None = None, seed_base: 
 DIAG_STATES = ("u", "w", "omega", "beta0", "beta1c", "theta0")
 
 
-def _interval_table(t, ts, te, d: dict):
+def _interval_table(t, ts, te, d: dict, moments: dict | None = None):
+    """A table of interval means; ``moments``: θ0's shifted-Legendre columns (``theta0_l1``,
+    ``theta0_l2``) -- without them sysid reconstructs θ0 inside each interval from the means."""
     from samara_cli.table import Table
 
-    return Table({"t": t, "t_start": ts, "t_end": te, **{f"d_{k}": np.asarray(v, dtype=np.float64) for k, v in d.items()}})
+    return Table({"t": t, "t_start": ts, "t_end": te, **{f"d_{k}": np.asarray(v, dtype=np.float64) for k, v in d.items()},
+                  **(moments or {})})
 
 
 def _truth_interval_means(flight, edges_start, edges_end) -> dict:
@@ -261,10 +264,13 @@ def diagnose(sample, sd: dict | None = None) -> dict:
     pipe = {k: np.asarray(tr[f"d_{k}"]) for k in DIAG_STATES}
     tm = _truth_interval_means(fl, np.asarray(tr["t_start"]), np.asarray(tr["t_end"]))
     true_d = {k: v - v[in_seg].mean() for k, v in tm.items()}      # referenced like the trim stage does
-    cases = {"pipeline (noise-free)": _interval_table(tr["t"], tr["t_start"], tr["t_end"], pipe)}
+    # θ0's Legendre moments as the trim table gives them to sysid (exact for the held input):
+    # without them the revolution-mean cases would test a parabolic reconstruction of θ0 instead
+    mom = {c: np.asarray(tr[c], dtype=np.float64) for c in ("theta0_l1", "theta0_l2") if c in tr}
+    cases = {"pipeline (noise-free)": _interval_table(tr["t"], tr["t_start"], tr["t_end"], pipe, mom)}
     for k in DIAG_STATES:
-        cases[f"pipeline, true d_{k}"] = _interval_table(tr["t"], tr["t_start"], tr["t_end"], {**pipe, k: true_d[k]})
-    cases["truth revolution means"] = _interval_table(tr["t"], tr["t_start"], tr["t_end"], true_d)
+        cases[f"pipeline, true d_{k}"] = _interval_table(tr["t"], tr["t_start"], tr["t_end"], {**pipe, k: true_d[k]}, mom)
+    cases["truth revolution means"] = _interval_table(tr["t"], tr["t_start"], tr["t_end"], true_d, mom)
     h = 1.0 / sample.spec.rate_hz
     edges = np.round(np.arange(0.0, sample.spec.total_s - 0.05, 0.05) / h) * h
     cases["truth, uniform 0.05 s cells, zoh"] = _interval_table(0.5 * (edges[:-1] + edges[1:]), edges[:-1], edges[1:],
@@ -487,16 +493,15 @@ def main() -> None:
         print(("<!-- " + line + " -->\n" if line else "") + readme_table(stored))
         return
     if a.diagnose:
-        from samara_cli.simulate.samples import SAMPLES
-
         mc = json.loads(Path(a.diagnose).read_text())
-        for s in SAMPLES:
+        everything = case_list("all")
+        for s in case_list(a.cases):
             if a.spec and s.name not in a.spec:
                 continue
             sd = {k: v.get("sd") for k, v in mc["specs"].get(s.name, {}).get("output_error", {}).items()}
             print(format_diagnosis(s.name, diagnose(s, sd or None)), flush=True)
             if s.spec.measurement.dropout_rate or s.spec.measurement.burst_rate_hz:
-                rows, tv = dropped_revolutions(s, [flight_seed(SAMPLES.index(s), k, a.seed_base) for k in range(4)])
+                rows, tv = dropped_revolutions(s, [flight_seed(everything.index(s), k, a.seed_base) for k in range(4)])
                 print(f"  lost revolutions, X_u and X_theta0 estimates ± corrected s.e. (truth {tv['X_u']:g}, "
                       f"{tv['X_theta0']:g}):")
                 for r in rows:

@@ -21,17 +21,42 @@ kinks: with ċ_j = s_j(t) + g_j θ0(t) and s_j continuous, c_j − g_j Θ has a 
 which the spline can follow; the three gains g_j are estimated with the spline, per run (only
 the part of Θ outside the spline space informs them). The whole run is one sparse linear
 least-squares problem, β_i = Σ_j c_j(t_i) x_j(ψ_i), x = [1, sin ψ, cos ψ]; the result per
-revolution is the exact time mean of each c_j over [t_start, t_end] (the spline's
-antiderivative, Θ's exact integral for the held input): the revolution mean that the
-identification models (DESIGN.md §5).
+revolution is the exact time mean of each c_j over [t_start, t_end] (the spline's integral
+over the knot interval, two Gauss-Legendre points; Θ's exact integral for the held input):
+the revolution mean that the identification models (DESIGN.md §5).
+
+Solution. With the unknowns interleaved per basis function (c0, c1s, c1c of B_k together) and
+the input's gains last, the normal matrix is banded (upper bandwidth 8, 9 with the penalty)
+with a dense border of three columns. Each sample touches the three B-splines non-zero on its
+knot interval (:func:`quadratic_basis`, Cox-de Boor), so its row has nine entries; the band is
+summed per knot interval (one-dimensional ``np.add.reduceat`` over the samples in time order,
+:func:`_normal_band`) and solved by a banded Cholesky (``scipy.linalg.solveh_banded``) with the
+border by its Schur complement. No sparse matrix is formed: on a one-hour log (30 pieces) the fit
+takes 0.7-0.9 CPU-s against 2.2 for the ``scipy.sparse`` assembly it replaced (measured side
+by side, loaded machine), with the same revolution means to 1e-13 rad
+(``tests/test_flap_spline_band.py`` compares the two).
 
 Measured (noise-free realistic flights, 1–3° doublet, 3-2-1-1, step, multisine with the
 stabilising loop, ``tests/test_flap_spline.py``): β0 error 1.8–3.9e-4 → 0.4–2.7e-4 rad rms
 against the simulator's revolution means; with 0.2 mm marker noise the β0 scatter grows by
 about 1.15–1.3× (the spline's freedom inside a revolution), and in the Monte Carlo the β0
-group's bias falls from 3–4 sd to below 0.5 sd. A second input integral (the curvature kink)
-removes more of the noise-free error but its gains, estimated from the data, add more
-scatter than they remove bias (their error has the input's shape too).
+group's bias falls from 3–4 sd to below 0.5 sd.
+
+The second input integral Θ2 = ∫Θ dt (``INPUT_ORDERS = 2``) carries the curvature kinks: β1c's
+rate has no θ0 term (Eq. 25: β̇1c = β1c_u du + β1c_Ω dΩ + β1c_β0 dβ0), so a step of θ0 bends
+β1c only through β0, as a jump of its second derivative (β1c_β0·β0_θ0·Δθ0, 53 rad/s² per rad
+on the realistic flights), which a quadratic spline with knots at the crossings cannot follow
+inside a revolution. With Θ1 only, the noise-free β1c revolution means were off by 2.1–2.4e-4
+rad rms (1.5 mrad at a 2° doublet's switch revolution, ringing into the neighbours); with Θ2,
+0.3–0.7e-4 (β0 0.3–0.8e-4, β1s 0.4–0.5e-4; ``tests/test_trim_sim.py``). In the end-to-end
+Monte Carlo (60 flights per case, the same seeds before and after) output error's β1c_u bias went
+from −0.82 to +0.42 sd on the 2° doublet and from −1.17 to +0.13 sd with 1 % burst dropouts, and
+the β0 group's ±0.7 sd on the 3-2-1-1 and the multisine fell below 0.5 (no estimate over 0.5 sd
+on either); the scatter of the other estimates is unchanged or smaller and the pooled ±2 s.e.
+coverage moved by less than 0.01 (0.929 → 0.923, 0.923 → 0.933, 0.955 → 0.962, 0.950 → 0.951).
+Where the input does not act (θ0 steps on a flight that does not respond to them) the three Θ2
+gains are nearly collinear with the spline and the solve is less well conditioned: the banded
+and the sparse assemblies then agree to 1e-8 rad instead of 1e-11.
 
 References
 ----------
@@ -39,6 +64,8 @@ C. de Boor, "A Practical Guide to Splines", Springer 2001, ch. IX (B-splines), X
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -51,8 +78,9 @@ RIDGE = 1e-13
 #: weight of the third-difference penalty on each coefficient's B-spline coefficients, relative
 #: to the mean diagonal of the normal matrix (damps the within-revolution wiggles that alias 2/rev)
 PENALTY = 1e-4
-#: repeated integrals of the input fitted with one gain per coefficient each (module docstring)
-INPUT_ORDERS = 1
+#: repeated integrals of the input fitted with one gain per coefficient each (module docstring):
+#: Θ1 carries the rate kinks (β0, β1s), Θ2 the curvature kinks (above all β1c's: its rate has no θ0 term)
+INPUT_ORDERS = 2
 _FACT = (1.0, 1.0, 2.0, 6.0, 24.0)
 #: revolutions a piece of a long run answers for, and the overlap fitted on each side (:func:`_pieces`)
 PIECE_REVOLUTIONS = 1024
@@ -126,27 +154,153 @@ def curvature_jumps(knots: np.ndarray):
     return (jump @ e).tocsc()
 
 
-def _solve_bordered(N, rhs: np.ndarray, nb3: int) -> np.ndarray:
-    """Solve the symmetric positive definite N x = rhs whose leading nb3 × nb3 block is banded
-    (banded Cholesky) and whose last rows and columns are dense (Schur complement)."""
+def quadratic_basis(knots: np.ndarray, x: np.ndarray,
+                    interval: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The three non-zero quadratic B-splines at ``x`` (Cox-de Boor recurrence, de Boor ch. IX).
+
+    Parameters
+    ----------
+    knots : ndarray
+        Knot vector, non-decreasing, end knots triple (:func:`knot_vector`).
+    x : ndarray, shape (m,)
+        Points inside ``[knots[0], knots[-1]]``.
+    interval : ndarray of int, shape (m,), optional
+        Knot interval ``i`` of each point (``knots[i] <= x < knots[i + 1]``), when known.
+
+    Returns
+    -------
+    first : ndarray of int, shape (m,)
+        Index of the first non-zero basis function (B_first, B_first+1, B_first+2).
+    values : ndarray, shape (m, 3)
+        Their values (the same as ``scipy.interpolate.BSpline.design_matrix``'s non-zeros).
+    """
+    t = np.asarray(knots, float)
+    nb = len(t) - DEGREE - 1
+    i = (np.clip(np.searchsorted(t, x, side="right") - 1, DEGREE, nb - 1) if interval is None
+         else np.asarray(interval))
+    tm1, t0, t1, t2 = t[i - 1], t[i], t[i + 1], t[i + 2]
+    n0 = (t1 - x) / (t1 - t0)
+    n1 = 1.0 - n0
+    out = np.empty((len(i), 3))
+    out[:, 0] = (t1 - x) / (t1 - tm1) * n0
+    out[:, 2] = (x - t0) / (t2 - t0) * n1
+    out[:, 1] = (x - tm1) / (t1 - tm1) * n0 + (t2 - x) / (t2 - t0) * n1
+    return i - DEGREE, out
+
+
+def curvature_band(knots: np.ndarray) -> np.ndarray:
+    """``JᵀJ`` of :func:`curvature_jumps` as its four upper diagonals, shape (4, nb): row d
+    holds ``(JᵀJ)[b, b + d]`` at column b (built from the same difference formulas, without
+    a sparse matrix)."""
+    t = np.asarray(knots, float)
+    nb = len(t) - 3
+    out = np.zeros((4, nb))
+    if nb < 4:
+        return out
+    s1 = t[3:3 + nb - 1] - t[1:nb]
+    w1 = np.where(s1 > 0, 2.0 / np.where(s1 > 0, s1, 1.0), 0.0)            # d_i = w1_i (a_{i+1} − a_i)
+    s2 = t[3:3 + nb - 2] - t[2:nb]
+    ok = s2 > 0
+    w2 = np.where(ok, 1.0 / np.where(ok, s2, 1.0), 0.0)                     # e_i = w2_i (d_{i+1} − d_i)
+    # e_i on the coefficients i, i+1, i+2 (the non-empty intervals only)
+    e = np.stack([w2 * w1[:-1], -w2 * (w1[1:] + w1[:-1]), w2 * w1[1:]], -1)[ok]
+    first = np.flatnonzero(ok)
+    if len(e) < 2:
+        return out
+    # J_r = e_{r+1} − e_r on the coefficients first[r] ... first[r+1] + 2 (consecutive: first[r] .. +3)
+    if not np.all(np.diff(first) == 1):  # an empty interval inside (knots are unique: never)
+        j = curvature_jumps(t)
+        jtj = (j.T @ j).tocsr()
+        for d in range(4):
+            out[d, :nb - d] = jtj.diagonal(d)
+        return out
+    jr = np.zeros((len(e) - 1, 4))
+    jr[:, 1:] += e[1:]
+    jr[:, :3] -= e[:-1]
+    c0 = first[:-1]
+    for d in range(4):
+        for p in range(4 - d):
+            out[d, c0 + p] += jr[:, p] * jr[:, p + d]       # c0 + p distinct: no repeated index
+    return out
+
+
+def _normal_band(first: np.ndarray, v: np.ndarray, y: np.ndarray, z: np.ndarray, nb: int, u: int):
+    """Normal equations of a least-squares problem whose row i has the values ``v[:, i]`` (9)
+    at the unknowns ``3 first[i] ... 3 first[i] + 8`` and ``z[:, i]`` (nz) at the last nz unknowns.
+
+    ``first`` is non-decreasing (samples in time order): each product is summed per value of
+    ``first`` (one-dimensional ``np.add.reduceat``) and added to the band once per block entry.
+
+    Parameters
+    ----------
+    first : ndarray of int, shape (m,)
+    v : ndarray, shape (9, m)
+    y : ndarray, shape (m,)
+    z : ndarray, shape (nz, m)
+    nb : int
+        Unknowns of the band: 3 nb.
+    u : int
+        Upper bandwidth of the band (at least 8).
+
+    Returns
+    -------
+    ab : ndarray, shape (u + 1, 3 nb)
+        Upper band of the leading block (``scipy.linalg.solveh_banded`` layout:
+        ``ab[u + r − c, c] = N[r, c]``).
+    nbz : ndarray, shape (3 nb, nz)
+        The border ``A_bᵀ Z``.
+    nzz : ndarray, shape (nz, nz)
+    rb, rz : ndarray
+        The right side ``Aᵀ y``: leading part (3 nb) and border part (nz).
+    """
+    g0 = np.flatnonzero(np.concatenate([[True], first[1:] != first[:-1]]))
+    base = 3 * first[g0]                      # distinct: no index repeats in one fancy add
+    ab = np.zeros((u + 1, 3 * nb))
+    nz = z.shape[0]
+    nbz = np.zeros((3 * nb, nz))
+    rb = np.zeros(3 * nb)
+    for p in range(9):
+        for q in range(p, 9):
+            ab[u + p - q, base + q] += np.add.reduceat(v[p] * v[q], g0)
+        rb[base + p] += np.add.reduceat(v[p] * y, g0)
+        for c in range(nz):
+            nbz[base + p, c] += np.add.reduceat(v[p] * z[c], g0)
+    return ab, nbz, z @ z.T, rb, z @ y
+
+
+def _solve_band_border(ab: np.ndarray, nbz: np.ndarray, nzz: np.ndarray, rb: np.ndarray,
+                       rz: np.ndarray) -> np.ndarray:
+    """Solve the symmetric positive definite system with a banded leading block (banded
+    Cholesky) and dense last rows and columns (Schur complement)."""
     from scipy.linalg import solveh_banded
 
-    N = N.tocsr()
-    Nbb = N[:nb3, :nb3].tocoo()
-    u = int(np.max(np.abs(Nbb.row - Nbb.col))) if Nbb.nnz else 0
-    ab = np.zeros((u + 1, nb3))
-    for d in range(u + 1):
-        ab[u - d, d:] = Nbb.tocsr().diagonal(d)
-    nz = N.shape[0] - nb3
-    if nz == 0:
-        out: np.ndarray = solveh_banded(ab, rhs)
+    if nbz.shape[1] == 0:
+        out: np.ndarray = solveh_banded(ab, rb)
         return out
-    Nbz = N[:nb3, nb3:].toarray()
-    Nzz = N[nb3:, nb3:].toarray()
-    sol = solveh_banded(ab, np.column_stack([rhs[:nb3], Nbz]))
-    xb, W = sol[:, 0], sol[:, 1:]
-    xz = np.linalg.solve(Nzz - Nbz.T @ W, rhs[nb3:] - Nbz.T @ xb)
-    return np.concatenate([xb - W @ xz, xz])
+    sol = solveh_banded(ab, np.column_stack([rb, nbz]))
+    xb, w = sol[:, 0], sol[:, 1:]
+    xz = np.linalg.solve(nzz - nbz.T @ w, rz - nbz.T @ xb)
+    return np.concatenate([xb - w @ xz, xz])
+
+
+def _interval_means(knots: np.ndarray, coef: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+    """Time means over ``[t0, t1]`` (both knots) of the quadratic splines with B-spline
+    coefficients ``coef`` (nb, m): exact, two Gauss-Legendre points per knot interval."""
+    br = np.unique(knots)
+    h = np.diff(br)
+    mid = 0.5 * (br[:-1] + br[1:])
+    iv = np.arange(len(h)) + DEGREE
+    integ = np.zeros((len(h), coef.shape[1]))
+    for sgn in (-1.0, 1.0):
+        f, b = quadratic_basis(knots, mid + sgn * h / (2.0 * math.sqrt(3.0)), iv)
+        integ += 0.5 * h[:, None] * np.einsum("ml,mlc->mc", b, coef[f[:, None] + np.arange(3)])
+    q0 = np.searchsorted(br, t0)
+    q1 = np.searchsorted(br, t1)
+    cum = np.concatenate([np.zeros((1, coef.shape[1])), np.cumsum(integ, axis=0)])
+    one = (q1 == q0 + 1)[:, None]
+    total = np.where(one, integ[np.minimum(q0, len(h) - 1)], cum[q1] - cum[q0])
+    out: np.ndarray = total / (t1 - t0)[:, None]
+    return out
 
 
 def _plain_fit(rev: np.ndarray, y: np.ndarray, s_: np.ndarray, c_: np.ndarray, k: int) -> np.ndarray:
@@ -225,9 +379,6 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
         β minus the fitted model (spline, input term and the revolution's own correction) at
         every sample used (NaN elsewhere).
     """
-    from scipy import sparse
-    from scipy.interpolate import BSpline
-
     n = len(t)
     k = len(sel)
     ts, te = np.asarray(t_start, float), np.asarray(t_end, float)
@@ -243,36 +394,41 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
         return coef, np.zeros(k, bool), resid
     # one spline piece per run of revolutions: across a few missing turns (a dropout) the
     # coefficients stay continuous; a longer gap or a cut in the log starts a new piece
-    order = np.argsort(ts)
-    runs: list[np.ndarray] = []
-    cur: list[int] = []
+    order = np.argsort(ts, kind="stable")
+    r_ok = order[ok[order]]
     per = float(np.median(te[ok] - ts[ok]))
-    for r in order[ok[order]]:
-        if cur and (ts[r] - te[cur[-1]] > MAX_GAP_PERIODS * per or ts[r] < te[cur[-1]] - 1e-9 * per):
-            runs.append(np.asarray(cur))
-            cur = []
-        cur.append(int(r))
-    if cur:
-        runs.append(np.asarray(cur))
+    gap = ts[r_ok[1:]] - te[r_ok[:-1]]
+    cut = (gap > MAX_GAP_PERIODS * per) | (gap < -1e-9 * per)
+    runs = np.split(r_ok, np.flatnonzero(cut) + 1)
     has_input = u is not None and np.isfinite(u).any() and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0
     for run, keep in _pieces(runs):
         lo, hi = float(ts[run[0]]), float(te[run[-1]])
         a0, a1 = int(np.searchsorted(t, lo, side="right")) - 1, int(np.searchsorted(t, hi, side="left")) + 1
         a0, a1 = max(a0, 0), min(a1, n)
-        inrun = np.zeros(k, bool)
-        inrun[run] = True
-        jj = j[a0:a1]
-        idx = a0 + np.flatnonzero(w[a0:a1] & inrun[np.where(jj >= 0, jj, 0)] & (jj >= 0))
+        r0 = int(run.min())
+        inrun = np.zeros(int(run.max()) - r0 + 1, bool)
+        inrun[run - r0] = True
+        jj = j[a0:a1] - r0
+        inside = (jj >= 0) & (jj < len(inrun))
+        idx = a0 + np.flatnonzero(w[a0:a1] & inside & inrun[np.where(inside, jj, 0)])
         if len(idx) < 3 * (len(run) + DEGREE):
             ok[run[keep]] = False
             continue
         knots = knot_vector(np.concatenate([ts[run], te[run]]), DEGREE)
         nb = len(knots) - DEGREE - 1
-        D = BSpline.design_matrix(t[idx], knots, DEGREE).tocsr()
+        # the design matrix's non-zeros: row i has B_l(t_i) x_c(ψ_i) at unknown 3 (first_i + l) + c
+        # (unknowns interleaved per basis function: c0, c1s, c1c of B_b together), the input's
+        # gains last -- a banded normal matrix with a dense border, factorised without fill-in
+        first, bv = quadratic_basis(knots, t[idx])
         p = psi[idx]
         sp, cp = np.sin(p), np.cos(p)
-        blocks = [D, D.multiply(sp[:, None]), D.multiply(cp[:, None])]
-        nz = 0
+        hv = (None, sp, cp)
+        v = np.empty((9, len(idx)))
+        for l_ in range(3):
+            for c in range(3):
+                v[3 * l_ + c] = bv[:, l_] if c == 0 else bv[:, l_] * hv[c]
+        y = beta[idx]
+        zc = np.zeros((0, len(idx)))
         if has_input and INPUT_ORDERS:
             # the input's integrals over this run (every sample from its start to its end);
             # the penalty acts on the spline part alone, so a kink is the input term's
@@ -284,42 +440,41 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
                 zmean.append(exact / (te[run] - ts[run]))
                 Z.append(ints[mo][idx - a0])
             zs = [float(np.sqrt(np.mean(z * z))) or 1.0 for z in Z]
-            cols = [z / sc * v for z, sc in zip(Z, zs, strict=True) for v in (np.ones_like(sp), sp, cp)]
-            blocks.append(sparse.csr_matrix(np.column_stack(cols)))
-            nz = len(cols)
-        # unknowns interleaved per basis function (c0, c1s, c1c of B_k together), the input's
-        # gains last: a banded normal matrix with a dense border, factorised without fill-in
-        perm = np.concatenate([np.arange(3 * nb).reshape(3, nb).T.ravel(), 3 * nb + np.arange(nz)])
-        A = sparse.hstack(blocks).tocsc()[:, perm]
-        N = (A.T @ A).tocsc()
-        scale = float(N.diagonal().mean())
-        N = N + sparse.identity(3 * nb + nz, format="csc") * (RIDGE * scale)
-        if PENALTY and nb > 3:
-            P = curvature_jumps(knots)
+            zc = np.stack([z / sc * x for z, sc in zip(Z, zs, strict=True) for x in (np.ones_like(sp), sp, cp)])
+        nz = zc.shape[0]
+        penal = bool(PENALTY and nb > 3)
+        ub = 9 if penal else 8
+        ab, nbz, nzz, rb, rz = _normal_band(first, v, y, zc, nb, ub)
+        scale = (float(ab[ub].sum()) + float(np.trace(nzz))) / (3 * nb + nz)
+        ab[ub] += RIDGE * scale
+        nzz = nzz + np.eye(nz) * (RIDGE * scale)
+        if penal:
             h4 = float(np.median(np.diff(np.unique(knots)))) ** 4
-            P = (P.T @ P) * (PENALTY * scale * h4)
-            N = N + sparse.block_diag([P, P, P, sparse.csc_matrix((nz, nz))], format="csc")[perm][:, perm]
-        ap = _solve_bordered(N, A.T @ beta[idx], 3 * nb)
-        res = beta[idx] - A @ ap
-        a = np.empty_like(ap)
-        a[perm] = ap
-        cr = np.empty((len(run), 3))
-        for c in range(3):
-            anti = BSpline(knots, a[c * nb:(c + 1) * nb], DEGREE).antiderivative()
-            cr[:, c] = (anti(te[run]) - anti(ts[run])) / (te[run] - ts[run])
+            band = curvature_band(knots) * (PENALTY * scale * h4)   # (JᵀJ)[b, b + d], every harmonic
+            for d in range(4):
+                for c in range(3):
+                    col = 3 * (np.arange(d, nb)) + c
+                    ab[ub - 3 * d, col] += band[d, :nb - d]
+        ap = _solve_band_border(ab, nbz, nzz, rb, rz)
+        fitted = ap[3 * nb:] @ zc if nz else np.zeros(len(idx))
+        for p_ in range(9):
+            fitted += v[p_] * ap[3 * first + p_]
+        res = y - fitted
+        cr = _interval_means(knots, ap[:3 * nb].reshape(nb, 3), ts[run], te[run])
         if nz:
-            g = a[3 * nb:].reshape(INPUT_ORDERS, 3) / np.asarray(zs)[:, None]
+            g = ap[3 * nb:].reshape(INPUT_ORDERS, 3) / np.asarray(zs)[:, None]
             for mo in range(INPUT_ORDERS):
                 cr += np.outer(zmean[mo], g[mo])
         # plus each revolution's own Eq. 11 fit of what the model left: the estimate is the
         # revolution's plain fit minus the model's leakage into it (module docstring), so its
         # noise is the plain fit's, revolution by revolution
-        pf = _plain_fit(j[idx], res, sp, cp, k)
-        coef[run[keep]] = cr[keep] + pf[run[keep]]
-        q = pf[j[idx]]
-        mine = np.zeros(k, bool)
-        mine[run[keep]] = True
-        here = mine[j[idx]]
+        jl = j[idx] - r0
+        pf = _plain_fit(jl, res, sp, cp, len(inrun))
+        coef[run[keep]] = cr[keep] + pf[run[keep] - r0]
+        q = pf[jl]
+        mine = np.zeros(len(inrun), bool)
+        mine[run[keep] - r0] = True
+        here = mine[jl]
         resid[idx[here]] = (res - (q[:, 0] + q[:, 1] * sp + q[:, 2] * cp))[here]
     ok &= np.isfinite(coef).all(axis=1)
     coef[~ok] = np.nan

@@ -124,8 +124,9 @@ def test_trim_states_and_segment_equal_truth(flight):
     first, last = tt["segment"]["rev_first"], tt["segment"]["rev_last"]
     ri = dict(zip(out["rev"][i], j, strict=True))
     # (noiseless, the floors of 1e-7 rad see the manoeuvre through the harmonics' spline fit
-    # up to six revolutions ahead; with marker noise it is one, see below)
-    assert ri[seg["rev_start"]] == first and last - 6 <= ri[seg["rev_end"]] <= last
+    # up to seven revolutions ahead with its second input integral; with marker noise it is one,
+    # see below)
+    assert ri[seg["rev_start"]] == first and last - 7 <= ri[seg["rev_end"]] <= last
     trim = seg["trim"]
     # a segment mean is off by at most the mean of its revolutions' bounds (the last ones may
     # see the manoeuvre through the heading reference and the harmonics' rates)
@@ -256,3 +257,39 @@ def test_d_u_is_the_revolution_mean_speed(name):
     chord = np.asarray(tr["u"])                     # |v̄_xy|
     err_chord = chord - chord[rows].mean() - want
     assert np.sqrt(np.mean(err**2)) < 4e-5 < 0.4 * np.sqrt(np.mean(err_chord**2))
+
+
+@pytest.mark.parametrize("name", ["real_doublet_2deg", "real_3211_1.5deg", "real_step_3deg"])
+def test_d_beta1c_is_the_revolution_mean_tpp_pitch(name, monkeypatch):
+    """Realistic manoeuvres with the logged loop, noise-free: d_beta1c is the perturbation of the
+    revolution mean of the model's β1c(t), against the simulator's exact time means
+    (``REVOLUTION_DEFINITION``), referenced to the steady segment as trim does. β1c's rate has no
+    θ0 term (Eq. 25), so a step of θ0 bends it only through β0, as a jump of its second
+    derivative inside the revolution: flap's spline carries it with the input's second integral
+    (``flap_spline.INPUT_ORDERS = 2``). With the first integral only, the column is off by
+    2.1–2.4e-4 rad rms (1.5 mrad at a doublet's switch), which biased output error's β1c_u by
+    −0.8 to −1.2 sd in the Monte Carlo (issue 14)."""
+    import dataclasses
+
+    import samara_cli.flap_spline as fs
+    from samara_cli.simulate.montecarlo import stage_tables
+    from samara_cli.simulate.samples import REALISTIC
+
+    sample = next(s for s in REALISTIC if s.name == name)
+    f = truth_mod.simulate_flight(dataclasses.replace(sample.spec, measurement=truth_mod.Measurement.none()))
+    rt = np.asarray(f.revolutions["t"])
+
+    def column_error():
+        tr = stage_tables(f)["trim"]
+        idx = np.searchsorted(rt, np.asarray(tr["t"]) - 1e-6)
+        np.testing.assert_allclose(rt[idx], tr["t"], atol=1e-6)          # the same revolutions
+        seg = tr.summary["segments"][0]
+        rows = (np.asarray(tr["rev"]) >= seg["rev_start"]) & (np.asarray(tr["rev"]) <= seg["rev_end"])
+        b1c = np.asarray(f.revolutions["beta1c"])[idx]
+        return np.asarray(tr["d_beta1c"]) - (b1c - b1c[rows].mean())
+
+    err = column_error()
+    assert np.sqrt(np.mean(err**2)) < 1e-4 and np.abs(err).max() < 4e-4
+    monkeypatch.setattr(fs, "INPUT_ORDERS", 1)                             # the curvature kink not carried
+    err1 = column_error()
+    assert np.sqrt(np.mean(err1**2)) > 1.5e-4 > 1.5 * np.sqrt(np.mean(err**2))

@@ -1,0 +1,300 @@
+"""The spline fit of the flap harmonics as :mod:`samara_cli.flap_spline` computed it before the
+normal equations were assembled band by band (issue 17): the design matrix as a ``scipy.sparse``
+matrix from ``scipy.interpolate.BSpline.design_matrix``, ``AᵀA`` by a sparse product, the
+revolution means from ``BSpline.antiderivative``. Kept unchanged as the reference that
+``tests/test_flap_spline_band.py`` compares the banded assembly with."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: missing revolutions a spline piece bridges (more: a new piece)
+MAX_GAP_PERIODS = 3.0
+#: spline degree (quadratic: continuous value and rate across the crossings)
+DEGREE = 2
+#: relative Tikhonov weight that keeps coefficients with no samples under them (gaps) defined
+RIDGE = 1e-13
+#: weight of the third-difference penalty on each coefficient's B-spline coefficients, relative
+#: to the mean diagonal of the normal matrix (damps the within-revolution wiggles that alias 2/rev)
+PENALTY = 1e-4
+#: repeated integrals of the input fitted with one gain per coefficient each (as samara_cli.flap_spline)
+INPUT_ORDERS = 2
+_FACT = (1.0, 1.0, 2.0, 6.0, 24.0)
+#: revolutions a piece of a long run answers for, and the overlap fitted on each side (:func:`_pieces`)
+PIECE_REVOLUTIONS = 1024
+PIECE_OVERLAP = 48
+
+
+def input_integrals(t: np.ndarray, u: np.ndarray, orders: int = INPUT_ORDERS + 1) -> np.ndarray:
+    """Repeated integrals of a held input from t[0], exact for the hold.
+
+    The input holds each sample's value until the next one (zero-order hold); non-finite values
+    hold the previous finite one. It is taken about its median (any constant gives the same fit).
+
+    Returns
+    -------
+    ndarray, shape (orders + 1, n)
+        Row 0 the held input minus its median; row m its m-th integral Θm (input unit × s^m):
+        Θm(t_k + h) = Σ_{i=0..m} Θ_{m−i}(t_k) h^i / i!.
+    """
+    u = np.asarray(u, float)
+    fin = np.isfinite(u)
+    idx = np.where(fin, np.arange(len(u)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    first = int(np.argmax(fin))
+    held = np.where(np.arange(len(u)) < first, u[first], u[idx])
+    out = np.zeros((orders + 1, len(u)))
+    out[0] = held - float(np.median(held))
+    h = np.diff(t)
+    for m in range(1, orders + 1):
+        out[m, 1:] = np.cumsum(sum(out[m - i, :-1] * h**i / _FACT[i] for i in range(1, m + 1)))
+    return out
+
+
+def integral_at(t: np.ndarray, ints: np.ndarray, m: int, tq: np.ndarray) -> np.ndarray:
+    """Θm (row m of :func:`input_integrals`) at times ``tq`` inside the samples, exactly."""
+    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 1)
+    tau = tq - t[k]
+    out: np.ndarray = np.asarray(sum(ints[m - i, k] * tau**i / _FACT[i] for i in range(m + 1)), dtype=float)
+    return out
+
+
+def knot_vector(crossings: np.ndarray, k: int = DEGREE) -> np.ndarray:
+    """Knots at the crossings, the end ones (k+1)-fold."""
+    c = np.unique(np.asarray(crossings, float))
+    c = c[np.isfinite(c)]
+    return np.concatenate([np.full(k + 1, c[0]), c[1:-1], np.full(k + 1, c[-1])])
+
+
+def curvature_jumps(knots: np.ndarray):
+    """Sparse matrix J: the jumps of a quadratic spline's second derivative at its interior
+    knots, J @ a, from its B-spline coefficients a (zero for one quadratic over the whole run,
+    whatever the knot spacing; the penalty ‖J a‖² damps the wiggle from knot to knot).
+
+    The derivative of a degree-k spline has coefficients k (a_{i+1} − a_i)/(t_{i+k+1} − t_{i+1})
+    (de Boor, ch. X); twice for k = 2 gives the constant second derivative on each knot interval.
+    """
+    from scipy import sparse
+
+    t = np.asarray(knots, float)
+    nb = len(t) - 3
+
+    def diff_op(m: int, span: np.ndarray, k: int):
+        ok = span > 0
+        w = np.where(ok, k / np.where(ok, span, 1.0), 0.0)
+        return sparse.diags([-w, w], [0, 1], shape=(m - 1, m)).tocsr(), ok
+
+    d1, _ = diff_op(nb, t[3:3 + nb - 1] - t[1:nb], 2)            # rates: degree 1, knots t[1:-1]
+    d2, ok2 = diff_op(nb - 1, t[3:3 + nb - 2] - t[2:nb], 1)      # second derivative per interval [t_{i+2}, t_{i+3})
+    e = (d2 @ d1)[ok2]                                           # the non-empty intervals only
+    n = e.shape[0]
+    jump = sparse.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
+    return (jump @ e).tocsc()
+
+
+def _solve_bordered(N, rhs: np.ndarray, nb3: int) -> np.ndarray:
+    """Solve the symmetric positive definite N x = rhs whose leading nb3 × nb3 block is banded
+    (banded Cholesky) and whose last rows and columns are dense (Schur complement)."""
+    from scipy.linalg import solveh_banded
+
+    N = N.tocsr()
+    Nbb = N[:nb3, :nb3].tocoo()
+    u = int(np.max(np.abs(Nbb.row - Nbb.col))) if Nbb.nnz else 0
+    ab = np.zeros((u + 1, nb3))
+    for d in range(u + 1):
+        ab[u - d, d:] = Nbb.tocsr().diagonal(d)
+    nz = N.shape[0] - nb3
+    if nz == 0:
+        out: np.ndarray = solveh_banded(ab, rhs)
+        return out
+    Nbz = N[:nb3, nb3:].toarray()
+    Nzz = N[nb3:, nb3:].toarray()
+    sol = solveh_banded(ab, np.column_stack([rhs[:nb3], Nbz]))
+    xb, W = sol[:, 0], sol[:, 1:]
+    xz = np.linalg.solve(Nzz - Nbz.T @ W, rhs[nb3:] - Nbz.T @ xb)
+    return np.concatenate([xb - W @ xz, xz])
+
+
+def _plain_fit(rev: np.ndarray, y: np.ndarray, s_: np.ndarray, c_: np.ndarray, k: int) -> np.ndarray:
+    """(k, 3) least-squares fit of y on [1, sin ψ, cos ψ] per revolution (zero where singular)."""
+    cols = (np.ones_like(y), s_, c_)
+    m = np.empty((k, 3, 3))
+    r = np.empty((k, 3))
+    for a_ in range(3):
+        r[:, a_] = np.bincount(rev, cols[a_] * y, minlength=k)
+        for b_ in range(a_, 3):
+            m[:, a_, b_] = m[:, b_, a_] = np.bincount(rev, cols[a_] * cols[b_], minlength=k)
+    out = np.zeros((k, 3))
+    good = np.abs(np.linalg.det(m)) > 1e-12 * np.maximum(np.abs(m).max(axis=(1, 2)), 1e-300) ** 3
+    if good.any():
+        out[good] = np.linalg.solve(m[good], r[good][..., None])[..., 0]
+    return out
+
+
+def _pieces(runs: list[np.ndarray]):
+    """Each run of revolutions as overlapping pieces of at most :data:`PIECE_REVOLUTIONS` plus
+    :data:`PIECE_OVERLAP` on each side, with the mask of the revolutions a piece answers for.
+
+    A fit's model error falls off by about 1.6x a revolution into its neighbours (module
+    docstring), so the overlap removes the pieces' edges; what remains is that each piece
+    estimates the input gains from its own kinks. Measured on a 50-s 1° multisine (521
+    revolutions, 0.2 mm marker noise; ``tests/test_flap_spline.py``): pieces of 128 and 256
+    revolutions move β0 by 1.2e-5 and 6e-6 rad rms against one fit over the whole run, with
+    4.3e-4 rad per-revolution error against the simulator's truth either way (the difference
+    falls with the piece length, not with the overlap). Memory and time stay proportional to
+    the piece: a one-hour log is one run of ~30 000 revolutions and 1.8 M samples, and one
+    sparse problem of that size peaked at 1.9 GB."""
+    for run in runs:
+        if len(run) <= PIECE_REVOLUTIONS + 2 * PIECE_OVERLAP:
+            yield run, np.ones(len(run), bool)
+            continue
+        for s0 in range(0, len(run), PIECE_REVOLUTIONS):
+            s1 = min(s0 + PIECE_REVOLUTIONS, len(run))
+            a, b = max(0, s0 - PIECE_OVERLAP), min(len(run), s1 + PIECE_OVERLAP)
+            keep = np.zeros(b - a, bool)
+            keep[s0 - a:s1 - a] = True
+            yield run[a:b], keep
+
+
+def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end, u=None,
+                           use: np.ndarray | None = None, max_rms: float | None = None):
+    """Revolution means of β0, β1s, β1c from one spline fit of Eq. 11 over the flight.
+
+    Parameters
+    ----------
+    t, beta, psi : ndarray, shape (n,)
+        Sample times (s), flap angle β and relative azimuth ψ = ψ_w − ψ_cg (rad).
+    group, starts : ndarray of int
+        Group of every sample and first sample of every group.
+    sel : ndarray of int, shape (k,)
+        The groups that are (complete) revolutions.
+    fit : ndarray of bool, shape (k,)
+        Revolutions whose samples enter the fit and that get a result (others NaN).
+    t_start, t_end : ndarray, shape (k,)
+        The revolutions' crossing times, s (knots where finite).
+    u : ndarray, shape (n,), optional
+        The held input (θ0, rad) at every sample (its integrals enter the fit; None, all-NaN
+        or constant: the spline alone).
+    use : ndarray of bool, shape (n,), optional
+        Samples that enter the fit (default all finite ones).
+    max_rms : float, optional
+        Revolutions whose residual rms (n − 3 degrees of freedom) exceeds this, rad, are left
+        out and the fit repeated once without them (they get no result): a revolution the
+        model does not fit must not bend its neighbours' coefficients.
+
+    Returns
+    -------
+    coef : ndarray, shape (k, 3)
+        Time means of β0, β1s, β1c over each revolution, rad (NaN where not fitted).
+    ok : ndarray of bool, shape (k,)
+    resid : ndarray, shape (n,)
+        β minus the fitted model (spline, input term and the revolution's own correction) at
+        every sample used (NaN elsewhere).
+    """
+    from scipy import sparse
+    from scipy.interpolate import BSpline
+
+    n = len(t)
+    k = len(sel)
+    ts, te = np.asarray(t_start, float), np.asarray(t_end, float)
+    ok = np.asarray(fit, bool) & np.isfinite(ts) & np.isfinite(te)
+    coef = np.full((k, 3), np.nan)
+    resid = np.full(n, np.nan)
+    pos = np.full(len(starts), -1)
+    pos[sel] = np.arange(k)
+    j = pos[group]
+    w = (np.ones(n, bool) if use is None else np.asarray(use, bool)) & np.isfinite(beta) & np.isfinite(psi) & (j >= 0)
+    w[w] = ok[j[w]]
+    if not w.any():
+        return coef, np.zeros(k, bool), resid
+    # one spline piece per run of revolutions: across a few missing turns (a dropout) the
+    # coefficients stay continuous; a longer gap or a cut in the log starts a new piece
+    order = np.argsort(ts)
+    runs: list[np.ndarray] = []
+    cur: list[int] = []
+    per = float(np.median(te[ok] - ts[ok]))
+    for r in order[ok[order]]:
+        if cur and (ts[r] - te[cur[-1]] > MAX_GAP_PERIODS * per or ts[r] < te[cur[-1]] - 1e-9 * per):
+            runs.append(np.asarray(cur))
+            cur = []
+        cur.append(int(r))
+    if cur:
+        runs.append(np.asarray(cur))
+    has_input = u is not None and np.isfinite(u).any() and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0
+    for run, keep in _pieces(runs):
+        lo, hi = float(ts[run[0]]), float(te[run[-1]])
+        a0, a1 = int(np.searchsorted(t, lo, side="right")) - 1, int(np.searchsorted(t, hi, side="left")) + 1
+        a0, a1 = max(a0, 0), min(a1, n)
+        inrun = np.zeros(k, bool)
+        inrun[run] = True
+        jj = j[a0:a1]
+        idx = a0 + np.flatnonzero(w[a0:a1] & inrun[np.where(jj >= 0, jj, 0)] & (jj >= 0))
+        if len(idx) < 3 * (len(run) + DEGREE):
+            ok[run[keep]] = False
+            continue
+        knots = knot_vector(np.concatenate([ts[run], te[run]]), DEGREE)
+        nb = len(knots) - DEGREE - 1
+        D = BSpline.design_matrix(t[idx], knots, DEGREE).tocsr()
+        p = psi[idx]
+        sp, cp = np.sin(p), np.cos(p)
+        blocks = [D, D.multiply(sp[:, None]), D.multiply(cp[:, None])]
+        nz = 0
+        if has_input and INPUT_ORDERS:
+            # the input's integrals over this run (every sample from its start to its end);
+            # the penalty acts on the spline part alone, so a kink is the input term's
+            tr_ = t[a0:a1]
+            ints = input_integrals(tr_, np.asarray(u, float)[a0:a1], INPUT_ORDERS + 1)
+            Z, zmean = [], []
+            for mo in range(1, INPUT_ORDERS + 1):
+                exact = (integral_at(tr_, ints, mo + 1, te[run]) - integral_at(tr_, ints, mo + 1, ts[run]))
+                zmean.append(exact / (te[run] - ts[run]))
+                Z.append(ints[mo][idx - a0])
+            zs = [float(np.sqrt(np.mean(z * z))) or 1.0 for z in Z]
+            cols = [z / sc * v for z, sc in zip(Z, zs, strict=True) for v in (np.ones_like(sp), sp, cp)]
+            blocks.append(sparse.csr_matrix(np.column_stack(cols)))
+            nz = len(cols)
+        # unknowns interleaved per basis function (c0, c1s, c1c of B_k together), the input's
+        # gains last: a banded normal matrix with a dense border, factorised without fill-in
+        perm = np.concatenate([np.arange(3 * nb).reshape(3, nb).T.ravel(), 3 * nb + np.arange(nz)])
+        A = sparse.hstack(blocks).tocsc()[:, perm]
+        N = (A.T @ A).tocsc()
+        scale = float(N.diagonal().mean())
+        N = N + sparse.identity(3 * nb + nz, format="csc") * (RIDGE * scale)
+        if PENALTY and nb > 3:
+            P = curvature_jumps(knots)
+            h4 = float(np.median(np.diff(np.unique(knots)))) ** 4
+            P = (P.T @ P) * (PENALTY * scale * h4)
+            N = N + sparse.block_diag([P, P, P, sparse.csc_matrix((nz, nz))], format="csc")[perm][:, perm]
+        ap = _solve_bordered(N, A.T @ beta[idx], 3 * nb)
+        res = beta[idx] - A @ ap
+        a = np.empty_like(ap)
+        a[perm] = ap
+        cr = np.empty((len(run), 3))
+        for c in range(3):
+            anti = BSpline(knots, a[c * nb:(c + 1) * nb], DEGREE).antiderivative()
+            cr[:, c] = (anti(te[run]) - anti(ts[run])) / (te[run] - ts[run])
+        if nz:
+            g = a[3 * nb:].reshape(INPUT_ORDERS, 3) / np.asarray(zs)[:, None]
+            for mo in range(INPUT_ORDERS):
+                cr += np.outer(zmean[mo], g[mo])
+        # plus each revolution's own Eq. 11 fit of what the model left: the estimate is the
+        # revolution's plain fit minus the model's leakage into it (module docstring), so its
+        # noise is the plain fit's, revolution by revolution
+        pf = _plain_fit(j[idx], res, sp, cp, k)
+        coef[run[keep]] = cr[keep] + pf[run[keep]]
+        q = pf[j[idx]]
+        mine = np.zeros(k, bool)
+        mine[run[keep]] = True
+        here = mine[j[idx]]
+        resid[idx[here]] = (res - (q[:, 0] + q[:, 1] * sp + q[:, 2] * cp))[here]
+    ok &= np.isfinite(coef).all(axis=1)
+    coef[~ok] = np.nan
+    if max_rms is not None and ok.any():
+        used = np.isfinite(resid) & (j >= 0)
+        ssr = np.bincount(j[used], resid[used] ** 2, minlength=k)
+        cnt = np.bincount(j[used], minlength=k)
+        bad = ok & (np.sqrt(ssr / np.maximum(cnt - 3, 1)) > max_rms)
+        if bad.any():
+            return fit_revolutions_spline(t, beta, psi, group, starts, sel, np.asarray(fit, bool) & ~bad, t_start,
+                                          t_end, u, use)
+    return coef, ok, resid
