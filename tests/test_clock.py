@@ -156,15 +156,20 @@ def test_fit_clock_property(rate, seed, n_lost, base, jitter_periods):
     stamps = np.maximum.accumulate(1000.0 + frames * T + lat)  # a host never stamps out of order
     j, period, off = fit_clock(stamps)
     truth = frames - frames[0]
-    # exact, except that a lost frame may be placed before samples that were all at least a
-    # period late (the stamps cannot tell; the fit takes the least latency)
+    # exact, except that a run of samples that were all at least k periods late may be placed k
+    # frames late, before the k lost frames that follow them (the stamps cannot tell; the fit
+    # takes the least latency)
     wrong = np.flatnonzero(j != truth)
-    assert np.all(j[wrong] == truth[wrong] + 1)
+    shift = j - truth
+    assert np.all(np.diff(j) >= 1)
+    assert np.all(shift[wrong] >= 1)
     true_lat = stamps - (1000.0 + frames * T)
     for i in wrong.tolist():
+        k = int(shift[i])
         nxt = i + 1 + int(np.argmax(j[i + 1:] == truth[i + 1:])) if i + 1 < n else i + 1
-        assert truth[nxt] - truth[nxt - 1] >= 2 if nxt < truth.size else False  # the run ends at a loss
-        assert true_lat[i] - true_lat.min() >= T * (1 - 0.05)
+        # the run ends at a loss of at least its last sample's shift
+        assert truth[nxt] - truth[nxt - 1] >= 1 + shift[nxt - 1] if nxt < truth.size else False
+        assert true_lat[i] - true_lat.min() >= k * T * (1 - 0.05)
     if wrong.size == 0:                                         # the envelope line of the true indices
         b, _ = lower_envelope_line(truth.astype(np.float64), stamps - stamps[0])
         assert period == pytest.approx(b, rel=1e-8)  # degenerate LP (collinear floors): optima differ by rounding, 1.06e-9 seen; stated 1e-6
