@@ -35,7 +35,10 @@ Noise (summary): from the marker noise ``σ`` (estimated from the pose residuals
 (central: ``σ_v = σ_p/(√2 h)``, ``σ_a = √6 σ_p/h²``, white position noise). Measured figures come
 from the series themselves: the fourth difference Δ⁴ (removes any cubic) of a series ``y = F x``
 has noise variance ``σ_p² ‖Δ⁴ * F‖²``, so ``σ_y = std(Δ⁴y) ‖F‖/‖Δ⁴ * F‖``, with ``std`` the robust
-``median(|Δ⁴y|)/0.6745``.
+``median(|Δ⁴y|)/0.6745``. Both figures describe the full (three-or-more-marker) fits only: a
+window counts when it and every derivative stencil under it lie in one run of frames neither
+filled nor solved from two markers; the two-marker frames, noisier by design, get their own
+measured figures (``noise.two_marker``, see :func:`noise_figures`).
 """
 
 from __future__ import annotations
@@ -313,43 +316,69 @@ def _filters(params: VelocityParams) -> tuple[np.ndarray, np.ndarray]:
             savgol_coeffs(params.savgol_window, params.savgol_order, deriv=2, use="dot"))
 
 
-def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, rid: np.ndarray,
-                  rid_fitted: np.ndarray | None = None) -> dict:
-    """Expected (from the marker noise and rate) and measured noise of each output (module doc)."""
+#: each noise figure: the series, its gain in the pose stage's noise model, the derivative order
+_FIGURES = {"position_m": ("pos", "cg_gain", 0), "velocity_m_s": ("vel", "cg_gain", 1),
+            "acceleration_m_s2": ("acc", "cg_gain", 2), "psi_w_rad": ("psi", "psi_gain_per_m", 0),
+            "omega_rad_s": ("dpsi", "psi_gain_per_m", 1), "beta_rad": ("beta", "beta_gain_per_m", 0)}
+
+
+def _stencil_runs(use: np.ndarray, segment: np.ndarray, half: int) -> np.ndarray:
+    """Run ids (:func:`run_ids`) of the frames whose derivative stencil, ``half`` frames on
+    each side, lies in one run of ``use`` frames; -1 elsewhere."""
+    rid = run_ids(use, segment)
+    if half <= 0:
+        return rid
+    k = np.arange(half, rid.shape[0] - half)
+    ok = np.zeros(rid.shape[0], dtype=bool)
+    ok[k] = (rid[k] >= 0) & (rid[k - half] == rid[k]) & (rid[k + half] == rid[k])
+    return run_ids(ok, segment)
+
+
+def _measured_figures(series: dict, use: np.ndarray, segment: np.ndarray, filters: tuple) -> dict[str, float]:
+    """The measured noise of each output on the ``use`` frames only: each window of the fourth
+    difference, and each derivative stencil under it, inside one run of such frames."""
+    rids = [_stencil_runs(use, segment, (len(F) - 1) // 2) for F in filters]
+    return {k: _measured_noise(series[s], filters[p], rids[p]) for k, (s, _, p) in _FIGURES.items()}
+
+
+def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, valid: np.ndarray,
+                  segment: np.ndarray) -> dict:
+    """Expected (from the marker noise and rate) and measured noise of each output (module doc).
+
+    Both describe the *full fits* only: the ``valid`` frames neither filled (interpolated,
+    smoother than measured) nor solved from two markers (pose column ``two_marker``: noisier by
+    design, by an amount that depends on the pair and the gap). The expected figures come from
+    the full marker set's noise model, so the measured ones are taken on the same frames to be
+    comparable, and two-marker stretches do not inflate the figures of the bulk of the flight.
+    The two-marker frames are reported on their own, so that their extra noise shows rather
+    than averages in: ``two_marker`` holds their number and measured figures (NaN, None in the
+    summary, with fewer than 10 windows). ``series``: ``pos``, ``vel``, ``acc`` (lists of 3
+    arrays), ``psi``, ``dpsi``, ``beta``; ``h`` the median step, s.
+    """
     from samara_cli.pose import marker_noise_estimate
 
-    valid = np.asarray(pose["valid"], dtype=bool)
-    filled = np.asarray(pose["filled"], dtype=bool) if "filled" in pose else np.zeros_like(valid)
-    use = valid & ~filled
-    sigma = marker_noise_estimate(np.asarray(pose["rms"])[use], np.asarray(pose["n_markers"])[use]) \
+    n = valid.shape[0]
+    filled = np.asarray(pose["filled"], dtype=bool) if "filled" in pose else np.zeros(n, dtype=bool)
+    two = np.asarray(pose["two_marker"], dtype=bool) if "two_marker" in pose else np.zeros(n, dtype=bool)
+    full = valid & ~filled & ~two
+    sigma = marker_noise_estimate(np.asarray(pose["rms"])[full], np.asarray(pose["n_markers"])[full]) \
         if "rms" in pose and "n_markers" in pose else float("nan")
     nm = pose.summary.get("noise_model")
     nm = nm if isinstance(nm, dict) else {}      # the provenance is data: a damaged one gives no expectation
 
-    def number(key: str) -> float | None:
+    def expected(key: str, F: np.ndarray, p: int) -> float | None:
         g = nm.get(key)
-        return float(g) if isinstance(g, (int, float)) and not isinstance(g, bool) else None
-
-    F1, F2 = _filters(params)
-    one = np.array([1.0])
-    g_cg, g_psi, g_beta = number("cg_gain"), number("psi_gain_per_m"), number("beta_gain_per_m")
-
-    def exp(gain, F, p):
-        if gain is None or not np.isfinite(sigma):
+        if not isinstance(g, (int, float)) or isinstance(g, bool) or not np.isfinite(sigma):
             return None
-        return float(gain * sigma * np.linalg.norm(F) / h**p)
+        return float(g * sigma * np.linalg.norm(F) / h**p)
 
-    rows = {
-        "position_m": (exp(g_cg, one, 0), _measured_noise(series["pos"], one, rid if rid_fitted is None else rid_fitted)),
-        "velocity_m_s": (exp(g_cg, F1, 1), _measured_noise(series["vel"], F1, rid)),
-        "acceleration_m_s2": (exp(g_cg, F2, 2), _measured_noise(series["acc"], F2, rid)),
-        "psi_w_rad": (exp(g_psi, one, 0), _measured_noise(series["psi"], one, rid)),
-        "omega_rad_s": (exp(g_psi, F1, 1), _measured_noise(series["dpsi"], F1, rid)),
-        "beta_rad": (exp(g_beta, one, 0), _measured_noise(series["beta"], one, rid)),
-    }
-    out: dict[str, Any] = {"marker_noise_m": sigma, "step_s": h}
-    for k, (e, m) in rows.items():
-        out[k] = {"expected": e, "measured": m}
+    filters = (np.array([1.0]), *_filters(params))
+    measured = _measured_figures(series, full, segment, filters)
+    out: dict[str, Any] = {"marker_noise_m": sigma, "step_s": h, "frames": int(full.sum())}
+    for k, (_, key, p) in _FIGURES.items():
+        out[k] = {"expected": expected(key, filters[p], p), "measured": measured[k]}
+    pair = valid & ~filled & two
+    out["two_marker"] = {"frames": int(pair.sum()), **_measured_figures(series, pair, segment, filters)}
     return out
 
 
@@ -429,10 +458,8 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
         note = "central differences use each step exactly" if params.method == "central" else \
             "Savitzky–Golay uses each window's mean step"
         warnings.append(f"time steps vary from {steps.min():.6g} to {steps.max():.6g} s within runs ({note})")
-    fitted = valid & ~(np.asarray(pose["filled"], dtype=bool) if "filled" in pose else False)
-    rid_fit = np.where(fitted, rid, -1)
     noise = noise_figures(pose, params, h, {"pos": pos, "vel": vel, "acc": acc, "psi": psi, "dpsi": dpsi,
-                                             "beta": beta}, rid, rid_fit)
+                                             "beta": beta}, valid, segment)
     columns = dict(pose.columns)
     units = dict(pose.units)
     new = {"vx": vel[0], "vy": vel[1], "vz": vel[2], "ax": acc[0], "ay": acc[1], "az": acc[2],

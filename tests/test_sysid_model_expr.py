@@ -132,7 +132,7 @@ def _model(extra: dict | None = None):
 
 
 def test_entries_share_parameters_and_combine():
-    from samara_cli.sysid.prepare import bind_model, record_constants
+    from samara_cli.sysid.prepare_constants import bind_model, record_constants
 
     m = _model()
     assert m.parameters == ("A", "B", "D", "bx", "E", "bz")
@@ -190,7 +190,7 @@ def test_rk2_sensitivities_through_C_D_and_combined_entries():
     from types import SimpleNamespace
 
     from samara_cli.sysid.oe_problem import SegmentProblem
-    from samara_cli.sysid.prepare import bind_model, record_constants
+    from samara_cli.sysid.prepare_constants import bind_model, record_constants
     from samara_cli.sysid.statespace import structure
 
     m = _model()

@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from samara_cli.errors import IdentificationError, InputError
 from samara_cli.sysid.derivative import smoothed_derivative
 from samara_cli.sysid.model_file import default_model
-from samara_cli.sysid.prepare import find_runs, prepare_records
+from samara_cli.sysid.prepare import prepare_records
+from samara_cli.sysid.prepare_runs import find_runs
 from samara_cli.table import Table
 
 

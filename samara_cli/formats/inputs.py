@@ -47,7 +47,12 @@ OTHER_UNITS = {"%": "%", "pct": "%", "percent": "%", "count": "count", "counts":
 RESERVED_NAMES = frozenset({"t", "frame", "segment", "x", "y", "z", "qw", "qx", "qy", "qz", "rms", "valid", "vx",
                             "vy", "vz", "ax", "ay", "az", "psi_w", "beta", "omega", "rev", "u", "w", "v", "p", "q",
                             "r", "beta0", "beta1s", "beta1c", "period", "n", "gamma", "psi_cg", "psi_cg_dot",
-                            "r_turn", "reference", "n_markers", "filled", "swapped", "coverage", "fit_rms"})
+                            "r_turn", "reference", "n_markers", "filled", "swapped", "two_marker", "coverage",
+                            "fit_rms",
+                            # the revolutions and trim tables' (a channel name is lower case: not V, X, Y, Z)
+                            "t_start", "t_end", "tpp_pitch", "tpp_roll", "turn_cx", "turn_cy", "u_dot", "w_dot",
+                            "theta0_l1", "theta0_l2", "d_u", "d_w", "d_omega", "d_beta0", "d_beta1s", "d_beta1c",
+                            "d_theta0", "d_psi_cg_dot", "d_r_turn"})
 TIME_UNITS = {"": 1.0, "s": 1.0, "sec": 1.0, "secs": 1.0, "second": 1.0, "seconds": 1.0,
               "ms": 1e-3, "msec": 1e-3, "millisecond": 1e-3, "milliseconds": 1e-3}
 _ANNOT = re.compile(r"^(.*?)\s*[\(\[]\s*([^\)\]]*?)\s*[\)\]]\s*$")

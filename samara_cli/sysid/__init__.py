@@ -14,6 +14,9 @@ responsibility:
 - :mod:`.model_file`      model.toml loader/validator (and the shipped default)
 - :mod:`.model_types`     the validated model's dataclasses
 - :mod:`.prepare`         records, uniform grid (or consecutive intervals)
+- :mod:`.prepare_runs`    the tables' usable rows as runs (gaps, record/reference splits)
+- :mod:`.prepare_cells`   averaged data as consecutive intervals: gaps bridged, inputs over them
+- :mod:`.prepare_constants` the model's constants and term expressions per record
 - :mod:`.derivative`      smoothed derivatives, matched regressors
 - :mod:`.regression`      OLS, conventional and colored-residual covariances (FFT)
 - :mod:`.stepwise`        modified stepwise regression

@@ -8,7 +8,7 @@ estimated terms θₖ sₖ xₖ, fixed terms vₗ sₗ xₗ and a bias per recor
 where 1_r is the indicator of record r. Records are stacked; the colored-residual double sum
 runs within each record (:func:`samara_cli.sysid.regression.ols`). A term whose scale or value
 is an expression over the model's constants takes each record's value
-(:func:`samara_cli.sysid.prepare.record_scale`); terms of one parameter on several regressors
+(:func:`samara_cli.sysid.prepare_constants.record_scale`); terms of one parameter on several regressors
 add up to one column. Equations that share parameters are estimated together
 (:mod:`samara_cli.sysid.ee_stacked`).
 """
@@ -112,7 +112,7 @@ def design(eq: Equation, records: Sequence[Record], terms: Sequence[Term] | None
 def term_column(t: Term, records: Sequence[Record], matched: bool, fixed: bool = False) -> FloatArray:
     """scale × regressor over the records (with ``fixed``: value × scale × regressor), each
     record with its own scale and value when they are expressions of its constants."""
-    from samara_cli.sysid.prepare import record_scale
+    from samara_cli.sysid.prepare_constants import record_scale
 
     parts = []
     for r in records:

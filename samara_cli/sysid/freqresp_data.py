@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError, InputError
 from samara_cli.sysid.freqresp import FrequencyResponse, model_response
-from samara_cli.sysid.prepare import REFERENCE_COLUMN, find_runs
+from samara_cli.sysid.prepare_runs import REFERENCE_COLUMN, find_runs
 from samara_cli.sysid.spectra import SpectralRecord
 
 if TYPE_CHECKING:

@@ -4,17 +4,18 @@ The trim stage gives one sample per revolution, so the time step varies with the
 rate. Identification needs a uniform step (the discrete-time model of output error, and the
 residual autocorrelation of the colored-residual correction, are defined per sample):
 
-1. **Records.** Rows where any variable the model reads is NaN are not used; a record is a
-   maximal run of usable rows, split where the time step exceeds ``max_gap`` times the table's
-   median step (a dropped revolution or a cut in the log), where the optional record column
-   changes value, and where the trim table's ``reference`` column (the steady segment each
-   row's ``d_*`` are taken from) changes: one linearisation per record. For averaged data a
-   gap of up to ``bridge`` missing intervals (default :data:`BRIDGE_INTERVALS`) does not split
-   the record where the input can be bridged across it (:func:`~samara_cli.sysid.prepare_cells.loud_gaps`: its jump across
-   the gap is what the slopes at the two ends predict; a step or pulse edge inside the
-   missing revolutions, whose timing the table has lost, splits the record there): the
-   missing intervals are inserted, unobserved (below). Records shorter than
-   ``min_record_samples`` are dropped (warning).
+1. **Records** (:mod:`samara_cli.sysid.prepare_runs`). Rows where any variable the model reads
+   is NaN are not used; a record is a maximal run of usable rows, split where the time step
+   exceeds ``max_gap`` times the table's median step (a dropped revolution or a cut in the
+   log), where the optional record column changes value, and where the trim table's
+   ``reference`` column (the steady segment each row's ``d_*`` are taken from) changes: one
+   linearisation per record. For averaged data a gap of up to ``bridge`` missing intervals
+   (default :data:`BRIDGE_INTERVALS`) does not split the record where the input can be bridged
+   across it (:func:`~samara_cli.sysid.prepare_cells.loud_gaps`: its jump across the gap is
+   what the slopes at the two ends predict; a step or pulse edge inside the missing
+   revolutions, whose timing the table has lost, splits the record there): the missing
+   intervals are inserted, unobserved (below). Records shorter than ``min_record_samples`` are
+   dropped (warning).
 2. **Uniform grid.** Each record is resampled by *linear interpolation* onto
    ``t0 + k·dt`` with ``dt`` the median sample interval over all records (or the user's
    ``dt_s``). A record already uniform at that ``dt`` (steps within 1e-6 relative) is kept
@@ -41,12 +42,12 @@ residual autocorrelation of the colored-residual correction, are defined per sam
    minus its first sample or its mean over the record, except the model's ``absolute``
    variables (default: columns named ``d_*``, already perturbations of a trim table) and the
    constant regressor ``"1"``.
-4. **Constants** (model ``[constants]``): evaluated per record, ``mean(...)`` over the
-   record's rows of the raw table columns (:mod:`samara_cli.sysid.model_expr`); every term
-   whose scale or value is an expression gets its value per record (equation error uses
-   them per record) and, in the model returned (:attr:`Prepared.model`), their mean over the
-   records weighted by samples (the one state-space form output error simulates; a warning
-   when the records differ).
+4. **Constants** (model ``[constants]``, :mod:`samara_cli.sysid.prepare_constants`): evaluated
+   per record, ``mean(...)`` over the record's rows of the raw table columns
+   (:mod:`samara_cli.sysid.model_expr`); every term whose scale or value is an expression gets
+   its value per record (equation error uses them per record) and, in the model returned
+   (:attr:`Prepared.model`), their mean over the records weighted by samples (the one
+   state-space form output error simulates; a warning when the records differ).
 5. **Derivatives** of the states (equation error left sides) and the regressors matched to
    them: :mod:`samara_cli.sysid.derivative`.
 
@@ -66,21 +67,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from samara_cli.errors import ConfigError, IdentificationError, InputError
+from samara_cli.errors import IdentificationError
 from samara_cli.sysid.derivative import DERIVATIVE_METHODS, matched_values, smoothed_derivative
-from samara_cli.sysid.model_expr import ExpressionError, columns, evaluate, parse
-from samara_cli.sysid.model_types import CONSTANT, Model, Term
+from samara_cli.sysid.model_types import Model
 from samara_cli.sysid.prepare_cells import (
     BRIDGE_INTERVALS,
     CELL_RTOL,
     Run,
     bridge_inputs,
-    fill_unobserved,
-    input_only_rows,
     intervals,
     loud_gaps,
     split_run,
 )
+from samara_cli.sysid.prepare_constants import bind_model, record_constants
+from samara_cli.sysid.prepare_runs import table_name, table_runs
 from samara_cli.sysid.result import DataInfo, RecordInfo
 
 if TYPE_CHECKING:
@@ -90,8 +90,6 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 UNIFORM_RTOL = 1e-6
-#: the trim table's column naming the steady segment each row's perturbations are taken from
-REFERENCE_COLUMN = "reference"
 
 
 @dataclass(frozen=True)
@@ -179,37 +177,6 @@ def input_matrix(record: Record, model: Model, hold: str) -> FloatArray:
     return np.concatenate([U, record.moments[:, 0], record.moments[:, 1]], axis=1)
 
 
-def find_runs(t: FloatArray, valid: BoolArray, max_gap_s: float,
-              record_id: npt.NDArray[np.generic] | None = None) -> list[tuple[int, int]]:
-    """Index ranges ``[start, stop)`` of usable rows, split at invalid rows and time gaps.
-
-    Parameters
-    ----------
-    t : ndarray (N,)
-        Time, s, increasing.
-    valid : ndarray of bool (N,)
-        Usable rows.
-    max_gap_s : float
-        A step larger than this between consecutive usable rows starts a new run.
-    record_id : ndarray (N,), optional
-        A change of value starts a new run.
-    """
-    n = len(t)
-    if n == 0:
-        return []
-    brk = np.zeros(n + 1, dtype=bool)
-    brk[0] = brk[-1] = True
-    brk[1:-1] |= valid[1:] != valid[:-1]
-    dtv = np.diff(t)
-    brk[1:-1] |= dtv > max_gap_s
-    if record_id is not None:
-        brk[1:-1] |= record_id[1:] != record_id[:-1]
-    edges = np.flatnonzero(brk)
-    starts, stops = edges[:-1], edges[1:]
-    keep = valid[starts]
-    return [(int(a), int(b)) for a, b in zip(starts[keep], stops[keep], strict=True)]
-
-
 def resample_linear(t: npt.ArrayLike, values: npt.ArrayLike, t_grid: npt.ArrayLike) -> FloatArray:
     """Linear interpolation of the columns of ``values`` (N, k) at ``t_grid`` (M,)."""
     va = np.asarray(values, dtype=np.float64)
@@ -218,117 +185,6 @@ def resample_linear(t: npt.ArrayLike, values: npt.ArrayLike, t_grid: npt.ArrayLi
     for j in range(va.shape[1]):  # over columns (a handful), not samples
         out[:, j] = np.interp(tg, ta, va[:, j])
     return out
-
-
-def _table_name(names: Sequence[str] | None, i: int) -> str:
-    return names[i] if names and i < len(names) else f"table{i}"
-
-
-def _factorise(values: Sequence[npt.NDArray[np.generic]]) -> npt.NDArray[np.generic] | None:
-    """Per row, what a record must not change: one integer per distinct combination of the
-    model's ``record`` column and the trim table's :data:`REFERENCE_COLUMN` (the steady segment
-    the row's perturbations are taken from), where present; None when neither is."""
-    if not values:
-        return None
-    ids = [np.unique(np.asarray(v).astype(str), return_inverse=True)[1] for v in values]
-    out: npt.NDArray[np.generic] = ids[0] if len(ids) == 1 else ids[0] * (int(ids[1].max()) + 1) + ids[1]
-    return out
-
-
-def _runs(tables: Sequence[Table], model: Model, variables: list[str], max_gap: float, bridge: int,
-          names: Sequence[str] | None, warnings: list[str]) -> tuple[list[Run], dict[str, bool]]:
-    """The runs of usable rows of every table (:func:`find_runs`), and which variables are NaN
-    in every row of every table. Averaged data are split only at gaps of more than ``bridge``
-    missing intervals (and above ``max_gap``): shorter gaps are bridged (:func:`_to_grid`)."""
-    runs: list[Run] = []
-    all_nan: dict[str, bool] = {}
-    for ti, table in enumerate(tables):
-        tname = _table_name(names, ti)
-        ccols = constant_columns(model)
-        needed = ([model.time] + [model.column(v) for v in variables if v != CONSTANT]
-                  + [o.column for o in model.outputs] + ccols)
-        if model.record:
-            needed.append(model.record)
-        missing = [c for c in dict.fromkeys(needed) if c not in table]
-        if missing:
-            raise InputError(f"no column {', '.join(repr(c) for c in missing)} needed by model "
-                             f"{model.name!r} (has: {', '.join(table.names)})", tname)
-        t = np.asarray(table[model.time], dtype=float)
-        mcols = [model.moments[u][k] for k in (0, 1) for u in model.inputs] \
-            if model.inputs and all(u in model.moments for u in model.inputs) else []
-        M = np.column_stack([np.asarray(table[c], dtype=float) for c in mcols]) \
-            if mcols and all(c in table for c in mcols) else None
-        V = np.column_stack([np.asarray(table[model.column(v)], dtype=float) if v != CONSTANT else np.ones(len(t))
-                             for v in variables]) if variables else np.zeros((len(t), 0))
-        Y = np.column_stack([np.asarray(table[o.column], dtype=float) for o in model.outputs]) \
-            if model.outputs else np.zeros((len(t), 0))
-        interval = model.interval
-        if interval and all(c in table for c in interval):
-            S0 = np.asarray(table[interval[0]], dtype=float)
-            T = np.asarray(table[interval[1]], dtype=float) - S0
-            T = np.where(np.isfinite(T) & (T > 0), T, np.nan)
-        else:
-            S0 = T = np.full(len(t), np.nan)
-        rcols = [c for c in dict.fromkeys((model.record, REFERENCE_COLUMN)) if c and c in table]
-        rvals = [np.asarray(table[c]) for c in rcols]
-        n_rows = len(t)
-        # the revolutions flap dropped, input and timing known (averaged data with moments)
-        extra = None
-        if model.sampling == "average" and M is not None and interval and all(c in table for c in interval) \
-                and not ccols:
-            vcols = [model.column(v) for v in variables if v != CONSTANT]
-            need = [model.time, *interval, *(model.column(u) for u in model.inputs), *mcols, *rcols]
-            extra = input_only_rows(table.summary, list(dict.fromkeys(need + vcols)), list(dict.fromkeys(need)))
-        if extra is not None:
-            assert interval is not None
-            ne = len(extra[model.time])
-            t = np.concatenate([t, extra[model.time]])
-            V = np.concatenate([V, np.column_stack([extra[model.column(v)] if v != CONSTANT else np.ones(ne)
-                                                    for v in variables]) if variables else np.zeros((ne, 0))])
-            Y = np.concatenate([Y, np.full((ne, Y.shape[1]), np.nan)])
-            M = np.concatenate([M, np.column_stack([extra[c] for c in mcols])])
-            es0 = extra[interval[0]]
-            S0 = np.concatenate([S0, es0])
-            T = np.concatenate([T, extra[interval[1]] - es0])
-            rvals = [np.concatenate([r, extra[c].astype(r.dtype) if np.issubdtype(r.dtype, np.integer) else extra[c]])
-                     for r, c in zip(rvals, rcols, strict=True)]
-            order = np.argsort(t, kind="stable")
-            t, V, Y, M, S0, T = t[order], V[order], Y[order], M[order], S0[order], T[order]
-            rvals = [r[order] for r in rvals]
-            original = order < n_rows
-        else:
-            original = np.ones(n_rows, dtype=bool)
-            order = np.arange(n_rows)
-        valid = original & np.isfinite(t) & np.isfinite(V).all(axis=1) & np.isfinite(Y).all(axis=1)
-        inputs_ok = np.isfinite(V[:, [variables.index(u) for u in model.inputs]]).all(axis=1) if model.inputs \
-            else np.zeros(len(t), dtype=bool)
-        input_only = ~original & np.isfinite(t) & inputs_ok & np.isfinite(S0) & np.isfinite(T) & \
-            (np.isfinite(M).all(axis=1) if M is not None else False)
-        for j, v in enumerate(variables):
-            all_nan[v] = all_nan.get(v, True) and not np.isfinite(V[original, j]).any()
-        tv = t[valid]
-        if len(tv) > 1 and np.any(np.diff(tv) <= 0):
-            k = int(np.flatnonzero(np.diff(tv) <= 0)[0])
-            raise InputError(f"time column {model.time!r} is not increasing", tname,
-                             f"row {int(order[np.flatnonzero(valid)[k + 1]])}")
-        if len(tv) < 2:
-            warnings.append(f"{tname}: fewer than 2 usable rows (all NaN?), not used")
-            continue
-        med = float(np.median(np.diff(tv)))
-        rid = _factorise(rvals)
-        gap = max(max_gap, bridge + 1.5) if model.sampling == "average" else max_gap
-        cdata = {c: np.asarray(table[c], dtype=float) for c in ccols}
-        for a, b in find_runs(t, valid | input_only, gap * med, rid):
-            obs = valid[a:b]
-            if not obs.any():
-                continue
-            a, b = a + int(np.argmax(obs)), a + len(obs) - int(np.argmax(obs[::-1]))   # observed at both ends
-            obs = valid[a:b]
-            src = order[a:b]
-            runs.append(Run(ti, tname, t[a:b], fill_unobserved(t[a:b], V[a:b], obs),
-                            fill_unobserved(t[a:b], Y[a:b], obs), T[a:b], None if M is None else M[a:b],
-                            {c: v[src] for c, v in cdata.items()}, S0[a:b], None if obs.all() else obs))
-    return runs, all_nan
 
 
 def _check_excitation(runs: Sequence[Run], model: Model, variables: list[str]) -> None:
@@ -488,7 +344,7 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
     variables = list(model.variables())
     out_names = [o.name for o in model.outputs]
     warnings: list[str] = []
-    runs, all_nan = _runs(tables, model, variables, max_gap, bridge, names, warnings)
+    runs, all_nan = table_runs(tables, model, variables, max_gap, bridge, names, warnings)
     if not runs:
         empty = [v for v, e in all_nan.items() if e]
         if empty and len(empty) < len(variables):
@@ -575,75 +431,6 @@ def _perturbed(g: _Gridded, model: Model, variables: list[str], outputs: list[st
     return replace(g, V=V, Y=Y)
 
 
-def constant_columns(model: Model) -> list[str]:
-    """The table columns the model's constants average."""
-    out: list[str] = []
-    for v in model.constants.values():
-        if isinstance(v, str):
-            out += sorted(columns(parse(v)) - set(out))
-    return out
-
-
-def record_constants(model: Model, data: dict[str, FloatArray], where: str = "") -> dict[str, float]:
-    """The model's constants over one record's rows of the raw columns (in file order)."""
-    env: dict[str, float] = {}
-    for k, v in model.constants.items():
-        if isinstance(v, str):
-            try:
-                env[k] = evaluate(v, env, data)
-            except ExpressionError as e:
-                raise ConfigError(f"constant {k} = {v!r}: {e}", model.path or None,
-                                  f"record {where}" if where else None) from None
-        else:
-            env[k] = float(v)
-    return env
-
-
-def term_value(expr: str, constants: dict[str, float], what: str) -> float:
-    """A term's scale or value expression over a record's constants."""
-    try:
-        return evaluate(expr, constants)
-    except ExpressionError as e:
-        raise ConfigError(f"{what} = {expr!r}: {e}") from None
-
-
-def record_scale(t: Term, rec: Record) -> tuple[float, float | None]:
-    """(scale, value) of term ``t`` in record ``rec`` (its expressions over the record's constants)."""
-    scale = term_value(t.scale_expr, rec.constants, f"scale of {t.name}") if t.scale_expr else t.scale
-    value = term_value(t.value_expr, rec.constants, f"value of {t.name}") if t.value_expr else t.value
-    return scale, value
-
-
-def bind_model(model: Model, records: Sequence[Record], warnings: list[str] | None = None) -> Model:
-    """The model with every term's expressions evaluated: the sample-weighted mean over the
-    records (the single state-space form of output error), with a warning when the records
-    give values more than 1e-9 apart."""
-    if not any(t.scale_expr or t.value_expr for e in model.equations for t in e.terms) and \
-            not any(t.scale_expr or t.value_expr for o in model.outputs for t in o.terms):
-        return model
-    w = np.array([r.n for r in records], dtype=float)
-    w = w / w.sum()
-    spread: list[str] = []
-
-    def bind(t: Term) -> Term:
-        if not (t.scale_expr or t.value_expr):
-            return t
-        vals = [record_scale(t, r) for r in records]
-        sc = np.array([v[0] for v in vals])
-        scale = float(w @ sc)
-        value = None if t.value is None else float(w @ np.array([float(v[1] or 0.0) for v in vals]))
-        for arr in (sc, None if value is None else np.array([float(v[1] or 0.0) for v in vals])):
-            if arr is not None and np.ptp(arr) > 1e-9 * max(np.max(np.abs(arr)), 1e-300):
-                spread.append(t.name)
-        return replace(t, scale=scale, value=value)
-
-    eqs = tuple(replace(e, terms=tuple(bind(t) for t in e.terms)) for e in model.equations)
-    outs = tuple(replace(o, terms=tuple(bind(t) for t in o.terms)) for o in model.outputs)
-    if spread and warnings is not None:
-        warnings.append(f"the constants differ between records ({', '.join(sorted(set(spread)))}): equation error "
-                        "uses each record's, the simulation (output error) their mean over the records")
-    return replace(model, equations=eqs, outputs=outs)
-
 
 def fixed_initial_states(records: Sequence[Record], model: Model) -> tuple[tuple[float, ...], ...] | None:
     """Each record's fixed initial state (model ``initial_state``: ``"zero"``, or the states'
@@ -675,4 +462,4 @@ def _data_info(records: Sequence[Record], model: Model, dt: float, cells: bool, 
         records=tuple(RecordInfo(name=r.name, source=r.source, t_start_s=float(r.t[0]), t_end_s=float(r.t[-1]),
                                  n=r.n, n_raw=r.n_raw, resampled=r.resampled,
                                  unobserved=int(r.n - np.count_nonzero(r.observed))) for r in records),
-        tables=tuple(_table_name(names, i) for i in range(n_tables)))
+        tables=tuple(table_name(names, i) for i in range(n_tables)))

@@ -226,7 +226,8 @@ def _predict_record(rec: Record, s: _Setup, o: ValidateOptions,
     from samara_cli.sysid.oe_problem import split_segments
     from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import predict
-    from samara_cli.sysid.prepare import bind_model, fixed_initial_states, input_matrix
+    from samara_cli.sysid.prepare import fixed_initial_states, input_matrix
+    from samara_cli.sysid.prepare_constants import bind_model
     from samara_cli.sysid.statespace import structure
 
     bound = bind_model(s.model, [rec])          # this record's constants (Klein & Morelli: from f1_014)
