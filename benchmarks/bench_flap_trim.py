@@ -4,7 +4,8 @@ The kinematics arrays are built synthetically (a helical turn whose radius and s
 slowly, a spinning, flapping wing; Gaussian noise on position, azimuth and flap at the
 level 0.2 mm markers give), so the benchmark does not depend on the other stages.
 Reports samples/s and revolutions/s for both stages, library calls and the commands
-(file to file, Parquet). ``python benchmarks/bench_flap_trim.py [--minutes M]``.
+(file to file, Parquet); flap also with a held θ0 that steps every 7.3 s (``flap_stepped_input_s``:
+the spline's input terms, their gains pooled over the log's pieces). ``python benchmarks/bench_flap_trim.py [--minutes M]``.
 """
 
 from __future__ import annotations
@@ -78,10 +79,15 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 2) -> dict:
     n = len(kin["t"])
     flap_s, (revs, fsum) = _best(lambda: compute_revolutions(kin), repeat)
     nrev = len(revs["t"])
+    # a held input that steps every 7.3 s: the spline fit's input terms, one set of gains pooled
+    # over the log's pieces (samara_cli.flap_spline; a constant input has none)
+    stepped = dict(kin, theta0=0.14 + 0.02 * (np.floor(kin["t"] / 7.3) % 2))
+    flap_input_s, _ = _best(lambda: compute_revolutions(stepped), repeat)
     trim_s, (trim, tsum) = _best(lambda: compute_trim(revs), repeat)
     out = {
         "log_minutes": minutes, "samples": n, "revolutions": nrev, "build_s": round(build_s, 2),
         "flap_s": round(flap_s, 3), "flap_samples_per_s": round(n / flap_s), "flap_revolutions_per_s": round(nrev / flap_s),
+        "flap_stepped_input_s": round(flap_input_s, 3),
         "trim_s": round(trim_s, 4), "trim_revolutions_per_s": round(nrev / trim_s),
         "trim_samples_per_s": round(n / trim_s),
         "flap_dropped": fsum["dropped"], "trim_segments": tsum["n_segments"],

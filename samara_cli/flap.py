@@ -117,7 +117,8 @@ class FlapParams:
     harmonics : {"spline", "rates"}
         How the coefficients change within a revolution: ``"spline"`` (default) quadratic
         B-splines in time, knots at the crossings, plus the shape of θ0's integral (its steps'
-        kinks), one fit per run of contiguous revolutions (:mod:`samara_cli.flap_spline`);
+        kinks), one fit per run of revolutions, its ends held to one quadratic over their last
+        four revolutions and the input's gains shared by the flight (:mod:`samara_cli.flap_spline`);
         ``"rates"`` linear in time with the rates from the neighbouring revolutions
         (:mod:`samara_cli.harmonics`, ``drift_passes``). ``drift_passes = 0`` is the plain fit.
     """

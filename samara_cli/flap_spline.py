@@ -28,7 +28,7 @@ the revolution mean that the identification models (DESIGN.md §5).
 Solution. With the unknowns interleaved per basis function (c0, c1s, c1c of B_k together) and
 the input's gains last, the normal matrix is banded (upper bandwidth 8, 9 with the penalty)
 with a dense border of three columns. Each sample touches the three B-splines non-zero on its
-knot interval (:func:`quadratic_basis`, Cox-de Boor), so its row has nine entries; the band is
+knot interval (:func:`samara_cli.bspline.quadratic_basis`, Cox-de Boor), so its row has nine entries; the band is
 summed per knot interval (one-dimensional ``np.add.reduceat`` over the samples in time order,
 :func:`_normal_band`) and solved by a banded Cholesky (``scipy.linalg.solveh_banded``) with the
 border by its Schur complement. No sparse matrix is formed: on a one-hour log (30 pieces) the fit
@@ -58,21 +58,58 @@ Where the input does not act (θ0 steps on a flight that does not respond to the
 gains are nearly collinear with the spline and the solve is less well conditioned: the banded
 and the sparse assemblies then agree to 1e-8 rad instead of 1e-11.
 
+Ends of a piece (issue 14). A piece is a run of revolutions (gaps of up to
+:data:`MAX_GAP_PERIODS` missing turns bridged); the log's ends and a longer gap end it. There
+the spline's last coefficient has only the end revolution's own samples to go on, and its
+curvature is nearly collinear with Eq. 11's constant, so the end revolutions came out noisier
+than interior ones on every flight, and a piece cut off by a gap estimated the input gains
+from whatever part of the manoeuvre it held. Now (:func:`samara_cli.bspline.boundary_rows`): the
+:data:`END_REVOLUTIONS` revolutions at each end of every stretch of contiguous revolutions
+share one quadratic (no jump of the second derivative at the knots between them: the
+not-a-knot end condition), a piece of two revolutions is linear and one of one constant; and
+the input gains are one set for the flight, every piece's Schur complement summed
+(:func:`_pooled_gains`). Measured against the simulator's exact revolution means (rms error
+of the end revolutions over the interior ones', each case's interior as unit; 32 realistic
+flights, the four manoeuvres with and without 1 % burst dropouts, 0.2 mm markers; 1566
+interior and 66 end revolutions): β0, β1s, β1c 2.17, 1.48, 1.42 before, 1.07, 1.07, 0.98
+after; the interior unchanged (4.18, 5.77, 5.67e-4 rad rms). With a 0.3 s dropout swept across
+the manoeuvre of the noise-free flights and 3e-3 rad of noise added to β (370 revolutions
+beside the gap): 98-111e-4 rad rms before (a piece of one revolution, or one whose only step
+was in its last revolution, off by up to 0.14 rad; the log's end after the gap by radians), 5.3,
+5.9, 6.3e-4 after, 1.30, 1.01, 1.12 × the interior (the revolution beside a gap has lost
+samples). The Monte Carlo flight that showed it (real_step_3deg_dropouts, seed 13012): the
+revolution before a three-turn dropout, the end of a five-revolution piece, had β0 6.4 rms off
+(0.1480 against 0.1500), now 0.2 (0.15007). On noise-free flights the end conditions add model
+error only beside a gap inside a manoeuvre (1.3-1.5e-4 rad rms there, 0.6e-4 in the interior);
+``tests/test_flap_spline.py`` checks all of it on a closed-form signal. One-hour log
+(``benchmarks/bench_flap_trim.py``): no change measurable on the loaded machine (the extra
+rows are a few per piece); with a varying input the pieces wait for the pooled gains, about
+6 % more CPU and 45 MB more memory.
+
 References
 ----------
-C. de Boor, "A Practical Guide to Splines", Springer 2001, ch. IX (B-splines), XIV (least squares).
+C. de Boor, "A Practical Guide to Splines", Springer 2001, ch. IV (not-a-knot end condition),
+IX (B-splines), XIV (least squares).
 """
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from samara_cli.bspline import (
+    DEGREE,
+    boundary_rows,
+    curvature_band,
+    interval_means,
+    knot_vector,
+    quadratic_basis,
+    rows_band,
+)
+
 #: missing revolutions a spline piece bridges (more: a new piece)
 MAX_GAP_PERIODS = 3.0
-#: spline degree (quadratic: continuous value and rate across the crossings)
-DEGREE = 2
 #: relative Tikhonov weight that keeps coefficients with no samples under them (gaps) defined
 RIDGE = 1e-13
 #: weight of the third-difference penalty on each coefficient's B-spline coefficients, relative
@@ -82,6 +119,16 @@ PENALTY = 1e-4
 #: Θ1 carries the rate kinks (β0, β1s), Θ2 the curvature kinks (above all β1c's: its rate has no θ0 term)
 INPUT_ORDERS = 2
 _FACT = (1.0, 1.0, 2.0, 6.0, 24.0)
+#: revolutions at each end of a piece whose coefficients share one quadratic (not-a-knot end
+#: conditions: the end revolutions' curvature is their inner neighbours', not their own data's;
+#: :func:`boundary_rows`). 1: a knot at every crossing up to the ends (the layout before issue 14)
+END_REVOLUTIONS = 4
+#: weight of those conditions (and of a short piece's lower degree) relative to the mean diagonal
+#: of the normal matrix (1 and 100 give the same errors to 1 %; 100 conditions the solve worse)
+CONSTRAINT = 1.0
+#: one set of input gains for all pieces of a flight (pooled Schur complements, :func:`_pooled_gains`)
+#: instead of one per piece (a piece that holds little of the manoeuvre cannot estimate them)
+SHARE_GAINS = True
 #: revolutions a piece of a long run answers for, and the overlap fitted on each side (:func:`_pieces`)
 PIECE_REVOLUTIONS = 1024
 PIECE_OVERLAP = 48
@@ -118,109 +165,6 @@ def integral_at(t: np.ndarray, ints: np.ndarray, m: int, tq: np.ndarray) -> np.n
     k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 1)
     tau = tq - t[k]
     out: np.ndarray = np.asarray(sum(ints[m - i, k] * tau**i / _FACT[i] for i in range(m + 1)), dtype=float)
-    return out
-
-
-def knot_vector(crossings: np.ndarray, k: int = DEGREE) -> np.ndarray:
-    """Knots at the crossings, the end ones (k+1)-fold."""
-    c = np.unique(np.asarray(crossings, float))
-    c = c[np.isfinite(c)]
-    return np.concatenate([np.full(k + 1, c[0]), c[1:-1], np.full(k + 1, c[-1])])
-
-
-def curvature_jumps(knots: np.ndarray):
-    """Sparse matrix J: the jumps of a quadratic spline's second derivative at its interior
-    knots, J @ a, from its B-spline coefficients a (zero for one quadratic over the whole run,
-    whatever the knot spacing; the penalty ‖J a‖² damps the wiggle from knot to knot).
-
-    The derivative of a degree-k spline has coefficients k (a_{i+1} − a_i)/(t_{i+k+1} − t_{i+1})
-    (de Boor, ch. X); twice for k = 2 gives the constant second derivative on each knot interval.
-    """
-    from scipy import sparse
-
-    t = np.asarray(knots, float)
-    nb = len(t) - 3
-
-    def diff_op(m: int, span: np.ndarray, k: int):
-        ok = span > 0
-        w = np.where(ok, k / np.where(ok, span, 1.0), 0.0)
-        return sparse.diags([-w, w], [0, 1], shape=(m - 1, m)).tocsr(), ok
-
-    d1, _ = diff_op(nb, t[3:3 + nb - 1] - t[1:nb], 2)            # rates: degree 1, knots t[1:-1]
-    d2, ok2 = diff_op(nb - 1, t[3:3 + nb - 2] - t[2:nb], 1)      # second derivative per interval [t_{i+2}, t_{i+3})
-    e = (d2 @ d1)[ok2]                                           # the non-empty intervals only
-    n = e.shape[0]
-    jump = sparse.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
-    return (jump @ e).tocsc()
-
-
-def quadratic_basis(knots: np.ndarray, x: np.ndarray,
-                    interval: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The three non-zero quadratic B-splines at ``x`` (Cox-de Boor recurrence, de Boor ch. IX).
-
-    Parameters
-    ----------
-    knots : ndarray
-        Knot vector, non-decreasing, end knots triple (:func:`knot_vector`).
-    x : ndarray, shape (m,)
-        Points inside ``[knots[0], knots[-1]]``.
-    interval : ndarray of int, shape (m,), optional
-        Knot interval ``i`` of each point (``knots[i] <= x < knots[i + 1]``), when known.
-
-    Returns
-    -------
-    first : ndarray of int, shape (m,)
-        Index of the first non-zero basis function (B_first, B_first+1, B_first+2).
-    values : ndarray, shape (m, 3)
-        Their values (the same as ``scipy.interpolate.BSpline.design_matrix``'s non-zeros).
-    """
-    t = np.asarray(knots, float)
-    nb = len(t) - DEGREE - 1
-    i = (np.clip(np.searchsorted(t, x, side="right") - 1, DEGREE, nb - 1) if interval is None
-         else np.asarray(interval))
-    tm1, t0, t1, t2 = t[i - 1], t[i], t[i + 1], t[i + 2]
-    n0 = (t1 - x) / (t1 - t0)
-    n1 = 1.0 - n0
-    out = np.empty((len(i), 3))
-    out[:, 0] = (t1 - x) / (t1 - tm1) * n0
-    out[:, 2] = (x - t0) / (t2 - t0) * n1
-    out[:, 1] = (x - tm1) / (t1 - tm1) * n0 + (t2 - x) / (t2 - t0) * n1
-    return i - DEGREE, out
-
-
-def curvature_band(knots: np.ndarray) -> np.ndarray:
-    """``JᵀJ`` of :func:`curvature_jumps` as its four upper diagonals, shape (4, nb): row d
-    holds ``(JᵀJ)[b, b + d]`` at column b (built from the same difference formulas, without
-    a sparse matrix)."""
-    t = np.asarray(knots, float)
-    nb = len(t) - 3
-    out = np.zeros((4, nb))
-    if nb < 4:
-        return out
-    s1 = t[3:3 + nb - 1] - t[1:nb]
-    w1 = np.where(s1 > 0, 2.0 / np.where(s1 > 0, s1, 1.0), 0.0)            # d_i = w1_i (a_{i+1} − a_i)
-    s2 = t[3:3 + nb - 2] - t[2:nb]
-    ok = s2 > 0
-    w2 = np.where(ok, 1.0 / np.where(ok, s2, 1.0), 0.0)                     # e_i = w2_i (d_{i+1} − d_i)
-    # e_i on the coefficients i, i+1, i+2 (the non-empty intervals only)
-    e = np.stack([w2 * w1[:-1], -w2 * (w1[1:] + w1[:-1]), w2 * w1[1:]], -1)[ok]
-    first = np.flatnonzero(ok)
-    if len(e) < 2:
-        return out
-    # J_r = e_{r+1} − e_r on the coefficients first[r] ... first[r+1] + 2 (consecutive: first[r] .. +3)
-    if not np.all(np.diff(first) == 1):  # an empty interval inside (knots are unique: never)
-        j = curvature_jumps(t)
-        jtj = (j.T @ j).tocsr()
-        for d in range(4):
-            out[d, :nb - d] = jtj.diagonal(d)
-        return out
-    jr = np.zeros((len(e) - 1, 4))
-    jr[:, 1:] += e[1:]
-    jr[:, :3] -= e[:-1]
-    c0 = first[:-1]
-    for d in range(4):
-        for p in range(4 - d):
-            out[d, c0 + p] += jr[:, p] * jr[:, p + d]       # c0 + p distinct: no repeated index
     return out
 
 
@@ -268,41 +212,6 @@ def _normal_band(first: np.ndarray, v: np.ndarray, y: np.ndarray, z: np.ndarray,
     return ab, nbz, z @ z.T, rb, z @ y
 
 
-def _solve_band_border(ab: np.ndarray, nbz: np.ndarray, nzz: np.ndarray, rb: np.ndarray,
-                       rz: np.ndarray) -> np.ndarray:
-    """Solve the symmetric positive definite system with a banded leading block (banded
-    Cholesky) and dense last rows and columns (Schur complement)."""
-    from scipy.linalg import solveh_banded
-
-    if nbz.shape[1] == 0:
-        out: np.ndarray = solveh_banded(ab, rb)
-        return out
-    sol = solveh_banded(ab, np.column_stack([rb, nbz]))
-    xb, w = sol[:, 0], sol[:, 1:]
-    xz = np.linalg.solve(nzz - nbz.T @ w, rz - nbz.T @ xb)
-    return np.concatenate([xb - w @ xz, xz])
-
-
-def _interval_means(knots: np.ndarray, coef: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
-    """Time means over ``[t0, t1]`` (both knots) of the quadratic splines with B-spline
-    coefficients ``coef`` (nb, m): exact, two Gauss-Legendre points per knot interval."""
-    br = np.unique(knots)
-    h = np.diff(br)
-    mid = 0.5 * (br[:-1] + br[1:])
-    iv = np.arange(len(h)) + DEGREE
-    integ = np.zeros((len(h), coef.shape[1]))
-    for sgn in (-1.0, 1.0):
-        f, b = quadratic_basis(knots, mid + sgn * h / (2.0 * math.sqrt(3.0)), iv)
-        integ += 0.5 * h[:, None] * np.einsum("ml,mlc->mc", b, coef[f[:, None] + np.arange(3)])
-    q0 = np.searchsorted(br, t0)
-    q1 = np.searchsorted(br, t1)
-    cum = np.concatenate([np.zeros((1, coef.shape[1])), np.cumsum(integ, axis=0)])
-    one = (q1 == q0 + 1)[:, None]
-    total = np.where(one, integ[np.minimum(q0, len(h) - 1)], cum[q1] - cum[q0])
-    out: np.ndarray = total / (t1 - t0)[:, None]
-    return out
-
-
 def _plain_fit(rev: np.ndarray, y: np.ndarray, s_: np.ndarray, c_: np.ndarray, k: int) -> np.ndarray:
     """(k, 3) least-squares fit of y on [1, sin ψ, cos ψ] per revolution (zero where singular)."""
     cols = (np.ones_like(y), s_, c_)
@@ -324,9 +233,10 @@ def _pieces(runs: list[np.ndarray]):
     :data:`PIECE_OVERLAP` on each side, with the mask of the revolutions a piece answers for.
 
     A fit's model error falls off by about 1.6x a revolution into its neighbours (module
-    docstring), so the overlap removes the pieces' edges; what remains is that each piece
-    estimates the input gains from its own kinks. Measured on a 50-s 1° multisine (521
-    revolutions, 0.2 mm marker noise; ``tests/test_flap_spline.py``): pieces of 128 and 256
+    docstring), so the overlap removes the pieces' edges (the input gains are the flight's,
+    :func:`_pooled_gains`; before issue 14 each piece estimated them from its own kinks).
+    Measured on a 50-s 1° multisine (521 revolutions, 0.2 mm marker noise, before issue 14;
+    ``tests/test_flap_spline.py``): pieces of 128 and 256
     revolutions move β0 by 1.2e-5 and 6e-6 rad rms against one fit over the whole run, with
     4.3e-4 rad per-revolution error against the simulator's truth either way (the difference
     falls with the piece length, not with the overlap). Memory and time stay proportional to
@@ -342,6 +252,172 @@ def _pieces(runs: list[np.ndarray]):
             keep = np.zeros(b - a, bool)
             keep[s0 - a:s1 - a] = True
             yield run[a:b], keep
+
+
+@dataclass
+class _Piece:
+    """One piece's normal equations, solved for its spline with the input gains still open
+    (``sol = N_b⁻¹ [A_bᵀ y, A_bᵀ Z]``), and what :func:`_finish` needs to form the result."""
+
+    run: np.ndarray
+    keep: np.ndarray
+    r0: int
+    nrev: int
+    idx: np.ndarray
+    knots: np.ndarray
+    first: np.ndarray
+    bv: np.ndarray
+    zs: np.ndarray
+    zmean: list[np.ndarray]
+    Z: list[np.ndarray]
+    sol: np.ndarray
+    nbz: np.ndarray
+    nzz: np.ndarray
+    rz: np.ndarray
+    #: the design's non-zeros (:func:`_design`) while the piece is finished at once; dropped (and
+    #: rebuilt by _finish) while it waits for the pooled gains, to keep the memory per piece small
+    design: tuple[np.ndarray, ...] | None = None
+    #: sin ψ, cos ψ of its samples while it waits (the costly part of the design to rebuild)
+    sincos: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def _design(pc: _Piece, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The design matrix's non-zeros of a piece: row i has B_l(t_i) x_c(ψ_i) at unknown
+    3 (first_i + l) + c (unknowns interleaved per basis function: c0, c1s, c1c of B_b together),
+    then the scaled input columns Θm x_c; also sin ψ, cos ψ."""
+    if pc.sincos is not None:
+        sp, cp = pc.sincos
+    else:
+        p = psi[pc.idx]
+        sp, cp = np.sin(p), np.cos(p)
+    hv = (None, sp, cp)
+    v = np.empty((9, len(pc.idx)))
+    for l_ in range(3):
+        for c in range(3):
+            v[3 * l_ + c] = pc.bv[:, l_] if c == 0 else pc.bv[:, l_] * hv[c]
+    if pc.Z:
+        zc = np.stack([z / sc * x for z, sc in zip(pc.Z, pc.zs, strict=True) for x in (np.ones_like(sp), sp, cp)])
+    else:
+        zc = np.zeros((0, len(pc.idx)))
+    return v, zc, sp, cp
+
+
+def _assemble(t, beta, psi, j, w, ts, te, u, run, keep) -> _Piece | None:
+    """Normal equations of one piece (banded, with the input's border), the spline solved for
+    its right side and for the border's columns (None: too few samples)."""
+    n = len(t)
+    lo, hi = float(ts[run[0]]), float(te[run[-1]])
+    a0, a1 = int(np.searchsorted(t, lo, side="right")) - 1, int(np.searchsorted(t, hi, side="left")) + 1
+    a0, a1 = max(a0, 0), min(a1, n)
+    r0 = int(run.min())
+    inrun = np.zeros(int(run.max()) - r0 + 1, bool)
+    inrun[run - r0] = True
+    jj = j[a0:a1] - r0
+    inside = (jj >= 0) & (jj < len(inrun))
+    idx = a0 + np.flatnonzero(w[a0:a1] & inside & inrun[np.where(inside, jj, 0)])
+    if len(idx) < 3 * (len(run) + DEGREE):
+        return None
+    knots = knot_vector(np.concatenate([ts[run], te[run]]), DEGREE)
+    nb = len(knots) - DEGREE - 1
+    first, bv = quadratic_basis(knots, t[idx])
+    Z: list[np.ndarray] = []
+    zmean: list[np.ndarray] = []
+    zs = np.zeros(0)
+    if u is not None and np.isfinite(u[a0:a1]).any():
+        # the input's integrals over this piece (every sample from its start to its end);
+        # the penalty acts on the spline part alone, so a kink is the input term's
+        tr_ = t[a0:a1]
+        ints = input_integrals(tr_, np.asarray(u, float)[a0:a1], INPUT_ORDERS + 1)
+        for mo in range(1, INPUT_ORDERS + 1):
+            exact = (integral_at(tr_, ints, mo + 1, te[run]) - integral_at(tr_, ints, mo + 1, ts[run]))
+            zmean.append(exact / (te[run] - ts[run]))
+            Z.append(ints[mo][idx - a0])
+        zs = np.array([float(np.sqrt(np.mean(z * z))) or 1.0 for z in Z])
+    pc = _Piece(run, keep, r0, len(inrun), idx, knots, first, bv, zs, zmean, Z, np.zeros(0), np.zeros(0),
+                np.zeros(0), np.zeros(0))
+    pc.design = _design(pc, psi)
+    v, zc = pc.design[0], pc.design[1]
+    nz = zc.shape[0]
+    ub = 9 if nb > 3 else 8
+    ab, nbz, nzz, rb, rz = _normal_band(first, v, beta[idx], zc, nb, ub)
+    scale = (float(ab[ub].sum()) + float(np.trace(nzz))) / (3 * nb + nz)
+    ab[ub] += RIDGE * scale
+    band = np.zeros((4, nb))
+    if PENALTY and nb > 3:
+        h4 = float(np.median(np.diff(np.unique(knots)))) ** 4
+        band += curvature_band(knots) * (PENALTY * scale * h4)      # (JᵀJ)[b, b + d], every harmonic
+    if CONSTRAINT:
+        br = np.unique(knots)
+        data = np.isin(br[:-1], ts[run])                         # knot intervals that are revolutions
+        band += rows_band(nb, *boundary_rows(knots, END_REVOLUTIONS, data)) * (CONSTRAINT * scale)
+    for d in range(4 if nb > 3 else 3):
+        for c in range(3):
+            col = 3 * (np.arange(d, nb)) + c
+            ab[ub - 3 * d, col] += band[d, :nb - d]
+    from scipy.linalg import solveh_banded
+
+    pc.sol = solveh_banded(ab, np.column_stack([rb, nbz]))
+    pc.nbz, pc.nzz, pc.rz = nbz, nzz + np.eye(nz) * (RIDGE * scale), rz
+    return pc
+
+
+def _pooled_gains(pieces: list[_Piece]) -> np.ndarray:
+    """The input gains (rad per input unit s^m, ``INPUT_ORDERS × 3``, flattened) of all pieces
+    together: each piece's Schur complement ``Z ᵀZ − ZᵀA_b N_b⁻¹ A_bᵀZ`` (and right side), in
+    the gains' physical unit (a piece scales its columns by their rms), summed and solved -- the
+    least-squares optimum of one fit with shared gains and a spline per piece. The pieces of a
+    long run overlap by :data:`PIECE_OVERLAP` revolutions, which count twice here (≤ 10 %)."""
+    nzt = 3 * INPUT_ORDERS
+    S = np.zeros((nzt, nzt))
+    sv = np.zeros(nzt)
+    for pc in pieces:
+        if not pc.Z:                                            # no input logged over this piece
+            continue
+        xb, W = pc.sol[:, 0], pc.sol[:, 1:]
+        d = np.repeat(pc.zs, 3)                                 # scaled gain = physical gain × rms
+        S += d[:, None] * (pc.nzz - pc.nbz.T @ W) * d[None, :]
+        sv += d * (pc.rz - pc.nbz.T @ xb)
+    dg = np.sqrt(np.abs(np.diag(S)))
+    dg[dg == 0] = 1.0
+    out: np.ndarray = np.linalg.solve(S / np.outer(dg, dg), sv / dg) / dg
+    return out
+
+
+def _finish(pc: _Piece, gains: np.ndarray | None, beta, psi, j, ts, te, coef: np.ndarray, resid: np.ndarray) -> None:
+    """Revolution means and residuals of one piece (into ``coef``, ``resid``), with its own input
+    gains (``gains`` None) or the pooled ones."""
+    nb = len(pc.knots) - DEGREE - 1
+    xb, W = pc.sol[:, 0], pc.sol[:, 1:]
+    v, zc, sp, cp = pc.design if pc.design is not None else _design(pc, psi)
+    pc.design = pc.sincos = None
+    nz = zc.shape[0]
+    if nz:
+        xz = (np.linalg.solve(pc.nzz - pc.nbz.T @ W, pc.rz - pc.nbz.T @ xb) if gains is None
+              else gains * np.repeat(pc.zs, 3))
+        ap = np.concatenate([xb - W @ xz, xz])
+    else:
+        ap = xb
+    fitted = ap[3 * nb:] @ zc if nz else np.zeros(len(pc.idx))
+    for p_ in range(9):
+        fitted += v[p_] * ap[3 * pc.first + p_]
+    run, keep = pc.run, pc.keep
+    res = beta[pc.idx] - fitted
+    cr = interval_means(pc.knots, ap[:3 * nb].reshape(nb, 3), ts[run], te[run])
+    if nz:
+        g = ap[3 * nb:].reshape(INPUT_ORDERS, 3) / pc.zs[:, None]
+        for mo in range(INPUT_ORDERS):
+            cr += np.outer(pc.zmean[mo], g[mo])
+    # plus each revolution's own Eq. 11 fit of what the model left: the estimate is the
+    # revolution's plain fit minus the model's leakage into it (module docstring), so its
+    # noise is the plain fit's, revolution by revolution
+    jl = j[pc.idx] - pc.r0
+    pf = _plain_fit(jl, res, sp, cp, pc.nrev)
+    coef[run[keep]] = cr[keep] + pf[run[keep] - pc.r0]
+    q = pf[jl]
+    mine = np.zeros(pc.nrev, bool)
+    mine[run[keep] - pc.r0] = True
+    here = mine[jl]
+    resid[pc.idx[here]] = (res - (q[:, 0] + q[:, 1] * sp + q[:, 2] * cp))[here]
 
 
 def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end, u=None,
@@ -393,89 +469,33 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
     if not w.any():
         return coef, np.zeros(k, bool), resid
     # one spline piece per run of revolutions: across a few missing turns (a dropout) the
-    # coefficients stay continuous; a longer gap or a cut in the log starts a new piece
+    # coefficients stay continuous; a longer gap or a cut in the log starts a new piece, whose
+    # ends boundary_rows treats
     order = np.argsort(ts, kind="stable")
     r_ok = order[ok[order]]
     per = float(np.median(te[ok] - ts[ok]))
     gap = ts[r_ok[1:]] - te[r_ok[:-1]]
     cut = (gap > MAX_GAP_PERIODS * per) | (gap < -1e-9 * per)
     runs = np.split(r_ok, np.flatnonzero(cut) + 1)
-    has_input = u is not None and np.isfinite(u).any() and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0
-    for run, keep in _pieces(runs):
-        lo, hi = float(ts[run[0]]), float(te[run[-1]])
-        a0, a1 = int(np.searchsorted(t, lo, side="right")) - 1, int(np.searchsorted(t, hi, side="left")) + 1
-        a0, a1 = max(a0, 0), min(a1, n)
-        r0 = int(run.min())
-        inrun = np.zeros(int(run.max()) - r0 + 1, bool)
-        inrun[run - r0] = True
-        jj = j[a0:a1] - r0
-        inside = (jj >= 0) & (jj < len(inrun))
-        idx = a0 + np.flatnonzero(w[a0:a1] & inside & inrun[np.where(inside, jj, 0)])
-        if len(idx) < 3 * (len(run) + DEGREE):
+    has_input = bool(u is not None and INPUT_ORDERS and np.isfinite(u).any()
+                     and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0)
+    pieces = list(_pieces(runs))
+    pooled = has_input and SHARE_GAINS and len(pieces) > 1
+    done = []
+    for run, keep in pieces:
+        pc = _assemble(t, beta, psi, j, w, ts, te, u if has_input else None, run, keep)
+        if pc is None:
             ok[run[keep]] = False
-            continue
-        knots = knot_vector(np.concatenate([ts[run], te[run]]), DEGREE)
-        nb = len(knots) - DEGREE - 1
-        # the design matrix's non-zeros: row i has B_l(t_i) x_c(ψ_i) at unknown 3 (first_i + l) + c
-        # (unknowns interleaved per basis function: c0, c1s, c1c of B_b together), the input's
-        # gains last -- a banded normal matrix with a dense border, factorised without fill-in
-        first, bv = quadratic_basis(knots, t[idx])
-        p = psi[idx]
-        sp, cp = np.sin(p), np.cos(p)
-        hv = (None, sp, cp)
-        v = np.empty((9, len(idx)))
-        for l_ in range(3):
-            for c in range(3):
-                v[3 * l_ + c] = bv[:, l_] if c == 0 else bv[:, l_] * hv[c]
-        y = beta[idx]
-        zc = np.zeros((0, len(idx)))
-        if has_input and INPUT_ORDERS:
-            # the input's integrals over this run (every sample from its start to its end);
-            # the penalty acts on the spline part alone, so a kink is the input term's
-            tr_ = t[a0:a1]
-            ints = input_integrals(tr_, np.asarray(u, float)[a0:a1], INPUT_ORDERS + 1)
-            Z, zmean = [], []
-            for mo in range(1, INPUT_ORDERS + 1):
-                exact = (integral_at(tr_, ints, mo + 1, te[run]) - integral_at(tr_, ints, mo + 1, ts[run]))
-                zmean.append(exact / (te[run] - ts[run]))
-                Z.append(ints[mo][idx - a0])
-            zs = [float(np.sqrt(np.mean(z * z))) or 1.0 for z in Z]
-            zc = np.stack([z / sc * x for z, sc in zip(Z, zs, strict=True) for x in (np.ones_like(sp), sp, cp)])
-        nz = zc.shape[0]
-        penal = bool(PENALTY and nb > 3)
-        ub = 9 if penal else 8
-        ab, nbz, nzz, rb, rz = _normal_band(first, v, y, zc, nb, ub)
-        scale = (float(ab[ub].sum()) + float(np.trace(nzz))) / (3 * nb + nz)
-        ab[ub] += RIDGE * scale
-        nzz = nzz + np.eye(nz) * (RIDGE * scale)
-        if penal:
-            h4 = float(np.median(np.diff(np.unique(knots)))) ** 4
-            band = curvature_band(knots) * (PENALTY * scale * h4)   # (JᵀJ)[b, b + d], every harmonic
-            for d in range(4):
-                for c in range(3):
-                    col = 3 * (np.arange(d, nb)) + c
-                    ab[ub - 3 * d, col] += band[d, :nb - d]
-        ap = _solve_band_border(ab, nbz, nzz, rb, rz)
-        fitted = ap[3 * nb:] @ zc if nz else np.zeros(len(idx))
-        for p_ in range(9):
-            fitted += v[p_] * ap[3 * first + p_]
-        res = y - fitted
-        cr = _interval_means(knots, ap[:3 * nb].reshape(nb, 3), ts[run], te[run])
-        if nz:
-            g = ap[3 * nb:].reshape(INPUT_ORDERS, 3) / np.asarray(zs)[:, None]
-            for mo in range(INPUT_ORDERS):
-                cr += np.outer(zmean[mo], g[mo])
-        # plus each revolution's own Eq. 11 fit of what the model left: the estimate is the
-        # revolution's plain fit minus the model's leakage into it (module docstring), so its
-        # noise is the plain fit's, revolution by revolution
-        jl = j[idx] - r0
-        pf = _plain_fit(jl, res, sp, cp, len(inrun))
-        coef[run[keep]] = cr[keep] + pf[run[keep] - r0]
-        q = pf[jl]
-        mine = np.zeros(len(inrun), bool)
-        mine[run[keep] - r0] = True
-        here = mine[jl]
-        resid[idx[here]] = (res - (q[:, 0] + q[:, 1] * sp + q[:, 2] * cp))[here]
+        elif pooled:             # finished once every piece's share of the input gains is known
+            pc.sincos = (pc.design[2], pc.design[3]) if pc.design is not None else None
+            pc.design = None
+            done.append(pc)
+        else:
+            _finish(pc, None, beta, psi, j, ts, te, coef, resid)
+    if done:
+        gains = _pooled_gains(done)
+        for pc in done:
+            _finish(pc, gains, beta, psi, j, ts, te, coef, resid)
     ok &= np.isfinite(coef).all(axis=1)
     coef[~ok] = np.nan
     if max_rms is not None and ok.any():

@@ -96,7 +96,11 @@ class TrimParams:
         1e-6 rad/s, 1e-7 rad, 1e-6 m/s, 1e-6 rad/s): round-off guards for noiseless data
         and exactly constant logs (θ0); with measurement noise the noise-based tolerances rule.
     max_gap_periods : float
-        Revolutions further apart (pause between them, in median periods) start a new run (3).
+        Revolutions further apart (pause between them, in median periods) start a new run
+        (3.5: up to three whole missing revolutions, as flap's spline bridges, with half a
+        period of tolerance for the periods' spread; at 3.0 exactly, three missing turns of a
+        slightly slower stretch — 3.0006 periods on one 3° step flight — split the run and left
+        its lead-in revolutions without a steady window).
     max_radius_m : float
         Circle fits with a larger radius count as straight flight (r_turn NaN), m (100).
     se_max_lag : int
@@ -126,7 +130,7 @@ class TrimParams:
     floor_beta_rad: float = 1e-7
     floor_speed_m_s: float = 1e-6
     floor_turn_rate_rad_s: float = 1e-6
-    max_gap_periods: float = 3.0
+    max_gap_periods: float = 3.5
     max_radius_m: float = 100.0
     se_max_lag: int = 3
     g_m_s2: float = G

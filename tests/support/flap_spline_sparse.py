@@ -1,8 +1,14 @@
-"""The spline fit of the flap harmonics as :mod:`samara_cli.flap_spline` computed it before the
-normal equations were assembled band by band (issue 17): the design matrix as a ``scipy.sparse``
-matrix from ``scipy.interpolate.BSpline.design_matrix``, ``AᵀA`` by a sparse product, the
-revolution means from ``BSpline.antiderivative``. Kept unchanged as the reference that
-``tests/test_flap_spline_band.py`` compares the banded assembly with."""
+"""The spline fit of the flap harmonics as :mod:`samara_cli.flap_spline` computes it, built the
+slow, plain way with scipy's own tools, as the reference that ``tests/test_flap_spline_band.py``
+compares the banded assembly with: the design matrix as a ``scipy.sparse`` matrix from
+``scipy.interpolate.BSpline.design_matrix``, ``AᵀA`` by a sparse product, the revolution means
+from ``BSpline.antiderivative``. Issue 14 changed the problem, and this builds the new one
+independently of the banded code: the end conditions from ``BSpline.derivative`` (the jump of
+the second derivative between the intervals next to each end, or a short piece's rate or
+curvature), pieces ended at every missing revolution, and the input gains shared by all pieces
+through ONE sparse least-squares system over every piece (block-diagonal splines, a common
+border of gain columns in physical units) solved by ``scipy.sparse.linalg.spsolve`` -- where the
+banded code sums per-piece Schur complements."""
 
 from __future__ import annotations
 
@@ -23,6 +29,9 @@ _FACT = (1.0, 1.0, 2.0, 6.0, 24.0)
 #: revolutions a piece of a long run answers for, and the overlap fitted on each side (:func:`_pieces`)
 PIECE_REVOLUTIONS = 1024
 PIECE_OVERLAP = 48
+#: end conditions (as samara_cli.flap_spline): revolutions sharing one quadratic at each end, weight
+END_REVOLUTIONS = 4
+CONSTRAINT = 1.0
 
 
 def input_integrals(t: np.ndarray, u: np.ndarray, orders: int = INPUT_ORDERS + 1) -> np.ndarray:
@@ -92,27 +101,38 @@ def curvature_jumps(knots: np.ndarray):
     return (jump @ e).tocsc()
 
 
-def _solve_bordered(N, rhs: np.ndarray, nb3: int) -> np.ndarray:
-    """Solve the symmetric positive definite N x = rhs whose leading nb3 × nb3 block is banded
-    (banded Cholesky) and whose last rows and columns are dense (Schur complement)."""
-    from scipy.linalg import solveh_banded
+def end_condition_rows(knots: np.ndarray, end_revolutions: int, data: np.ndarray) -> np.ndarray:
+    """The end conditions' rows (dense, R × nb) from scipy's derivatives of the B-splines. A piece
+    of m knot intervals, ``data`` marking those that are revolutions (the others bridge missing
+    ones): m >= 3, the jumps of the second derivative (× h²) at the ``end_revolutions − 1`` knots
+    inside each stretch of contiguous revolutions nearest its two ends; m = 2, the second
+    derivative on both intervals (× h²); m = 1, the first derivative at both ends (× h)."""
+    from scipy.interpolate import BSpline
 
-    N = N.tocsr()
-    Nbb = N[:nb3, :nb3].tocoo()
-    u = int(np.max(np.abs(Nbb.row - Nbb.col))) if Nbb.nnz else 0
-    ab = np.zeros((u + 1, nb3))
-    for d in range(u + 1):
-        ab[u - d, d:] = Nbb.tocsr().diagonal(d)
-    nz = N.shape[0] - nb3
-    if nz == 0:
-        out: np.ndarray = solveh_banded(ab, rhs)
-        return out
-    Nbz = N[:nb3, nb3:].toarray()
-    Nzz = N[nb3:, nb3:].toarray()
-    sol = solveh_banded(ab, np.column_stack([rhs[:nb3], Nbz]))
-    xb, W = sol[:, 0], sol[:, 1:]
-    xz = np.linalg.solve(Nzz - Nbz.T @ W, rhs[nb3:] - Nbz.T @ xb)
-    return np.concatenate([xb - W @ xz, xz])
+    nb = len(knots) - DEGREE - 1
+    br = np.unique(knots)
+    h = float(np.median(np.diff(br)))
+    m = len(br) - 1
+    basis = BSpline(knots, np.eye(nb), DEGREE)
+    if m == 1:
+        return basis.derivative(1)(br) * h
+    curv = basis.derivative(2)(0.5 * (br[:-1] + br[1:])) * h * h        # (m, nb), constant per interval
+    if m == 2:
+        return curv
+    at: set[int] = set()
+    q = 0
+    while q < m:                                   # stretches of revolutions: intervals s0 .. s1
+        if not data[q]:
+            q += 1
+            continue
+        s0 = q
+        while q + 1 < m and data[q + 1]:
+            q += 1
+        s1 = q
+        q += 1
+        for i in range(min(end_revolutions - 1, s1 - s0)):
+            at |= {s0 + i, s1 - 1 - i}              # the knot between intervals r and r + 1
+    return np.array([curv[r + 1] - curv[r] for r in sorted(at)]).reshape(len(at), nb)
 
 
 def _plain_fit(rev: np.ndarray, y: np.ndarray, s_: np.ndarray, c_: np.ndarray, k: int) -> np.ndarray:
@@ -193,6 +213,7 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
     """
     from scipy import sparse
     from scipy.interpolate import BSpline
+    from scipy.sparse.linalg import spsolve
 
     n = len(t)
     k = len(sel)
@@ -207,8 +228,8 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
     w[w] = ok[j[w]]
     if not w.any():
         return coef, np.zeros(k, bool), resid
-    # one spline piece per run of revolutions: across a few missing turns (a dropout) the
-    # coefficients stay continuous; a longer gap or a cut in the log starts a new piece
+    # one spline piece per run of revolutions: across a few missing turns the coefficients stay
+    # continuous; a longer gap or a cut in the log starts a new piece
     order = np.argsort(ts)
     runs: list[np.ndarray] = []
     cur: list[int] = []
@@ -220,7 +241,11 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
         cur.append(int(r))
     if cur:
         runs.append(np.asarray(cur))
-    has_input = u is not None and np.isfinite(u).any() and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0
+    has_input = bool(u is not None and INPUT_ORDERS and np.isfinite(u).any()
+                     and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0)
+    nzt = 3 * INPUT_ORDERS if has_input else 0
+    pieces = []
+    gain_ridge = np.zeros(nzt)
     for run, keep in _pieces(runs):
         lo, hi = float(ts[run[0]]), float(te[run[-1]])
         a0, a1 = int(np.searchsorted(t, lo, side="right")) - 1, int(np.searchsorted(t, hi, side="left")) + 1
@@ -237,56 +262,66 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
         D = BSpline.design_matrix(t[idx], knots, DEGREE).tocsr()
         p = psi[idx]
         sp, cp = np.sin(p), np.cos(p)
-        blocks = [D, D.multiply(sp[:, None]), D.multiply(cp[:, None])]
-        nz = 0
-        if has_input and INPUT_ORDERS:
-            # the input's integrals over this run (every sample from its start to its end);
-            # the penalty acts on the spline part alone, so a kink is the input term's
+        As = sparse.hstack([D, D.multiply(sp[:, None]), D.multiply(cp[:, None])]).tocsr()  # c0 | c1s | c1c blocks
+        Zp = np.zeros((len(idx), nzt))
+        zmean, zs = [], []
+        if nzt:
             tr_ = t[a0:a1]
             ints = input_integrals(tr_, np.asarray(u, float)[a0:a1], INPUT_ORDERS + 1)
-            Z, zmean = [], []
             for mo in range(1, INPUT_ORDERS + 1):
                 exact = (integral_at(tr_, ints, mo + 1, te[run]) - integral_at(tr_, ints, mo + 1, ts[run]))
                 zmean.append(exact / (te[run] - ts[run]))
-                Z.append(ints[mo][idx - a0])
-            zs = [float(np.sqrt(np.mean(z * z))) or 1.0 for z in Z]
-            cols = [z / sc * v for z, sc in zip(Z, zs, strict=True) for v in (np.ones_like(sp), sp, cp)]
-            blocks.append(sparse.csr_matrix(np.column_stack(cols)))
-            nz = len(cols)
-        # unknowns interleaved per basis function (c0, c1s, c1c of B_k together), the input's
-        # gains last: a banded normal matrix with a dense border, factorised without fill-in
-        perm = np.concatenate([np.arange(3 * nb).reshape(3, nb).T.ravel(), 3 * nb + np.arange(nz)])
-        A = sparse.hstack(blocks).tocsc()[:, perm]
-        N = (A.T @ A).tocsc()
-        scale = float(N.diagonal().mean())
-        N = N + sparse.identity(3 * nb + nz, format="csc") * (RIDGE * scale)
+                z = ints[mo][idx - a0]
+                zs.append(float(np.sqrt(np.mean(z * z))) or 1.0)
+                Zp[:, 3 * (mo - 1):3 * mo] = np.column_stack([z, z * sp, z * cp])     # physical units
+        zs_c = np.repeat(np.asarray(zs), 3) if nzt else np.zeros(0)
+        # the piece's scale as the banded code takes it: mean diagonal with its input columns scaled by their rms
+        scale = (float(As.multiply(As).sum()) + float(np.sum((Zp / np.where(zs_c > 0, zs_c, 1.0)) ** 2))) / (3 * nb + nzt)
+        P = sparse.identity(3 * nb, format="csc") * (RIDGE * scale)
         if PENALTY and nb > 3:
-            P = curvature_jumps(knots)
+            Jm = curvature_jumps(knots)
             h4 = float(np.median(np.diff(np.unique(knots)))) ** 4
-            P = (P.T @ P) * (PENALTY * scale * h4)
-            N = N + sparse.block_diag([P, P, P, sparse.csc_matrix((nz, nz))], format="csc")[perm][:, perm]
-        ap = _solve_bordered(N, A.T @ beta[idx], 3 * nb)
-        res = beta[idx] - A @ ap
-        a = np.empty_like(ap)
-        a[perm] = ap
-        cr = np.empty((len(run), 3))
-        for c in range(3):
-            anti = BSpline(knots, a[c * nb:(c + 1) * nb], DEGREE).antiderivative()
-            cr[:, c] = (anti(te[run]) - anti(ts[run])) / (te[run] - ts[run])
-        if nz:
-            g = a[3 * nb:].reshape(INPUT_ORDERS, 3) / np.asarray(zs)[:, None]
-            for mo in range(INPUT_ORDERS):
-                cr += np.outer(zmean[mo], g[mo])
-        # plus each revolution's own Eq. 11 fit of what the model left: the estimate is the
-        # revolution's plain fit minus the model's leakage into it (module docstring), so its
-        # noise is the plain fit's, revolution by revolution
-        pf = _plain_fit(j[idx], res, sp, cp, k)
-        coef[run[keep]] = cr[keep] + pf[run[keep]]
-        q = pf[j[idx]]
-        mine = np.zeros(k, bool)
-        mine[run[keep]] = True
-        here = mine[j[idx]]
-        resid[idx[here]] = (res - (q[:, 0] + q[:, 1] * sp + q[:, 2] * cp))[here]
+            P = P + sparse.block_diag([(Jm.T @ Jm) * (PENALTY * scale * h4)] * 3, format="csc")
+        if CONSTRAINT:
+            data = np.array([np.any(np.abs(ts[run] - a) < 1e-12) for a in np.unique(knots)[:-1]])
+            R = sparse.csr_matrix(end_condition_rows(knots, END_REVOLUTIONS, data))
+            P = P + sparse.block_diag([(R.T @ R) * (CONSTRAINT * scale)] * 3, format="csc")
+        gain_ridge += RIDGE * scale * zs_c ** 2
+        pieces.append({"run": run, "keep": keep, "idx": idx, "knots": knots, "nb": nb, "As": As, "Zp": Zp,
+                       "zmean": zmean, "P": P, "sp": sp, "cp": cp})
+    if pieces:
+        # ONE least-squares system over all pieces: a spline per piece, the input gains shared
+        offs = np.concatenate([[0], np.cumsum([3 * pc["nb"] for pc in pieces])])
+        nsp = int(offs[-1])
+        rows_ = []
+        for i, pc in enumerate(pieces):
+            left = sparse.csr_matrix((len(pc["idx"]), int(offs[i])))
+            right = sparse.csr_matrix((len(pc["idx"]), nsp - int(offs[i + 1])))
+            rows_.append(sparse.hstack([left, pc["As"], right, sparse.csr_matrix(pc["Zp"])]))
+        A = sparse.vstack(rows_).tocsc()
+        y = np.concatenate([beta[pc["idx"]] for pc in pieces])
+        N = (A.T @ A).tocsc() + sparse.block_diag([pc["P"] for pc in pieces] + ([sparse.diags(gain_ridge)] if nzt else []),
+                                                   format="csc")
+        x = spsolve(N, A.T @ y)
+        g = x[nsp:].reshape(INPUT_ORDERS, 3) if nzt else np.zeros((0, 3))
+        for i, pc in enumerate(pieces):
+            run, keep, idx, knots, nb, sp, cp = (pc[c] for c in ("run", "keep", "idx", "knots", "nb", "sp", "cp"))
+            a = x[int(offs[i]):int(offs[i + 1])]
+            res = beta[idx] - pc["As"] @ a - (pc["Zp"] @ x[nsp:] if nzt else 0.0)
+            cr = np.empty((len(run), 3))
+            for c in range(3):
+                anti = BSpline(knots, a[c * nb:(c + 1) * nb], DEGREE).antiderivative()
+                cr[:, c] = (anti(te[run]) - anti(ts[run])) / (te[run] - ts[run])
+            for mo in range(len(g)):
+                cr += np.outer(pc["zmean"][mo], g[mo])
+            # plus each revolution's own Eq. 11 fit of what the model left
+            pf = _plain_fit(j[idx], res, sp, cp, k)
+            coef[run[keep]] = cr[keep] + pf[run[keep]]
+            q = pf[j[idx]]
+            mine = np.zeros(k, bool)
+            mine[run[keep]] = True
+            here = mine[j[idx]]
+            resid[idx[here]] = (res - (q[:, 0] + q[:, 1] * sp + q[:, 2] * cp))[here]
     ok &= np.isfinite(coef).all(axis=1)
     coef[~ok] = np.nan
     if max_rms is not None and ok.any():
