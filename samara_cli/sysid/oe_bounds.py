@@ -377,5 +377,5 @@ def final_bounds(P: SegmentProblem, g: FloatArray, xs: FloatArray, full: bool, f
     # colored residuals: effective sensitivities with the local (initial-state) directions projected out
     St = effective_sensitivities(P, sens, G)
     cov_c, cov_all, model = colored_covariance(P, sens, V, R, (Mgg, Mgl, Mll), St, cov, alive)
-    dof = P.N * q / max(P.N * q - (P.Kg + P.S * P.nl + P.gap_runs * P.nd), 1)
+    dof = P.N * q / max(P.N * q - P.fitted, 1)
     return FinalBounds(X, Y, V, R, cov * dof, cov_c * dof if model.rejected else cov_c, cov_all * dof, model)

@@ -37,7 +37,8 @@ outputs, (S, n + n_d), are kept separately (eliminated by a Schur complement in
 :mod:`.oe_solver`).
 
 Intervals of unequal length (every revolution its own) are simulated and differentiated by
-:mod:`.oe_unequal`; the normal equations built from the sensitivities are :mod:`.oe_normal`.
+:mod:`.oe_unequal`; the sensitivities of equal intervals and the local-parameter step are
+:mod:`.oe_sensitivity`; the normal equations built from them are :mod:`.oe_normal`.
 """
 
 from __future__ import annotations
@@ -49,23 +50,17 @@ from typing import Any, Literal, TypeVar, overload
 import numpy as np
 import numpy.typing as npt
 
-from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
-from samara_cli.sysid.oe_normal import effective_sensitivities, normal_blocks, segment_gram, whiten, whitening
+from samara_cli.sysid.oe_normal import effective_sensitivities, normal_blocks, whitening
+from samara_cli.sysid.oe_sensitivity import global_jacobian, local_jacobian, refine_locals
 from samara_cli.sysid.oe_steps import (
     SensitivityNodes,
     StepMatrices,
-    flat_dirs,
-    flat_tap_dirs,
     node_groups,
     sensitivity_nodes,
     step_matrices,
+    thin,
 )
-from samara_cli.sysid.oe_unequal import (
-    direction_nodes,
-    initial_state_sensitivities,
-    simulate_steps,
-    state_sensitivities,
-)
+from samara_cli.sysid.oe_unequal import direction_nodes, simulate_steps
 from samara_cli.sysid.statespace import HOLD_OFFSETS, Discrete, Structure, discretize, input_taps
 
 __all__ = ["SegmentProblem", "Sensitivities", "effective_sensitivities", "normal_blocks", "split_segments", "whitening"]
@@ -105,14 +100,6 @@ class Sensitivities:
 
     Jg: FloatingArray
     Jl: FloatArray
-
-
-def _thin(A: npt.NDArray[F], M: npt.NDArray[F]) -> npt.NDArray[F]:
-    """A (r, k) @ M (k, c); with a single inner term (one input, zero-order hold) as an
-    einsum: a BLAS product with k = 1 is several times slower (measured: 2.6 ms against
-    0.7 ms for 28 800 × 1 × 65)."""
-    out: npt.NDArray[F] = np.einsum("rk,kc->rc", A, M) if A.shape[1] == 1 else A @ M
-    return out
 
 
 class SegmentProblem:
@@ -228,6 +215,13 @@ class SegmentProblem:
         return self.m.T
 
     @property
+    def fitted(self) -> int:
+        """Parameters fitted, p: the global ones, every segment's local ones (initial state,
+        offsets of the differenced outputs) and the free offset of each differenced output in
+        every run of observed samples after a gap (profiled out by :meth:`restart_runs`)."""
+        return int(self.Kg + self.S * self.nl + self.gap_runs * self.nd)
+
+    @property
     def valid(self) -> BoolArray:
         """Samples inside their segment, (S, L)."""
         return self.v.T
@@ -320,7 +314,7 @@ class SegmentProblem:
         return A
 
     # -- simulation -----------------------------------------------------------------------
-    def _recursion(self, Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
+    def recursion(self, Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
         """x(0) = x0, x(i) = Φ x(i−1) + drive(i) for position-major drives (L, B, n)
         (B = S, or S·K flattened), all rows in one product per position."""
         X = np.empty(drive.shape, dtype=drive.dtype)
@@ -384,18 +378,18 @@ class SegmentProblem:
             if self.stretch:            # intervals of unequal length: each with its own matrices
                 X, Xm = simulate_steps(self, g, b, x0)
             else:
-                E = _thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
+                E = thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
                 E[1:] += (b @ d.G1.T)[self.rec][None]
                 E *= self.v[..., None]
-                X = self._recursion(d.Phi, x0, E)                              # (L, S, n)
+                X = self.recursion(d.Phi, x0, E)                              # (L, S, n)
                 if self.average:
                     assert d.Phib is not None and d.Gb is not None and d.G1b is not None   # (discretised with average)
                     Gb = np.transpose(d.Gb, (0, 2, 1)).reshape(J * m, n)
-                    Xm = (X.reshape(L * S, n) @ d.Phib.T + _thin(self.ctaps.reshape(L * S, J * m), Gb)).reshape(L, S, n)
+                    Xm = (X.reshape(L * S, n) @ d.Phib.T + thin(self.ctaps.reshape(L * S, J * m), Gb)).reshape(L, S, n)
                     Xm += (b @ d.G1b.T)[self.rec][None]
                 else:
                     Xm = X
-            Y = (Xm.reshape(L * S, n) @ C.T + _thin(self.U.reshape(L * S, m), D.T)).reshape(L, S, -1)
+            Y = (Xm.reshape(L * S, n) @ C.T + thin(self.U.reshape(L * S, m), D.T)).reshape(L, S, -1)
             Y += c[self.rec][None]
             Yt = self._running(Y)
             if self.nd:
@@ -407,7 +401,7 @@ class SegmentProblem:
         with np.errstate(over="ignore", invalid="ignore"):
             sm = self.steps(g) if self.stretch else None
             bins = (sm, self.binned(g)) if sm is not None else None
-            sens = Sensitivities(self._global_jacobian(d, X, Xm, b, C, np.float64 if precise else np.float32, bins),
+            sens = Sensitivities(global_jacobian(self, d, X, Xm, b, C, np.float64 if precise else np.float32, bins),
                                  self.local_jacobian(d, C, sm))
         res = (*out, sens)
         self._jac_cache = (key, res)
@@ -447,158 +441,27 @@ class SegmentProblem:
         self._bins_cache = (key, out)
         return out
 
-    def _powers(self, Phi: FloatArray) -> FloatArray:
-        """Φ^i, i = 0..L−1, (L, n, n)."""
-        n = Phi.shape[0]
-        Pw = np.empty((self.L, n, n))
-        Pw[0] = np.eye(n)
-        for i in range(1, self.L):           # over positions within a segment
-            Pw[i] = Phi @ Pw[i - 1]
-        return Pw
-
     def local_jacobian(self, d: Discrete, C: FloatArray, steps: StepMatrices | None = None) -> FloatArray:
         """Sensitivities of the (whitened-form) outputs to each segment's local parameters,
         (L, S, q, n_l): C Φⁱ (C Φ̄ Φⁱ for averages, Φ over the nominal dt), running sums over
         the segment's observed samples for the differenced outputs, then a unit column per
-        differenced-output offset. With ``steps`` the last result is kept (the solver asks
-        for it at the same point in :meth:`refine_locals` and in the next :meth:`simulate`);
-        it is read only."""
+        differenced-output offset (:func:`samara_cli.sysid.oe_sensitivity.local_jacobian`). With
+        ``steps`` the last result is kept (the solver asks for it at the same point in
+        :meth:`refine_locals` and in the next :meth:`simulate`); it is read only."""
         key = C.tobytes()
         if steps is not None and self._jl_cache is not None and self._jl_cache[0] is steps and self._jl_cache[1] == key:
             return self._jl_cache[2]
-        out = self._local_jacobian(d, C, steps)
+        out = local_jacobian(self, d, C, steps)
         if steps is not None:
             out.flags.writeable = False
             self._jl_cache = (steps, key, out)
         return out
 
-    def _local_jacobian(self, d: Discrete, C: FloatArray, steps: StepMatrices | None) -> FloatArray:
-        n = self.st.n
-        if steps is not None:                # unequal intervals: C Φ̄(Tᵢ) Φ(Tᵢ₋₁)···Φ(T₀) per segment
-            out = initial_state_sensitivities(self, steps, C)
-        else:
-            Jl = np.zeros((self.L, self.st.q, self.nl))
-            if self.average:
-                assert d.Phib is not None          # (discretised with average)
-                C = C @ d.Phib
-            if self.x0_fixed is None:            # (fixed initial states: no sensitivity)
-                Jl[..., :n] = np.einsum("an,lnk->lak", C, self._powers(d.Phi))
-            out = np.repeat(Jl[:, None], self.S, axis=1)
-        if self.nd:
-            # running sums over each segment's observed samples (:meth:`_running`)
-            blk = out[:, :, self.idiff, :n] * self.m[:, :, None, None]
-            out[:, :, self.idiff, :n] = self.dt * np.cumsum(blk, axis=0)
-            out[:, :, self.idiff, n + np.arange(self.nd)] = 1.0
-            self.restart_runs(out)            # (the first run's offset: zero after a gap)
-        return out
-
     def refine_locals(self, g: FloatArray, loc: FloatArray, V: FloatArray, N: int, concentrated: bool, full: bool,
                       floor: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """One Gauss–Newton step in the local parameters alone, for the likelihood
-        concentrated in R (the same step as :func:`samara_cli.sysid.oe_linalg.lm_step` with
-        the global parameters held, undamped), from the residuals V (S, L, q) at (g, loc). The
-        residuals are linear in the local parameters, so the new residuals are exact without
-        another simulation. Returns (loc, V)."""
-        st = self.st
-        d, _, _, C, _ = self._discrete(g, False)
-        R = noise_covariance(V, N, full, floor)
-        Jl = self.local_jacobian(d, C, self.steps(g) if self.stretch else None)
-        w = whitening(R)
-        Jw = whiten(w, Jl)
-        Vw = np.swapaxes(V, 0, 1).reshape(-1, st.q) @ w.T                   # (L·S, q)
-        Mll = segment_gram(Jw, Jw, self.mf)
-        glq = np.einsum("lsan,lsa->sna", Jw, Vw.reshape(self.L, self.S, st.q))
-        _, dl = lm_step(np.zeros((0, 0)), np.zeros((self.S, 0, self.nl)), Mll, np.zeros((0, st.q)), glq, 0.0,
-                        N, concentrated)
-        return loc + dl, V - np.einsum("lsaj,sj->sla", Jl, dl) * self.mask[..., None]
-
-    def _global_jacobian(self, d: Discrete, X: FloatArray, Xm: FloatArray, b: FloatArray, C: FloatArray,
-                         dtype: type[np.floating[Any]] = np.float64,
-                         bins: tuple[StepMatrices, SensitivityNodes] | None = None) -> FloatingArray:
-        """Jg (L, S, q, Kg) in the whitened form from position-major states X, Xm (L, S, n),
-        computed in ``dtype`` (float32 halves the memory traffic of these, the largest arrays:
-        ample for a Gauss–Newton direction, see :meth:`simulate`); with ``bins``, every interval
-        with the matrices of its bin of lengths (unequal intervals)."""
-        st = self.st
-        n, q, m, K, S, L = st.n, st.q, st.m, self.K, self.S, self.L
-        J = len(d.offsets)
-        LS = L * S
-
-        def f(a: npt.ArrayLike) -> FloatingArray:
-            return np.asarray(a, dtype=dtype)
-
-        # discretised with the directions (and with average, their step means)
-        assert d.dPhi is not None and d.dG is not None and d.dG1 is not None
-        Xf = f(X)
-        XSm: FloatingArray
-        JS: FloatingArray
-        if bins is not None:
-            XSm64, XBm = state_sensitivities(self, bins[0], bins[1], X, b, with_bias=self.nb > 0)
-            XSm = f(XSm64)
-        else:
-            # structural drives into sample i: dPhi_k x(i-1) + dG_k taps(i) + dG1_k b, (L, S, K·n)
-            ES: FloatingArray = np.empty((L, S, K * n), dtype=dtype)
-            ES[0] = 0.0
-            ES[1:] = (Xf[:-1].reshape(-1, n) @ f(flat_dirs(d.dPhi))).reshape(L - 1, S, K * n)
-            ES[1:] += _thin(f(self.taps[1:].reshape(-1, J * m)), f(flat_tap_dirs(d.dG))).reshape(L - 1, S, K * n)
-            ES[1:] += f(b @ flat_dirs(d.dG1))[self.rec][None]
-            XS = self._recursion(f(d.Phi), np.zeros((S * K, n), dtype), ES.reshape(L, S * K, n))   # (L, S·K, n)
-            if self.average:   # interval means: Phib XS + dPhib x + dGb ctaps + dG1b b
-                assert d.Phib is not None and d.dPhib is not None and d.dGb is not None and d.dG1b is not None
-                XSm = (XS.reshape(-1, n) @ f(d.Phib.T)).reshape(LS, K * n)
-                XSm += Xf.reshape(LS, n) @ f(flat_dirs(d.dPhib))
-                XSm += _thin(f(self.ctaps.reshape(LS, J * m)), f(flat_tap_dirs(d.dGb)))
-                XSm = XSm.reshape(L, S, K * n)
-                XSm += f(b @ flat_dirs(d.dG1b))[self.rec][None]
-            else:
-                XSm = XS
-        if self.identity_output:           # y = x: no product with C, no C or D parameters
-            JS = XSm.reshape(LS, K * q)
-        else:
-            JS = (XSm.reshape(-1, n) @ f(C.T)).reshape(LS, K * q)             # (L·S, K·q)
-            JS += f(Xm).reshape(LS, n) @ f(flat_dirs(st.dC))
-            if m:
-                JS += _thin(f(self.U.reshape(LS, m)), f(flat_dirs(st.dD)))
-        Jg: FloatingArray = np.empty((L, S, q, self.Kg), dtype=dtype)
-        Jg[..., :K] = np.swapaxes(JS.reshape(L, S, K, q), 2, 3)
-        Jg[..., K:] = 0.0
-        # bias sensitivities: the response to a unit constant bias, the same in every segment
-        if self.nb:
-            if bins is not None:
-                assert XBm is not None                                 # (L, S, nb, n): C x per bias
-                Yb = np.swapaxes(np.matmul(XBm, C.T), 2, 3)               # (L, S, q, nb)
-            else:
-                ib = list(st.bias_states)
-                XB = self._bias_response(d.Phi, d.G1[:, ib])                    # (L, n, nb)
-                if self.average:
-                    assert d.Phib is not None and d.G1b is not None
-                    XB = np.einsum("an,lnk->lak", d.Phib, XB) + d.G1b[:, ib][None]
-                Yb = np.broadcast_to(np.einsum("an,lnk->lak", C, XB)[:, None], (L, S, q, self.nb))
-        for r in range(self.nrec):           # over records: place each record's bias columns
-            segs = np.flatnonzero(self.rec == r)
-            if self.nb:
-                o = K + r * self.nb
-                Jg[:, segs, :, o:o + self.nb] = Yb[:, segs]
-            for j, a in enumerate(st.bias_outputs):
-                Jg[:, segs, a, K + self.nrec * self.nb + r * self.nc + j] = 1.0
-        # running sums of the differenced outputs (padding follows the samples of a segment,
-        # so it does not enter the sums of the samples), in place on contiguous output runs
-        Jg[self._unobserved] = 0.0          # (before the running sums: no term, :meth:`_running`)
-        for a0, a1 in self._diff_runs:
-            blk = Jg[:, :, a0:a1]
-            np.cumsum(blk, axis=0, out=blk)
-            blk *= self.dt
-        Jg[self._unobserved] = 0.0
-        self.restart_runs(Jg)
-        return Jg
-
-    def _bias_response(self, Phi: FloatArray, G1b: FloatArray) -> FloatArray:
-        """Zero-state response to unit constant biases: (L, n, nb), xb(i) = Φ xb(i−1) + G1b."""
-        L, n = self.L, Phi.shape[0]
-        out = np.zeros((L, n, G1b.shape[1]))
-        for i in range(1, L):               # over positions within a segment
-            out[i] = Phi @ out[i - 1] + G1b
-        return out
+        """One Gauss–Newton step in the local parameters alone
+        (:func:`samara_cli.sysid.oe_sensitivity.refine_locals`). Returns (loc, V)."""
+        return refine_locals(self, g, loc, V, N, concentrated, full, floor)
 
     # -- per-record views -----------------------------------------------------------------
     def per_record(self, A3: npt.NDArray[F], mask: BoolArray | None = None) -> list[npt.NDArray[F]]:

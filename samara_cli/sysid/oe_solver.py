@@ -123,7 +123,9 @@ class LMFit:
         R = noise_covariance(V, self.P.N, self.full, self.floor)
         Ri = np.linalg.inv(R)
         Vf = V.reshape(-1, V.shape[-1])
-        return 0.5 * float(np.einsum("ia,ab,ib->", Vf, Ri, Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
+        # Σᵢ vᵢᵀR⁻¹vᵢ as one BLAS product and an elementwise sum (a three-operand einsum without
+        # a contraction path is ~5x slower on a long log's 144 000 × 5 residuals)
+        return 0.5 * float(np.sum((Vf @ Ri) * Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
 
     @staticmethod
     def _norm2(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, dg: FloatArray, dl: FloatArray) -> float:
@@ -179,7 +181,12 @@ class LMFit:
         acceleration).
         """
         P = self.P
-        V = P.simulate(g, xs)[2]
+        # (with the sensitivities at once: the first iteration asks for them at this point, and
+        # gets them from the problem's cache instead of simulating it twice)
+        try:
+            V = P.simulate(g, xs, jac=True, precise=self.precise)[2]
+        except np.linalg.LinAlgError:    # (a start too wild to differentiate: judged by its simulation)
+            V = P.simulate(g, xs)[2]
         if not np.all(np.isfinite(V)):
             raise IdentificationError("output error: the starting model diverges in simulation "
                                       "(unstable over the segments used); use shorter segments (--segment)")

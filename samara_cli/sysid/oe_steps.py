@@ -18,11 +18,14 @@ Van Loan, C. F., "Computing integrals involving the matrix exponential", IEEE TA
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+F = TypeVar("F", bound=np.floating[Any])
 
 
 #: intervals of unequal length: the parameter directions of the discretisation are computed at
@@ -42,6 +45,14 @@ def flat_tap_dirs(dG: FloatArray) -> FloatArray:
     """(K, J, n, m) -> (J·m, K·n): taps (.., J·m) @ out gives (.., K, n)."""
     K, J, n, m = dG.shape
     return np.transpose(dG, (1, 3, 0, 2)).reshape(J * m, K * n)
+
+
+def thin(A: npt.NDArray[F], M: npt.NDArray[F]) -> npt.NDArray[F]:
+    """A (r, k) @ M (k, c); with a single inner term (one input, zero-order hold) as an
+    einsum: a BLAS product with k = 1 is several times slower (measured: 2.6 ms against
+    0.7 ms for 28 800 × 1 × 65)."""
+    out: npt.NDArray[F] = np.einsum("rk,kc->rc", A, M) if A.shape[1] == 1 else A @ M
+    return out
 
 
 def sensitivity_nodes(values: FloatArray, index: npt.NDArray[np.intp]) -> tuple[FloatArray, npt.NDArray[np.intp], FloatArray]:
@@ -154,6 +165,23 @@ class StepMatrices:
     @property
     def G1b(self) -> FloatArray | None:
         return None if self.Fb is None else self.Fb[..., -self.n:]
+
+    # contiguous copies for the per-position recursions: a batched product over segments with
+    # a strided (view) operand is 3-5x slower than with a contiguous one (measured, 1067 × 5 × 5)
+    @cached_property
+    def Phi_c(self) -> FloatArray:
+        """Φ (U, n, n), contiguous."""
+        return np.ascontiguousarray(self.Phi)
+
+    @cached_property
+    def PhiT(self) -> FloatArray:
+        """Φᵀ (U, n, n), contiguous."""
+        return np.ascontiguousarray(np.swapaxes(self.Phi, -1, -2))
+
+    @cached_property
+    def PhibT(self) -> FloatArray | None:
+        """Φ̄ᵀ (U, n, n), contiguous (averaged data)."""
+        return None if self.Fb is None else np.ascontiguousarray(np.swapaxes(self.Fb[..., :self.n], -1, -2))
 
 
 #: the Taylor series of :func:`step_matrices` is cut where its remainder bound falls below

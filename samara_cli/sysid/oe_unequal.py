@@ -12,14 +12,13 @@ interpolated into per-sample matrices.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from samara_cli.sysid.oe_steps import SensitivityNodes, StepMatrices, flat_dirs, flat_tap_dirs
-from samara_cli.sysid.statespace import discretize
+from samara_cli.sysid.oe_steps import SensitivityNodes, StepMatrices
+from samara_cli.sysid.statespace import discretize_steps
 
 if TYPE_CHECKING:
     from samara_cli.sysid.oe_problem import SegmentProblem
@@ -39,21 +38,19 @@ def simulate_steps(P: SegmentProblem, g: FloatArray, b: FloatArray, x0: FloatArr
     z[..., n + Jm:] = b[P.rec][None]
     z[:-1, :, n:n + Jm] = P.taps[1:]
     z[-1, :, n:n + Jm] = 0.0
-    # the drive into position i: G(Tᵢ₋₁) taps(i) + G1(Tᵢ₋₁) b
-    E = np.zeros((L, S, n))
-    E[1:] = np.matmul(F[:-1, :, :, n:], z[:-1, :, n:, None])[..., 0]
-    E *= P.v[..., None]
-    PhiI = F[..., :n]
-    X = np.empty((L, S, n))
-    X[0] = x0
+    # x(i) = [Φ | G | G1](Tᵢ₋₁) [x(i−1); taps(i); b]: one product per position over all segments
+    # with the state written into z first (the drive is not formed apart)
+    z[:-1][~P.v[1:], n:] = 0.0            # (no drive into padding: the state propagates freely)
+    z[0, :, :n] = x0
     for i in range(1, L):      # over positions within a segment; all segments at once
-        X[i] = np.einsum("snk,sk->sn", PhiI[i - 1], X[i - 1]) + E[i]
+        np.einsum("snk,sk->sn", F[i - 1], z[i - 1], out=z[i, :, :n])
+    X = z[..., :n].copy()
     if not P.average:
         return X, X
     assert sm.Fb is not None
     z[..., n:n + Jm] = P.ctaps
-    z[..., :n] = X
-    Xm: FloatArray = np.matmul(P.per_position(sm.Fb), z[..., None])[..., 0]
+    z[..., n + Jm:] = b[P.rec][None]
+    Xm: FloatArray = np.einsum("lsnk,lsk->lsn", P.per_position(sm.Fb), z)
     return X, Xm
 
 
@@ -64,7 +61,7 @@ def state_sensitivities(P: SegmentProblem, sm: StepMatrices, bn: SensitivityNode
     interval's own Φ (:meth:`SegmentProblem.steps`), driven by the parameter directions of its
     bin of lengths (:meth:`SegmentProblem.binned`). With ``with_bias`` also the states'
     (means') response to unit constant equation biases, (L, S, n_b, n), through the same
-    recursion, rows K.. of the one propagated array)."""
+    recursion."""
     n, K, S, L = P.st.n, P.K, P.S, P.L
     bb = b[P.rec]
     # the drive into position i uses interval i−1's directions: contracted at every
@@ -78,28 +75,33 @@ def state_sensitivities(P: SegmentProblem, sm: StepMatrices, bn: SensitivityNode
     drv[..., n + Jm:] = bb[None]
     ib = _columns(P.st.bias_states if with_bias else (), n)
     nb = len(P.st.bias_states) if with_bias else 0
-    # rows K.. of the recursion: the bias responses, driven by G1(Tᵢ₋₁) of each bias state
-    ES4 = np.empty((L, S, K + nb, n))
-    ES4[0] = 0.0
-    ES4[1:, :, :K] = bn.contract(drv, bn.drive)[:-1].reshape(L - 1, S, K, n)
-    ES4[:, :, :K] *= P.v[..., None, None]
-    if nb:
-        ES4[1:, :, K:] = np.swapaxes(P.per_position(sm.G1)[:-1][..., ib], 2, 3)
-    PhiT = np.swapaxes(P.per_position(sm.Phi), 2, 3)                # (L, S, n, n)
-    XS = np.zeros((L, S, K + nb, n))
+    # the structural drives C[i−1] into position i (zero on padding), used in place: no shifted copy
+    Cd = bn.contract(drv, bn.drive).reshape(L, S, K, n)
+    Cd[:-1][~P.v[1:]] = 0.0
+    PhiT = P.per_position(sm.PhiT)                                   # (L, S, n, n), contiguous
+    # the structural sensitivities (L, S, K, n) and the bias responses (L, S, n_b, n) as two
+    # contiguous recursions (no strided copy of the K rows out of a joint array afterwards)
+    XS = np.empty((L, S, K, n))
+    XS[0] = 0.0
+    XB = np.zeros((L, S, nb, n)) if nb else None
+    G1T = np.swapaxes(P.per_position(sm.G1)[..., ib], 2, 3) if nb else None    # (L, S, n_b, n)
     for i in range(1, L):      # over positions within a segment
         np.matmul(XS[i - 1], PhiT[i - 1], out=XS[i])
-        XS[i] += ES4[i]
+        XS[i] += Cd[i - 1]
+        if XB is not None and G1T is not None:     # driven by G1(Tᵢ₋₁) of each bias state
+            np.matmul(XB[i - 1], PhiT[i - 1], out=XB[i])
+            XB[i] += G1T[i - 1]
     if P.average:
-        assert sm.Phib is not None and sm.G1b is not None
-        XS = np.matmul(XS, np.swapaxes(P.per_position(sm.Phib), 2, 3))
-        assert bn.mean is not None
+        assert sm.G1b is not None and sm.PhibT is not None and bn.mean is not None
+        PhibT = P.per_position(sm.PhibT)
+        XS = np.matmul(XS, PhibT)
         drv[..., n:n + Jm] = P.ctaps
-        XS[:, :, :K] += bn.contract(drv, bn.mean).reshape(L, S, K, n)
-        if nb:
-            XS[:, :, K:] += np.swapaxes(P.per_position(sm.G1b)[..., ib], 2, 3)
-    out: FloatArray = np.ascontiguousarray(XS[:, :, :K]).reshape(L, S, K * n)
-    return out, (XS[:, :, K:] if nb else None)
+        XS += bn.contract(drv, bn.mean).reshape(L, S, K, n)
+        if XB is not None:
+            XB = np.matmul(XB, PhibT)
+            XB += np.swapaxes(P.per_position(sm.G1b)[..., ib], 2, 3)
+    out: FloatArray = XS.reshape(L, S, K * n)
+    return out, XB
 
 
 def _columns(idx: tuple[int, ...] | list[int], n: int) -> slice | list[int]:
@@ -116,7 +118,7 @@ def initial_state_sensitivities(P: SegmentProblem, steps: StepMatrices, C: Float
     n = P.st.n
     out = np.zeros((P.L, P.S, P.st.q, P.nl))
     if P.x0_fixed is None:
-        PhiI = P.per_position(steps.Phi)
+        PhiI = P.per_position(steps.Phi_c)
         Pw = np.empty((P.L, P.S, n, n))
         Pw[0] = np.eye(n)
         for i in range(1, P.L):   # over positions within a segment
@@ -133,12 +135,19 @@ def direction_nodes(P: SegmentProblem, A: FloatArray, B: FloatArray) -> Sensitiv
     """The parameter directions of the discretisation at the problem's nodes of interval length
     (:meth:`SegmentProblem.binned`), stacked for :meth:`SensitivityNodes.contract`."""
     st = P.st
-    ds = [discretize(A, B, float(T), st.dA, st.dB, hold=P.hold, average=P.average) for T in P.node_values]
+    # every node in one batched exponential (each node scaled by its own norm: the same as a
+    # discretisation per node, without a Python loop over them)
+    d = discretize_steps(A, B, P.node_values, st.dA, st.dB, hold=P.hold, average=P.average)
 
-    def stack(name: str, fn: Callable[[FloatArray], FloatArray]) -> FloatArray:
-        return np.array([fn(getattr(d, name)) for d in ds])
+    def flat(dM: FloatArray | None, taps: bool = False) -> FloatArray:
+        """(U, K, a, b) -> (U, b, K·a) (:func:`flat_dirs`); tap directions (U, K, J, n, m) ->
+        (U, J·m, K·n) (:func:`flat_tap_dirs`)."""
+        assert dM is not None
+        if taps:
+            U, K, J, n, m = dM.shape
+            return np.transpose(dM, (0, 2, 4, 1, 3)).reshape(U, J * m, K * n)
+        return np.transpose(dM, (0, 3, 1, 2)).reshape(dM.shape[0], dM.shape[3], -1)
 
-    drive = np.concatenate([stack("dPhi", flat_dirs), stack("dG", flat_tap_dirs), stack("dG1", flat_dirs)], axis=1)
-    mean = (np.concatenate([stack("dPhib", flat_dirs), stack("dGb", flat_tap_dirs), stack("dG1b", flat_dirs)], axis=1)
-            if P.average else None)
+    drive = np.concatenate([flat(d.dPhi), flat(d.dG, True), flat(d.dG1)], axis=1)
+    mean = np.concatenate([flat(d.dPhib), flat(d.dGb, True), flat(d.dG1b)], axis=1) if P.average else None
     return SensitivityNodes(index=P.node_index, frac=P.node_frac, groups=P.node_groups, drive=drive, mean=mean)

@@ -109,7 +109,11 @@ __all__ = ["OEOptions", "OEResult", "Prediction", "output_error", "predict", "se
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-#: iterations from each starting point before the most likely one is continued
+#: iterations from each starting point before the most likely one is continued (measured on the
+#: one-hour log, issue 17: one iteration per start ranks them worse and costs 23 iterations in
+#: all instead of 19; a race and first fit on every 8th shooting segment, continued on all of
+#: them, let a start walk off along the weak direction, which the subset barely determines,
+#: and did not converge in 50 iterations)
 RACE_ITERATIONS = 3
 #: the final fit is repeated on longer segments (once) when the estimate allows this factor more
 REGROW = 1.25
@@ -230,6 +234,39 @@ def _carry_states(P_old: SegmentProblem, X_old: FloatArray, P_new: SegmentProble
     return P_new.with_offsets(g, np.array([per[r][a] for r, a, _ in P_new.segments]))
 
 
+def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], x0a: FloatArray | None,
+               budget: int, stol: float) -> tuple[LMRun, int, int]:
+    """The first fit on P: from the one start, or a race of ``RACE_ITERATIONS`` from every
+    start with the most likely one continued. Returns the run, the start chosen and the
+    iterations spent (the race's included)."""
+    if len(candidates) == 1:
+        g = candidates[0]
+        run = fit.run(g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol)
+        return run, 0, run.iterations
+    # a few iterations from every starting point; the most likely one goes on
+    best: LMRun | None = None
+    chosen, total = 0, 0
+    for k, gc in enumerate(candidates):
+        xc = P.initial_states(gc) if x0a is None else P.with_offsets(gc, x0a)
+        try:
+            res = fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
+        except IdentificationError:
+            continue
+        total += res.iterations
+        if best is None or res.cost < best.cost:
+            best, chosen = res, k
+    if best is None:
+        raise IdentificationError("output error: every starting model diverges in simulation "
+                                  "(unstable over the segments used); use shorter segments (--segment)")
+    run = best
+    if not best.converged and best.iterations < budget:
+        more = fit.run(best.theta, best.local, budget - best.iterations, stol)
+        run = LMRun(more.theta, more.local, best.history + more.history[1:], more.converged, more.reason,
+                    best.iterations + more.iterations)
+        total += more.iterations
+    return run, chosen, total
+
+
 def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outputs: Sequence[npt.ArrayLike],
                  theta0: npt.ArrayLike, options: OEOptions | None = None, *,
                  bias0: npt.ArrayLike | None = None, out_bias0: npt.ArrayLike | None = None,
@@ -321,49 +358,29 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
         notes.append(f"another start is more unstable than the first: segments of at most {L_final} samples to begin")
     L = L_final if not start_segment_samples else min(int(start_segment_samples), L_final)
     P = _problem(st, dt, ins, outs, L, opts, obs, durations)
-    nparam = P.Kg + P.S * P.nl
+    # the global parameters, every segment's local ones and the free offsets of the differenced
+    # outputs after gaps (:attr:`SegmentProblem.fitted`)
+    nparam = P.fitted
     if P.N * q <= nparam:
         raise IdentificationError(f"output error: {P.N * q} measurements for {nparam} parameters "
-                                  f"({P.S} segments with their initial states): too few samples")
+                                  f"({P.S} segments with their initial states and offsets): too few samples")
     stages: list[SolverStage] = []
     total_it, shrinks, regrows, chosen = 0, 0, 0, 0
     warnings: list[str] = []
     first = True
     x0a = None if x0 is None else np.asarray(x0, float)
+    xs: FloatArray | None = None         # (the local parameters: set by the first fit)
     while True:
         final = L >= L_final
         fit = LMFit(P, full, floor)
         budget = max_iterations if final else max(5, max_iterations // 2)
         stol = tol if final else max(tol, 0.1)
-        if first and len(candidates) > 1:
-            # a few iterations from every starting point; the most likely one goes on
-            best: LMRun | None = None
-            for k, gc in enumerate(candidates):
-                xc = P.initial_states(gc) if x0a is None else P.with_offsets(gc, x0a)
-                try:
-                    res = fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
-                except IdentificationError:
-                    continue
-                total_it += res.iterations
-                if best is None or res.cost < best.cost:
-                    best, chosen = res, k
-            if best is None:
-                raise IdentificationError("output error: every starting model diverges in simulation "
-                                          "(unstable over the segments used); use shorter segments (--segment)")
-            run = best
-            if not best.converged and best.iterations < budget:
-                more = fit.run(best.theta, best.local, budget - best.iterations, stol)
-                run = LMRun(more.theta, more.local, best.history + more.history[1:], more.converged, more.reason,
-                            best.iterations + more.iterations)
-                total_it += more.iterations
-            first = False
-        elif first:
-            chosen = 0
-            xs = P.initial_states(g) if x0a is None else P.with_offsets(g, x0a)
-            run = fit.run(g, xs, budget, stol)
-            total_it += run.iterations
+        if first:
+            run, chosen, it = _first_fit(fit, P, candidates, x0a, budget, stol)
+            total_it += it
             first = False
         else:
+            assert xs is not None
             run = fit.run(g, xs, budget, stol)
             total_it += run.iterations
         g, xs, history, converged, reason = run.theta, run.local, run.history, run.converged, run.reason

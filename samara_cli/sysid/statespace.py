@@ -14,8 +14,10 @@ nearest samples. For the zero-order hold, e.g.,
     x(i+1) = Φ x(i) + Γᵤ u(i) + Γ₁ b,
 
 and its exact parameter derivatives are the Fréchet derivatives of expm in the direction
-[[Aₖ, Bₖ, 0], [0, 0, 0]] dt (Van Loan's block-triangular exponential, every direction in one
-batched :func:`expm` call): the discrete form of the augmented sensitivity system
+[[Aₖ, Bₖ, 0], [0, 0, 0]] dt (Van Loan's block-triangular exponential, every direction, and with
+:func:`discretize_steps` every step length, in one batched call of
+:func:`~samara_cli.sysid.matrix_exponential.expm_frechet`, which uses the block structure):
+the discrete form of the augmented sensitivity system
 ẋ_θ = A x_θ + Aₖ x + Bₖ u.
 
 A single long recursion x(i+1) = Φ x(i) + e(i+1) is evaluated by a parallel prefix scan
@@ -31,11 +33,15 @@ error), §6.2.3 (sensitivities).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+# (re-exported: the exponentials are .matrix_exponential's)
+from samara_cli.sysid.matrix_exponential import expm as expm
+from samara_cli.sysid.matrix_exponential import expm_frechet as expm_frechet
 
 if TYPE_CHECKING:
     from samara_cli.sysid.model_types import Model, Term
@@ -221,43 +227,6 @@ def hold_coefficients(hold: str) -> FloatArray:
     return out
 
 
-_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
-           129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
-           40840800.0, 960960.0, 16380.0, 182.0, 1.0)
-_THETA13 = 5.371920351148152
-
-
-def expm(A: npt.ArrayLike) -> FloatArray:
-    """Matrix exponential of a matrix or a stack of matrices (..., s, s).
-
-    Scaling and squaring with the degree-13 Padé approximant (Higham 2005, the algorithm of
-    ``scipy.linalg.expm``), written with numpy products and one batched solve. The matrices
-    here are small (s ≈ 12-24) and exponentiated at every iteration; this keeps the hot loop in
-    numpy, whose small products do not suffer from BLAS thread contention on a loaded machine
-    (scipy's Padé kernel was measured at 20 µs idle and 4-8 ms with the two cores busy).
-
-    References
-    ----------
-    Higham, N. J., "The scaling and squaring method for the matrix exponential revisited",
-    SIAM J. Matrix Anal. Appl. 26(4), 2005.
-    """
-    A = np.asarray(A, dtype=float)
-    norm = np.max(np.sum(np.abs(A), axis=-2)) if A.size else 0.0
-    s = max(0, int(np.ceil(np.log2(norm / _THETA13)))) if norm > _THETA13 else 0
-    A = A / 2.0**s
-    b = _PADE13
-    ident = np.broadcast_to(np.eye(A.shape[-1]), A.shape)
-    A2 = A @ A
-    A4 = A2 @ A2
-    A6 = A4 @ A2
-    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * ident)
-    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * ident
-    R: FloatArray = np.linalg.solve(V - U, V + U)
-    for _ in range(s):
-        R = R @ R
-    return R
-
-
 def augmented_parts(A: FloatArray, B: FloatArray, P: int, average: bool) -> tuple[FloatArray, FloatArray, int, int]:
     """Mx (the part scaled by the step) and Mc (the input chain) of the augmented matrix of
     :func:`discretize` (it is T·Mx + Mc for a step T), and the first chain and bias columns."""
@@ -309,7 +278,8 @@ def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = 
     integral state ξ̇ = x (columns x, [ξ], c₀..c_p, bias) gives Φ, the moments Γₖ, the bias
     integral and the step integrals of x; Gⱼ = Σₖ c[j, k] k! Γₖ. The derivatives are its
     Fréchet derivatives (Van Loan's block-triangular exponential, every direction in one
-    batched :func:`expm` call).
+    batched :func:`~samara_cli.sysid.matrix_exponential.expm_frechet` call; the same as
+    :func:`discretize_steps` over the one step).
     """
     if hold not in HOLDS:
         raise ValueError(f"hold must be one of {HOLDS}")
@@ -317,17 +287,47 @@ def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = 
         if average or step_derivative:
             raise ValueError("the rk2 discretisation is for point samples (no interval means, no stretched steps)")
         return rk2_discretize(A, B, dt, dA, dB)
+    d = discretize_steps(A, B, np.array([float(dt)]), dA, dB, hold, average, step_derivative)
+    # (the one step of the batch: every matrix without its leading axis)
+    one: dict[str, Any] = {}
+    for f in fields(d):
+        v = getattr(d, f.name)
+        if f.name != "offsets":
+            one[f.name] = None if v is None else v[0]
+    return Discrete(offsets=d.offsets, **one)
+
+
+def discretize_steps(A: FloatArray, B: FloatArray, steps: npt.ArrayLike, dA: FloatArray | None = None,
+                     dB: FloatArray | None = None, hold: str = "zoh", average: bool = False,
+                     step_derivative: bool = False) -> Discrete:
+    """:func:`discretize` over each of U step lengths at once: every matrix of the returned
+    :class:`Discrete` has a leading axis (U, ...) (Φ (U, n, n), dPhi (U, K, n, n), ...).
+
+    All the exponentials (every step, every direction) are one batched :func:`expm` call, each
+    step scaled by its own norm (``groups=1``), so step u is what ``discretize(A, B, steps[u],
+    ...)`` gives (to rounding); the loop over steps is in the products, not in Python. Not for
+    the ``"rk2"`` rule.
+    """
+    if hold not in HOLDS or hold == "rk2":
+        raise ValueError(f"hold must be one of {HOLDS[:-1]}")
     from math import factorial
 
+    T = np.asarray(steps, dtype=float).reshape(-1)
+    U = len(T)
     n, m = B.shape
     offsets = HOLD_OFFSETS[hold]
     P = len(offsets)                       # polynomial degree + 1
     Mx, Mc, ic, ib = augmented_parts(A, B, P, average)
-    M = dt * Mx + Mc
-    s = M.shape[0]
+    M = T[:, None, None] * Mx[None] + Mc[None]                      # (U, s, s)
+    s = M.shape[-1]
     coef = hold_coefficients(hold)                                  # (J, P)
     mom = np.array([float(factorial(k)) for k in range(P)])
     W = coef * mom[None, :]                                         # G_j = Σ_k W[j, k] E[x, c_k]
+
+    def per_step(x: FloatArray) -> FloatArray:
+        """x / T with T on the leading axis."""
+        out: FloatArray = x / T.reshape((U,) + (1,) * (x.ndim - 1))
+        return out
 
     def parts(E: FloatArray, rows: slice) -> tuple[FloatArray, FloatArray, FloatArray]:
         Ec = E[..., rows, ic:ib].reshape(*E.shape[:-2], rows.stop - rows.start, P, m)
@@ -336,50 +336,57 @@ def discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = 
     def assemble(E: FloatArray, dE: FloatArray | None = None, ET: FloatArray | None = None) -> Discrete:
         out: dict[str, FloatArray] = dict(zip(("Phi", "G", "G1"), parts(E, slice(0, n)), strict=True))
         if average:
-            out.update(zip(("Phib", "Gb", "G1b"), (x / dt for x in parts(E, slice(n, 2 * n))), strict=True))
+            out.update(zip(("Phib", "Gb", "G1b"), (per_step(x) for x in parts(E, slice(n, 2 * n))), strict=True))
         if dE is not None:
             out.update(zip(("dPhi", "dG", "dG1"), parts(dE, slice(0, n)), strict=True))
             if average:
-                out.update(zip(("dPhib", "dGb", "dG1b"), (x / dt for x in parts(dE, slice(n, 2 * n))), strict=True))
+                out.update(zip(("dPhib", "dGb", "dG1b"), (per_step(x) for x in parts(dE, slice(n, 2 * n))),
+                               strict=True))
         if ET is not None:         # d/d(step length): the interval mean is ξ/dt
             out.update(zip(("Phi_T", "G_T", "G1_T"), parts(ET, slice(0, n)), strict=True))
             if average:
                 out.update(zip(("Phib_T", "Gb_T", "G1b_T"),
-                               ((a - b / dt) / dt for a, b in zip(parts(ET, slice(n, 2 * n)), parts(E, slice(n, 2 * n)),
-                                                                  strict=True)), strict=True))
+                               (per_step(a - per_step(b)) for a, b in zip(parts(ET, slice(n, 2 * n)),
+                                                                         parts(E, slice(n, 2 * n)), strict=True)),
+                               strict=True))
         return Discrete(offsets=offsets, **out)
 
     if (dA is None) != (dB is None):
         raise ValueError("give both directions dA and dB, or neither")
     K = len(dA) if dA is not None else 0
     active = [k for k in range(K) if np.any(dA[k]) or np.any(dB[k])] if dA is not None and dB is not None else []
-    dirs: list[FloatArray] = []
-    for k in active:
+    nd = len(active) + (1 if step_derivative else 0)
+    if not nd:
+        E = expm(M, groups=1)
+        return assemble(E, np.zeros((U, K, s, s)) if dA is not None else None)
+    # Van Loan: expm([[M, dM], [0, M]]) = [[e^M, L(M, dM)], [0, e^M]], every step and direction
+    # at once, its block-triangular structure used (:func:`expm_frechet`)
+    dirs = np.zeros((U, nd, ic, s))                                 # (their rows below ic are zero)
+    if active:
         assert dA is not None and dB is not None
-        dM = np.zeros((s, s))
-        dM[:n, :n] = dA[k] * dt
-        dM[:n, ic:ic + m] = dB[k] * dt
-        dirs.append(dM)
+        dirs[:, :len(active), :n, :n] = T[:, None, None, None] * dA[active][None]
+        dirs[:, :len(active), :n, ic:ic + m] = T[:, None, None, None] * dB[active][None]
     if step_derivative:
         # M·dt scales the x and ξ rows with dt; the chain rows (I/dt)·dt do not depend on dt
-        dT = np.zeros((s, s))
-        dT[:ic] = M[:ic] / dt
-        dirs.append(dT)
-    if not dirs:
-        E = expm(M)
-        return assemble(E, np.zeros((K, s, s)) if dA is not None else None)
-    # Van Loan: expm([[M, dM], [0, M]]) = [[e^M, L(M, dM)], [0, e^M]], every direction at once
-    big = np.zeros((len(dirs), 2 * s, 2 * s))
-    big[:, :s, :s] = M
-    big[:, s:, s:] = M
-    big[:, :s, s:] = np.array(dirs)
-    Eb = expm(big)
-    E = Eb[0, :s, :s]
+        dirs[:, -1] = M[:, :ic] / T[:, None, None]
+    if U == 1:
+        # one step (:func:`discretize`, the equal-interval path): the full block exponential, the
+        # same numbers as before the batched form, to the bit (at one step the structure saves
+        # ~0.1-0.9 ms, nothing measurable per fit; and a design test compares two paths through
+        # this discretisation of an ill-conditioned model at 1e-9)
+        big = np.zeros((1, nd, 2 * s, 2 * s))
+        big[:, :, :s, :s] = M[:, None]
+        big[:, :, s:, s:] = M[:, None]
+        big[:, :, :ic, s:] = dirs
+        Eb = expm(big, groups=1)
+        E, Ed = Eb[:, 0, :s, :s], Eb[:, :, :ic, s:]
+    else:
+        E, Ed = expm_frechet(M, dirs, rows=ic)
     dE = None
     if dA is not None:
-        dE = np.zeros((K, s, s))
-        dE[active] = Eb[:len(active), :s, s:]
-    return assemble(E, dE, Eb[-1, :s, s:] if step_derivative else None)
+        dE = np.zeros((U, K, ic, s))
+        dE[:, active] = Ed[:, :len(active)]
+    return assemble(E, dE, Ed[:, -1] if step_derivative else None)
 
 
 def rk2_discretize(A: FloatArray, B: FloatArray, dt: float, dA: FloatArray | None = None,
