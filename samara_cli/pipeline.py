@@ -34,6 +34,7 @@ from typing import Any
 from samara_cli import runfolder, steps
 from samara_cli.flap import FlapParams
 from samara_cli.ingest import IngestParameters
+from samara_cli.pipeline_delay import delay_from_kinematics, pose_beside
 from samara_cli.pose import PoseParams
 from samara_cli.report.run_view import Run
 from samara_cli.sysid import SysidParameters
@@ -73,6 +74,13 @@ class FlightOptions:
         third thread while the pose computes (the same tables; on a one-hour log up to ~0.8 s
         less wall time on an idle 2-core machine, none when the cores are busy, and ~100-150 MB
         more peak memory: the markers and pose writes then run during the velocity and flap).
+    delay_from_kinematics : bool
+        When the input delay's estimate reads the whole flight
+        (:attr:`samara_cli.steps.IngestFinish.whole_flight`: a short log, or inputs changing
+        throughout it) and the pose and velocity parameters are the defaults, estimate it from
+        this run's own kinematics table, after the velocity stage, instead of computing the
+        pose and velocity of the flight a second time for it (the same tables; ~0.1 CPU-s less
+        per one-minute flight). Takes precedence over ``delay_beside_pose``.
     """
 
     ingest: IngestParameters = field(default_factory=IngestParameters)
@@ -86,6 +94,7 @@ class FlightOptions:
     table_ext: str = runfolder.TABLE_EXTENSIONS[0]
     overlap_writes: bool = True
     delay_beside_pose: bool = True
+    delay_from_kinematics: bool = True
 
 
 @dataclass(frozen=True)
@@ -348,18 +357,32 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
         def pose(t: Table) -> Table:
             return steps.pose_step(t, veh, opt.pose, src["ingest"])
 
-        if finish is None or not (opt.overlap_writes and opt.delay_beside_pose):
-            finish_ingest(table if finish is None else finish())
-            del finish                 # it holds the markers table: no reference left once written
-            next_stage("pose", pose, [vehicle_record])
+        def velocity(t: Table) -> Table:
+            return steps.velocity_step(t, opt.velocity, opt.spin, src["pose"])
+
+        if (finish is not None and opt.delay_from_kinematics and finish.whole_flight
+                and opt.pose == PoseParams() and opt.velocity == VelocityParams()):
+            # the estimate reads the kinematics of the whole flight by the default parameters:
+            # this run's own, instead of a second pose and velocity (the same tables)
+            tables, seconds = delay_from_kinematics(
+                table, finish, finish_ingest, pose, velocity, time.perf_counter() - t0,
+                lambda p, s: next_stage("pose", lambda _: p, [vehicle_record], seconds=s))
+            del finish
+            next_stage("pose", lambda _: tables.pop(0), [vehicle_record], seconds=seconds[0])
+            next_stage("velocity", lambda _: tables.pop(0), [], seconds=seconds[1])
         else:
-            # the input delay's estimate (the markers table's summary) on a second thread while the
-            # pose computes on the same columns: the same tables as one after the other
-            out, pose_s = _pose_beside(table, finish, finish_ingest, pose, time.perf_counter() - t0)
-            box = [out]
-            del finish, out
-            next_stage("pose", lambda _: box.pop(), [vehicle_record], seconds=pose_s)
-        next_stage("velocity", lambda t: steps.velocity_step(t, opt.velocity, opt.spin, src["pose"]), [])
+            if finish is None or not (opt.overlap_writes and opt.delay_beside_pose):
+                finish_ingest(table if finish is None else finish())
+                del finish                 # it holds the markers table: no reference left once written
+                next_stage("pose", pose, [vehicle_record])
+            else:
+                # the input delay's estimate (the markers table's summary) on a second thread while the
+                # pose computes on the same columns: the same tables as one after the other
+                out, pose_s = pose_beside(table, finish, finish_ingest, pose, time.perf_counter() - t0)
+                box = [out]
+                del finish, out
+                next_stage("pose", lambda _: box.pop(), [vehicle_record], seconds=pose_s)
+            next_stage("velocity", velocity, [])
         next_stage("flap", lambda t: steps.flap_step(t, opt.flap, src["velocity"]), [])
         next_stage("trim", lambda t: steps.trim_step(t, opt.trim, src["flap"]), [])
         record()                       # the trim table is on disk before sysid reads its record
@@ -380,33 +403,6 @@ def run_flight(log: str | os.PathLike[str], vehicle: str | os.PathLike[str],
 
 def _no_record() -> dict[str, str]:
     raise RuntimeError("no artifact written yet")
-
-
-def _pose_beside(markers: Table, finish: Callable[[], Table], finish_ingest: Callable[[Table, float], None],
-                 pose: Callable[[Table], Table], parse_s: float) -> tuple[Table, float]:
-    """The pose stage's table and its wall seconds, computed while ``finish`` (the ingest's
-    input-delay estimate, which reads the same columns) runs on a second thread; then
-    ``finish_ingest`` with the final markers table and the ingest's seconds: ``parse_s`` plus
-    the estimate's time beyond the pose's (the stages' seconds still add up to the flight's).
-    When the pose fails, the markers table is still completed and handed on first (the stage
-    chain leaves it on disk), then the pose's error is raised."""
-    def timed() -> tuple[Table, float]:
-        out = finish()
-        return out, time.perf_counter()
-
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="samara-ingest") as ex:
-        fut = ex.submit(timed)
-        t1 = time.perf_counter()
-        try:
-            out = pose(markers)
-        except BaseException:
-            done_markers, t_done = fut.result()
-            finish_ingest(done_markers, parse_s + max(0.0, t_done - time.perf_counter()))
-            raise
-        t2 = time.perf_counter()
-        done_markers, t_done = fut.result()
-        finish_ingest(done_markers, parse_s + max(0.0, t_done - t2))
-    return out, t2 - t1
 
 
 def sysid_skip_reason(trim: Table, model_path: str | None = None) -> str | None:

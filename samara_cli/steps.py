@@ -15,9 +15,8 @@ from (the message a stage command prints for that file).
 from __future__ import annotations
 
 import contextlib
-import functools
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, TypeAlias
 
 from samara_cli.errors import InputError, SamaraError
@@ -134,8 +133,33 @@ def ingest_step(src: str | os.PathLike[str], params: IngestParameters, vehicle: 
     return table if finish is None else finish()
 
 
+class IngestFinish:
+    """The rest of :func:`ingest_step` after the parse (:func:`ingest_begin`): call it to
+    estimate the input delay and get the final markers table.
+
+    Attributes
+    ----------
+    whole_flight : bool
+        The estimate reads every frame of the table (:func:`samara_cli.input_delay.delay_frames`):
+        ``finish(kinematics=kin)`` then takes the kinematics table ``kin`` of the whole markers
+        table by the default pose and velocity parameters, computed already, instead of
+        computing it again -- the same table as ``finish()``.
+    """
+
+    def __init__(self, table: Table, src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle,
+                 control: ControlInput, in_path: str | None) -> None:
+        from samara_cli.input_delay import delay_frames
+
+        self._args = (table, src, params, vehicle, control, in_path)
+        a, b = delay_frames(table, control, params.input_delay_s)
+        self.whole_flight = a == 0 and b == len(table)
+
+    def __call__(self, kinematics: Table | None = None) -> Table:
+        return _ingest_finish(*self._args, kinematics=kinematics)
+
+
 def ingest_begin(src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle | None = None,
-                 inputs: str | os.PathLike[str] | None = None) -> tuple[Table, Callable[[], Table] | None]:
+                 inputs: str | os.PathLike[str] | None = None) -> tuple[Table, IngestFinish | None]:
     """:func:`ingest_step` in two parts: the markers table as parsed, and the rest.
 
     Returns
@@ -143,11 +167,12 @@ def ingest_begin(src: str | os.PathLike[str], params: IngestParameters, vehicle:
     table : Table
         The markers table without the input delay's estimate (its columns, units and every
         other summary entry are final).
-    finish : callable or None
+    finish : IngestFinish or None
         Estimates the input delay and returns the final table, ``ingest_step``'s result (None:
         ``table`` is final already). It reads ``table`` only, so it may run on another thread
-        while the pose stage computes on ``table`` (``samara run``); with
-        ``params.input_delay_estimate`` the second pass is done here and ``finish`` is None.
+        while the pose stage computes on ``table`` (``samara run``), or take the kinematics
+        computed from ``table`` (:class:`IngestFinish`); with ``params.input_delay_estimate``
+        the second pass is done here and ``finish`` is None.
     """
     import dataclasses
 
@@ -165,22 +190,22 @@ def ingest_begin(src: str | os.PathLike[str], params: IngestParameters, vehicle:
             raise InputError("--input-delay estimate needs an input log and --vehicle (the response it is "
                              "estimated from is the pose)")
         return table, None
-    finish = functools.partial(_ingest_finish, table, src, params, vehicle, control, in_path)
+    finish = IngestFinish(table, src, params, vehicle, control, in_path)
     if params.input_delay_estimate:
         return finish(), None
     return table, finish
 
 
 def _ingest_finish(table: Table, src: str | os.PathLike[str], params: IngestParameters, vehicle: Vehicle,
-                   control: ControlInput, in_path: str | None) -> Table:
+                   control: ControlInput, in_path: str | None, kinematics: Table | None = None) -> Table:
     """The input delay of :func:`ingest_step`: estimated (and with ``input_delay_estimate``
-    applied by a second pass), reported in the summary."""
+    applied by a second pass), reported in the summary; ``kinematics`` as :class:`IngestFinish`."""
     import dataclasses
 
     from samara_cli.input_delay import delay_from_markers
 
     try:
-        est = delay_from_markers(table, vehicle, control, params.input_delay_s)
+        est = delay_from_markers(table, vehicle, control, params.input_delay_s, kinematics)
     except SamaraError as e:
         if params.input_delay_estimate:
             raise
