@@ -368,10 +368,12 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     if params.two_marker_max_gap_s > 0:   # frames with two valid markers (samara_cli.posepair)
         if cand.size:
             lever = params.two_marker_cg_lever_mm * 1e-3 if params.two_marker_cg else None
+            collective = (np.asarray(markers["theta0"], dtype=np.float64) if "theta0" in markers
+                          else None)     # the feathering follows it (samara_cli.posepair)
             sol = solve_two_marker_frames(B, cols, t, segment, qs, cgs, fitted, cand, cgb[0], threshold_m=thr,
                                           max_gap_s=float(params.two_marker_max_gap_s),
                                           max_span_angle_deg=float(params.two_marker_max_span_angle_deg),
-                                          cg_min_lever_m=lever)
+                                          cg_min_lever_m=lever, collective=collective)
             f2 = sol.frames
             qs[:, f2], cgs[:, f2], res[f2], rms[f2] = sol.quat_wxyz, sol.track_m, sol.residual_m.T, sol.rms_m
             two[f2] = True

@@ -41,7 +41,9 @@ least squares on the full fits within ``window_revs`` revolutions before and aft
 (:mod:`samara_cli.posewindow`): ``φ`` on ``[1, τ, sin ψ, cos ψ]``, the CG per coordinate on
 ``[1, τ, τ², τ³, sin ψ, cos ψ]`` (the helix's curvature and jerk; the once-per-revolution orbit
 of a CG not exactly on the spin axis, e.g. misplaced in the vehicle file), ψ the visible pair
-line's azimuth, which the gap frames measure. Linear interpolation misses the once-per-revolution
+line's azimuth, which the gap frames measure; given the logged collective θ0 (``collective``), ``φ``
+has θ0 as one more regressor (the feathering follows it) and the CG its double time integral (the
+CG's acceleration follows it). Linear interpolation misses the once-per-revolution
 part by an error that is the same over the whole gap and so does not average out over a
 revolution (3-5 mrad in β0, β1c, β1s of the revolution, 5 times the normal scatter, on a sample
 flight). A long gap whose window holds, on either side, fewer than
@@ -218,17 +220,43 @@ def _hermite_cg(t: np.ndarray, segment: np.ndarray, track: np.ndarray, fidx: np.
             + (x3 - x2) * T * V1)
 
 
+def collective_double_integral(t: np.ndarray, collective: np.ndarray) -> np.ndarray:
+    """``∬ (θ0 − θ̃0) dt²`` from the first frame (rad·s²; θ̃0 the median, unknown values held
+    at it), the input held from each frame to the next as ingest attaches it.
+
+    The CG's acceleration follows the collective (the thrust changes with it at once), so over
+    a window the CG is a smooth polynomial in time plus a multiple of this; any part linear or
+    quadratic in time is the polynomial's. Differences over a window are exact to rounding
+    (the integrand is centred, so the sums grow with the deviations only)."""
+    th = np.asarray(collective, dtype=np.float64)
+    fin = np.isfinite(th)
+    d = np.zeros_like(th)
+    if fin.any():
+        d[fin] = th[fin] - float(np.median(th[fin]))
+    h = np.diff(t)
+    c1 = np.concatenate([[0.0], np.cumsum(d[:-1] * h)])                       # ∫ of the held input
+    return np.concatenate([[0.0], np.cumsum(c1[:-1] * h + 0.5 * d[:-1] * h * h)])
+
+
 def _bridge_angle(quats: np.ndarray, t: np.ndarray, segment: np.ndarray, fidx: np.ndarray, gpos: np.ndarray,
                   gl: np.ndarray, lo: np.ndarray, hi: np.ndarray, t_c: np.ndarray, half: np.ndarray, F: np.ndarray,
                   tilt_cos: float, f: np.ndarray, ginv: np.ndarray, psi_f: np.ndarray,
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  collective: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """φ at the frames ``f`` of the long gaps ``gl`` (indices into the gaps ``gpos``), fitted on
-    ``[1, τ, sin ψ, cos ψ]`` over each gap's window of full fits (:mod:`samara_cli.posewindow`),
-    relative to φ at the gap's first bracket; and which frames got one."""
+    ``[1, τ, sin ψ, cos ψ]`` (and the logged ``collective``, when given) over each gap's window
+    of full fits (:mod:`samara_cli.posewindow`), relative to φ at the gap's first bracket; and
+    which frames got one."""
     gP = fidx[gpos - 1]
     phi_P = _phi_at(quats[:, gP], F)[0]
+    n_extra = 0 if collective is None else 1
 
-    def sample(fr: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def extra(fr: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """The collective at ``fr`` relative to its value at the first bracket (0 where unknown)."""
+        assert collective is not None
+        d = collective[fr] - collective[ref]
+        return np.where(np.isfinite(d), d, 0.0)[:, None]
+
+    def sample(fr: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
         RT = matrix_t_soa(quats[:, fr])
         ax = np.einsum("b,bak->ak", F[:, 0], RT)
         ux = np.einsum("b,bak->ak", F[:, 1], RT)
@@ -236,37 +264,48 @@ def _bridge_angle(quats: np.ndarray, t: np.ndarray, segment: np.ndarray, fidx: n
         ph = np.arctan2(np.einsum("ik,ik->k", ux, ww), np.einsum("ik,ik->k", ux, vv))
         y = np.remainder(ph - phi_P[gl[g]] + np.pi, 2.0 * np.pi) - np.pi
         wt = (azz <= tilt_cos) & (segment[fr] == segment[gP[gl[g]]])
-        return np.arctan2(ax[1], ax[0]), np.where(wt, y, 0.0)[:, None], wt.astype(float)
+        out = (np.arctan2(ax[1], ax[0]), np.where(wt, y, 0.0)[:, None], wt.astype(float))
+        return out if collective is None else (*out, extra(fr, gP[gl[g]]))
 
-    coef, ok_c = fit_windows(lo[gl], hi[gl], fidx, t, t_c[gl], half[gl], sample, 2)
+    coef, ok_c = fit_windows(lo[gl], hi[gl], fidx, t, t_c[gl], half[gl], sample, 2, n_extra)
     good = np.zeros(gpos.size, bool)
     good[gl] = ok_c
-    cfull = np.zeros((gpos.size, 4))
+    cfull = np.zeros((gpos.size, 4 + n_extra))
     cfull[gl] = coef[:, :, 0]
-    X = design((t[f] - t_c[ginv]) / half[ginv], psi_f, 2)
+    X = design((t[f] - t_c[ginv]) / half[ginv], psi_f, 2, None if collective is None else extra(f, gP[ginv]))
     return phi_P[ginv] + np.einsum("ki,ki->k", X, cfull[ginv]), good[ginv]
 
 
 def _bridge_cg(quats: np.ndarray, track: np.ndarray, t: np.ndarray, segment: np.ndarray, fidx: np.ndarray,
                gpos: np.ndarray, gl: np.ndarray, lo: np.ndarray, hi: np.ndarray, t_c: np.ndarray, half: np.ndarray,
-               F: np.ndarray, f: np.ndarray, ginv: np.ndarray, psi_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               F: np.ndarray, f: np.ndarray, ginv: np.ndarray, psi_f: np.ndarray,
+               collective: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The CG (3, k) at the frames ``f`` of the long gaps ``gl``, fitted per coordinate on
-    ``[1, τ, τ², τ³, sin ψ, cos ψ]`` (:data:`CG_POLY`) over each gap's window of full fits; and
-    which frames got one."""
+    ``[1, τ, τ², τ³, sin ψ, cos ψ]`` (:data:`CG_POLY`) and, with the logged ``collective``, its
+    double time integral (:func:`collective_double_integral`) over each gap's window of full
+    fits; and which frames got one."""
     gP = fidx[gpos - 1]
+    n_extra = 0 if collective is None else 1
+    c2 = None if collective is None else collective_double_integral(t, collective)
 
-    def sample(fr: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def extra(fr: np.ndarray, ref: np.ndarray, gi: np.ndarray) -> np.ndarray:
+        """∬ of the collective from the gap's first bracket, over the window's half-width²."""
+        assert c2 is not None
+        return ((c2[fr] - c2[ref]) / (half[gi] * half[gi]))[:, None]
+
+    def sample(fr: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
         ax = axis_at(quats[:, fr], F[:, 0])
         wt = (segment[fr] == segment[gP[gl[g]]]) & np.isfinite(track[0, fr])
         y = np.where(wt, track[:, fr] - track[:, gP[gl[g]]], 0.0).T
-        return np.arctan2(ax[1], ax[0]), y, wt.astype(float)
+        out = (np.arctan2(ax[1], ax[0]), y, wt.astype(float))
+        return out if c2 is None else (*out, extra(fr, gP[gl[g]], gl[g]))
 
-    coef, ok_c = fit_windows(lo[gl], hi[gl], fidx, t, t_c[gl], half[gl], sample, CG_POLY)
+    coef, ok_c = fit_windows(lo[gl], hi[gl], fidx, t, t_c[gl], half[gl], sample, CG_POLY, n_extra)
     good = np.zeros(gpos.size, bool)
     good[gl] = ok_c
-    cfull = np.zeros((gpos.size, CG_POLY + 2, 3))
+    cfull = np.zeros((gpos.size, CG_POLY + 2 + n_extra, 3))
     cfull[gl] = coef
-    X = design((t[f] - t_c[ginv]) / half[ginv], psi_f, CG_POLY)
+    X = design((t[f] - t_c[ginv]) / half[ginv], psi_f, CG_POLY, None if c2 is None else extra(f, gP[ginv], ginv))
     return track[:, gP[ginv]] + np.einsum("ki,kic->ck", X, cfull[ginv]), good[ginv]
 
 
@@ -275,7 +314,8 @@ def solve_two_marker_frames(body_m: np.ndarray, columns: Sequence[Sequence[np.nd
                             candidates: np.ndarray, track_body_m: np.ndarray, *, threshold_m: float,
                             max_gap_s: float, max_span_angle_deg: float, cg_min_lever_m: float | None,
                             velocity_lag_s: float = VELOCITY_LAG_S, window_revs: float = WINDOW_REVS,
-                            short_gap_revs: float = SHORT_GAP_REVS) -> PairSolve:
+                            short_gap_revs: float = SHORT_GAP_REVS, collective: np.ndarray | None = None,
+                            ) -> PairSolve:
     """Solve the ``candidates`` (frames with exactly two valid markers) as the module says.
 
     Parameters
@@ -314,6 +354,13 @@ def solve_two_marker_frames(body_m: np.ndarray, columns: Sequence[Sequence[np.nd
     short_gap_revs : float
         Gaps up to this fraction of a revolution are bridged from their two brackets only
         (``math.inf``: every gap, the method before the window fit).
+    collective : ndarray, shape (n,), optional
+        The logged collective θ0 per frame, rad (NaN where unknown): a fifth regressor of the
+        angle method's window fit (the feathering follows it) and, as its double time integral
+        (:func:`collective_double_integral`), a seventh of the CG method's, gains fitted per
+        window. Without it a θ0 step in the window but outside the gap bends the fit off the
+        gap (on a 3-2-1-1 flight φ 0.66° off, β0 4.3 times the normal scatter; on a multisine
+        flight the CG 0.27 mm low over 1.5 revolutions, β0 7.9 times).
 
     Returns
     -------
@@ -407,7 +454,7 @@ def solve_two_marker_frames(body_m: np.ndarray, columns: Sequence[Sequence[np.nd
                 gl = np.flatnonzero(long_g & ok_w)          # long gaps: fitted on the window
                 if gl.size:
                     phi_l, use = _bridge_angle(quats, t, segment, fidx, gpos, gl, lo, hi, t_c, half, F, tilt_cos,
-                                               f, ginv, psi_f)
+                                               f, ginv, psi_f, collective)
                     phi = np.where(use, phi_l, phi)
                     ok_win |= use
             else:        # the rotation that puts the CG nearest its interpolation
@@ -415,7 +462,7 @@ def solve_two_marker_frames(body_m: np.ndarray, columns: Sequence[Sequence[np.nd
                 gl = np.flatnonzero(long_g & ok_w)          # long gaps: fitted on the window
                 if gl.size:
                     cg_l, use = _bridge_cg(quats, track, t, segment, fidx, gpos, gl, lo, hi, t_c, half, F,
-                                           f, ginv, psi_f)
+                                           f, ginv, psi_f, collective)
                     cg_i = np.where(use, cg_l, cg_i)
                     ok_win |= use
                 g = cg_i - mid_p - cg_b[0] * a

@@ -10,7 +10,8 @@ within ``revs`` revolutions before and after the gap,
 
     y(t) = Σ c_k τᵏ (k < n_poly) + s sin ψ + c cos ψ,       τ = (t − t_c)/W,
 
-with ``ψ`` the azimuth of the visible pair's line (measured in the gap frames too; any constant
+(plus, optionally, extra regressors such as a logged input, each with its coefficient), with
+``ψ`` the azimuth of the visible pair's line (measured in the gap frames too; any constant
 offset from the wing azimuth is absorbed by ``s`` and ``c``), ``t_c`` the gap's centre and ``W``
 the window's half-width beyond the gap. Everything is vectorised over the gaps (ragged windows
 flattened, sums by :func:`numpy.add.reduceat`), in chunks of gaps to bound memory.
@@ -87,23 +88,30 @@ def _ragged(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     return np.arange(int(n.sum()), dtype=np.int64) - starts[gid] + lo[gid], gid, starts
 
 
-def design(tau: np.ndarray, psi: np.ndarray, n_poly: int) -> np.ndarray:
-    """Regressors (rows, n_poly + 2): ``τ⁰ … τ^(n_poly−1), sin ψ, cos ψ``."""
+def design(tau: np.ndarray, psi: np.ndarray, n_poly: int, extra: np.ndarray | None = None) -> np.ndarray:
+    """Regressors (rows, n_poly + 2 [+ e]): ``τ⁰ … τ^(n_poly−1), sin ψ, cos ψ`` and the ``extra``
+    columns (rows, e), if any."""
     cols = [np.ones_like(tau)]
     for _ in range(1, n_poly):
         cols.append(cols[-1] * tau)
-    return np.stack([*cols, np.sin(psi), np.cos(psi)], axis=1)
+    X = np.stack([*cols, np.sin(psi), np.cos(psi)], axis=1)
+    return X if extra is None else np.concatenate([X, extra], axis=1)
 
 
 def fit_windows(lo: np.ndarray, hi: np.ndarray, fidx: np.ndarray, t: np.ndarray, t_c: np.ndarray,
-                half_s: np.ndarray, sample, n_poly: int) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares coefficients per gap (G, n_poly + 2, c) and whether the fit is defined.
+                half_s: np.ndarray, sample, n_poly: int, n_extra: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares coefficients per gap (G, n_poly + 2 + n_extra, c) and whether the fit is defined.
 
     ``sample(frames, gap)`` gives, at full-fit ``frames`` of the windows of gaps ``gap`` (row
     aligned), the pair line's azimuth ψ (rows,), the values y (rows, c) and weights (rows,)
-    (0 to leave a frame out)."""
+    (0 to leave a frame out), and with ``n_extra > 0`` a fourth item: extra regressors (rows,
+    n_extra), e.g. a logged input. An extra regressor need not vary in a window: a tiny ridge
+    (1e-10 of its own sum of squares plus 1e-30 of the window's weight) holds its coefficient
+    to 0 where it is constant (a zero column), and only the other regressors decide whether the
+    fit is well-posed."""
     G = lo.size
-    k = n_poly + 2
+    k0 = n_poly + 2
+    k = k0 + n_extra
     coef: np.ndarray | None = None
     ok = np.zeros(G, bool)
     rows = hi - lo
@@ -115,17 +123,21 @@ def fit_windows(lo: np.ndarray, hi: np.ndarray, fidx: np.ndarray, t: np.ndarray,
         posn, gid, starts = _ragged(lo[sl], hi[sl])
         frames = fidx[posn]
         gabs = gid + g0
-        psi, y, w = sample(frames, gabs)
-        X = design((t[frames] - t_c[gabs]) / half_s[gabs], psi, n_poly)
+        got = sample(frames, gabs)
+        psi, y, w = got[0], got[1], got[2]
+        X = design((t[frames] - t_c[gabs]) / half_s[gabs], psi, n_poly, got[3] if n_extra else None)
         Xw = X * w[:, None]
         A = np.add.reduceat(np.einsum("ri,rj->rij", Xw, X), starts, axis=0)
         b = np.add.reduceat(np.einsum("ri,rc->ric", Xw, y), starts, axis=0)
         if coef is None:
             coef = np.zeros((G, k, y.shape[1]))
         # well-posed: every regressor seen (a relative ridge keeps the solve finite otherwise)
-        scale = np.einsum("gii->g", A) / k
-        good = np.linalg.cond(A) < 1e8
+        scale = np.einsum("gii->g", A[:, :k0, :k0]) / k0
+        good = np.linalg.cond(A[:, :k0, :k0]) < 1e8
         A = A + (1e-12 * scale)[:, None, None] * np.eye(k)
+        if n_extra:   # a regressor constant in a window (a zero column): its coefficient 0
+            ix = np.arange(k0, k)
+            A[:, ix, ix] = A[:, ix, ix] * (1.0 + 1e-10) + 1e-30 * A[:, :1, 0]     # A[g, 0, 0] = Σ w
         coef[sl] = np.linalg.solve(A, b)
         ok[sl] = good & np.isfinite(coef[sl]).all(axis=(1, 2))
         g0 = g1

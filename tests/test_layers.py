@@ -10,7 +10,7 @@ importing its parent package.
 Layers, top down (a module may import only its own layer or lower ones):
 
 1. face: ``cli``, ``__main__``, ``commands/``;
-2. whole flights and run folders: ``pipeline``, ``runfolder``, ``steps``, ``check``, ``campaign``;
+2. whole flights and run folders: ``pipeline``, ``pipeline_delay``, ``runfolder``, ``steps``, ``check``, ``campaign``;
 3. computation: the stage modules (every other top-level module: ``ingest``, ``pose``,
    ``velocity``, ``flap``, ``trim``... and their helpers), ``sysid/``, ``simulate/``, ``report/``;
 4. file I/O: ``formats/`` (raw logs in) and ``artifacts/`` (tables by extension, Foxglove),
@@ -34,7 +34,7 @@ ROOT = Path(samara_cli.__file__).resolve().parent
 
 GROUND = {"errors", "table", "atomic", "tomlfile", "provenance", "mcap_rows", "__init__"}
 FACE = {"cli", "__main__"}
-WHOLE_FLIGHT = {"pipeline", "runfolder", "steps", "check", "campaign"}
+WHOLE_FLIGHT = {"pipeline", "pipeline_delay", "runfolder", "steps", "check", "campaign"}
 SUBPACKAGES_COMPUTE = {"sysid", "simulate", "report"}
 IO = {"formats", "artifacts"}
 #: stage modules that must exist (the classification below finds new ones by itself)
