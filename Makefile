@@ -59,9 +59,14 @@ help:
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 
+# the editable install is a plain path in a .pth file (setuptools' compat mode; the default
+# mode, if a later setuptools drops it), not the import-hook finder, which costs every process
+# ~15 ms of the 0.1 s `--help` budget; compileall writes the bytecode once, for shells that set
+# PYTHONDONTWRITEBYTECODE
 $(INSTALLED): pyproject.toml | $(VENV)/bin/python
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[dev]' --config-settings editable_mode=compat || $(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m compileall -q samara_cli
 	@touch $@
 
 install: $(INSTALLED)
@@ -104,10 +109,10 @@ $(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1))
 endef
 $(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
 
-$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/vehicle.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/vehicle.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
 	$(STAGE_OUT) $(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
 
-$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
 	$(STAGE_OUT) $(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
 $(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/flap_spline.py samara_cli/harmonics.py samara_cli/revmeans.py samara_cli/revsplit.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)

@@ -155,6 +155,10 @@ def machine() -> dict:
 
 def bench_help(results: dict) -> None:
     exe = [sys.executable, "-m", "samara_cli"]
+    # the bytecode of the current source, as an installed package has it (`make install` compiles
+    # it once; with PYTHONDONTWRITEBYTECODE set, edited modules would be compiled at every start)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1] / "samara_cli")],
+                   capture_output=True, check=False)
     times = {}
     for args in (["--help"], *([c, "--help"] for c in HELP_COMMANDS)):
         best = float("inf")

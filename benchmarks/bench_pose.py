@@ -5,7 +5,8 @@ marker noise, 0.5 % dropouts):
 
 - ``fit``: :func:`samara_cli.posefit.fit_rigid_columns` (the batched Horn/QCP kernel), frames/s;
 - ``align_vectors``: a per-frame ``scipy.spatial.transform.Rotation.align_vectors`` loop (centred
-  points, weights) on a slice of ``--slice`` frames, frames/s; the ratio per frame must be >= 100;
+  points, weights) on a slice of ``--slice`` frames, frames/s; the ratio per frame must be >= 250
+  (issue 17; the whole ``samara pose`` command >= 100);
 - ``svd``: a batched LAPACK SVD of the (n, 3, 3) cross-covariance stack (the SVD alone, without
   building it), for context;
 - ``pose_stage`` / ``velocity_stage``: the library stages on the in-memory tables;
@@ -160,8 +161,8 @@ def run(results: dict, tmpdir, minutes: float = 60.0, slice_frames: int = 2000, 
         "samara_pose_peak_rss_mb": round(pose_rss, 1),
         "samara_velocity_wall_s": round(vel_wall, 2),
         "samara_velocity_peak_rss_mb": round(vel_rss, 1),
-        "requirement": "fit >= 100x align_vectors per frame; peak memory < 1 GB for the one-hour log",
-        "ok": bool(loop_s / fit_per >= 100 and max(pose_rss, vel_rss) < 1024),
+        "requirement": "fit >= 250x align_vectors per frame; peak memory < 1 GB for the one-hour log",
+        "ok": bool(loop_s / fit_per >= 250 and max(pose_rss, vel_rss) < 1024),
     }
     results["pose"] = out
     return out

@@ -108,6 +108,26 @@ def debug_first(args: list[str]) -> list[str]:
     return ["--debug"] + [a for a in args[:end] if a != "--debug"] + args[end:]
 
 
+def help_width() -> int:
+    """The width click gives help and usage text, ``max(min(columns, 80) - 2, 50)``, with the
+    columns found as :func:`shutil.get_terminal_size` finds them (``$COLUMNS``, else the terminal
+    of stdout, else 80) — without importing :mod:`shutil` (and bz2, lzma through it), which
+    click does for every help page: ~3 ms of a ``--help`` that must stay under 0.1 s."""
+    import os
+
+    try:
+        columns = int(os.environ["COLUMNS"])
+    except (KeyError, ValueError):
+        columns = 0
+    if columns <= 0:
+        try:
+            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns  # type: ignore[union-attr]
+        except (AttributeError, ValueError, OSError):
+            columns = 0
+        columns = columns or 80
+    return max(min(columns, 80) - 2, 50)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and maps errors to exit statuses."""
     import os
@@ -123,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     args = debug_first(args)
     debug = bool(args) and args[0] == "--debug"
     try:
-        group.main(args=args, prog_name="samara", standalone_mode=False)
+        group.main(args=args, prog_name="samara", standalone_mode=False, terminal_width=help_width())
     except click.exceptions.Abort:
         click.echo("samara: aborted", err=True)
         sys.exit(130)

@@ -16,11 +16,18 @@ over frames:
    root; a perfect fit starts *at* the root). Frames still moving after 3 steps (near-double
    roots) are iterated on their own;
 3. the eigenvector, the optimal quaternion, is any non-zero column of
-   ``adj(N - λI) = Π_{j≠1}(λ_j - λ) v vᵀ``; the column with the largest diagonal entry has the
-   largest norm (at least half the largest possible), which keeps it well conditioned;
+   ``adj(N - λI) = Π_{j≠1}(λ_j - λ) v vᵀ``: column 0 or column 3, whichever is longer (squared
+   norm >= 0.1 in scaled units, accurate to ~1e-13 rad; a spin about an axis near z always has
+   one); the other frames (half turns about a horizontal axis, small eigen-gaps) take the column
+   with the largest diagonal entry, which has the largest norm (at least half the largest
+   possible);
 4. frames whose eigen-gap is too small for the cofactors (adjugate column norm² below 1e-6 in
    scaled units: the orientation is nearly undetermined) are recomputed with LAPACK ``eigh`` on
    that subset only.
+
+Frames with a missing marker in chunks that are mostly complete are fitted after all chunks,
+together (the general per-frame-centroid path), so that its many small array operations are paid
+once per log, not once per chunk; quaternion signs are made continuous at the end.
 
 A unit quaternion is always a proper rotation, so ``det R = +1`` whatever the data (no reflection
 can come out, unlike an SVD without the determinant guard). The work is done in chunks of frames
@@ -42,6 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from samara_cli.posefit_horn import horn_quaternion
 from samara_cli.quaternion import chain_signs, matrix_t_soa
 
 #: reasons a frame has no pose (``RigidFit.reason``); the pose stage adds its own after these
@@ -50,10 +58,6 @@ REASON_MISSING = 1      # fewer than 3 valid markers
 REASON_COLLINEAR = 2    # valid markers (nearly) on a line: rotation about it undetermined
 
 DEFAULT_CHUNK_FRAMES = 16384
-#: squared norm (scaled units) of the chosen adjugate column below which eigh is used instead
-_ADJ_FALLBACK = 1e-6
-#: a Newton step below this (root <= 1 in scaled units) leaves an error ~ its square: converged
-_NEWTON_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -178,7 +182,7 @@ def fit_rigid_columns(
     chunk = max(int(chunk_frames), 1)
     X = np.empty((m, 3, min(chunk, max(n, 1))))
     Wt = np.empty((m, X.shape[2])) if weights is not None else None
-    prev = None
+    deferred = []
     for s in range(0, n, chunk):
         e = min(s + chunk, n)
         Xc = X[:, :, : e - s]
@@ -192,72 +196,158 @@ def fit_rigid_columns(
             for i in range(m):
                 Wc[i] = weights[i][s:e]
         outs = (quat[:, s:e], trans[:, s:e], res[:, s:e], rms[s:e], track[:, :, s:e], T)
-        prev = _fit_chunk(B, Xc, Wc, min_spread_m, outs, nmk[s:e], reason[s:e], prev, continuous)
+        rest = _fit_chunk(B, Xc, Wc, min_spread_m, outs, nmk[s:e], reason[s:e])
+        if rest is not None:
+            deferred.append(rest + s)
+    if deferred:
+        _fit_deferred(B, columns, np.concatenate(deferred), min_spread_m, chunk,
+                      (quat, trans, res, rms, track, T), nmk, reason)
+    if continuous:
+        _chain_valid(quat, reason == REASON_OK, chunk)
     return RigidFit(quat.T, trans.T, res.T, rms, nmk, reason == REASON_OK, reason,
                     None if T is None else track.transpose(2, 0, 1))
 
 
-def _fit_chunk(B, X, W, min_spread, outs, n_out, reason_out, prev, continuous):
-    """Fit one chunk, writing ``outs`` (quat, trans, res, rms, track views; track points) in
-    place; return the last valid quaternion (or prev).
+def _fit_chunk(B, X, W, min_spread, outs, n_out, reason_out):
+    """Fit one chunk, writing ``outs`` (quat, trans, res, rms, track views; track points) and
+    ``n_out``, ``reason_out`` in place; return the chunk indices of frames left to
+    :func:`_fit_deferred`, or None.
 
     X (m, 3, k) is overwritten. Unit-weight frames with every marker (the usual case) take the
     fast path with constant centred body points; the others (weights, missing markers) the
-    general one; a chunk with both is split.
+    general one. In a mostly complete unit-weight chunk the incomplete frames are fitted later,
+    all chunks' together, so that their many small array operations are paid once per log, not
+    once per chunk.
     """
-    q_out = outs[0]
+    m, _, k = X.shape
+    if W is None:
+        # marker sums (the centroids' numerators) are finite exactly where every marker is
+        psum = _marker_sum(X)
+        full = np.isfinite(psum[0] + psum[1] + psum[2])
+        n_full = int(np.count_nonzero(full))
+        if n_full == k:
+            n_out[:] = m
+            _set_reasons(_fit_group(B, X, None, None, min_spread, True, outs, psum=psum), n_out, reason_out, outs,
+                         None)
+            return None
+        if 2 * n_full >= k:
+            # mostly complete: the fast path on the whole chunk, the incomplete frames again,
+            # properly, in _fit_deferred. For the first pass their missing markers are
+            # stand-ins at the centroid of the present ones plus the unrotated body offset:
+            # finite, and a benign eigenproblem (zeros would put the root far below Newton's
+            # start).
+            rest = np.flatnonzero(~full)
+            Xr = X[:, :, rest]
+            vr = np.isfinite(Xr).all(axis=1)
+            n_out[:] = m
+            n_out[rest] = vr.sum(axis=0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                centre = np.where(vr[:, None, :], Xr, 0.0).sum(axis=0) / vr.sum(axis=0)
+            centre[~np.isfinite(centre)] = 0.0
+            Xs = np.where(vr[:, None, :], Xr, centre + (B - B.mean(axis=0))[:, :, None])
+            X[:, :, rest] = Xs
+            psum[:, rest] = _marker_sum(Xs)
+            ok = _fit_group(B, X, None, None, min_spread, True, outs, provisional=rest, psum=psum)
+            _set_reasons(ok, n_out, reason_out, outs, None)   # the deferred frames': set again later
+            return rest
     valid = np.isfinite(X).all(axis=1)                        # (m, k)
     if W is not None:
         valid &= W > 0
     n_out[:] = valid.sum(axis=0)
-    if W is None:
-        full = valid.all(axis=0)
-        n_full = int(np.count_nonzero(full))
-    else:
-        n_full = 0
-    k = X.shape[2]
-    if n_full == k:
-        ok = _fit_group(B, X, None, None, min_spread, True, outs)
-    elif 2 * n_full >= k:
-        # mostly complete: the fast path on the whole chunk, then the incomplete frames again,
-        # properly, on their own. For the first pass their missing markers are stand-ins at the
-        # centroid of the present ones plus the unrotated body offset: finite, and a benign
-        # eigenproblem (zeros would put the root far below Newton's start).
-        rest = np.flatnonzero(~full)
-        Xr = X[:, :, rest]
-        vr = valid[:, rest]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            centre = np.where(vr[:, None, :], Xr, 0.0).sum(axis=0) / vr.sum(axis=0)
-        centre[~np.isfinite(centre)] = 0.0
-        X[:, :, rest] = np.where(vr[:, None, :], Xr, centre + (B - B.mean(axis=0))[:, :, None])
-        _fit_group(B, X, None, None, min_spread, True, outs)
-        ok = np.ones(k, bool)
-        ok[rest] = _fit_group(B, Xr, None, valid[:, rest], min_spread, False, outs, rest)
-    else:
-        ok = _fit_group(B, X, W, valid, min_spread, False, outs)
+    ok = _fit_group(B, X, W, valid, min_spread, False, outs)
+    _set_reasons(ok, n_out, reason_out, outs, None)
+    return None
+
+
+def _marker_sum(X):
+    """Sum over the markers of (m, 3, k) points, (3, k), in marker order."""
+    s = X[0] + X[1]
+    for i in range(2, X.shape[0]):
+        s += X[i]
+    return s
+
+
+def _set_reasons(ok, n_out, reason_out, outs, where):
+    """Reasons of the fitted frames (``where``: their indices in the outputs, None: all) and NaN
+    outputs for the frames without a fit."""
     if ok.all():
-        reason_out[:] = REASON_OK
-        if continuous:
-            prev = chain_signs(q_out, prev)
+        if where is None:
+            reason_out[:] = REASON_OK
+        else:
+            reason_out[where] = REASON_OK
+        return
+    nk = n_out if where is None else n_out[where]
+    r = np.where(nk >= 3, np.where(ok, REASON_OK, REASON_COLLINEAR), REASON_MISSING)
+    bad = np.flatnonzero(~ok)
+    if where is None:
+        reason_out[:] = r
     else:
-        reason_out[:] = np.where(n_out >= 3, np.where(ok, REASON_OK, REASON_COLLINEAR), REASON_MISSING)
-        bad = np.flatnonzero(~ok)
-        for out in outs[:5]:
-            out[..., bad] = np.nan
-        if continuous and ok.any():
-            sel = np.flatnonzero(ok)
-            qv = q_out[:, sel]
-            prev = chain_signs(qv, prev)
-            q_out[:, sel] = qv
-    return prev
+        reason_out[where] = r
+        bad = where[bad]
+    for out in outs[:5]:
+        out[..., bad] = np.nan
 
 
-def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None):
-    """Fit frames X (m, 3, j) and write them to the outputs at ``where`` (None: all); return ok."""
+def _fit_deferred(B, columns, idx, min_spread, chunk, outs, n_out, reason_out):
+    """The general (per-frame weights and centroids) fit of the frames ``idx`` of the whole log,
+    chunk by chunk, into the full outputs."""
+    m = B.shape[0]
+    for s in range(0, idx.size, chunk):
+        g = idx[s:s + chunk]
+        X = np.empty((m, 3, g.size))
+        for i in range(m):
+            for c in range(3):
+                X[i, c] = np.asarray(columns[i][c])[g]
+        valid = np.isfinite(X).all(axis=1)
+        ok = _fit_group(B, X, None, valid, min_spread, False, outs, g)
+        _set_reasons(ok, n_out, reason_out, outs, g)
+
+
+def _chain_valid(quat, ok, chunk):
+    """Quaternion signs continuous along the valid frames (``ok``) of (4, n) rows, in place.
+
+    The same flips as :func:`samara_cli.quaternion.chain_signs` on the valid frames alone,
+    without gathering them: a valid frame after invalid ones (NaN) is compared with the last
+    valid one before them.
+    """
+    prev = None
+    n = quat.shape[1]
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        q = quat[:, s:e]
+        okc = ok[s:e]
+        if okc.all():
+            prev = chain_signs(q, prev)
+            continue
+        sel = np.flatnonzero(okc)
+        if sel.size == 0:
+            continue
+        neg = np.zeros(e - s, dtype=np.int8)
+        dot = q[0, 1:] * q[0, :-1]
+        for i in range(1, 4):
+            dot += q[i, 1:] * q[i, :-1]
+        np.less(dot, 0.0, out=neg[1:])                       # NaN (an invalid neighbour): no flip
+        after_gap = np.flatnonzero(np.diff(sel) > 1)
+        if after_gap.size:
+            a, b = sel[after_gap], sel[after_gap + 1]
+            neg[b] = np.einsum("ik,ik->k", q[:, a], q[:, b]) < 0.0
+        first = sel[0]
+        neg[first] = (q[0, first] < 0) if prev is None else (q[:, first] @ prev < 0)
+        flip = np.bitwise_xor.accumulate(neg).view(bool)
+        if flip.any():
+            q *= 1.0 - 2.0 * flip
+        prev = q[:, sel[-1]].copy()
+
+
+def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None, provisional=None, psum=None):
+    """Fit frames X (m, 3, j) and write them to the outputs at ``where`` (None: all); return ok.
+
+    ``provisional``: indices of frames fitted again later (their accuracy does not matter);
+    ``psum``: the marker sums of X (unit weights), when the caller has them."""
     q_out, t_out, r_out, rms_out, tr_out, T = outs
     m = X.shape[0]
     if unit:
-        S, inv_scale, ok, pbar, bbar, bc, w, inv_w = _prepare_unit(B, X, min_spread)
+        S, inv_scale, ok, pbar, bbar, bc, w, inv_w = _prepare_unit(B, X, min_spread, psum)
     else:
         S, inv_scale, ok, pbar, bbar, bc, w, inv_w = _prepare_weighted(B, X, W, valid, min_spread)
     if not ok.any():
@@ -270,7 +360,7 @@ def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None):
         if bbar.ndim == 2:
             bbar, bc, w, inv_w = bbar[:, sel], bc[:, :, sel], w[:, sel], inv_w[sel]
     S *= inv_scale                                            # scaled: λ_max <= 1
-    qv = _horn_quaternion(S)                                  # (4, j), unit
+    qv = horn_quaternion(S, provisional)                      # (4, j), unit
     RT = matrix_t_soa(qv)                                    # RT[b, a] = R[a, b]
     if bc.ndim == 2:   # constant centred body points (unit weights, all markers): one BLAS call
         pts = np.vstack([bc, bbar] + ([] if T is None else [T]))
@@ -302,12 +392,12 @@ def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None):
     return ok
 
 
-def _prepare_unit(B, X, min_spread):
+def _prepare_unit(B, X, min_spread, psum=None):
     """Unit weights and every marker present: the centred body points are constants."""
     m, _, k = X.shape
     bbar = B.mean(axis=0)
     bc = B - bbar
-    pbar = X.sum(axis=0) * (1.0 / m)
+    pbar = (_marker_sum(X) if psum is None else psum) * (1.0 / m)
     X -= pbar
     S = np.tensordot(bc, X, axes=(0, 0))                      # (3, 3, k)
     ga = float(np.sum(bc * bc))
@@ -348,111 +438,3 @@ def _spread2(C):
           + C[1, 1] * C[2, 2] - C[1, 2] ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         return e2 / tr
-
-
-def _key_matrix(S: np.ndarray) -> list[list[np.ndarray]]:
-    """Horn's symmetric 4x4 matrix N from S[a, b] = Σ w b'_a p'_b, as nested lists of (k,)."""
-    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = S
-    n01, n02, n03 = syz - szy, szx - sxz, sxy - syx
-    n12, n13, n23 = sxy + syx, szx + sxz, syz + szy
-    return [[sxx + syy + szz, n01, n02, n03],
-            [n01, sxx - syy - szz, n12, n13],
-            [n02, n12, syy - sxx - szz, n23],
-            [n03, n13, n23, szz - sxx - syy]]
-
-
-def _newton_step(lam, c2, c1, c0):
-    l2 = lam * lam
-    f = (l2 + c2) * l2 + c1 * lam + c0
-    fp = (4.0 * l2 + 2.0 * c2) * lam + c1
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return lam - f / fp
-
-
-def _largest_root(S: np.ndarray, N: list) -> np.ndarray:
-    """Largest eigenvalue of N(S) by Newton on the characteristic quartic (scaled S: root <= 1)."""
-    c2 = -2.0 * np.einsum("abk,abk->k", S, S)
-    c1 = -8.0 * (S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
-                 - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
-                 + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]))
-    s0, s1, s2, s3, s4, s5, m0, m1, m2, m3, m4, m5 = _minors(N)
-    c0 = s0 * m5 - s1 * m4 + s2 * m3 + s3 * m2 - s4 * m1 + s5 * m0      # det N (Laplace, 2x2 minors)
-    lam = _newton_step(np.ones_like(c2), c2, c1, c0)
-    lam = _newton_step(lam, c2, c1, c0)
-    nxt = _newton_step(lam, c2, c1, c0)
-    slow = np.flatnonzero(~(np.abs(nxt - lam) <= _NEWTON_TOL))
-    lam = nxt
-    if slow.size:   # near-double roots converge linearly: iterate on those frames only
-        ls, a2, a1, a0 = lam[slow], c2[slow], c1[slow], c0[slow]
-        for _ in range(200):
-            nxt = _newton_step(ls, a2, a1, a0)
-            done = not np.any(np.abs(nxt - ls) > _NEWTON_TOL)
-            ls = nxt
-            if done:
-                break
-        lam[slow] = ls
-    return lam
-
-
-def _minors(a: list) -> tuple:
-    """2x2 minors of rows (0, 1) (s0..s5) and rows (2, 3) (c0..c5) of a symmetric 4x4."""
-    s0 = a[0][0] * a[1][1] - a[0][1] * a[0][1]
-    s1 = a[0][0] * a[1][2] - a[0][1] * a[0][2]
-    s2 = a[0][0] * a[1][3] - a[0][1] * a[0][3]
-    s3 = a[0][1] * a[1][2] - a[1][1] * a[0][2]
-    s4 = a[0][1] * a[1][3] - a[1][1] * a[0][3]
-    s5 = a[0][2] * a[1][3] - a[1][2] * a[0][3]
-    c5 = a[2][2] * a[3][3] - a[2][3] * a[2][3]
-    c4 = a[1][2] * a[3][3] - a[1][3] * a[2][3]
-    c3 = a[1][2] * a[2][3] - a[1][3] * a[2][2]
-    c2 = a[0][2] * a[3][3] - a[0][3] * a[2][3]
-    c1 = a[0][2] * a[2][3] - a[0][3] * a[2][2]
-    c0 = a[0][2] * a[1][3] - a[0][3] * a[1][2]
-    return s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5
-
-
-def _horn_quaternion(S: np.ndarray) -> np.ndarray:
-    """Optimal unit quaternions (4, k) for scaled cross-covariances S (3, 3, k)."""
-    N = _key_matrix(S)
-    lam = _largest_root(S, N)
-    a = [row[:] for row in N]
-    for i in range(4):
-        a[i][i] = N[i][i] - lam
-    s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5 = _minors(a)
-    # adjugate of the symmetric A = N - λI (10 distinct cofactors)
-    d0 = a[1][1] * c5 - a[1][2] * c4 + a[1][3] * c3
-    d1 = a[0][0] * c5 - a[0][2] * c2 + a[0][3] * c1
-    d2 = a[0][3] * s4 - a[1][3] * s2 + a[3][3] * s0
-    d3 = a[0][2] * s3 - a[1][2] * s1 + a[2][2] * s0
-    o01 = -a[0][1] * c5 + a[0][2] * c4 - a[0][3] * c3
-    o02 = a[1][3] * s5 - a[2][3] * s4 + a[3][3] * s3
-    o03 = -a[1][2] * s5 + a[2][2] * s4 - a[2][3] * s3
-    o12 = -a[0][3] * s5 + a[2][3] * s2 - a[3][3] * s1
-    o13 = a[0][2] * s5 - a[2][2] * s2 + a[2][3] * s1
-    o23 = -a[0][2] * s4 + a[1][2] * s2 - a[2][3] * s0
-    # the column with the largest |diagonal| (adj = P v vᵀ with P < 0: the diagonal is <= 0),
-    # picked by a one-hot blend: elementwise arithmetic is much faster than argmax + gather
-    h1 = (d1 < d0).astype(np.float64)
-    h3 = (d3 < d2).astype(np.float64)
-    g = (np.minimum(d2, d3) < np.minimum(d0, d1)).astype(np.float64)
-    e1 = h1 - g * h1
-    e0 = 1.0 - g - e1
-    e3 = g * h3
-    e2 = g - e3
-    q = np.empty((4,) + lam.shape)
-    q[0] = d0 * e0 + o01 * e1 + o02 * e2 + o03 * e3
-    q[1] = o01 * e0 + d1 * e1 + o12 * e2 + o13 * e3
-    q[2] = o02 * e0 + o12 * e1 + d2 * e2 + o23 * e3
-    q[3] = o03 * e0 + o13 * e1 + o23 * e2 + d3 * e3
-    nrm2 = np.einsum("ik,ik->k", q, q)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q *= 1.0 / np.sqrt(nrm2)
-    weak = np.flatnonzero(~(nrm2 >= _ADJ_FALLBACK))
-    if weak.size:   # eigen-gap too small for cofactors: LAPACK on these frames only
-        Nw = np.empty((weak.size, 4, 4))
-        for i in range(4):
-            for j in range(4):
-                Nw[:, i, j] = N[i][j][weak]
-        Nw[~np.isfinite(Nw)] = 0.0
-        q[:, weak] = np.linalg.eigh(Nw)[1][:, :, -1].T
-    return q

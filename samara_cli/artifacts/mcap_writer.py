@@ -88,14 +88,18 @@ class McapWriter:
     level : int
         zstd level (3 = ``zstandard.compress``'s default, as ``mcap`` writes).
     threads : int
-        0: compress each chunk in the calling thread. ≥ 1: compress (and CRC) chunks on that many
-        worker threads (zstd releases the GIL) while the caller builds the next messages; up to
-        ``2 * threads`` chunks are in flight and they are written in order, so the bytes are the
-        same as with 0.
+        0: everything in the calling thread. ≥ 1: each chunk's bytes are joined, CRC'd, compressed
+        and indexed on one of that many worker threads (zstd, zlib and numpy's copies release the
+        GIL) while the caller builds the next messages, up to ``2 * threads`` chunks in flight;
+        the file writes and the data section's CRC run on one more thread, in order. The bytes
+        are the same as with 0.
+    data_crc : bool
+        Write the CRC-32 of the data section in DataEnd; False: 0 there ("not computed", the
+        spec's value and the default of ``mcap``'s own writer), one pass over the file less.
     """
 
     def __init__(self, stream: IO[bytes], *, library: str, profile: str = "", chunk_size: int = CHUNK_SIZE,
-                 compression: str = "zstd", level: int = 3, threads: int = 0):
+                 compression: str = "zstd", level: int = 3, threads: int = 0, data_crc: bool = True):
         if compression not in ("zstd", ""):
             raise ValueError(f"unsupported compression {compression!r}")
         self._f, self._pos, self._crc = stream, 0, 0
@@ -117,12 +121,15 @@ class McapWriter:
         self._finished = False
         self._level = level
         self._pool: Any = None
-        self._inflight: deque[tuple[Any, int, int, int, np.ndarray, np.ndarray, np.ndarray]] = deque()
+        self._inflight: deque[Any] = deque()
         self._max_inflight = 2 * max(0, int(threads))
+        self._behind: _WriteBehind | None = None
+        self._data_crc = bool(data_crc)
         if threads > 0:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=int(threads), thread_name_prefix="mcap-zstd")
+            self._behind = _WriteBehind(stream, self._data_crc)
         self._write(MAGIC)
         self._write(record(OP_HEADER, string(profile) + string(library)))
 
@@ -254,8 +261,7 @@ class McapWriter:
                 if not final:
                     break
                 b = n
-            self._chunk(self._bytes(pieces, base, int(starts[a]), int(starts[b])), starts[a:b] - starts[a],
-                        log[a:b], ch[a:b])
+            self._chunk(pieces, base, int(starts[a]), int(starts[b]), starts[a:b] - starts[a], log[a:b], ch[a:b])
             a = b
         if a < n:
             lo = int(starts[a])
@@ -294,48 +300,61 @@ class McapWriter:
             comp = comps[self._level] = zstandard.ZstdCompressor(level=self._level)
         return crc, comp.compress(raw_bytes)
 
-    def _chunk(self, raw_bytes: memoryview | bytes, starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
+    def _chunk(self, pieces: Sequence[tuple[np.ndarray, ...]], base: np.ndarray, lo: int, hi: int,
+               starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> None:
+        """One chunk of the pending records, bytes ``lo:hi`` of ``pieces``: built now, or on a worker."""
         if self._pool is None:
-            crc, payload = self._compress(raw_bytes)
-            self._emit_chunk(len(raw_bytes), crc, payload, starts, log, ch)
+            self._emit_chunk(self._build_chunk(pieces, base, lo, hi, starts, log, ch))
             return
-        self._inflight.append((self._pool.submit(self._compress, raw_bytes), len(raw_bytes), 0, 0, starts, log, ch))
+        self._inflight.append(self._pool.submit(self._build_chunk, pieces, base, lo, hi, starts, log, ch))
         while len(self._inflight) > self._max_inflight:
             self._drain(1)
 
-    def _drain(self, k: int | None = None) -> None:
-        """Write the oldest ``k`` (default all) chunks being compressed, in order."""
-        while self._inflight and (k is None or k > 0):
-            fut, size, _, _, starts, log, ch = self._inflight.popleft()
-            crc, payload = fut.result()
-            self._emit_chunk(size, crc, payload, starts, log, ch)
-            k = None if k is None else k - 1
-
-    def _emit_chunk(self, raw_size: int, crc: int, payload: memoryview | bytes, starts: np.ndarray,
-                    log: np.ndarray, ch: np.ndarray) -> None:
+    def _build_chunk(self, pieces: Sequence[tuple[np.ndarray, ...]], base: np.ndarray, lo: int, hi: int,
+                     starts: np.ndarray, log: np.ndarray, ch: np.ndarray) -> _BuiltChunk:
+        """Everything of one chunk that does not depend on where it lands in the file: the Chunk
+        record's head and payload and its MessageIndex records (thread-safe)."""
+        raw = self._bytes(pieces, base, lo, hi)
+        crc, payload = self._compress(raw)
         t0, t1 = int(log.min()), int(log.max())
-        body_head = struct.pack("<QQQI", t0, t1, raw_size, crc) + string(self._compression) \
+        body_head = struct.pack("<QQQI", t0, t1, len(raw), crc) + string(self._compression) \
             + struct.pack("<Q", len(payload))
-        chunk_start = self._pos
-        self._write(struct.pack("<BQ", OP_CHUNK, len(body_head) + len(payload)) + body_head)
-        self._write(payload)
-        chunk_length = self._pos - chunk_start
-        index_start = self._pos
+        head = struct.pack("<BQ", OP_CHUNK, len(body_head) + len(payload)) + body_head
         order = np.argsort(ch, kind="stable")
         ids, first = np.unique(ch[order], return_index=True)
         bounds = list(first) + [len(order)]
-        offsets = []
+        index = []
         for k, cid in enumerate(ids.tolist()):
             sel = order[bounds[k]:bounds[k + 1]]
             entries = np.empty(len(sel), dtype=INDEX_ENTRY)
             entries["log_time"], entries["offset"] = log[sel], starts[sel]
+            index.append((cid, record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, entries.nbytes) + entries.tobytes())))
+        return t0, t1, len(raw), head, payload, index
+
+    def _drain(self, k: int | None = None) -> None:
+        """Write the oldest ``k`` (default all) chunks being built, in order."""
+        while self._inflight and (k is None or k > 0):
+            self._emit_chunk(self._inflight.popleft().result())
+            k = None if k is None else k - 1
+
+    def _emit_chunk(self, built: _BuiltChunk) -> None:
+        t0, t1, raw_size, head, payload, index = built
+        chunk_start = self._pos
+        self._write(head)
+        self._write(payload)
+        chunk_length = self._pos - chunk_start
+        index_start = self._pos
+        offsets = []
+        for cid, rec in index:
             offsets.append(struct.pack("<HQ", cid, self._pos))
-            self._write(record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, entries.nbytes) + entries.tobytes()))
+            self._write(rec)
         index_length = self._pos - index_start
         self._chunk_indexes.append(record(OP_CHUNK_INDEX, struct.pack("<QQQQI", t0, t1, chunk_start, chunk_length,
                                                                        10 * len(offsets)) + b"".join(offsets)
                                            + struct.pack("<Q", index_length) + string(self._compression)
                                            + struct.pack("<QQ", len(payload), raw_size)))
+        if self._behind is not None:
+            self._behind.flush()
 
     # -- the end --------------------------------------------------------------------------------
 
@@ -348,6 +367,9 @@ class McapWriter:
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+        if self._behind is not None:
+            self._crc = self._behind.close()
+            self._behind = None
         self._write(record(OP_DATA_END, struct.pack("<I", self._crc)))
         summary_start = self._pos
         counts = {c: k for c, k in sorted(self._counts.items()) if k}
@@ -372,6 +394,67 @@ class McapWriter:
         self._finished = True
 
     def _write(self, b: bytes | memoryview) -> None:
-        self._f.write(b)
-        self._crc = zlib.crc32(b, self._crc)
+        if self._behind is not None:
+            self._behind.write(b)
+        else:
+            self._f.write(b)
+            if self._data_crc:
+                self._crc = zlib.crc32(b, self._crc)
         self._pos += len(b)
+
+
+#: what a worker builds of one chunk: t0, t1, uncompressed size, Chunk record head, payload,
+#: [(channel id, MessageIndex record)]
+_BuiltChunk = tuple[int, int, int, bytes, "memoryview | bytes", list[tuple[int, bytes]]]
+
+
+class _WriteBehind:
+    """File writes and the running CRC-32 of what is written, in order, on a thread of their own
+    (both release the GIL). :meth:`write` collects, :meth:`flush` hands a batch over (at most
+    ``depth`` batches wait), :meth:`close` returns the CRC; an error of the thread is raised in
+    the caller at its next call."""
+
+    def __init__(self, stream: IO[bytes], crc: bool = True, depth: int = 8) -> None:
+        import queue
+
+        self._f = stream
+        self._with_crc = crc
+        self._crc = 0
+        self._batch: list[bytes | memoryview] = []
+        self._error: BaseException | None = None
+        self._q: queue.Queue[list[bytes | memoryview] | None] = queue.Queue(maxsize=depth)
+        self._thread = threading.Thread(target=self._run, daemon=True, name="mcap-write")
+        self._thread.start()
+
+    def write(self, b: bytes | memoryview) -> None:
+        self._batch.append(b)
+
+    def flush(self) -> None:
+        if self._error is not None:
+            raise self._error
+        if self._batch:
+            self._q.put(self._batch)
+            self._batch = []
+
+    def close(self) -> int:
+        self.flush()
+        self._q.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._crc
+
+    def _run(self) -> None:
+        while True:
+            batch = self._q.get()
+            if batch is None:
+                return
+            if self._error is not None:
+                continue                  # keep taking batches: the caller must not block
+            try:
+                for b in batch:
+                    self._f.write(b)
+                    if self._with_crc:
+                        self._crc = zlib.crc32(b, self._crc)
+            except BaseException as e:     # raised in the caller
+                self._error = e

@@ -4,7 +4,6 @@ numpy/pyarrow come in through the functions that need them."""
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 from collections.abc import Iterable
@@ -67,6 +66,8 @@ def stderr_is_tty() -> bool:
 
 
 def print_json(obj: Any) -> None:
+    import json
+
     from samara_cli.table import jsonable
 
     click.echo(json.dumps(jsonable(obj), indent=2, sort_keys=False, allow_nan=False))

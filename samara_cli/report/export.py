@@ -37,7 +37,8 @@ file, ``samara.export`` the parameters and channel list.
 
 Messages are handed to :mod:`samara_cli.artifacts.mcap_writer` a block at a time (no Python call per
 message), merged in log-time order (ties by the channel order above); each channel's blocks are
-built on its own thread one block ahead and chunks are compressed on a worker thread. Memory stays
+built on its own thread one block ahead, chunks are compressed on two worker threads and written
+on a third. Memory stays
 bounded: the tables plus a few blocks per channel. Deterministic: the same run folder gives the
 same bytes, whatever the thread timing.
 """
@@ -271,11 +272,15 @@ def export_run(run: Run, path: str | os.PathLike, params: ExportParameters | Non
                          "note": c.note} for c in chans}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            # CDR: zstd -1 (a fast level, standard frames), 800 MB/s against level 1's 540 MB/s on
-            # these chunks and the file 2 % larger; JSON text loses 45 % of its compression at -1, so
-            # level 1. Chunks are compressed on a worker thread while the next blocks are built (each
-            # channel on its own thread): the same bytes as one thread
-            w = McapWriter(f, library=f"samara {__version__}", level=-1 if p.encoding == "cdr" else 1, threads=1)
+            # CDR: zstd -3 (a fast level, standard frames): on the one-hour run ~20 % less
+            # compression CPU than -1 (which was 1.5x faster than level 1) for a file 5 % larger;
+            # JSON text loses 45 % of its compression at -1, so level 1. Chunks are built and
+            # compressed on two worker threads and written on a third while the next blocks are
+            # built (each channel on its own thread): the same bytes as one thread. Chunk CRCs
+            # yes, the data section's CRC no (0 in DataEnd, as mcap's own writer does by default):
+            # a 0.7 GB pass over the file for a check no reader of a viewer file makes
+            w = McapWriter(f, library=f"samara {__version__}", level=-3 if p.encoding == "cdr" else 1, threads=2,
+                           data_crc=False)
             schemas: dict[tuple[str, str, bytes], int] = {}     # one record per distinct schema
             ids = []
             for c in chans:
