@@ -16,11 +16,14 @@ Settings: ``off`` (``two_marker_max_gap_s = 0``: two-marker frames left invalid)
 in time, the CG cubic Hermite: the method before the window fit) and ``window`` (the default:
 gaps longer than a tenth of a revolution fitted on the full fits within a revolution around
 them, :mod:`samara_cli.posewindow`). The fraction kept is flap's revolutions over the complete
-revolutions flown (the truth's count). Revolution errors: against the truth (``eq11_*``, the
-least squares of the true β on the same regressors), and against the same flight measured
-without bursts (same noise realisation: the bridging alone), per group: ``normal`` (no
-two-marker frame), ``angle`` (two-marker frames of root pairs only), ``cg`` (some of the tip
-pair).
+revolutions flown (the truth's count). Revolution errors: against the truth (``beta0``,
+``beta1c``, ``beta1s``: the time averages over the revolution of the model's flap harmonics,
+which is what flap estimates -- its harmonics are corrected for their change within the
+revolution, :mod:`samara_cli.harmonics`; not ``eq11_*``, the plain least squares of the true β
+over the revolution, which differs from the means by 5-12 mrad where θ0 moves within the
+revolution), and against the same flight measured without bursts (same noise realisation: the
+bridging alone), per group: ``normal`` (no two-marker frame), ``angle`` (two-marker frames of
+root pairs only), ``cg`` (some of the tip pair).
 
 Run: ``python benchmarks/bench_pose_dropouts.py [--flights 15] [--sample-flights 4] [-o results.json]``.
 """
@@ -94,7 +97,7 @@ def _revolution_rows(fl, p, rv, rv_nodrop):
     tr = fl.revolutions
     ts = np.asarray(rv["t_start"])
     k, ok = _nearest(tr["t_start"], ts, np.median(tr["period"]))
-    err = np.column_stack([np.asarray(rv[h]) - tr["eq11_" + h][k] for h in HARMONICS])
+    err = np.column_stack([np.asarray(rv[h]) - tr[h][k] for h in HARMONICS])   # the revolution means
     j, ok0 = _nearest(rv_nodrop["t_start"], ts, np.median(tr["period"]))
     d0 = np.column_stack([np.asarray(rv[h]) - np.asarray(rv_nodrop[h])[j] for h in HARMONICS])
     d0[~ok0] = np.nan

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -310,8 +311,9 @@ def test_frames_off_limits_stay_invalid(bursty):
 
 
 def test_parameters_are_validated():
-    for bad in (dict(two_marker_max_gap_s=-1.0), dict(two_marker_max_gap_s=float("nan")),
-                dict(two_marker_max_span_angle_deg=95.0), dict(two_marker_cg_lever_mm=0.0)):
+    bads: tuple[dict[str, Any], ...] = (dict(two_marker_max_gap_s=-1.0), dict(two_marker_max_gap_s=float("nan")),
+                                        dict(two_marker_max_span_angle_deg=95.0), dict(two_marker_cg_lever_mm=0.0))
+    for bad in bads:
         with pytest.raises(InputError):
             PoseParams(**bad).validate()
 
@@ -342,8 +344,11 @@ HARMONICS = ("beta0", "beta1c", "beta1s")
 
 def revolution_errors(sample, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """A flight through ingest, pose, velocity and flap with the defaults: per revolution kept,
-    flap's β0, β1c, β1s minus the simulator's (its least squares of the true β on the same
-    regressors, ``eq11_*``), rad, shape (k, 3); and whether it holds two-marker frames."""
+    flap's β0, β1c, β1s minus the simulator's revolution means of its flap harmonics (``beta0``,
+    ``beta1c``, ``beta1s``: what flap estimates, its harmonics corrected for their change within
+    the revolution; not ``eq11_*``, the plain least squares of the true β over the revolution,
+    5-12 mrad off the means where θ0 moves within it), rad, shape (k, 3); and whether it holds
+    two-marker frames."""
     from samara_cli.flap import FlapParams, revolutions_table
     from samara_cli.simulate.montecarlo import markers_from_flight
     from samara_cli.velocity import VelocityParams, velocity_stage
@@ -356,18 +361,24 @@ def revolution_errors(sample, seed: int) -> tuple[np.ndarray, np.ndarray]:
     ts = np.asarray(rv["t_start"])
     k = np.argmin(np.abs(tr["t_start"][None, :] - ts[:, None]), axis=1)
     assert np.all(np.abs(tr["t_start"][k] - ts) < 0.1 * tr["period"][k])
-    err = np.column_stack([np.asarray(rv[h]) - tr["eq11_" + h][k] for h in HARMONICS])
+    err = np.column_stack([np.asarray(rv[h]) - tr[h][k] for h in HARMONICS])
     n2 = np.concatenate([[0], np.cumsum(np.asarray(p["two_marker"]))])
     t = np.asarray(p["t"])
     return err, (n2[np.searchsorted(t, np.asarray(rv["t_end"]))] - n2[np.searchsorted(t, ts)]) > 0
 
 
 def test_revolutions_with_two_marker_frames_are_as_good_as_the_others():
-    """Revolution level, against the simulator's truth: β0, β1c, β1s of the revolutions that
-    contain two-marker frames are within 1.5 times the error RMS of the other revolutions, on the
-    sample flight 3211_right_ccw (burst dropouts) and 8 flights of the realistic Monte Carlo with
-    1 % burst dropouts. Bridging the hidden marker's angle linearly in time gave 3.4-5.1 times on
-    3211_right_ccw (errors of 3-5 mrad that are the same over the gap)."""
+    """Revolution level, against the simulator's truth (revolution means), on the sample flight
+    3211_right_ccw (burst dropouts) and 8 flights of the realistic Monte Carlo with 1 % burst
+    dropouts. Measured (window fit, the default): RMS of the revolutions with two-marker frames
+    0.55, 0.70, 0.64 mrad (β0, β1c, β1s), 1.36, 1.27, 1.13 times the others' 0.41, 0.56, 0.56;
+    3211_right_ccw's four bridged revolutions 1.5-1.8 times the RMS of its others and at most
+    1.9 mrad off. Bridging every gap between its brackets (the hidden marker's angle linear in
+    time; ``short_gap_revs = inf``, the method before the window fit) gives 2.3, 1.6, 2.5 mrad
+    (5.6, 2.8, 4.4 times), on 3211_right_ccw 6.1-7.3 times and up to 6.4 mrad. Each bound below
+    is 1.28-1.40 times what the window fit gives (the ratio 1.5: 1.10 times; on three other sets
+    of 8 seeds it was 1.06-1.34) and under half of what bracketing gives in at least one
+    harmonic."""
     from samara_cli.simulate.montecarlo import flight_seed
     from samara_cli.simulate.samples import REALISTIC, SAMPLES
 
@@ -380,10 +391,14 @@ def test_revolutions_with_two_marker_frames_are_as_good_as_the_others():
     two = np.concatenate([w for _, w in got])
     assert two.sum() >= 20 and (~two).sum() >= 300
     rms_two, rms_normal = np.sqrt(np.mean(err[two] ** 2, axis=0)), np.sqrt(np.mean(err[~two] ** 2, axis=0))
+    assert np.all(rms_normal < 0.75e-3), rms_normal                # (the plain least squares: 0.9-1.5 mrad)
+    assert np.all(rms_two < 0.9e-3), rms_two
     assert np.all(rms_two <= 1.5 * rms_normal), (rms_two, rms_normal)
     e, w = got[0]                                    # 3211_right_ccw alone: its four bridged revolutions
     assert w.sum() >= 3
-    assert np.all(np.abs(e[w]) <= 2.0 * np.sqrt(np.mean(e[~w] ** 2, axis=0))), (e[w], np.sqrt(np.mean(e[~w] ** 2, 0)))
+    rms_w, rms_o = np.sqrt(np.mean(e[w] ** 2, axis=0)), np.sqrt(np.mean(e[~w] ** 2, axis=0))
+    assert np.all(rms_w <= 2.5 * rms_o), (rms_w, rms_o)
+    assert np.abs(e[w]).max() < 2.5e-3, e[w]
 
 
 # -- real data: a Vicon export, a rigid box's markers, one hidden -------------------------------
