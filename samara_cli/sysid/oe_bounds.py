@@ -110,7 +110,11 @@ Blocks = tuple[FloatArray, FloatArray, FloatArray]
 MAX_ORDER = 20
 #: noise draws for the projection bias of the autocovariances
 BIAS_DRAWS = 8
-#: passes of (bias of the autocovariances, autoregression)
+#: passes of (bias of the autocovariances, autoregression). Not a converged fixed point on the
+#: one-hour log (issue 17; order 3 throughout, innovation variances still moving by 0.1-0.4 %
+#: a pass): the largest corrected s.e. differs from three passes' by 2.0e-2 after one pass,
+#: 6.4e-3 after two, 3.3e-3 after four, 5.1e-3 after five, so a stop "once the noise model
+#: stops changing" is not within 1e-3 of the three passes, and it saves no time there
 BIAS_PASSES = 3
 
 

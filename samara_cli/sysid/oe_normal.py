@@ -63,7 +63,14 @@ def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: Floa
     ggq : (Kg, q), glq : (S, n_l, q)
         Per-output gradients Σ S̃ₐᵀ ṽₐ in whitened coordinates (for a diagonal R,
         Σ Sₐᵀ vₐ / σₐ²; their sum over a is the gradient).
+
+    The last result is kept on P (``P.blocks_cache``, for the same ``sens`` and ``V`` objects
+    and the same R: the final bounds ask again for the last iteration's); it is read only.
     """
+    key = np.ascontiguousarray(R, dtype=float).tobytes()
+    kept = P.blocks_cache
+    if kept is not None and kept[0] is sens and kept[1] is V and kept[2] == key:
+        return kept[3]
     W = whitening(R)
     diag = not np.count_nonzero(W - np.diag(np.diag(W)))
     L, S, q, Kg = sens.Jg.shape
@@ -77,6 +84,9 @@ def normal_blocks(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R: Floa
     Mll = segment_gram(Jlw, Jlw, P.mf)
     ggq = np.einsum("xak,xa->ka", Jw.reshape(L * S, q, Kg), Vw.astype(dt)).astype(np.float64)
     glq = np.einsum("lsaj,lsa->sja", Jlw, Vw.reshape(L, S, q))
+    for a in (Mgg, Mgl, Mll, ggq, glq):
+        a.flags.writeable = False
+    P.blocks_cache = (sens, V, key, (Mgg, Mgl, Mll, ggq, glq))
     return Mgg, Mgl, Mll, ggq, glq
 
 

@@ -60,7 +60,7 @@ from samara_cli.sysid.oe_steps import (
     step_matrices,
     thin,
 )
-from samara_cli.sysid.oe_unequal import direction_nodes, simulate_steps
+from samara_cli.sysid.oe_unequal import direction_nodes, shifted_states, simulate_steps
 from samara_cli.sysid.statespace import HOLD_OFFSETS, Discrete, Structure, discretize, input_taps
 
 __all__ = ["SegmentProblem", "Sensitivities", "effective_sensitivities", "normal_blocks", "split_segments", "whitening"]
@@ -191,6 +191,13 @@ class SegmentProblem:
         self.node_groups = node_groups(self.node_index, self.node_frac, len(self.node_values)) if self.stretch else ()
         self._bins_cache: tuple[bytes, SensitivityNodes] | None = None
         self._jl_cache: tuple[StepMatrices, bytes, FloatArray] | None = None
+        #: unequal intervals: the last simulated states (key, X, Xm), position-major, and the
+        #: state transitions of :func:`~samara_cli.sysid.oe_unequal.transitions`
+        self._states_cache: tuple[bytes, FloatArray, FloatArray] | None = None
+        self.transition_cache: tuple[StepMatrices, FloatArray] | None = None
+        #: the last normal equations (:func:`~samara_cli.sysid.oe_normal.normal_blocks`)
+        self.blocks_cache: tuple[Sensitivities, FloatArray, bytes, tuple[FloatArray, FloatArray, FloatArray, FloatArray,
+                                                                         FloatArray]] | None = None
         #: the last simulation with sensitivities (the final bounds ask for the converged point's again)
         self._jac_cache: tuple[bytes, tuple[FloatArray, FloatArray, FloatArray, Sensitivities]] | None = None
         self.length = np.array([b - a for _, a, b in self.segments])
@@ -376,7 +383,12 @@ class SegmentProblem:
         with np.errstate(over="ignore", invalid="ignore"):
             x0 = loc[:, :n] if self.x0_fixed is None else self.x0_fixed[self.rec]
             if self.stretch:            # intervals of unequal length: each with its own matrices
-                X, Xm = simulate_steps(self, g, b, x0)
+                skey = np.ascontiguousarray(g, dtype=float).tobytes() + np.ascontiguousarray(x0).tobytes()
+                if self._states_cache is not None and self._states_cache[0] == skey:
+                    X, Xm = self._states_cache[1:]   # (read only; from :meth:`refine_locals`)
+                else:
+                    X, Xm = simulate_steps(self, g, b, x0)
+                    self._states_cache = (skey, X, Xm)
             else:
                 E = thin(self.taps.reshape(L * S, J * m), np.transpose(d.G, (0, 2, 1)).reshape(J * m, n)).reshape(L, S, n)
                 E[1:] += (b @ d.G1.T)[self.rec][None]
@@ -460,8 +472,18 @@ class SegmentProblem:
     def refine_locals(self, g: FloatArray, loc: FloatArray, V: FloatArray, N: int, concentrated: bool, full: bool,
                       floor: FloatArray) -> tuple[FloatArray, FloatArray]:
         """One Gauss–Newton step in the local parameters alone
-        (:func:`samara_cli.sysid.oe_sensitivity.refine_locals`). Returns (loc, V)."""
-        return refine_locals(self, g, loc, V, N, concentrated, full, floor)
+        (:func:`samara_cli.sysid.oe_sensitivity.refine_locals`). Returns (loc, V). Unequal
+        intervals: the states simulated at (g, loc) are moved to the new initial states
+        (:func:`~samara_cli.sysid.oe_unequal.shifted_states`), so that the next simulation
+        there (the next iteration's, with sensitivities) does not run the recursion again."""
+        loc1, V1 = refine_locals(self, g, loc, V, N, concentrated, full, floor)
+        n, kept = self.st.n, self._states_cache
+        if self.stretch and self.x0_fixed is None and kept is not None:
+            gb = np.ascontiguousarray(g, dtype=float).tobytes()
+            if kept[0] == gb + np.ascontiguousarray(loc[:, :n], dtype=float).tobytes():
+                X, Xm = shifted_states(self, self.steps(g), kept[1], kept[2], loc1[:, :n] - loc[:, :n])
+                self._states_cache = (gb + np.ascontiguousarray(loc1[:, :n], dtype=float).tobytes(), X, Xm)
+        return loc1, V1
 
     # -- per-record views -----------------------------------------------------------------
     def per_record(self, A3: npt.NDArray[F], mask: BoolArray | None = None) -> list[npt.NDArray[F]]:
@@ -471,5 +493,6 @@ class SegmentProblem:
         out = []
         for r in range(self.nrec):         # over records
             idx = np.flatnonzero(self.rec == r)
-            out.append(A3[idx][keep[idx]])
+            # (one record: every segment in order, no gathered copy before the mask)
+            out.append(A3[keep] if len(idx) == self.S else A3[idx][keep[idx]])
         return out

@@ -118,17 +118,46 @@ def initial_state_sensitivities(P: SegmentProblem, steps: StepMatrices, C: Float
     n = P.st.n
     out = np.zeros((P.L, P.S, P.st.q, P.nl))
     if P.x0_fixed is None:
-        PhiI = P.per_position(steps.Phi_c)
-        Pw = np.empty((P.L, P.S, n, n))
-        Pw[0] = np.eye(n)
-        for i in range(1, P.L):   # over positions within a segment
-            np.matmul(PhiI[i - 1], Pw[i - 1], out=Pw[i])
+        Pw = transitions(P, steps)
         if P.average:
             assert steps.Phib is not None
             out[..., :n] = np.matmul(np.matmul(C, P.per_position(steps.Phib)), Pw)
         else:
             out[..., :n] = np.matmul(C, Pw)
     return out
+
+
+def transitions(P: SegmentProblem, steps: StepMatrices) -> FloatArray:
+    """The state transitions Φ(Tᵢ₋₁)···Φ(T₀) from each segment's start, (L, S, n, n) (the
+    identity at i = 0); the last one is kept (``P.transition_cache``, keyed by ``steps``: the
+    initial-state sensitivities and :func:`shifted_states` at the same point share it)."""
+    kept = P.transition_cache
+    if kept is not None and kept[0] is steps:
+        return kept[1]
+    n = P.st.n
+    PhiI = P.per_position(steps.Phi_c)
+    Pw = np.empty((P.L, P.S, n, n))
+    Pw[0] = np.eye(n)
+    for i in range(1, P.L):   # over positions within a segment
+        np.matmul(PhiI[i - 1], Pw[i - 1], out=Pw[i])
+    Pw.flags.writeable = False
+    P.transition_cache = (steps, Pw)
+    return Pw
+
+
+def shifted_states(P: SegmentProblem, steps: StepMatrices, X: FloatArray, Xm: FloatArray,
+                   dx: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The states X and interval means Xm (L, S, n) of :func:`simulate_steps` with every
+    segment's initial state moved by dx (S, n), without another simulation: the recursion is
+    linear in x0, so X + Φ(Tᵢ₋₁)···Φ(T₀) dx, and Xm + Φ̄(Tᵢ) times that for averaged data
+    (equal to a new simulation up to rounding)."""
+    dX = np.einsum("lsij,sj->lsi", transitions(P, steps), dx)
+    X1 = X + dX
+    if not P.average:
+        return X1, X1
+    assert steps.Phib is not None
+    Xm1: FloatArray = Xm + np.einsum("lsij,lsj->lsi", P.per_position(steps.Phib), dX)
+    return X1, Xm1
 
 
 def direction_nodes(P: SegmentProblem, A: FloatArray, B: FloatArray) -> SensitivityNodes:
