@@ -374,6 +374,15 @@ def _fit_group(B, X, W, valid, min_spread, unit, outs, where=None, provisional=N
         tracked = np.tensordot(T, RT, axes=(1, 0)) + tv if T is not None else None
     Rb -= X                                                   # r_i = R (b_i - b̄) - (p_i - p̄)
     r2 = np.einsum("mck,mck->mk", Rb, Rb)
+    if w is None and where is None:   # the fast path: straight into the outputs
+        q_out[:], t_out[:] = qv, tv
+        if T is not None:
+            tr_out[:] = tracked
+        np.sqrt(r2, out=r_out)
+        rsum = r2.sum(axis=0)
+        rsum *= 1.0 / m
+        np.sqrt(rsum, out=rms_out)
+        return ok
     if w is None:
         rms = np.sqrt(r2.sum(axis=0) * (1.0 / m))
     else:

@@ -86,12 +86,25 @@ def marker_noise_estimate(rms_m: np.ndarray, n_markers: np.ndarray) -> float:
     ``σ̂² = Σ_k n_k rms_k² / Σ_k (3 n_k - 6)`` over frames with a finite rms and n_k >= 3.
     """
     rms = np.asarray(rms_m, dtype=np.float64)
-    nk = np.asarray(n_markers, dtype=np.float64)
-    ok = np.isfinite(rms) & (nk >= 3)
-    dof = np.sum(3.0 * nk[ok] - 6.0)
+    nk = np.asarray(n_markers)
+    if nk.dtype.kind not in "iu":
+        nk = nk.astype(np.float64)
+    ok = np.isfinite(rms)
+    ok &= nk >= 3
+    if not ok.all():
+        rms, nk = rms[ok], nk[ok]
+    if nk.dtype.kind in "iu":        # integer counts: the degrees of freedom summed exactly
+        dof = 3.0 * float(np.sum(nk, dtype=np.int64)) - 6.0 * nk.size
+    else:
+        dof = float(np.sum(3.0 * nk - 6.0))
     if dof <= 0:
         return float("nan")
-    return float(np.sqrt(np.sum(nk[ok] * rms[ok] ** 2) / dof))
+    r2 = np.square(rms)
+    if nk.size and nk.dtype.kind in "iu" and nk.min() == nk.max():
+        r2 *= float(nk[0])           # the same products as with the count array
+    else:
+        r2 *= nk
+    return float(np.sqrt(np.sum(r2) / dof))
 
 
 def mismatch_hint(derr: np.ndarray, names: tuple[str, ...], threshold_mm: float) -> str:
@@ -112,26 +125,30 @@ def mismatch_hint(derr: np.ndarray, names: tuple[str, ...], threshold_mm: float)
             f"check the positions of {names[i]!r} and {names[j]!r} in its [markers]")
 
 
-def _pct(x: np.ndarray, p: Any) -> Any:
-    x = x[np.isfinite(x)]
+def _pct(x: np.ndarray, p: Any, own: bool = False) -> Any:
+    """Percentiles of the finite values of ``x`` (``own``: ``x`` is a temporary, reordered)."""
+    fin = np.isfinite(x)
+    if not fin.all():
+        x, own = x[fin], True
     if x.size == 0:
         return float("nan")
-    return np.percentile(x, p)
+    return np.percentile(x, p, overwrite_input=own)
 
 
 def pose_summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dropped, derr, vehicle, params) -> dict:
     """The pose table's summary: frames by outcome, swaps, gaps, RMS and distance-error
     percentiles, the marker-noise estimate and the noise model, warnings."""
     n = fitted.shape[0]
-    r = rms[fitted]
-    med, p95 = (_pct(r, [50, 95]) if r.size else (float("nan"),) * 2)
+    every = bool(fitted.all())
+    r = rms if every else rms[fitted]
+    sigma = marker_noise_estimate(r, nmk if every else nmk[fitted])    # before r is reordered
+    med, p95 = (_pct(r, [50, 95], own=not every) if r.size else (float("nan"),) * 2)
     pairs = marker_pairs(len(names))
     dist = {}
     for p, (i, j) in enumerate(pairs):
         a = np.abs(derr[:, p])
-        m50, m95 = _pct(a, [50, 95]) if np.isfinite(a).any() else (float("nan"),) * 2
+        m50, m95 = _pct(a, [50, 95], own=True) if np.isfinite(a).any() else (float("nan"),) * 2
         dist[f"{names[i]}-{names[j]}"] = {"median_mm": float(m50) * 1e3, "p95_mm": float(m95) * 1e3}
-    sigma = marker_noise_estimate(rms[fitted], nmk[fitted])
     nm = noise_model(vehicle)
     warnings = []
     lost = n - int(valid.sum())

@@ -63,12 +63,24 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``R(q) v`` for (n, 4) quaternions and (n, 3) or (3,) vectors."""
-    w = q[:, :1]
-    u = q[:, 1:]
-    v = np.broadcast_to(v, u.shape)
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    """``R(q) v`` for (n, 4) quaternions and (n, 3) or (3,) vectors.
+
+    ``v + w t + u × t`` with ``t = 2 u × v`` (``w``, ``u`` the scalar and vector parts), formed
+    component by component (the products of ``np.cross``, without its copies)."""
+    q = np.asarray(q, dtype=np.float64)
+    w = q[:, 0]
+    u = [q[:, 1], q[:, 2], q[:, 3]]
+    vb = np.broadcast_to(np.asarray(v, dtype=np.float64), (q.shape[0], 3))
+    vv = [vb[:, 0], vb[:, 1], vb[:, 2]]
+    t = [2.0 * c for c in _cross(u, vv)]
+    ut = _cross(u, t)
+    out = np.empty((q.shape[0], 3))
+    for i in range(3):
+        x = w * t[i]
+        x += vv[i]
+        x += ut[i]
+        out[:, i] = x
+    return out
 
 
 #: frames per chunk of :func:`spin_axis` (its temporaries stay a few MB on a one-hour log)
@@ -77,6 +89,17 @@ SPIN_AXIS_CHUNK = 1 << 16
 
 def spin_axis(q_wb: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Mean spin axis from consecutive orientations.
+
+    For consecutive valid poses ``a``, ``b`` the body-frame increment is ``r = a* ⊗ b`` (sign
+    chosen with ``r_w >= 0``), its vector part ``w_b`` a body-axis direction of the angular
+    velocity and ``w_w = R(a) w_b`` the same in world axes; the axes are the means of ``w_b``
+    and ``w_w`` over the log. Computed per component on the quaternion rows (each an (n,)
+    array; a transposed (4, n) array gives contiguous rows), chunk by chunk.
+
+    Parameters
+    ----------
+    q_wb : ndarray, shape (n, 4)
+        Body -> world quaternions (w, x, y, z); rows with a NaN are skipped.
 
     Returns
     -------
@@ -90,22 +113,28 @@ def spin_axis(q_wb: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """
     n = max(len(q_wb) - 1, 0)
     sw, sb, snorm, count = np.zeros(3), np.zeros(3), 0.0, 0
+    rows = [q_wb[:, i] for i in range(4)]
+    finite = np.isfinite(rows[0])
+    for r in rows[1:]:
+        finite &= np.isfinite(r)
     for c0 in range(0, n, SPIN_AXIS_CHUNK):   # over chunks of frames (bounded temporaries)
         c1 = min(c0 + SPIN_AXIS_CHUNK, n)
-        a, b = q_wb[c0:c1], q_wb[c0 + 1:c1 + 1]
-        ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
-        a, b = a[ok], b[ok]
-        if not len(a):
+        ok = finite[c0:c1] & finite[c0 + 1:c1 + 1]
+        a = [r[c0:c1] for r in rows]
+        b = [r[c0 + 1:c1 + 1] for r in rows]
+        k = int(np.count_nonzero(ok))
+        if k == 0:
             continue
-        conj = a * np.array([1.0, -1.0, -1.0, -1.0])
-        rel = quat_mul(conj, b)                           # body-frame increment
-        rel *= np.where(rel[:, :1] < 0, -1.0, 1.0)
-        w_body = rel[:, 1:]
-        w_world = rotate(a, w_body)
-        sw += w_world.sum(axis=0)
-        sb += w_body.sum(axis=0)
-        snorm += float(np.linalg.norm(w_world, axis=1).sum())
-        count += len(a)
+        if k < ok.size:
+            a, b = [x[ok] for x in a], [x[ok] for x in b]
+        w_body, w_world = _increments(a, b)
+        sw += [np.cumsum(x)[-1] for x in w_world]        # sequential sums (those of a (k, 3) axis-0 sum)
+        sb += [np.cumsum(x)[-1] for x in w_body]
+        nrm = w_world[0] * w_world[0]
+        nrm += w_world[1] * w_world[1]
+        nrm += w_world[2] * w_world[2]
+        snorm += float(np.sqrt(nrm, out=nrm).sum())
+        count += k
     if count == 0:
         raise StageError("no two consecutive valid poses: the spin axis is unknown")
     mw = sw / count
@@ -115,6 +144,30 @@ def spin_axis(q_wb: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     axis_world = mw * sense / np.linalg.norm(mw)
     mb = sb / count * sense
     return mb / np.linalg.norm(mb), axis_world, sense
+
+
+def _cross(u: list[np.ndarray], v: list[np.ndarray]) -> list[np.ndarray]:
+    """``u × v`` of vectors given as three component arrays (the products of ``np.cross``)."""
+    return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+
+
+def _increments(a: list[np.ndarray], b: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Body-frame increments ``r = a* ⊗ b`` (``r_w >= 0``) of quaternions given as four
+    component arrays: their vector parts in body axes and rotated by ``a`` to world axes
+    (:func:`quat_mul` and :func:`rotate`, component by component)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    cx, cy, cz = -ax, -ay, -az                             # the conjugate's vector part
+    rw = aw * bw - cx * bx - cy * by - cz * bz
+    sgn = np.where(rw < 0, -1.0, 1.0)
+    rx = (aw * bx + cx * bw + cy * bz - cz * by) * sgn
+    ry = (aw * by - cx * bz + cy * bw + cz * bx) * sgn
+    rz = (aw * bz + cx * by - cy * bx + cz * bw) * sgn
+    v = [rx, ry, rz]
+    u = [ax, ay, az]
+    t = [2.0 * c for c in _cross(u, v)]
+    ut = _cross(u, t)
+    return v, [v[i] + aw * t[i] + ut[i] for i in range(3)]
 
 
 def spin_axis_summary(q_wb: np.ndarray, up: str) -> dict[str, Any]:

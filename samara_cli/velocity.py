@@ -128,45 +128,52 @@ def central_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray) -> tuple[
     return central_derivatives_many(t, [x], rid)[0]
 
 
-def central_derivatives_many(t: np.ndarray, series: list[np.ndarray],
-                             rid: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+def central_derivatives_many(t: np.ndarray, series: list[np.ndarray], rid: np.ndarray,
+                             second: list[bool] | None = None) -> list[tuple[np.ndarray, Any]]:
     """:func:`central_derivatives` of several series on one time grid: the grid's steps, their
     sums and the run test are formed once (the same arithmetic per series, the same values).
+
+    ``second[i]`` False: series ``i`` gets no second derivative (None in its place).
 
     Returns
     -------
     list of (d1, d2), one per series.
     """
     n = t.shape[0]
+    want2 = [True] * len(series) if second is None else list(second)
     if n < 3:
-        return [(np.full(n, np.nan), np.full(n, np.nan)) for _ in series]
+        return [(np.full(n, np.nan), np.full(n, np.nan) if w else None) for _, w in zip(series, want2, strict=True)]
     h = np.diff(t)
     h1, h2 = h[:-1], h[1:]
     hs = h1 + h2
     two_hs = 2.0 / hs
     inner = (rid[1:-1] >= 0) & (rid[:-2] == rid[1:-1]) & (rid[2:] == rid[1:-1])
-    every = bool(inner.all())
+    outer = None if inner.all() else ~inner
     s = np.empty(n - 1)
     tmp = np.empty(n - 2)
-    out = []
+    out: list[tuple[np.ndarray, Any]] = []
     with np.errstate(invalid="ignore", divide="ignore"):
-        for x in series:
+        for x, w2 in zip(series, want2, strict=True):
             x = np.asarray(x, dtype=np.float64)
-            d1 = np.full(n, np.nan)
-            d2 = np.full(n, np.nan)
+            d1 = np.empty(n)
+            d2 = np.empty(n) if w2 else None
             np.subtract(x[1:], x[:-1], out=s)
             s /= h                                          # np.diff(x) / h
-            a = d1[1:-1] if every else np.empty(n - 2)
-            b = d2[1:-1] if every else np.empty(n - 2)
+            a = d1[1:-1]
             np.multiply(h2, s[:-1], out=a)
             np.multiply(h1, s[1:], out=tmp)
             a += tmp
             a /= hs                                         # (h2 s[:-1] + h1 s[1:]) / hs
-            np.subtract(s[1:], s[:-1], out=b)
-            b *= two_hs                                     # (s[1:] - s[:-1]) * (2 / hs)
-            if not every:
-                np.copyto(d1[1:-1], a, where=inner)
-                np.copyto(d2[1:-1], b, where=inner)
+            if d2 is not None:
+                b = d2[1:-1]
+                np.subtract(s[1:], s[:-1], out=b)
+                b *= two_hs                                 # (s[1:] - s[:-1]) * (2 / hs)
+            for d in (d1, d2):                              # NaN where the stencil leaves the run
+                if d is None:
+                    continue
+                d[0] = d[-1] = np.nan
+                if outer is not None:
+                    np.copyto(d[1:-1], np.nan, where=outer)
             out.append((d1, d2))
     return out
 
@@ -176,35 +183,60 @@ def savgol_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray, window: in
 
     Same signature and return as :func:`central_derivatives`, plus the window and polynomial order.
     """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 2:
+        pairs = savgol_derivatives_many(t, [np.ascontiguousarray(x[:, j]) for j in range(x.shape[1])], rid,
+                                        window, order)
+        return np.column_stack([p[0] for p in pairs]), np.column_stack([p[1] for p in pairs])
+    return savgol_derivatives_many(t, [x], rid, window, order)[0]
+
+
+def savgol_derivatives_many(t: np.ndarray, series: list[np.ndarray], rid: np.ndarray, window: int, order: int,
+                            second: list[bool] | None = None) -> list[tuple[np.ndarray, Any]]:
+    """:func:`savgol_derivatives` of several series on one time grid: the runs, the windows'
+    steps and the coefficients are formed once (the same values per series).
+
+    ``second[i]`` False: series ``i`` gets no second derivative (None in its place).
+    """
     from scipy.signal import savgol_coeffs
 
-    x = np.asarray(x, dtype=np.float64)
-    xs = x if x.ndim == 2 else x[:, None]
-    n, nc = xs.shape
+    n = t.shape[0]
+    want2 = [True] * len(series) if second is None else list(second)
     half = window // 2
     valid = rid >= 0
     starts = np.flatnonzero(valid & np.r_[True, rid[1:] != rid[:-1]])
     ends = np.flatnonzero(valid & np.r_[rid[1:] != rid[:-1], True])
     long = (ends - starts + 1) >= window
     if n < window or not long.all():                  # central differences for the short runs
-        d1, d2 = central_derivatives(t, xs, rid)
+        out = central_derivatives_many(t, series, rid, want2)
     else:
-        d1, d2 = np.full(xs.shape, np.nan), np.full(xs.shape, np.nan)
+        out = [(np.full(n, np.nan), np.full(n, np.nan) if w else None) for w in want2]
     if n < window:
-        return (d1, d2) if x.ndim == 2 else (d1[:, 0], d2[:, 0])
+        return out
     c1 = savgol_coeffs(window, order, deriv=1, use="dot")
     c2 = savgol_coeffs(window, order, deriv=2, use="dot")
-    x0 = np.where(np.isfinite(xs), xs, 0.0)
     # interior samples: the whole window in the sample's run
-    k = np.arange(half, n - half)
-    inner = (rid[k] >= 0) & (rid[k - half] == rid[k]) & (rid[k + half] == rid[k])
-    step = (t[k + half] - t[k - half]) / (2 * half)
+    rk = rid[half:n - half]
+    inner = (rk >= 0) & (rid[:n - 2 * half] == rk) & (rid[2 * half:] == rk)
+    every = bool(inner.all())
+    step = (t[2 * half:] - t[:n - 2 * half]) / (2 * half)
     inv1 = 1.0 / step
     inv2 = inv1 * inv1
-    for j in range(nc):
-        xj = np.ascontiguousarray(x0[:, j])
-        np.copyto(d1[half:n - half, j], np.correlate(xj, c1, mode="valid") * inv1, where=inner)
-        np.copyto(d2[half:n - half, j], np.correlate(xj, c2, mode="valid") * inv2, where=inner)
+    x0s = []
+    for x, (d1, d2) in zip(series, out, strict=True):
+        x = np.asarray(x, dtype=np.float64)
+        fin = np.isfinite(x)
+        x0 = x if fin.all() else np.where(fin, x, 0.0)
+        x0s.append(x0)
+        for d, c, inv in ((d1, c1, inv1), (d2, c2, inv2)):
+            if d is None:
+                continue
+            v = np.correlate(x0, c, mode="valid")
+            v *= inv
+            if every:
+                d[half:n - half] = v
+            else:
+                np.copyto(d[half:n - half], v, where=inner)
     # run edges: the polynomial of the run's first / last window, evaluated off-centre
     starts, ends = starts[long], ends[long]
     if starts.size and half:
@@ -217,11 +249,12 @@ def savgol_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray, window: in
             idx = first[:, None] + np.arange(window)              # (runs, window)
             stp = (t[idx[:, -1]] - t[idx[:, 0]]) / (window - 1)
             rows = (first[:, None] + (pos if off == 0 else window - 1 - pos)).ravel()
-            for j in range(nc):
-                seg = x0[idx, j]
-                d1[rows, j] = (seg @ c_1.T / stp[:, None]).ravel()
-                d2[rows, j] = (seg @ c_2.T / stp[:, None] ** 2).ravel()
-    return (d1, d2) if x.ndim == 2 else (d1[:, 0], d2[:, 0])
+            for x0, (d1, d2) in zip(x0s, out, strict=True):
+                seg = x0[idx]
+                d1[rows] = (seg @ c_1.T / stp[:, None]).ravel()
+                if d2 is not None:
+                    d2[rows] = (seg @ c_2.T / stp[:, None] ** 2).ravel()
+    return out
 
 
 # -- angles -------------------------------------------------------------------------------------
@@ -229,11 +262,35 @@ def savgol_derivatives(t: np.ndarray, x: np.ndarray, rid: np.ndarray, window: in
 
 def span_angles(qw, qx, qy, qz) -> tuple[np.ndarray, np.ndarray]:
     """Raw wing azimuth atan2(e_s,y, e_s,x) in (-π, π] and flap β = asin(e_s,z), e_s = R[:, 0]."""
-    ex = 1.0 - 2.0 * (qy * qy + qz * qz)
-    ey = 2.0 * (qx * qy + qw * qz)
-    ez = 2.0 * (qx * qz - qw * qy)
-    nrm = np.sqrt(ex * ex + ey * ey + ez * ez)
-    return np.arctan2(ey, ex), np.arcsin(np.clip(ez / nrm, -1.0, 1.0))
+    if not all(isinstance(q, np.ndarray) and q.ndim and q.dtype == np.float64 for q in (qw, qx, qy, qz)):
+        ex = 1.0 - 2.0 * (qy * qy + qz * qz)
+        ey = 2.0 * (qx * qy + qw * qz)
+        ez = 2.0 * (qx * qz - qw * qy)
+        nrm = np.sqrt(ex * ex + ey * ey + ez * ez)
+        return np.arctan2(ey, ex), np.arcsin(np.clip(ez / nrm, -1.0, 1.0))
+    tmp = np.multiply(qy, qy)                   # arrays: the same operations, in place
+    ex = np.multiply(qz, qz)
+    ex += tmp
+    ex *= -2.0
+    ex += 1.0                                   # 1 - 2 (qy² + qz²)
+    ey = np.multiply(qx, qy)
+    np.multiply(qw, qz, out=tmp)
+    ey += tmp
+    ey *= 2.0                                   # 2 (qx qy + qw qz)
+    ez = np.multiply(qx, qz)
+    np.multiply(qw, qy, out=tmp)
+    ez -= tmp
+    ez *= 2.0                                   # 2 (qx qz - qw qy)
+    nrm = np.multiply(ex, ex)
+    np.multiply(ey, ey, out=tmp)
+    nrm += tmp
+    np.multiply(ez, ez, out=tmp)
+    nrm += tmp
+    np.sqrt(nrm, out=nrm)                       # |e_s|
+    psi = np.arctan2(ey, ex, out=tmp)
+    np.divide(ez, nrm, out=ez)
+    np.clip(ez, -1.0, 1.0, out=ez)
+    return psi, np.arcsin(ez, out=ez)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -251,17 +308,26 @@ def unwrap_azimuth(t: np.ndarray, psi_raw: np.ndarray, rid: np.ndarray, segment:
     info : dict
         ``stitched_gaps`` (count), ``longest_stitched_gap_s``.
     """
-    psi = np.full(t.shape, np.nan)
-    idx = np.flatnonzero(rid >= 0)
+    have = rid >= 0
+    every = bool(have.all())
+    psi = np.empty(t.shape) if every else np.full(t.shape, np.nan)
     info = {"stitched_gaps": 0, "longest_stitched_gap_s": 0.0}
-    if idx.size == 0:
-        return psi, info
-    a = psi_raw[idx]
-    tv = t[idx]
-    d = _wrap(np.diff(a))
+    if every:                                  # no gathering: the whole log is in runs
+        if t.size == 0:
+            return psi, info
+        a, tv, rv, sv = psi_raw, t, rid, segment
+    else:
+        idx = np.flatnonzero(have)
+        if idx.size == 0:
+            return psi, info
+        a, tv, rv, sv = psi_raw[idx], t[idx], rid[idx], segment[idx]
+    d = np.subtract(a[1:], a[:-1])             # _wrap(np.diff(a)), in place
+    d += math.pi
+    np.remainder(d, 2.0 * math.pi, out=d)
+    d -= math.pi
     dt = np.diff(tv)
-    consecutive = rid[idx[1:]] == rid[idx[:-1]]
-    gap = ~consecutive & (segment[idx[1:]] == segment[idx[:-1]])
+    consecutive = rv[1:] == rv[:-1]
+    gap = ~consecutive & (sv[1:] == sv[:-1])
     if gap.any():
         dc = np.where(consecutive, d, 0.0)
         tc = np.where(consecutive, dt, 0.0)
@@ -278,31 +344,52 @@ def unwrap_azimuth(t: np.ndarray, psi_raw: np.ndarray, rid: np.ndarray, segment:
         pred = rate * dt[g]
         d[g] = pred + _wrap(d[g] - pred)
         info = {"stitched_gaps": int(g.size), "longest_stitched_gap_s": float(dt[g].max())}
-    out = np.empty(idx.size)
+    out = psi if every else np.empty(a.size)
     out[0] = a[0]
     np.cumsum(d, out=out[1:])
     out[1:] += a[0]
-    psi[idx] = out
+    if not every:
+        psi[idx] = out
     return psi, info
 
 
 # -- noise --------------------------------------------------------------------------------------
 
 
-def _measured_noise(y, F: np.ndarray, rid: np.ndarray, max_windows: int = 1 << 17) -> float:
+def _windows(n: int, rid: np.ndarray, half: int, max_windows: int) -> tuple[int, np.ndarray]:
+    """The fourth-difference windows of :func:`_measured_noise`: frames ``k .. k+4`` for
+    ``k = 0, step, 2 step, ...`` (at most ``max_windows``), and which of them count (the window
+    and ``half`` more frames on each side in one run of ``rid``: the run ids at ``k - half`` and
+    ``k + 4 + half`` equal, runs being consecutive frames)."""
+    step = max(1, (n - 4) // max_windows)
+    k = np.arange(0, n - 4, step)
+    ok = (k >= half) & (k + 4 + half < n)
+    lo = rid[np.clip(k - half, 0, n - 1)]
+    ok &= (lo >= 0) & (lo == rid[np.clip(k + 4 + half, 0, n - 1)])
+    return step, ok
+
+
+def _measured_noise(y, F: np.ndarray, rid: np.ndarray, max_windows: int = 1 << 17, half: int = 0,
+                    windows: tuple[int, np.ndarray] | None = None) -> float:
     """Robust noise std of a series y = F * x (x white) from its fourth differences in runs,
-    on at most ``max_windows`` windows evenly spread over the log."""
+    on at most ``max_windows`` windows evenly spread over the log (:func:`_windows`: a window
+    counts when it and ``half`` frames on each side, the derivative stencils under it, lie in
+    one run of ``rid``; ``windows`` those, when the caller has them)."""
     cols = [np.asarray(c, dtype=np.float64) for c in (y if isinstance(y, (list, tuple)) else [y])]
     n = cols[0].shape[0]
     if n < 5:
         return float("nan")
-    k = np.arange(0, n - 4, max(1, (n - 4) // max_windows))
-    k = k[(rid[k] >= 0) & (rid[k] == rid[k + 4])]
-    h = np.concatenate([c[k] - 4 * c[k + 1] + 6 * c[k + 2] - 4 * c[k + 3] + c[k + 4] for c in cols])
+    step, ok = _windows(n, rid, half, max_windows) if windows is None else windows
+    m = ok.size
+    hs = []
+    for c in cols:   # the windows' frames as strided views (k = 0, step, ...), no gathering
+        v = [c[j:j + (m - 1) * step + 1:step] for j in range(5)]
+        hs.append((v[0] - 4 * v[1] + 6 * v[2] - 4 * v[3] + v[4])[ok])
+    h = np.concatenate(hs)
     h = h[np.isfinite(h)]
     if h.size < 10:
         return float("nan")
-    s = np.median(np.abs(h)) / _MAD
+    s = np.median(np.abs(h, out=h), overwrite_input=True) / _MAD
     return float(s * np.linalg.norm(F) / np.linalg.norm(np.convolve(_D4, F)))
 
 
@@ -322,23 +409,16 @@ _FIGURES = {"position_m": ("pos", "cg_gain", 0), "velocity_m_s": ("vel", "cg_gai
             "omega_rad_s": ("dpsi", "psi_gain_per_m", 1), "beta_rad": ("beta", "beta_gain_per_m", 0)}
 
 
-def _stencil_runs(use: np.ndarray, segment: np.ndarray, half: int) -> np.ndarray:
-    """Run ids (:func:`run_ids`) of the frames whose derivative stencil, ``half`` frames on
-    each side, lies in one run of ``use`` frames; -1 elsewhere."""
-    rid = run_ids(use, segment)
-    if half <= 0:
-        return rid
-    k = np.arange(half, rid.shape[0] - half)
-    ok = np.zeros(rid.shape[0], dtype=bool)
-    ok[k] = (rid[k] >= 0) & (rid[k - half] == rid[k]) & (rid[k + half] == rid[k])
-    return run_ids(ok, segment)
-
-
 def _measured_figures(series: dict, use: np.ndarray, segment: np.ndarray, filters: tuple) -> dict[str, float]:
     """The measured noise of each output on the ``use`` frames only: each window of the fourth
-    difference, and each derivative stencil under it, inside one run of such frames."""
-    rids = [_stencil_runs(use, segment, (len(F) - 1) // 2) for F in filters]
-    return {k: _measured_noise(series[s], filters[p], rids[p]) for k, (s, _, p) in _FIGURES.items()}
+    difference, and each derivative stencil under it (``(len(F) - 1) // 2`` frames on each
+    side), inside one run of such frames."""
+    rid = run_ids(use, segment)
+    n = rid.shape[0]
+    halves = [(len(F) - 1) // 2 for F in filters]
+    windows = {h: _windows(n, rid, h, 1 << 17) for h in set(halves)} if n >= 5 else {}
+    return {k: _measured_noise(series[s], filters[p], rid, half=halves[p], windows=windows.get(halves[p]))
+            for k, (s, _, p) in _FIGURES.items()}
 
 
 def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, valid: np.ndarray,
@@ -361,7 +441,9 @@ def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, v
     filled = np.asarray(pose["filled"], dtype=bool) if "filled" in pose else np.zeros(n, dtype=bool)
     two = np.asarray(pose["two_marker"], dtype=bool) if "two_marker" in pose else np.zeros(n, dtype=bool)
     full = valid & ~filled & ~two
-    sigma = marker_noise_estimate(np.asarray(pose["rms"])[full], np.asarray(pose["n_markers"])[full]) \
+    every = bool(full.all())
+    sigma = marker_noise_estimate(*(np.asarray(pose[c]) if every else np.asarray(pose[c])[full]
+                                    for c in ("rms", "n_markers"))) \
         if "rms" in pose and "n_markers" in pose else float("nan")
     nm = pose.summary.get("noise_model")
     nm = nm if isinstance(nm, dict) else {}      # the provenance is data: a damaged one gives no expectation
@@ -378,7 +460,9 @@ def noise_figures(pose: Table, params: VelocityParams, h: float, series: dict, v
     for k, (_, key, p) in _FIGURES.items():
         out[k] = {"expected": expected(key, filters[p], p), "measured": measured[k]}
     pair = valid & ~filled & two
-    out["two_marker"] = {"frames": int(pair.sum()), **_measured_figures(series, pair, segment, filters)}
+    n_pair = int(pair.sum())   # none: no window counts, every figure NaN
+    out["two_marker"] = {"frames": n_pair, **(_measured_figures(series, pair, segment, filters) if n_pair else
+                                              dict.fromkeys(_FIGURES, float("nan")))}
     return out
 
 
@@ -424,19 +508,22 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
     valid = np.asarray(pose["valid"], dtype=bool) & np.isfinite(pos[0] + pos[1] + pos[2] + qw)
     rid = run_ids(valid, segment)
     same = (rid[1:] >= 0) & (rid[1:] == rid[:-1])
-    bad = np.flatnonzero(same & ~(np.diff(t) > 0))
+    dt = np.diff(t)
+    bad = np.flatnonzero(same & ~(dt > 0))
     if bad.size:
         where = f"frame {int(pose['frame'][bad[0] + 1])}" if "frame" in pose else f"row {bad[0] + 1}"
         raise InputError("time is not increasing within the segment", where=where)
 
     psi_raw, beta = span_angles(qw, qx, qy, qz)
-    beta = np.where(valid, beta, np.nan)
+    if not valid.all():
+        np.copyto(beta, np.nan, where=~valid)
     psi, stitch = unwrap_azimuth(t, psi_raw, rid, segment, params.stitch_samples)
     series = [pos[0], pos[1], pos[2], psi]
+    second = [True, True, True, False]                     # ψ_w: the rate only
     if params.method == "central":
-        out = central_derivatives_many(t, series, rid)
+        out = central_derivatives_many(t, series, rid, second)
     else:
-        out = [savgol_derivatives(t, x, rid, int(params.savgol_window), int(params.savgol_order)) for x in series]
+        out = savgol_derivatives_many(t, series, rid, int(params.savgol_window), int(params.savgol_order), second)
     vel = [o[0] for o in out[:3]]
     acc = [o[1] for o in out[:3]]
     dpsi = out[3][0]
@@ -452,7 +539,7 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
     if expected_spin in ("ccw", "cw") and expected_spin != sense:
         warnings.append(f"measured spin is {sense} (mean dψ_w/dt = {mean_rate:.3g} rad/s) but the vehicle "
                         f"says {expected_spin}")
-    steps = np.diff(t)[same]
+    steps = dt if same.all() else dt[same]
     h = float(np.median(steps)) if steps.size else float("nan")
     if steps.size and (steps.max() > 1.01 * h or steps.min() < 0.99 * h):
         note = "central differences use each step exactly" if params.method == "central" else \
@@ -468,6 +555,8 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
     units.update({"vx": "m/s", "vy": "m/s", "vz": "m/s", "ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2",
                   "psi_w": "rad", "beta": "rad", "omega": "rad/s"})
     n_runs = int(rid.max()) + 1 if (rid >= 0).any() else 0
+    omega_have = omega[have]
+    omega_mean = float(np.mean(omega_have))
     summary = {
         "frames": n,
         "valid": int(valid.sum()),
@@ -480,7 +569,7 @@ def velocity_stage(pose: Table, params: VelocityParams | None = None, expected_s
                    "max": float(steps.max()) if steps.size else None},
         "spin": sense,
         "mean_dpsi_dt_rad_s": mean_rate,
-        "omega_rad_s": {"median": float(np.median(omega[have])), "mean": float(np.mean(omega[have]))},
+        "omega_rad_s": {"median": float(np.median(omega_have, overwrite_input=True)), "mean": omega_mean},
         "psi_stitching": stitch,
         "noise": noise,
         "vehicle": pose.summary.get("vehicle"),
