@@ -205,10 +205,11 @@ def tip_path_plane(cols: Mapping[str, Any], psi_cg_t: np.ndarray, use_fit: np.nd
     ex, ey, ez = span_vector(*(np.asarray(cols[k], float) for k in ("qw", "qx", "qy", "qz")))
     ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
     use_q = use_fit & np.isfinite(ex) & np.isfinite(ey) & np.isfinite(ez) & np.isfinite(ch)
-    xp = np.where(use_q, ex * ch + ey * sh, 0.0)
-    yp = np.where(use_q, ey * ch - ex * sh, 0.0)
+    whole = bool(use_q.all())               # nothing to zero: skip the selections
+    xp = ex * ch + ey * sh if whole else np.where(use_q, ex * ch + ey * sh, 0.0)
+    yp = ey * ch - ex * sh if whole else np.where(use_q, ey * ch - ex * sh, 0.0)
     del ex, ch, sh
-    ez = np.where(use_q, ez, 0.0)
+    ez = ez if whole else np.where(use_q, ez, 0.0)
     del ey
     terms = (lambda: use_q.astype(float), lambda: xp, lambda: yp, lambda: xp * xp, lambda: xp * yp, lambda: yp * yp,
              lambda: ez, lambda: ez * xp, lambda: ez * yp)

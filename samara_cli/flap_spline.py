@@ -155,8 +155,9 @@ def input_integrals(t: np.ndarray, u: np.ndarray, orders: int = INPUT_ORDERS + 1
     out = np.zeros((orders + 1, len(u)))
     out[0] = held - float(np.median(held))
     h = np.diff(t)
+    hp = {i: h**i for i in range(1, orders + 1)}        # each power once (the same values)
     for m in range(1, orders + 1):
-        out[m, 1:] = np.cumsum(sum(out[m - i, :-1] * h**i / _FACT[i] for i in range(1, m + 1)))
+        out[m, 1:] = np.cumsum(sum(out[m - i, :-1] * hp[i] / _FACT[i] for i in range(1, m + 1)))
     return out
 
 
@@ -214,13 +215,17 @@ def _normal_band(first: np.ndarray, v: np.ndarray, y: np.ndarray, z: np.ndarray,
 
 def _plain_fit(rev: np.ndarray, y: np.ndarray, s_: np.ndarray, c_: np.ndarray, k: int) -> np.ndarray:
     """(k, 3) least-squares fit of y on [1, sin ψ, cos ψ] per revolution (zero where singular)."""
-    cols = (np.ones_like(y), s_, c_)
+    cols = (None, s_, c_)                 # None: the constant 1 (its products are the other factor)
+
+    def times(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray:
+        return (np.ones_like(y) if b is None else b) if a is None else (a if b is None else a * b)
+
     m = np.empty((k, 3, 3))
     r = np.empty((k, 3))
     for a_ in range(3):
-        r[:, a_] = np.bincount(rev, cols[a_] * y, minlength=k)
+        r[:, a_] = np.bincount(rev, times(cols[a_], y), minlength=k)
         for b_ in range(a_, 3):
-            m[:, a_, b_] = m[:, b_, a_] = np.bincount(rev, cols[a_] * cols[b_], minlength=k)
+            m[:, a_, b_] = m[:, b_, a_] = np.bincount(rev, times(cols[a_], cols[b_]), minlength=k)
     out = np.zeros((k, 3))
     good = np.abs(np.linalg.det(m)) > 1e-12 * np.maximum(np.abs(m).max(axis=(1, 2)), 1e-300) ** 3
     if good.any():
@@ -290,13 +295,17 @@ def _design(pc: _Piece, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     else:
         p = psi[pc.idx]
         sp, cp = np.sin(p), np.cos(p)
-    hv = (None, sp, cp)
     v = np.empty((9, len(pc.idx)))
     for l_ in range(3):
-        for c in range(3):
-            v[3 * l_ + c] = pc.bv[:, l_] if c == 0 else pc.bv[:, l_] * hv[c]
+        v[3 * l_] = pc.bv[:, l_]
+        np.multiply(v[3 * l_], sp, out=v[3 * l_ + 1])
+        np.multiply(v[3 * l_], cp, out=v[3 * l_ + 2])
     if pc.Z:
-        zc = np.stack([z / sc * x for z, sc in zip(pc.Z, pc.zs, strict=True) for x in (np.ones_like(sp), sp, cp)])
+        zc = np.empty((3 * len(pc.Z), len(pc.idx)))
+        for i_, (z, sc) in enumerate(zip(pc.Z, pc.zs, strict=True)):
+            np.divide(z, sc, out=zc[3 * i_])                   # (z / sc) · 1, · sin ψ, · cos ψ
+            np.multiply(zc[3 * i_], sp, out=zc[3 * i_ + 1])
+            np.multiply(zc[3 * i_], cp, out=zc[3 * i_ + 2])
     else:
         zc = np.zeros((0, len(pc.idx)))
     return v, zc, sp, cp
@@ -398,8 +407,9 @@ def _finish(pc: _Piece, gains: np.ndarray | None, beta, psi, j, ts, te, coef: np
     else:
         ap = xb
     fitted = ap[3 * nb:] @ zc if nz else np.zeros(len(pc.idx))
+    f3 = 3 * pc.first
     for p_ in range(9):
-        fitted += v[p_] * ap[3 * pc.first + p_]
+        fitted += v[p_] * ap[f3 + p_]
     run, keep = pc.run, pc.keep
     res = beta[pc.idx] - fitted
     cr = interval_means(pc.knots, ap[:3 * nb].reshape(nb, 3), ts[run], te[run])

@@ -33,6 +33,41 @@ import numpy as np
 __all__ = ["antiderivative", "window_means", "velocity_means", "smoothed_position"]
 
 
+class _Grid:
+    """The usable samples of a column (indices, times, steps, holes), shared by the columns of
+    one mask: the same arrays :class:`antiderivative` would form for each, formed once."""
+
+    def __init__(self, t: np.ndarray, ok: np.ndarray) -> None:
+        self.ok = ok
+        self.i = np.flatnonzero(ok)
+        self.full = len(self.i) == len(t)
+        self.t = t if self.full else t[self.i]
+        self.dt = np.diff(self.t)
+        self.hole = np.zeros(max(len(self.i) - 1, 0), bool) if self.full else np.diff(self.i) > 1
+        self.any_hole = bool(self.hole.any())
+        self._placed: dict[int, tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+    def fits(self, ok: np.ndarray) -> bool:
+        return ok is self.ok or bool(np.array_equal(ok, self.ok))
+
+    def place(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Interval ``j`` of each time (clipped), whether it is inside, the interval's length and
+        the fraction of it at ``tau`` -- the same for every column of the grid, formed once per
+        array of times (at least two usable samples)."""
+        key = id(tau)
+        hit = self._placed.get(key)
+        if hit is not None and hit[0] is tau:
+            return hit[1]
+        m = len(self.t)
+        j = np.searchsorted(self.t, tau, side="right") - 1
+        ok = np.isfinite(tau) & (j >= 0) & (tau <= self.t[-1])
+        j = np.clip(j, 0, m - 2)
+        h = self.t[j + 1] - self.t[j]
+        s = (tau - self.t[j]) / h
+        self._placed[key] = (tau, (j, ok, h, s))
+        return j, ok, h, s
+
+
 class antiderivative:  # noqa: N801 -- a callable object, used like a function
     """``G(τ) = ∫ f̃ dt`` from the first usable sample, f̃ the piecewise-linear interpolant of
     f through the usable samples; spans flagged in ``bridge`` grow linearly instead.
@@ -47,15 +82,22 @@ class antiderivative:  # noqa: N801 -- a callable object, used like a function
         Per sample, a value whose difference between the two samples bounding a hole (two
         usable samples that are not neighbours) replaces the trapezoid over that hole
         (:func:`smoothed_position`); NaN there keeps the trapezoid.
+    grid : _Grid, optional
+        The usable samples of a column formed before; used when its mask is this column's.
     """
 
-    def __init__(self, t: np.ndarray, f: np.ndarray, use: np.ndarray, jump: np.ndarray | None = None) -> None:
-        i = np.flatnonzero(use & np.isfinite(f))
-        self.t, self.f = t[i], f[i]
-        inc = 0.5 * (self.f[:-1] + self.f[1:]) * np.diff(self.t)
+    def __init__(self, t: np.ndarray, f: np.ndarray, use: np.ndarray, jump: np.ndarray | None = None,
+                 grid: _Grid | None = None) -> None:
+        ok = use & np.isfinite(f)
+        if grid is None or not grid.fits(ok):
+            grid = _Grid(t, ok)
+        self.grid = grid
+        i = grid.i
+        self.t, self.f = grid.t, (f if grid.full else f[i])
+        inc = 0.5 * (self.f[:-1] + self.f[1:]) * grid.dt
         self.bridged = np.zeros(len(inc), bool)
-        if jump is not None and len(i) > 1:
-            hole = np.diff(i) > 1
+        if jump is not None and len(i) > 1 and grid.any_hole:
+            hole = grid.hole
             alt = np.diff(jump[i])
             self.bridged = hole & np.isfinite(alt)
             inc = np.where(self.bridged, alt, inc)
@@ -68,11 +110,7 @@ class antiderivative:  # noqa: N801 -- a callable object, used like a function
         m = len(self.t)
         if m < 2:
             return out
-        j = np.searchsorted(self.t, tau, side="right") - 1
-        ok = np.isfinite(tau) & (j >= 0) & (tau <= self.t[-1])
-        j = np.clip(j, 0, m - 2)
-        h = self.t[j + 1] - self.t[j]
-        s = (tau - self.t[j]) / h
+        j, ok, h, s = self.grid.place(tau)
         linear = h * s * (self.f[j] + 0.5 * s * (self.f[j + 1] - self.f[j]))
         piece = np.where(self.bridged[j], s * self.inc[j], linear)
         out[ok] = (self.cum[j] + piece)[ok]
@@ -99,8 +137,10 @@ def window_means(t: np.ndarray, cols: tuple[np.ndarray, ...], use: np.ndarray, t
     list of ndarray, shape (k,): the means (NaN where a window end lies outside the usable samples).
     """
     out = []
+    grid = None
     for f in cols:
-        g = antiderivative(t, f, use)
+        g = antiderivative(t, f, use, grid=grid)
+        grid = g.grid
         out.append((g(t_end) - g(t_start)) / (t_end - t_start))
     return out
 
@@ -134,7 +174,12 @@ def velocity_means(t: np.ndarray, pos: tuple[np.ndarray, ...], vel: tuple[np.nda
     list of ndarray, shape (k,): mean velocity per axis, m/s.
     """
     out = []
+    grid = None
     for x, v in zip(pos, vel, strict=True):
-        g = antiderivative(t, v, use, smoothed_position(x))
+        ok = use & np.isfinite(v)
+        if grid is None or not grid.fits(ok):
+            grid = _Grid(t, ok)
+        # no hole, nothing bridged: the smoothed position is not needed
+        g = antiderivative(t, v, ok, smoothed_position(x) if grid.any_hole else None, grid=grid)
         out.append((g(t_end) - g(t_start)) / (t_end - t_start))
     return out

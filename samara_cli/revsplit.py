@@ -121,8 +121,12 @@ def find_revolutions(
     if not (np.isfinite(total) and total != 0.0):
         raise StageError("the wing azimuth psi_w has no net rotation: no revolution to find")
     spin = 1 if total > 0 else -1
-    phi = np.where(use, spin * psi_w, np.nan)
-    phi_fill = np.where(fill >= 0, spin * psi_w[np.maximum(fill, 0)], 0.0)
+    if fill is idx:                      # every sample usable: the filled azimuth is phi itself
+        phi = spin * psi_w
+        phi_fill = phi
+    else:
+        phi = np.where(use, spin * psi_w, np.nan)
+        phi_fill = np.where(fill >= 0, spin * psi_w[np.maximum(fill, 0)], 0.0)
     raw = np.floor(phi_fill / TWO_PI).astype(np.int64)
     # running maximum of the turn index inside each run, exact in integers
     lmin = np.minimum.reduceat(raw, rstarts)

@@ -188,14 +188,16 @@ def _segment_trim(rows: slice, c: dict, psi: np.ndarray, period: np.ndarray, p: 
     """Trim values ± standard errors of one steady segment (rows inclusive slice); ``rev``
     numbers the revolutions, so those the flap stage dropped count in the standard errors."""
     trim: dict[str, dict] = {}
+    shared: dict = {}                  # the weights' products, the same for every series with no NaN
     for k in _MEANS:
         v = c[k][rows]
         fin = np.isfinite(v)
+        whole = bool(fin.all())
         v = v[fin]
         if v.size:
             m = float(np.mean(v))
             trim[k] = {"value": m, "se": estimate_se(np.full(v.size, 1.0 / v.size), v - m, p.se_max_lag,
-                                                      index=rev[rows][fin])}
+                                                      index=rev[rows][fin], weights=shared if whole else None)}
     tt, hh = c["t"][rows], psi[rows]
     fit = linear_fit(tt, hh)
     if fit is not None:

@@ -91,21 +91,33 @@ def noise_scale(y: np.ndarray, run: np.ndarray) -> float:
     return float(np.quantile(a, NOISE_QUANTILE) / (_ABS_NORMAL_Q25 * np.sqrt(6.0)))
 
 
-def _line_stats(tw: np.ndarray, yw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per row of (k, N) windows: trend change D, residual RMS, sd(D) per unit noise."""
-    tc = tw - tw.mean(1, keepdims=True)
+def _line_stats(tw: np.ndarray, yw: np.ndarray,
+                _times: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of (k, N) windows: trend change D, residual RMS, sd(D) per unit noise.
+    ``_times``: a dict kept by the caller for the windows' time terms (the same for every series
+    over one ``tw``), formed on the first call."""
+    if _times is None or "tc" not in _times:
+        tc = tw - tw.mean(1, keepdims=True)
+        stt = (tc * tc).sum(1)
+        span = tw[:, -1] - tw[:, 0]
+        pre = {"tc": tc, "stt": stt, "span": span, "sd": span / np.sqrt(stt)}
+        if _times is not None:
+            _times.update(pre)
+    else:
+        pre = _times
+    tc, stt, span = pre["tc"], pre["stt"], pre["span"]
     yc = yw - yw.mean(1, keepdims=True)
-    stt = (tc * tc).sum(1)
     slope = (tc * yc).sum(1) / stt
-    span = tw[:, -1] - tw[:, 0]
     res = yc - slope[:, None] * tc
     rms = np.sqrt((res * res).sum(1) / max(tw.shape[1] - 2, 1))
-    return slope * span, rms, span / np.sqrt(stt)
+    return slope * span, rms, pre["sd"]
 
 
-def _rate_stats(tw: np.ndarray, yw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rate_stats(tw: np.ndarray, yw: np.ndarray,
+                _times: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row: change of the local rate across the window from a quadratic fit,
-    residual RMS, sd of that change per unit noise."""
+    residual RMS, sd of that change per unit noise (``_times`` unused: :func:`_line_stats`'s
+    signature)."""
     tc = tw - tw.mean(1, keepdims=True)
     h = np.abs(tc).max(1, keepdims=True)
     s = tc / h
@@ -161,6 +173,7 @@ def window_steady(
     tw = sliding_window_view(t, n_revs)
     ok = run[: nw] == run[n_revs - 1:]
     sigma: dict[str, float] = {}
+    line_times: dict = {}                     # the time terms of the line fits, formed once
     tests = [(name, y, _line_stats, floor, floor) for name, (y, floor) in levels.items()]
     if n_revs >= 4:
         tests += [(name, y, _rate_stats, rf, sf) for name, (y, rf, sf) in rates.items()]
@@ -172,7 +185,8 @@ def window_steady(
         sigma[name] = sig
         yw = sliding_window_view(y, n_revs)
         fin = np.isfinite(yw).all(1)
-        d, rms, sd = stats(tw, np.where(np.isfinite(yw), yw, 0.0))
+        yz = np.where(np.isfinite(yw), yw, 0.0)
+        d, rms, sd = stats(tw, yz, line_times)
         ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, change_floor)) \
             & (rms <= max(scatter_sigma * sig, scatter_floor))
     return ok, sigma
@@ -242,7 +256,7 @@ def newey_west_se(y: np.ndarray, max_lag: int) -> float:
 
 
 def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 1,
-                index: np.ndarray | None = None) -> float:
+                index: np.ndarray | None = None, weights: dict | None = None) -> float:
     """Standard error of a linear estimate ``Σ c_k x_k`` from a serially correlated series.
 
     ``var = cᵀ Γ c`` with Γ the Toeplitz matrix of the residuals' autocovariances:
@@ -271,6 +285,10 @@ def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 
         differ by k, and the neighbour-shared error parts no longer cancel across a missing
         revolution (each gap adds two unpaired ``b`` terms to a mean), so a segment with
         gaps gets the larger standard error it has. Default: consecutive.
+    weights : dict, optional
+        A cache of the products of ``c`` with itself (filled on the first call, read on the
+        next): pass the same dict only with the same ``c`` and ``index`` (the means of several
+        series over one segment), to form them once.
 
     Returns
     -------
@@ -290,22 +308,28 @@ def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 
         e_full, c_full, present = np.zeros(span), np.zeros(span), np.zeros(span, bool)
         e_full[pos], c_full[pos], present[pos] = e, c, True
         e, c = e_full, c_full
-    m = present.astype(float)
     size = e.size
+    full = bool(present.all())
     g = []
     for k in range(min(max_lag, n - 1) + 1):  # a handful of lags, not a loop over data
-        pairs = float(m[k:] @ m[: size - k])
+        # pairs of present values k apart: an exact count (the dot product of the 0/1 flags)
+        pairs = float(size - k) if full else float(np.count_nonzero(present[k:] & present[: size - k]))
         g.append(float(e[k:] @ e[: size - k]) / n * ((n - k) / pairs) if pairs > 0 else 0.0)
     g0 = g[0]
     if g0 <= 0:
         return 0.0
     r1 = g[1] / g0 if len(g) > 1 else 0.0
-    cc = float(c @ c)
+    w = {} if weights is None else weights
+    if "cc" not in w:
+        w["cc"] = float(c @ c)
+    cc = w["cc"]
     if r1 < -2.0 / np.sqrt(n):
         sb2 = min(-g[1], g0 / 2.0)
         sa2 = g0 - 2.0 * sb2
-        dc = np.diff(np.concatenate([[0.0], c, [0.0]]))
-        var = sa2 * cc + sb2 * float(dc @ dc)
+        if "dc" not in w:
+            dc = np.diff(np.concatenate([[0.0], c, [0.0]]))
+            w["dc"] = float(dc @ dc)
+        var = sa2 * cc + sb2 * w["dc"]
     else:
         lags = len(g) - 1
         var = g0 * cc
@@ -313,7 +337,9 @@ def estimate_se(c: np.ndarray, resid: np.ndarray, max_lag: int, n_params: int = 
         for k in range(1, lags + 1):  # a handful of lags, not a loop over data
             wk = 1.0 - k / (lags + 1.0)
             wsum += wk
-            var += 2.0 * wk * g[k] * float(c[k:] @ c[: size - k])
+            if ("c", k) not in w:
+                w["c", k] = float(c[k:] @ c[: size - k])
+            var += 2.0 * wk * g[k] * w["c", k]
         var *= n / max(n - n_params - 2.0 * wsum, 1.0)
     return float(np.sqrt(max(var, 0.0)))
 
@@ -332,11 +358,12 @@ def linear_fit(x: np.ndarray, y: np.ndarray) -> dict | None:
     a = np.column_stack([np.ones(n), x])
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
     res = y - a @ coef
-    s2 = float(res @ res) / (n - 2)
+    ssr = float(res @ res)
+    s2 = ssr / (n - 2)
     cov = s2 * np.linalg.inv(a.T @ a)
     sst = float(((y - y.mean()) ** 2).sum())
     return {
         "slope": float(coef[1]), "slope_se": float(np.sqrt(cov[1, 1])),
         "intercept": float(coef[0]), "intercept_se": float(np.sqrt(cov[0, 0])),
-        "r2": float(1.0 - float(res @ res) / sst) if sst > 0 else float("nan"), "n": int(n),
+        "r2": float(1.0 - ssr / sst) if sst > 0 else float("nan"), "n": int(n),
     }

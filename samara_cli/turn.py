@@ -204,7 +204,7 @@ def circle_fit_refine(
     p = np.stack([cx - xm, cy - ym, r], -1)
     good = np.isfinite(p).all(axis=1) & (cnt >= 3)
     p = np.where(good[:, None], p, 0.0)
-    def normal(du, dv, res=None):
+    def normal(du, dv, m, cnt, res=None):
         d = np.hypot(du, dv)
         dsafe = np.where(d > 0, d, 1.0)
         j0 = np.where(m, -du / dsafe, 0.0)
@@ -219,17 +219,26 @@ def circle_fit_refine(
         g = np.stack([(j0 * res).sum(1), (j1 * res).sum(1), -res.sum(1)], -1)
         return a, g, d
 
+    # Gauss-Newton, row by row independent: a row whose step no longer changes it (a fixed point
+    # in floating point) or that failed would repeat the same step, so it leaves the batch --
+    # the same numbers as every row taking all the steps, at the cost of the rows still moving
+    act = np.flatnonzero(good)
     for _ in range(int(iterations)):
-        du = u - p[:, 0:1]
-        dv = v - p[:, 1:2]
-        res = np.where(m, np.hypot(du, dv) - p[:, 2:3], 0.0)
-        jtj, jtr, _ = normal(du, dv, res)
+        if act.size == 0:
+            break
+        pa, ma = p[act], m[act]
+        du = u[act] - pa[:, 0:1]
+        dv = v[act] - pa[:, 1:2]
+        res = np.where(ma, np.hypot(du, dv) - pa[:, 2:3], 0.0)
+        jtj, jtr, _ = normal(du, dv, ma, cnt[act], res)
         step, ok = _solve3(jtj, -jtr)
-        good &= ok
-        p = p + np.where(good[:, None], step, 0.0)
+        pn = pa + np.where(ok[:, None], step, 0.0)
+        good[act] = ok
+        p[act] = pn
+        act = act[ok & ~(pn == pa).all(1)]
     du = u - p[:, 0:1]
     dv = v - p[:, 1:2]
-    jtj, _, d = normal(du, dv)
+    jtj, _, d = normal(du, dv, m, cnt)
     res = np.where(m, d - p[:, 2:3], 0.0)
     dof = np.maximum(cnt - 3, 1.0)
     rms = np.sqrt((res * res).sum(1) / dof)
