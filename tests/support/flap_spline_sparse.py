@@ -14,6 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# the problem's definitions (knots at the crossings, the curvature-jump penalty) are the
+# package's; what this module builds independently is the design, the end conditions and the solve
+from samara_cli.bspline import curvature_jumps, knot_vector
+
 #: missing revolutions a spline piece bridges (more: a new piece)
 MAX_GAP_PERIODS = 3.0
 #: spline degree (quadratic: continuous value and rate across the crossings)
@@ -66,39 +70,6 @@ def integral_at(t: np.ndarray, ints: np.ndarray, m: int, tq: np.ndarray) -> np.n
     tau = tq - t[k]
     out: np.ndarray = np.asarray(sum(ints[m - i, k] * tau**i / _FACT[i] for i in range(m + 1)), dtype=float)
     return out
-
-
-def knot_vector(crossings: np.ndarray, k: int = DEGREE) -> np.ndarray:
-    """Knots at the crossings, the end ones (k+1)-fold."""
-    c = np.unique(np.asarray(crossings, float))
-    c = c[np.isfinite(c)]
-    return np.concatenate([np.full(k + 1, c[0]), c[1:-1], np.full(k + 1, c[-1])])
-
-
-def curvature_jumps(knots: np.ndarray):
-    """Sparse matrix J: the jumps of a quadratic spline's second derivative at its interior
-    knots, J @ a, from its B-spline coefficients a (zero for one quadratic over the whole run,
-    whatever the knot spacing; the penalty ‖J a‖² damps the wiggle from knot to knot).
-
-    The derivative of a degree-k spline has coefficients k (a_{i+1} − a_i)/(t_{i+k+1} − t_{i+1})
-    (de Boor, ch. X); twice for k = 2 gives the constant second derivative on each knot interval.
-    """
-    from scipy import sparse
-
-    t = np.asarray(knots, float)
-    nb = len(t) - 3
-
-    def diff_op(m: int, span: np.ndarray, k: int):
-        ok = span > 0
-        w = np.where(ok, k / np.where(ok, span, 1.0), 0.0)
-        return sparse.diags([-w, w], [0, 1], shape=(m - 1, m)).tocsr(), ok
-
-    d1, _ = diff_op(nb, t[3:3 + nb - 1] - t[1:nb], 2)            # rates: degree 1, knots t[1:-1]
-    d2, ok2 = diff_op(nb - 1, t[3:3 + nb - 2] - t[2:nb], 1)      # second derivative per interval [t_{i+2}, t_{i+3})
-    e = (d2 @ d1)[ok2]                                           # the non-empty intervals only
-    n = e.shape[0]
-    jump = sparse.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
-    return (jump @ e).tocsc()
 
 
 def end_condition_rows(knots: np.ndarray, end_revolutions: int, data: np.ndarray) -> np.ndarray:
