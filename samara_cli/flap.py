@@ -74,7 +74,14 @@ from samara_cli.errors import InputError, StageError
 from samara_cli.flap_spline import fit_revolutions_spline
 from samara_cli.harmonics import fit_revolutions, heading_at, normal3
 from samara_cli.revmeans import velocity_means, window_means
-from samara_cli.revsplit import TWO_PI, azimuth_coverage, find_revolutions, held_input_moments, solve_batched
+from samara_cli.revsplit import (
+    TWO_PI,
+    azimuth_coverage,
+    find_revolutions,
+    held_input_moments,
+    solve_batched,
+    turn_numbers,
+)
 
 #: output columns and their units
 REVOLUTION_UNITS = {
@@ -353,8 +360,10 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
         raise StageError(f"no revolution passed the checks ({len(cand)} complete, dropped: "
                          + ", ".join(f"{k} {v}" for k, v in dropped.items() if v) + ")")
     k = keep
+    # revolution numbers count the turns a long hole hides (samara_cli.revsplit.turn_numbers)
+    revno = turn_numbers(ts, te)
     out = {
-        "rev": np.searchsorted(cand, cand[k]).astype(np.int64), "t": tmid[k], "t_start": ts[k], "t_end": te[k], "period": (te - ts)[k],
+        "rev": revno[k], "t": tmid[k], "t_start": ts[k], "t_end": te[k], "period": (te - ts)[k],
         "omega": omega[k], "beta0": coef[k, 0], "beta1s": coef[k, 1], "beta1c": coef[k, 2],
         "fit_rms": fit_rms[k], "n": nsamp[k], "coverage": coverage[k],
         "x": mx[k], "y": my[k], "z": mz[k], "vx": mvx[k], "vy": mvy[k], "vz": mvz[k],
@@ -383,7 +392,7 @@ def compute_revolutions(cols: Mapping[str, Any], params: FlapParams = FlapParams
     # the dropped revolutions whose crossings are known: where they were and why
     lost = ~keep & np.isfinite(ts) & np.isfinite(te)
     lost_revolutions = {
-        "rev": np.searchsorted(cand, cand[lost]).astype(int).tolist(), "t_start": ts[lost].tolist(),
+        "rev": revno[lost].astype(int).tolist(), "t_start": ts[lost].tolist(),
         "t_end": te[lost].tolist(), "reason": [str(r) for r in reason[lost]]}
     # the input over them is known (the input log does not drop out): sysid propagates
     # through them with it (samara_cli.trim.missing_revolutions)

@@ -23,7 +23,8 @@ from samara_cli.errors import StageError
 
 TWO_PI = 2.0 * math.pi
 
-__all__ = ["RevolutionIndex", "azimuth_coverage", "find_revolutions", "run_starts", "solve_batched", "TWO_PI"]
+__all__ = ["RevolutionIndex", "azimuth_coverage", "find_revolutions", "run_starts", "solve_batched", "turn_numbers",
+           "TWO_PI"]
 
 
 @dataclass(frozen=True)
@@ -325,3 +326,42 @@ def azimuth_coverage(phi: np.ndarray, group: np.ndarray, use: np.ndarray, n_grou
     wrap = np.maximum(TWO_PI - (ph[last] - ph[first]), 0.0)
     out[ok] = np.clip(TWO_PI - np.maximum(inner[ok], wrap[ok]), 0.0, TWO_PI)
     return out
+
+
+def turn_numbers(t_start: np.ndarray, t_end: np.ndarray, half_window: int = 5) -> np.ndarray:
+    """Revolution numbers of consecutive crossing intervals, counting the turns a hole hides.
+
+    A hole in the pose longer than a turn leaves one interval between two crossings that spans
+    several turns (the azimuth's unwrapping across the hole cannot count them, so the wing's
+    turn index steps by one there). Its number of turns is its length over the local period, the
+    median length of the ``half_window`` intervals each side (and itself), rounded, at least 1;
+    the next interval's number is this one's plus its turns. Without such a hole every interval
+    is one turn and the numbers are 0, 1, 2, ... Intervals without both crossing times count
+    one turn.
+
+    Parameters
+    ----------
+    t_start, t_end : ndarray, shape (k,)
+        Crossing times of the intervals, s, time-ordered (NaN where not timed).
+    half_window : int
+        Intervals each side in the local period.
+
+    Returns
+    -------
+    rev : ndarray of int64, shape (k,)
+    """
+    span = np.asarray(t_end, np.float64) - np.asarray(t_start, np.float64)
+    k = span.size
+    if k == 0:
+        return np.zeros(0, np.int64)
+    win = np.lib.stride_tricks.sliding_window_view(np.pad(span, half_window, constant_values=np.nan),
+                                                   2 * half_window + 1)
+    srt = np.sort(win, axis=1)                       # NaN last
+    c = np.isfinite(win).sum(axis=1)
+    lo = np.take_along_axis(srt, np.maximum((c - 1) // 2, 0)[:, None], 1)[:, 0]
+    hi = np.take_along_axis(srt, np.maximum(c // 2, 0)[:, None], 1)[:, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        local = np.where(c > 0, 0.5 * (lo + hi), np.nan)
+        ratio = span / local
+    turns = np.where(np.isfinite(ratio) & (ratio > 0), np.maximum(np.rint(ratio), 1.0), 1.0).astype(np.int64)
+    return np.concatenate([[0], np.cumsum(turns)[:-1]]).astype(np.int64)

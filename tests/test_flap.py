@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from samara_cli.errors import InputError, StageError
 from samara_cli.flap import FlapParams, compute_revolutions, revolutions_table
 from samara_cli.harmonics import smooth_harmonics
-from samara_cli.revsplit import find_revolutions
+from samara_cli.revsplit import find_revolutions, turn_numbers
 from samara_cli.table import Table
 
 from support.helix import TWO_PI, Helix, helix_kinematics, match
@@ -99,11 +99,14 @@ def test_drop_reasons_are_counted():
     d = summ["dropped"]
     assert d == {"crossing": 2, "few_samples": 0, "low_coverage": 0, "bad_fit": 2}
     lost = summ["dropped_revolutions"]
-    assert sorted(zip(lost["rev"], lost["reason"], strict=True)) == [(11, "crossing"), (12, "crossing"), (13, "bad_fit"), (14, "bad_fit")]
+    # numbered as turns of the wing: the interval across the hole spans turns 11 and 12 (one
+    # number for two turns), the next one (13) lost its first crossing, the bad fits are 14, 15
+    assert sorted(zip(lost["rev"], lost["reason"], strict=True)) == [(11, "crossing"), (13, "crossing"), (14, "bad_fit"), (15, "bad_fit")]
     assert summ["revolutions"] + sum(d.values()) == summ["complete_revolutions"] == len(tr["t"]) - 1
     kept_t = out["t"]
     i, j = match(kept_t, tr["t"], 1e-6)
     assert len(i) == len(kept_t) and set(np.arange(len(tr["t"]))) - set(j) == {11, 12, 13, 14, 15}
+    assert np.array_equal(out["rev"][i], j)       # a kept revolution's number is its turn of the wing
     # the kept revolutions with a hole: one sample fewer, the same numbers (noiseless helix)
     assert summ["kept_with_missing_samples"] == {"revolutions": 2, "samples": 2}   # revs 5 and 7 (9 has all its samples)
     k5, k9 = int(np.flatnonzero(j == 5)[0]), int(np.flatnonzero(j == 9)[0])
@@ -129,6 +132,38 @@ def test_drop_reasons_are_counted():
     out2, s2 = compute_revolutions(kin2)
     assert sum(s2["dropped"].values()) == 0 and s2["kept_with_missing_samples"]["samples"] == 1
     assert out2["vx"][5] == pytest.approx(ref["vx"][5], abs=1e-9)
+
+
+@pytest.mark.parametrize("hidden_turns", [1, 2, 3, 5])
+def test_revolution_numbers_count_the_turns_a_hole_hides(hidden_turns):
+    """A pose hole over whole turns leaves one crossing interval spanning several; the numbers of
+    the revolutions after it still count every turn of the wing (the closed-form helix's own
+    revolution index), so trim's lags and the lost-revolution list see the true gap."""
+    h = Helix(duration_s=4.0)
+    kin0, tr = helix_kinematics(h)
+    T = tr["t_end"][0] - tr["t_start"][0]
+    hole = np.flatnonzero((kin0["t"] > tr["t_start"][11] + 0.5 * T)
+                          & (kin0["t"] < tr["t_start"][12 + hidden_turns] + 0.2 * T))
+    out, summ = compute_revolutions(_invalidate(kin0, hole))
+    i, j = match(out["t"], tr["t"], 1e-6)
+    assert len(i) == len(out["t"]) and np.array_equal(out["rev"][i], j)
+    assert set(np.arange(len(tr["t"]))) - set(j) == set(range(11, 13 + hidden_turns))
+    assert summ["dropped_revolutions"]["rev"] == [11, 12 + hidden_turns]
+    # the revolutions table's numbers go on to the trim stage unchanged
+    assert np.all(np.diff(out["rev"]) >= 1) and out["rev"][-1] == len(tr["t"]) - 1
+
+
+def test_turn_numbers_without_holes_are_consecutive_and_round_the_span():
+    t0 = np.cumsum(np.r_[0.0, np.full(30, 0.1)])
+    ts, te = t0[:-1], t0[1:].copy()
+    assert np.array_equal(turn_numbers(ts, te), np.arange(30))
+    # a 2.6-period interval (three turns by rounding) and a 1.4-period one (one turn), NaN times
+    te[10] = ts[10] + 0.26
+    ts[11:], te[11:] = ts[11:] + 0.16, te[11:] + 0.16
+    te[20] = ts[20] + 0.14
+    ts[25] = np.nan
+    rev = turn_numbers(ts, te)
+    assert rev[10] == 10 and rev[11] == 13 and rev[21] == 23 and np.all(np.diff(rev)[11:] == 1)
 
 
 def test_few_samples_and_low_coverage():
