@@ -149,39 +149,8 @@ def _pieces(runs: list[np.ndarray]):
 
 def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end, u=None,
                            use: np.ndarray | None = None, max_rms: float | None = None):
-    """Revolution means of β0, β1s, β1c from one spline fit of Eq. 11 over the flight.
-
-    Parameters
-    ----------
-    t, beta, psi : ndarray, shape (n,)
-        Sample times (s), flap angle β and relative azimuth ψ = ψ_w − ψ_cg (rad).
-    group, starts : ndarray of int
-        Group of every sample and first sample of every group.
-    sel : ndarray of int, shape (k,)
-        The groups that are (complete) revolutions.
-    fit : ndarray of bool, shape (k,)
-        Revolutions whose samples enter the fit and that get a result (others NaN).
-    t_start, t_end : ndarray, shape (k,)
-        The revolutions' crossing times, s (knots where finite).
-    u : ndarray, shape (n,), optional
-        The held input (θ0, rad) at every sample (its integrals enter the fit; None, all-NaN
-        or constant: the spline alone).
-    use : ndarray of bool, shape (n,), optional
-        Samples that enter the fit (default all finite ones).
-    max_rms : float, optional
-        Revolutions whose residual rms (n − 3 degrees of freedom) exceeds this, rad, are left
-        out and the fit repeated once without them (they get no result): a revolution the
-        model does not fit must not bend its neighbours' coefficients.
-
-    Returns
-    -------
-    coef : ndarray, shape (k, 3)
-        Time means of β0, β1s, β1c over each revolution, rad (NaN where not fitted).
-    ok : ndarray of bool, shape (k,)
-    resid : ndarray, shape (n,)
-        β minus the fitted model (spline, input term and the revolution's own correction) at
-        every sample used (NaN elsewhere).
-    """
+    """:func:`samara_cli.flap_spline.fit_revolutions_spline` (the same arguments and results: its
+    docstring), built the plain way of the module docstring."""
     from scipy import sparse
     from scipy.interpolate import BSpline
     from scipy.sparse.linalg import spsolve
