@@ -26,6 +26,8 @@ FloatArray = npt.NDArray[np.float64]
 #: STALL_ITERATIONS accepted steps
 STALL_ITERATIONS = 5
 STALL_COST = 1e-3
+#: the Levenberg–Marquardt damping λ (relative to the diagonal of M) of a fresh run
+LAMBDA0 = 1e-3
 
 
 def crb_bounds(Sch: FloatArray, g: FloatArray, names: Sequence[str],
@@ -81,6 +83,8 @@ class LMRun:
     converged : bool
     reason : str
     iterations : int
+    damping : float
+        The Levenberg–Marquardt λ at the end (a run continued from here starts with it).
     """
 
     theta: FloatArray
@@ -89,6 +93,7 @@ class LMRun:
     converged: bool
     reason: str
     iterations: int
+    damping: float = LAMBDA0
 
     @property
     def cost(self) -> float:
@@ -113,6 +118,12 @@ class LMFit:
     accelerate = True
     #: finite-difference fraction of the step for the second directional derivative
     ACCEL_H = 0.1
+    #: lengthen an accepted, (nearly) undamped step whose decrease beat the model (:meth:`_extend`):
+    #: when λ is at most EXTEND_DAMPING and the gain ratio above EXTEND_RATIO, by at most EXTEND_MAX
+    extend = True
+    EXTEND_DAMPING = 1e-8
+    EXTEND_RATIO = 1.1
+    EXTEND_MAX = 4.0
 
     def __init__(self, P: SegmentProblem, full: bool, floor: FloatArray) -> None:
         self.P, self.full, self.floor = P, full, floor
@@ -148,7 +159,41 @@ class LMFit:
         rg = np.einsum("lsak,sla->k", sens.Jg, rw.astype(sens.Jg.dtype)).astype(np.float64)
         return rg, np.einsum("lsaj,sla->sj", sens.Jl, rw)
 
-    def run(self, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float) -> LMRun:
+    def _extend(self, g: FloatArray, xs: FloatArray, dg: FloatArray, dl: FloatArray, xt: FloatArray,
+                gg: FloatArray, gl: FloatArray, c0: float, c1: float) -> tuple[FloatArray, FloatArray, float]:
+        """Lengthen an accepted step δ = (dg, dl) along itself (a line search by quadratic
+        interpolation, Dennis & Schnabel 1996, §6.3.2). Along δ the cost is
+        f(α) ≈ f(0) − α a + ½ α² h with the slope a = δᵀJᵀR⁻¹v known and the curvature h
+        fitted to the decrease: f(0) − f(1) = a − h/2. Its minimum is at α* = a/h, beyond 1
+        when the decrease beat the Gauss–Newton model (gain ratio ρ > 1, h < δᵀMδ: the
+        second-order terms of the residuals, which Gauss–Newton drops, are negative along δ).
+        Near the optimum of the one-hour log the undamped steps have ρ = 1.15–1.4 along the
+        weakest direction, so Gauss–Newton converges there linearly (a third of the error
+        left per iteration); the lengthened step removes most of it in one trial. It is kept
+        (its local parameters re-solved, as every trial's) only when it lowers the cost
+        further; the trial costs one simulation. Returns (dg, x, cost)."""
+        a = float(gg @ dg + np.sum(gl * dl))
+        h = 2.0 * (a - (c0 - c1))
+        if a <= 0:
+            return dg, xt, c1
+        alpha = self.EXTEND_MAX if h <= a / self.EXTEND_MAX else a / h
+        if alpha <= 1.0:
+            return dg, xt, c1
+        P = self.P
+        xe = xs + alpha * dl
+        Ve = P.simulate(g + alpha * dg, xe)[2]
+        ce = self.cost(Ve)
+        if self.varpro and np.isfinite(ce):
+            xp, Vp = P.refine_locals(g + alpha * dg, xe, Ve, P.N, not self.full, self.full, self.floor)
+            cp = self.cost(Vp)
+            if cp < ce:
+                xe, ce = xp, cp
+        if ce < c1:
+            return alpha * dg, xe, ce
+        return dg, xt, c1
+
+    def run(self, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float,
+            damping: float = LAMBDA0) -> LMRun:
         """Levenberg–Marquardt on the global and local parameters together, with the local
         ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
         step of their own (they enter the residuals linearly, so
@@ -194,7 +239,7 @@ class LMFit:
         if not np.isfinite(history[0]):
             raise IdentificationError("output error: the starting model diverges in simulation "
                                       "(unstable over the segments used); use shorter segments (--segment)")
-        lam, nu = 1e-3, 2.0
+        lam, nu = damping, 2.0
         precise, since = self.precise, 0
         accel = False                    # (from the first rejected trial step on)
         converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
@@ -236,6 +281,8 @@ class LMFit:
                             xt, c_try = xp, c_p
                     if c_try < history[-1]:
                         rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
+                        if self.extend and lam <= self.EXTEND_DAMPING and rho > self.EXTEND_RATIO:
+                            dg, xt, c_try = self._extend(g, xs, dg, dl, xt, gg, gl, history[-1], c_try)
                         lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
                         nu = 2.0
                         break
@@ -263,4 +310,4 @@ class LMFit:
                 # curvature of ~1e-7 only (the weakest of the shipped model is ~1e-8): every
                 # stop is confirmed, and the iteration finished, in double precision
                 precise, since, lam, nu = True, len(history) - 1, min(lam, 1e-3), 2.0
-        return LMRun(g, xs, history, converged, reason, it)
+        return LMRun(g, xs, history, converged, reason, it, lam)

@@ -50,7 +50,10 @@ What it does
   along the step, one extra simulation; Transtrum & Sethna 2012), so that it follows the
   curved valley of the shipped model's weakest direction instead of its tangent: on the
   one-hour log 19 iterations instead of 26, to the same optimum
-  (:class:`~samara_cli.sysid.oe_solver.LMFit`). The
+  (:class:`~samara_cli.sysid.oe_solver.LMFit`). Near the optimum an undamped step whose
+  decrease beat the model is lengthened along itself by quadratic interpolation
+  (``LMFit._extend``), and the run continued after the race of starts keeps the race's
+  damping: 15 iterations on the one-hour log (race included), the same optimum. The
   per-segment local parameters are eliminated by a Schur complement (block-diagonal), so an
   iteration costs O(N) whatever the number of segments; the sensitivities are double
   precision (``LMFit.precise = False``: single precision until the iteration stops, then
@@ -260,9 +263,11 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
                                   "(unstable over the segments used); use shorter segments (--segment)")
     run = best
     if not best.converged and best.iterations < budget:
-        more = fit.run(best.theta, best.local, budget - best.iterations, stol)
+        # (with the race's damping: restarted at LAMBDA0 it took three iterations to come back
+        # down to it before the weak directions moved, one-hour log)
+        more = fit.run(best.theta, best.local, budget - best.iterations, stol, best.damping)
         run = LMRun(more.theta, more.local, best.history + more.history[1:], more.converged, more.reason,
-                    best.iterations + more.iterations)
+                    best.iterations + more.iterations, more.damping)
         total += more.iterations
     return run, chosen, total
 
