@@ -14,52 +14,15 @@ import numpy as np
 import pytest
 
 from samara_cli.sysid import oe_solver
-from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.options import OEOptions
 from samara_cli.sysid.output_error import output_error
-from samara_cli.sysid.statespace import structure
 
-from support.sysid_cases import TABLE2_OE
-
-
-def _flight(seed: int, n: int = 900):
-    """Interval means of the Table 2 model under process noise: every interval its own length,
-    integrated on a fine grid (20 sub-steps, explicit midpoint) by this test's own loop."""
-    st = structure(default_model())
-    truth = np.array([TABLE2_OE[k] for k in st.names])
-    A, B, _, _ = st.matrices(truth)
-    rng = np.random.default_rng(seed)
-    dur = 0.1 * (1 + 0.01 * np.sin(np.arange(n) / 9.0) + 0.002 * rng.standard_normal(n))
-    u = np.repeat(rng.choice([-1.0, 1.0], size=n) * 0.004, 5)[:n]
-    # a stabilising LQR loop (SciPy's Riccati solver) keeps the unstable model bounded; the
-    # applied input, command plus feedback, is what output error sees
-    from scipy.linalg import solve_continuous_are
-
-    K = B.T @ solve_continuous_are(A, B, np.eye(st.n), np.eye(1))            # (1, n)
-    x = np.zeros(st.n)
-    means = np.empty((n, st.n))
-    applied = np.empty(n)
-    for i in range(n):
-        h = dur[i] / 20
-        acc, uacc = np.zeros(st.n), 0.0
-        for _ in range(20):
-            w = 2e-4 * rng.standard_normal(st.n) / np.sqrt(h)           # process noise
-            ui = u[i] - float((K @ x)[0])
-            xm = x + 0.5 * h * (A @ x + B[:, 0] * ui + w)
-            uh = u[i] - float((K @ xm)[0])
-            x = x + h * (A @ xm + B[:, 0] * uh + w)
-            acc += x
-            uacc += uh
-        means[i] = acc / 20
-        applied[i] = uacc / 20
-    u_applied = applied[:, None]
-    z = means + 3e-4 * rng.standard_normal(means.shape)
-    return st, truth, u_applied, z, dur
+from support.oe_flights import process_noise_flight
 
 
 @pytest.mark.parametrize("seed", [2, 6])
 def test_lengthened_steps_and_carried_damping_keep_the_optimum(seed, monkeypatch):
-    st, truth, u, z, dur = _flight(seed)
+    st, truth, u, z, dur = process_noise_flight(seed)
     opts = OEOptions(segment_samples=30, average=True, hold="zoh")
     start = truth * (1 + 0.15 * np.random.default_rng(seed).standard_normal(len(truth)))
     alt = [(truth * (1 + 0.1 * np.random.default_rng(seed + 1).standard_normal(len(truth))), None)]

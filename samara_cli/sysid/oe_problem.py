@@ -419,6 +419,14 @@ class SegmentProblem:
         self._jac_cache = (key, res)
         return res
 
+    def forget(self) -> None:
+        """Drop every kept result (simulations, discretisations, sensitivities, normal
+        equations): the next evaluations compute from scratch, as in a new problem. (A kept
+        result is reused only at the exact same point, so this changes no result except in the
+        last bits where a kept state was moved instead of simulated, :meth:`refine_locals`.)"""
+        self._steps_cache = self._bins_cache = self._jl_cache = None
+        self._states_cache = self.transition_cache = self.blocks_cache = self._jac_cache = None
+
     def steps(self, g: FloatArray) -> StepMatrices:
         """The discretisation over every distinct interval length at the structural
         parameters of g (:func:`step_matrices`; the last one is kept)."""

@@ -100,6 +100,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
+from samara_cli.sysid.forked import both
 from samara_cli.sysid.oe_bounds import final_bounds
 from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
 from samara_cli.sysid.oe_solver import LMFit, LMRun
@@ -118,6 +119,9 @@ BoolArray = npt.NDArray[np.bool_]
 #: them, let a start walk off along the weak direction, which the subset barely determines,
 #: and did not converge in 50 iterations)
 RACE_ITERATIONS = 3
+#: records of at least this many samples race two starts at once, the second in a forked child
+#: (:mod:`samara_cli.sysid.forked`; below, the fork costs more than it saves)
+RACE_FORK_SAMPLES = 4000
 #: the final fit is repeated on longer segments (once) when the estimate allows this factor more
 REGROW = 1.25
 
@@ -247,13 +251,23 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
         run = fit.run(g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol)
         return run, 0, run.iterations
     # a few iterations from every starting point; the most likely one goes on
-    best: LMRun | None = None
-    chosen, total = 0, 0
-    for k, gc in enumerate(candidates):
+    def race(k: int) -> LMRun | None:
+        gc = candidates[k]
         xc = P.initial_states(gc) if x0a is None else P.with_offsets(gc, x0a)
         try:
-            res = fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
+            return fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
         except IdentificationError:
+            return None
+
+    if len(candidates) == 2:
+        # (the second start in a forked child on long records: the same runs, at once)
+        runs = list(both(lambda: race(0), lambda: race(1), fork=P.N >= RACE_FORK_SAMPLES))
+    else:
+        runs = [race(k) for k in range(len(candidates))]
+    best: LMRun | None = None
+    chosen, total = 0, 0
+    for k, res in enumerate(runs):
+        if res is None:
             continue
         total += res.iterations
         if best is None or res.cost < best.cost:
@@ -265,6 +279,9 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
     if not best.converged and best.iterations < budget:
         # (with the race's damping: restarted at LAMBDA0 it took three iterations to come back
         # down to it before the weak directions moved, one-hour log)
+        # (from scratch: the winner's last states were computed in a child when the race was
+        # forked, and this way the sequential race continues from the same numbers)
+        P.forget()
         more = fit.run(best.theta, best.local, budget - best.iterations, stol, best.damping)
         run = LMRun(more.theta, more.local, best.history + more.history[1:], more.converged, more.reason,
                     best.iterations + more.iterations, more.damping)
