@@ -183,13 +183,17 @@ def pooled_autocovariance(v_list: Sequence[FloatArray], n_total: int, max_lag: i
 
     q = v_list[0].shape[1]
     out = np.zeros((max_lag + 1, q, q))
-    for v in v_list:  # over records
-        n = len(v)
+    lags: dict[int, FloatArray] = {}
+    for n in sorted({len(v) for v in v_list}):     # records of one length: one transform (the same bits)
+        idx = [i for i, v in enumerate(v_list) if len(v) == n]
         L = fft_length(n + max_lag)
-        F = rfft(v.reshape(n, q, -1), L, axis=0)                              # (f, q, d)
-        C = irfft(np.einsum("fad,fbd->fab", F, np.conj(F)), L, axis=0)        # Σ_d c_ab(k), k mod L
+        F = rfft(np.stack([v_list[i].reshape(n, q, -1) for i in idx]), L, axis=1)   # (r, f, q, d)
+        C = irfft(np.einsum("rfad,rfbd->rfab", F, np.conj(F)), L, axis=1)  # Σ_d c_ab(k), k mod L
         k = min(max_lag + 1, n)
-        out[:k] += C[:k]
+        for i, c in zip(idx, C, strict=True):
+            lags[i] = c[:k]
+    for i in range(len(v_list)):  # over records, in order
+        out[:len(lags[i])] += lags[i]
     return out / n_total
 
 

@@ -51,7 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.sysid.oe_normal import effective_sensitivities, normal_blocks, whitening
-from samara_cli.sysid.oe_sensitivity import global_jacobian, local_jacobian, refine_locals
+from samara_cli.sysid.oe_sensitivity import global_jacobian, local_jacobian, powers, refine_locals
 from samara_cli.sysid.oe_steps import (
     SensitivityNodes,
     StepMatrices,
@@ -200,6 +200,11 @@ class SegmentProblem:
                                                                          FloatArray]] | None = None
         #: the last simulation with sensitivities (the final bounds ask for the converged point's again)
         self._jac_cache: tuple[bytes, tuple[FloatArray, FloatArray, FloatArray, Sensitivities]] | None = None
+        #: the powers of the last Φ (:meth:`phi_powers`)
+        self._powers_cache: tuple[FloatArray, FloatArray] | None = None
+        #: the last discretisation without and with the parameter directions (:meth:`_discrete`)
+        self._discrete_cache: dict[bool, tuple[bytes, tuple[Discrete, FloatArray, FloatArray, FloatArray,
+                                                            FloatArray]]] = {}
         self.length = np.array([b - a for _, a, b in self.segments])
         self.v = np.arange(L)[:, None] < self.length[None, :]           # (L, S) inside the segment
         self.mf = self.m.astype(float)
@@ -333,12 +338,21 @@ class SegmentProblem:
         return X
 
     def _discrete(self, g: FloatArray, jac: bool) -> tuple[Discrete, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The discretisation at g (with the parameter directions when ``jac``), its biases and
+        C, D; the last one of each kind is kept (a trial point is discretised for its
+        simulation and again for the re-solve of its local parameters); read only."""
+        key = np.ascontiguousarray(g, dtype=float).tobytes()
+        kept = self._discrete_cache.get(jac)
+        if kept is not None and kept[0] == key:
+            return kept[1]
         th, b, c = self.unpack(g)
         A, B, C, D = self.st.matrices(th)
         with np.errstate(over="ignore", invalid="ignore"):   # a wild trial step: inf, rejected by its cost
             d = discretize(A, B, self.dt, self.st.dA if jac else None, self.st.dB if jac else None, hold=self.hold,
                            average=self.average)
-        return d, b, c, C, D
+        out = (d, b, c, C, D)
+        self._discrete_cache[jac] = (key, out)
+        return out
 
     @overload
     def simulate(self, g: FloatArray, loc: npt.ArrayLike, jac: Literal[False] = False, boundary: bool = False,
@@ -419,6 +433,18 @@ class SegmentProblem:
         self._jac_cache = (key, res)
         return res
 
+    def phi_powers(self, Phi: FloatArray) -> FloatArray:
+        """Φ^i, i = 0..L−1, (L, n, n) (:func:`samara_cli.sysid.oe_sensitivity.powers`); the last
+        one is kept, for the same Φ array (the bias responses and the initial-state
+        sensitivities of one simulation ask for it); read only."""
+        kept = self._powers_cache
+        if kept is not None and kept[0] is Phi:
+            return kept[1]
+        out = powers(self, Phi)
+        out.flags.writeable = False
+        self._powers_cache = (Phi, out)
+        return out
+
     def forget(self) -> None:
         """Drop every kept result (simulations, discretisations, sensitivities, normal
         equations): the next evaluations compute from scratch, as in a new problem. (A kept
@@ -426,6 +452,8 @@ class SegmentProblem:
         last bits where a kept state was moved instead of simulated, :meth:`refine_locals`.)"""
         self._steps_cache = self._bins_cache = self._jl_cache = None
         self._states_cache = self.transition_cache = self.blocks_cache = self._jac_cache = None
+        self._discrete_cache = {}
+        self._powers_cache = None
 
     def steps(self, g: FloatArray) -> StepMatrices:
         """The discretisation over every distinct interval length at the structural

@@ -51,7 +51,7 @@ def local_jacobian(P: SegmentProblem, d: Discrete, C: FloatArray, steps: StepMat
             assert d.Phib is not None          # (discretised with average)
             C = C @ d.Phib
         if P.x0_fixed is None:            # (fixed initial states: no sensitivity)
-            Jl[..., :n] = np.einsum("an,lnk->lak", C, powers(P, d.Phi))
+            Jl[..., :n] = np.einsum("an,lnk->lak", C, P.phi_powers(d.Phi))
         out = np.repeat(Jl[:, None], P.S, axis=1)
     if P.nd:
         # running sums over each segment's observed samples (:meth:`_running`)
@@ -171,9 +171,12 @@ def global_jacobian(P: SegmentProblem, d: Discrete, X: FloatArray, Xm: FloatArra
 
 
 def bias_response(P: SegmentProblem, Phi: FloatArray, G1b: FloatArray) -> FloatArray:
-    """Zero-state response to unit constant biases: (L, n, nb), xb(i) = Φ xb(i−1) + G1b."""
+    """Zero-state response to unit constant biases: (L, n, nb), xb(i) = Φ xb(i−1) + G1b, i.e.
+    xb(i) = Σ_{j<i} Φʲ G1b: the running sum of the powers of Φ (:meth:`SegmentProblem.phi_powers`,
+    shared with the initial-state sensitivities) applied to G1b, instead of a recursion of L
+    small products."""
     L, n = P.L, Phi.shape[0]
     out = np.zeros((L, n, G1b.shape[1]))
-    for i in range(1, L):               # over positions within a segment
-        out[i] = Phi @ out[i - 1] + G1b
+    if L > 1:
+        np.cumsum(np.matmul(P.phi_powers(Phi)[:-1], G1b), axis=0, out=out[1:])
     return out

@@ -379,7 +379,7 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
     if L_final < target(g):
         notes.append(f"another start is more unstable than the first: segments of at most {L_final} samples to begin")
     L = L_final if not start_segment_samples else min(int(start_segment_samples), L_final)
-    P = _problem(st, dt, ins, outs, L, opts, obs, durations)
+    P = P0 if L == longest else _problem(st, dt, ins, outs, L, opts, obs, durations)
     # the global parameters, every segment's local ones and the free offsets of the differenced
     # outputs after gaps (:attr:`SegmentProblem.fitted`)
     nparam = P.fitted

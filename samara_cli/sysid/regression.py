@@ -239,13 +239,15 @@ def colored_sandwich(W_list: Sequence[npt.ArrayLike], v_list: Sequence[npt.Array
         return out
     lens = [len(v) for v in vs]
     L = fft_length(2 * max(lens))
-    Fv = [rfft(v, L, axis=0) for v in vs]                                     # (f, m)
+    Fv = np.stack([rfft(v, L, axis=0) for v in vs])                           # (r', f, m)
     for W, nr in zip(Ws, lens, strict=True):
         FW = np.conj(rfft(W, L, axis=0))                                       # (f, m, p)
-        for F, nv in zip(Fv, lens, strict=True):
-            c = irfft(np.einsum("fap,fa->fp", FW, F), L, axis=0)               # c(μ), μ mod L
+        # c(μ) against every record at once (one inverse transform; the same columns as one
+        # at a time, bit for bit), μ mod L
+        C_all = irfft(np.einsum("fap,rfa->rfp", FW, Fv), L, axis=1)
+        for c_r, nv in zip(C_all, lens, strict=True):
             keep = np.r_[0:nv, L - (nr - 1):L] if nr > 1 else np.arange(nv)
-            c = c[keep]
+            c = c_r[keep]
             out += c.T @ c
     out /= N
     return 0.5 * (out + out.T)
