@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from samara_cli.sysid import forked
+from samara_cli.sysid import forked, oe_bounds
 from samara_cli.sysid import output_error as oe
 from samara_cli.sysid.options import OEOptions
 
@@ -81,7 +81,7 @@ def test_without_fork_the_pieces_run_in_order():
 
 
 @needs_fork
-def test_forked_race_gives_the_sequential_estimate_bit_for_bit(monkeypatch, tmp_path):
+def test_forked_race_and_bounds_give_the_sequential_estimate_bit_for_bit(monkeypatch, tmp_path):
     st, truth, u, z, dur = process_noise_flight(2)
     opts = OEOptions(segment_samples=30, average=True, hold="zoh")
     start = truth * (1 + 0.15 * np.random.default_rng(2).standard_normal(len(truth)))
@@ -97,6 +97,7 @@ def test_forked_race_gives_the_sequential_estimate_bit_for_bit(monkeypatch, tmp_
 
     monkeypatch.setattr(oe.LMFit, "run", run)
     monkeypatch.setattr(oe, "RACE_FORK_SAMPLES", 0)                  # (this flight is short)
+    monkeypatch.setattr(oe_bounds, "FORK_SAMPLES", 0)                 # (the all-lag sum in a child too)
     a = oe.output_error(st, dt, [u], [z], start, opts, durations=[dur], starts=alt)
     assert len(set(log.read_text().split())) == 2       # one start's race ran in a child ...
     monkeypatch.setenv("SAMARA_THREADS", "1")
@@ -104,3 +105,4 @@ def test_forked_race_gives_the_sequential_estimate_bit_for_bit(monkeypatch, tmp_
     assert a.stages[0].start == b.stages[0].start and a.iterations == b.iterations
     np.testing.assert_array_equal(a.theta, b.theta)                  # ... and changed nothing
     np.testing.assert_array_equal(a.cov_colored, b.cov_colored)
+    np.testing.assert_array_equal(a.cov_colored_all_lags, b.cov_colored_all_lags)

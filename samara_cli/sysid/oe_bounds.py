@@ -79,6 +79,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from samara_cli.sysid.forked import both
 from samara_cli.sysid.oe_autoregression import (
     DECAY_TOL,
     MAX_RADIUS,
@@ -106,6 +107,8 @@ BoolArray = npt.NDArray[np.bool_]
 #: the normal equations (Mgg, Mgl, Mll) of :func:`samara_cli.sysid.oe_problem.normal_blocks`
 Blocks = tuple[FloatArray, FloatArray, FloatArray]
 
+#: records of at least this many samples compute the all-lag sum in a forked child
+FORK_SAMPLES = 4000
 #: highest order of the residual autoregression
 MAX_ORDER = 20
 #: noise draws for the projection bias of the autocovariances
@@ -316,8 +319,10 @@ def colored_covariance(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R:
     Rinv = np.linalg.inv(R)
     Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                     # R⁻¹S̃, (S, L, q, ·)
     W_list = P.per_record(Wt)
-    model = residual_model(P, sens, V, R, blocks)
-    T_all = all_lag_sandwich(W_list, P.per_record(V), P.N)
+    # (SIDPAC's all-lag sum, independent of the residual model, in a forked child on long
+    # records while the model's passes run here: :mod:`samara_cli.sysid.forked`)
+    model, T_all = both(lambda: residual_model(P, sens, V, R, blocks),
+                        lambda: all_lag_sandwich(W_list, P.per_record(V), P.N), fork=P.N >= FORK_SAMPLES)
     if model.rejected:
         T = T_all
     else:
