@@ -24,6 +24,7 @@ import os
 import pickle
 import signal
 import sys
+import warnings
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -55,7 +56,13 @@ def both(here: Callable[[], T], there: Callable[[], U], fork: bool = True) -> tu
         return here(), there()
     r, w = os.pipe()
     try:
-        pid = os.fork()
+        with warnings.catch_warnings():
+            # Python >= 3.12 warns when a process with threads forks (the run's writer thread,
+            # Arrow's pools): a lock another thread holds stays locked in the child. The child
+            # here only runs numpy on its own arrays (glibc's malloc and OpenBLAS reset their
+            # locks at fork) and leaves by os._exit, never through those threads' libraries.
+            warnings.filterwarnings("ignore", message=r".*multi-threaded, use of fork\(\)", category=DeprecationWarning)
+            pid = os.fork()
     except OSError:                        # (no memory or process slot for a child)
         os.close(r)
         os.close(w)
