@@ -5,7 +5,9 @@ slowly, a spinning, flapping wing; Gaussian noise on position, azimuth and flap 
 level 0.2 mm markers give), so the benchmark does not depend on the other stages.
 Reports samples/s and revolutions/s for both stages, library calls and the commands
 (file to file, Parquet); flap also with a held θ0 that steps every 7.3 s (``flap_stepped_input_s``:
-the spline's input terms, their gains pooled over the log's pieces). ``python benchmarks/bench_flap_trim.py [--minutes M]``.
+the spline's input terms, their gains pooled over the log's pieces), and that stage with the
+spline pieces on one and on two threads (``flap_spline_threads``: best wall and CPU of each,
+the same bits). ``python benchmarks/bench_flap_trim.py [--minutes M]``.
 """
 
 from __future__ import annotations
@@ -67,6 +69,30 @@ def _best(fn, repeat: int) -> tuple[float, object]:
     return best, out
 
 
+def _spline_threads(kin: dict, repeat: int) -> dict:
+    """The flap stage (stepped input) with its spline pieces on 1 and 2 threads
+    (:data:`samara_cli.flap_spline.SPLINE_WORKERS`), interleaved: best wall and CPU (all
+    threads) of each, and whether the revolutions are the same bits."""
+    import samara_cli.flap_spline as FS
+    from samara_cli.flap import compute_revolutions
+
+    default = FS.SPLINE_WORKERS
+    best: dict[int, list[float]] = {1: [math.inf, math.inf], 2: [math.inf, math.inf]}
+    outs = {}
+    try:
+        for _ in range(max(repeat, 2)):
+            for k in (1, 2):
+                FS.SPLINE_WORKERS = k
+                t0, c0 = time.perf_counter(), time.process_time()
+                outs[k] = compute_revolutions(kin)[0]
+                best[k] = [min(best[k][0], time.perf_counter() - t0), min(best[k][1], time.process_time() - c0)]
+    finally:
+        FS.SPLINE_WORKERS = default
+    same = all(np.asarray(outs[1][c]).tobytes() == np.asarray(outs[2][c]).tobytes() for c in outs[1])
+    return {"one_s": round(best[1][0], 3), "one_cpu_s": round(best[1][1], 3), "two_s": round(best[2][0], 3),
+            "two_cpu_s": round(best[2][1], 3), "same_bits": bool(same), "default_workers": default}
+
+
 def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 2) -> dict:
     """Measure both stages; results["flap_trim"] = {...}."""
     from samara_cli.flap import compute_revolutions
@@ -83,6 +109,7 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 2) -> dict:
     # over the log's pieces (samara_cli.flap_spline; a constant input has none)
     stepped = dict(kin, theta0=0.14 + 0.02 * (np.floor(kin["t"] / 7.3) % 2))
     flap_input_s, _ = _best(lambda: compute_revolutions(stepped), repeat)
+    threads = _spline_threads(stepped, repeat)
     trim_s, (trim, tsum) = _best(lambda: compute_trim(revs), repeat)
     out = {
         "log_minutes": minutes, "samples": n, "revolutions": nrev, "build_s": round(build_s, 2),
@@ -91,6 +118,8 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 2) -> dict:
         "trim_s": round(trim_s, 4), "trim_revolutions_per_s": round(nrev / trim_s),
         "trim_samples_per_s": round(n / trim_s),
         "flap_dropped": fsum["dropped"], "trim_segments": tsum["n_segments"],
+        "flap_spline_threads": threads,
+        "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
     }
     # the commands, file to file (read Parquet, compute, write Parquet with provenance)
     try:

@@ -5,7 +5,9 @@ Measures, on the same file:
 - ``bare``: :func:`pyarrow.csv.read_csv` of the data rows (header lines skipped, types
   inferred, multi-threaded) — the floor of what any CSV reader can do here;
 - ``read``: :func:`samara_cli.formats.detect.read_marker_log` (header parse, typed read,
-  frame/time checks, mm -> m);
+  frame/time checks, mm -> m), the data block in parts on one thread per CPU;
+- ``read_one_part``: the same with the data block in one pyarrow parse (its threads follow
+  ``OMP_NUM_THREADS``, which every ``samara`` process sets to 1);
 - ``ingest``: read + :func:`samara_cli.ingest.ingest` (z-up, breaks, stats) — the ratio
   ``ingest / bare`` is the overhead we add (the issue aims for < 1.5x);
 - ``write``: the markers table written to Parquet (what ``samara ingest`` does last).
@@ -136,6 +138,12 @@ def _best(fn, repeat: int) -> tuple[float, float]:
     return best, best_cpu
 
 
+def _pyarrow_cpus() -> int:
+    import pyarrow as pa
+
+    return int(pa.cpu_count())
+
+
 def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
     """Measure and store under ``results["ingest"]``; returns that dict."""
     import pyarrow.csv as pacsv
@@ -156,16 +164,26 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
     def read():
         return read_marker_log(str(path))
 
+    def read_one_part():               # the data block in one parse (pyarrow's own threads)
+        from samara_cli.formats import common
+
+        split, common.SPLIT_BYTES = common.SPLIT_BYTES, 1 << 62
+        try:
+            return read_marker_log(str(path))
+        finally:
+            common.SPLIT_BYTES = split
+
     def full():
         return ingest(read_marker_log(str(path)))
 
     # interleaved, so that the three see the same load on a shared machine
-    runs = {"bare": [], "read": [], "ingest": []}
+    runs = {"bare": [], "read": [], "read_one_part": [], "ingest": []}
     for _ in range(repeat):
-        for name, fn in (("bare", bare), ("read", read), ("ingest", full)):
+        for name, fn in (("bare", bare), ("read", read), ("read_one_part", read_one_part), ("ingest", full)):
             runs[name].append(_best(fn, 1))
     bare_s, bare_cpu = (min(v) for v in zip(*runs["bare"], strict=True))
     read_s, read_cpu = (min(v) for v in zip(*runs["read"], strict=True))
+    one_s, one_cpu = (min(v) for v in zip(*runs["read_one_part"], strict=True))
     ingest_s, ingest_cpu = (min(v) for v in zip(*runs["ingest"], strict=True))
     ratios = sorted(i[0] / b[0] for i, b in zip(runs["ingest"], runs["bare"], strict=True))
     table = full()
@@ -179,6 +197,10 @@ def run(results: dict, tmpdir, minutes: float = 60.0, repeat: int = 3) -> dict:
         "minutes": minutes, "rows": rows, "size_mb": round(mb, 1), "generate_s": round(gen_s, 2),
         "bare_pyarrow_s": round(bare_s, 3), "read_s": round(read_s, 3), "ingest_s": round(ingest_s, 3),
         "write_parquet_s": round(write_s, 3),
+        # the data block in parts on one thread per CPU (formats.common.read_csv_block) against one
+        # pyarrow parse, whose threads follow OMP_NUM_THREADS (1 in every samara process)
+        "read_one_part_s": round(one_s, 3), "read_one_part_cpu_s": round(one_cpu, 3),
+        "ratio_read_to_read_one_part": round(read_s / one_s, 3), "pyarrow_cpu_count": _pyarrow_cpus(),
         "bare_mb_per_s": round(mb / bare_s, 1), "ingest_mb_per_s": round(mb / ingest_s, 1),
         "bare_rows_per_s": round(rows / bare_s), "ingest_rows_per_s": round(rows / ingest_s),
         "ratio_ingest_to_bare": round(ingest_s / bare_s, 3), "ratio_read_to_bare": round(read_s / bare_s, 3),

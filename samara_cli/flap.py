@@ -200,8 +200,24 @@ def reference_heading(t, group, cand, usable, tmid, vbar_xy, psi_chord) -> np.nd
 
 
 def span_vector(qw, qx, qy, qz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Components of e_s = R[:, 0] of the body->inertial quaternion (x, y, z arrays)."""
-    return 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)
+    """Components of e_s = R[:, 0] of the body->inertial quaternion (x, y, z arrays):
+    ``1 − 2 (qy² + qz²), 2 (qx qy + qw qz), 2 (qx qz − qw qy)``, formed in place (the same
+    operations in the same order, two temporaries)."""
+    qw, qx, qy, qz = (np.asarray(q, dtype=np.float64) for q in (qw, qx, qy, qz))
+    tmp = np.multiply(qz, qz)
+    ex = np.multiply(qy, qy)
+    ex += tmp
+    ex *= 2.0
+    np.subtract(1.0, ex, out=ex)
+    ey = np.multiply(qx, qy)
+    np.multiply(qw, qz, out=tmp)
+    ey += tmp
+    ey *= 2.0
+    ez = np.multiply(qx, qz)
+    np.multiply(qw, qy, out=tmp)
+    ez -= tmp
+    ez *= 2.0
+    return ex, ey, ez
 
 
 def tip_path_plane(cols: Mapping[str, Any], psi_cg_t: np.ndarray, use_fit: np.ndarray, starts: np.ndarray,
@@ -213,13 +229,22 @@ def tip_path_plane(cols: Mapping[str, Any], psi_cg_t: np.ndarray, use_fit: np.nd
     ch, sh = np.cos(psi_cg_t), np.sin(psi_cg_t)
     use_q = use_fit & np.isfinite(ex) & np.isfinite(ey) & np.isfinite(ez) & np.isfinite(ch)
     whole = bool(use_q.all())               # nothing to zero: skip the selections
-    xp = ex * ch + ey * sh if whole else np.where(use_q, ex * ch + ey * sh, 0.0)
-    yp = ey * ch - ex * sh if whole else np.where(use_q, ey * ch - ex * sh, 0.0)
-    del ex, ch, sh
-    ez = ez if whole else np.where(use_q, ez, 0.0)
-    del ey
-    terms = (lambda: use_q.astype(float), lambda: xp, lambda: yp, lambda: xp * xp, lambda: xp * yp, lambda: yp * yp,
-             lambda: ez, lambda: ez * xp, lambda: ez * yp)
+    xp = np.multiply(ex, ch)                # ex ch + ey sh, ey ch - ex sh (0 where not used)
+    tmp = np.multiply(ey, sh)
+    xp += tmp
+    yp = np.multiply(ey, ch)
+    np.multiply(ex, sh, out=tmp)
+    yp -= tmp
+    del ex, ey, ch, sh
+    if not whole:
+        for a in (xp, yp, ez):
+            np.copyto(a, 0.0, where=~use_q)
+
+    def term(a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+        return a if b is None else np.multiply(a, b, out=tmp)      # one sample-length buffer
+
+    terms = (lambda: use_q.astype(float), lambda: xp, lambda: yp, lambda: term(xp, xp), lambda: term(xp, yp),
+             lambda: term(yp, yp), lambda: ez, lambda: term(ez, xp), lambda: term(ez, yp))
     ps = np.stack([np.add.reduceat(f(), starts)[cand] for f in terms], -1)   # = harmonics.group_sums
     pl = np.full((len(cand), 3), np.nan)
     m, rhs = normal3(ps[fit])

@@ -107,6 +107,8 @@ from samara_cli.bspline import (
     quadratic_basis,
     rows_band,
 )
+from samara_cli.input_integrals import input_integrals, integral_at
+from samara_cli.parallel import thread_map
 
 #: missing revolutions a spline piece bridges (more: a new piece)
 MAX_GAP_PERIODS = 3.0
@@ -118,7 +120,6 @@ PENALTY = 1e-4
 #: repeated integrals of the input fitted with one gain per coefficient each (module docstring):
 #: Θ1 carries the rate kinks (β0, β1s), Θ2 the curvature kinks (above all β1c's: its rate has no θ0 term)
 INPUT_ORDERS = 2
-_FACT = (1.0, 1.0, 2.0, 6.0, 24.0)
 #: revolutions at each end of a piece whose coefficients share one quadratic (not-a-knot end
 #: conditions: the end revolutions' curvature is their inner neighbours', not their own data's;
 #: :func:`boundary_rows`). 1: a knot at every crossing up to the ends (the layout before issue 14)
@@ -129,44 +130,14 @@ CONSTRAINT = 1.0
 #: one set of input gains for all pieces of a flight (pooled Schur complements, :func:`_pooled_gains`)
 #: instead of one per piece (a piece that holds little of the manoeuvre cannot estimate them)
 SHARE_GAINS = True
+#: threads for the pieces when ``workers`` is not given (the same numbers on any number). One:
+#: on the one-hour log (2 cores, loaded) two take the stage from 1.27-1.57 to 1.16-1.47 s wall at
+#: 1.45-1.65 instead of 1.27-1.57 CPU-s, and in ``samara run`` the second core is the artifact
+#: writer's from the pose stage on; two pay where a core is idle
+SPLINE_WORKERS = 1
 #: revolutions a piece of a long run answers for, and the overlap fitted on each side (:func:`_pieces`)
 PIECE_REVOLUTIONS = 1024
 PIECE_OVERLAP = 48
-
-
-def input_integrals(t: np.ndarray, u: np.ndarray, orders: int = INPUT_ORDERS + 1) -> np.ndarray:
-    """Repeated integrals of a held input from t[0], exact for the hold.
-
-    The input holds each sample's value until the next one (zero-order hold); non-finite values
-    hold the previous finite one. It is taken about its median (any constant gives the same fit).
-
-    Returns
-    -------
-    ndarray, shape (orders + 1, n)
-        Row 0 the held input minus its median; row m its m-th integral Θm (input unit × s^m):
-        Θm(t_k + h) = Σ_{i=0..m} Θ_{m−i}(t_k) h^i / i!.
-    """
-    u = np.asarray(u, float)
-    fin = np.isfinite(u)
-    idx = np.where(fin, np.arange(len(u)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    first = int(np.argmax(fin))
-    held = np.where(np.arange(len(u)) < first, u[first], u[idx])
-    out = np.zeros((orders + 1, len(u)))
-    out[0] = held - float(np.median(held))
-    h = np.diff(t)
-    hp = {i: h**i for i in range(1, orders + 1)}        # each power once (the same values)
-    for m in range(1, orders + 1):
-        out[m, 1:] = np.cumsum(sum(out[m - i, :-1] * hp[i] / _FACT[i] for i in range(1, m + 1)))
-    return out
-
-
-def integral_at(t: np.ndarray, ints: np.ndarray, m: int, tq: np.ndarray) -> np.ndarray:
-    """Θm (row m of :func:`input_integrals`) at times ``tq`` inside the samples, exactly."""
-    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 1)
-    tau = tq - t[k]
-    out: np.ndarray = np.asarray(sum(ints[m - i, k] * tau**i / _FACT[i] for i in range(m + 1)), dtype=float)
-    return out
 
 
 def _normal_band(first: np.ndarray, v: np.ndarray, y: np.ndarray, z: np.ndarray, nb: int, u: int):
@@ -431,7 +402,8 @@ def _finish(pc: _Piece, gains: np.ndarray | None, beta, psi, j, ts, te, coef: np
 
 
 def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end, u=None,
-                           use: np.ndarray | None = None, max_rms: float | None = None):
+                           use: np.ndarray | None = None, max_rms: float | None = None,
+                           workers: int | None = None):
     """Revolution means of β0, β1s, β1c from one spline fit of Eq. 11 over the flight.
 
     Parameters
@@ -455,6 +427,9 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
         Revolutions whose residual rms (n − 3 degrees of freedom) exceeds this, rad, are left
         out and the fit repeated once without them (they get no result): a revolution the
         model does not fit must not bend its neighbours' coefficients.
+    workers : int, optional
+        Threads the spline pieces are fitted on (None: :data:`SPLINE_WORKERS`); the results do
+        not depend on it.
 
     Returns
     -------
@@ -491,21 +466,32 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
                      and np.ptp(np.asarray(u)[np.isfinite(u)]) > 0)
     pieces = list(_pieces(runs))
     pooled = has_input and SHARE_GAINS and len(pieces) > 1
-    done = []
-    for run, keep in pieces:
-        pc = _assemble(t, beta, psi, j, w, ts, te, u if has_input else None, run, keep)
+
+    def assemble(piece: tuple[np.ndarray, np.ndarray]) -> _Piece | bool:
+        """The piece waiting for the pooled gains, or whether it was fitted (and finished)."""
+        pc = _assemble(t, beta, psi, j, w, ts, te, u if has_input else None, *piece)
         if pc is None:
-            ok[run[keep]] = False
-        elif pooled:             # finished once every piece's share of the input gains is known
-            pc.sincos = (pc.design[2], pc.design[3]) if pc.design is not None else None
-            pc.design = None
-            done.append(pc)
-        else:
+            return False
+        if not pooled:                  # finished now: nothing of it is kept
             _finish(pc, None, beta, psi, j, ts, te, coef, resid)
+            return True
+        # finished once every piece's share of the input gains is known
+        pc.sincos = (pc.design[2], pc.design[3]) if pc.design is not None else None
+        pc.design = None
+        return pc
+
+    # the pieces are independent (each writes its own revolutions' rows and samples): on
+    # `workers` threads, the same numbers as one after the other
+    workers = SPLINE_WORKERS if workers is None else workers
+    done = []
+    for (run, keep), pc in zip(pieces, thread_map(assemble, pieces, workers), strict=True):
+        if pc is False:
+            ok[run[keep]] = False
+        elif isinstance(pc, _Piece):
+            done.append(pc)
     if done:
-        gains = _pooled_gains(done)
-        for pc in done:
-            _finish(pc, gains, beta, psi, j, ts, te, coef, resid)
+        gains = _pooled_gains(done)                     # summed over the pieces in order
+        thread_map(lambda pc: _finish(pc, gains, beta, psi, j, ts, te, coef, resid), done, workers)
     ok &= np.isfinite(coef).all(axis=1)
     coef[~ok] = np.nan
     if max_rms is not None and ok.any():
@@ -515,5 +501,5 @@ def fit_revolutions_spline(t, beta, psi, group, starts, sel, fit, t_start, t_end
         bad = ok & (np.sqrt(ssr / np.maximum(cnt - 3, 1)) > max_rms)
         if bad.any():
             return fit_revolutions_spline(t, beta, psi, group, starts, sel, np.asarray(fit, bool) & ~bad, t_start,
-                                          t_end, u, use)
+                                          t_end, u, use, workers=workers)
     return coef, ok, resid

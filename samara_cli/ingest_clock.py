@@ -66,14 +66,16 @@ def log_clock(log: MarkerLog, params: IngestParameters, path: str | None = None)
     t_raw = np.asarray(log.t_s, dtype=np.float64)
     frame = np.asarray(log.frame, dtype=np.int64)
     n = t_raw.shape[0]
-    data = log.xyz_m.reshape(n, -1)
-    dup = duplicate_rows(data)
     counter = has_frame_counter(log)
-    if counter:
-        # a tracker export that repeats a frame is corrupt (an error below); a host recording
-        # (ROS 2) that repeats one re-read the latest packet
-        host = str(log.meta.get("format", "")).startswith("ros2") or log.meta.get("time_source") == "host clock"
-        dup &= np.concatenate([[False], np.diff(frame) == 0]) if host else False
+    # a tracker export that repeats a frame is corrupt (an error below); a host recording
+    # (ROS 2) that repeats one re-read the latest packet
+    host = str(log.meta.get("format", "")).startswith("ros2") or log.meta.get("time_source") == "host clock"
+    if counter and not host:
+        dup = np.zeros(n, dtype=bool)      # no duplicate dropped: not compared (a copy of the data)
+    else:
+        dup = duplicate_rows(log.xyz_m.reshape(n, -1))
+        if counter:
+            dup &= np.concatenate([[False], np.diff(frame) == 0])
     keep = ~dup
     back = np.diff(t_raw[keep]) < 0
     if back.any():

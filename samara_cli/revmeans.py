@@ -94,7 +94,9 @@ class antiderivative:  # noqa: N801 -- a callable object, used like a function
         self.grid = grid
         i = grid.i
         self.t, self.f = grid.t, (f if grid.full else f[i])
-        inc = 0.5 * (self.f[:-1] + self.f[1:]) * grid.dt
+        inc = np.add(self.f[:-1], self.f[1:])
+        inc *= 0.5                          # 0.5 (f_k + f_k+1) dt_k, in place: the same values
+        inc *= grid.dt
         self.bridged = np.zeros(len(inc), bool)
         if jump is not None and len(i) > 1 and grid.any_hole:
             hole = grid.hole
@@ -102,7 +104,9 @@ class antiderivative:  # noqa: N801 -- a callable object, used like a function
             self.bridged = hole & np.isfinite(alt)
             inc = np.where(self.bridged, alt, inc)
         self.inc = inc
-        self.cum = np.concatenate([[0.0], np.cumsum(inc)])
+        self.cum = np.empty(len(inc) + 1)
+        self.cum[0] = 0.0
+        np.cumsum(inc, out=self.cum[1:])
 
     def __call__(self, tau: np.ndarray) -> np.ndarray:
         tau = np.asarray(tau, float)

@@ -2,7 +2,8 @@
 typed CSV data blocks.
 
 Text data blocks are parsed by :func:`read_csv_block` with :mod:`pyarrow.csv`
-(multi-threaded, typed float64, only the columns wanted); the column layout comes from
+(typed float64, only the columns wanted; a large block in parts of whole lines, one per CPU,
+on as many threads); the column layout comes from
 the header lines, parsed in Python by each reader (a handful of lines, never the data).
 When pyarrow rejects a block, the block is parsed again single-threaded, which makes
 pyarrow name the row, and the error becomes a :class:`~samara_cli.errors.FormatError`
@@ -17,7 +18,7 @@ from __future__ import annotations
 import csv
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -176,6 +177,12 @@ def count_fields(line: str, delimiter: str) -> int:
     return len(split_cells(line, delimiter)) if '"' in line else line.count(delimiter) + 1
 
 
+#: data blocks of at least twice this many bytes are parsed in parts of at least this size on
+#: several threads (:func:`_parse_parts`): one part per CPU (:func:`usable_cpus`), or ``PARTS``
+#: parts when set
+SPLIT_BYTES = 8 << 20
+PARTS: int | None = None
+
 _ROW = re.compile(r"Row #(\d+)")
 _COL = re.compile(r"In CSV column #(\d+)")
 _COUNT = re.compile(r"Expected (\d+) columns, got (\d+)")
@@ -215,17 +222,25 @@ def read_csv_block(tf: TextFile, start: int, end: int, first_line: int, n_fields
     include = [names[i] for i in wanted]
     types = {n: pa.float64() for n in include}
 
-    def parse(threads: bool) -> Any:
+    def parse_part(a: int, b: int, threads: bool = False) -> Any:
         return pacsv.read_csv(
-            pa.BufferReader(tf.buffer.slice(start, end - start)),
+            pa.BufferReader(tf.buffer.slice(a, b - a)),
             read_options=pacsv.ReadOptions(column_names=names, use_threads=threads, block_size=1 << 22),
             parse_options=pacsv.ParseOptions(delimiter=delimiter, ignore_empty_lines=False),
             convert_options=pacsv.ConvertOptions(column_types=types, include_columns=include,
                                                  decimal_point=decimal_point, quoted_strings_can_be_null=True),
         )
 
+    def parse(threads: bool) -> Any:
+        return parse_part(start, end, threads)
+
     try:
-        table = parse(True)
+        table = _parse_parts(tf, start, end, parse_part) if end - start >= 2 * SPLIT_BYTES else None
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        table = None                      # the whole block again: it fails, or reads, as before
+    try:
+        if table is None:
+            table = parse(True)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
         try:
             parse(False)
@@ -233,6 +248,60 @@ def read_csv_block(tf: TextFile, start: int, end: int, first_line: int, n_fields
             raise _csv_error(e, tf, first_line, start, end, columns) from None
         raise FormatError("the CSV data cannot be parsed", tf.path) from None  # pragma: no cover
     return ArrowColumns(table, dict(zip(wanted, include, strict=True)))
+
+
+def split_points(view: memoryview, start: int, end: int, parts: int) -> list[int]:
+    """Byte offsets that cut ``[start, end)`` into up to ``parts`` runs of whole lines: each
+    inner cut is just after the first ``\n`` at or past an equal share (a cut that would leave
+    a part empty is dropped). Returns ``[start, ..., end]``."""
+    cuts = [start]
+    for i in range(1, parts):
+        at = start + (end - start) * i // parts
+        if at <= cuts[-1]:
+            continue
+        nl = bytes(view[at:min(end, at + (1 << 20))]).find(b"\n")   # a row is far shorter than 1 MiB
+        if nl < 0 or at + nl + 1 >= end:
+            break
+        cuts.append(at + nl + 1)
+    cuts.append(end)
+    return cuts
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on. Not ``pyarrow.cpu_count()``: that follows
+    ``OMP_NUM_THREADS``, which ``samara`` sets to 1 for BLAS (:func:`samara_cli.cli.main`), and
+    would leave the parse on one core."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):      # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _parse_parts(tf: TextFile, start: int, end: int, parse_part: Callable[..., Any]) -> Any:
+    """The data block parsed in parts of whole lines (:func:`split_points`), one per usable CPU,
+    each single-threaded on its own thread (pyarrow releases the GIL), and the parts' tables
+    concatenated (their chunks in file order): the same columns, cell for cell, as one parse
+    of the block. Raises pyarrow's error of any part (the caller then parses the whole block
+    again: the error names the file's line).
+
+    One pyarrow parse runs on Arrow's CPU pool, whose size follows ``OMP_NUM_THREADS`` -- 1 in
+    every ``samara`` process (:func:`usable_cpus`) -- and its threads share a serial block
+    splitter (~1.4x the CPU of one thread where it has two). Measured on 2 cores (load 1.9-2.7),
+    ``read_marker_log`` with ``OMP_NUM_THREADS=1``: a 20-minute 500 Hz Motive CSV (73 MB,
+    ``benchmarks/bench_ingest.py``) 0.22 s against 0.33 s in one parse; the one-hour CSV
+    (230 MB) 0.43 s best, 0.86 s median of 8, against 0.76 and 1.08 s, at the same CPU time.
+    """
+    import pyarrow as pa
+
+    cuts = split_points(tf.view, start, end, min(PARTS or usable_cpus(), max(1, (end - start) // SPLIT_BYTES)))
+    if len(cuts) == 2:                    # one CPU, or no line break to cut at
+        return parse_part(start, end, True)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=len(cuts) - 2, thread_name_prefix="samara-csv") as ex:
+        rest = [ex.submit(parse_part, a, b) for a, b in zip(cuts[1:-1], cuts[2:], strict=True)]
+        tables = [parse_part(cuts[0], cuts[1])] + [f.result() for f in rest]
+    return pa.concat_tables(tables)
 
 
 def float_values(chunk: Any, copy: bool = True) -> np.ndarray:
