@@ -106,3 +106,36 @@ def test_forked_race_and_bounds_give_the_sequential_estimate_bit_for_bit(monkeyp
     np.testing.assert_array_equal(a.theta, b.theta)                  # ... and changed nothing
     np.testing.assert_array_equal(a.cov_colored, b.cov_colored)
     np.testing.assert_array_equal(a.cov_colored_all_lags, b.cov_colored_all_lags)
+
+
+@needs_fork
+def test_forked_identification_writes_the_sequential_model_json(monkeypatch, tmp_path):
+    """The whole stage: race, bounds and the equation-error analysis in children (forced on a
+    short flight) against all in this process, model.json byte for byte."""
+    import importlib
+
+    from samara_cli.steps import write_model
+    from samara_cli.sysid import SysidParameters, identify
+
+    from support.sysid_cases import trim_tables
+
+    ident = importlib.import_module("samara_cli.sysid.identify")
+    tables = trim_tables(n_records=2, n=300, seed=4)
+    for mod, name in ((ident, "FORK_SAMPLES"), (oe, "RACE_FORK_SAMPLES"), (oe_bounds, "FORK_SAMPLES")):
+        monkeypatch.setattr(mod, name, 0)
+    log = tmp_path / "pids"
+    plain = ident.equation_error_analysis
+
+    def analysis(*a, **k):
+        with open(log, "a") as f:
+            f.write(f"{os.getpid()}\n")
+        return plain(*a, **k)
+
+    monkeypatch.setattr(ident, "equation_error_analysis", analysis)
+    a = identify(tables, params=SysidParameters())
+    assert log.read_text().split() != [str(os.getpid())]            # the analysis ran in a child
+    monkeypatch.setenv("SAMARA_THREADS", "1")
+    b = identify(tables, params=SysidParameters())
+    write_model(a, tmp_path / "a.json")
+    write_model(b, tmp_path / "b.json")
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()

@@ -28,6 +28,10 @@ import warnings
 from collections.abc import Callable
 from typing import TypeVar
 
+#: records (all of them together) of at least this many samples fork their independent pieces;
+#: below, the fork (about 10–30 ms for a process of a few hundred MB) costs more than it saves
+FORK_SAMPLES = 4000
+
 T = TypeVar("T")
 U = TypeVar("U")
 

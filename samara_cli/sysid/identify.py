@@ -42,6 +42,7 @@ from samara_cli.sysid.assemble import (
 )
 from samara_cli.sysid.ee_step import EquationErrorStep
 from samara_cli.sysid.ee_step import finite_or_none as _opt
+from samara_cli.sysid.forked import FORK_SAMPLES, both
 from samara_cli.sysid.model_types import Model
 from samara_cli.sysid.options import MAX_HORIZON_S, OEOptions, SysidParameters
 from samara_cli.sysid.prepare import Record
@@ -414,10 +415,16 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
     fd: FrequencyDomain | None = None
     if est_model.is_state_space:
         sim = simulation_setup(records, est_model, params, dt, ee)
-        ee_result = equation_error_analysis(records, est_model, params, dt, ee, sim)
+        if params.method != "frequency":
+            # (on long records the equation-error model's fits and analysis, which output error
+            # does not use, in a forked child while output error runs: :mod:`.forked`)
+            oe, ee_result = both(lambda: output_error_step(records, est_model, params, dt, ee, sim, warnings),
+                                 lambda: equation_error_analysis(records, est_model, params, dt, ee, sim),
+                                 fork=sum(r.n for r in records) >= FORK_SAMPLES)
+        else:
+            ee_result = equation_error_analysis(records, est_model, params, dt, ee, sim)
+            oe = Skipped("method 'frequency': the frequency-domain estimates (frequency_domain) instead")
         ee_result = replace(ee_result, calibrated=False, calibration=EE_UNCALIBRATED)
-        oe = (output_error_step(records, est_model, params, dt, ee, sim, warnings) if params.method != "frequency"
-              else Skipped("method 'frequency': the frequency-domain estimates (frequency_domain) instead"))
         if params.method in ("frequency", "both"):
             fd = frequency_domain_step(records, est_model, params, sim, warnings)
         simulation = Simulation(input_hold=sim.meas.hold, equation_error_segment_samples=sim.segment_ee,

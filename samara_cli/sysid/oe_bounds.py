@@ -79,7 +79,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from samara_cli.sysid.forked import both
+from samara_cli.sysid.forked import FORK_SAMPLES, both
 from samara_cli.sysid.oe_autoregression import (
     DECAY_TOL,
     MAX_RADIUS,
@@ -107,8 +107,6 @@ BoolArray = npt.NDArray[np.bool_]
 #: the normal equations (Mgg, Mgl, Mll) of :func:`samara_cli.sysid.oe_problem.normal_blocks`
 Blocks = tuple[FloatArray, FloatArray, FloatArray]
 
-#: records of at least this many samples compute the all-lag sum in a forked child
-FORK_SAMPLES = 4000
 #: highest order of the residual autoregression
 MAX_ORDER = 20
 #: noise draws for the projection bias of the autocovariances

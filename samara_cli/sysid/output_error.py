@@ -100,7 +100,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid.forked import both
+from samara_cli.sysid.forked import FORK_SAMPLES, both
 from samara_cli.sysid.oe_bounds import final_bounds
 from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
 from samara_cli.sysid.oe_solver import LMFit, LMRun
@@ -120,8 +120,8 @@ BoolArray = npt.NDArray[np.bool_]
 #: and did not converge in 50 iterations)
 RACE_ITERATIONS = 3
 #: records of at least this many samples race two starts at once, the second in a forked child
-#: (:mod:`samara_cli.sysid.forked`; below, the fork costs more than it saves)
-RACE_FORK_SAMPLES = 4000
+#: (:mod:`samara_cli.sysid.forked`)
+RACE_FORK_SAMPLES = FORK_SAMPLES
 #: the final fit is repeated on longer segments (once) when the estimate allows this factor more
 REGROW = 1.25
 
