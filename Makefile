@@ -115,7 +115,7 @@ $(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_
 $(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
 	$(STAGE_OUT) $(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
-$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/flap_spline.py samara_cli/bspline.py samara_cli/harmonics.py samara_cli/revmeans.py samara_cli/revsplit.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/flap_spline.py samara_cli/input_integrals.py samara_cli/bspline.py samara_cli/harmonics.py samara_cli/revmeans.py samara_cli/revsplit.py samara_cli/parallel.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
 	$(STAGE_OUT) $(SAMARA) flap $< $(FLAP_ARGS) -o $@
 
 $(BUILD)/%/trim.parquet: $(BUILD)/%/revolutions.parquet $(P)/trim samara_cli/trim.py samara_cli/trim_steady.py samara_cli/trim_missing.py samara_cli/turn.py samara_cli/consistency.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
