@@ -109,10 +109,10 @@ $(BUILD)/$(basename $(notdir $(1)))/markers.parquet: $(1) $(call inputs_of,$(1))
 endef
 $(foreach f,$(RAW),$(eval $(call ingest_rule,$(f))))
 
-$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/vehicle.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/pose.parquet: $(BUILD)/%/markers.parquet $(VEHICLE) $(P)/pose samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/parallel.py samara_cli/vehicle.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
 	$(STAGE_OUT) $(SAMARA) pose $< --vehicle $(VEHICLE) $(POSE_ARGS) -o $@
 
-$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
+$(BUILD)/%/kinematics.parquet: $(BUILD)/%/pose.parquet $(P)/velocity samara_cli/velocity.py samara_cli/pose.py samara_cli/posepair.py samara_cli/posewindow.py samara_cli/posequality.py samara_cli/posefit.py samara_cli/posefit_horn.py samara_cli/rigidpose.py samara_cli/consistency.py samara_cli/quaternion.py samara_cli/parallel.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)
 	$(STAGE_OUT) $(SAMARA) velocity $< $(VELOCITY_ARGS) -o $@
 
 $(BUILD)/%/revolutions.parquet: $(BUILD)/%/kinematics.parquet $(P)/flap samara_cli/flap.py samara_cli/flap_spline.py samara_cli/input_integrals.py samara_cli/bspline.py samara_cli/harmonics.py samara_cli/revmeans.py samara_cli/revsplit.py samara_cli/parallel.py samara_cli/ingest_inputs.py $(CORE) | $(INSTALLED)

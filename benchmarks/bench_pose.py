@@ -11,9 +11,18 @@ marker noise, 0.5 % dropouts):
   building it), for context;
 - ``pose_stage`` / ``velocity_stage``: the library stages on the in-memory tables;
 - the ``samara pose`` and ``samara velocity`` commands on Parquet files in a child process each:
-  wall time and peak RSS (``wait4``), which must stay < 1 GB.
+  wall time, CPU time (user + system, every thread) and peak RSS (``wait4``), which must stay
+  < 1 GB; ``samara_pose_speedup_vs_align_vectors`` is the whole command (process start, imports,
+  reading, the fit, the summary, writing) against the per-frame loop measured in this run, on
+  all the frames: it must be >= 100 (issue 17); ``samara_pose_speedup_side_by_side``: the same
+  ratio with the loop measured just before each run of the command (sorted; the median is
+  what the machine's drifting speed disturbs least);
+- ``samara_pose_parts``: the command's parts one after the other in a fresh process (import,
+  read, compute, input sha256, write: wall and CPU each) -- the command itself overlaps the
+  sha256 with the read and compute, and the write with the summary.
 
-Timings are the best of ``--repeat`` runs (the machine is shared). Run standalone
+Timings are the best of ``--repeat`` runs (the machine is shared; the commands too, at least
+2), with the 1-minute load average at the best run's start. Run standalone
 (``python benchmarks/bench_pose.py [--minutes M]``) or through ``benchmarks/bench.py``, which calls
 :func:`run`.
 """
@@ -77,7 +86,66 @@ def _best(f, repeat):
     return best
 
 
-from common import run_measured as _child  # noqa: E402
+from common import run_measured_cpu as _child_cpu  # noqa: E402
+
+#: the pose command's parts one after the other, in a fresh process: wall and CPU seconds each
+_PARTS_CHILD = """
+import json, sys, time
+w0, c0 = time.perf_counter(), time.process_time()
+out = {}
+def lap(name):
+    global w0, c0
+    w, c = time.perf_counter(), time.process_time()
+    out[name] = {"wall_s": round(w - w0, 3), "cpu_s": round(c - c0, 3)}
+    w0, c0 = w, c
+import numpy, pyarrow.parquet
+from samara_cli.artifacts import read_table, write_table
+from samara_cli.pose import PoseParams
+from samara_cli.steps import input_record, pose_step, with_provenance
+from samara_cli.vehicle import load_vehicle
+lap("import")
+veh = load_vehicle(sys.argv[2])
+markers = read_table(sys.argv[1])
+lap("read")
+pose = pose_step(markers, veh, PoseParams(), sys.argv[1])
+lap("compute")
+records = [input_record(sys.argv[1]), input_record(sys.argv[2])]
+lap("sha256")
+write_table(with_provenance(pose, records), sys.argv[3])
+lap("write")
+print(json.dumps(out))
+"""
+
+
+def _command(cmd: list[str], repeat: int, beside=None) -> dict:
+    """The best (least wall) of ``repeat`` runs of ``cmd``: wall, CPU, peak RSS, load; with
+    ``beside`` (a function returning seconds), also ``ratios``: ``beside()`` measured right
+    before each run over that run's wall time (the machine's speed drifts between phases: a
+    ratio of two figures measured a minute apart can be off by 2x)."""
+    import os
+
+    best: dict = {}
+    ratios = []
+    for _ in range(max(1, repeat)):
+        ref = beside() if beside is not None else None
+        load = os.getloadavg()[0]
+        wall, rss, cpu = _child_cpu(cmd)
+        if ref is not None:
+            ratios.append(ref / wall)
+        if not best or wall < best["wall_s"]:
+            best = {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "peak_rss_mb": round(rss, 1),
+                    "load_1min": round(load, 2)}
+    if ratios:
+        best["ratios"] = sorted(round(r, 1) for r in ratios)
+    return best
+
+
+def _parts(markers: Path, vehicle: Path, out: Path) -> dict:
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", _PARTS_CHILD, str(markers), str(vehicle), str(out)],
+                       capture_output=True, text=True, check=True, cwd=str(REPO))
+    return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 def run(results: dict, tmpdir, minutes: float = 60.0, slice_frames: int = 2000, repeat: int = 5) -> dict:
@@ -135,11 +203,22 @@ def run(results: dict, tmpdir, minutes: float = 60.0, slice_frames: int = 2000, 
     veh = tmp / "vehicle.toml"
     veh.write_text(vehicle_toml(V))
     samara = [sys.executable, "-m", "samara_cli"]
-    pose_wall, pose_rss = _child(samara + ["pose", str(mk), "--vehicle", str(veh), "-o", str(tmp / "pose.parquet"),
-                                           "--json"])
-    vel_wall, vel_rss = _child(samara + ["velocity", str(tmp / "pose.parquet"), "-o", str(tmp / "kin.parquet"),
-                                         "--json"])
+    runs = max(2, repeat)          # best of as many runs as the loop and the fit
+
+    def loop_all_frames() -> float:  # the per-frame loop, best of 2, scaled to every frame
+        return min(_best(loop, 1), _best(loop, 1)) / n_slice * n
+
+    pose_cmd = _command(samara + ["pose", str(mk), "--vehicle", str(veh), "-o", str(tmp / "pose.parquet"), "--json"],
+                        runs, loop_all_frames)
+    parts = _parts(mk, veh, tmp / "pose_parts.parquet")
+    vel_cmd = _command(samara + ["velocity", str(tmp / "pose.parquet"), "-o", str(tmp / "kin.parquet"), "--json"],
+                       runs)
+    pose_wall, pose_rss = pose_cmd["wall_s"], pose_cmd["peak_rss_mb"]
+    vel_wall, vel_rss = vel_cmd["wall_s"], vel_cmd["peak_rss_mb"]
     fit_per = fit_s / n
+    cmd_ratio = loop_s * n / pose_wall
+    side = pose_cmd["ratios"]
+    side_median = side[len(side) // 2]
     out = {
         "frames": n,
         "log_minutes": minutes,
@@ -157,12 +236,24 @@ def run(results: dict, tmpdir, minutes: float = 60.0, slice_frames: int = 2000, 
         "velocity_stage_s": round(vel_s, 3),
         "velocity_stage_frames_per_s": round(n / vel_s),
         "velocity_savgol_stage_s": round(vel_sg_s, 3),
+        "align_vectors_loop_all_frames_s": round(loop_s * n, 1),
         "samara_pose_wall_s": round(pose_wall, 2),
+        "samara_pose_cpu_s": pose_cmd["cpu_s"],
+        "samara_pose_load_1min": pose_cmd["load_1min"],
+        "samara_pose_frames_per_s": round(n / pose_wall),
+        "samara_pose_speedup_vs_align_vectors": round(cmd_ratio, 1),
+        "samara_pose_speedup_side_by_side": side,
+        "samara_pose_speedup_side_by_side_median": side_median,
         "samara_pose_peak_rss_mb": round(pose_rss, 1),
+        "samara_pose_parts": parts,
+        "samara_pose_runs": runs,
         "samara_velocity_wall_s": round(vel_wall, 2),
+        "samara_velocity_cpu_s": vel_cmd["cpu_s"],
         "samara_velocity_peak_rss_mb": round(vel_rss, 1),
-        "requirement": "fit >= 250x align_vectors per frame; peak memory < 1 GB for the one-hour log",
-        "ok": bool(loop_s / fit_per >= 250 and max(pose_rss, vel_rss) < 1024),
+        "requirement": ("fit >= 250x align_vectors per frame; the whole samara pose command >= 100x the loop on "
+                        "all frames; peak memory < 1 GB for the one-hour log"),
+        "ok": bool(loop_s / fit_per >= 250 and cmd_ratio >= 100 and side_median >= 100
+                   and max(pose_rss, vel_rss) < 1024),
     }
     results["pose"] = out
     return out

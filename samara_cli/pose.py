@@ -3,7 +3,8 @@
 Per frame (DESIGN.md §3.2, issue 5):
 
 1. the weighted least-squares rigid fit of the vehicle's marker model
-   (:func:`samara_cli.posefit.fit_rigid_columns`, all frames at once); a frame needs 3 valid,
+   (:func:`samara_cli.posefit.fit_rigid_columns`, all frames at once, on two threads: the same
+   bits as on one); a frame needs 3 valid,
    non-collinear markers;
 2. label swaps: frames whose RMS residual, or whose worst inter-marker distance error against the
    model, exceeds ``swap_check_mm`` are refitted with every permutation of the marker labels
@@ -36,6 +37,7 @@ the fitted frames is ``σ̂² = Σ_k m_k rms_k² / Σ_k (3 m_k - 6)``. The small
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,6 +46,7 @@ import numpy as np
 from samara_cli import posefit
 from samara_cli.errors import InputError, StageError
 from samara_cli.ingest_inputs import copy_inputs
+from samara_cli.parallel import default_workers
 from samara_cli.posepair import solve_two_marker_frames
 from samara_cli.posequality import (
     distance_errors,
@@ -59,7 +62,7 @@ from samara_cli.table import Table, stage_table
 from samara_cli.vehicle import Vehicle
 
 __all__ = ["MIN_VALID_FRACTION", "PoseParams", "distance_errors", "marker_noise_estimate", "marker_pairs",
-           "mismatch_hint", "noise_model", "pose_stage", "slerp"]
+           "mismatch_hint", "noise_model", "pose_begin", "pose_stage", "slerp"]
 
 REASON_RESIDUAL = 3
 _REASON_NAMES = {posefit.REASON_MISSING: "missing_markers", posefit.REASON_COLLINEAR: "collinear",
@@ -276,7 +279,7 @@ def gap_fill_plan(valid: np.ndarray, segment: np.ndarray, max_gap_frames: int):
 
 
 def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = None) -> Table:
-    """Markers table -> pose table (see module docstring).
+    """Markers table -> pose table (see module docstring; :func:`pose_begin` in two parts).
 
     Parameters
     ----------
@@ -303,12 +306,34 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
         Not one frame could be fitted, or fewer than :data:`MIN_VALID_FRACTION` of the frames
         have a pose (the message names the marker pair the vehicle file gets most wrong).
     """
+    _, finish = pose_begin(markers, vehicle, params)
+    return finish()
+
+
+def pose_begin(markers: Table, vehicle: Vehicle,
+               params: PoseParams | None = None) -> tuple[Table, Callable[[], Table]]:
+    """:func:`pose_stage` in two parts: the pose table's columns, then its summary.
+
+    Returns
+    -------
+    columns : Table
+        The pose table's columns and units (``meta`` only ``stage``), final: a thread can write
+        them while ``finish`` computes the summary (RMS and distance-error percentiles, the
+        noise estimate, the spin axis: about a quarter of the stage on a long log).
+    finish : callable
+        ``finish()`` -> the pose table of :func:`pose_stage`, with the same column arrays
+        (read only: neither part changes them). Raises what :func:`pose_stage` raises from
+        the summary (a spin axis far off vertical).
+
+    Errors about the frames (none fitted, too few valid) are raised here.
+    """
     params = params or PoseParams()
     params.validate()
     if all(c in markers for c in ("rb.x", "rb.qw")):      # a rigid-body log (DESIGN.md §3.1b)
         from samara_cli.rigidpose import rigid_body_pose
 
-        return rigid_body_pose(markers, vehicle, params)
+        whole = rigid_body_pose(markers, vehicle, params)
+        return Table(whole.columns, whole.units, {"stage": "pose"}), lambda: whole
     if markers.stage not in (None, "markers", "ingest"):
         raise InputError(f"this is a {markers.stage} table; pose reads a markers table (from samara ingest)")
     for c in ("t", "frame"):
@@ -333,7 +358,7 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     thr = params.residual_threshold_mm * 1e-3
     spread = params.min_spread_mm * 1e-3
     cgb = np.asarray(vehicle.cg_body_m, dtype=np.float64)[None, :]
-    fit = posefit.fit_rigid_columns(B, cols, min_spread_m=spread, track_m=cgb)
+    fit = posefit.fit_rigid_columns(B, cols, min_spread_m=spread, track_m=cgb, workers=default_workers())
     # work on the fit's own contiguous per-component rows, in place
     qs = fit.quat_wxyz.T                                      # (4, n)
     assert fit.track_m is not None
@@ -405,14 +430,21 @@ def pose_stage(markers: Table, vehicle: Vehicle, params: PoseParams | None = Non
     for i, name in enumerate(names):
         columns[f"{name}.res"] = res[:, i]
         units[f"{name}.res"] = "m"
-    summary = pose_summary(fit, names, rms, nmk, fitted, valid, fill, n_gaps, swapped, dropped, derr, vehicle, params)
-    if valid.sum() >= 2:  # mean spin axis (body axes), implied β0; > 30° off vertical = a wrong --up
-        from samara_cli.rigidpose import spin_axis_summary
+    out = Table(columns, units, {"stage": "pose"})   # read-only views: the summary changes nothing
+    up = str(markers.summary.get("up_axis", "z"))
 
-        summary.update(spin_axis_summary(qs.T, str(markers.summary.get("up_axis", "z"))))
-    summary["two_marker"] = two_summary
-    summary.update(in_summary)
-    return stage_table("pose", columns, units, parameters=params, summary=summary)
+    def finish() -> Table:
+        summary = pose_summary(fit, names, out["rms"], out["n_markers"], fitted, out["valid"], out["filled"],
+                               n_gaps, out["swapped"], dropped, derr, vehicle, params)
+        if valid.sum() >= 2:  # mean spin axis (body axes), implied β0; > 30° off vertical = a wrong --up
+            from samara_cli.rigidpose import spin_axis_summary
+
+            summary.update(spin_axis_summary(qs.T, up))          # reads the rows only
+        summary["two_marker"] = two_summary
+        summary.update(in_summary)
+        return stage_table("pose", out.columns, out.units, parameters=params, summary=summary)
+
+    return out, finish
 
 
 #: fewer valid frames than this fraction fail the stage (StageError naming the worst marker pair)

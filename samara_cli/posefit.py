@@ -160,11 +160,16 @@ def fit_rigid_columns(
     chunk_frames: int = DEFAULT_CHUNK_FRAMES,
     continuous: bool = True,
     track_m: np.ndarray | None = None,
+    workers: int = 1,
 ) -> RigidFit:
     """:func:`fit_rigid` on columns: ``columns[i] = (x_i, y_i, z_i)``, each shape (n,), m.
 
     ``weights[i]`` (shape (n,)) optional. This is the form the markers table has; it avoids
     building an (n, m, 3) copy of a long log.
+
+    ``workers`` > 1 fits the chunks on that many threads (numpy releases the GIL in its loops),
+    each a contiguous run of whole chunks: every chunk is computed exactly as on one thread,
+    so the result has the same bits whatever ``workers`` is.
     """
     B = np.asarray(body_m, dtype=np.float64)
     m = B.shape[0]
@@ -180,25 +185,40 @@ def fit_rigid_columns(
     nmk = np.empty(n, dtype=np.int64)
     reason = np.empty(n, dtype=np.int8)
     chunk = max(int(chunk_frames), 1)
-    X = np.empty((m, 3, min(chunk, max(n, 1))))
-    Wt = np.empty((m, X.shape[2])) if weights is not None else None
-    deferred = []
-    for s in range(0, n, chunk):
-        e = min(s + chunk, n)
-        Xc = X[:, :, : e - s]
-        for i in range(m):
-            for c in range(3):
-                Xc[i, c] = columns[i][c][s:e]
-        Wc = None
-        if Wt is not None:
-            assert weights is not None    # Wt is built from them
-            Wc = Wt[:, : e - s]
+    starts = list(range(0, n, chunk))
+
+    def fit_chunks(part: list[int]) -> list[np.ndarray]:
+        """Fit the chunks starting at ``part`` into the outputs; the frames deferred."""
+        X = np.empty((m, 3, min(chunk, max(n, 1))))
+        Wt = np.empty((m, X.shape[2])) if weights is not None else None
+        deferred = []
+        for s in part:
+            e = min(s + chunk, n)
+            Xc = X[:, :, : e - s]
             for i in range(m):
-                Wc[i] = weights[i][s:e]
-        outs = (quat[:, s:e], trans[:, s:e], res[:, s:e], rms[s:e], track[:, :, s:e], T)
-        rest = _fit_chunk(B, Xc, Wc, min_spread_m, outs, nmk[s:e], reason[s:e])
-        if rest is not None:
-            deferred.append(rest + s)
+                for c in range(3):
+                    Xc[i, c] = columns[i][c][s:e]
+            Wc = None
+            if Wt is not None:
+                assert weights is not None    # Wt is built from them
+                Wc = Wt[:, : e - s]
+                for i in range(m):
+                    Wc[i] = weights[i][s:e]
+            outs = (quat[:, s:e], trans[:, s:e], res[:, s:e], rms[s:e], track[:, :, s:e], T)
+            rest = _fit_chunk(B, Xc, Wc, min_spread_m, outs, nmk[s:e], reason[s:e])
+            if rest is not None:
+                deferred.append(rest + s)
+        return deferred
+
+    k = max(1, min(int(workers), len(starts)))
+    if k == 1:
+        deferred = fit_chunks(starts)
+    else:   # contiguous runs of chunks, in order: the deferred frames stay sorted
+        from samara_cli.parallel import thread_map
+
+        cuts = [round(j * len(starts) / k) for j in range(k + 1)]
+        parts = thread_map(fit_chunks, [starts[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)], workers=k)
+        deferred = [d for part in parts for d in part]
     if deferred:
         _fit_deferred(B, columns, np.concatenate(deferred), min_spread_m, chunk,
                       (quat, trans, res, rms, track, T), nmk, reason)

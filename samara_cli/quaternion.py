@@ -49,20 +49,59 @@ def sign_continuous(q: np.ndarray, valid: np.ndarray | None = None) -> np.ndarra
     return qs.T
 
 
+#: frames per block of :func:`sign_continuous_soa` (its temporaries stay in cache)
+CHAIN_BLOCK = 1 << 16
+
+
 def sign_continuous_soa(qs: np.ndarray, valid: np.ndarray | None = None) -> None:
-    """:func:`sign_continuous` in place on quaternions stored as rows, shape (4, n)."""
+    """:func:`sign_continuous` in place on quaternions stored as rows, shape (4, n).
+
+    In place, block by block (:data:`CHAIN_BLOCK` frames), without gathering the valid frames:
+    each dot product is that of a valid frame with the valid frame before it, summed w, x, y, z
+    in turn on the unflipped values, and the parity is carried from block to block -- the same
+    decisions, so the same bits, as the chain of the valid frames gathered at once.
+    """
     ok = np.isfinite(qs[0])
     if valid is not None:
         ok &= np.asarray(valid, dtype=bool)
-    if ok.all():
-        if qs.shape[1]:
-            chain_signs(qs, None)
-        return
-    idx = np.flatnonzero(ok)
-    if idx.size:
-        qv = qs[:, idx]
-        chain_signs(qv, None)
-        qs[:, idx] = qv
+    n = qs.shape[1]
+    prev: np.ndarray | None = None      # the last valid frame so far, unflipped
+    parity = False                      # whether it was flipped
+    for s in range(0, n, CHAIN_BLOCK):
+        e = min(s + CHAIN_BLOCK, n)
+        okc = ok[s:e]
+        sel = np.flatnonzero(okc)
+        if sel.size == 0:
+            continue
+        q = qs[:, s:e]
+        neg = np.zeros(e - s, dtype=np.int8)
+        if e - s > 1:
+            dot = q[0, 1:] * q[0, :-1]
+            for i in range(1, 4):
+                dot += q[i, 1:] * q[i, :-1]
+            np.less(dot, 0.0, out=neg[1:], where=okc[1:] & okc[:-1])
+        jump = np.flatnonzero(np.diff(sel) > 1)
+        if jump.size:                    # a valid frame after invalid ones: the last valid before
+            a, b = sel[jump], sel[jump + 1]
+            d = q[0, b] * q[0, a]
+            for i in range(1, 4):
+                d += q[i, b] * q[i, a]
+            neg[b] = d < 0.0
+        first = int(sel[0])
+        if prev is None:
+            neg[first] = q[0, first] < 0
+        else:
+            d0 = q[0, first] * prev[0]
+            for i in range(1, 4):
+                d0 += q[i, first] * prev[i]
+            neg[first] = (d0 < 0.0) != parity
+        last = int(sel[-1])
+        prev = q[:, last].copy()
+        flip = np.bitwise_xor.accumulate(neg).view(bool)
+        parity = bool(flip[last])
+        flip &= okc
+        if flip.any():
+            np.negative(q, out=q, where=flip)
 
 
 def chain_signs(qv: np.ndarray, prev: np.ndarray | None) -> np.ndarray:

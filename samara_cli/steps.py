@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, TypeAlias
 
 from samara_cli.errors import InputError, SamaraError
@@ -77,6 +77,43 @@ def write_artifact(table: Table, path: str | os.PathLike[str], inputs: Sequence[
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)   # as `samara run -o` does
     write_table(table, path)
     return table
+
+
+def write_artifact_overlapped(columns: Table, finish: Callable[[], Table], path: str | os.PathLike[str],
+                              inputs: Callable[[], Sequence[InputFile]]) -> Table:
+    """:func:`write_artifact` of ``finish()`` with ``inputs()``, the columns written meanwhile.
+
+    A ``.parquet`` artifact's columns (``columns``: the output table's final columns and units)
+    are encoded and compressed on a second thread while this one computes the rest of the table
+    (``finish()``: its summary) and the input records (``inputs()``: sha256 of the inputs);
+    the provenance is added when the file is closed (:class:`~samara_cli.artifacts.parquet.ParquetStreamWriter`).
+    The same bytes as :func:`write_artifact` (``.mcap``: just that). An error in ``finish`` or
+    ``inputs`` leaves no file. Returns the table as written.
+    """
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    if os.path.splitext(os.fspath(path))[1].lower() != ".parquet":
+        return write_artifact(finish(), path, inputs())
+    from samara_cli.artifacts.parquet import write_parquet_deferred
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)   # as write_artifact does
+    meta: Future[dict[str, object]] = Future()
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="samara-writer") as pool:
+        written = pool.submit(write_parquet_deferred, columns.columns, columns.units, path, meta.result)
+        try:
+            out = with_provenance(finish(), inputs())
+            if out.names != columns.names or out.units != columns.units or any(
+                    out.columns[n].__array_interface__ != columns.columns[n].__array_interface__
+                    for n in out.names):
+                raise RuntimeError("finish() gave other columns than those being written")
+        except BaseException as e:
+            meta.set_exception(e)          # the writer drops the file
+            with contextlib.suppress(BaseException):
+                written.result()
+            raise
+        meta.set_result(dict(out.meta))
+        written.result()
+    return out
 
 
 # -- a user's own table (DESIGN.md §3.1d) --------------------------------------------------------
@@ -273,14 +310,38 @@ def pose_step(markers: Table, vehicle: Vehicle, params: PoseParams,
               source: str | os.PathLike[str] | None = None) -> Table:
     """The pose stage: markers table -> pose table (:func:`samara_cli.pose.pose_stage`)."""
     from samara_cli.pose import pose_stage
+
+    _check_pose_vehicle(markers, vehicle, source)
+    with naming(source):
+        return _warned(pose_stage(markers, vehicle, params), unknown_provenance_warning(markers, "pose", source))
+
+
+def _check_pose_vehicle(markers: Table, vehicle: Vehicle, source: str | os.PathLike[str] | None) -> None:
     from samara_cli.rigidpose import is_rigid_body_table
 
     if vehicle.rigid_body is not None and not vehicle.marker_names and not is_rigid_body_table(markers):
         raise InputError("this markers table holds markers, but the vehicle file has only a [rigid_body] section: "
                          "ingest the log again with --vehicle (or --rigid-body NAME) to read its rigid body",
                          os.fspath(source) if source is not None else None)
+
+
+def pose_step_begin(markers: Table, vehicle: Vehicle, params: PoseParams,
+                    source: str | os.PathLike[str] | None = None) -> tuple[Table, Callable[[], Table]]:
+    """:func:`pose_step` in two parts (:func:`samara_cli.pose.pose_begin`): the pose table's
+    final columns and units, and ``finish()`` -> the pose table of :func:`pose_step` (its
+    summary computed then) -- for :func:`write_artifact_overlapped`."""
+    from samara_cli.pose import pose_begin
+
+    _check_pose_vehicle(markers, vehicle, source)
     with naming(source):
-        return _warned(pose_stage(markers, vehicle, params), unknown_provenance_warning(markers, "pose", source))
+        columns, finish_pose = pose_begin(markers, vehicle, params)
+
+    def finish() -> Table:
+        with naming(source):
+            out = finish_pose()
+        return _warned(out, unknown_provenance_warning(markers, "pose", source))
+
+    return columns, finish
 
 
 def vehicle_spin(pose: Table) -> str:

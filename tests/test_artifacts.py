@@ -134,7 +134,7 @@ def test_failed_write_leaves_previous_file(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(pqmod.pq, "write_table", boom)
+    monkeypatch.setattr(pqmod.pq.ParquetWriter, "write_table", boom)
     with pytest.raises(RuntimeError):
         write_table(_example(), p)
     assert p.read_bytes() == before

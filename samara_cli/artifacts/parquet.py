@@ -1,11 +1,31 @@
 """Parquet artifacts: zstd, float64/int64/bool columns, ``unit`` in field metadata and the
 provenance as one JSON string under the schema metadata key ``samara``. Every data page carries
-a CRC32 that the reader checks, so a damaged file is an error, never different numbers."""
+a CRC32 that the reader checks, so a damaged file is an error, never different numbers.
+
+Layout (the same table gives the same bytes, whichever way it is written):
+
+- float columns BYTE_STREAM_SPLIT-encoded, then zstd (level :data:`ZSTD_LEVEL`): the sign,
+  exponent and high mantissa bytes of a measured signal compress, its noise bytes are stored as
+  they are (a one-hour pose table is 11 % smaller than PLAIN + zstd level 1, 137 against 153 MB,
+  and reads 2-3x faster: almost no entropy decoding);
+  integer and boolean columns PLAIN + zstd (BYTE_STREAM_SPLIT for integers is newer than many
+  readers);
+- row groups of :data:`ROW_GROUP_ROWS` rows: a one-hour 500 Hz log is one row group, so each
+  column reads back as one Arrow buffer that the table views without a copy;
+- the footer's key-value metadata (the ``samara`` JSON, and the Arrow schema with it under
+  ``ARROW:schema``, as pyarrow stores it) is added when the file is closed
+  (:class:`ParquetStreamWriter`): the columns of a table can be written while its provenance is
+  still being computed, and the file has the bytes ``pyarrow.parquet.write_table`` gives the
+  whole table with these options.
+"""
 
 from __future__ import annotations
 
+import base64
 import json
 import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -18,24 +38,237 @@ from samara_cli.table import Table, canonical_json
 
 META_KEY = b"samara"
 
+#: rows per row group (a one-hour 500 Hz log is 1.8 M rows: one row group)
+ROW_GROUP_ROWS = 1 << 22
+
+#: zstd level: -1 writes a one-hour pose table with 21 % less CPU than level 1 (pyarrow's
+#: default), for a file 3 % larger (137 against 133 MB; 231 MB uncompressed); reading is the same
+ZSTD_LEVEL = -1
+
+
+def _arrow_array(col: np.ndarray) -> pa.Array:
+    """The Arrow array of a float64/int64/bool column: floats and integers a view of the numpy
+    buffer, booleans packed; no nulls (NaN stays NaN). Not ``pa.array``: that imports pandas
+    when it is installed (0.3 s of every stage command)."""
+    col = np.ascontiguousarray(col)
+    if col.dtype == np.bool_:
+        data = pa.py_buffer(np.packbits(col, bitorder="little"))   # Arrow: 8 to a byte, LSB first
+        return pa.Array.from_buffers(pa.bool_(), len(col), [None, data])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(col.dtype), len(col), [None, pa.py_buffer(col)])
+
+
+def _schema(names: Sequence[str], units: Mapping[str, str], types: Sequence[pa.DataType],
+            meta: Mapping[str, Any] | None) -> pa.Schema:
+    fields = [pa.field(name, t, nullable=False, metadata={b"unit": units.get(name, "").encode()})
+              for name, t in zip(names, types, strict=True)]
+    return pa.schema(fields, metadata=None if meta is None else {META_KEY: canonical_json(meta).encode()})
+
 
 def to_arrow(table: Table) -> pa.Table:
-    fields, arrays = [], []
-    for name in table.names:
-        col = table.columns[name]
-        arr = pa.array(col, from_pandas=False)  # NaN stays NaN (not null) for floats
-        fields.append(pa.field(name, arr.type, nullable=False, metadata={b"unit": table.units[name].encode()}))
-        arrays.append(arr)
-    schema = pa.schema(fields, metadata={META_KEY: canonical_json(table.meta).encode()})
+    """The Arrow table of ``table``: the same columns (float columns without a copy), units in
+    field metadata, the provenance under the schema metadata key ``samara``."""
+    arrays = [_arrow_array(table.columns[name]) for name in table.names]
+    schema = _schema(table.names, table.units, [a.type for a in arrays], table.meta)
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
+def _writer_options(schema: pa.Schema) -> dict[str, Any]:
+    floats = [f.name for f in schema if pa.types.is_floating(f.type)]
+    return {"compression": "zstd", "compression_level": ZSTD_LEVEL, "use_dictionary": False, "write_statistics": True,
+            "column_encoding": dict.fromkeys(floats, "BYTE_STREAM_SPLIT") or None,
+            "write_page_checksum": True}
+
+
+def _footer_metadata(schema: pa.Schema, meta: Mapping[str, Any]) -> dict[bytes, bytes]:
+    """The key-value metadata ``write_table(..., store_schema=True)`` writes for ``schema`` with
+    ``meta``: the schema's own metadata, then the IPC-serialised schema, base64, under
+    ``ARROW:schema`` (pyarrow restores field metadata, the units, from it)."""
+    full = schema.with_metadata({META_KEY: canonical_json(dict(meta)).encode()})
+    return {META_KEY: full.metadata[META_KEY],
+            b"ARROW:schema": base64.b64encode(full.serialize().to_pybytes())}
+
+
+class ParquetStreamWriter:
+    """Write a table to Parquet by row blocks, its provenance last; atomically.
+
+    The columns go in by :meth:`write` (any number of rows per call: rows are gathered into row
+    groups of :data:`ROW_GROUP_ROWS`, so the file has the same bytes however the rows were cut
+    -- the same as :func:`write_parquet` of the whole table), the provenance by :meth:`close`.
+    pyarrow releases the GIL while it encodes and compresses: a thread can write the rows of a
+    table while another computes the rest of it, or its summary.
+
+    Parameters
+    ----------
+    path : path
+        The target; a temporary file beside it replaces it at :meth:`close` (nothing is left
+        behind on an error or :meth:`abort`).
+    names : sequence of str
+        Column names, in order.
+    units : mapping
+        Column name -> unit (missing: ``""``).
+    dtypes : sequence of numpy dtype
+        float64, int64 or bool (the table's column dtypes).
+
+    Use as a context manager, or call :meth:`close` / :meth:`abort`.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], names: Sequence[str], units: Mapping[str, str],
+                 dtypes: Sequence[np.dtype[Any]]) -> None:
+        self._names = list(names)
+        types = [pa.from_numpy_dtype(np.dtype(d)) for d in dtypes]
+        self._schema = _schema(self._names, units, types, None)
+        self._atomic = atomic_path(path)
+        tmp = self._atomic.__enter__()
+        try:
+            # store_schema=False: the schema with the provenance goes in at close()
+            self._writer = pq.ParquetWriter(tmp, self._schema, store_schema=False, **_writer_options(self._schema))
+        except BaseException as e:
+            self._atomic.__exit__(type(e), e, e.__traceback__)
+            raise
+        self._pending: list[dict[str, np.ndarray]] = []
+        self._pending_rows = 0
+        self._rows = 0
+        self._done = False
+
+    def write(self, columns: Mapping[str, np.ndarray]) -> None:
+        """Append rows: ``columns[name]`` for every column, all the same length."""
+        block = {n: np.asarray(columns[n]) for n in self._names}
+        k = len(block[self._names[0]]) if self._names else 0
+        if any(len(c) != k for c in block.values()):
+            raise ValueError("columns of a row block must have the same length")
+        self._rows += k
+        start = 0
+        while start < k:   # fill the current row group; write it when full
+            take = min(k - start, ROW_GROUP_ROWS - self._pending_rows)
+            self._pending.append({n: c[start:start + take] for n, c in block.items()})
+            self._pending_rows += take
+            start += take
+            if self._pending_rows == ROW_GROUP_ROWS:
+                self._flush()
+
+    def flush(self) -> None:
+        """Encode and write the rows given so far now, as the last row group: for a writer that
+        has all its rows but waits for the provenance (:func:`write_parquet_deferred`). Rows
+        written after it start a new row group (the file then differs from one-shot's)."""
+        if self._pending:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            if self._rows or not self._names:
+                return
+            # no rows at all: one empty row group, as write_table writes for an empty table
+            self._pending.append({n: np.empty(0, _dtype(t)) for n, t in zip(self._names, self._schema.types,
+                                                                             strict=True)})
+        parts, self._pending, self._pending_rows = self._pending, [], 0
+        arrays = []
+        for n in self._names:
+            # one contiguous array per column and row group: pages cut the same as one-shot
+            col = parts[0][n] if len(parts) == 1 else np.concatenate([p[n] for p in parts])
+            arrays.append(_arrow_array(col))
+        self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema), row_group_size=ROW_GROUP_ROWS)
+
+    def close(self, meta: Mapping[str, Any]) -> None:
+        """Write the last rows and the provenance ``meta`` (the table's ``meta``), then put the
+        file in place."""
+        try:
+            self._flush()
+            self._writer.add_key_value_metadata(_footer_metadata(self._schema, meta))
+            self._writer.close()
+        except BaseException as e:
+            self.abort(e)
+            raise
+        self._done = True
+        self._atomic.__exit__(None, None, None)
+
+    def abort(self, exc: BaseException | None = None) -> None:
+        """Drop the file (the target is left as it was)."""
+        if self._done:
+            return
+        self._done = True
+        try:
+            self._writer.close()
+        finally:
+            err = exc or RuntimeError("Parquet write aborted")
+            try:
+                self._atomic.__exit__(type(err), err, err.__traceback__)
+            except BaseException as raised:   # atomic_path re-raises what it was given
+                if raised is not err:
+                    raise
+
+    def __enter__(self) -> ParquetStreamWriter:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: object) -> None:
+        if e is not None:
+            self.abort(e)
+        elif not self._done:
+            self.abort()
+            raise RuntimeError("ParquetStreamWriter left without close(meta)")
+
+
 def write_parquet(table: Table, path: str | os.PathLike[str]) -> None:
-    """Write atomically with zstd; same table -> same bytes."""
-    at = to_arrow(table)
-    with atomic_path(path) as tmp:
-        pq.write_table(at, tmp, compression="zstd", use_dictionary=False, write_statistics=True,
-                       row_group_size=1 << 20, store_schema=True, write_page_checksum=True)
+    """Write atomically with zstd; same table -> same bytes (the layout of the module docstring)."""
+    w = ParquetStreamWriter(path, table.names, table.units, [table.columns[n].dtype for n in table.names])
+    try:
+        w.write(table.columns)
+    except BaseException as e:
+        w.abort(e)
+        raise
+    w.close(table.meta)
+
+
+def write_parquet_deferred(columns: Mapping[str, np.ndarray], units: Mapping[str, str],
+                           path: str | os.PathLike[str], meta: Callable[[], Mapping[str, Any]]) -> None:
+    """Write ``columns`` now and ``meta()`` last -- the bytes of :func:`write_parquet` of
+    ``Table(columns, units, meta())``. Meant for a writer thread: ``meta`` may wait for the
+    provenance computed meanwhile (an exception from it drops the file)."""
+    names = list(columns)
+    w = ParquetStreamWriter(path, names, units, [np.asarray(columns[n]).dtype for n in names])
+    try:
+        w.write(columns)
+        w.flush()                      # encoded and written while meta() is computed elsewhere
+        m = meta()
+    except BaseException as e:
+        w.abort(e)
+        raise
+    w.close(m)
+
+
+def _dtype(t: pa.DataType) -> np.dtype[Any]:
+    if pa.types.is_boolean(t):
+        return np.dtype(np.bool_)
+    kind = "f" if pa.types.is_floating(t) else "i" if pa.types.is_signed_integer(t) else "u"
+    return np.dtype(f"{kind}{t.bit_width // 8}")
+
+
+def _chunk_numpy(arr: pa.Array) -> np.ndarray:
+    """One chunk without nulls as numpy: a view of its data buffer (booleans unpacked)."""
+    dt = _dtype(arr.type)
+    n = len(arr)
+    data = arr.buffers()[1]
+    if n == 0 or data is None:
+        return np.empty(0, dt)
+    if dt.kind == "b":                       # Arrow packs booleans 8 to a byte, LSB first
+        bits = np.unpackbits(np.frombuffer(data, np.uint8), count=arr.offset + n, bitorder="little")
+        return bits[arr.offset:].view(np.bool_)
+    return np.frombuffer(data, dtype=dt, count=n, offset=arr.offset * dt.itemsize)
+
+
+def _numpy(chunked: pa.ChunkedArray) -> np.ndarray:
+    """A column without nulls as a read-only numpy array: a view of the Arrow buffer where it is
+    one chunk of a fixed-width type. Not ``to_numpy``: that copies a chunked array even of one
+    chunk, and imports pandas when it is installed (0.25 s of a stage command)."""
+    parts = [_chunk_numpy(c) for c in chunked.iterchunks()]
+    col = (parts[0] if len(parts) == 1 else np.concatenate(parts) if parts
+           else np.empty(0, _dtype(chunked.type)))
+    col.flags.writeable = False
+    return col
+
+
+def _iter_fields(at: pa.Table) -> Iterator[tuple[pa.Field, pa.ChunkedArray]]:
+    for i, field in enumerate(at.schema):
+        yield field, at.column(i)
 
 
 def from_arrow(at: pa.Table, path: str) -> Table:
@@ -46,6 +279,8 @@ def from_arrow(at: pa.Table, path: str) -> Table:
     columns with nulls become float), text and other columns skipped, units from the fields'
     ``unit`` metadata where present, and no provenance (``stage`` None: the stages warn that
     the provenance is unknown and proceed).
+
+    Columns are read-only numpy arrays (views of the Arrow buffers where possible).
     """
     meta_raw = (at.schema.metadata or {}).get(META_KEY)
     own = meta_raw is None
@@ -57,20 +292,20 @@ def from_arrow(at: pa.Table, path: str) -> Table:
             raise FormatError("corrupt 'samara' metadata (not JSON)", path) from None
         meta = check_provenance(meta, path)
     cols, units = {}, {}
-    for i, field in enumerate(at.schema):
-        chunked = at.column(i)
+    for field, chunked in _iter_fields(at):
         t = field.type
         if pa.types.is_floating(t):
-            col = chunked.to_numpy().astype(np.float64, copy=False)
             if chunked.null_count:
-                col = chunked.fill_null(np.nan).to_numpy()
+                col = chunked.fill_null(np.nan).to_numpy().astype(np.float64, copy=False)
+            else:
+                col = _numpy(chunked).astype(np.float64, copy=False)
         elif pa.types.is_integer(t) or pa.types.is_boolean(t):
             if chunked.null_count:
                 if not own:
                     raise FormatError(f"column {field.name!r} has nulls", path)
                 col = np.array(chunked.to_pylist(), dtype=np.float64)      # None -> NaN
             else:
-                col = chunked.to_numpy()
+                col = _numpy(chunked)
         elif own:
             continue   # a user's text or date column: not a signal any stage reads
         else:
@@ -88,12 +323,14 @@ def read_parquet(path: str | os.PathLike[str]) -> Table:
     try:
         # page CRCs checked: without them a damaged data page can decompress to other numbers.
         # ParquetFile, not pq.read_table: that goes through pyarrow.dataset, which imports
-        # pandas when it is installed (~0.25 s per stage process)
-        with pq.ParquetFile(p, page_checksum_verification=True) as pf:
+        # pandas when it is installed (~0.25 s per stage process). Memory-mapped: the pages are
+        # decoded from the page cache, not copied into fresh buffers first (the columns are
+        # decoded into buffers of their own)
+        with pq.ParquetFile(p, page_checksum_verification=True, memory_map=True) as pf:
             at = pf.read()
     except (pa.ArrowException, OSError, ValueError) as e:   # corrupt files raise any Arrow error
         raise FormatError(f"not a readable Parquet file ({' '.join(str(e).split())[:160]})", p) from None
     table = from_arrow(at, p)
     del at
-    pa.default_memory_pool().release_unused()  # give the read buffers back (~200 MB for a one-hour log)
+    pa.default_memory_pool().release_unused()  # give the read buffers back (the compressed pages)
     return table

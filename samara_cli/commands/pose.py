@@ -28,11 +28,12 @@ def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, 
     (quaternion body→inertial), residuals, swaps repaired, frames with two markers solved,
     short gaps filled."""
     import dataclasses
+    from concurrent.futures import ThreadPoolExecutor
 
     from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
     from samara_cli.errors import InputError
     from samara_cli.pose import PoseParams
-    from samara_cli.steps import pose_step, write_artifact
+    from samara_cli.steps import input_record, pose_step_begin, write_artifact_overlapped
     from samara_cli.vehicle import load_vehicle
 
     check_output_path(output, [markers, vehicle])
@@ -47,8 +48,14 @@ def cmd(markers, vehicle, residual_threshold_mm, max_gap_frames, swap_check_mm, 
     except InputError as e:
         raise click.BadParameter(e.message) from None
     veh = load_vehicle(vehicle)
-    table = load_table(markers)
-    result = write_artifact(pose_step(table, veh, params, markers), output, [markers, vehicle])
+    # the inputs' sha256 on a second thread while the markers are read and fitted; the pose
+    # columns are written while the summary is computed (the same bytes as one after the other)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="samara-sha256") as pool:
+        records = pool.submit(lambda: [input_record(markers), input_record(vehicle)])
+        table = load_table(markers)
+        columns, finish = pose_step_begin(table, veh, params, markers)
+        del table
+        result = write_artifact_overlapped(columns, finish, output, records.result)
     summary = result.summary
     emit_warnings(summary)
     print_summary("pose", summary, as_json, output)
