@@ -8,8 +8,6 @@ Vicon export."""
 from __future__ import annotations
 
 import dataclasses
-import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,12 +19,12 @@ from samara_cli.pose import PoseParams, marker_columns, pose_begin, pose_stage
 from samara_cli.simulate.truth import FlightSpec, Measurement, simulate_flight
 from samara_cli.steps import pose_step, pose_step_begin, write_artifact, write_artifact_overlapped
 from samara_cli.table import Table
-from samara_cli.vehicle import DEFAULT_VEHICLE, Vehicle, vehicle_toml
+from samara_cli.vehicle import DEFAULT_VEHICLE, vehicle_toml
 
 from support.clihelp import run_cli
+from support.vicon_box import BOX, vicon_box
 
 V = DEFAULT_VEHICLE
-REALWORLD = Path(__file__).resolve().parents[2] / "shared" / "realworld"
 FIELDS = [f.name for f in dataclasses.fields(posefit.RigidFit)]
 
 
@@ -157,30 +155,12 @@ def test_command_spin_axis_error_leaves_no_output(tmp_path, markers):
     assert sorted(x.name for x in tmp_path.iterdir()) == ["markers.parquet", "vehicle.toml"]
 
 
-BOX = ("gauche_ext", "droite_ext", "avant_gauche")
-
-
 def test_real_vicon_export_same_bits_and_bytes(tmp_path, monkeypatch):
     """A box carried by hand in a Vicon Nexus export (100 Hz, mm, real gaps): the pose on two
     threads in small chunks and written by the overlapped path, against one thread and the
     plain write."""
-    path = REALWORLD / "vicon-nexus-trajectories-51-mm-100hz.csv"
-    if not path.is_file():
-        pytest.skip("../shared/realworld is absent (the real exports are not in the repo)")
-    from samara_cli.formats.detect import read_marker_log
-    from samara_cli.ingest import ingest
-
-    tab = ingest(read_marker_log(str(path)))
-    X = np.stack([np.stack([np.asarray(tab[f"{n}.{c}"], float) for c in "xyz"], 1) for n in BOX], 1)
-    full = np.isfinite(X).all(axis=(1, 2))
-
-    def d(i: int, j: int) -> float:
-        return float(np.mean(np.linalg.norm(X[full, i] - X[full, j], axis=1)))
-
-    d01, d02, d12 = d(0, 1), d(0, 2), d(1, 2)
-    x2 = (d01 ** 2 + d02 ** 2 - d12 ** 2) / (2 * d01)
-    body = np.array([[0, 0, 0], [d01, 0, 0], [x2, math.sqrt(d02 ** 2 - x2 ** 2), 0]])
-    veh = Vehicle("box", 1.0, "auto", BOX, body, np.array([0.2, 0.05, 0.0]), {n: n for n in BOX})
+    tab, _, veh = vicon_box()
+    body = veh.markers_body_m
     cols = marker_columns(tab, BOX)
     one = posefit.fit_rigid_columns(body, cols, chunk_frames=64)
     two = posefit.fit_rigid_columns(body, cols, chunk_frames=64, workers=2)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,12 +19,13 @@ from samara_cli.pose import PoseParams, pose_stage
 from samara_cli.posepair import METHOD_ANGLE, METHOD_CG, solve_two_marker_frames, span_angle_deg
 from samara_cli.simulate.truth import FlightSpec, Measurement, simulate_flight
 from samara_cli.table import Table
-from samara_cli.vehicle import DEFAULT_VEHICLE, Vehicle
+from samara_cli.vehicle import DEFAULT_VEHICLE
+
+from support.vicon_box import BOX, vicon_box
 
 V = DEFAULT_VEHICLE
 B = np.asarray(V.markers_body_m, dtype=np.float64)
 CG = np.asarray(V.cg_body_m, dtype=np.float64)
-REALWORLD = Path(__file__).resolve().parents[2] / "shared" / "realworld"
 
 
 def table_of(t: np.ndarray, xyz: np.ndarray, names: tuple[str, ...]) -> Table:
@@ -403,28 +403,9 @@ def test_revolutions_with_two_marker_frames_are_as_good_as_the_others():
 
 # -- real data: a Vicon export, a rigid box's markers, one hidden -------------------------------
 
-BOX = ("gauche_ext", "droite_ext", "avant_gauche")
-
-
 @pytest.fixture(scope="module")
 def box():
-    path = REALWORLD / "vicon-nexus-trajectories-51-mm-100hz.csv"
-    if not path.is_file():
-        pytest.skip("../shared/realworld is absent (the real exports are not in the repo)")
-    from samara_cli.formats.detect import read_marker_log
-    from samara_cli.ingest import ingest
-
-    tab = ingest(read_marker_log(str(path)))
-    X = np.stack([np.stack([np.asarray(tab[f"{n}.{c}"], float) for c in "xyz"], 1) for n in BOX], 1)
-    full = np.isfinite(X).all(axis=(1, 2))
-
-    def d(i: int, j: int) -> float:
-        return float(np.mean(np.linalg.norm(X[full, i] - X[full, j], axis=1)))
-
-    d01, d02, d12 = d(0, 1), d(0, 2), d(1, 2)        # the box's own mean geometry (460, 98, 382 mm)
-    x2 = (d01 ** 2 + d02 ** 2 - d12 ** 2) / (2 * d01)
-    body = np.array([[0, 0, 0], [d01, 0, 0], [x2, math.sqrt(d02 ** 2 - x2 ** 2), 0]])
-    veh = Vehicle("box", 1.0, "auto", BOX, body, np.array([0.2, 0.05, 0.0]), {n: n for n in BOX})
+    tab, X, veh = vicon_box()
     return np.asarray(tab["t"], float), X, veh
 
 
