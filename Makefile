@@ -48,7 +48,7 @@ endif
 STAGE_OUT := $(if $(VERBOSE),,>/dev/null)
 
 CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard samara_cli/artifacts/*.py) samara_cli/commands/_common.py
-FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/input_delay.py samara_cli/vehicle.py
+FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/parallel.py samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/input_delay.py samara_cli/vehicle.py
 SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
 
 .PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer

@@ -20,16 +20,30 @@ R = TypeVar("R")
 MAX_WORKERS = 2
 
 
-def default_workers() -> int:
-    """Threads for a stage's independent pieces: ``SAMARA_THREADS`` when set (an integer >= 1),
-    else the CPUs this process may use, at most :data:`MAX_WORKERS`."""
+def _env_threads() -> int | None:
+    """``SAMARA_THREADS`` as an integer >= 1, or None (unset or not a number)."""
     env = os.environ.get("SAMARA_THREADS", "").strip()
     if env:
         try:
             return max(1, int(env))
         except ValueError:
             pass
-    return max(1, min(usable_cpus(), MAX_WORKERS))
+    return None
+
+
+def default_workers() -> int:
+    """Threads for a stage's independent pieces: ``SAMARA_THREADS`` when set (an integer >= 1),
+    else the CPUs this process may use, at most :data:`MAX_WORKERS`."""
+    env = _env_threads()
+    return env if env is not None else max(1, min(usable_cpus(), MAX_WORKERS))
+
+
+def part_workers() -> int:
+    """Threads for work cut into one part per CPU (the CSV parse of
+    :func:`samara_cli.formats.common.read_csv_block`): ``SAMARA_THREADS`` when set, else every
+    CPU this process may use (no :data:`MAX_WORKERS` cap: it runs before any writer thread)."""
+    env = _env_threads()
+    return env if env is not None else usable_cpus()
 
 
 def usable_cpus() -> int:

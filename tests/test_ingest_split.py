@@ -124,3 +124,32 @@ def test_small_blocks_are_one_parse(tmp_path: Path) -> None:
     assert os.path.getsize(p) < 2 * common.SPLIT_BYTES
     log = read_marker_log(str(p), None)
     assert log.xyz_m.shape == (200, 3, 3)
+
+
+@pytest.mark.parametrize("env, cpus, parts", [("1", 4, 1), ("3", 2, 3), (None, 4, 4), (None, 1, 1)])
+def test_parts_follow_samara_threads_else_every_usable_cpu(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                           env: str | None, cpus: int, parts: int) -> None:
+    """One knob for every piece that runs at once (README, Performance): SAMARA_THREADS sets the
+    CSV's parts too; unset, one part per CPU the process may use (not capped at two: the parse
+    runs before any writer thread)."""
+    import samara_cli.parallel as P
+
+    p = tmp_path / "take.csv"
+    vals = _motive(p, 3000)
+    monkeypatch.setattr(common, "SPLIT_BYTES", 1024)
+    monkeypatch.setattr(P, "usable_cpus", lambda: cpus)
+    if env is None:
+        monkeypatch.delenv("SAMARA_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("SAMARA_THREADS", env)
+    asked = []
+    plain = common.split_points
+
+    def split_points(view, start, end, n):
+        asked.append(n)
+        return plain(view, start, end, n)
+
+    monkeypatch.setattr(common, "split_points", split_points)
+    log = read_marker_log(str(p), None)
+    assert asked == [parts]
+    np.testing.assert_array_equal(log.xyz_m, vals.reshape(-1, 3, 3) * 1e-3)

@@ -15,7 +15,8 @@ Layers, top down (a module may import only its own layer or lower ones):
    ``velocity``, ``flap``, ``trim``... and their helpers), ``sysid/``, ``simulate/``, ``report/``;
 4. file I/O: ``formats/`` (raw logs in) and ``artifacts/`` (tables by extension, Foxglove),
    independent of each other;
-5. ground floor: ``errors``, ``table``, ``atomic``, ``tomlfile``, ``provenance``, ``mcap_rows``.
+5. ground floor: ``errors``, ``table``, ``atomic``, ``tomlfile``, ``provenance``, ``mcap_rows``,
+   ``parallel`` (how many pieces run at once: the CSV parse below the stages uses it too).
 
 A cycle is counted over run-time imports (``if TYPE_CHECKING`` blocks excluded: they never run).
 """
@@ -32,7 +33,7 @@ import samara_cli
 PACKAGE = "samara_cli"
 ROOT = Path(samara_cli.__file__).resolve().parent
 
-GROUND = {"errors", "table", "atomic", "tomlfile", "provenance", "mcap_rows", "__init__"}
+GROUND = {"errors", "table", "atomic", "tomlfile", "provenance", "mcap_rows", "parallel", "__init__"}
 FACE = {"cli", "__main__"}
 WHOLE_FLIGHT = {"pipeline", "pipeline_delay", "runfolder", "steps", "check", "campaign"}
 SUBPACKAGES_COMPUTE = {"sysid", "simulate", "report"}

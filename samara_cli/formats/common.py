@@ -178,7 +178,7 @@ def count_fields(line: str, delimiter: str) -> int:
 
 
 #: data blocks of at least twice this many bytes are parsed in parts of at least this size on
-#: several threads (:func:`_parse_parts`): one part per CPU (:func:`usable_cpus`), or ``PARTS``
+#: several threads (:func:`_parse_parts`): one part per CPU (:func:`samara_cli.parallel.part_workers`), or ``PARTS``
 #: parts when set
 SPLIT_BYTES = 8 << 20
 PARTS: int | None = None
@@ -267,16 +267,6 @@ def split_points(view: memoryview, start: int, end: int, parts: int) -> list[int
     return cuts
 
 
-def usable_cpus() -> int:
-    """CPUs this process may run on. Not ``pyarrow.cpu_count()``: that follows
-    ``OMP_NUM_THREADS``, which ``samara`` sets to 1 for BLAS (:func:`samara_cli.cli.main`), and
-    would leave the parse on one core."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):      # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
 def _parse_parts(tf: TextFile, start: int, end: int, parse_part: Callable[..., Any]) -> Any:
     """The data block parsed in parts of whole lines (:func:`split_points`), one per usable CPU,
     each single-threaded on its own thread (pyarrow releases the GIL), and the parts' tables
@@ -285,7 +275,7 @@ def _parse_parts(tf: TextFile, start: int, end: int, parse_part: Callable[..., A
     again: the error names the file's line).
 
     One pyarrow parse runs on Arrow's CPU pool, whose size follows ``OMP_NUM_THREADS`` -- 1 in
-    every ``samara`` process (:func:`usable_cpus`) -- and its threads share a serial block
+    every ``samara`` process (:func:`samara_cli.parallel.part_workers`) -- and its threads share a serial block
     splitter (~1.4x the CPU of one thread where it has two). Measured on 2 cores (load 1.9-2.7),
     ``read_marker_log`` with ``OMP_NUM_THREADS=1``: a 20-minute 500 Hz Motive CSV (73 MB,
     ``benchmarks/bench_ingest.py``) 0.22 s against 0.33 s in one parse; the one-hour CSV
@@ -293,7 +283,11 @@ def _parse_parts(tf: TextFile, start: int, end: int, parse_part: Callable[..., A
     """
     import pyarrow as pa
 
-    cuts = split_points(tf.view, start, end, min(PARTS or usable_cpus(), max(1, (end - start) // SPLIT_BYTES)))
+    # (the CPUs by :func:`samara_cli.parallel.part_workers`, not ``pyarrow.cpu_count()``: that
+    # follows ``OMP_NUM_THREADS``, which ``samara`` sets to 1 for BLAS, :func:`samara_cli.cli.main`)
+    from samara_cli.parallel import part_workers
+
+    cuts = split_points(tf.view, start, end, min(PARTS or part_workers(), max(1, (end - start) // SPLIT_BYTES)))
     if len(cuts) == 2:                    # one CPU, or no line break to cut at
         return parse_part(start, end, True)
     from concurrent.futures import ThreadPoolExecutor

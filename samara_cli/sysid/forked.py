@@ -38,14 +38,13 @@ U = TypeVar("U")
 
 def fork_available() -> bool:
     """Whether :func:`both` may fork: ``os.fork`` exists, the platform's libraries are
-    fork-safe (not macOS), at least two CPUs are usable and ``SAMARA_THREADS`` is not 1."""
-    if not hasattr(os, "fork") or sys.platform == "darwin" or os.environ.get("SAMARA_THREADS", "").strip() == "1":
+    fork-safe (not macOS) and :func:`samara_cli.parallel.default_workers` allows two pieces at
+    once (two usable CPUs, ``SAMARA_THREADS`` not 1)."""
+    if not hasattr(os, "fork") or sys.platform == "darwin":
         return False
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):      # pragma: no cover - not Linux
-        cpus = os.cpu_count() or 1
-    return cpus >= 2
+    from samara_cli.parallel import default_workers
+
+    return default_workers() >= 2
 
 
 def both(here: Callable[[], T], there: Callable[[], U], fork: bool = True) -> tuple[T, U]:
