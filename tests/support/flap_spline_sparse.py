@@ -8,7 +8,9 @@ the second derivative between the intervals next to each end, or a short piece's
 curvature), pieces ended at every missing revolution, and the input gains shared by all pieces
 through ONE sparse least-squares system over every piece (block-diagonal splines, a common
 border of gain columns in physical units) solved by ``scipy.sparse.linalg.spsolve`` -- where the
-banded code sums per-piece Schur complements."""
+banded code sums per-piece Schur complements. The input's repeated integrals are the
+library's own (:mod:`samara_cli.input_integrals`, checked against the closed form in
+``tests/test_flap_spline.py``)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import numpy as np
 # the problem's definitions (knots at the crossings, the curvature-jump penalty) are the
 # package's; what this module builds independently is the design, the end conditions and the solve
 from samara_cli.bspline import curvature_jumps, knot_vector
+from samara_cli.input_integrals import input_integrals, integral_at
 
 #: missing revolutions a spline piece bridges (more: a new piece)
 MAX_GAP_PERIODS = 3.0
@@ -29,47 +32,12 @@ RIDGE = 1e-13
 PENALTY = 1e-4
 #: repeated integrals of the input fitted with one gain per coefficient each (as samara_cli.flap_spline)
 INPUT_ORDERS = 2
-_FACT = (1.0, 1.0, 2.0, 6.0, 24.0)
 #: revolutions a piece of a long run answers for, and the overlap fitted on each side (:func:`_pieces`)
 PIECE_REVOLUTIONS = 1024
 PIECE_OVERLAP = 48
 #: end conditions (as samara_cli.flap_spline): revolutions sharing one quadratic at each end, weight
 END_REVOLUTIONS = 4
 CONSTRAINT = 1.0
-
-
-def input_integrals(t: np.ndarray, u: np.ndarray, orders: int = INPUT_ORDERS + 1) -> np.ndarray:
-    """Repeated integrals of a held input from t[0], exact for the hold.
-
-    The input holds each sample's value until the next one (zero-order hold); non-finite values
-    hold the previous finite one. It is taken about its median (any constant gives the same fit).
-
-    Returns
-    -------
-    ndarray, shape (orders + 1, n)
-        Row 0 the held input minus its median; row m its m-th integral Θm (input unit × s^m):
-        Θm(t_k + h) = Σ_{i=0..m} Θ_{m−i}(t_k) h^i / i!.
-    """
-    u = np.asarray(u, float)
-    fin = np.isfinite(u)
-    idx = np.where(fin, np.arange(len(u)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    first = int(np.argmax(fin))
-    held = np.where(np.arange(len(u)) < first, u[first], u[idx])
-    out = np.zeros((orders + 1, len(u)))
-    out[0] = held - float(np.median(held))
-    h = np.diff(t)
-    for m in range(1, orders + 1):
-        out[m, 1:] = np.cumsum(sum(out[m - i, :-1] * h**i / _FACT[i] for i in range(1, m + 1)))
-    return out
-
-
-def integral_at(t: np.ndarray, ints: np.ndarray, m: int, tq: np.ndarray) -> np.ndarray:
-    """Θm (row m of :func:`input_integrals`) at times ``tq`` inside the samples, exactly."""
-    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 1)
-    tau = tq - t[k]
-    out: np.ndarray = np.asarray(sum(ints[m - i, k] * tau**i / _FACT[i] for i in range(m + 1)), dtype=float)
-    return out
 
 
 def end_condition_rows(knots: np.ndarray, end_revolutions: int, data: np.ndarray) -> np.ndarray:
