@@ -1,6 +1,6 @@
 """The Parquet artifact writer and reader (samara_cli.artifacts.parquet): a table written in any
 row blocks, or its columns first and its provenance last, gives the bytes pyarrow's own
-``write_table`` gives the whole table; the layout (zstd, BYTE_STREAM_SPLIT floats, page CRCs,
+``write_table`` gives the whole table; the layout (zstd, plain encoding, page CRCs,
 units, ``samara`` metadata) is what plain pyarrow and pandas read; reading views the Arrow
 buffers without a copy and without importing pandas."""
 
@@ -55,11 +55,8 @@ def _pyarrow_bytes(table: Table, path: Path) -> bytes:
     """The file pyarrow's one-shot writer makes of the whole table with the artifact options
     (the reference the streamed writer must reproduce)."""
     at = _pyarrow_table(table)
-    floats = [f.name for f in at.schema if pa.types.is_floating(f.type)]
-    pq.write_table(at, path, compression="zstd", compression_level=pqmod.ZSTD_LEVEL, use_dictionary=False,
-                   write_statistics=True,
-                   column_encoding=dict.fromkeys(floats, "BYTE_STREAM_SPLIT") or None, store_schema=True,
-                   write_page_checksum=True, row_group_size=pqmod.ROW_GROUP_ROWS)
+    pq.write_table(at, path, compression="zstd", compression_level=-1, use_dictionary=False, write_statistics=True,
+                   store_schema=True, write_page_checksum=True, row_group_size=pqmod.ROW_GROUP_ROWS)
     return path.read_bytes()
 
 
@@ -160,8 +157,8 @@ def test_layout_read_by_plain_pyarrow_and_pandas(tmp_path):
     md = pq.ParquetFile(p).metadata
     cols = {md.schema.column(i).name: md.row_group(0).column(i) for i in range(md.num_columns)}
     assert all(c.compression == "ZSTD" for c in cols.values())
-    assert "BYTE_STREAM_SPLIT" in cols["x"].encodings and "BYTE_STREAM_SPLIT" in cols["t"].encodings
-    assert "BYTE_STREAM_SPLIT" not in cols["frame"].encodings         # integers stay PLAIN
+    # every column PLAIN (RLE only for the levels): the encoding every reader knows
+    assert all(set(c.encodings) <= {"PLAIN", "RLE"} for c in cols.values()), {k: c.encodings for k, c in cols.items()}
     for read in (lambda: pq.read_schema(p), lambda: pq.read_table(p).schema, lambda: pq.ParquetFile(p).schema_arrow):
         schema = read()
         assert json.loads(schema.metadata[b"samara"]) == json.loads(json.dumps(table.meta))

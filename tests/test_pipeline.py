@@ -57,6 +57,29 @@ def test_run_equals_the_stage_chain(flight, run_dir):
         assert (chain / name).read_bytes() == (run_dir / name).read_bytes(), name
 
 
+@pytest.mark.filterwarnings("ignore:The 'future.infer_string' option")    # (fastparquet's import, pandas 3)
+def test_every_parquet_artifact_is_read_by_a_second_implementation(run_dir):
+    """fastparquet (its own decoder, not Arrow's C++ one) reads every Parquet artifact of a run
+    to the same columns, NaN where samara has NaN: the layout is one that every Parquet reader
+    knows (fastparquet refuses BYTE_STREAM_SPLIT floats, encoding 9)."""
+    import fastparquet
+    import numpy as np
+
+    from samara_cli.artifacts import read_table
+
+    names = [n for n in ARTIFACTS if n.endswith(".parquet")]
+    for name in names:
+        ours = read_table(run_dir / name)
+        pf = fastparquet.ParquetFile(str(run_dir / name))
+        theirs = pf.to_pandas()
+        assert list(theirs.columns) == list(ours.names), name
+        for c in ours.names:
+            a, b = ours[c], theirs[c].to_numpy()
+            assert a.dtype == b.dtype, (name, c, a.dtype, b.dtype)
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), (name, c)
+        assert "samara" in pf.key_value_metadata, name
+
+
 def test_pipeline_twice_gives_identical_bytes(flight, run_dir):
     again = flight / "again"
     code, _, err = run_cli(["run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),

@@ -4,12 +4,14 @@ a CRC32 that the reader checks, so a damaged file is an error, never different n
 
 Layout (the same table gives the same bytes, whichever way it is written):
 
-- float columns BYTE_STREAM_SPLIT-encoded, then zstd (level :data:`ZSTD_LEVEL`): the sign,
-  exponent and high mantissa bytes of a measured signal compress, its noise bytes are stored as
-  they are (a one-hour pose table is 11 % smaller than PLAIN + zstd level 1, 137 against 153 MB,
-  and reads 2-3x faster: almost no entropy decoding);
-  integer and boolean columns PLAIN + zstd (BYTE_STREAM_SPLIT for integers is newer than many
-  readers);
+- every column PLAIN-encoded, then zstd (level :data:`ZSTD_LEVEL`): the encoding every Parquet
+  reader knows. Not BYTE_STREAM_SPLIT for the floats, although it makes a one-hour pose table
+  18 % smaller (136 against 166 MB) and its write 16 % faster (0.48 against 0.57 s): fastparquet
+  2026.11 (dask's engine, pandas' other one) refuses such a file ("NotImplementedError: Encoding
+  9"), as did polars, cuDF and DuckDB until 2023-2024 and as do the Parquet readers built into
+  older analysis tools. Reading is as fast either way at this level (0.082 s PLAIN, 0.094 s
+  BYTE_STREAM_SPLIT for the one-hour pose table): zstd −1 stores the noise bytes of a measured
+  signal almost as they are;
 - row groups of :data:`ROW_GROUP_ROWS` rows: a one-hour 500 Hz log is one row group, so each
   column reads back as one Arrow buffer that the table views without a copy;
 - the footer's key-value metadata (the ``samara`` JSON, and the Arrow schema with it under
@@ -72,11 +74,9 @@ def to_arrow(table: Table) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def _writer_options(schema: pa.Schema) -> dict[str, Any]:
-    floats = [f.name for f in schema if pa.types.is_floating(f.type)]
-    return {"compression": "zstd", "compression_level": ZSTD_LEVEL, "use_dictionary": False, "write_statistics": True,
-            "column_encoding": dict.fromkeys(floats, "BYTE_STREAM_SPLIT") or None,
-            "write_page_checksum": True}
+#: the writer's options (every column PLAIN, see the module docstring)
+WRITER_OPTIONS: dict[str, Any] = {"compression": "zstd", "compression_level": ZSTD_LEVEL, "use_dictionary": False,
+                                  "write_statistics": True, "write_page_checksum": True}
 
 
 def _footer_metadata(schema: pa.Schema, meta: Mapping[str, Any]) -> dict[bytes, bytes]:
@@ -121,7 +121,7 @@ class ParquetStreamWriter:
         tmp = self._atomic.__enter__()
         try:
             # store_schema=False: the schema with the provenance goes in at close()
-            self._writer = pq.ParquetWriter(tmp, self._schema, store_schema=False, **_writer_options(self._schema))
+            self._writer = pq.ParquetWriter(tmp, self._schema, store_schema=False, **WRITER_OPTIONS)
         except BaseException as e:
             self._atomic.__exit__(type(e), e, e.__traceback__)
             raise
