@@ -407,3 +407,21 @@ def test_converges_along_weakly_identified_directions(st):
     assert abs(cost(np.zeros(len(res.theta)))) < 1e-6
     m = minimize(cost, np.zeros(len(res.theta)), method="BFGS", options={"eps": 1e-5, "gtol": 1e-4, "maxiter": 60})
     assert -m.fun < 1e-3, f"BFGS raised the log-likelihood by {-m.fun:.3g} from the estimate"
+
+
+def test_residual_covariance_of_a_diverged_trial_is_infinite_without_a_warning():
+    """A trial step whose simulation grew past ~1e154 (finite residuals whose squares overflow)
+    gives an infinite covariance, hence an infinite cost that rejects the step, and no
+    RuntimeWarning on the user's terminal; ordinary residuals give Σvvᵀ/N exactly."""
+    import warnings
+
+    from samara_cli.sysid.oe_linalg import noise_covariance
+
+    rng = np.random.default_rng(3)
+    V = rng.normal(size=(40, 3))
+    np.testing.assert_allclose(noise_covariance(V, 40, True, np.zeros(3)), V.T @ V / 40, rtol=1e-14)
+    V[7, 1] = 1e200
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        R = noise_covariance(V, 40, False, np.zeros(3))
+    assert R[1, 1] == np.inf and np.isfinite(R[0, 0]) and np.isfinite(R[2, 2])

@@ -18,9 +18,11 @@ FloatArray = npt.NDArray[np.float64]
 
 def noise_covariance(V: FloatArray, N: int, full: bool, floor: FloatArray) -> FloatArray:
     """Residual covariance Σvvᵀ/N of residuals V (..., q), diagonal unless ``full``, its
-    variances at least ``floor``."""
+    variances at least ``floor``. Residuals of a trial step whose simulation grew past ~1e154
+    give infinite entries, without a warning (the step's cost is then infinite: rejected)."""
     Vf = V.reshape(-1, V.shape[-1])
-    R = Vf.T @ Vf / N
+    with np.errstate(over="ignore", invalid="ignore"):
+        R = Vf.T @ Vf / N
     if not full:
         R = np.diag(np.diag(R))
     R[np.diag_indices_from(R)] = np.maximum(np.diag(R), floor)
