@@ -375,7 +375,9 @@ def test_loop_and_prediction_over_the_models_uncertainty(scipy_model):
     R = view.R * res.dof_factor
     point = prediction_band(view, cmd, 0.01, res.loop.gain, res.n_revolutions, R,
                             {k: v.value for k, v in res.limits.items()}, np.tile(view.theta, (2, 1)))
+    # (the same numbers by two paths: they agree to 4e-10 -- 2e-9 depending on the order of the
+    # identification's sums, the rounding of this weakly conditioned model, so 1e-8)
     for k in res.parameters:
-        assert point.se_q10[k] == pytest.approx(res.planned.se[k], rel=1e-9)
-        assert point.se_q90[k] == pytest.approx(res.planned.se[k], rel=1e-9)
+        assert point.se_q10[k] == pytest.approx(res.planned.se[k], rel=1e-8)
+        assert point.se_q90[k] == pytest.approx(res.planned.se[k], rel=1e-8)
     assert point.peak_q90 == pytest.approx(1.0, rel=1e-6)        # the amplitude puts the binding peak at its limit

@@ -42,7 +42,7 @@ from samara_cli.sysid.assemble import (
 )
 from samara_cli.sysid.ee_step import EquationErrorStep
 from samara_cli.sysid.ee_step import finite_or_none as _opt
-from samara_cli.sysid.forked import FORK_SAMPLES, both
+from samara_cli.sysid.forked import FORK_SAMPLES, both, fork_available
 from samara_cli.sysid.model_types import Model
 from samara_cli.sysid.options import MAX_HORIZON_S, OEOptions, SysidParameters
 from samara_cli.sysid.prepare import Record
@@ -99,9 +99,14 @@ def identify(tables: Sequence[Table], model: Model | None = None, params: SysidP
         A table lacks a column of the model.
     """
     from samara_cli.sysid.blas import single_thread_blas
+    from samara_cli.sysid.heap import kept_heap
 
-    with single_thread_blas():          # small products: BLAS threads only contend (see .blas)
-        return _identify(list(tables), model, params, None if names is None else list(names))
+    tables = list(tables)
+    forks = sum(len(t) for t in tables) >= FORK_SAMPLES and fork_available()
+    # small products: BLAS threads only contend (see .blas); freed memory kept unless the
+    # identification forks (see .heap)
+    with single_thread_blas(), kept_heap(not forks):
+        return _identify(tables, model, params, None if names is None else list(names))
 
 
 # -- structure ------------------------------------------------------------------------------

@@ -51,7 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.sysid.oe_normal import effective_sensitivities, normal_blocks, whitening
-from samara_cli.sysid.oe_sensitivity import global_jacobian, local_jacobian, powers, refine_locals
+from samara_cli.sysid.oe_sensitivity import global_jacobian, linear_scan, local_jacobian, powers, refine_locals
 from samara_cli.sysid.oe_steps import (
     SensitivityNodes,
     StepMatrices,
@@ -329,13 +329,7 @@ class SegmentProblem:
     def recursion(self, Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
         """x(0) = x0, x(i) = Φ x(i−1) + drive(i) for position-major drives (L, B, n)
         (B = S, or S·K flattened), all rows in one product per position."""
-        X = np.empty(drive.shape, dtype=drive.dtype)
-        X[0] = x0
-        PT = np.ascontiguousarray(Phi.T, dtype=drive.dtype)
-        for i in range(1, self.L):      # over positions within a segment (L ≤ a few hundred)
-            np.matmul(X[i - 1], PT, out=X[i])
-            X[i] += drive[i]
-        return X
+        return linear_scan(np.ascontiguousarray(Phi, dtype=drive.dtype), x0, drive)
 
     def _discrete(self, g: FloatArray, jac: bool) -> tuple[Discrete, FloatArray, FloatArray, FloatArray, FloatArray]:
         """The discretisation at g (with the parameter directions when ``jac``), its biases and

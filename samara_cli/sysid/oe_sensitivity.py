@@ -10,7 +10,7 @@ intervals of unequal length are :mod:`.oe_unequal`'s.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -27,16 +27,88 @@ if TYPE_CHECKING:
 FloatArray = npt.NDArray[np.float64]
 #: the global sensitivities are float64, or float32 while iterating
 FloatingArray = npt.NDArray[np.floating[Any]]
+F = TypeVar("F", bound=np.floating[Any])
 
 
 def powers(P: SegmentProblem, Phi: FloatArray) -> FloatArray:
-    """Φ^i, i = 0..L−1, (L, n, n)."""
+    """Φ^i, i = 0..L−1, (L, n, n) (:func:`matrix_powers`)."""
+    return matrix_powers(Phi, P.L)
+
+
+def matrix_powers(Phi: npt.NDArray[F], count: int) -> npt.NDArray[F]:
+    """Φ^i, i = 0..count−1, (count, n, n), by doubling: the first k powers times Φ^k give the
+    next k, one batched product per doubling (log₂ count products instead of count; each power
+    a product of at most log₂ count factors, so its rounding grows with log₂ count, not count)."""
     n = Phi.shape[0]
-    Pw = np.empty((P.L, n, n))
-    Pw[0] = np.eye(n)
-    for i in range(1, P.L):           # over positions within a segment
-        Pw[i] = Phi @ Pw[i - 1]
+    Pw = np.empty((count, n, n), dtype=Phi.dtype)
+    if count:
+        Pw[0] = np.eye(n)
+    k = 1
+    while k < count:               # over doublings (log₂ count)
+        step = Phi if k == 1 else Pw[k - 1] @ Phi                    # Φ^k
+        m = min(k, count - k)
+        np.matmul(step, Pw[:m], out=Pw[k:k + m])
+        k += m
     return Pw
+
+
+#: linear_scan: position by position for records at most this long, or with more than
+#: SCAN_MAX_ROWS numbers per position (B·n: there one product per position is bound by the
+#: arithmetic, not by the call, and the chunked scan's three copies of the drives cost more than
+#: they save; measured: 200 × 65 × 5 drives 0.69 ms by position, 1.41 ms chunked; 200 × 5 × 5
+#: 0.64 ms against 0.21 ms)
+SCAN_SEQUENTIAL = 32
+SCAN_MAX_ROWS = 100
+
+
+def linear_scan(Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
+    """x(0) = x0, x(i) = Φ x(i−1) + drive(i), i = 1..L−1, for drives (L, B, n) and one Φ (n, n):
+    all B rows at once.
+
+    Up to :data:`SCAN_SEQUENTIAL` positions, or more than :data:`SCAN_MAX_ROWS` numbers per
+    position, one batched product per position. Longer records of few rows in chunks of c ≈ √L
+    positions (Blelloch's scan of a linear recurrence, in two levels): every chunk's recursion
+    from a zero state, all chunks at once (c products); the states at the chunk ends, chained
+    (L/c products); then every chunk's start state carried in by Φ^(j+1), j the position in the
+    chunk (c products). The same sums in another order: equal to the position-by-position
+    recursion up to rounding (2√L instead of L products: the states of a 200-sample record's
+    five segments 3x faster).
+
+    References
+    ----------
+    Blelloch, G. E., "Prefix sums and their applications", CMU-CS-90-190, 1990 (§1.4,
+    first-order linear recurrences).
+    """
+    L, B, n = drive.shape
+    PT = np.ascontiguousarray(Phi.T)
+    if L <= SCAN_SEQUENTIAL or B * n > SCAN_MAX_ROWS:
+        X = np.empty(drive.shape, dtype=drive.dtype)
+        X[0] = x0
+        for i in range(1, L):      # over positions within a segment
+            np.matmul(X[i - 1], PT, out=X[i])
+            X[i] += drive[i]
+        return X
+    c = int(np.ceil(np.sqrt(L)))
+    M = -(-L // c)
+    # chunk-major copy: Y[j, m] is position m·c + j (every chunk's j-th position contiguous)
+    Z = np.zeros((M * c, B, n), dtype=drive.dtype)
+    Z[1:L] = drive[1:]
+    Z[0] = x0                     # x(0) as the drive of position 0 from a zero state
+    Y = np.ascontiguousarray(np.swapaxes(Z.reshape(M, c, B * n), 0, 1)).reshape(c, M * B, n)
+    tmp = np.empty((M * B, n), dtype=drive.dtype)
+    for j in range(1, c):          # within every chunk, all chunks at once
+        np.matmul(Y[j - 1], PT, out=tmp)
+        Y[j] += tmp
+    PTj = np.swapaxes(matrix_powers(Phi, c + 1)[1:], 1, 2)         # (Φ^(j+1))ᵀ, j = 0..c−1
+    end = Y[c - 1].reshape(M, B, n).copy()                          # x at each chunk's last position
+    for m in range(1, M):          # over chunks: carry the previous chunk's end state
+        end[m] += end[m - 1] @ PTj[c - 1]
+    carry = end[:-1].reshape(-1, n)
+    Yc = Y.reshape(c, M, B, n)
+    for j in range(c):             # every chunk's start state into its positions
+        Yc[j, 1:] += (carry @ PTj[j]).reshape(M - 1, B, n)
+    out: npt.NDArray[F] = np.swapaxes(Yc, 0, 1).reshape(M * c, B, n)[:L]
+    return out
 
 
 def local_jacobian(P: SegmentProblem, d: Discrete, C: FloatArray, steps: StepMatrices | None) -> FloatArray:

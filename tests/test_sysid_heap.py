@@ -1,0 +1,67 @@
+"""samara_cli.sysid.heap: glibc's top pad raised inside kept_heap, restored by the outermost
+exit (also on an error), nothing done when disabled; and the mechanism itself, measured by the
+kernel's own count of page faults: freed-and-reallocated 1 MB arrays fault fresh pages in by
+default and reuse mapped ones inside kept_heap."""
+
+from __future__ import annotations
+
+import platform
+import resource
+
+import numpy as np
+import pytest
+
+import samara_cli.sysid.heap as heap
+from samara_cli.sysid.heap import DEFAULT_TOP_PAD, KEPT_TOP_PAD, M_TOP_PAD, kept_heap
+
+
+def _recorder(monkeypatch):
+    calls: list[tuple[int, int]] = []
+    monkeypatch.setattr(heap, "_mallopt", lambda: lambda p, v: calls.append((p, v)) or 1)
+    return calls
+
+
+def test_nested_uses_set_once_and_restore_at_the_outermost_exit(monkeypatch):
+    calls = _recorder(monkeypatch)
+    with kept_heap():
+        assert calls == [(M_TOP_PAD, KEPT_TOP_PAD)]
+        with kept_heap(), kept_heap():
+            pass
+        assert calls == [(M_TOP_PAD, KEPT_TOP_PAD)]
+    assert calls == [(M_TOP_PAD, KEPT_TOP_PAD), (M_TOP_PAD, DEFAULT_TOP_PAD)]
+
+
+def test_restored_after_an_error_and_untouched_when_disabled(monkeypatch):
+    calls = _recorder(monkeypatch)
+    with kept_heap(False):
+        pass
+    assert calls == []
+    with pytest.raises(RuntimeError, match="inside"), kept_heap():
+        raise RuntimeError("inside")
+    assert calls == [(M_TOP_PAD, KEPT_TOP_PAD), (M_TOP_PAD, DEFAULT_TOP_PAD)]
+    assert heap._depth == 0
+
+
+def _faults_of_temporaries(cycles: int = 40, alive: int = 8, mb: float = 1.0) -> int:
+    """Minor page faults of ``cycles`` of: ``alive`` arrays of ``mb`` MB allocated and written,
+    then all freed (as an iteration's temporaries are: freed together, so the heap top that
+    they leave exceeds glibc's trim threshold, twice the largest block, and is given back)."""
+    n = int(mb * (1 << 20) / 8)
+    a = [np.ones(n) for _ in range(alive)]       # (the first cycle maps the heap either way)
+    del a
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(cycles):
+        a = [np.ones(n) for _ in range(alive)]
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
+                    reason="M_TOP_PAD is glibc's (elsewhere kept_heap does nothing)")
+def test_temporaries_reuse_mapped_pages_inside_kept_heap():
+    plain = _faults_of_temporaries()
+    with kept_heap():
+        kept = _faults_of_temporaries()
+    pages = 40 * 8 * (1 << 20) // 4096              # the pages the cycles write
+    assert plain > 0.5 * pages, plain            # faulted in again cycle after cycle
+    assert kept < 0.05 * pages, kept             # mapped once, reused
