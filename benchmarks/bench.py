@@ -23,6 +23,7 @@ import importlib
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -39,6 +40,9 @@ from common import run_measured, run_measured_cpu  # noqa: E402
 
 STAGE_BENCHES = ("ingest", "pose", "flap_trim", "sysid", "e2e")
 
+
+#: runs of the budgeted one-hour commands (samara run, samara sysid): best and median reported
+RUN_REPEATS = 3
 
 HELP_COMMANDS = ("ingest", "pose", "velocity", "flap", "trim", "sysid", "run", "export", "campaign", "report")
 #: stage -> (library module, input artifact, output artifact) for the per-stage breakdown
@@ -188,8 +192,13 @@ def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
     inputs = tmp / "hour.inputs.csv"
     vehicle = REPO / "sample_logs" / "vehicle.toml"
     load0 = os.getloadavg()
-    wall, rss, cpu = run_measured_cpu(samara + ["run", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle),
-                                                "-o", str(tmp / "hour"), "--quiet"])
+    # the command three times (the first one's folder is the one the other parts use): on a shared
+    # machine the fastest of them is the figure nearest the machine's own speed, the spread says how
+    # much the other sessions took (timeit's rule: the minimum)
+    runs = [run_measured_cpu(samara + ["run", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle),
+                                       "-o", str(tmp / ("hour" if k == 0 else "hour_rep")), "--quiet"])
+            for k in range(RUN_REPEATS)]
+    wall, rss, cpu = runs[0]
     frames = int(minutes * 60 * 500)
     stages = {}
     for stage, args in (("ingest", ["ingest", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle), "-o", str(tmp / "s_markers.parquet")]),
@@ -201,6 +210,10 @@ def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
         w, r, c = run_measured_cpu(samara + args + ["--json"])
         stages[stage] = {"wall_s": round(w, 3), "cpu_s": round(c, 3), "peak_rss_mb": round(r, 1),
                          "frames_per_s": round(frames / w)}
+        if stage == "sysid":         # (the budgeted one: as samara run, three times)
+            again = [w] + [run_measured_cpu(samara + args + ["--json"])[0] for _ in range(RUN_REPEATS - 1)]
+            stages[stage].update({"walls_s": [round(x, 3) for x in again], "best_wall_s": round(min(again), 3),
+                                  "median_wall_s": round(statistics.median(again), 3)})
     run_json = subprocess.run(samara + ["run", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle),
                                         "-o", str(tmp / "hour_j"), "--json"], capture_output=True, text=True)
     in_run = {}
@@ -223,6 +236,9 @@ def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
     results["pipeline"] = {
         "log_minutes": minutes, "frames": frames, "csv_mb": round(log.stat().st_size / 1e6, 1),
         "simulate_s": round(sim_s, 2), "samara_run_wall_s": round(wall, 2), "samara_run_cpu_s": round(cpu, 2),
+        "samara_run_walls_s": [round(x[0], 2) for x in runs], "samara_run_best_wall_s": round(min(x[0] for x in runs), 2),
+        "samara_run_median_wall_s": round(statistics.median(x[0] for x in runs), 2),
+        "samara_run_peak_rss_mb_max": round(max(x[1] for x in runs), 1),
         "samara_run_peak_rss_mb": round(rss, 1), "load_average_around_samara_run": [round(x, 2) for x in load0],
         "per_stage_commands": stages, "samara_run_in_process": in_process,
         "budget": "one-hour log: samara run < 8 s wall, peak memory < 1 GB (wall on an unloaded machine: "

@@ -174,6 +174,7 @@ def _bench_timing(results: dict, repeats: int = 5) -> None:
             "parameters": {"structural": 13, "biases": 5 * nrec, "initial_states": 5 * nrec},
             "equation_error_s": round(float(np.median(ee_t)), 5),
             "output_error_s": round(float(np.median(oe_t)), 4),
+            "output_error_best_s": round(float(np.min(oe_t)), 4),
             "output_error_cpu_s": round(float(np.median(oe_c)), 4),
             "output_error_iterations": int(np.median(its)),
             "identify_total_s": round(float(np.median(id_t)), 4),

@@ -6,13 +6,22 @@ default and reuse mapped ones inside kept_heap."""
 from __future__ import annotations
 
 import platform
-import resource
+import subprocess
+import sys
 
-import numpy as np
 import pytest
 
 import samara_cli.sysid.heap as heap
-from samara_cli.sysid.heap import DEFAULT_TOP_PAD, KEPT_TOP_PAD, M_TOP_PAD, kept_heap
+from samara_cli.sysid.heap import (
+    DEFAULT_TOP_PAD,
+    KEPT_MMAP_THRESHOLD,
+    KEPT_TOP_PAD,
+    M_MMAP_THRESHOLD,
+    M_TOP_PAD,
+    kept_heap,
+)
+
+ENTER = [(M_MMAP_THRESHOLD, KEPT_MMAP_THRESHOLD), (M_TOP_PAD, KEPT_TOP_PAD)]
 
 
 def _recorder(monkeypatch):
@@ -24,11 +33,11 @@ def _recorder(monkeypatch):
 def test_nested_uses_set_once_and_restore_at_the_outermost_exit(monkeypatch):
     calls = _recorder(monkeypatch)
     with kept_heap():
-        assert calls == [(M_TOP_PAD, KEPT_TOP_PAD)]
+        assert calls == ENTER
         with kept_heap(), kept_heap():
             pass
-        assert calls == [(M_TOP_PAD, KEPT_TOP_PAD)]
-    assert calls == [(M_TOP_PAD, KEPT_TOP_PAD), (M_TOP_PAD, DEFAULT_TOP_PAD)]
+        assert calls == ENTER
+    assert calls == [*ENTER, (M_TOP_PAD, DEFAULT_TOP_PAD)]
 
 
 def test_restored_after_an_error_and_untouched_when_disabled(monkeypatch):
@@ -38,15 +47,20 @@ def test_restored_after_an_error_and_untouched_when_disabled(monkeypatch):
     assert calls == []
     with pytest.raises(RuntimeError, match="inside"), kept_heap():
         raise RuntimeError("inside")
-    assert calls == [(M_TOP_PAD, KEPT_TOP_PAD), (M_TOP_PAD, DEFAULT_TOP_PAD)]
+    assert calls == [*ENTER, (M_TOP_PAD, DEFAULT_TOP_PAD)]
     assert heap._depth == 0
 
 
-def _faults_of_temporaries(cycles: int = 40, alive: int = 8, mb: float = 1.0) -> int:
-    """Minor page faults of ``cycles`` of: ``alive`` arrays of ``mb`` MB allocated and written,
-    then all freed (as an iteration's temporaries are: freed together, so the heap top that
-    they leave exceeds glibc's trim threshold, twice the largest block, and is given back)."""
-    n = int(mb * (1 << 20) / 8)
+#: minor page faults of cycles of temporaries: ``alive`` arrays of 1 MB allocated and written,
+#: then all freed (as an iteration's temporaries are: freed together, so the heap top they
+#: leave exceeds glibc's trim threshold, twice the largest block, and is given back); in a
+#: fresh interpreter, whose malloc thresholds no earlier test has moved
+_FAULTS = """
+import resource, sys
+import numpy as np
+from samara_cli.sysid.heap import kept_heap
+
+def faults(cycles=40, alive=8, n=(1 << 20) // 8):
     a = [np.ones(n) for _ in range(alive)]       # (the first cycle maps the heap either way)
     del a
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -55,13 +69,22 @@ def _faults_of_temporaries(cycles: int = 40, alive: int = 8, mb: float = 1.0) ->
         del a
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
+if sys.argv[1] == "kept":
+    with kept_heap():
+        print(faults())
+else:
+    print(faults())
+"""
+
 
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
                     reason="M_TOP_PAD is glibc's (elsewhere kept_heap does nothing)")
 def test_temporaries_reuse_mapped_pages_inside_kept_heap():
-    plain = _faults_of_temporaries()
-    with kept_heap():
-        kept = _faults_of_temporaries()
+    def faults(mode: str) -> int:
+        r = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True)
+        return int(r.stdout.strip())
+
+    plain, kept = faults("plain"), faults("kept")
     pages = 40 * 8 * (1 << 20) // 4096              # the pages the cycles write
     assert plain > 0.5 * pages, plain            # faulted in again cycle after cycle
     assert kept < 0.05 * pages, kept             # mapped once, reused

@@ -1,14 +1,15 @@
 """Keep freed memory in the process while an identification that does not fork runs.
 
 An output-error iteration on a flight of a few minutes makes hundreds of temporary arrays of
-0.1–2 MB (sensitivities, their whitened copies, normal-equation blocks). glibc's malloc serves
-such sizes from the top of its heap and, when they are freed, returns the top to the system
-as soon as it exceeds the trim threshold; the next array then faults in fresh pages, which
-the kernel must zero first: on this virtual machine about 2.4 µs a 4 KB page, so that a copy
-of 0.5 MB took 0.3 ms instead of 0.05. Raising glibc's ``M_TOP_PAD`` keeps that much memory
-at the top of the heap across frees (and pads each growth by it), so the temporaries reuse
-pages already mapped. Measured on output error of 5 records × 200 samples × 13 parameters:
-99–128 ms with the default, 86–92 ms with 64 MB kept.
+0.1–2 MB (sensitivities, their whitened copies, normal-equation blocks). glibc's malloc maps
+each one above its mmap threshold afresh and, when it is freed, returns the memory to the
+system (the threshold and the trim threshold follow the largest freed block only
+approximately); the next array then faults in fresh pages, which the kernel must zero first:
+on this virtual machine about 2.4 µs a 4 KB page, so that a copy of 0.5 MB took 0.3 ms instead
+of 0.05. Inside :func:`kept_heap`, blocks up to :data:`KEPT_MMAP_THRESHOLD` come from the heap
+and :data:`KEPT_TOP_PAD` of freed memory stays at its top, so the temporaries reuse pages
+already mapped. Measured on output error of 5 records × 200 samples × 13 parameters: 99–128 ms
+with glibc's defaults, 70–92 ms inside.
 
 Not while the identification forks (:mod:`samara_cli.sysid.forked`, records of
 :data:`~samara_cli.sysid.forked.FORK_SAMPLES` samples and more): pages reused after a fork are
@@ -16,8 +17,11 @@ shared with the child, and every write to one copies it (copy-on-write), where a
 mapping only zero-fills: the one-hour log took 6.6–6.9 s with 64 MB kept against 5.1–6.3 s
 without (355 000 page faults against 150 000).
 
-A no-op where the C library is not glibc. The setting is process-wide: :func:`kept_heap`
-restores glibc's default (128 KB) when the outermost use ends.
+A no-op where the C library is not glibc. The settings are process-wide. When the outermost
+use ends the top pad is glibc's default again (128 KB); the mmap threshold stays at
+:data:`KEPT_MMAP_THRESHOLD`, glibc's own ceiling for its dynamic threshold (setting any of these
+parameters ends glibc's adjustment of it, and the default of 128 KB, fixed, would map every
+larger array afresh for the rest of the process).
 
 References
 ----------
@@ -32,12 +36,15 @@ import platform
 import threading
 from collections.abc import Callable, Iterator
 
-#: mallopt's parameter number of M_TOP_PAD (malloc.h)
+#: mallopt's parameter numbers (malloc.h)
 M_TOP_PAD = -2
+M_MMAP_THRESHOLD = -3
 #: glibc's default top pad, bytes (mallopt(3))
 DEFAULT_TOP_PAD = 128 * 1024
 #: the top pad while an identification runs, bytes
 KEPT_TOP_PAD = 64 << 20
+#: blocks from the heap up to this size, bytes (glibc's DEFAULT_MMAP_THRESHOLD_MAX on 64-bit)
+KEPT_MMAP_THRESHOLD = 32 << 20
 
 _lock = threading.Lock()
 _depth = 0
@@ -58,8 +65,9 @@ def _mallopt() -> Callable[[int, int], int] | None:
 
 @contextlib.contextmanager
 def kept_heap(enabled: bool = True) -> Iterator[None]:
-    """Context manager: glibc's top pad at :data:`KEPT_TOP_PAD` inside (when ``enabled``),
-    the default again when the outermost one exits; nested uses share one setting.
+    """Context manager: blocks up to :data:`KEPT_MMAP_THRESHOLD` from the heap and glibc's top
+    pad at :data:`KEPT_TOP_PAD` inside (when ``enabled``), the default pad again when the
+    outermost one exits; nested uses share one setting.
 
     Examples
     --------
@@ -73,6 +81,7 @@ def kept_heap(enabled: bool = True) -> Iterator[None]:
         return
     with _lock:
         if _depth == 0:
+            f(M_MMAP_THRESHOLD, KEPT_MMAP_THRESHOLD)
             f(M_TOP_PAD, KEPT_TOP_PAD)
         _depth += 1
     try:
