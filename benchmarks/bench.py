@@ -195,9 +195,15 @@ def bench_pipeline(results: dict, tmp: Path, minutes: float) -> None:
     # the command three times (the first one's folder is the one the other parts use): on a shared
     # machine the fastest of them is the figure nearest the machine's own speed, the spread says how
     # much the other sessions took (timeit's rule: the minimum)
-    runs = [run_measured_cpu(samara + ["run", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle),
-                                       "-o", str(tmp / ("hour" if k == 0 else "hour_rep")), "--quiet"])
-            for k in range(RUN_REPEATS)]
+    import shutil
+
+    runs = []
+    for k in range(RUN_REPEATS):
+        folder = tmp / ("hour" if k == 0 else f"hour_rep{k}")
+        runs.append(run_measured_cpu(samara + ["run", str(log), "--inputs", str(inputs), "--vehicle", str(vehicle),
+                                               "-o", str(folder), "--quiet"]))
+        if k:                       # (a new folder each time, removed outside the timing)
+            shutil.rmtree(folder)
     wall, rss, cpu = runs[0]
     frames = int(minutes * 60 * 500)
     stages = {}

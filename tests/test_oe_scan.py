@@ -39,20 +39,39 @@ def test_linear_scan_is_dlsims_state_recursion(L, B, n, seed, radius):
     np.testing.assert_allclose(X, ref, rtol=0, atol=1e-12 * scale)
 
 
-@pytest.mark.parametrize(("L", "B", "n"), [(200, 5, 5), (200, 65, 5), (33, 2, 3), (1000, 1, 4)])
-def test_linear_scan_both_ways_agree(monkeypatch, L, B, n):
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize(("L", "B", "n"), [(200, 5, 5), (200, 65, 5), (33, 2, 3), (1000, 1, 4), (101, 13, 5)])
+def test_linear_scan_both_ways_agree(monkeypatch, L, B, n, dtype):
+    """The chunked scan (forced on, whatever the size) against the position-by-position one,
+    in double and in the single precision of the iterations' sensitivities (``precise=False``)."""
     rng = np.random.default_rng(L + B)
-    Phi, drive, x0 = _stable(rng, n, 0.97), rng.normal(size=(L, B, n)), rng.normal(size=(B, n))
+    Phi = _stable(rng, n, 0.97).astype(dtype)
+    drive, x0 = rng.normal(size=(L, B, n)).astype(dtype), rng.normal(size=(B, n)).astype(dtype)
+    monkeypatch.setattr(sens, "SCAN_MAX_ROWS", 10**9)
     chunked = linear_scan(Phi, x0, drive)
     monkeypatch.setattr(sens, "SCAN_SEQUENTIAL", 10**9)
-    np.testing.assert_allclose(chunked, linear_scan(Phi, x0, drive), rtol=1e-13, atol=1e-13)
+    by_position = linear_scan(Phi, x0, drive)
+    assert chunked.dtype == by_position.dtype == dtype
+    tol = 1e-13 if dtype == np.float64 else 1e-4
+    np.testing.assert_allclose(chunked, by_position, rtol=0, atol=tol * (np.max(np.abs(by_position)) + 1.0))
 
 
 @settings(max_examples=30, deadline=None)
 @given(count=st.integers(0, 130), n=st.integers(1, 6), seed=st.integers(0, 2**16))
-def test_matrix_powers_are_numpys_matrix_power(count, n, seed):
+def test_matrix_powers_are_extended_precision_products(count, n, seed):
+    """Against the power-by-power products in 80-bit arithmetic (numpy's longdouble), relative
+    to the largest power (doubling rounds a few times more than the power-by-power products)."""
     Phi = _stable(np.random.default_rng(seed), n, 0.98)
     P = matrix_powers(Phi, count)
     assert P.shape == (count, n, n)
+    ref = np.empty((count, n, n), dtype=np.longdouble)
+    acc = np.eye(n, dtype=np.longdouble)
     for i in range(count):
-        np.testing.assert_allclose(P[i], np.linalg.matrix_power(Phi, i), rtol=0, atol=1e-13)
+        ref[i] = acc
+        acc = np.asarray(Phi, dtype=np.longdouble) @ acc
+    if count:
+        scale = float(np.max(np.abs(ref)))
+        assert float(np.max(np.abs(P - ref))) <= 1e-11 * scale
+        np.testing.assert_array_equal(P[0], np.eye(n))
+    if count > 7:
+        np.testing.assert_allclose(P[7], np.linalg.matrix_power(Phi, 7), rtol=1e-12, atol=1e-14)

@@ -5,6 +5,7 @@ default and reuse mapped ones inside kept_heap."""
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
 import sys
@@ -24,9 +25,18 @@ from samara_cli.sysid.heap import (
 ENTER = [(M_MMAP_THRESHOLD, KEPT_MMAP_THRESHOLD), (M_TOP_PAD, KEPT_TOP_PAD)]
 
 
-def _recorder(monkeypatch):
+def _recorder(monkeypatch, refuse: tuple[int, ...] = ()):
+    """A stand-in for glibc's mallopt that records its calls (and refuses the parameters
+    ``refuse``, returning 0 as glibc does)."""
     calls: list[tuple[int, int]] = []
-    monkeypatch.setattr(heap, "_mallopt", lambda: lambda p, v: calls.append((p, v)) or 1)
+
+    def mallopt(p: int, v: int) -> int:
+        calls.append((p, v))
+        return 0 if p in refuse else 1
+
+    monkeypatch.setattr(heap, "_glibc_mallopt", lambda: mallopt)
+    for k in heap.USER_TUNING:
+        monkeypatch.delenv(k, raising=False)
     return calls
 
 
@@ -51,12 +61,31 @@ def test_restored_after_an_error_and_untouched_when_disabled(monkeypatch):
     assert heap._depth == 0
 
 
+def test_a_refused_threshold_leaves_the_top_pad_alone(monkeypatch):
+    # (32-bit glibc before 2.35 caps the mmap threshold at 512 KB: setting the pad alone would
+    # fix the dynamic threshold where it stands)
+    calls = _recorder(monkeypatch, refuse=(M_MMAP_THRESHOLD,))
+    with kept_heap():
+        pass
+    assert calls == [(M_MMAP_THRESHOLD, KEPT_MMAP_THRESHOLD)]
+
+
+@pytest.mark.parametrize("var", heap.USER_TUNING)
+def test_the_users_own_malloc_tuning_is_kept(monkeypatch, var):
+    calls = _recorder(monkeypatch)
+    monkeypatch.setenv(var, "glibc.malloc.top_pad=0" if var == "GLIBC_TUNABLES" else "131072")
+    with kept_heap():
+        pass
+    assert calls == []
+
+
 #: minor page faults of cycles of temporaries: ``alive`` arrays of 1 MB allocated and written,
 #: then all freed (as an iteration's temporaries are: freed together, so the heap top they
 #: leave exceeds glibc's trim threshold, twice the largest block, and is given back); in a
 #: fresh interpreter, whose malloc thresholds no earlier test has moved
 _FAULTS = """
-import resource, sys
+import ctypes, resource, sys
+ctypes.CDLL(None).prctl(41, 1, 0, 0, 0)   # PR_SET_THP_DISABLE: 4 KB pages, whatever the kernel's default
 import numpy as np
 from samara_cli.sysid.heap import kept_heap
 
@@ -81,7 +110,8 @@ else:
                     reason="M_TOP_PAD is glibc's (elsewhere kept_heap does nothing)")
 def test_temporaries_reuse_mapped_pages_inside_kept_heap():
     def faults(mode: str) -> int:
-        r = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True)
+        env = {k: v for k, v in os.environ.items() if k not in (*heap.USER_TUNING, "LD_PRELOAD")}
+        r = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True, env=env)
         return int(r.stdout.strip())
 
     plain, kept = faults("plain"), faults("kept")

@@ -47,6 +47,12 @@ def fork_available() -> bool:
     return default_workers() >= 2
 
 
+def will_fork(samples: int) -> bool:
+    """Whether an identification of records of ``samples`` samples in all forks its independent
+    pieces (at least :data:`FORK_SAMPLES`, and :func:`fork_available`)."""
+    return samples >= FORK_SAMPLES and fork_available()
+
+
 def both(here: Callable[[], T], there: Callable[[], U], fork: bool = True) -> tuple[T, U]:
     """``(here(), there())``, with ``there`` in a forked child while ``here`` runs in this
     process when ``fork`` and :func:`fork_available`; else one after the other.

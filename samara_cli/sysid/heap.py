@@ -17,7 +17,11 @@ shared with the child, and every write to one copies it (copy-on-write), where a
 mapping only zero-fills: the one-hour log took 6.6–6.9 s with 64 MB kept against 5.1–6.3 s
 without (355 000 page faults against 150 000).
 
-A no-op where the C library is not glibc. The settings are process-wide. When the outermost
+A no-op where the C library is not glibc, where glibc refuses the threshold (32-bit builds
+before glibc 2.35 cap it at 512 KB: the top pad is then left alone too, since setting it alone
+would fix the threshold where it stands), and where the user tuned malloc through the environment
+(``MALLOC_TOP_PAD_``, ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``, ``GLIBC_TUNABLES``:
+theirs is kept). The settings are process-wide. When the outermost
 use ends the top pad is glibc's default again (128 KB); the mmap threshold stays at
 :data:`KEPT_MMAP_THRESHOLD`, glibc's own ceiling for its dynamic threshold (setting any of these
 parameters ends glibc's adjustment of it, and the default of 128 KB, fixed, would map every
@@ -31,8 +35,8 @@ mallopt(3), Linux man-pages: ``M_TOP_PAD``.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import platform
+import functools
+import os
 import threading
 from collections.abc import Callable, Iterator
 
@@ -45,22 +49,37 @@ DEFAULT_TOP_PAD = 128 * 1024
 KEPT_TOP_PAD = 64 << 20
 #: blocks from the heap up to this size, bytes (glibc's DEFAULT_MMAP_THRESHOLD_MAX on 64-bit)
 KEPT_MMAP_THRESHOLD = 32 << 20
+#: environment variables through which a user tunes glibc's malloc (then kept_heap does nothing)
+USER_TUNING = ("MALLOC_TOP_PAD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES")
 
 _lock = threading.Lock()
 _depth = 0
+_active = False
 
 
-def _mallopt() -> Callable[[int, int], int] | None:
-    """glibc's ``mallopt``, or None elsewhere."""
+@functools.lru_cache(maxsize=1)
+def _glibc_mallopt() -> Callable[[int, int], int] | None:
+    """glibc's ``mallopt``, or None elsewhere (looked up once)."""
+    import platform
+
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return None
     try:
+        import ctypes
+
         f = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    except (ImportError, OSError, AttributeError):
         return None
     f.argtypes, f.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     out: Callable[[int, int], int] = f
     return out
+
+
+def _mallopt() -> Callable[[int, int], int] | None:
+    """glibc's ``mallopt`` when kept_heap may use it (not when the user tuned malloc)."""
+    if any(k in os.environ for k in USER_TUNING):
+        return None
+    return _glibc_mallopt()
 
 
 @contextlib.contextmanager
@@ -74,20 +93,21 @@ def kept_heap(enabled: bool = True) -> Iterator[None]:
     >>> with kept_heap():
     ...     pass
     """
-    global _depth
+    global _depth, _active
     f = _mallopt() if enabled else None
     if f is None:
         yield
         return
     with _lock:
         if _depth == 0:
-            f(M_MMAP_THRESHOLD, KEPT_MMAP_THRESHOLD)
-            f(M_TOP_PAD, KEPT_TOP_PAD)
+            # (the threshold first: where glibc refuses it, the pad is not set either)
+            _active = f(M_MMAP_THRESHOLD, KEPT_MMAP_THRESHOLD) == 1 and f(M_TOP_PAD, KEPT_TOP_PAD) == 1
         _depth += 1
     try:
         yield
     finally:
         with _lock:
             _depth -= 1
-            if _depth == 0:
+            if _depth == 0 and _active:
                 f(M_TOP_PAD, DEFAULT_TOP_PAD)
+                _active = False

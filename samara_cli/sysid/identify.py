@@ -42,10 +42,11 @@ from samara_cli.sysid.assemble import (
 )
 from samara_cli.sysid.ee_step import EquationErrorStep
 from samara_cli.sysid.ee_step import finite_or_none as _opt
-from samara_cli.sysid.forked import FORK_SAMPLES, both, fork_available
+from samara_cli.sysid.forked import FORK_SAMPLES, both, will_fork
+from samara_cli.sysid.heap import kept_heap
 from samara_cli.sysid.model_types import Model
 from samara_cli.sysid.options import MAX_HORIZON_S, OEOptions, SysidParameters
-from samara_cli.sysid.prepare import Record
+from samara_cli.sysid.prepare import Prepared, Record
 from samara_cli.sysid.result import (
     SCHEMA_VERSION,
     EquationErrorResult,
@@ -99,14 +100,9 @@ def identify(tables: Sequence[Table], model: Model | None = None, params: SysidP
         A table lacks a column of the model.
     """
     from samara_cli.sysid.blas import single_thread_blas
-    from samara_cli.sysid.heap import kept_heap
 
-    tables = list(tables)
-    forks = sum(len(t) for t in tables) >= FORK_SAMPLES and fork_available()
-    # small products: BLAS threads only contend (see .blas); freed memory kept unless the
-    # identification forks (see .heap)
-    with single_thread_blas(), kept_heap(not forks):
-        return _identify(tables, model, params, None if names is None else list(names))
+    with single_thread_blas():          # small products: BLAS threads only contend (see .blas)
+        return _identify(list(tables), model, params, None if names is None else list(names))
 
 
 # -- structure ------------------------------------------------------------------------------
@@ -404,6 +400,15 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
     params = params or SysidParameters()
     prep = prepare_records(tables, model, params.dt_s, params.max_gap, params.min_record_samples,
                            params.derivative, params.fourier_cutoff_hz, names, bridge=params.bridge_revolutions)
+    # freed memory kept in the process unless the identification forks (see .heap): only the
+    # time-domain fits of records of FORK_SAMPLES samples and more do
+    forks = params.method != "frequency" and will_fork(sum(r.n for r in prep.records))
+    with kept_heap(not forks):
+        return _identify_prepared(prep, model, params)
+
+
+def _identify_prepared(prep: Prepared, model: Model, params: SysidParameters) -> IdentificationResult:
+    """:func:`_identify` from the prepared records."""
     records = prep.records
     warnings = list(prep.warnings)
     dt = prep.info.dt_s

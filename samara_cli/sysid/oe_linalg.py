@@ -19,7 +19,8 @@ FloatArray = npt.NDArray[np.float64]
 def noise_covariance(V: FloatArray, N: int, full: bool, floor: FloatArray) -> FloatArray:
     """Residual covariance Σvvᵀ/N of residuals V (..., q), diagonal unless ``full``, its
     variances at least ``floor``. Residuals of a trial step whose simulation grew past ~1e154
-    give infinite entries, without a warning (the step's cost is then infinite: rejected)."""
+    give infinite (with ``full``, off the diagonal also NaN) entries, without a warning: the
+    step's cost is then infinite or NaN, and rejected either way."""
     Vf = V.reshape(-1, V.shape[-1])
     with np.errstate(over="ignore", invalid="ignore"):
         R = Vf.T @ Vf / N

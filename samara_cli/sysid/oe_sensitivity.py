@@ -37,8 +37,9 @@ def powers(P: SegmentProblem, Phi: FloatArray) -> FloatArray:
 
 def matrix_powers(Phi: npt.NDArray[F], count: int) -> npt.NDArray[F]:
     """Φ^i, i = 0..count−1, (count, n, n), by doubling: the first k powers times Φ^k give the
-    next k, one batched product per doubling (log₂ count products instead of count; each power
-    a product of at most log₂ count factors, so its rounding grows with log₂ count, not count)."""
+    next k, one batched product per doubling (log₂ count products instead of count). The
+    rounding is a few times that of the power-by-power products (measured against 80-bit ones,
+    300 powers of 5 × 5: median 3x, at most 20x), harmless for the sensitivities that use them."""
     n = Phi.shape[0]
     Pw = np.empty((count, n, n), dtype=Phi.dtype)
     if count:

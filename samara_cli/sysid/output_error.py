@@ -100,7 +100,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid.forked import FORK_SAMPLES, both, fork_available
+from samara_cli.sysid.forked import FORK_SAMPLES, both, will_fork
 from samara_cli.sysid.heap import kept_heap
 from samara_cli.sysid.oe_bounds import final_bounds
 from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
@@ -342,8 +342,8 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
     the process (:func:`samara_cli.sysid.heap.kept_heap`: the iteration's temporaries reuse
     mapped pages, 15–20 % faster on 5 records of 200 samples).
     """
-    samples = sum(len(np.asarray(z)) for z in outputs)
-    with kept_heap(not (samples >= FORK_SAMPLES and fork_available())):
+    # (a count of samples at least the problem's P.N, on which its forks are decided)
+    with kept_heap(not will_fork(sum(len(np.asarray(z)) for z in outputs))):
         return _output_error(st, dt, inputs, outputs, theta0, options, bias0=bias0, out_bias0=out_bias0, x0=x0,
                              observed=observed, durations=durations, starts=starts)
 

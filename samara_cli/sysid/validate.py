@@ -156,12 +156,10 @@ def validate_records(result: IdentificationResult, tables: Sequence[Table], name
                      options: ValidateOptions | None = None) -> Validated:
     """:func:`validate`, with the measured and predicted series of every record (figures)."""
     from samara_cli.sysid.blas import single_thread_blas
-    from samara_cli.sysid.forked import FORK_SAMPLES, fork_available
     from samara_cli.sysid.heap import kept_heap
 
-    tables = list(tables)
-    forks = sum(len(t) for t in tables) >= FORK_SAMPLES and fork_available()
-    with single_thread_blas(), kept_heap(not forks):       # (see .blas and .heap)
+    # (validation forks nothing: freed memory kept throughout, see .heap)
+    with single_thread_blas(), kept_heap():
         return _validate(result, list(tables), None if names is None else list(names), options or ValidateOptions())
 
 
