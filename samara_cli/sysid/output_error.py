@@ -93,8 +93,10 @@ control problems", IFAC 1984 (multiple shooting).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Concatenate, ParamSpec, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -112,6 +114,8 @@ from samara_cli.sysid.statespace import Structure
 __all__ = ["OEOptions", "OEResult", "Prediction", "output_error", "predict", "segment_length", "split_segments"]
 
 FloatArray = npt.NDArray[np.float64]
+Params = ParamSpec("Params")
+R = TypeVar("R")
 BoolArray = npt.NDArray[np.bool_]
 
 #: iterations from each starting point before the most likely one is continued (measured on the
@@ -290,6 +294,21 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
     return run, chosen, total
 
 
+def _heap_kept_unless_forking(
+        fit: Callable[Concatenate[Structure, float, Sequence[npt.ArrayLike], Sequence[npt.ArrayLike], Params], R]
+) -> Callable[Concatenate[Structure, float, Sequence[npt.ArrayLike], Sequence[npt.ArrayLike], Params], R]:
+    """``fit`` run with freed memory kept in the process (:func:`samara_cli.sysid.heap.kept_heap`)
+    unless its records (``outputs``: a count of samples at least the problem's P.N, on which its
+    forks are decided) make it fork."""
+    @functools.wraps(fit)
+    def wrapped(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outputs: Sequence[npt.ArrayLike], /,
+                *args: Params.args, **kwargs: Params.kwargs) -> R:
+        with kept_heap(not will_fork(sum(len(np.asarray(z)) for z in outputs))):
+            return fit(st, dt, inputs, outputs, *args, **kwargs)
+    return wrapped
+
+
+@_heap_kept_unless_forking
 def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outputs: Sequence[npt.ArrayLike],
                  theta0: npt.ArrayLike, options: OEOptions | None = None, *,
                  bias0: npt.ArrayLike | None = None, out_bias0: npt.ArrayLike | None = None,
@@ -342,19 +361,6 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
     the process (:func:`samara_cli.sysid.heap.kept_heap`: the iteration's temporaries reuse
     mapped pages, 15–20 % faster on 5 records of 200 samples).
     """
-    # (a count of samples at least the problem's P.N, on which its forks are decided)
-    with kept_heap(not will_fork(sum(len(np.asarray(z)) for z in outputs))):
-        return _output_error(st, dt, inputs, outputs, theta0, options, bias0=bias0, out_bias0=out_bias0, x0=x0,
-                             observed=observed, durations=durations, starts=starts)
-
-
-def _output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outputs: Sequence[npt.ArrayLike],
-                  theta0: npt.ArrayLike, options: OEOptions | None = None, *,
-                  bias0: npt.ArrayLike | None = None, out_bias0: npt.ArrayLike | None = None,
-                  x0: npt.ArrayLike | None = None, observed: Sequence[npt.ArrayLike] | None = None,
-                  durations: Sequence[FloatArray | None] | None = None,
-                  starts: Sequence[tuple[FloatArray, FloatArray]] = ()) -> OEResult:
-    """:func:`output_error` (its parameters)."""
     opts = options or OEOptions()
     segment_samples, max_iterations, tol = opts.segment_samples, opts.max_iterations, opts.tol
     max_growth, start_segment_samples, min_segment_samples = (opts.max_growth, opts.start_segment_samples,
