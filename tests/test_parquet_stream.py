@@ -55,7 +55,9 @@ def _pyarrow_bytes(table: Table, path: Path) -> bytes:
     """The file pyarrow's one-shot writer makes of the whole table with the artifact options
     (the reference the streamed writer must reproduce)."""
     at = _pyarrow_table(table)
-    pq.write_table(at, path, compression="zstd", compression_level=-1, use_dictionary=False, write_statistics=True,
+    first = {c: pqmod._arrow_array(table[c][:pqmod.ROW_GROUP_ROWS]) for c in table.names}
+    compression, level = pqmod.column_codecs(first)
+    pq.write_table(at, path, compression=compression, compression_level=level, use_dictionary=False, write_statistics=True,
                    store_schema=True, write_page_checksum=True, row_group_size=pqmod.ROW_GROUP_ROWS)
     return path.read_bytes()
 
@@ -156,7 +158,10 @@ def test_layout_read_by_plain_pyarrow_and_pandas(tmp_path):
     write_table(table, p)
     md = pq.ParquetFile(p).metadata
     cols = {md.schema.column(i).name: md.row_group(0).column(i) for i in range(md.num_columns)}
-    assert all(c.compression == "ZSTD" for c in cols.values())
+    # zstd where it makes the column smaller (a regular clock, small integers), none on noise
+    # (x, noise with 10 % NaN: zstd saves on the repeated NaN words; see the test below)
+    assert {k: c.compression for k, c in cols.items() if k != "x"} == {"t": "ZSTD", "frame": "ZSTD", "n": "ZSTD",
+                                                                      "valid": "UNCOMPRESSED"}
     # every column PLAIN (RLE only for the levels): the encoding every reader knows
     assert all(set(c.encodings) <= {"PLAIN", "RLE"} for c in cols.values()), {k: c.encodings for k, c in cols.items()}
     for read in (lambda: pq.read_schema(p), lambda: pq.read_table(p).schema, lambda: pq.ParquetFile(p).schema_arrow):
@@ -166,6 +171,36 @@ def test_layout_read_by_plain_pyarrow_and_pandas(tmp_path):
     df = pd.read_parquet(p)
     for c in table.names:
         np.testing.assert_array_equal(df[c].to_numpy(), table[c])
+
+
+def test_codecs_follow_what_zstd_does_to_the_whole_column(tmp_path):
+    """The probe (a few slices of each column) decides as zstd on the whole column would: a
+    column is compressed exactly when zstd saves at least MIN_SAVING of all of it; and skipping
+    zstd on noise costs no bytes."""
+    rng = np.random.default_rng(11)
+    n = 600_000
+    noise = rng.normal(size=n)
+    cols = {"t": np.arange(n) * 0.002, "noise": noise, "quantised": np.round(noise, 3),
+            "const": np.full(n, 0.25), "mostly_nan": np.where(rng.random(n) < 0.9, np.nan, noise),
+            "half": np.where(np.arange(n) < n // 2, 0.0, noise), "flag": rng.random(n) < 0.5,
+            "count": rng.integers(0, 4, n)}
+    table = Table(cols, {}, {"stage": "test"})
+    p = tmp_path / "a.parquet"
+    write_table(table, p)
+    md = pq.ParquetFile(p).metadata
+    got = {md.schema.column(i).name: md.row_group(0).column(i).compression for i in range(md.num_columns)}
+    codec = pa.Codec("zstd", pqmod.ZSTD_LEVEL)
+    for c, v in cols.items():
+        raw = np.packbits(v, bitorder="little").tobytes() if v.dtype == bool else v.tobytes()
+        saves = 1.0 - len(codec.compress(raw, asbytes=True)) / len(raw)
+        assert got[c] == ("ZSTD" if saves >= pqmod.MIN_SAVING else "UNCOMPRESSED"), (c, saves)
+    assert got["noise"] == "UNCOMPRESSED" and got["t"] == "ZSTD" and got["const"] == "ZSTD"
+    # the file is within 1 % of the one zstd on every column gives
+    ref = tmp_path / "all_zstd.parquet"
+    pq.write_table(to_arrow(table), ref, compression="zstd", compression_level=pqmod.ZSTD_LEVEL,
+                   row_group_size=pqmod.ROW_GROUP_ROWS, **pqmod.WRITER_OPTIONS)
+    assert p.stat().st_size <= 1.01 * ref.stat().st_size
+    assert read_table(p).equals(table)
 
 
 def test_columns_are_read_only_views_of_one_row_group(tmp_path):

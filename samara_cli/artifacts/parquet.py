@@ -4,8 +4,12 @@ a CRC32 that the reader checks, so a damaged file is an error, never different n
 
 Layout (the same table gives the same bytes, whichever way it is written):
 
-- every column PLAIN-encoded, then zstd (level :data:`ZSTD_LEVEL`): the encoding every Parquet
-  reader knows. Not BYTE_STREAM_SPLIT for the floats, although it makes a one-hour pose table
+- every column PLAIN-encoded, then zstd (level :data:`ZSTD_LEVEL`) where zstd makes it smaller
+  (:func:`column_codecs`): the encoding every Parquet reader knows. Measured noise (positions,
+  quaternions, residuals, velocities) does not compress at all at that level -- zstd stores its
+  blocks raw after trying -- so those columns are stored uncompressed: the same file size (a
+  one-hour pose table 166.5 MB either way) for 45 % less CPU in its write (0.21 against 0.39 s).
+  Not BYTE_STREAM_SPLIT either for the floats, although it makes a one-hour pose table
   18 % smaller (136 against 166 MB) and its write 16 % faster (0.48 against 0.57 s): fastparquet
   2026.11 (dask's engine, pandas' other one) refuses such a file ("NotImplementedError: Encoding
   9"), as did polars, cuDF and DuckDB until 2023-2024 and as do the Parquet readers built into
@@ -74,9 +78,40 @@ def to_arrow(table: Table) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-#: the writer's options (every column PLAIN, see the module docstring)
-WRITER_OPTIONS: dict[str, Any] = {"compression": "zstd", "compression_level": ZSTD_LEVEL, "use_dictionary": False,
-                                  "write_statistics": True, "write_page_checksum": True}
+#: the writer's options besides the codecs (every column PLAIN, see the module docstring)
+WRITER_OPTIONS: dict[str, Any] = {"use_dictionary": False, "write_statistics": True, "write_page_checksum": True}
+
+#: a column is compressed when zstd makes its probe at least this much smaller (a fraction)
+MIN_SAVING = 0.05
+#: the probe: this many slices of :data:`PROBE_BYTES` bytes spread evenly over the column
+PROBE_SLICES = 8
+PROBE_BYTES = 1 << 16
+
+
+def _probe(data: memoryview) -> bytes:
+    n = len(data)
+    if n <= PROBE_SLICES * PROBE_BYTES:
+        return bytes(data)
+    starts = [i * (n - PROBE_BYTES) // (PROBE_SLICES - 1) for i in range(PROBE_SLICES)]
+    return b"".join(data[a:a + PROBE_BYTES] for a in starts)
+
+
+def column_codecs(arrays: Mapping[str, pa.Array]) -> tuple[dict[str, str], dict[str, int]]:
+    """Per column, ``(compression, compression_level)`` options of :class:`pyarrow.parquet.ParquetWriter`:
+    zstd at :data:`ZSTD_LEVEL` where it saves at least :data:`MIN_SAVING` of a probe of the
+    column's data buffer (:data:`PROBE_SLICES` slices spread over it, 0.5 MB in all), else none.
+
+    A function of the values only (the first row group's: see :class:`ParquetStreamWriter`), so
+    the same table gives the same file. An empty column is compressed (nothing to decide on).
+    """
+    codec = pa.Codec("zstd", ZSTD_LEVEL)
+    compression: dict[str, str] = {}
+    for name, arr in arrays.items():
+        buf = arr.buffers()[1]            # (the arrays of _arrow_array: exactly the values, booleans packed)
+        probe = b"" if buf is None else _probe(memoryview(buf))
+        keep = not probe or len(codec.compress(probe, asbytes=True)) <= (1.0 - MIN_SAVING) * len(probe)
+        compression[name] = "zstd" if keep else "none"
+    return compression, {n: ZSTD_LEVEL for n, c in compression.items() if c == "zstd"}
 
 
 def _footer_metadata(schema: pa.Schema, meta: Mapping[str, Any]) -> dict[bytes, bytes]:
@@ -118,13 +153,9 @@ class ParquetStreamWriter:
         types = [pa.from_numpy_dtype(np.dtype(d)) for d in dtypes]
         self._schema = _schema(self._names, units, types, None)
         self._atomic = atomic_path(path)
-        tmp = self._atomic.__enter__()
-        try:
-            # store_schema=False: the schema with the provenance goes in at close()
-            self._writer = pq.ParquetWriter(tmp, self._schema, store_schema=False, **WRITER_OPTIONS)
-        except BaseException as e:
-            self._atomic.__exit__(type(e), e, e.__traceback__)
-            raise
+        self._tmp = self._atomic.__enter__()
+        # (opened at the first row group, whose values choose the codecs: column_codecs)
+        self._writer: pq.ParquetWriter | None = None
         self._pending: list[dict[str, np.ndarray]] = []
         self._pending_rows = 0
         self._rows = 0
@@ -166,6 +197,11 @@ class ParquetStreamWriter:
             # one contiguous array per column and row group: pages cut the same as one-shot
             col = parts[0][n] if len(parts) == 1 else np.concatenate([p[n] for p in parts])
             arrays.append(_arrow_array(col))
+        if self._writer is None:
+            compression, level = column_codecs(dict(zip(self._names, arrays, strict=True)))
+            # store_schema=False: the schema with the provenance goes in at close()
+            self._writer = pq.ParquetWriter(self._tmp, self._schema, store_schema=False, compression=compression,
+                                            compression_level=level, **WRITER_OPTIONS)
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema), row_group_size=ROW_GROUP_ROWS)
 
     def close(self, meta: Mapping[str, Any]) -> None:
@@ -173,6 +209,7 @@ class ParquetStreamWriter:
         file in place."""
         try:
             self._flush()
+            assert self._writer is not None      # (_flush opens it: an empty table is one empty group)
             self._writer.add_key_value_metadata(_footer_metadata(self._schema, meta))
             self._writer.close()
         except BaseException as e:
@@ -187,7 +224,8 @@ class ParquetStreamWriter:
             return
         self._done = True
         try:
-            self._writer.close()
+            if self._writer is not None:
+                self._writer.close()
         finally:
             err = exc or RuntimeError("Parquet write aborted")
             try:
