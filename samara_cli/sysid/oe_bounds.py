@@ -189,7 +189,7 @@ def pooled_autocovariance(v_list: Sequence[FloatArray], n_total: int, max_lag: i
         idx = [i for i, v in enumerate(v_list) if len(v) == n]
         L = fft_length(n + max_lag)
         F = rfft(np.stack([v_list[i].reshape(n, q, -1) for i in idx]), L, axis=1)   # (r, f, q, d)
-        C = irfft(np.einsum("rfad,rfbd->rfab", F, np.conj(F)), L, axis=1)  # Σ_d c_ab(k), k mod L
+        C = irfft(F @ np.conj(F).swapaxes(-1, -2), L, axis=1)                # Σ_d c_ab(k), k mod L
         k = min(max_lag + 1, n)
         for i, c in zip(idx, C, strict=True):
             lags[i] = c[:k]
@@ -207,7 +207,7 @@ def toeplitz_form(W: FloatArray, acf: FloatArray) -> FloatArray:
     n, q, p = W.shape
     K = min(len(acf), n)
     if K == 1:
-        out1: FloatArray = np.einsum("nak,ab,nbj->kj", W, acf[0], W, optimize=True)
+        out1: FloatArray = W.reshape(n * q, p).T @ (acf[0] @ W).reshape(n * q, p)
         return 0.5 * (out1 + out1.T)
     r = np.concatenate([np.transpose(acf[1:K], (0, 2, 1))[::-1], acf[:K]])  # Γ(−K+1..K−1)
     L = fft_length(n + 2 * K - 2)
@@ -242,13 +242,18 @@ def projection_bias(P: SegmentProblem, sens: Sensitivities, R: FloatArray, block
     e = np.concatenate(e_rec)[segment_index(P)]                              # (S, L, q, d)
     e0 = np.swapaxes(e, 0, 1) * P.m[:, :, None, None]                         # (L, S, q, d), masked
     e = P.restart_runs(e0.copy())            # the free offsets after gaps project the noise too
-    Ri = np.linalg.inv(R)
-    ew = np.einsum("ab,lsbd->lsad", Ri, e)
-    rg = np.einsum("lsak,lsad->kd", sens.Jg, ew.astype(sens.Jg.dtype), optimize=True).astype(float)
-    rl = np.einsum("lsaj,lsad->sjd", sens.Jl, ew, optimize=True)
+    # (the contractions as BLAS products on reshaped views, not einsum: 2-3x faster for five
+    # records of 200 samples, where these bounds are half of output error's time)
+    L, S, q, d = e.shape
+    Jg, Jl = sens.Jg, sens.Jl
+    K, nl = Jg.shape[-1], Jl.shape[-1]
+    ew = np.linalg.inv(R) @ e                                                 # R⁻¹e, (L, S, q, d)
+    rg = (Jg.reshape(-1, K).T @ ew.astype(Jg.dtype).reshape(-1, d)).astype(float)      # Σ JgᵀR⁻¹e, (K, d)
+    rl = np.matmul(np.swapaxes(Jl, 0, 1).reshape(S, L * q, nl).transpose(0, 2, 1),
+                   np.swapaxes(ew, 0, 1).reshape(S, L * q, d))               # per segment Σ JlᵀR⁻¹e, (S, nl, d)
     dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, rg, rl, 0.0)
-    He = (np.einsum("lsak,kd->lsad", sens.Jg, dg.astype(sens.Jg.dtype), optimize=True)
-          + np.einsum("lsaj,sjd->lsad", sens.Jl, dl, optimize=True) * P.m[:, :, None, None])
+    He = ((Jg.reshape(-1, K) @ dg.astype(Jg.dtype)).reshape(L, S, q, d)
+          + (Jl @ dl) * P.m[:, :, None, None])
     v = np.swapaxes(e - He, 0, 1)                                             # (S, L, q, d)
     e = np.swapaxes(e0, 0, 1)
     Rv = pooled_autocovariance(P.per_record(v), P.N * draws, max_lag)
