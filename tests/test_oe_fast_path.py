@@ -137,11 +137,15 @@ def test_output_error_is_the_weighted_least_squares_optimum_of_scipy():
     p0 = np.concatenate([start, np.zeros(Kg - len(start)), np.concatenate([o[0] for o in outs])])
     ref = least_squares(resid, p0, method="trf", x_scale="jac", xtol=1e-14, ftol=1e-14, gtol=1e-14,
                         max_nfev=400)
+    # within the stopping rule: the undamped Gauss–Newton step left is below ``tol`` standard
+    # deviations (its M-norm), so every parameter is within tol of its standard error
+    tol = OEOptions().tol
     se = res.se
-    assert np.all(np.abs(ref.x[:Kg] - res.theta) < 0.01 * se), np.max(np.abs(ref.x[:Kg] - res.theta) / se)
-    # and no better: the weighted sum of squares at the estimate is scipy's minimum
+    assert np.all(np.abs(ref.x[:Kg] - res.theta) < tol * se), np.max(np.abs(ref.x[:Kg] - res.theta) / se)
+    # and no better: the weighted sum of squares at the estimate is scipy's minimum, up to the
+    # decrease that step would still give (½ of its squared M-norm: below ½ tol²)
     p_hat = np.concatenate([res.theta, res.x0_boundary.reshape(-1)])
-    assert 0.5 * resid(p_hat) @ resid(p_hat) <= ref.cost * (1 + 1e-9)
+    assert 0.5 * resid(p_hat) @ resid(p_hat) <= ref.cost * (1 + 1e-9) + 0.5 * tol ** 2
 
 
 def test_fast_path_on_point_samples_agrees_with_the_full_path(monkeypatch):

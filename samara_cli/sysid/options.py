@@ -83,7 +83,10 @@ class SysidParameters:
     max_iterations : int
         Output-error iteration limit.
     tolerance : float
-        Output-error convergence: undamped Gauss–Newton step below this many standard deviations.
+        Output-error convergence: undamped Gauss–Newton step below this many standard deviations
+        (0.01: the estimate within 1 % of a standard error of the optimum; 1e-3 costs one
+        iteration more, on five records of 200 samples and on a one-hour log, for estimates
+        that move by less than 0.01 standard error).
     noise_covariance : {"diagonal", "full"}
         Output-error residual covariance form.
     response_horizon_s : float or None
@@ -126,7 +129,7 @@ class SysidParameters:
     start_segment_samples: int | None = None
     iv_lags: int = 10
     max_iterations: int = 50
-    tolerance: float = 1e-3
+    tolerance: float = 1e-2
     noise_covariance: str = "diagonal"
     response_horizon_s: float | None = None
     response_points: int = 201
@@ -175,7 +178,8 @@ class OEOptions:
     max_iterations : int
         Iteration limit of the final fit (each continuation stage gets half of it).
     tol : float
-        Convergence when the undamped Gauss–Newton step is below ``tol`` standard deviations.
+        Convergence when the undamped Gauss–Newton step is below ``tol`` standard deviations
+        (see :class:`SysidParameters` ``tolerance``).
     noise : {"diagonal", "full"}
         Form of the residual covariance R.
     hold : str
@@ -197,7 +201,7 @@ class OEOptions:
 
     segment_samples: int | None = None
     max_iterations: int = 50
-    tol: float = 1e-3
+    tol: float = 1e-2
     noise: str = "diagonal"
     hold: str = "zoh"
     average: bool = False
