@@ -72,6 +72,7 @@ estimation", Handbook of Statistics 15, 1997 (VARHAC).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -176,11 +177,29 @@ class ResidualModel:
                                  rejected=rejected)
 
 
+@functools.lru_cache(maxsize=8)
+def _first_lags_of_irfft(L: int, k: int) -> tuple[FloatArray, FloatArray]:
+    """(Cᵀ, Sᵀ), (k, L//2+1) each: ``irfft(X, L)[:k] = Cᵀ Re X − Sᵀ Im X`` (the inverse real
+    DFT at the first k lags only, the weights of the half spectrum included; read-only)."""
+    f = np.arange(L // 2 + 1)
+    w = np.full(len(f), 2.0 / L)
+    w[0] = 1.0 / L
+    if L % 2 == 0:
+        w[-1] = 1.0 / L                       # (the Nyquist bin of an even length counts once)
+    ang = (2.0 * np.pi / L) * np.outer(np.arange(k), f)
+    C, S = np.cos(ang) * w, np.sin(ang) * w
+    C.flags.writeable = S.flags.writeable = False
+    return C, S
+
+
 def pooled_autocovariance(v_list: Sequence[FloatArray], n_total: int, max_lag: int) -> FloatArray:
     """R̂(k) = (1/n_total) Σ_records Σₙ v(n+k) v(n)ᵀ, k = 0..max_lag, (max_lag+1, q, q), by FFT.
 
-    ``v_list``: per record (N_r, q) or (N_r, q, d) for d draws (summed over the draws)."""
-    from numpy.fft import irfft, rfft
+    ``v_list``: per record (N_r, q) or (N_r, q, d) for d draws (summed over the draws). The
+    cross-spectra go back to the first lags by a direct sum over frequencies (one BLAS product;
+    an inverse FFT would compute all L lags: 10.6 against 1.9 ms on a one-hour log's 28 799
+    samples × 5 outputs × 8 draws)."""
+    from numpy.fft import rfft
 
     q = v_list[0].shape[1]
     out = np.zeros((max_lag + 1, q, q))
@@ -189,10 +208,12 @@ def pooled_autocovariance(v_list: Sequence[FloatArray], n_total: int, max_lag: i
         idx = [i for i, v in enumerate(v_list) if len(v) == n]
         L = fft_length(n + max_lag)
         F = rfft(np.stack([v_list[i].reshape(n, q, -1) for i in idx]), L, axis=1)   # (r, f, q, d)
-        C = irfft(F @ np.conj(F).swapaxes(-1, -2), L, axis=1)                # Σ_d c_ab(k), k mod L
+        X = (F @ np.conj(F).swapaxes(-1, -2)).reshape(len(idx), L // 2 + 1, q * q)  # Σ_d cross-spectra
         k = min(max_lag + 1, n)
+        Ck, Sk = _first_lags_of_irfft(L, k)
+        C = (Ck @ X.real - Sk @ X.imag).reshape(len(idx), k, q, q)             # Σ_d c_ab(k)
         for i, c in zip(idx, C, strict=True):
-            lags[i] = c[:k]
+            lags[i] = c
     for i in range(len(v_list)):  # over records, in order
         out[:len(lags[i])] += lags[i]
     return out / n_total
@@ -320,7 +341,7 @@ def colored_covariance(P: SegmentProblem, sens: Sensitivities, V: FloatArray, R:
     model : ResidualModel
     """
     Rinv = np.linalg.inv(R)
-    Wt = np.einsum("ab,slbk->slak", Rinv, St[..., alive])                     # R⁻¹S̃, (S, L, q, ·)
+    Wt = Rinv @ St[..., alive]                                                # R⁻¹S̃, (S, L, q, ·)
     W_list = P.per_record(Wt)
     # (SIDPAC's all-lag sum, independent of the residual model, in a forked child on long
     # records while the model's passes run here: :mod:`samara_cli.sysid.forked`)
