@@ -139,7 +139,8 @@ def test_output_error_is_the_weighted_least_squares_optimum_of_scipy():
                         max_nfev=400)
     # within the stopping rule: the undamped Gauss–Newton step left is below ``tol`` standard
     # deviations (its M-norm), so every parameter is within tol of its standard error
-    tol = OEOptions().tol
+    tol = 0.01
+    assert OEOptions().tol == tol          # (the default stopping rule, as documented)
     se = res.se
     assert np.all(np.abs(ref.x[:Kg] - res.theta) < tol * se), np.max(np.abs(ref.x[:Kg] - res.theta) / se)
     # and no better: the weighted sum of squares at the estimate is scipy's minimum, up to the

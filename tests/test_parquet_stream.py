@@ -203,6 +203,19 @@ def test_codecs_follow_what_zstd_does_to_the_whole_column(tmp_path):
     assert read_table(p).equals(table)
 
 
+def test_tables_without_columns_or_without_a_compressible_one(tmp_path):
+    """The codecs are chosen when the first row group is written: a table of no columns (no
+    row group to choose on) and one of noise only (no compressed column) are written too."""
+    empty = Table({}, {}, {"stage": "test"})
+    write_table(empty, tmp_path / "none.parquet")
+    assert read_table(tmp_path / "none.parquet").names == [] and read_table(tmp_path / "none.parquet").meta == empty.meta
+    noise = Table({"x": np.random.default_rng(0).normal(size=5000)}, {"x": "m"}, {"stage": "test"})
+    write_table(noise, tmp_path / "noise.parquet")
+    md = pq.ParquetFile(tmp_path / "noise.parquet").metadata
+    assert md.row_group(0).column(0).compression == "UNCOMPRESSED"
+    assert read_table(tmp_path / "noise.parquet").equals(noise)
+
+
 def test_columns_are_read_only_views_of_one_row_group(tmp_path):
     table = _table(20_000, seed=1)
     p = tmp_path / "a.parquet"

@@ -84,8 +84,8 @@ def _closed_form(t: np.ndarray, I1: np.ndarray, I2: np.ndarray, p: np.ndarray, o
 def test_gapped_differenced_record_is_the_fixed_effects_least_squares(seed, segment):
     """Output error on revolution means with differenced noise and two missing samples (whole
     record, and 3 shooting segments of ≤ 25 with the gaps inside them): its estimate is the
-    closed-form least squares with a free intercept after each gap (to twice the solver's stopping
-    rule, ``OEOptions().tol`` standard errors), and its
+    closed-form least squares with a free intercept after each gap (to 0.02 s.e.: twice the
+    solver's default stopping rule, 0.01 s.e.), and its
     Cramér–Rao standard error (with the Nq/(Nq − p) factor that counts the new offsets) is
     that regression's (to 1e-4)."""
     u, t, I1, I2, p = _flight(seed)
@@ -101,7 +101,8 @@ def test_gapped_differenced_record_is_the_fixed_effects_least_squares(seed, segm
     assert len(segs) == (1 if segment is None else 3)
     b, se, runs = _closed_form(t, I1, I2, p, observed, segs)
     assert runs == len(segs) + 2
-    assert abs(res.theta[0] - b) < 2 * OEOptions().tol * se     # (the solver stops within tol s.e.)
+    assert OEOptions().tol == 0.01
+    assert abs(res.theta[0] - b) < 0.02 * se             # (the solver stops within 0.01 s.e.)
     assert np.sqrt(res.cov[0, 0]) == pytest.approx(se, rel=1e-4)
     # as if the positions after each gap kept the run's intercept (what the bound assumed
     # without the free offsets): a different estimate, and a bound 0.71-0.96 x the true one
@@ -118,7 +119,7 @@ def test_no_gap_is_unchanged():
                        OEOptions(hold="zoh", average=True, differenced=(True,)))
     b, se, runs = _closed_form(t, I1, I2, p, np.ones(N, bool), [(0, N)])
     assert runs == 1
-    assert abs(res.theta[0] - b) < 2 * OEOptions().tol * se
+    assert abs(res.theta[0] - b) < 0.02 * se
     assert np.sqrt(res.cov[0, 0]) == pytest.approx(se, rel=1e-4)
 
 

@@ -1,4 +1,4 @@
-"""Parquet artifacts: zstd, float64/int64/bool columns, ``unit`` in field metadata and the
+"""Parquet artifacts: zstd where it helps, float64/int64/bool columns, ``unit`` in field metadata and the
 provenance as one JSON string under the schema metadata key ``samara``. Every data page carries
 a CRC32 that the reader checks, so a damaged file is an error, never different numbers.
 
@@ -47,8 +47,8 @@ META_KEY = b"samara"
 #: rows per row group (a one-hour 500 Hz log is 1.8 M rows: one row group)
 ROW_GROUP_ROWS = 1 << 22
 
-#: zstd level: -1 writes a one-hour pose table with 21 % less CPU than level 1 (pyarrow's
-#: default), for a file 3 % larger (137 against 133 MB; 231 MB uncompressed); reading is the same
+#: zstd level of the compressed columns: a one-hour pose table's write takes 0.29 s CPU at -1
+#: against 0.30 s at 1 (pyarrow's default), for 166.5 against 163.2 MB (231 MB uncompressed)
 ZSTD_LEVEL = -1
 
 
@@ -101,8 +101,11 @@ def column_codecs(arrays: Mapping[str, pa.Array]) -> tuple[dict[str, str], dict[
     zstd at :data:`ZSTD_LEVEL` where it saves at least :data:`MIN_SAVING` of a probe of the
     column's data buffer (:data:`PROBE_SLICES` slices spread over it, 0.5 MB in all), else none.
 
-    A function of the values only (the first row group's: see :class:`ParquetStreamWriter`), so
-    the same table gives the same file. An empty column is compressed (nothing to decide on).
+    A function of the values only, so the same table gives the same file: those of the first
+    row group (:class:`ParquetStreamWriter` opens the file when it writes it), which decide for
+    the later ones too (a table of more than :data:`ROW_GROUP_ROWS` rows whose column changes
+    character later costs size or time, never values). An empty column is compressed (nothing
+    to decide on).
     """
     codec = pa.Codec("zstd", ZSTD_LEVEL)
     compression: dict[str, str] = {}
@@ -198,20 +201,27 @@ class ParquetStreamWriter:
             col = parts[0][n] if len(parts) == 1 else np.concatenate([p[n] for p in parts])
             arrays.append(_arrow_array(col))
         if self._writer is None:
-            compression, level = column_codecs(dict(zip(self._names, arrays, strict=True)))
-            # store_schema=False: the schema with the provenance goes in at close()
-            self._writer = pq.ParquetWriter(self._tmp, self._schema, store_schema=False, compression=compression,
-                                            compression_level=level, **WRITER_OPTIONS)
+            self._open(dict(zip(self._names, arrays, strict=True)))
+        assert self._writer is not None
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema), row_group_size=ROW_GROUP_ROWS)
+
+    def _open(self, first: Mapping[str, pa.Array]) -> pq.ParquetWriter:
+        """Open the file, the codecs chosen on the first row group's columns ``first``."""
+        compression, level = column_codecs(first)
+        # store_schema=False: the schema with the provenance goes in at close()
+        self._writer = pq.ParquetWriter(self._tmp, self._schema, store_schema=False, compression=compression or "zstd",
+                                        compression_level=level or None, **WRITER_OPTIONS)
+        return self._writer
 
     def close(self, meta: Mapping[str, Any]) -> None:
         """Write the last rows and the provenance ``meta`` (the table's ``meta``), then put the
         file in place."""
         try:
             self._flush()
-            assert self._writer is not None      # (_flush opens it: an empty table is one empty group)
-            self._writer.add_key_value_metadata(_footer_metadata(self._schema, meta))
-            self._writer.close()
+            # (no columns at all: no row group, nothing for the codecs to decide on)
+            writer = self._open({}) if self._writer is None else self._writer
+            writer.add_key_value_metadata(_footer_metadata(self._schema, meta))
+            writer.close()
         except BaseException as e:
             self.abort(e)
             raise
@@ -246,7 +256,7 @@ class ParquetStreamWriter:
 
 
 def write_parquet(table: Table, path: str | os.PathLike[str]) -> None:
-    """Write atomically with zstd; same table -> same bytes (the layout of the module docstring)."""
+    """Write atomically; same table -> same bytes (the layout of the module docstring)."""
     w = ParquetStreamWriter(path, table.names, table.units, [table.columns[n].dtype for n in table.names])
     try:
         w.write(table.columns)

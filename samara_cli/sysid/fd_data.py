@@ -94,7 +94,7 @@ class FDOptions:
     differenced: tuple[bool, ...] = ()
     noise: str = "diagonal"
     max_iterations: int = 50
-    tol: float = 1e-3
+    tol: float = 1e-2
 
     def __post_init__(self) -> None:
         if not self.f_min_hz >= 0.0:

@@ -177,7 +177,7 @@ class ResidualModel:
                                  rejected=rejected)
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=16)
 def _first_lags_of_irfft(L: int, k: int) -> tuple[FloatArray, FloatArray]:
     """(Cᵀ, Sᵀ), (k, L//2+1) each: ``irfft(X, L)[:k] = Cᵀ Re X − Sᵀ Im X`` (the inverse real
     DFT at the first k lags only, the weights of the half spectrum included; read-only)."""
@@ -269,11 +269,11 @@ def projection_bias(P: SegmentProblem, sens: Sensitivities, R: FloatArray, block
     Jg, Jl = sens.Jg, sens.Jl
     K, nl = Jg.shape[-1], Jl.shape[-1]
     ew = np.linalg.inv(R) @ e                                                 # R⁻¹e, (L, S, q, d)
-    rg = (Jg.reshape(-1, K).T @ ew.astype(Jg.dtype).reshape(-1, d)).astype(float)      # Σ JgᵀR⁻¹e, (K, d)
+    rg = (Jg.reshape(L * S * q, K).T @ ew.astype(Jg.dtype).reshape(-1, d)).astype(float)      # Σ JgᵀR⁻¹e, (K, d)
     rl = np.matmul(np.swapaxes(Jl, 0, 1).reshape(S, L * q, nl).transpose(0, 2, 1),
                    np.swapaxes(ew, 0, 1).reshape(S, L * q, d))               # per segment Σ JlᵀR⁻¹e, (S, nl, d)
     dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, rg, rl, 0.0)
-    He = ((Jg.reshape(-1, K) @ dg.astype(Jg.dtype)).reshape(L, S, q, d)
+    He = ((Jg.reshape(L * S * q, K) @ dg.astype(Jg.dtype)).reshape(L, S, q, d)
           + (Jl @ dl) * P.m[:, :, None, None])
     v = np.swapaxes(e - He, 0, 1)                                             # (S, L, q, d)
     e = np.swapaxes(e0, 0, 1)

@@ -374,7 +374,7 @@ class SegmentProblem:
         interpolated linearly (relative error ~1e-5; the residuals, hence the optimum, are
         exact either way). With ``precise=False`` the sensitivities to the
         global parameters are computed in single precision (relative error ~1e-7: a step
-        direction changed by far less than the 1e-3 standard deviations of the convergence
+        direction changed by far less than the 0.01 standard deviations of the convergence
         test; the final bounds use double precision)."""
         st = self.st
         n, m, S, L = st.n, st.m, self.S, self.L

@@ -242,10 +242,9 @@ def colored_sandwich(W_list: Sequence[npt.ArrayLike], v_list: Sequence[npt.Array
     Fv = np.stack([rfft(v, L, axis=0) for v in vs])                           # (r', f, m)
     for W, nr in zip(Ws, lens, strict=True):
         FW = np.conj(rfft(W, L, axis=0))                                       # (f, m, p)
-        # c(μ) against every record at once (one inverse transform; the same columns as one
-        # at a time, bit for bit), μ mod L
-        # (per frequency, records × channels @ channels × p: batched complex BLAS products,
-        # 9x faster than the einsum on five records of 200 samples, 2x on one of 28 799)
+        # c(μ) against every record at once (one inverse transform), μ mod L; per frequency,
+        # records × channels @ channels × p as batched complex BLAS products (9x faster than
+        # an einsum on five records of 200 samples, 2x on one of 28 799)
         C_all = irfft(np.matmul(Fv.transpose(1, 0, 2), FW).transpose(1, 0, 2), L, axis=1)
         for c_r, nv in zip(C_all, lens, strict=True):
             keep = np.r_[0:nv, L - (nr - 1):L] if nr > 1 else np.arange(nv)
