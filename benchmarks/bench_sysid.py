@@ -294,7 +294,9 @@ def main() -> None:
         out.write_text(json.dumps(stored, indent=1, sort_keys=True) + "\n")
         print(json.dumps(res["timing"], indent=1))
         return
-    results: dict = {}
+    from bench_e2e import code_state  # the source this Monte Carlo measures (stale when samara_cli/ changes)
+
+    results: dict = {"code": code_state()}
     run(results, None, a.flights)
     Path(a.output).write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     r = results["sysid"]
