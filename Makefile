@@ -1,4 +1,4 @@
-# samara: make demo | make test | make all [LOGS=dir] | make campaign | make smoke | make bench | make lint | make clean
+# samara: make demo | make test | make all [LOGS=dir] | make campaign | make smoke | make bench | make bench-check | make lint | make clean
 #
 # `make all` reprocesses every raw log in $(LOGS) into $(BUILD)/<flight>/ with one rule per
 # stage. It is incremental: each artifact depends on its input, its stage's source module and
@@ -51,7 +51,7 @@ CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard
 FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/parallel.py samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/input_delay.py samara_cli/vehicle.py
 SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
 
-.PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer
+.PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer bench-check
 help:
 	@sed -n '1,8p' Makefile
 
@@ -188,6 +188,10 @@ bench-validate: $(INSTALLED)
 
 bench-steer: $(INSTALLED)
 	$(PY) benchmarks/bench_steer.py
+
+# which benchmarks/results_*.json were measured on another samara_cli source (exit 1 if any)
+bench-check: $(INSTALLED)
+	$(PY) benchmarks/bench_check.py
 
 # ruff, then mypy (its configuration, strict where the contract is typed: pyproject.toml [tool.mypy]).
 lint: $(INSTALLED)
