@@ -230,23 +230,25 @@ def test_bench_check_names_every_stale_or_unhashed_results_file(tmp_path):
     import subprocess
     import sys
 
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    from bench_e2e import source_hash
-
-    now = source_hash()
-    (tmp_path / "results_a.json").write_text(json.dumps({"code": {"samara_cli_sha256": now}}))
-    (tmp_path / "results_b.json").write_text(json.dumps({"samara_cli_sha256": now}))
-    (tmp_path / "results.json").write_text("not json: never read")
-
     def run() -> subprocess.CompletedProcess[str]:
         return subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_check.py"), "--dir", str(tmp_path)],
                               capture_output=True, text=True, timeout=60)
 
-    r = run()
-    assert r.returncode == 0 and [ln.split()[0] for ln in r.stdout.splitlines()] == ["ok", "ok"], r.stdout + r.stderr
+    (tmp_path / "results.json").write_text("not json: never read")
     (tmp_path / "results_c.json").write_text(json.dumps({"code": {"samara_cli_sha256": "0" * 16}}))
+    r = run()
+    assert r.returncode == 1 and r.stdout.startswith("STALE"), r.stdout + r.stderr
+    now = r.stdout.split("the source is ")[1].split()[0]          # (the working tree's hash, as it says)
+    assert len(now) == 16 and now != "0" * 16
+    (tmp_path / "results_a.json").write_text(json.dumps({"code": {"samara_cli_sha256": now}}))
+    (tmp_path / "results_b.json").write_text(json.dumps({"samara_cli_sha256": now}))
     (tmp_path / "results_d.json").write_text(json.dumps({"flights": 3}))
     r = run()
     assert r.returncode == 1
-    assert [ln.split()[0] for ln in r.stdout.splitlines()] == ["ok", "ok", "STALE", "NO"], r.stdout
-    assert "results_c.json" in r.stdout.splitlines()[2] and "results_d.json" in r.stdout.splitlines()[3]
+    lines = r.stdout.splitlines()
+    assert [ln.split()[0] for ln in lines] == ["ok", "ok", "STALE", "NO"], r.stdout
+    assert "results_c.json" in lines[2] and "results_d.json" in lines[3]
+    (tmp_path / "results_c.json").unlink()
+    (tmp_path / "results_d.json").unlink()
+    r = run()
+    assert r.returncode == 0 and [ln.split()[0] for ln in r.stdout.splitlines()] == ["ok", "ok"], r.stdout
