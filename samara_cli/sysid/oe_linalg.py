@@ -13,17 +13,33 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from samara_cli.sysid.partsum import WHOLE, PartSum
+
 FloatArray = npt.NDArray[np.float64]
 
 
-def noise_covariance(V: FloatArray, N: int, full: bool, floor: FloatArray) -> FloatArray:
+def residual_gram(V: FloatArray) -> FloatArray:
+    """Σvvᵀ over residuals V (..., q), (q, q); overflowing residuals give inf/NaN entries without
+    a warning."""
+    Vf = V.reshape(-1, V.shape[-1])
+    with np.errstate(over="ignore", invalid="ignore"):
+        out: FloatArray = Vf.T @ Vf
+    return out
+
+
+def noise_covariance(V: FloatArray, N: int, full: bool, floor: FloatArray, parts: PartSum = WHOLE) -> FloatArray:
     """Residual covariance Σvvᵀ/N of residuals V (..., q), diagonal unless ``full``, its
     variances at least ``floor``. Residuals of a trial step whose simulation grew past ~1e154
     give infinite (with ``full``, off the diagonal also NaN) entries, without a warning: the
-    step's cost is then infinite or NaN, and rejected either way."""
-    Vf = V.reshape(-1, V.shape[-1])
+    step's cost is then infinite or NaN, and rejected either way. ``parts``: V is one part of
+    the residuals (:mod:`samara_cli.sysid.partsum`), N the count of all of them."""
+    return gram_covariance(parts.total("noise covariance", residual_gram(V))[0], N, full, floor)
+
+
+def gram_covariance(VtV: FloatArray, N: int, full: bool, floor: FloatArray) -> FloatArray:
+    """The covariance of :func:`noise_covariance` from Σvvᵀ (:func:`residual_gram`)."""
     with np.errstate(over="ignore", invalid="ignore"):
-        R = Vf.T @ Vf / N
+        R = VtV / N
     if not full:
         R = np.diag(np.diag(R))
     R[np.diag_indices_from(R)] = np.maximum(np.diag(R), floor)
@@ -31,11 +47,13 @@ def noise_covariance(V: FloatArray, N: int, full: bool, floor: FloatArray) -> Fl
 
 
 def schur_solve(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, gg: FloatArray, gl: FloatArray,
-                lam: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+                lam: float, parts: PartSum = WHOLE) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Damped Schur-complement solve of M x = rhs for r right-hand sides.
 
     ``gg`` (Kg, r) and ``gl`` (S, n, r) are the global and per-segment parts of the
     right-hand sides. Returns (xg (Kg, r), xl (S, n, r), Schur matrix, Mll⁻¹ Mlg (S, n, Kg)).
+    ``parts``: Mgl, Mll and gl are one part's segments (:mod:`samara_cli.sysid.partsum`; Mgg
+    and gg are totals): the segments' terms of the Schur complement are summed over the parts.
     """
     n = Mll.shape[-1]
     dii = np.einsum("sii->si", Mll)
@@ -46,8 +64,10 @@ def schur_solve(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, gg: FloatArra
     Dinv = np.linalg.inv(Dll)                                   # (S, n, n)
     Mlg = np.swapaxes(Mgl, 1, 2)                                # (S, n, Kg)
     G = Dinv @ Mlg                                              # Mll^-1 Mlg
-    Sch = Dgg - np.tensordot(Mgl, G, axes=([0, 2], [0, 1]))
-    rhs = gg - np.tensordot(Mgl, Dinv @ gl, axes=([0, 2], [0, 1]))
+    Tg, Tr = parts.total("schur", np.tensordot(Mgl, G, axes=([0, 2], [0, 1])),
+                         np.tensordot(Mgl, Dinv @ gl, axes=([0, 2], [0, 1])))
+    Sch = Dgg - Tg
+    rhs = gg - Tr
     if Sch.size:
         # Jacobi-scaled: the parameters' scales differ by many orders of magnitude, and an
         # unscaled pseudo-inverse (rcond ~ 1e-15 of the largest singular value) would drop a
@@ -63,8 +83,8 @@ def schur_solve(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, gg: FloatArra
 
 
 def lm_step(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, ggq: FloatArray, glq: FloatArray, lam: float,
-            N: int, concentrated: bool, rhs: tuple[FloatArray, FloatArray] | None = None
-            ) -> tuple[FloatArray, FloatArray]:
+            N: int, concentrated: bool, rhs: tuple[FloatArray, FloatArray] | None = None,
+            parts: PartSum = WHOLE) -> tuple[FloatArray, FloatArray]:
     """Levenberg–Marquardt step for the likelihood with R re-estimated.
 
     With ``concentrated`` (diagonal R) the Gauss–Newton Hessian of the concentrated likelihood
@@ -74,20 +94,25 @@ def lm_step(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, ggq: FloatArray, 
 
     ``rhs`` (global (Kg,), local (S, n_l)): solve the same damped system for this right-hand
     side instead of the gradient (the geodesic acceleration of :class:`~samara_cli.sysid.oe_solver.LMFit`).
+
+    ``parts``: the per-segment blocks are one part's (:mod:`samara_cli.sysid.partsum`); Mgg,
+    ggq and the global right-hand side are totals.
     """
     q = ggq.shape[1]
     gg, gl = (ggq.sum(axis=1), glq.sum(axis=2)) if rhs is None else rhs
     if not concentrated:
-        dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, gg[:, None], gl[..., None], lam)
+        dg, dl, _, _ = schur_solve(Mgg, Mgl, Mll, gg[:, None], gl[..., None], lam, parts)
         return dg[:, 0], dl[..., 0]
     c = np.sqrt(2.0 / N)
     Ug, Ul = c * ggq, c * glq
     Xg, Xl, _, _ = schur_solve(Mgg, Mgl, Mll, np.concatenate([gg[:, None], Ug], 1),
-                          np.concatenate([gl[..., None], Ul], 2), lam)
+                          np.concatenate([gl[..., None], Ul], 2), lam, parts)
     xg, xl, Yg, Yl = Xg[:, 0], Xl[..., 0], Xg[:, 1:], Xl[..., 1:]
-    cap = np.eye(q) - (Ug.T @ Yg + np.tensordot(Ul, Yl, axes=([0, 1], [0, 1])))
+    UY, Ux = parts.total("woodbury", np.tensordot(Ul, Yl, axes=([0, 1], [0, 1])),
+                         np.tensordot(Ul, xl, axes=([0, 1], [0, 1])))
+    cap = np.eye(q) - (Ug.T @ Yg + UY)
     w = np.linalg.eigvalsh(0.5 * (cap + cap.T))
     if w[0] <= 0.05:                   # far from the optimum: the plain Gauss–Newton step
         return xg, xl
-    coef = np.linalg.solve(cap, Ug.T @ xg + np.tensordot(Ul, xl, axes=([0, 1], [0, 1])))
+    coef = np.linalg.solve(cap, Ug.T @ xg + Ux)
     return xg + Yg @ coef, xl + Yl @ coef

@@ -61,6 +61,7 @@ from samara_cli.sysid.oe_steps import (
     thin,
 )
 from samara_cli.sysid.oe_unequal import direction_nodes, shifted_states, simulate_steps
+from samara_cli.sysid.partsum import WHOLE, PartSum
 from samara_cli.sysid.statespace import HOLD_OFFSETS, Discrete, Structure, discretize, input_taps
 
 __all__ = ["SegmentProblem", "Sensitivities", "effective_sensitivities", "normal_blocks", "split_segments", "whitening"]
@@ -133,6 +134,10 @@ class SegmentProblem:
                  durations: Sequence[FloatArray | None] | None = None,
                  initial: Sequence[Sequence[float]] | None = None) -> None:
         self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
+        #: the records and measurement model, for :meth:`part`
+        self._records = (inputs, outputs, observed, differenced, durations)
+        #: totals over the parts when this problem is one part of a split one (:meth:`part`)
+        self.parts: PartSum = WHOLE
         #: fixed initial states per record (R, n), or None (estimated per segment)
         self.x0_fixed: FloatArray | None = None
         if initial is not None:
@@ -220,6 +225,20 @@ class SegmentProblem:
         self._diff_runs = [(int(r[0]), int(r[-1]) + 1) for r in runs if len(r)]
         self.identity_output = (q == st.n and not np.any(st.dC) and not np.any(st.dD)
                                 and np.array_equal(st.C0, np.eye(q)) and not np.any(st.D0))
+
+    def part(self, index: slice, parts: PartSum) -> SegmentProblem:
+        """The problem on the segments ``index`` as one part of this one, split by segments
+        (:mod:`samara_cli.sysid.oe_split`): its own residuals, sensitivities and local
+        parameters, every global quantity a total over the parts through ``parts``
+        (:mod:`samara_cli.sysid.partsum`), and N the count of this whole problem's observed
+        samples. Estimated initial states only (fixed ones need one segment per record)."""
+        if self.x0_fixed is not None:
+            raise ValueError("a problem with fixed initial states is not split")
+        inputs, outputs, observed, differenced, durations = self._records
+        out = SegmentProblem(self.st, self.dt, inputs, outputs, self.segments[index], self.hold, observed,
+                             self.average, differenced, durations)
+        out.N, out.parts = self.N, parts
+        return out
 
     @property
     def mask(self) -> BoolArray:

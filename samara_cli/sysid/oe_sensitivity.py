@@ -141,10 +141,11 @@ def refine_locals(P: SegmentProblem, g: FloatArray, loc: FloatArray, V: FloatArr
     concentrated in R (the same step as :func:`samara_cli.sysid.oe_linalg.lm_step` with
     the global parameters held, undamped), from the residuals V (S, L, q) at (g, loc). The
     residuals are linear in the local parameters, so the new residuals are exact without
-    another simulation. Returns (loc, V)."""
+    another simulation (a part of a split problem: R and the Woodbury correction of the
+    concentrated likelihood are totals over the parts, ``P.parts``). Returns (loc, V)."""
     st = P.st
     d, _, _, C, _ = P._discrete(g, False)
-    R = noise_covariance(V, N, full, floor)
+    R = noise_covariance(V, N, full, floor, P.parts)
     Jl = P.local_jacobian(d, C, P.steps(g) if P.stretch else None)
     w = whitening(R)
     Jw = whiten(w, Jl)
@@ -152,7 +153,7 @@ def refine_locals(P: SegmentProblem, g: FloatArray, loc: FloatArray, V: FloatArr
     Mll = segment_gram(Jw, Jw, P.mf)
     glq = np.einsum("lsan,lsa->sna", Jw, Vw.reshape(P.L, P.S, st.q))
     _, dl = lm_step(np.zeros((0, 0)), np.zeros((P.S, 0, P.nl)), Mll, np.zeros((0, st.q)), glq, 0.0,
-                    N, concentrated)
+                    N, concentrated, parts=P.parts)
     return loc + dl, V - np.einsum("lsaj,sj->sla", Jl, dl) * P.mask[..., None]
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
-from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
+from samara_cli.sysid.oe_linalg import gram_covariance, lm_step, noise_covariance, residual_gram
 from samara_cli.sysid.oe_problem import SegmentProblem, Sensitivities, normal_blocks
 
 FloatArray = npt.NDArray[np.float64]
@@ -129,20 +129,21 @@ class LMFit:
         self.P, self.full, self.floor = P, full, floor
 
     def cost(self, V: FloatArray) -> float:
-        if not np.all(np.isfinite(V)):
+        """The negative log-likelihood of residuals V (of this part, summed over the parts of a
+        split problem): ½ tr(R⁻¹ Σvvᵀ) + (N/2) ln det R with R from Σvvᵀ; inf when a residual
+        is not finite (Σvvᵀ is not then)."""
+        P = self.P
+        (VtV,) = P.parts.total("cost", residual_gram(V))
+        if not np.all(np.isfinite(VtV)):
             return np.inf
-        R = noise_covariance(V, self.P.N, self.full, self.floor)
-        Ri = np.linalg.inv(R)
-        Vf = V.reshape(-1, V.shape[-1])
-        # Σᵢ vᵢᵀR⁻¹vᵢ as one BLAS product and an elementwise sum (a three-operand einsum without
-        # a contraction path is ~5x slower on a long log's 144 000 × 5 residuals)
-        return 0.5 * float(np.sum((Vf @ Ri) * Vf)) + 0.5 * self.P.N * float(np.linalg.slogdet(R)[1])
+        R = gram_covariance(VtV, P.N, self.full, self.floor)
+        return 0.5 * float(np.sum(np.linalg.inv(R) * VtV)) + 0.5 * P.N * float(np.linalg.slogdet(R)[1])
 
-    @staticmethod
-    def _norm2(Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, dg: FloatArray, dl: FloatArray) -> float:
+    def _norm2(self, Mgg: FloatArray, Mgl: FloatArray, Mll: FloatArray, dg: FloatArray, dl: FloatArray) -> float:
         """δᵀMδ of a step (global and local parts)."""
-        return float(dg @ (Mgg @ dg) + 2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
-                     + np.einsum("si,sij,sj->", dl, Mll, dl))
+        (segs,) = self.P.parts.total("norm", np.asarray(2 * np.einsum("k,skj,sj->", dg, Mgl, dl)
+                                                        + np.einsum("si,sij,sj->", dl, Mll, dl)))
+        return float(dg @ (Mgg @ dg) + segs)
 
     def _acceleration(self, g: FloatArray, xs: FloatArray, V: FloatArray, sens: Sensitivities, Ri: FloatArray,
                       dg: FloatArray, dl: FloatArray) -> tuple[FloatArray, FloatArray] | None:
@@ -151,13 +152,18 @@ class LMFit:
         difference (2/h)((v(θ + hδ) − v(θ))/h + Jδ) (one simulation); None where it overflows."""
         P, h = self.P, self.ACCEL_H
         V1 = P.simulate(g + h * dg, xs + h * dl)[2]
-        if not np.all(np.isfinite(V1)):
+        finite = bool(np.all(np.isfinite(V1)))
+        rg, rl = np.zeros(len(g)), np.zeros_like(dl)
+        if finite:
+            Jd = (np.einsum("lsak,k->sla", sens.Jg, dg.astype(sens.Jg.dtype)).astype(np.float64)
+                  + np.einsum("lsaj,sj->sla", sens.Jl, dl) * P.mask[..., None])
+            rw = ((2.0 / h) * ((V1 - V) / h + Jd)) @ Ri                   # (S, L, q), R⁻¹-weighted
+            rg = np.einsum("lsak,sla->k", sens.Jg, rw.astype(sens.Jg.dtype)).astype(np.float64)
+            rl = np.einsum("lsaj,sla->sj", sens.Jl, rw)
+        bad, rg = P.parts.total("acceleration", np.asarray(0.0 if finite else 1.0), rg)
+        if bad > 0:
             return None
-        Jd = (np.einsum("lsak,k->sla", sens.Jg, dg.astype(sens.Jg.dtype)).astype(np.float64)
-              + np.einsum("lsaj,sj->sla", sens.Jl, dl) * P.mask[..., None])
-        rw = ((2.0 / h) * ((V1 - V) / h + Jd)) @ Ri                       # (S, L, q), R⁻¹-weighted
-        rg = np.einsum("lsak,sla->k", sens.Jg, rw.astype(sens.Jg.dtype)).astype(np.float64)
-        return rg, np.einsum("lsaj,sla->sj", sens.Jl, rw)
+        return rg, rl
 
     def _extend(self, g: FloatArray, xs: FloatArray, dg: FloatArray, dl: FloatArray, xt: FloatArray,
                 gg: FloatArray, gl: FloatArray, c0: float, c1: float) -> tuple[FloatArray, FloatArray, float]:
@@ -172,7 +178,8 @@ class LMFit:
         left per iteration); the lengthened step removes most of it in one trial. It is kept
         (its local parameters re-solved, as every trial's) only when it lowers the cost
         further; the trial costs one simulation. Returns (dg, x, cost)."""
-        a = float(gg @ dg + np.sum(gl * dl))
+        (segs,) = self.P.parts.total("extend", np.asarray(np.sum(gl * dl)))
+        a = float(gg @ dg + segs)
         h = 2.0 * (a - (c0 - c1))
         if a <= 0:
             return dg, xt, c1
@@ -232,9 +239,7 @@ class LMFit:
             V = P.simulate(g, xs, jac=True, precise=self.precise)[2]
         except np.linalg.LinAlgError:    # (a start too wild to differentiate: judged by its simulation)
             V = P.simulate(g, xs)[2]
-        if not np.all(np.isfinite(V)):
-            raise IdentificationError("output error: the starting model diverges in simulation "
-                                      "(unstable over the segments used); use shorter segments (--segment)")
+        # (not finite when a residual is not, in any part of a split problem)
         history = [self.cost(V)]
         if not np.isfinite(history[0]):
             raise IdentificationError("output error: the starting model diverges in simulation "
@@ -245,15 +250,16 @@ class LMFit:
         converged, reason, it = False, f"iteration limit ({max_iterations}) reached", 0
         for it in range(1, max_iterations + 1):  # noqa: B007 (it is reported after the loop)
             _, _, V, sens = P.simulate(g, xs, jac=True, precise=precise)
-            R = noise_covariance(V, P.N, self.full, self.floor)     # re-estimated at every iteration
+            R = noise_covariance(V, P.N, self.full, self.floor, P.parts)   # re-estimated at every iteration
             Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
+            Mgg, ggq = P.parts.total("normal", Mgg, ggq)
             gg, gl = ggq.sum(axis=1), glq.sum(axis=2)
             dgg, dll = np.diag(Mgg), np.einsum("sii->si", Mll)
             # the undamped Gauss–Newton step (its M-norm is the Newton decrement): convergence
             # is judged on it, not on the damped step, which a large damping λ makes small
             # along a weakly identified direction (relative curvature ≪ λ) however far the
             # optimum is along it
-            dg0, dl0 = lm_step(Mgg, Mgl, Mll, ggq, glq, 0.0, P.N, not self.full)
+            dg0, dl0 = lm_step(Mgg, Mgl, Mll, ggq, glq, 0.0, P.N, not self.full, parts=P.parts)
             gn2 = self._norm2(Mgg, Mgl, Mll, dg0, dl0)
             stop = None
             if gn2 < tol ** 2:
@@ -263,11 +269,12 @@ class LMFit:
             else:
                 Ri: FloatArray = np.asarray(np.linalg.inv(R), dtype=np.float64)
                 for _ in range(16):
-                    dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full)
-                    pred = 0.5 * float(gg @ dg + np.sum(gl * dl) + lam * (dg @ (dgg * dg) + np.sum(dll * dl * dl)))
+                    dg, dl = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full, parts=P.parts)
+                    segs = P.parts.total("prediction", np.array([np.sum(gl * dl), np.sum(dll * dl * dl)]))[0]
+                    pred = 0.5 * float(gg @ dg + segs[0] + lam * (dg @ (dgg * dg) + segs[1]))
                     rhs = self._acceleration(g, xs, V, sens, Ri, dg, dl) if accel else None
                     if rhs is not None:
-                        ag, al = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full, rhs=rhs)
+                        ag, al = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, not self.full, rhs=rhs, parts=P.parts)
                         dg, dl = dg + 0.5 * ag, dl + 0.5 * al
                     # the linearised local update, and the exact re-solve of the locals (variable
                     # projection): the better of the two

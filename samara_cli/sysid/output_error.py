@@ -81,7 +81,9 @@ What it does
   all-lag autocorrelation is biased low here, 0.6–0.98 of the true variance with white noise:
   see :mod:`.oe_bounds`; it is kept as ``cov_colored_all_lags``). Reported for the structural
   parameters and biases.
-- The Levenberg–Marquardt iteration itself is :class:`samara_cli.sysid.oe_solver.LMFit`.
+- The Levenberg–Marquardt iteration itself is :class:`samara_cli.sysid.oe_solver.LMFit`; on
+  long logs it runs on the two halves of the segments at once (:mod:`.oe_split`; the race of
+  starts runs unsplit, each start on a core of its own).
 
 References
 ----------
@@ -107,6 +109,7 @@ from samara_cli.sysid.heap import kept_heap
 from samara_cli.sysid.oe_bounds import final_bounds
 from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
 from samara_cli.sysid.oe_solver import LMFit, LMRun
+from samara_cli.sysid.oe_split import run as split_run
 from samara_cli.sysid.options import OEOptions
 from samara_cli.sysid.result import ResidualModelInfo, SolverStage
 from samara_cli.sysid.statespace import Structure
@@ -253,7 +256,7 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
     iterations spent (the race's included)."""
     if len(candidates) == 1:
         g = candidates[0]
-        run = fit.run(g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol)
+        run = split_run(fit, g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol)
         return run, 0, run.iterations
     # a few iterations from every starting point; the most likely one goes on
     def race(k: int) -> LMRun | None:
@@ -287,7 +290,7 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
         # (from scratch: the winner's last states were computed in a child when the race was
         # forked, and this way the sequential race continues from the same numbers)
         P.forget()
-        more = fit.run(best.theta, best.local, budget - best.iterations, stol, best.damping)
+        more = split_run(fit, best.theta, best.local, budget - best.iterations, stol, best.damping)
         run = LMRun(more.theta, more.local, best.history + more.history[1:], more.converged, more.reason,
                     best.iterations + more.iterations, more.damping)
         total += more.iterations
@@ -429,7 +432,7 @@ def output_error(st: Structure, dt: float, inputs: Sequence[npt.ArrayLike], outp
             first = False
         else:
             assert xs is not None
-            run = fit.run(g, xs, budget, stol)
+            run = split_run(fit, g, xs, budget, stol)
             total_it += run.iterations
         g, xs, history, converged, reason = run.theta, run.local, run.history, run.converged, run.reason
         stages.append(SolverStage(segment_samples=int(P.L), segments=int(P.S), iterations=int(run.iterations),

@@ -1,0 +1,210 @@
+"""The Levenberg–Marquardt iteration of a long log on both cores: its segments in two parts.
+
+Everything an output-error iteration does is local to a shooting segment (its simulation, its
+sensitivities, its initial state and offsets, their blocks of the Schur complement) or a sum
+over segments (the residual covariance, the information and gradient of the global
+parameters, the Schur complement's terms, the norms and predicted decrease of a step). On a
+long log :func:`run` cuts the segments into two halves and runs :meth:`LMFit.run
+<samara_cli.sysid.oe_solver.LMFit.run>` on each half at once (single program, multiple data,
+as with MPI): each part is a :meth:`SegmentProblem.part
+<samara_cli.sysid.oe_problem.SegmentProblem.part>` whose every sum over segments is a total
+over both parts (:mod:`samara_cli.sysid.partsum`), so both parts hold the same global
+parameters, take the same steps and stop together; at the end the parts' local parameters are
+joined. Measured on the one-hour log (issue 17), the iteration continued after the race of
+starts (8 iterations): 2.0–2.1 s unsplit, 1.15–1.26 s split with a forked child.
+
+The two parts run in a forked child and this process where :func:`samara_cli.sysid.forked.fork_available`
+(exchanging their partial sums through a pipe), else in two threads of this process (queues;
+taking turns with ``SAMARA_THREADS=1``): the same arithmetic on the same parts either way, so
+the result is the same bits whatever the machine, the number of CPUs or ``SAMARA_THREADS``. Whether a problem is
+split depends on the problem alone (:func:`will_split`). A child that fails in any way (an
+exception, a signal, a broken pipe, an answer out of step) is never trusted: the parts are run
+again in threads. An exception of the fit itself (the same in both parts) is raised as from an
+unsplit fit. Two threads out of step can only be a sum over segments that escaped the totals:
+an internal error, raised.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import queue
+import signal
+import threading
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from samara_cli.sysid.forked import fork_available
+from samara_cli.sysid.oe_problem import SegmentProblem
+from samara_cli.sysid.oe_solver import LAMBDA0, LMFit, LMRun
+from samara_cli.sysid.partsum import WHOLE, PartFailed, PartSum, PeerSum
+
+FloatArray = npt.NDArray[np.float64]
+
+#: problems of at least this many observed samples, in at least SPLIT_SEGMENTS segments, are
+#: split (a 10-minute log, 4 800 revolutions in 180 segments, gains ~15 ms an iteration, about
+#: the cost of the fork and of the final bounds' own Jacobian; the one-hour log 100 ms)
+SPLIT_SAMPLES = 20000
+SPLIT_SEGMENTS = 16
+
+
+def will_split(P: SegmentProblem) -> bool:
+    """Whether :func:`run` splits P: estimated initial states, at least :data:`SPLIT_SAMPLES`
+    observed samples in at least :data:`SPLIT_SEGMENTS` segments, not already a part (the
+    problem alone decides, not the machine)."""
+    return P.parts is WHOLE and P.x0_fixed is None and P.N >= SPLIT_SAMPLES and P.S >= SPLIT_SEGMENTS
+
+
+def halves(P: SegmentProblem) -> tuple[slice, slice]:
+    """The two parts of P's segments, of (nearly) equal counts of samples inside segments."""
+    cum = np.cumsum(P.length)
+    h = int(np.clip(np.searchsorted(cum, 0.5 * cum[-1]), 1, P.S - 1))
+    return slice(0, h), slice(h, P.S)
+
+
+@dataclass(frozen=True)
+class _Args:
+    g: FloatArray
+    xs: FloatArray
+    max_iterations: int
+    tol: float
+    damping: float
+
+
+def run(fit: LMFit, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float,
+        damping: float = LAMBDA0) -> LMRun:
+    """``fit.run(g, xs, max_iterations, tol, damping)``, on the two halves of the segments at once
+    when :func:`will_split` (the module docstring); the result is that of the whole problem:
+    the global parameters, every segment's local ones, the cost history."""
+    if not will_split(fit.P):
+        return fit.run(g, xs, max_iterations, tol, damping)
+    args = _Args(g, xs, max_iterations, tol, damping)
+    lo, hi = halves(fit.P)
+    if fork_available():
+        try:
+            return _forked(fit, lo, hi, args)
+        except PartFailed:
+            pass
+    return _threaded(fit, lo, hi, args)
+
+
+def _part_run(fit: LMFit, index: slice, parts: PartSum, a: _Args) -> LMRun:
+    """The run of one part (a copy of ``fit``, with any settings changed on it, on P.part)."""
+    mine = copy.copy(fit)
+    mine.P = fit.P.part(index, parts)
+    return mine.run(a.g, a.xs[index], a.max_iterations, a.tol, a.damping)
+
+
+def _joined(lo: LMRun, hi: tuple[FloatArray, FloatArray, list[float]]) -> LMRun:
+    """The whole problem's run from the lower part's and the upper part's (θ, local, history)."""
+    theta, local, history = hi
+    if not (np.array_equal(theta, lo.theta) and history == lo.history):
+        raise PartFailed("the parts ended at different points")
+    return LMRun(lo.theta, np.concatenate([lo.local, local]), lo.history, lo.converged, lo.reason, lo.iterations,
+                 lo.damping)
+
+
+def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
+    """The upper part in a forked child, the lower here, their sums through a pipe."""
+    from multiprocessing import Pipe
+
+    here, there = Pipe()
+    with warnings.catch_warnings():
+        # (see samara_cli.sysid.forked.both: the child runs numpy on its own arrays only)
+        warnings.filterwarnings("ignore", message=r".*multi-threaded, use of fork\(\)", category=DeprecationWarning)
+        try:
+            pid = os.fork()
+        except OSError as exc:             # (no memory or process slot for a child)
+            here.close()
+            there.close()
+            raise PartFailed("no child process") from exc
+    if pid == 0:                           # the child: its part, its result, leave without cleanup
+        code = 1
+        try:
+            here.close()
+            res = _part_run(fit, hi, PeerSum(there.send, there.recv), a)
+            there.send(("done", (res.theta, res.local, res.history)))
+            code = 0
+        except BaseException:              # noqa: BLE001 (any failure: the parent does it again)
+            pass
+        os._exit(code)
+    there.close()
+    try:
+        mine = _part_run(fit, lo, PeerSum(here.send, here.recv), a)
+        try:
+            msg = here.recv()
+        except (EOFError, OSError) as exc:
+            raise PartFailed("the child ended without its result") from exc
+        if not (isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "done"):
+            raise PartFailed("the child sent something else than its result")
+        return _joined(mine, msg[1])
+    except BaseException:
+        os.kill(pid, signal.SIGKILL)
+        raise
+    finally:
+        here.close()
+        os.waitpid(pid, 0)
+
+
+_GONE = object()
+
+
+def _threaded(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
+    """Both parts in two threads of this process, their sums through queues; they take turns
+    (one computes while the other waits for its sums) when
+    :func:`samara_cli.parallel.default_workers` allows one piece at a time (``SAMARA_THREADS=1``),
+    else run at once (numpy releases the GIL in its loops: 1.3 s against 2.1 s unsplit for the
+    one-hour log's continued iteration)."""
+    from samara_cli.parallel import default_workers
+
+    boxes: tuple[queue.SimpleQueue[object], queue.SimpleQueue[object]] = (queue.SimpleQueue(), queue.SimpleQueue())
+    results: list[LMRun | None] = [None, None]
+    errors: list[BaseException | None] = [None, None]
+    turn = threading.Lock() if default_workers() < 2 else None
+
+    def recv(k: int) -> object:
+        if turn is not None:
+            turn.release()
+        try:
+            msg = boxes[k].get()
+        finally:
+            if turn is not None:
+                turn.acquire()
+        if msg is _GONE:
+            raise PartFailed("the other part stopped")
+        return msg
+
+    def work(k: int, index: slice) -> None:
+        if turn is not None:
+            turn.acquire()
+        try:
+            results[k] = _part_run(fit, index, PeerSum(boxes[1 - k].put, lambda: recv(k)), a)
+        except BaseException as exc:      # noqa: BLE001 (raised below from the calling thread)
+            errors[k] = exc
+        finally:
+            boxes[1 - k].put(_GONE)
+            if turn is not None:
+                turn.release()
+
+    threads = [threading.Thread(target=work, args=(k, index), name=f"samara-oe-part{k}", daemon=True)
+               for k, index in enumerate((lo, hi))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for exc in errors:                     # the fit's own exception first (the same in both parts)
+        if exc is not None and not isinstance(exc, PartFailed):
+            raise exc
+    r0, r1 = results
+    try:
+        if r0 is None or r1 is None:
+            raise PartFailed("a part stopped before the other")
+        return _joined(r0, (r1.theta, r1.local, r1.history))
+    except PartFailed as exc:
+        # two threads of one process running the same code on the same numbers do not go out
+        # of step unless a sum over segments escaped the parts' totals: a defect, not a fallback
+        raise RuntimeError(f"internal error: the two parts of the output-error iteration went out of step ({exc})") \
+            from exc

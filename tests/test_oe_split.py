@@ -1,0 +1,209 @@
+"""Output error's iteration on two halves of the segments at once (:mod:`samara_cli.sysid.oe_split`,
+issue 17), on a flight written by a code path of its own (fine-grid integration under process
+noise and a stabilising loop, :mod:`support.oe_flights`): the split fit is an optimum of the
+whole problem, the same bits forked or in threads (so with ``SAMARA_THREADS=1``), and a child
+that fails is never trusted."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from samara_cli.errors import IdentificationError
+from samara_cli.sysid import forked, oe_split
+from samara_cli.sysid import output_error as oe
+from samara_cli.sysid.oe_problem import SegmentProblem, split_segments
+from samara_cli.sysid.oe_solver import LMFit
+from samara_cli.sysid.options import OEOptions
+from samara_cli.sysid.partsum import WHOLE, PartFailed, PeerSum
+
+from support.oe_flights import process_noise_flight
+
+needs_fork = pytest.mark.skipif(not forked.fork_available(), reason="no fork-safe os.fork or a single CPU here")
+
+
+def _peers() -> tuple[PeerSum, PeerSum]:
+    import queue
+
+    a: queue.SimpleQueue[object] = queue.SimpleQueue()
+    b: queue.SimpleQueue[object] = queue.SimpleQueue()
+    return PeerSum(b.put, a.get), PeerSum(a.put, b.get)
+
+
+def test_peers_get_the_same_totals():
+    rng = np.random.default_rng(0)
+    x, y = rng.standard_normal((2, 7, 3))
+    p, q = _peers()
+    out: list[tuple[np.ndarray, ...]] = []
+    t = threading.Thread(target=lambda: out.append(q.total("t", y, np.asarray(2.0))))
+    t.start()
+    out.append(p.total("t", x, np.asarray(1.0)))
+    t.join()
+    assert len(out) == 2
+    for tot, s in out:
+        np.testing.assert_array_equal(tot, x + y)              # the same bits on both sides
+        assert float(s) == 3.0
+    assert WHOLE.total("t", x)[0] is x                          # the whole problem: no exchange
+
+
+def test_a_peer_out_of_step_or_gone_fails():
+    p, q = _peers()
+    t = threading.Thread(target=lambda: pytest.raises(PartFailed, q.total, "other", np.zeros(1)))
+    t.start()
+    with pytest.raises(PartFailed, match="out of step"):
+        p.total("this", np.zeros(1))
+    t.join()
+
+    def gone() -> object:
+        raise EOFError
+
+    with pytest.raises(PartFailed, match="gone"):
+        PeerSum(lambda m: None, gone).total("t", np.zeros(1))
+
+
+@pytest.fixture(scope="module")
+def flight():
+    st, truth, u, z, dur = process_noise_flight(5)
+    segs = split_segments([len(z)], 30)
+    P = SegmentProblem(st, float(np.mean(dur)), [u], [z], segs, "zoh", average=True, durations=[dur])
+    rng = np.random.default_rng(6)
+    g = np.zeros(P.Kg)
+    g[:P.K] = truth * (1 + 0.1 * rng.standard_normal(len(truth)))
+    return P, g
+
+
+@pytest.fixture
+def split_small(monkeypatch):
+    """Split problems of any size (the flight is short)."""
+    monkeypatch.setattr(oe_split, "SPLIT_SAMPLES", 0)
+    monkeypatch.setattr(oe_split, "SPLIT_SEGMENTS", 2)
+
+
+def _fit(P: SegmentProblem) -> LMFit:
+    return LMFit(P, False, np.full(P.st.q, 1e-30))
+
+
+def test_the_split_fit_is_the_whole_problems_optimum(flight, split_small, monkeypatch):
+    P, g = flight
+    P.forget()
+    whole = _fit(P).run(g, P.initial_states(g), 40, 0.01)
+    monkeypatch.setattr(oe_split, "fork_available", lambda: False)
+    split = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    assert oe_split.will_split(P) and whole.converged and split.converged
+    assert split.local.shape == (P.S, P.nl)
+    # the whole problem's own Gauss–Newton step at the split estimate is below the tolerance:
+    # an optimum of the whole problem, not only of its halves
+    P.forget()
+    check = _fit(P).run(split.theta, split.local, 1, 0.01)
+    assert check.converged and check.reason.startswith("Gauss–Newton step below"), check.reason
+    # and both runs are within the tolerance of it: estimates within 0.02 standard errors
+    Mgg = _information(P, split.theta, split.local)
+    se = np.sqrt(np.diag(np.linalg.inv(Mgg)))[:P.K]
+    assert np.max(np.abs(split.theta - whole.theta)[:P.K] / se) < 0.02
+    assert abs(split.cost - whole.cost) < 1e-3
+
+
+def _information(P: SegmentProblem, g: np.ndarray, loc: np.ndarray) -> np.ndarray:
+    """The Schur complement of the whole problem's information at (g, loc) (the global
+    parameters' Cramér–Rao inverse), by the unsplit normal equations."""
+    from samara_cli.sysid.oe_linalg import noise_covariance, schur_solve
+    from samara_cli.sysid.oe_normal import normal_blocks
+
+    _, _, V, sens = P.simulate(g, loc, jac=True)
+    R = noise_covariance(V, P.N, False, np.full(P.st.q, 1e-30))
+    Mgg, Mgl, Mll, ggq, glq = normal_blocks(P, sens, V, R)
+    return schur_solve(Mgg, Mgl, Mll, ggq, glq, 0.0)[2]
+
+
+@needs_fork
+def test_forked_and_threaded_parts_give_the_same_bits(flight, split_small, monkeypatch):
+    P, g = flight
+    a = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    monkeypatch.setenv("SAMARA_THREADS", "1")                  # no fork: the two threads
+    assert not forked.fork_available()
+    b = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_array_equal(a.local, b.local)
+    assert a.history == b.history and a.iterations == b.iterations
+
+
+@needs_fork
+def test_the_fork_really_splits_the_work(flight, split_small, monkeypatch, tmp_path):
+    P, g = flight
+    log = tmp_path / "parts"
+    plain = oe_split._part_run
+
+    def logged(fit, index, parts, a):
+        with open(log, "a") as f:                              # (the child's calls too)
+            f.write(f"{os.getpid()} {index.start} {index.stop}\n")
+        return plain(fit, index, parts, a)
+
+    monkeypatch.setattr(oe_split, "_part_run", logged)
+    oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    rows = [line.split() for line in log.read_text().splitlines()]
+    assert len({r[0] for r in rows}) == 2                      # two processes ...
+    spans = sorted((int(r[1]), int(r[2])) for r in rows)
+    assert spans[0][0] == 0 and spans[0][1] == spans[1][0] and spans[1][1] == P.S   # ... two halves
+
+
+def _children() -> set[str]:
+    import glob
+
+    out: set[str] = set()
+    for f in glob.glob(f"/proc/{os.getpid()}/task/*/children"):
+        with open(f) as fh:
+            out.update(fh.read().split())
+    return out
+
+
+@needs_fork
+def test_a_child_that_dies_is_not_trusted(flight, split_small, monkeypatch):
+    P, g = flight
+    monkeypatch.setattr(oe_split, "fork_available", lambda: False)
+    ref = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    monkeypatch.setattr(oe_split, "fork_available", lambda: True)
+    parent, plain, calls = os.getpid(), PeerSum.total, [0]
+
+    def dies(self, tag, *partial):
+        calls[0] += 1
+        if os.getpid() != parent and calls[0] == 7:
+            os._exit(3)                                        # mid-iteration, without a word
+        return plain(self, tag, *partial)
+
+    monkeypatch.setattr(PeerSum, "total", dies)
+    before = _children()
+    got = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    np.testing.assert_array_equal(got.theta, ref.theta)       # recomputed in threads: the same bits
+    np.testing.assert_array_equal(got.local, ref.local)
+    assert _children() <= before
+
+
+def test_a_diverging_start_raises_as_unsplit(flight, split_small):
+    P, g = flight
+    bad = g.copy()
+    bad[:P.K] *= 1e6                                           # a wildly unstable model
+    with pytest.raises(IdentificationError, match="diverges"):
+        _fit(P).run(bad, P.initial_states(g), 5, 0.01)
+    before = _children()
+    with pytest.raises(IdentificationError, match="diverges"):
+        oe_split.run(_fit(P), bad, P.initial_states(g), 5, 0.01)
+    assert _children() <= before
+
+
+def test_output_error_split_or_whole(split_small, monkeypatch):
+    """The whole estimator on a long enough split: the same estimate as unsplit to a small
+    fraction of its standard errors, every segment's initial state in order."""
+    st, truth, u, z, dur = process_noise_flight(7)
+    opts = OEOptions(segment_samples=30, average=True, hold="zoh")
+    start = truth * (1 + 0.1 * np.random.default_rng(8).standard_normal(len(truth)))
+    dt = float(np.mean(dur))
+    a = oe.output_error(st, dt, [u], [z], start, opts, durations=[dur])
+    monkeypatch.setattr(oe_split, "SPLIT_SAMPLES", 10 ** 9)
+    b = oe.output_error(st, dt, [u], [z], start, opts, durations=[dur])
+    assert a.converged and b.converged and a.segments == b.segments
+    assert np.max(np.abs(a.theta - b.theta)[:a.n_structural] / b.se_colored[:a.n_structural]) < 0.02
+    np.testing.assert_allclose(a.x0, b.x0, rtol=0, atol=0.02 * np.max(np.abs(b.x0)))
+    np.testing.assert_allclose(a.se_colored, b.se_colored, rtol=1e-3)
