@@ -207,3 +207,23 @@ def test_output_error_split_or_whole(split_small, monkeypatch):
     assert np.max(np.abs(a.theta - b.theta)[:a.n_structural] / b.se_colored[:a.n_structural]) < 0.02
     np.testing.assert_allclose(a.x0, b.x0, rtol=0, atol=0.02 * np.max(np.abs(b.x0)))
     np.testing.assert_allclose(a.se_colored, b.se_colored, rtol=1e-3)
+
+
+def test_the_parts_simulations_are_kept_for_the_bounds(flight, split_small):
+    """The joined simulation the final bounds reuse is the whole problem's own at the end point
+    (residuals to rounding; sensitivities to the interpolation of the parameter directions
+    between nodes of interval length, which each part lays over its own lengths)."""
+    P, g = flight
+    P.forget()
+    run = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    kept = P.kept_simulation(run.theta, run.local)
+    assert kept is not None                                    # no second simulation needed
+    X, Y, V, sens = kept
+    P.forget()
+    X1, Y1, V1, sens1 = P.simulate(run.theta, run.local, jac=True)
+    for a, b in ((X, X1), (Y, Y1), (V, V1)):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.max(np.abs(b)))
+    for a, b in ((sens.Jg, sens1.Jg), (sens.Jl, sens1.Jl)):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * np.max(np.abs(b)))

@@ -402,7 +402,7 @@ class SegmentProblem:
             loc = np.concatenate([loc, np.zeros((S, self.nl - loc.shape[1]))], axis=1)
         key = b""
         if jac:                          # (the last one is kept; its arrays are read only by the callers)
-            key = np.ascontiguousarray(g, dtype=float).tobytes() + loc.tobytes() + bytes([precise, boundary])
+            key = self._jac_key(g, loc, precise, boundary)
             if self._jac_cache is not None and self._jac_cache[0] == key:
                 return self._jac_cache[1]
         d, b, c, C, D = self._discrete(g, jac)
@@ -445,6 +445,40 @@ class SegmentProblem:
         res = (*out, sens)
         self._jac_cache = (key, res)
         return res
+
+    def _jac_key(self, g: FloatArray, loc: FloatArray, precise: bool, boundary: bool) -> bytes:
+        """The key of a kept simulation with sensitivities (``loc`` padded to n_l columns)."""
+        return (np.ascontiguousarray(g, dtype=float).tobytes() + np.ascontiguousarray(loc, dtype=float).tobytes()
+                + bytes([precise, boundary]))
+
+    def kept_simulation(self, g: FloatArray, loc: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                                         Sensitivities] | None:
+        """The kept simulation with (double-precision) sensitivities at (g, loc), as
+        :meth:`simulate` returns it, or None when the last one was elsewhere."""
+        loc = np.asarray(loc, dtype=float)
+        if self._jac_cache is None or loc.shape != (self.S, self.nl):
+            return None
+        return self._jac_cache[1] if self._jac_cache[0] == self._jac_key(g, loc, True, False) else None
+
+    def keep_simulation(self, g: FloatArray, loc: FloatArray,
+                        parts: Sequence[tuple[FloatArray, FloatArray, FloatArray, Sensitivities]]) -> bool:
+        """Keep, as the simulation with sensitivities at (g, loc), the parts' kept simulations
+        (:meth:`kept_simulation` of the :meth:`part` problems in segment order) joined along
+        the segments: the final bounds after a split fit then do not compute it again. Returns
+        whether they fit (each part as long as this problem, all segments covered)."""
+        if (sum(p[0].shape[0] for p in parts) != self.S or any(p[0].shape[1] != self.L for p in parts)
+                or np.asarray(loc).shape != (self.S, self.nl)):
+            return False
+
+        def seg(arrays: Sequence[FloatArray]) -> FloatArray:
+            # (S, L, ·) views of position-major arrays, as simulate returns them
+            return np.swapaxes(np.concatenate([np.swapaxes(a, 0, 1) for a in arrays], axis=1), 0, 1)
+
+        X, Y, V = seg([p[0] for p in parts]), seg([p[1] for p in parts]), seg([p[2] for p in parts])
+        sens = Sensitivities(np.concatenate([p[3].Jg for p in parts], axis=1),
+                             np.concatenate([p[3].Jl for p in parts], axis=1))
+        self._jac_cache = (self._jac_key(g, np.asarray(loc, dtype=float), True, False), (X, Y, V, sens))
+        return True
 
     def phi_powers(self, Phi: FloatArray) -> FloatArray:
         """Φ^i, i = 0..L−1, (L, n, n) (:func:`samara_cli.sysid.oe_sensitivity.powers`); the last

@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.sysid.forked import fork_available
-from samara_cli.sysid.oe_problem import SegmentProblem
+from samara_cli.sysid.oe_problem import SegmentProblem, Sensitivities
 from samara_cli.sysid.oe_solver import LAMBDA0, LMFit, LMRun
 from samara_cli.sysid.partsum import WHOLE, PartFailed, PartSum, PeerSum
 
@@ -91,20 +91,38 @@ def run(fit: LMFit, g: FloatArray, xs: FloatArray, max_iterations: int, tol: flo
     return _threaded(fit, lo, hi, args)
 
 
-def _part_run(fit: LMFit, index: slice, parts: PartSum, a: _Args) -> LMRun:
+#: a part's kept simulation with sensitivities at its end point (X, Y, V, sensitivities), or None
+Kept = tuple[FloatArray, FloatArray, FloatArray, Sensitivities] | None
+
+
+@dataclass(frozen=True)
+class _PartEnd:
+    """What a part ends with: its run and its kept simulation at the end point."""
+
+    run: LMRun
+    kept: Kept
+
+
+def _part_run(fit: LMFit, index: slice, parts: PartSum, a: _Args) -> _PartEnd:
     """The run of one part (a copy of ``fit``, with any settings changed on it, on P.part)."""
     mine = copy.copy(fit)
     mine.P = fit.P.part(index, parts)
-    return mine.run(a.g, a.xs[index], a.max_iterations, a.tol, a.damping)
+    res = mine.run(a.g, a.xs[index], a.max_iterations, a.tol, a.damping)
+    return _PartEnd(res, mine.P.kept_simulation(res.theta, res.local))
 
 
-def _joined(lo: LMRun, hi: tuple[FloatArray, FloatArray, list[float]]) -> LMRun:
-    """The whole problem's run from the lower part's and the upper part's (θ, local, history)."""
-    theta, local, history = hi
-    if not (np.array_equal(theta, lo.theta) and history == lo.history):
+def _joined(P: SegmentProblem, lo: _PartEnd, hi: _PartEnd) -> LMRun:
+    """The whole problem's run from the lower and upper parts' ends; their kept simulations
+    joined and kept on P (the final bounds ask for the end point's again)."""
+    a, b = lo.run, hi.run
+    if not (np.array_equal(a.theta, b.theta) and a.history == b.history):
         raise PartFailed("the parts ended at different points")
-    return LMRun(lo.theta, np.concatenate([lo.local, local]), lo.history, lo.converged, lo.reason, lo.iterations,
-                 lo.damping)
+    run = LMRun(a.theta, np.concatenate([a.local, b.local]), a.history, a.converged, a.reason, a.iterations,
+                a.damping)
+    P.forget()
+    if lo.kept is not None and hi.kept is not None:
+        P.keep_simulation(run.theta, run.local, [lo.kept, hi.kept])
+    return run
 
 
 def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
@@ -126,7 +144,7 @@ def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
         try:
             here.close()
             res = _part_run(fit, hi, PeerSum(there.send, there.recv), a)
-            there.send(("done", (res.theta, res.local, res.history)))
+            there.send(("done", res))
             code = 0
         except BaseException:              # noqa: BLE001 (any failure: the parent does it again)
             pass
@@ -138,9 +156,9 @@ def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
             msg = here.recv()
         except (EOFError, OSError) as exc:
             raise PartFailed("the child ended without its result") from exc
-        if not (isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "done"):
+        if not (isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "done" and isinstance(msg[1], _PartEnd)):
             raise PartFailed("the child sent something else than its result")
-        return _joined(mine, msg[1])
+        return _joined(fit.P, mine, msg[1])
     except BaseException:
         os.kill(pid, signal.SIGKILL)
         raise
@@ -161,7 +179,7 @@ def _threaded(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
     from samara_cli.parallel import default_workers
 
     boxes: tuple[queue.SimpleQueue[object], queue.SimpleQueue[object]] = (queue.SimpleQueue(), queue.SimpleQueue())
-    results: list[LMRun | None] = [None, None]
+    results: list[_PartEnd | None] = [None, None]
     errors: list[BaseException | None] = [None, None]
     turn = threading.Lock() if default_workers() < 2 else None
 
@@ -202,7 +220,7 @@ def _threaded(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
     try:
         if r0 is None or r1 is None:
             raise PartFailed("a part stopped before the other")
-        return _joined(r0, (r1.theta, r1.local, r1.history))
+        return _joined(fit.P, r0, r1)
     except PartFailed as exc:
         # two threads of one process running the same code on the same numbers do not go out
         # of step unless a sum over segments escaped the parts' totals: a defect, not a fallback
