@@ -30,7 +30,7 @@ def _peers() -> tuple[PeerSum, PeerSum]:
 
     a: queue.SimpleQueue[object] = queue.SimpleQueue()
     b: queue.SimpleQueue[object] = queue.SimpleQueue()
-    return PeerSum(b.put, a.get), PeerSum(a.put, b.get)
+    return PeerSum(b.put, a.get, sends_first=True), PeerSum(a.put, b.get, sends_first=False)
 
 
 def test_peers_get_the_same_totals():
@@ -61,7 +61,32 @@ def test_a_peer_out_of_step_or_gone_fails():
         raise EOFError
 
     with pytest.raises(PartFailed, match="gone"):
-        PeerSum(lambda m: None, gone).total("t", np.zeros(1))
+        PeerSum(lambda m: None, gone, sends_first=True).total("t", np.zeros(1))
+
+
+def test_peers_over_a_pipe_exchange_arrays_larger_than_its_buffer():
+    """One peer sends first, the other receives first: two 4 MB partial sums (the information
+    matrix of a few hundred records' biases) pass a pipe of a few hundred kB without both
+    waiting in a send."""
+    from multiprocessing import Pipe
+
+    here, there = Pipe()
+    rng = np.random.default_rng(1)
+    x, y = rng.standard_normal((2, 700, 700))
+    got: dict[int, np.ndarray] = {}
+
+    def peer(k: int, end, part: np.ndarray) -> None:
+        got[k] = PeerSum(end.send, end.recv, sends_first=k == 0).total("big", part)[0]
+
+    threads = [threading.Thread(target=peer, args=(0, here, x), daemon=True),
+               threading.Thread(target=peer, args=(1, there, y), daemon=True)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert sorted(got) == [0, 1], "the peers are stuck in their sends"
+    np.testing.assert_array_equal(got[0], x + y)
+    np.testing.assert_array_equal(got[1], x + y)
 
 
 @pytest.fixture(scope="module")

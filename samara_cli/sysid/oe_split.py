@@ -143,7 +143,7 @@ def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
         code = 1
         try:
             here.close()
-            res = _part_run(fit, hi, PeerSum(there.send, there.recv), a)
+            res = _part_run(fit, hi, PeerSum(there.send, there.recv, sends_first=False), a)
             there.send(("done", res))
             code = 0
         except BaseException:              # noqa: BLE001 (any failure: the parent does it again)
@@ -151,7 +151,7 @@ def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
         os._exit(code)
     there.close()
     try:
-        mine = _part_run(fit, lo, PeerSum(here.send, here.recv), a)
+        mine = _part_run(fit, lo, PeerSum(here.send, here.recv, sends_first=True), a)
         try:
             msg = here.recv()
         except (EOFError, OSError) as exc:
@@ -199,7 +199,7 @@ def _threaded(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
         if turn is not None:
             turn.acquire()
         try:
-            results[k] = _part_run(fit, index, PeerSum(boxes[1 - k].put, lambda: recv(k)), a)
+            results[k] = _part_run(fit, index, PeerSum(boxes[1 - k].put, lambda: recv(k), sends_first=k == 0), a)
         except BaseException as exc:      # noqa: BLE001 (raised below from the calling thread)
             errors[k] = exc
         finally:

@@ -55,16 +55,25 @@ class PeerSum(PartSum):
     recv : callable
         Receives the peer's next object; raises :class:`PartFailed`, :class:`EOFError` or
         :class:`OSError` when the peer is gone.
+    sends_first : bool
+        True for one of the two peers, False for the other: that one sends then receives, the
+        other receives then sends, so that neither waits in a send for a peer that is itself
+        waiting in a send (a pipe holds a few hundred kB; the information matrix of many
+        records' biases is larger).
     """
 
-    def __init__(self, send: Callable[[object], None], recv: Callable[[], object]) -> None:
-        self._send, self._recv = send, recv
+    def __init__(self, send: Callable[[object], None], recv: Callable[[], object], sends_first: bool) -> None:
+        self._send, self._recv, self._first = send, recv, bool(sends_first)
 
     def total(self, tag: str, *partial: FloatArray) -> tuple[FloatArray, ...]:
         mine = tuple(np.asarray(a) for a in partial)
         try:
-            self._send((tag, mine))
-            msg = self._recv()
+            if self._first:
+                self._send((tag, mine))
+                msg = self._recv()
+            else:
+                msg = self._recv()
+                self._send((tag, mine))
         except (EOFError, OSError, BrokenPipeError) as exc:
             raise PartFailed(f"the other part is gone ({tag})") from exc
         if not (isinstance(msg, tuple) and len(msg) == 2 and msg[0] == tag and isinstance(msg[1], tuple)
