@@ -147,12 +147,115 @@ def _information(P: SegmentProblem, g: np.ndarray, loc: np.ndarray) -> np.ndarra
 def test_forked_and_threaded_parts_give_the_same_bits(flight, split_small, monkeypatch):
     P, g = flight
     a = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
-    monkeypatch.setenv("SAMARA_THREADS", "1")                  # no fork: the two threads
+    with monkeypatch.context() as m:
+        m.setattr(oe_split, "fork_available", lambda: False)  # two threads at once
+        b = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    monkeypatch.setenv("SAMARA_THREADS", "1")                  # no fork: two threads taking turns
     assert not forked.fork_available()
-    b = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    c = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    for other in (b, c):
+        np.testing.assert_array_equal(a.theta, other.theta)
+        np.testing.assert_array_equal(a.local, other.local)
+        assert a.history == other.history and a.iterations == other.iterations
+
+
+def _in_parts(P: SegmentProblem, fn):
+    """[fn(part, index) for the two halves of P], the two in two threads exchanging their sums
+    (the peers of a split fit)."""
+    lo, hi = oe_split.halves(P)
+    peers = _peers()
+    out: dict[int, object] = {}
+    errors: list[BaseException] = []
+
+    def work(k: int, index: slice) -> None:
+        try:
+            out[k] = fn(P.part(index, peers[k]), index)
+        except BaseException as exc:   # noqa: BLE001 (raised below)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(k, ix), daemon=True) for k, ix in enumerate((lo, hi))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    if errors:
+        raise errors[0]
+    assert sorted(out) == [0, 1]
+    return [out[0], out[1]]
+
+
+def _close(a, b, rel=1e-10):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    np.testing.assert_allclose(a, b, rtol=0, atol=rel * max(np.max(np.abs(b)), 1e-300))
+
+
+def test_every_sum_over_segments_is_the_whole_problems(flight):
+    """Each reduction of the iteration on two parts against the same call on the whole problem
+    (the unsplit code as the oracle), from the same inputs: the residual covariance, the cost,
+    the step's M-norm, the Levenberg–Marquardt step with the Schur complement and the Woodbury
+    correction, and the re-solve of the local parameters."""
+    from samara_cli.sysid.oe_linalg import lm_step, noise_covariance
+    from samara_cli.sysid.oe_normal import normal_blocks
+    from samara_cli.sysid.oe_sensitivity import refine_locals
+
+    P, g = flight
+    P.forget()
+    floor = np.full(P.st.q, 1e-30)
+    loc = P.initial_states(g)
+    _, _, V, sens = P.simulate(g, loc, jac=True)
+    V = np.array(V)
+    R = noise_covariance(V, P.N, False, floor)
+    Mgg, Mgl, Mll, ggq, glq = (np.array(x) for x in normal_blocks(P, sens, V, R))
+    rng = np.random.default_rng(9)
+    dg, dl = rng.standard_normal(P.Kg), rng.standard_normal(loc.shape)
+
+    for full in (False, True):
+        got = _in_parts(P, lambda Pp, ix, full=full: noise_covariance(V[ix], P.N, full, floor, Pp.parts))
+        _close(got[0], noise_covariance(V, P.N, full, floor))
+        np.testing.assert_array_equal(got[0], got[1])
+    got = _in_parts(P, lambda Pp, ix: _fit(Pp).cost(V[ix]))
+    assert got[0] == got[1] and abs(got[0] - _fit(P).cost(V)) < 1e-10 * abs(_fit(P).cost(V))
+    got = _in_parts(P, lambda Pp, ix: _fit(Pp)._norm2(Mgg, Mgl[ix], Mll[ix], dg, dl[ix]))
+    assert got[0] == got[1] and abs(got[0] - _fit(P)._norm2(Mgg, Mgl, Mll, dg, dl)) < 1e-9 * abs(got[0])
+    for lam, concentrated in ((0.0, True), (1e-3, True), (1e-3, False)):
+        got = _in_parts(P, lambda Pp, ix, lam=lam, c=concentrated: lm_step(Mgg, Mgl[ix], Mll[ix], ggq, glq[ix], lam,
+                                                                            P.N, c, parts=Pp.parts))
+        whole = lm_step(Mgg, Mgl, Mll, ggq, glq, lam, P.N, concentrated)
+        np.testing.assert_array_equal(got[0][0], got[1][0])          # the same global step in both
+        _close(got[0][0], whole[0], 1e-8)
+        _close(np.concatenate([got[0][1], got[1][1]]), whole[1], 1e-8)
+    for concentrated in (True, False):
+        got = _in_parts(P, lambda Pp, ix, c=concentrated: refine_locals(Pp, g, loc[ix], V[ix], P.N, c, False, floor))
+        whole = refine_locals(P, g, loc, V, P.N, concentrated, False, floor)
+        _close(np.concatenate([got[0][0], got[1][0]]), whole[0], 1e-8)
+        _close(np.concatenate([got[0][1], got[1][1]]), whole[1], 1e-8)
+
+
+@needs_fork
+def test_many_records_split_in_a_child(split_small, monkeypatch):
+    """40 records (the information matrix of their biases, 213 × 213, larger than a pipe's
+    buffer): the forked split converges to the threaded split's bits, without hanging."""
+    import faulthandler
+
+    st, truth, u, z, dur = process_noise_flight(5, 1200)
+    edges = np.linspace(0, len(z), 41).astype(int)
+    cut = lambda a: [a[x:y] for x, y in zip(edges[:-1], edges[1:], strict=True)]   # noqa: E731
+    P = SegmentProblem(st, float(np.mean(dur)), cut(u), cut(z), split_segments([len(x) for x in cut(z)], 30),
+                       "zoh", average=True, durations=cut(dur))
+    g = np.zeros(P.Kg)
+    g[:P.K] = truth * (1 + 0.1 * np.random.default_rng(6).standard_normal(len(truth)))
+    assert P.Kg ** 2 * 8 > 300_000
+    faulthandler.dump_traceback_later(120, exit=True)          # (a hang fails the run, with its stacks)
+    try:
+        a = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+        monkeypatch.setattr(oe_split, "fork_available", lambda: False)
+        b = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+    assert a.converged
     np.testing.assert_array_equal(a.theta, b.theta)
     np.testing.assert_array_equal(a.local, b.local)
-    assert a.history == b.history and a.iterations == b.iterations
 
 
 @needs_fork
@@ -199,8 +302,16 @@ def test_a_child_that_dies_is_not_trusted(flight, split_small, monkeypatch):
         return plain(self, tag, *partial)
 
     monkeypatch.setattr(PeerSum, "total", dies)
+    threaded, fallbacks = oe_split._threaded, []
+
+    def counted(*a, **k):
+        fallbacks.append(1)
+        return threaded(*a, **k)
+
+    monkeypatch.setattr(oe_split, "_threaded", counted)
     before = _children()
     got = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    assert fallbacks == [1]                                    # the child died, the threads took over
     np.testing.assert_array_equal(got.theta, ref.theta)       # recomputed in threads: the same bits
     np.testing.assert_array_equal(got.local, ref.local)
     assert _children() <= before

@@ -126,13 +126,16 @@ class SegmentProblem:
         Fixed initial states (model ``initial_state = "zero"`` or ``"first"``): each record is
         one segment started from its own, not estimated (the initial-state sensitivities are
         zero, so the local step leaves them where they are).
+    positions : int, optional
+        At least this many sample positions L (default: the longest segment; a :meth:`part` has
+        the whole problem's, so that its arrays join with the other part's).
     """
 
     def __init__(self, st: Structure, dt: float, inputs: Sequence[FloatArray], outputs: Sequence[FloatArray],
                  segments: Sequence[SegmentSpan], hold: str = "zoh", observed: Sequence[BoolArray] | None = None,
                  average: bool = False, differenced: Sequence[bool] | BoolArray | None = None,
                  durations: Sequence[FloatArray | None] | None = None,
-                 initial: Sequence[Sequence[float]] | None = None) -> None:
+                 initial: Sequence[Sequence[float]] | None = None, positions: int = 0) -> None:
         self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
         #: the records and measurement model, for :meth:`part`
         self._records = (inputs, outputs, observed, differenced, durations)
@@ -151,7 +154,7 @@ class SegmentProblem:
         self.segments = list(segments)
         self.nrec = len(inputs)
         S = len(self.segments)
-        L = max(b - a for _, a, b in self.segments)
+        L = max(max(b - a for _, a, b in self.segments), int(positions))
         m, q = st.m, st.q
         self.S, self.L = S, L
         offs = HOLD_OFFSETS[hold]
@@ -236,7 +239,7 @@ class SegmentProblem:
             raise ValueError("a problem with fixed initial states is not split")
         inputs, outputs, observed, differenced, durations = self._records
         out = SegmentProblem(self.st, self.dt, inputs, outputs, self.segments[index], self.hold, observed,
-                             self.average, differenced, durations)
+                             self.average, differenced, durations, positions=self.L)
         out.N, out.parts = self.N, parts
         return out
 

@@ -16,10 +16,11 @@ starts (8 iterations): 2.0–2.1 s unsplit, 1.15–1.26 s split with a forked ch
 The two parts run in a forked child and this process where :func:`samara_cli.sysid.forked.fork_available`
 (exchanging their partial sums through a pipe), else in two threads of this process (queues;
 taking turns with ``SAMARA_THREADS=1``): the same arithmetic on the same parts either way, so
-the result is the same bits whatever the machine, the number of CPUs or ``SAMARA_THREADS``. Whether a problem is
-split depends on the problem alone (:func:`will_split`). A child that fails in any way (an
-exception, a signal, a broken pipe, an answer out of step) is never trusted: the parts are run
-again in threads. An exception of the fit itself (the same in both parts) is raised as from an
+on one machine the result is the same bits whatever its number of CPUs or ``SAMARA_THREADS``
+(with one BLAS thread, as the commands run it: :mod:`samara_cli.sysid.blas`). Whether a problem is
+split depends on the problem alone (:func:`will_split`). A child that fails (an exception, a
+signal, a broken pipe, an answer out of step, or silence :data:`WAIT_FACTOR` times longer than
+the parent's own part took) is never trusted: the parts are run again in threads. An exception of the fit itself (the same in both parts) is raised as from an
 unsplit fit. Two threads out of step can only be a sum over segments that escaped the totals:
 an internal error, raised.
 """
@@ -31,8 +32,10 @@ import os
 import queue
 import signal
 import threading
+import time
 import warnings
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 
 import numpy as np
 import numpy.typing as npt
@@ -125,8 +128,45 @@ def _joined(P: SegmentProblem, lo: _PartEnd, hi: _PartEnd) -> LMRun:
     return run
 
 
+#: the parent waits for the child's next message at most this many times as long as its own
+#: part took since the previous exchange, and at least WAIT_MIN_S (the parts do the same work:
+#: a child that takes far longer is stuck, for instance on a lock another thread of the parent
+#: held at the fork)
+WAIT_FACTOR = 20.0
+WAIT_MIN_S = 60.0
+
+
+class _Watch:
+    """The parent's receive from the child: :class:`PartFailed` when the child has exited
+    without sending (whoever else holds the pipe), or stays silent past the limit of
+    :data:`WAIT_FACTOR`."""
+
+    def __init__(self, conn: Connection, pid: int) -> None:
+        self.conn, self.pid, self.since = conn, pid, time.monotonic()
+
+    def recv(self) -> object:
+        own = time.monotonic() - self.since
+        deadline = time.monotonic() + max(WAIT_MIN_S, WAIT_FACTOR * own)
+        while not self.conn.poll(0.05):
+            if os.waitpid(self.pid, os.WNOHANG)[0] == self.pid:
+                self.pid = -1              # (reaped here: nothing left to wait for)
+                raise PartFailed("the child exited without its result")
+            if time.monotonic() > deadline:
+                raise PartFailed(f"no word from the child for {max(WAIT_MIN_S, WAIT_FACTOR * own):.0f} s")
+        try:
+            msg = self.conn.recv()
+        except (EOFError, OSError) as exc:
+            raise PartFailed("the child ended without its result") from exc
+        self.since = time.monotonic()
+        return msg
+
+
 def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
-    """The upper part in a forked child, the lower here, their sums through a pipe."""
+    """The upper part in a forked child, the lower here, their sums through a pipe. The child
+    sends first in every exchange and the parent receives first, so that the parent is never
+    in a send while the child sends (two messages larger than the pipe's buffer would wait for
+    each other), and a part out of step meets a message of another tag (or the child's result)
+    instead of a silent peer."""
     from multiprocessing import Pipe
 
     here, there = Pipe()
@@ -143,28 +183,28 @@ def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
         code = 1
         try:
             here.close()
-            res = _part_run(fit, hi, PeerSum(there.send, there.recv, sends_first=False), a)
+            res = _part_run(fit, hi, PeerSum(there.send, there.recv, sends_first=True), a)
             there.send(("done", res))
             code = 0
         except BaseException:              # noqa: BLE001 (any failure: the parent does it again)
             pass
         os._exit(code)
-    there.close()
+    watch = _Watch(here, pid)
     try:
-        mine = _part_run(fit, lo, PeerSum(here.send, here.recv, sends_first=True), a)
-        try:
-            msg = here.recv()
-        except (EOFError, OSError) as exc:
-            raise PartFailed("the child ended without its result") from exc
+        there.close()
+        mine = _part_run(fit, lo, PeerSum(here.send, watch.recv, sends_first=False), a)
+        msg = watch.recv()
         if not (isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "done" and isinstance(msg[1], _PartEnd)):
             raise PartFailed("the child sent something else than its result")
         return _joined(fit.P, mine, msg[1])
     except BaseException:
-        os.kill(pid, signal.SIGKILL)
+        if watch.pid > 0:
+            os.kill(pid, signal.SIGKILL)
         raise
     finally:
         here.close()
-        os.waitpid(pid, 0)
+        if watch.pid > 0:
+            os.waitpid(pid, 0)
 
 
 _GONE = object()
@@ -211,8 +251,13 @@ def _threaded(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
                for k, index in enumerate((lo, hi))]
     for t in threads:
         t.start()
-    for t in threads:
-        t.join()
+    try:
+        for t in threads:
+            t.join()
+    except BaseException:                  # (Ctrl-C here: each part stops at its next exchange)
+        for box in boxes:
+            box.put(_GONE)
+        raise
     for exc in errors:                     # the fit's own exception first (the same in both parts)
         if exc is not None and not isinstance(exc, PartFailed):
             raise exc

@@ -6,9 +6,10 @@ states) plus work local to each segment. :mod:`samara_cli.sysid.oe_split` runs t
 on two halves of the segments at once, each part the same code on its own segments; every
 global quantity goes through :meth:`PartSum.total`, which returns the sum of the calling
 part's partial sums and its peer's, as MPI's all-reduce does. IEEE addition is commutative,
-so both parts hold bitwise the same totals and take the same branches. Every exchange carries
-the tag of its call site: a peer that answers with another tag, or not at all, raises
-:class:`PartFailed` (the split is then abandoned, never trusted, see :mod:`.oe_split`).
+so both of the two parts hold bitwise the same totals and take the same branches (with more
+parts the order of the additions would matter). Every exchange carries the tag of its call
+site: a peer that answers with another tag, or is gone, raises :class:`PartFailed` (the split
+is then abandoned, never trusted; a silent child is timed out by :mod:`.oe_split`).
 
 :data:`WHOLE` is the problem that is not split: its partial sums are the totals (no exchange).
 """
