@@ -1,13 +1,11 @@
 """The output-error problem on equal-length shooting segments, batched across segments.
 
-Layout: the records are cut into S segments of at most L samples (:func:`split_segments`);
-sample i of segment s holds inputs, measurements and a mask that is False on padding and on
-unobserved samples (a missing revolution, whose input is interpolated but whose outputs are
-not data). Arrays are stored position-major, (L, S, ...): every segment has the same
-transition matrix, so the state recursion x(i) = Φ x(i−1) + e(i) runs over the L sample
-positions with all segments in one contiguous matrix product per position (a Python loop
-over i < L, never over the log), and every other product is a single 2-D matrix product over
-all samples with the parameter index innermost, without transposes. The sensitivities run
+Layout (:mod:`.oe_segments`, the data on the segments): the records are cut into S segments
+of at most L samples (:func:`split_segments`). Arrays are stored position-major, (L, S, ...):
+every segment has the same transition matrix, so the state recursion x(i) = Φ x(i−1) + e(i)
+runs over the L sample positions with all segments in one contiguous matrix product per
+position (a Python loop over i < L, never over the log), and every other product is a single
+2-D matrix product over all samples with the parameter index innermost, without transposes. The sensitivities run
 through the same recursion as the augmented system
 
     ∂x/∂θₖ (i) = Φ ∂x/∂θₖ (i−1) + Φₖ x(i−1) + Σⱼ Gⱼₖ u(i−1+oⱼ) + G1ₖ b,
@@ -23,18 +21,9 @@ x̄(i) = Φ̄ x(i) + Σⱼ Ḡⱼ ū(i+oⱼ) + Ḡ1 b (:func:`~samara_cli.sysid.
 input reconstructed inside each interval from the interval means (its mean over every interval
 is the measured one).
 
-Differenced noise (outputs flagged in ``differenced``): the error of sample i is e(i+1) − e(i)
-with e white (the mean over an interval from the values at its two ends). Its exact whitening
-is the running sum: the residuals of such an output are compared as dt·Σ_{j≤i} (z(j) − y(j))
-within each segment, minus a free offset per segment (the unknown e at the segment start),
-which joins the initial state among the segment's local parameters. After a missing sample the
-running sum has an offset of its own (nothing links e before and after the gap), profiled out
-by a projection of the residuals and sensitivities (:meth:`SegmentProblem.restart_runs`).
-
-Parameter vector g = [structural θ (K) | equation biases (R·n_b) | output biases (R·n_c)];
-the local parameters of each segment, its initial state x0 and the offsets of its differenced
-outputs, (S, n + n_d), are kept separately (eliminated by a Schur complement in
-:mod:`.oe_solver`).
+Differenced noise and the parameter vector: :mod:`.oe_segments`. The local parameters of each
+segment (its initial state and the offsets of its differenced outputs) are eliminated by a
+Schur complement in :mod:`.oe_solver`.
 
 Intervals of unequal length (every revolution its own) are simulated and differentiated by
 :mod:`.oe_unequal`; the sensitivities of equal intervals and the local-parameter step are
@@ -43,7 +32,7 @@ Intervals of unequal length (every revolution its own) are simulated and differe
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, overload
 
@@ -51,18 +40,12 @@ import numpy as np
 import numpy.typing as npt
 
 from samara_cli.sysid.oe_normal import effective_sensitivities, normal_blocks, whitening
+from samara_cli.sysid.oe_segments import SegmentData, SegmentSpan, split_segments
 from samara_cli.sysid.oe_sensitivity import global_jacobian, linear_scan, local_jacobian, powers, refine_locals
-from samara_cli.sysid.oe_steps import (
-    SensitivityNodes,
-    StepMatrices,
-    node_groups,
-    sensitivity_nodes,
-    step_matrices,
-    thin,
-)
+from samara_cli.sysid.oe_steps import SensitivityNodes, StepMatrices, step_matrices, thin
 from samara_cli.sysid.oe_unequal import direction_nodes, shifted_states, simulate_steps
 from samara_cli.sysid.partsum import WHOLE, PartSum
-from samara_cli.sysid.statespace import HOLD_OFFSETS, Discrete, Structure, discretize, input_taps
+from samara_cli.sysid.statespace import Discrete, Structure, discretize
 
 __all__ = ["SegmentProblem", "Sensitivities", "effective_sensitivities", "normal_blocks", "split_segments", "whitening"]
 
@@ -71,19 +54,6 @@ BoolArray = npt.NDArray[np.bool_]
 #: the global sensitivities are float64, or float32 while iterating (:meth:`SegmentProblem.simulate`)
 FloatingArray = npt.NDArray[np.floating[Any]]
 F = TypeVar("F", bound=np.floating[Any])
-#: (record, start, stop) of a shooting segment
-SegmentSpan = tuple[int, int, int]
-
-
-def split_segments(lengths: Sequence[int], segment_samples: int | None) -> list[SegmentSpan]:
-    """(record, start, stop) segments: each record cut into ⌈N/L⌉ near-equal parts of at most
-    L samples (whole records when ``segment_samples`` is None or 0)."""
-    segs: list[SegmentSpan] = []
-    for r, n in enumerate(lengths):
-        k = 1 if not segment_samples or segment_samples >= n else -(-n // int(segment_samples))
-        edges = np.round(np.linspace(0, n, k + 1)).astype(int)
-        segs += [(r, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
-    return segs
 
 
 @dataclass
@@ -103,100 +73,21 @@ class Sensitivities:
     Jl: FloatArray
 
 
-class SegmentProblem:
-    """Output-error data on S segments × L samples (see the module docstring).
-
-    Parameters
-    ----------
-    st : Structure
-    dt : float
-        Sample interval, s.
-    inputs, outputs : list of ndarray (N_r, m), (N_r, q)
-    segments : list of (record, start, stop)
-    hold : {"zoh", "linear", "cubic", "parabolic", "quartic", "legendre"}
-    observed : list of ndarray of bool (N_r,), optional
-        Samples whose outputs are measurements (default all).
-    average : bool
-        Samples are interval means (see the module docstring).
-    differenced : sequence of bool (q,), optional
-        Outputs with differenced noise.
-    durations : list of ndarray (N_r,), optional
-        Averaged data: every interval's true length, s (see :meth:`simulate`).
-    initial : sequence of (n,) per record, optional
-        Fixed initial states (model ``initial_state = "zero"`` or ``"first"``): each record is
-        one segment started from its own, not estimated (the initial-state sensitivities are
-        zero, so the local step leaves them where they are).
-    positions : int, optional
-        At least this many sample positions L (default: the longest segment; a :meth:`part` has
-        the whole problem's, so that its arrays join with the other part's).
-    """
+class SegmentProblem(SegmentData):
+    """Output-error problem on S segments × L samples: the data of :class:`SegmentData` (the same
+    parameters) with its simulation, sensitivities and the results kept between calls (see the
+    module docstring)."""
 
     def __init__(self, st: Structure, dt: float, inputs: Sequence[FloatArray], outputs: Sequence[FloatArray],
                  segments: Sequence[SegmentSpan], hold: str = "zoh", observed: Sequence[BoolArray] | None = None,
                  average: bool = False, differenced: Sequence[bool] | BoolArray | None = None,
                  durations: Sequence[FloatArray | None] | None = None,
                  initial: Sequence[Sequence[float]] | None = None, positions: int = 0) -> None:
-        self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
-        #: the records and measurement model, for :meth:`part`
-        self._records = (inputs, outputs, observed, differenced, durations)
+        super().__init__(st, dt, inputs, outputs, segments, hold, observed, average, differenced, durations, initial,
+                         positions)
         #: totals over the parts when this problem is one part of a split one (:meth:`part`)
         self.parts: PartSum = WHOLE
-        #: fixed initial states per record (R, n), or None (estimated per segment)
-        self.x0_fixed: FloatArray | None = None
-        if initial is not None:
-            self.x0_fixed = np.asarray(initial, dtype=float).reshape(len(inputs), st.n)
-            if len(segments) != len(inputs) or any(a != 0 or b != len(outputs[r]) for r, a, b in segments):
-                raise ValueError("fixed initial states need whole records (one segment per record)")
-        self.diff = np.zeros(st.q, dtype=bool) if differenced is None else np.asarray(differenced, dtype=bool)
-        self.idiff = np.flatnonzero(self.diff)
-        self.nd = len(self.idiff)
-        self.nl = st.n + self.nd
-        self.segments = list(segments)
-        self.nrec = len(inputs)
-        S = len(self.segments)
-        L = max(max(b - a for _, a, b in self.segments), int(positions))
-        m, q = st.m, st.q
-        self.S, self.L = S, L
-        offs = HOLD_OFFSETS[hold]
-        J = len(offs)
-        U = np.zeros((S, L, m))
-        Z = np.zeros((S, L, q))
-        mask = np.zeros((S, L), dtype=bool)
-        dur = np.full((S, L), float(dt))
-        # taps[i, s]: inputs driving the step i-1 -> i; with averages also ctaps[i, s], the
-        # inputs of interval i (ctaps[i-1] = taps[i])
-        taps = np.zeros((S, L, J * m))
-        ctaps = np.zeros((S, L, J * m) if self.average else (0, 0, 0))
-        rows = [input_taps(u, offs, cells=self.average, m=m).reshape(-1, J * m) for u in inputs]
-        for s, (r, a, b) in enumerate(self.segments):  # over segments (a few per second of data)
-            U[s, :b - a] = inputs[r][a:b, :m]            # ("legendre": the means, then the coefficients)
-            Z[s, :b - a] = outputs[r][a:b]
-            mask[s, :b - a] = True if observed is None else observed[r][a:b]
-            taps[s, 1:b - a] = rows[r][a:b - 1]
-            if self.average:
-                ctaps[s, :b - a] = rows[r][a:b]
-                dr = durations[r] if durations is not None else None
-                if dr is not None:
-                    dur[s, :b - a] = np.asarray(dr[a:b], dtype=float)
-        tm: Callable[[npt.NDArray[Any]], npt.NDArray[Any]] = \
-            lambda A: np.ascontiguousarray(np.swapaxes(A, 0, 1))   # noqa: E731 (position-major)
-        self.U, self.Z, self.m, self.taps = tm(U), tm(Z), tm(mask), tm(taps)
-        #: inputs of interval i, (L, S, J·m) (averaged data; empty otherwise)
-        self.ctaps: FloatArray = tm(ctaps)
-        #: every interval's own length, s (L, S) (averaged data; dt on padding)
-        self.dur = tm(dur)
-        self.stretch = self.average and bool(np.any(np.abs(dur / self.dt - 1.0) > 1e-12))
-        #: the distinct interval lengths and each interval's index into them (``stretch``)
-        self.dur_values, inv = np.unique(self.dur, return_inverse=True)
-        self.dur_index = inv.reshape(self.dur.shape)
-        #: every position's own matrices in position order (no gather) when most lengths are
-        #: distinct (per-revolution intervals), else the distinct ones gathered by dur_index
-        self.dense_steps = bool(self.stretch and len(self.dur_values) > 0.5 * self.dur.size)
         self._steps_cache: tuple[bytes, StepMatrices] | None = None
-        #: sensitivities of unequal intervals: nodes of interval length, each interval's lower
-        #: node and its fraction of the way to the next (:meth:`binned`)
-        self.node_values, self.node_index, self.node_frac = sensitivity_nodes(self.dur_values, self.dur_index)
-        self.node_groups = node_groups(self.node_index, self.node_frac, len(self.node_values)) if self.stretch else ()
         self._bins_cache: tuple[bytes, SensitivityNodes] | None = None
         self._jl_cache: tuple[StepMatrices, bytes, FloatArray] | None = None
         #: unequal intervals: the last simulated states (key, X, Xm), position-major, and the
@@ -213,21 +104,6 @@ class SegmentProblem:
         #: the last discretisation without and with the parameter directions (:meth:`_discrete`)
         self._discrete_cache: dict[bool, tuple[bytes, tuple[Discrete, FloatArray, FloatArray, FloatArray,
                                                             FloatArray]]] = {}
-        self.length = np.array([b - a for _, a, b in self.segments])
-        self.v = np.arange(L)[:, None] < self.length[None, :]           # (L, S) inside the segment
-        self.mf = self.m.astype(float)
-        self._gap_runs()
-        self.Zt = self._running(self.Z)                                   # measurements, whitened form
-        self.rec = np.array([r for r, _, _ in self.segments], dtype=int)
-        self.K = len(st.names)
-        self.nb, self.nc = len(st.bias_states), len(st.bias_outputs)
-        self.Kg = self.K + self.nrec * (self.nb + self.nc)
-        self.N = int(self.m.sum())
-        self._unobserved = np.nonzero(~self.m)                             # (positions, segments)
-        runs = np.split(self.idiff, np.flatnonzero(np.diff(self.idiff) > 1) + 1) if self.nd else []
-        self._diff_runs = [(int(r[0]), int(r[-1]) + 1) for r in runs if len(r)]
-        self.identity_output = (q == st.n and not np.any(st.dC) and not np.any(st.dD)
-                                and np.array_equal(st.C0, np.eye(q)) and not np.any(st.D0))
 
     def part(self, index: slice, parts: PartSum) -> SegmentProblem:
         """The problem on the segments ``index`` as one part of this one, split by segments
@@ -243,35 +119,7 @@ class SegmentProblem:
         out.N, out.parts = self.N, parts
         return out
 
-    @property
-    def mask(self) -> BoolArray:
-        """Observed samples, (S, L)."""
-        return self.m.T
-
-    @property
-    def fitted(self) -> int:
-        """Parameters fitted, p: the global ones, every segment's local ones (initial state,
-        offsets of the differenced outputs) and the free offset of each differenced output in
-        every run of observed samples after a gap (profiled out by :meth:`restart_runs`)."""
-        return int(self.Kg + self.S * self.nl + self.gap_runs * self.nd)
-
-    @property
-    def valid(self) -> BoolArray:
-        """Samples inside their segment, (S, L)."""
-        return self.v.T
-
     # -- parameters -----------------------------------------------------------------------
-    def unpack(self, g: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Structural θ, equation biases b (R, n), output biases c (R, q) from g."""
-        st = self.st
-        b = np.zeros((self.nrec, st.n))
-        c = np.zeros((self.nrec, st.q))
-        o = self.K
-        b[:, list(st.bias_states)] = g[o:o + self.nrec * self.nb].reshape(self.nrec, self.nb)
-        o += self.nrec * self.nb
-        c[:, list(st.bias_outputs)] = g[o:o + self.nrec * self.nc].reshape(self.nrec, self.nc)
-        return g[:self.K], b, c
-
     def initial_states(self, g: FloatArray) -> FloatArray:
         """Local parameters (S, n_l): x0 by least squares through C from each segment's first
         observed sample, then the best offsets of the differenced outputs."""
@@ -295,57 +143,6 @@ class SegmentProblem:
             with np.errstate(invalid="ignore", over="ignore"):
                 loc[:, self.st.n:] = np.nan_to_num(V.sum(axis=1) / cnt)
         return loc
-
-    def _running(self, Y: npt.NDArray[F]) -> npt.NDArray[F]:
-        """Whitened form of position-major outputs (L, S, q, ...): the differenced outputs
-        replaced by dt × their running sum over each segment's observed samples (padding and
-        unobserved samples excluded: a missing revolution's output is not data, so it adds no
-        term), with a free offset per run of observed samples after a gap (:meth:`restart_runs`)."""
-        if not self.nd:
-            return Y
-        out = Y.copy()
-        m = self.m.reshape(self.m.shape + (1,) * (Y.ndim - 2))     # (unobserved samples: no term)
-        with np.errstate(over="ignore", invalid="ignore"):
-            out[:, :, self.idiff] = self.dt * np.cumsum(np.where(m, Y[:, :, self.idiff], 0.0), axis=0)
-        return self.restart_runs(out)
-
-    def _gap_runs(self) -> None:
-        """The runs of observed samples that follow a gap inside a segment (see :meth:`restart_runs`):
-        ``run`` (L, S), the index of each sample's run in its segment (0 up to the first gap), and the
-        observed samples of the later runs in segment-major order with their run's group index."""
-        m = self.m
-        before = np.zeros_like(m)
-        before[1:] = np.cumsum(m, axis=0)[:-1] > 0                        # an observed sample earlier
-        prev = np.zeros_like(m)
-        prev[1:] = m[:-1]
-        #: index of every sample's run of observed samples in its segment (0 before the first gap)
-        self.run = np.cumsum(m & ~prev & before, axis=0)
-        seg, pos = np.nonzero((m & (self.run > 0)).T)                      # segment-major: runs contiguous
-        key = seg * (self.L + 1) + self.run[pos, seg]
-        self._gap_pos, self._gap_seg = pos, seg
-        self._gap_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, np.intp)
-        self._gap_count = np.diff(np.r_[self._gap_starts, len(key)])
-        #: runs of observed samples after a gap (each a free offset per differenced output)
-        self.gap_runs = len(self._gap_starts) if self.nd else 0
-
-    def restart_runs(self, A: npt.NDArray[F]) -> npt.NDArray[F]:
-        """Remove, in place, the mean of the differenced outputs of A (L, S, q, ...) over each run of
-        observed samples after a gap: the exact likelihood of differenced noise across a missing
-        sample. The measurement of sample i is p(i+1) − p(i) of an end-point quantity p with white
-        error e (displacement, crossing time); a missing sample k loses the only link between
-        p(k) and p(k+1), so the running sum after it is the noise e(i+1) − e(k+1) about an unknown
-        offset of its own, independent of the run before: a free parameter, profiled out by this
-        projection of the residuals and of every sensitivity (without it, e(k) − e(k+1) would stay
-        as a common shift of the rest of the segment, a low-frequency error the bounds ignore).
-        Returns A."""
-        if not self.gap_runs:
-            return A
-        idx = (self._gap_pos[:, None], self._gap_seg[:, None], self.idiff[None, :])
-        vals = A[idx]                                                     # (n_sel, nd, ...)
-        cnt = self._gap_count.reshape((-1,) + (1,) * (vals.ndim - 1))
-        mean = np.add.reduceat(vals, self._gap_starts, axis=0) / cnt.astype(vals.dtype)
-        A[idx] = vals - np.repeat(mean, self._gap_count, axis=0)
-        return A
 
     # -- simulation -----------------------------------------------------------------------
     def recursion(self, Phi: npt.NDArray[F], x0: npt.ArrayLike, drive: npt.NDArray[F]) -> npt.NDArray[F]:
@@ -570,15 +367,3 @@ class SegmentProblem:
                 X, Xm = shifted_states(self, self.steps(g), kept[1], kept[2], loc1[:, :n] - loc[:, :n])
                 self._states_cache = (gb + np.ascontiguousarray(loc1[:, :n], dtype=float).tobytes(), X, Xm)
         return loc1, V1
-
-    # -- per-record views -----------------------------------------------------------------
-    def per_record(self, A3: npt.NDArray[F], mask: BoolArray | None = None) -> list[npt.NDArray[F]]:
-        """Concatenate a per-segment array (S, L, ...) into per-record arrays, in time order,
-        keeping the samples inside segments (or those of ``mask``, (S, L))."""
-        keep = self.valid if mask is None else mask
-        out = []
-        for r in range(self.nrec):         # over records
-            idx = np.flatnonzero(self.rec == r)
-            # (one record: every segment in order, no gathered copy before the mask)
-            out.append(A3[keep] if len(idx) == self.S else A3[idx][keep[idx]])
-        return out
