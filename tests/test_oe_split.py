@@ -21,6 +21,7 @@ from samara_cli.sysid.options import OEOptions
 from samara_cli.sysid.partsum import WHOLE, PartFailed, PeerSum
 
 from support.oe_flights import process_noise_flight
+from support.processes import children
 
 needs_fork = pytest.mark.skipif(not forked.fork_available(), reason="no fork-safe os.fork or a single CPU here")
 
@@ -277,16 +278,6 @@ def test_the_fork_really_splits_the_work(flight, split_small, monkeypatch, tmp_p
     assert spans[0][0] == 0 and spans[0][1] == spans[1][0] and spans[1][1] == P.S   # ... two halves
 
 
-def _children() -> set[str]:
-    import glob
-
-    out: set[str] = set()
-    for f in glob.glob(f"/proc/{os.getpid()}/task/*/children"):
-        with open(f) as fh:
-            out.update(fh.read().split())
-    return out
-
-
 @needs_fork
 def test_a_child_that_dies_is_not_trusted(flight, split_small, monkeypatch):
     P, g = flight
@@ -309,12 +300,12 @@ def test_a_child_that_dies_is_not_trusted(flight, split_small, monkeypatch):
         return threaded(*a, **k)
 
     monkeypatch.setattr(oe_split, "_threaded", counted)
-    before = _children()
+    before = children()
     got = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
     assert fallbacks == [1]                                    # the child died, the threads took over
     np.testing.assert_array_equal(got.theta, ref.theta)       # recomputed in threads: the same bits
     np.testing.assert_array_equal(got.local, ref.local)
-    assert _children() <= before
+    assert children() <= before
 
 
 def test_a_diverging_start_raises_as_unsplit(flight, split_small):
@@ -323,10 +314,10 @@ def test_a_diverging_start_raises_as_unsplit(flight, split_small):
     bad[:P.K] *= 1e6                                           # a wildly unstable model
     with pytest.raises(IdentificationError, match="diverges"):
         _fit(P).run(bad, P.initial_states(g), 5, 0.01)
-    before = _children()
+    before = children()
     with pytest.raises(IdentificationError, match="diverges"):
         oe_split.run(_fit(P), bad, P.initial_states(g), 5, 0.01)
-    assert _children() <= before
+    assert children() <= before
 
 
 def test_output_error_split_or_whole(split_small, monkeypatch):

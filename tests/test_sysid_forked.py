@@ -14,6 +14,7 @@ from samara_cli.sysid import output_error as oe
 from samara_cli.sysid.options import OEOptions
 
 from support.oe_flights import process_noise_flight
+from support.processes import children
 
 needs_fork = pytest.mark.skipif(not forked.fork_available(), reason="no fork-safe os.fork or a single CPU here")
 
@@ -49,17 +50,6 @@ def test_a_failing_child_is_recomputed_here():
         forked.both(lambda: 1, raises)
 
 
-def _children() -> set[str]:
-    """This process's children (Linux's /proc), to see that none is left behind."""
-    import glob
-
-    out: set[str] = set()
-    for f in glob.glob(f"/proc/{os.getpid()}/task/*/children"):
-        with open(f) as fh:
-            out.update(fh.read().split())
-    return out
-
-
 @needs_fork
 def test_an_exception_here_kills_the_child():
     import time
@@ -67,11 +57,11 @@ def test_an_exception_here_kills_the_child():
     def here():
         raise KeyError("here")
 
-    before, t0 = _children(), time.perf_counter()
+    before, t0 = children(), time.perf_counter()
     with pytest.raises(KeyError):
         forked.both(here, lambda: time.sleep(30))
     assert time.perf_counter() - t0 < 10          # the child was not waited for ...
-    assert _children() <= before                  # ... but killed and reaped
+    assert children() <= before                  # ... but killed and reaped
 
 
 def test_without_fork_the_pieces_run_in_order():
