@@ -53,6 +53,18 @@ def will_fork(samples: int) -> bool:
     return samples >= FORK_SAMPLES and fork_available()
 
 
+def fork_numpy_child() -> int:
+    """``os.fork()`` for a child that only runs numpy on its own arrays and leaves by
+    ``os._exit`` (here and in :mod:`samara_cli.sysid.oe_split`). Python >= 3.12 warns when a
+    process with threads forks (the run's writer thread, Arrow's pools): a lock another thread
+    holds stays locked in the child. Such a child never goes through those threads' libraries
+    (glibc's malloc and OpenBLAS reset their locks at fork), so the warning is silenced. Raises
+    OSError when no child can be made."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*multi-threaded, use of fork\(\)", category=DeprecationWarning)
+        return os.fork()
+
+
 def both(here: Callable[[], T], there: Callable[[], U], fork: bool = True) -> tuple[T, U]:
     """``(here(), there())``, with ``there`` in a forked child while ``here`` runs in this
     process when ``fork`` and :func:`fork_available`; else one after the other.
@@ -65,13 +77,7 @@ def both(here: Callable[[], T], there: Callable[[], U], fork: bool = True) -> tu
         return here(), there()
     r, w = os.pipe()
     try:
-        with warnings.catch_warnings():
-            # Python >= 3.12 warns when a process with threads forks (the run's writer thread,
-            # Arrow's pools): a lock another thread holds stays locked in the child. The child
-            # here only runs numpy on its own arrays (glibc's malloc and OpenBLAS reset their
-            # locks at fork) and leaves by os._exit, never through those threads' libraries.
-            warnings.filterwarnings("ignore", message=r".*multi-threaded, use of fork\(\)", category=DeprecationWarning)
-            pid = os.fork()
+        pid = fork_numpy_child()
     except OSError:                        # (no memory or process slot for a child)
         os.close(r)
         os.close(w)

@@ -33,14 +33,13 @@ import queue
 import signal
 import threading
 import time
-import warnings
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
 import numpy as np
 import numpy.typing as npt
 
-from samara_cli.sysid.forked import fork_available
+from samara_cli.sysid.forked import fork_available, fork_numpy_child
 from samara_cli.sysid.oe_problem import SegmentProblem, Sensitivities
 from samara_cli.sysid.oe_solver import LAMBDA0, LMFit, LMRun
 from samara_cli.sysid.partsum import WHOLE, PartFailed, PartSum, PeerSum
@@ -170,15 +169,12 @@ def _forked(fit: LMFit, lo: slice, hi: slice, a: _Args) -> LMRun:
     from multiprocessing import Pipe
 
     here, there = Pipe()
-    with warnings.catch_warnings():
-        # (see samara_cli.sysid.forked.both: the child runs numpy on its own arrays only)
-        warnings.filterwarnings("ignore", message=r".*multi-threaded, use of fork\(\)", category=DeprecationWarning)
-        try:
-            pid = os.fork()
-        except OSError as exc:             # (no memory or process slot for a child)
-            here.close()
-            there.close()
-            raise PartFailed("no child process") from exc
+    try:
+        pid = fork_numpy_child()
+    except OSError as exc:                 # (no memory or process slot for a child)
+        here.close()
+        there.close()
+        raise PartFailed("no child process") from exc
     if pid == 0:                           # the child: its part, its result, leave without cleanup
         code = 1
         try:
