@@ -11,6 +11,9 @@ def children() -> set[str]:
     /proc has no ``children`` files."""
     out: set[str] = set()
     for f in glob.glob(f"/proc/{os.getpid()}/task/*/children"):
-        with open(f) as fh:
-            out.update(fh.read().split())
+        try:
+            with open(f) as fh:
+                out.update(fh.read().split())
+        except FileNotFoundError:       # (a thread that ended since the listing: no children of its own)
+            continue
     return out
