@@ -23,7 +23,9 @@ from support.oe_flights import process_noise_flight
 @pytest.mark.parametrize("seed", [2, 6])
 def test_lengthened_steps_and_carried_damping_keep_the_optimum(seed, monkeypatch):
     st, truth, u, z, dur = process_noise_flight(seed)
-    opts = OEOptions(segment_samples=30, average=True, hold="zoh")
+    # (converged to 1e-3 standard deviations, so that two paths to the one optimum agree to
+    # well within the 0.01 compared below; the default stops each within 0.01 of it)
+    opts = OEOptions(segment_samples=30, average=True, hold="zoh", tol=1e-3)
     start = truth * (1 + 0.15 * np.random.default_rng(seed).standard_normal(len(truth)))
     alt = [(truth * (1 + 0.1 * np.random.default_rng(seed + 1).standard_normal(len(truth))), None)]
     dt = float(np.mean(dur))
@@ -41,8 +43,8 @@ def test_lengthened_steps_and_carried_damping_keep_the_optimum(seed, monkeypatch
     monkeypatch.setattr(oe_solver.LMFit, "extend", False)
     plain_run = oe_solver.LMFit.run
 
-    def fresh(self, g, xs, it, tol, damping=oe_solver.LAMBDA0):
-        return plain_run(self, g, xs, it, tol)                       # every run from λ₀
+    def fresh(self, g, xs, it, tol, damping=oe_solver.LAMBDA0, settle=False):
+        return plain_run(self, g, xs, it, tol, settle=settle)        # every run from λ₀
 
     monkeypatch.setattr(oe_solver.LMFit, "run", fresh)
     old = output_error(st, dt, [u], [z], start, opts, durations=[dur], starts=alt)

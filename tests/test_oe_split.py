@@ -112,12 +112,13 @@ def _fit(P: SegmentProblem) -> LMFit:
     return LMFit(P, False, np.full(P.st.q, 1e-30))
 
 
-def test_the_split_fit_is_the_whole_problems_optimum(flight, split_small, monkeypatch):
+@pytest.mark.parametrize("settle", [False, True])
+def test_the_split_fit_is_the_whole_problems_optimum(flight, split_small, monkeypatch, settle):
     P, g = flight
     P.forget()
-    whole = _fit(P).run(g, P.initial_states(g), 40, 0.01)
+    whole = _fit(P).run(g, P.initial_states(g), 40, 0.01, settle=settle)
     monkeypatch.setattr(oe_split, "fork_available", lambda: False)
-    split = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    split = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01, settle=settle)
     assert oe_split.will_split(P) and whole.converged and split.converged
     assert split.local.shape == (P.S, P.nl)
     # the whole problem's own Gauss–Newton step at the split estimate is below the tolerance:
@@ -145,15 +146,16 @@ def _information(P: SegmentProblem, g: np.ndarray, loc: np.ndarray) -> np.ndarra
 
 
 @needs_fork
-def test_forked_and_threaded_parts_give_the_same_bits(flight, split_small, monkeypatch):
+@pytest.mark.parametrize("settle", [False, True])
+def test_forked_and_threaded_parts_give_the_same_bits(flight, split_small, monkeypatch, settle):
     P, g = flight
-    a = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    a = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01, settle=settle)
     with monkeypatch.context() as m:
         m.setattr(oe_split, "fork_available", lambda: False)  # two threads at once
-        b = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+        b = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01, settle=settle)
     monkeypatch.setenv("SAMARA_THREADS", "1")                  # no fork: two threads taking turns
     assert not forked.fork_available()
-    c = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01)
+    c = oe_split.run(_fit(P), g, P.initial_states(g), 40, 0.01, settle=settle)
     for other in (b, c):
         np.testing.assert_array_equal(a.theta, other.theta)
         np.testing.assert_array_equal(a.local, other.local)

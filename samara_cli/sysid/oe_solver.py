@@ -28,6 +28,14 @@ STALL_ITERATIONS = 5
 STALL_COST = 1e-3
 #: the Levenberg–Marquardt damping λ (relative to the diagonal of M) of a fresh run
 LAMBDA0 = 1e-3
+#: a step whose gain ratio ρ is within SURE of 1 (the quadratic model held) divides λ by
+#: SURE_FACTOR, not by 10 (:meth:`LMFit.run`)
+SURE = 0.25
+SURE_FACTOR = 100.0
+#: a run from a start (``settle=True``) first solves the local parameters alone, by at most
+#: SETTLE_PASSES alternations of least squares and R, until a pass gains less than SETTLE_GAIN
+SETTLE_PASSES = 3
+SETTLE_GAIN = 1.0
 
 
 def crb_bounds(Sch: FloatArray, g: FloatArray, names: Sequence[str],
@@ -199,16 +207,44 @@ class LMFit:
             return alpha * dg, xe, ce
         return dg, xt, c1
 
+    def settle(self, g: FloatArray, xs: FloatArray, V: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The local parameters (initial states, offsets) at the global ones g solved alone,
+        from xs with residuals V: least squares with R held, then R re-estimated, alternated
+        (each half lowers the likelihood, so the cost never rises), at most
+        :data:`SETTLE_PASSES` times, until a pass gains less than :data:`SETTLE_GAIN`. Returns
+        (xs, V).
+
+        A start's initial states come from each segment's first sample, noise and all: on the
+        one-hour log the likelihood there is 460 000 below its value with the states solved,
+        and the first Levenberg–Marquardt iterations were spent on the locals' share of that
+        (gain ratios 7.5, 0.5, 0.24 with λ ≥ 3e-5) before the global steps' quadratic model
+        held (ρ ≈ 1 from the first iteration on from settled states: 9 iterations instead of 11
+        from the instrumental-variable start, issue 17)."""
+        P = self.P
+        c = self.cost(V)
+        for _ in range(SETTLE_PASSES):
+            xn, Vn = P.refine_locals(g, xs, V, P.N, False, self.full, self.floor)
+            cn = self.cost(Vn)
+            if not cn < c:
+                break
+            xs, V, c, gain = xn, Vn, cn, c - cn
+            if gain < SETTLE_GAIN:
+                break
+        return xs, V
+
     def run(self, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float,
-            damping: float = LAMBDA0) -> LMRun:
+            damping: float = LAMBDA0, settle: bool = False) -> LMRun:
         """Levenberg–Marquardt on the global and local parameters together, with the local
         ones (initial states, offsets), after every step, also re-solved by a Gauss–Newton
         step of their own (they enter the residuals linearly, so
         this is exact in one step up to the concentration in R; kept when it lowers the cost:
         variable projection, which removes the slow linear convergence that the coupling of
         many initial states to the dynamics otherwise causes). The damping follows the gain
-        ratio ρ of actual to predicted decrease (÷10 above 0.75, ÷3 above 0.25, ×2 below;
-        doubled, then redoubled, on a failed step). Convergence is judged on the undamped
+        ratio ρ of actual to predicted decrease (÷100 within :data:`SURE` of 1, ÷10 above
+        0.75, ÷3 above 0.25, ×2 below; doubled, then redoubled, on a failed step: on the
+        one-hour log λ must fall from 1e-3 to ~1e-9 before the weakest direction moves, and
+        with ÷10 at ρ ≈ 1 that took an iteration per decade). With ``settle`` the local
+        parameters are first solved alone at the start (:meth:`settle`). Convergence is judged on the undamped
         Gauss–Newton step (Newton decrement), not on the damped one; a stop in single
         precision switches to double-precision sensitivities and goes on.
 
@@ -233,6 +269,10 @@ class LMFit:
         acceleration).
         """
         P = self.P
+        if settle and P.nl:
+            V = P.simulate(g, xs)[2]
+            if np.all(np.isfinite(V)):
+                xs, V = self.settle(g, xs, V)
         # (with the sensitivities at once: the first iteration asks for them at this point, and
         # gets them from the problem's cache instead of simulating it twice)
         try:
@@ -290,7 +330,8 @@ class LMFit:
                         rho = (history[-1] - c_try) / pred if pred > 0 else 1.0
                         if self.extend and lam <= self.EXTEND_DAMPING and rho > self.EXTEND_RATIO:
                             dg, xt, c_try = self._extend(g, xs, dg, dl, xt, gg, gl, history[-1], c_try)
-                        lam = max(lam * (0.1 if rho > 0.75 else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
+                        lam = max(lam * (1.0 / SURE_FACTOR if abs(rho - 1.0) < SURE else 0.1 if rho > 0.75
+                                         else 1.0 / 3.0 if rho > 0.25 else 2.0), 1e-12)
                         nu = 2.0
                         break
                     lam *= nu

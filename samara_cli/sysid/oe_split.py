@@ -74,16 +74,17 @@ class _Args:
     max_iterations: int
     tol: float
     damping: float
+    settle: bool
 
 
 def run(fit: LMFit, g: FloatArray, xs: FloatArray, max_iterations: int, tol: float,
-        damping: float = LAMBDA0) -> LMRun:
-    """``fit.run(g, xs, max_iterations, tol, damping)``, on the two halves of the segments at once
+        damping: float = LAMBDA0, settle: bool = False) -> LMRun:
+    """``fit.run(g, xs, max_iterations, tol, damping, settle)``, on the two halves of the segments at once
     when :func:`will_split` (the module docstring); the result is that of the whole problem:
     the global parameters, every segment's local ones, the cost history."""
     if not will_split(fit.P):
-        return fit.run(g, xs, max_iterations, tol, damping)
-    args = _Args(g, xs, max_iterations, tol, damping)
+        return fit.run(g, xs, max_iterations, tol, damping, settle)
+    args = _Args(g, xs, max_iterations, tol, damping, settle)
     lo, hi = halves(fit.P)
     if fork_available():
         try:
@@ -109,7 +110,7 @@ def _part_run(fit: LMFit, index: slice, parts: PartSum, a: _Args) -> _PartEnd:
     """The run of one part (a copy of ``fit``, with any settings changed on it, on P.part)."""
     mine = copy.copy(fit)
     mine.P = fit.P.part(index, parts)
-    res = mine.run(a.g, a.xs[index], a.max_iterations, a.tol, a.damping)
+    res = mine.run(a.g, a.xs[index], a.max_iterations, a.tol, a.damping, a.settle)
     return _PartEnd(res, mine.P.kept_simulation(res.theta, res.local))
 
 

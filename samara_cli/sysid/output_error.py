@@ -53,7 +53,11 @@ What it does
   (:class:`~samara_cli.sysid.oe_solver.LMFit`). Near the optimum an undamped step whose
   decrease beat the model is lengthened along itself by quadratic interpolation
   (``LMFit._extend``), and the run continued after the race of starts keeps the race's
-  damping: 15 iterations on the one-hour log (race included), the same optimum. The
+  damping: 15 iterations on the one-hour log (race included), the same optimum. A start's
+  local parameters are first solved alone (``LMFit.settle``: its initial states from the
+  first samples left the likelihood 460 000 short of them there), and λ falls a hundredfold
+  after a step whose quadratic model held (``oe_solver.SURE``): 12 iterations instead of 14
+  on the pipeline's one-hour table (the winning start's 11 → 9). The
   per-segment local parameters are eliminated by a Schur complement (block-diagonal), so an
   iteration costs O(N) whatever the number of segments; the sensitivities are double
   precision (``LMFit.precise = False``: single precision until the iteration stops, then
@@ -256,14 +260,15 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
     iterations spent (the race's included)."""
     if len(candidates) == 1:
         g = candidates[0]
-        run = split_run(fit, g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol)
+        run = split_run(fit, g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol,
+                        settle=True)
         return run, 0, run.iterations
     # a few iterations from every starting point; the most likely one goes on
     def race(k: int) -> LMRun | None:
         gc = candidates[k]
         xc = P.initial_states(gc) if x0a is None else P.with_offsets(gc, x0a)
         try:
-            return fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol)
+            return fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol, settle=True)
         except IdentificationError:
             return None
 
