@@ -99,3 +99,28 @@ def test_faster_damping_decrease_moves_only_the_path(seed, monkeypatch):
     se = np.sqrt(np.diag(old.cov))[:len(truth)]
     assert np.max(np.abs(new.theta[:len(truth)] - old.theta[:len(truth)]) / se) < 0.01
     assert abs(new.cost - old.cost) < 1e-3
+
+
+def test_output_error_settles_long_records_only_and_reaches_the_same_optimum(monkeypatch):
+    from samara_cli.sysid import output_error as oe_module
+
+    st, truth, u, z, dur = process_noise_flight(7)
+    opts = OEOptions(segment_samples=30, average=True, hold="zoh", tol=1e-3)
+    start = truth * (1 + 0.15 * np.random.default_rng(7).standard_normal(len(truth)))
+    dt = float(np.mean(dur))
+    settled = []
+    plain = LMFit.settle
+
+    def counting(self, *a):
+        settled.append(self.P.N)
+        return plain(self, *a)
+
+    monkeypatch.setattr(LMFit, "settle", counting)
+    short = output_error(st, dt, [u], [z], start, opts, durations=[dur])
+    assert not settled                                     # 900 samples: not settled
+    monkeypatch.setattr(oe_module, "SETTLE_SAMPLES", 100)
+    long = output_error(st, dt, [u], [z], start, opts, durations=[dur])
+    assert settled and short.converged and long.converged
+    se = np.sqrt(np.diag(short.cov))[:len(truth)]
+    assert np.max(np.abs(long.theta[:len(truth)] - short.theta[:len(truth)]) / se) < 0.01
+    assert abs(long.cost - short.cost) < 1e-3

@@ -51,6 +51,47 @@ def test_zeros_match_ss2zpk_random(seed):
     np.testing.assert_allclose(z, _ss2zpk_zeros(A, B, C[:1], np.array([[d]])), rtol=1e-6, atol=1e-8)
 
 
+def _qz_zeros(A, b, c, d):
+    """Finite generalised eigenvalues of the system pencil by SciPy's QZ (LAPACK ggev), with
+    the same filter of the infinite ones as the NumPy reduction."""
+    from scipy.linalg import eigvals
+
+    n = len(A)
+    P = np.block([[A, b[:, None]], [c[None], np.array([[d]])]])
+    E = np.zeros((n + 1, n + 1))
+    E[:n, :n] = np.eye(n)
+    z = eigvals(P, E)
+    z = z[np.isfinite(z)]
+    return z[np.abs(z) < 1e8 * (np.linalg.norm(A) + 1.0)]
+
+
+def test_zeros_match_the_qz_of_the_system_pencil_on_structured_systems():
+    """Random systems of 1-6 states with structural zeros (relative degrees 1 to n, zeros at
+    the origin, decoupling zeros) and scales over five decades, against SciPy's QZ."""
+    rng = np.random.default_rng(11)
+    compared = 0
+    for _ in range(1500):
+        n = int(rng.integers(1, 7))
+        A = rng.normal(size=(n, n)) * 10 ** rng.uniform(-2, 3)
+        A[rng.random((n, n)) < 0.4] = 0.0
+        b, c = rng.normal(size=n), rng.normal(size=n)
+        b[rng.random(n) < 0.4] = 0.0
+        c[rng.random(n) < 0.4] = 0.0
+        d = 0.0 if rng.random() < 0.8 else float(rng.normal())
+        try:
+            got = transmission_zeros(A, b, c, d)
+        except ValueError:
+            continue
+        ref = list(_qz_zeros(A, b, c, d))
+        assert len(got) == len(ref), (A, b, c, d, got, ref)
+        for x in got:                                  # (matched pairwise: multiple zeros)
+            j = int(np.argmin([abs(x - r) for r in ref]))
+            assert abs(x - ref[j]) <= 1e-6 * (1 + abs(ref[j])), (A, b, c, d, got, ref)
+            ref.pop(j)
+        compared += 1
+    assert compared > 1000
+
+
 @pytest.mark.parametrize("column", ["oe", "ee"])
 def test_zeros_per_output_table2(column):
     st = structure(default_model())

@@ -80,9 +80,27 @@ def transmission_zeros(A: npt.ArrayLike, b: npt.ArrayLike, c: npt.ArrayLike, d: 
     -------
     ndarray of complex, sorted by real part (empty if none; NaN-free). A transfer function
     that is identically zero has no zeros defined: raises ValueError.
-    """
-    from scipy.linalg import eigvals
 
+    Notes
+    -----
+    The finite generalised eigenvalues of the system pencil [[A − sI, b], [c, d]] (the
+    invariant zeros, those at an uncontrollable or unobservable mode included), by the SISO
+    case of Emami-Naeini & Van Dooren's orthogonal reduction: while the feedthrough d is
+    zero, a Householder reflection H with H b = β e_n makes the last state the only one the
+    input drives; deleting the input's column and that state's row leaves the pencil of the
+    system (H A H)₁₁, input (H A H)₁₂, output (c H)₁, feedthrough (c H)ₙ, with the same
+    finite zeros and one fewer at infinity. Once d ≠ 0 the zeros are the eigenvalues of
+    A − b c / d. A feedthrough that would put its zero beyond 1e8 (‖A‖ + 1) counts as zero
+    (that zero is at infinity, as the filter of the QZ form this replaces had it). NumPy
+    only: ``scipy.linalg``'s import (0.2–0.3 s here) was the only SciPy of ``samara sysid``.
+    Checked against SciPy's QZ (``scipy.linalg.eigvals`` of the pencil) and
+    ``scipy.signal.ss2zpk`` in the tests.
+
+    References
+    ----------
+    Emami-Naeini, A. and Van Dooren, P., "Computation of zeros of linear multivariable
+    systems", Automatica 18(4), 415–430, 1982.
+    """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     b = np.asarray(b, dtype=float).reshape(n)
@@ -92,11 +110,21 @@ def transmission_zeros(A: npt.ArrayLike, b: npt.ArrayLike, c: npt.ArrayLike, d: 
     ref = np.linalg.norm(b) * np.linalg.norm(c) * scale ** np.arange(n) + 1e-300
     if d == 0 and np.all(np.abs(mk[1:]) <= 1e-12 * ref):
         raise ValueError("the transfer function is identically zero")
-    P = np.zeros((n + 1, n + 1))
-    P[:n, :n], P[:n, n], P[n, :n], P[n, n] = A, b, c, d
-    E = np.zeros((n + 1, n + 1))
-    E[:n, :n] = np.eye(n)
-    z = eigvals(P, E)
+    Ak, bk, ck, dk = A, b, c, float(d)
+    z: ComplexArray = np.zeros(0, dtype=np.complex128)
+    while True:
+        nb, nc = float(np.linalg.norm(bk)), float(np.linalg.norm(ck))
+        if dk != 0.0 and abs(dk) * 1e8 * scale > nb * nc:
+            if len(Ak):
+                z = np.linalg.eigvals(Ak - np.outer(bk, ck) / dk).astype(np.complex128)
+            break
+        if not len(Ak) or nb == 0.0:
+            break
+        v = bk.copy()
+        v[-1] += np.copysign(nb, bk[-1])
+        H = np.eye(len(Ak)) - (2.0 / float(v @ v)) * np.outer(v, v)   # H bk = −sign(bkₙ)‖bk‖ eₙ
+        Ah, ch = H @ Ak @ H, ck @ H
+        Ak, bk, ck, dk = Ah[:-1, :-1], Ah[:-1, -1], ch[:-1], float(ch[-1])
     z = z[np.isfinite(z)]
     z = z[np.abs(z) < 1e8 * scale]
     return np.asarray(z[np.lexsort((z.imag, z.real))], dtype=np.complex128)

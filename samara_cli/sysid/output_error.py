@@ -57,7 +57,8 @@ What it does
   local parameters are first solved alone (``LMFit.settle``: its initial states from the
   first samples left the likelihood 460 000 short of them there), and λ falls a hundredfold
   after a step whose quadratic model held (``oe_solver.SURE``): 12 iterations instead of 14
-  on the pipeline's one-hour table (the winning start's 11 → 9). The
+  on the pipeline's one-hour table (the winning start's 11 → 9; long records only,
+  :data:`SETTLE_SAMPLES`). The
   per-segment local parameters are eliminated by a Schur complement (block-diagonal), so an
   iteration costs O(N) whatever the number of segments; the sensitivities are double
   precision (``LMFit.precise = False``: single precision until the iteration stops, then
@@ -136,6 +137,15 @@ RACE_ITERATIONS = 3
 RACE_FORK_SAMPLES = FORK_SAMPLES
 #: the final fit is repeated on longer segments (once) when the estimate allows this factor more
 REGROW = 1.25
+#: problems of at least this many observed samples solve each start's local parameters alone
+#: before its first step (``LMFit.settle``). Measured (issue 17): on the one-hour pipeline table
+#: (1 067 segments) the start's initial states from the first samples leave the likelihood
+#: 460 000 short, the first iterations (0.27 s each there) went to the locals' share with gain
+#: ratios far from 1, and settling saved two iterations of the winning start (11 -> 9); on
+#: one-minute flights the first iteration's own re-solve of the locals does that at no cost,
+#: and settling first only moved the race's paths: +1 to +2 median iterations (30 flights of
+#: 3211_right_ccw and step_right_cw, the same coverage)
+SETTLE_SAMPLES = 20_000
 
 
 @dataclass(frozen=True)
@@ -258,17 +268,18 @@ def _first_fit(fit: LMFit, P: SegmentProblem, candidates: Sequence[FloatArray], 
     """The first fit on P: from the one start, or a race of ``RACE_ITERATIONS`` from every
     start with the most likely one continued. Returns the run, the start chosen and the
     iterations spent (the race's included)."""
+    settle = P.N >= SETTLE_SAMPLES
     if len(candidates) == 1:
         g = candidates[0]
         run = split_run(fit, g, P.initial_states(g) if x0a is None else P.with_offsets(g, x0a), budget, stol,
-                        settle=True)
+                        settle=settle)
         return run, 0, run.iterations
     # a few iterations from every starting point; the most likely one goes on
     def race(k: int) -> LMRun | None:
         gc = candidates[k]
         xc = P.initial_states(gc) if x0a is None else P.with_offsets(gc, x0a)
         try:
-            return fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol, settle=True)
+            return fit.run(gc, xc, min(budget, RACE_ITERATIONS), stol, settle=settle)
         except IdentificationError:
             return None
 
