@@ -322,6 +322,25 @@ def test_a_diverging_start_raises_as_unsplit(flight, split_small):
     assert children() <= before
 
 
+@pytest.mark.parametrize("fork", [True, False])
+def test_a_start_diverging_in_one_part_raises_as_unsplit_when_settled(flight, split_small, monkeypatch, fork):
+    """Initial states that overflow in the upper half's segments only: the parts must agree
+    on the start's finiteness (a total), or the settling part waits for a peer that raised."""
+    P, g = flight
+    xs = P.initial_states(g)
+    xs[oe_split.halves(P)[1]] = 1e300
+    with pytest.raises(IdentificationError, match="diverges"):
+        _fit(P).run(g, xs, 5, 0.01, settle=True)
+    if not fork:
+        monkeypatch.setattr(oe_split, "fork_available", lambda: False)
+    elif not forked.fork_available():
+        pytest.skip("no fork on this platform")
+    before = children()
+    with pytest.raises(IdentificationError, match="diverges"):
+        oe_split.run(_fit(P), g, xs, 5, 0.01, settle=True)
+    assert children() <= before
+
+
 def test_output_error_split_or_whole(split_small, monkeypatch):
     """The whole estimator on a long enough split: the same estimate as unsplit to a small
     fraction of its standard errors, every segment's initial state in order."""
