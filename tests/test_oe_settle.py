@@ -54,7 +54,7 @@ def test_settle_reaches_the_optimum_of_the_locals_that_bfgs_finds(monkeypatch):
 
     ref = minimize(f, (x0 / scale).ravel(), method="BFGS", options={"gtol": 1e-9, "maxiter": 20000})
     c_settle, c_ref = _concentrated(P, V), float(ref.fun)
-    assert c_settle <= c_ref + 1e-6 * abs(c_ref) + 1e-6
+    assert abs(c_settle - c_ref) <= 1e-6 * abs(c_ref) + 1e-6      # (the same optimum)
     assert c_settle < _concentrated(P, V0) - 1.0            # (the start was far from it)
     # the residuals returned are those of a fresh simulation at the settled locals
     np.testing.assert_allclose(V, P.simulate(g, xs)[2], rtol=1e-9, atol=1e-12)
@@ -84,6 +84,26 @@ def test_settle_never_raises_the_cost_and_stops_on_a_small_gain(seed, monkeypatc
     # the limit
     assert (kept == passes - 1 or costs[kept - 1] - costs[kept] < oe_solver.SETTLE_GAIN
             or passes == oe_solver.SETTLE_PASSES)
+
+
+def test_settle_stops_when_a_pass_gains_less_than_settle_gain(monkeypatch):
+    P, g, floor = _flight_problem(5, 300, 30)
+    fit = LMFit(P, False, floor)
+    x0 = P.initial_states(g)
+    V0 = P.simulate(g, x0)[2]
+    gains = []
+    plain = P.refine_locals
+
+    def counting(*a, **k):
+        out = plain(*a, **k)
+        gains.append(fit.cost(a[2]) - fit.cost(out[1]))
+        return out
+
+    monkeypatch.setattr(P, "refine_locals", counting)
+    monkeypatch.setattr(oe_solver, "SETTLE_PASSES", 50)
+    fit.settle(g, x0, V0)
+    assert 2 <= len(gains) < 50                              # stopped by the gain, not the limit
+    assert gains[-1] < oe_solver.SETTLE_GAIN <= min(gains[:-1])
 
 
 @pytest.mark.parametrize("seed", [2, 6])

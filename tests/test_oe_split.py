@@ -328,7 +328,7 @@ def test_a_start_diverging_in_one_part_raises_as_unsplit_when_settled(flight, sp
     on the start's finiteness (a total), or the settling part waits for a peer that raised."""
     P, g = flight
     xs = P.initial_states(g)
-    xs[oe_split.halves(P)[1]] = 1e300
+    xs[oe_split.halves(P)[1]] = np.inf                        # (non-finite residuals there only)
     with pytest.raises(IdentificationError, match="diverges"):
         _fit(P).run(g, xs, 5, 0.01, settle=True)
     if not fork:

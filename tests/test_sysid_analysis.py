@@ -92,6 +92,36 @@ def test_zeros_match_the_qz_of_the_system_pencil_on_structured_systems():
     assert compared > 1000
 
 
+def test_zeros_of_a_small_feedthrough_and_of_tiny_or_huge_b_and_c():
+    """A feedthrough far below ‖b‖‖c‖ still has its zeros (1e-9 + 1/s²: ±31 623 i), and the
+    zeros do not depend on the scale of b and c (a norm of 1e-160 underflows); against QZ."""
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    got = transmission_zeros(A, np.array([0.0, 1.0]), np.array([1.0, 0.0]), 1e-9)
+    np.testing.assert_allclose(np.sort(got.imag), [-1e9 ** 0.5, 1e9 ** 0.5], rtol=1e-9)
+    np.testing.assert_allclose(got.real, 0.0, atol=1e-6)
+    A = np.diag([-1.0, -2.0])
+    b, c = np.array([1.0, 1.0]), np.array([1e4, -1e4 + 1e-2])
+    np.testing.assert_allclose(_sorted(transmission_zeros(A, b, c, 1e-5)), _sorted(_qz_zeros(A, b, c, 1e-5)), rtol=1e-6)
+    A = np.array([[-1.0, 0.0], [1.0, -2.0]])
+    for s_b, s_c in [(1e-170, 1.0), (1.0, 1e-170), (1e150, 1e-150), (1e-150, 1e-150)]:
+        got = transmission_zeros(A, s_b * np.array([1.0, 0.0]), s_c * np.array([1.0, 2.0]), 0.0)
+        np.testing.assert_allclose(got, [-4.0], rtol=1e-12)
+    rng = np.random.default_rng(12)
+    for _ in range(1000):
+        n = int(rng.integers(1, 6))
+        A = rng.normal(size=(n, n)) * 10 ** rng.uniform(-1, 2)
+        b, c = rng.normal(size=n), rng.normal(size=n)
+        d = float(rng.choice([-1, 1]) * 10 ** rng.uniform(-12, -6))
+        got, ref = transmission_zeros(A, b, c, d), list(_qz_zeros(A, b, c, d))
+        assert len(got) == len(ref), (A, b, c, d, got, ref)
+        # (eig(A − bc/d) carries an absolute error of ~ε‖b‖‖c‖/|d| on the finite zeros, QZ ~ε)
+        slack = 64 * np.finfo(float).eps * np.linalg.norm(b) * np.linalg.norm(c) / abs(d)
+        for x in got:
+            j = int(np.argmin([abs(x - r) for r in ref]))
+            assert abs(x - ref[j]) <= 1e-6 * (1 + abs(ref[j])) + slack, (A, b, c, d, got, ref)
+            ref.pop(j)
+
+
 @pytest.mark.parametrize("column", ["oe", "ee"])
 def test_zeros_per_output_table2(column):
     st = structure(default_model())

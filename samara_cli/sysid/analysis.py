@@ -90,10 +90,14 @@ def transmission_zeros(A: npt.ArrayLike, b: npt.ArrayLike, c: npt.ArrayLike, d: 
     input drives; deleting the input's column and that state's row leaves the pencil of the
     system (H A H)₁₁, input (H A H)₁₂, output (c H)₁, feedthrough (c H)ₙ, with the same
     finite zeros and one fewer at infinity. Once d ≠ 0 the zeros are the eigenvalues of
-    A − b c / d. A feedthrough that would put its zero beyond 1e8 (‖A‖ + 1) counts as zero
-    (that zero is at infinity, as the filter of the QZ form this replaces had it). NumPy
-    only: ``scipy.linalg``'s import (0.2–0.3 s here) was the only SciPy of ``samara sysid``.
-    Checked against SciPy's QZ (``scipy.linalg.eigvals`` of the pencil) and
+    A − b c / d. b and c are scaled to a largest entry of 1 first (the zeros do not depend
+    on their scale; the norm of a b of 1e-160 underflows), d with them. The given d is zero only when it is
+    exactly zero, a reduced one when it is below rounding (64 n ε of its c); zeros beyond
+    1e8 (‖A‖ + 1) are dropped as at infinity, as the filter of the QZ form this replaces had
+    them. A feedthrough far below ‖b‖‖c‖ leaves an absolute error of ~ε‖b‖‖c‖/|d| on the
+    finite zeros (the QZ form's is ~ε); d = 0 exactly, as in models without a D term, is
+    reduced exactly. NumPy only: ``scipy.linalg``'s import (0.2–0.3 s here) was the only SciPy of
+    ``samara sysid``. Checked against SciPy's QZ (``scipy.linalg.eigvals`` of the pencil) and
     ``scipy.signal.ss2zpk`` in the tests.
 
     References
@@ -110,21 +114,25 @@ def transmission_zeros(A: npt.ArrayLike, b: npt.ArrayLike, c: npt.ArrayLike, d: 
     ref = np.linalg.norm(b) * np.linalg.norm(c) * scale ** np.arange(n) + 1e-300
     if d == 0 and np.all(np.abs(mk[1:]) <= 1e-12 * ref):
         raise ValueError("the transfer function is identically zero")
-    Ak, bk, ck, dk = A, b, c, float(d)
+    nb0, nc0 = float(np.max(np.abs(b), initial=0.0)), float(np.max(np.abs(c), initial=0.0))
+    nb0, nc0 = nb0 if nb0 > 0 else 1.0, nc0 if nc0 > 0 else 1.0        # (max-abs: a norm can underflow)
+    Ak, bk, ck, dk = A, b / nb0, c / nc0, float(d) / (nb0 * nc0)
     z: ComplexArray = np.zeros(0, dtype=np.complex128)
     while True:
-        nb, nc = float(np.linalg.norm(bk)), float(np.linalg.norm(ck))
-        if dk != 0.0 and abs(dk) * 1e8 * scale > nb * nc:
+        if dk != 0.0:
             if len(Ak):
                 z = np.linalg.eigvals(Ak - np.outer(bk, ck) / dk).astype(np.complex128)
             break
+        nb = float(np.linalg.norm(bk))
         if not len(Ak) or nb == 0.0:
             break
-        v = bk.copy()
-        v[-1] += np.copysign(nb, bk[-1])
+        v = bk / nb
+        v[-1] += np.copysign(1.0, v[-1])
         H = np.eye(len(Ak)) - (2.0 / float(v @ v)) * np.outer(v, v)   # H bk = −sign(bkₙ)‖bk‖ eₙ
         Ah, ch = H @ Ak @ H, ck @ H
         Ak, bk, ck, dk = Ah[:-1, :-1], Ah[:-1, -1], ch[:-1], float(ch[-1])
+        if abs(dk) <= 64 * len(Ah) * np.finfo(float).eps * float(np.linalg.norm(ch)):
+            dk = 0.0                     # (rounding of a zero feedthrough: one more zero at infinity)
     z = z[np.isfinite(z)]
     z = z[np.abs(z) < 1e8 * scale]
     return np.asarray(z[np.lexsort((z.imag, z.real))], dtype=np.complex128)

@@ -221,7 +221,9 @@ class LMFit:
         held (ρ ≈ 1 from the first iteration on from settled states: 9 iterations instead of 11
         from the instrumental-variable start, issue 17)."""
         P = self.P
-        c = self.cost(V)
+        c = self.cost(V)                 # (a total over the parts of a split problem: all agree)
+        if not np.isfinite(c):
+            return xs, V
         for _ in range(SETTLE_PASSES):
             xn, Vn = P.refine_locals(g, xs, V, P.N, False, self.full, self.floor)
             cn = self.cost(Vn)
@@ -270,11 +272,11 @@ class LMFit:
         """
         P = self.P
         if settle and P.nl:
-            V = P.simulate(g, xs)[2]
-            if np.all(np.isfinite(V)):
-                xs, V = self.settle(g, xs, V)
+            # (whether the start can be settled is decided on its cost, a total: a part's own
+            # residuals would let the parts of a split problem take different branches)
+            xs, V = self.settle(g, xs, P.simulate(g, xs)[2])
         # (with the sensitivities at once: the first iteration asks for them at this point, and
-        # gets them from the problem's cache instead of simulating it twice)
+        # gets them from the problem's cache instead of simulating it again)
         try:
             V = P.simulate(g, xs, jac=True, precise=self.precise)[2]
         except np.linalg.LinAlgError:    # (a start too wild to differentiate: judged by its simulation)
