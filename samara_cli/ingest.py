@@ -420,7 +420,10 @@ def ingest(log: MarkerLog, params: IngestParameters = IngestParameters(), vehicl
 def _summary(log: MarkerLog, t, frame, segment, breaks, names, sources, missing, up, params, clock: Clock) -> dict:
     n = t.shape[0]
     warnings = list(log.meta.get("warnings", []))
-    stated = float(log.rate_hz) if log.rate_hz else None
+    stated = log.stated_rate_hz
+    if log.rate_hz is not None and stated is None:
+        warnings.append(f"the file states a rate of {log.rate_hz:g} Hz, which is not a rate: ignored "
+                        "(the rate is taken from the time column)")
     if log.meta.get("time_from_frames"):
         measured = stated
     elif clock.method == "frames" and n > 1:

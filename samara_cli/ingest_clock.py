@@ -91,5 +91,5 @@ def log_clock(log: MarkerLog, params: IngestParameters, path: str | None = None)
             j = int(np.flatnonzero(df <= 0)[0]) + 1
             what = "duplicated frame" if df[j - 1] == 0 else "frame number goes backwards:"
             raise FormatError(f"{what} {int(fk[j])} after {int(fk[j - 1])}", path, _where(log, int(k[j])))
-    return repair_clock(t_raw, frame if counter else None, log.rate_hz, dup,
+    return repair_clock(t_raw, frame if counter else None, log.stated_rate_hz, dup,
                         ClockOptions(params.clock, params.gap_factor), path)

@@ -142,6 +142,27 @@ def test_valid_sources(name, tmp_path):
     assert outcome(str(p)) == "table"
 
 
+@pytest.mark.parametrize("rate", ["-500", "0", "nan"])
+def test_a_header_rate_that_is_no_rate_is_ignored(rate, tmp_path):
+    """A TRC header's DataRate (and CameraRate) of -500, 0 or NaN: the clock comes from the
+    time column (time increasing, 500 Hz), and the summary says a stated rate of -500 or 0 was
+    ignored (found by the fuzzer: -500 made the frame clock run backwards)."""
+    lines = SOURCES["trc"].decode().split("\n")
+    head = lines[2].split("\t")
+    head[0] = head[1] = rate
+    lines[2] = "\t".join(head)
+    p = tmp_path / "x.trc"
+    p.write_text("\n".join(lines))
+    log = read_marker_log(str(p))
+    assert log.stated_rate_hz is None
+    table = ingest(log)
+    check_table(table)
+    assert np.allclose(np.diff(table["t"]), 0.002)
+    said = table.summary["warnings"]
+    # (NaN is read as no statement at all: nothing to say)
+    assert any("which is not a rate: ignored" in w for w in said) == (rate != "nan")
+
+
 def _fuzz(name: str, data: bytes) -> None:
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "m" + SUFFIX[name])

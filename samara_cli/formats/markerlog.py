@@ -9,6 +9,7 @@ z-up (``up_axis == "z"``) and convert to what the format wants (mm, y-up...).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,6 +65,14 @@ class MarkerLog:
     @property
     def n_frames(self) -> int:
         return int(self.t_s.shape[0])
+
+    @property
+    def stated_rate_hz(self) -> float | None:
+        """``rate_hz`` when it is a rate (finite and positive), else None: a header's zero,
+        negative or non-numeric rate is no statement of one (the clock then comes from the
+        time column or the frame counter)."""
+        r = self.rate_hz
+        return float(r) if r is not None and math.isfinite(r) and r > 0 else None
 
     @property
     def n_markers(self) -> int:
