@@ -29,45 +29,10 @@ from samara_cli.sysid.oe_solver import LMFit
 from samara_cli.sysid.output_error import OEOptions, output_error
 from samara_cli.sysid.statespace import structure
 
-from support.sysid_cases import DT, STABLE, TABLE2_OE
+from support.sysid_cases import DT, STABLE, TABLE2_OE, quiet_tail_log
 from support.sysid_cases import sim_record as _sim
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "twin-otter-lateral"
-
-
-def _stabilising_gain(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
-    """Discrete LQR at the revolution rate (Bryson weights), from scipy's Riccati solver."""
-    from scipy.linalg import expm, solve_discrete_are
-
-    n = len(A)
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n], M[:n, n] = A, B
-    E = expm(M * dt)
-    Phi, G = E[:n, :n], E[:n, n:]
-    Q = np.diag(1.0 / np.array([0.05, 0.1, 3.0, 0.01, 0.03]) ** 2)
-    R = np.array([[1.0 / np.radians(0.5) ** 2]])
-    P = solve_discrete_are(Phi, G, Q, R)
-    return np.linalg.solve(R + G.T @ P @ G, G.T @ P @ Phi)[0]
-
-
-def _long_log(seconds: float, seed: int = 7, dt: float = 0.125):
-    from samara_cli.simulate.averaged import averaged_record, averaged_table
-    from samara_cli.table import Table
-
-    st = structure(default_model())
-    A, B, _, _ = st.matrices(np.array([TABLE2_OE[k] for k in st.names]))
-    rng = np.random.default_rng(seed)
-    N, n_exc = int(round(seconds / dt)), int(round(6.0 / dt))
-    lev = np.zeros(N)
-    lev[:n_exc] = np.repeat(rng.choice([-1.0, 1.0], size=n_exc) * 0.0035, rng.integers(2, 6, size=n_exc))[:n_exc]
-    u, means = averaged_record(A, B[:, 0], lev, feedback=_stabilising_gain(A, B[:, 0], dt), dt=dt)
-    tab = averaged_table(u, means, rng, dt)
-    # revolutions of unequal length (±1 %, as the spin rate wanders): every interval its own
-    # discretisation in the engine (the data are the equal-interval means: a small misfit both
-    # paths share)
-    edges = np.concatenate([[0.0], np.cumsum(dt * (1 + 0.01 * rng.uniform(-1, 1, N)))])
-    cols = dict(tab.columns, t_start=edges[:-1], t_end=edges[1:], t=0.5 * (edges[:-1] + edges[1:]))
-    return Table(cols)
 
 
 def _previous_path(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -88,7 +53,7 @@ def _compare(fast, full, se_tol: float = 0.05, bound_tol: float = 0.01) -> None:
 
 
 def test_fast_path_matches_the_full_path_on_a_long_log(monkeypatch):
-    tab = _long_log(900.0)                     # 7 200 revolutions, multiple shooting
+    tab = quiet_tail_log(900.0)                     # 7 200 revolutions, multiple shooting
     params = SysidParameters(input_hold="zoh", stepwise=False)
     fast = identify([tab], params=params).output_error
     with monkeypatch.context() as mp:

@@ -61,6 +61,8 @@ def test_table_and_provenance(twin_otter):
     assert doc["model_file"]["name"] == "twin_otter_lon.toml" and not doc["model_file"]["default"]
     assert doc["data"]["records"][0]["n"] == 1001 and not doc["data"]["records"][0]["resampled"]
     assert doc["output_error"]["skipped"]
+    # a real manoeuvre record (20 s, excited throughout) is not taken for a quiet tail
+    assert not any("inputs vary over a small part" in w for w in doc["warnings"])
 
 
 def test_known_constant_scale_is_the_same_regression(shared_dir):

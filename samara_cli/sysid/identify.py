@@ -42,6 +42,7 @@ from samara_cli.sysid.assemble import (
 )
 from samara_cli.sysid.ee_step import EquationErrorStep
 from samara_cli.sysid.ee_step import finite_or_none as _opt
+from samara_cli.sysid.excitation import quiet_tail_warnings
 from samara_cli.sysid.forked import FORK_SAMPLES, both, will_fork
 from samara_cli.sysid.heap import kept_heap
 from samara_cli.sysid.model_types import Model
@@ -410,7 +411,7 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
 def _identify_prepared(prep: Prepared, model: Model, params: SysidParameters) -> IdentificationResult:
     """:func:`_identify` from the prepared records."""
     records = prep.records
-    warnings = list(prep.warnings)
+    warnings = list(prep.warnings) + quiet_tail_warnings(records, model)
     dt = prep.info.dt_s
     model = prep.model or model          # the model file's constants evaluated over the records
     if model.initial_state != "estimate" and (params.segment_s != 0 or params.start_segment_samples):

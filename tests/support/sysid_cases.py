@@ -96,3 +96,39 @@ def assert_replay_matches_state_fits(tables: list, res) -> int:
             assert abs(fit_metrics(z, zh).r2 - block.fits.x[s].r2) < 1e-9, (method, s)
             compared += 1
     return compared
+
+
+def stabilising_gain(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
+    """Discrete LQR at the revolution rate (Bryson weights), from scipy's Riccati solver."""
+    from scipy.linalg import expm, solve_discrete_are
+
+    n = len(A)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, B
+    E = expm(M * dt)
+    Phi, G = E[:n, :n], E[:n, n:]
+    Q = np.diag(1.0 / np.array([0.05, 0.1, 3.0, 0.01, 0.03]) ** 2)
+    R = np.array([[1.0 / np.radians(0.5) ** 2]])
+    P = solve_discrete_are(Phi, G, Q, R)
+    return np.linalg.solve(R + G.T @ P @ G, G.T @ P @ Phi)[0]
+
+
+def quiet_tail_log(seconds: float, seed: int = 7, dt: float = 0.125) -> Table:
+    """A long log as the trim stage gives it, from the reference simulator of revolution means:
+    Table 2's unstable model under a stabilising loop, a 6 s random multistep from t = 0, then
+    quiet trim; revolutions of unequal length (±1 %)."""
+    from samara_cli.simulate.averaged import averaged_record, averaged_table
+    st = structure(default_model())
+    A, B, _, _ = st.matrices(np.array([TABLE2_OE[k] for k in st.names]))
+    rng = np.random.default_rng(seed)
+    N, n_exc = int(round(seconds / dt)), int(round(6.0 / dt))
+    lev = np.zeros(N)
+    lev[:n_exc] = np.repeat(rng.choice([-1.0, 1.0], size=n_exc) * 0.0035, rng.integers(2, 6, size=n_exc))[:n_exc]
+    u, means = averaged_record(A, B[:, 0], lev, feedback=stabilising_gain(A, B[:, 0], dt), dt=dt)
+    tab = averaged_table(u, means, rng, dt)
+    # revolutions of unequal length (±1 %, as the spin rate wanders): every interval its own
+    # discretisation in the engine (the data are the equal-interval means: a small misfit both
+    # paths share)
+    edges = np.concatenate([[0.0], np.cumsum(dt * (1 + 0.01 * rng.uniform(-1, 1, N)))])
+    cols = dict(tab.columns, t_start=edges[:-1], t_end=edges[1:], t=0.5 * (edges[:-1] + edges[1:]))
+    return Table(cols)

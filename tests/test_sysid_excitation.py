@@ -1,0 +1,102 @@
+"""The inputs' excited span and the warning for long, mostly unexcited records
+(:mod:`samara_cli.sysid.excitation`): the span against closed forms, its invariances by
+Hypothesis, and the warning on flights of the reference simulator of revolution means (not
+the pipeline's) with a short manoeuvre in a long and in a short record."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hs
+
+from samara_cli.sysid import SysidParameters, identify
+from samara_cli.sysid.excitation import QUIET_MIN_S, excited_span, quiet_tail_warnings
+from samara_cli.sysid.model_file import default_model
+from samara_cli.sysid.prepare import prepare_records
+
+from support.sysid_cases import quiet_tail_log
+
+DT = 0.125
+
+
+def test_doublet_span_is_its_steps():
+    t = np.arange(0.0, 1000.0, DT)
+    u = np.where((t >= 10) & (t < 12), 1.0, 0.0) - np.where((t >= 12) & (t < 14), 1.0, 0.0)
+    # the first step is between the samples at 9.875 and 10, the last between 13.875 and 14
+    assert excited_span(t, u) == (9.875, 14.0)
+
+
+def test_multisine_span_is_its_duration_less_the_trimmed_share():
+    t = np.arange(0.0, 600.0, DT)
+    on = (t >= 100) & (t < 160)
+    u = np.where(on, sum(np.sin(2 * np.pi * f * (t - 100)) for f in (0.3, 0.7, 1.1, 1.9)), 0.0)
+    lo, hi = excited_span(t, u, share=0.99)
+    # the first differences of a multisine spread its variation nearly evenly over its 60 s:
+    # 0.5 % trimmed at each end is ~0.3 s
+    assert 100 - DT <= lo <= 101.0
+    assert 159.0 <= hi <= 160 + DT
+
+
+def test_no_variation_has_no_span():
+    t = np.arange(0.0, 10.0, DT)
+    assert excited_span(t, np.full_like(t, 0.3)) is None
+    assert excited_span(t[:1], np.zeros(1)) is None
+
+
+def test_two_inputs_count_alike_whatever_their_scale():
+    t = np.arange(0.0, 100.0, DT)
+    a = np.where((t >= 10) & (t < 11), 1.0, 0.0)
+    b = np.where((t >= 50) & (t < 51), 1e-6, 0.0)       # a millionth of a's size
+    lo, hi = excited_span(t, np.column_stack([a, b]))
+    assert lo < 10 and hi > 50
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=hs.integers(0, 2**31 - 1), scale=hs.floats(1e-6, 1e6), offset=hs.floats(-1e3, 1e3),
+       lo_share=hs.floats(0.5, 0.9))
+def test_span_invariances(seed, scale, offset, lo_share):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(20, 400))
+    t = np.cumsum(rng.uniform(0.05, 0.2, n))
+    u = np.zeros(n)
+    k = rng.integers(0, n, size=int(rng.integers(1, 6)))
+    u[k] = rng.normal(size=len(k))
+    u = np.cumsum(u)                                        # a few steps
+    span = excited_span(t, u)
+    if span is None:
+        assert np.ptp(u) == 0
+        return
+    assert t[0] <= span[0] < span[1] <= t[-1]
+    assert excited_span(t, scale * u + offset) == pytest.approx(span)
+    inner = excited_span(t, u, share=lo_share)
+    assert inner is not None and span[0] <= inner[0] and inner[1] <= span[1]
+
+
+def test_long_quiet_record_is_warned_with_its_span():
+    model = default_model()
+    prep = prepare_records([quiet_tail_log(900.0)], model)
+    w = quiet_tail_warnings(prep.records, model)
+    assert len(w) == 1
+    # the manoeuvre's span (the loop's response to it is part of the applied input too)
+    assert "t = 0." in w[0] and "of 900 s" in w[0]
+    assert "filter the trim table on t" in w[0]
+
+
+def test_short_record_and_long_excited_record_are_not_warned():
+    model = default_model()
+    short = prepare_records([quiet_tail_log(QUIET_MIN_S)], model)      # 6 s of 300 s excited: rest < 300 s
+    assert quiet_tail_warnings(short.records, model) == []
+    rng = np.random.default_rng(3)
+    tab = quiet_tail_log(900.0)
+    cols = dict(tab.columns)
+    cols["d_theta0"] = cols["d_theta0"] + np.repeat(rng.choice([-1.0, 1.0], 900) * 1e-3, 8)[:len(cols["t"])]
+    from samara_cli.table import Table
+
+    excited = prepare_records([Table(cols)], model)           # a multistep throughout
+    assert quiet_tail_warnings(excited.records, model) == []
+
+
+def test_identify_reports_it():
+    res = identify([quiet_tail_log(900.0)], params=SysidParameters(output_error=False))
+    assert sum("the inputs vary over a small part of the record" in w for w in res.warnings) == 1
