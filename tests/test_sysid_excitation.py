@@ -80,7 +80,7 @@ def test_long_quiet_record_is_warned_with_its_span():
     assert len(w) == 1
     # the manoeuvre's span (the loop's response to it is part of the applied input too)
     assert "t = 0." in w[0] and "of 900 s" in w[0]
-    assert "filter the trim table on t" in w[0]
+    assert "--time-range START END" in w[0]
 
 
 def test_short_record_and_long_excited_record_are_not_warned():
@@ -100,3 +100,90 @@ def test_short_record_and_long_excited_record_are_not_warned():
 def test_identify_reports_it():
     res = identify([quiet_tail_log(900.0)], params=SysidParameters(output_error=False))
     assert sum("the inputs vary over a small part of the record" in w for w in res.warnings) == 1
+
+
+# -- --time-range ---------------------------------------------------------------------------
+
+def test_time_range_is_the_table_cut_by_hand():
+    from samara_cli.table import Table
+
+    tab = quiet_tail_log(900.0)
+    params = SysidParameters(output_error=False, stepwise=False)
+    ranged = identify([tab], params=replace_params(params, time_range_s=(0.0, 40.0)))
+    keep = (tab["t"] >= 0.0) & (tab["t"] <= 40.0)
+    by_hand = identify([Table({k: v[keep] for k, v in tab.columns.items()})], params=params)
+    assert ranged.summary.samples == by_hand.summary.samples == int(keep.sum())
+    for k, v in by_hand.ee.parameters.items():
+        assert ranged.ee.parameters[k].estimate == v.estimate
+    assert not any("inputs vary over a small part" in w for w in ranged.warnings)
+    assert ranged.options.time_range_s == (0.0, 40.0)
+
+
+def test_the_suggested_time_range_clears_the_warning():
+    import re
+
+    tab = quiet_tail_log(900.0)
+    params = SysidParameters(output_error=False, stepwise=False)
+    (w,) = [w for w in identify([tab], params=params).warnings if "inputs vary over a small part" in w]
+    lo, hi = map(float, re.search(r"for the first: --time-range (\S+) (\S+)\)", w).groups())
+    assert lo == 0.0 and 30.0 <= hi <= 45.0                     # the 6 s multistep from t = 0, plus 30 s
+    again = identify([tab], params=replace_params(params, time_range_s=(lo, hi)))
+    assert not any("inputs vary over a small part" in w for w in again.warnings)
+
+
+@pytest.mark.parametrize("bad", [(5.0, 1.0), (2.0, 2.0), (float("nan"), 1.0), (0.0, float("inf")), (1.0,)])
+def test_time_range_needs_a_start_before_its_end(bad):
+    with pytest.raises(ValueError, match="time range"):
+        SysidParameters(time_range_s=bad)
+
+
+def test_time_range_without_rows_names_the_table():
+    from samara_cli.errors import InputError
+    from samara_cli.sysid.excitation import in_time_range
+
+    tab = quiet_tail_log(60.0)
+    with pytest.raises(InputError, match=r"no row with t in --time-range 100 200 s \(the table has 0\.0\d+–59\.9\d+ s\)"):
+        in_time_range([tab], (100.0, 200.0), ["flight.parquet"])
+    with pytest.raises(InputError, match="table 2: no row"):
+        in_time_range([tab, tab.take(np.arange(10))], (30.0, 50.0))     # (the second ends at 1.2 s)
+
+
+def test_time_range_on_the_command_line(tmp_path):
+    import json
+
+    from samara_cli.artifacts import write_table
+
+    from support.clihelp import run_cli
+
+    src = tmp_path / "trim.parquet"
+    write_table(quiet_tail_log(400.0), src)
+    out = tmp_path / "model.json"
+    code, _, err = run_cli(["sysid", src, "-o", out, "--no-output-error", "--time-range", "0", "40"])
+    assert code == 0, err
+    doc = json.loads(out.read_text())
+    assert doc["parameters"]["time_range_s"] == [0.0, 40.0] and doc["summary"]["samples"] <= 321
+    assert "inputs vary over a small part" not in err
+    # the whole log is warned about; a range outside it is one line naming the file, no output
+    code, _, err = run_cli(["sysid", src, "-o", tmp_path / "all.json", "--no-output-error"])
+    assert code == 0 and "--time-range 0 36" in err
+    code, _, err = run_cli(["sysid", src, "-o", tmp_path / "none.json", "--time-range", "500", "600"])
+    assert code == 1 and err.count("\n") == 1 and f"{src}: no row with t in --time-range 500 600 s" in err
+    assert not (tmp_path / "none.json").exists()
+    code, _, err = run_cli(["sysid", src, "-o", tmp_path / "none.json", "--time-range", "9", "3"])
+    assert code == 2 and "start before its end" in err
+
+
+def test_time_range_survives_model_json():
+    from samara_cli.sysid.result import IdentificationResult
+
+    res = identify([quiet_tail_log(60.0)], params=SysidParameters(output_error=False, stepwise=False,
+                                                                   time_range_s=(1, 50)))
+    back = IdentificationResult.from_json(res.to_json())
+    assert back.options.time_range_s == (1.0, 50.0)
+    assert back.to_json() == res.to_json()
+
+
+def replace_params(params: SysidParameters, **changes) -> SysidParameters:
+    import dataclasses
+
+    return dataclasses.replace(params, **changes)

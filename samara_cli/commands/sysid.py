@@ -65,6 +65,9 @@ def _check_output(output: str, inputs) -> None:
               help="Split a record at a time step above this many median steps (1.5: at every missing "
                    "revolution; larger values bridge gaps with interpolated inputs).")
 @click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
+@click.option("--time-range", "time_range", type=float, nargs=2, default=None, metavar="START END",
+              help="Use only the rows of every table with t in [START, END], s (a long log's manoeuvre: "
+                   "minutes of unexcited trim bias the estimates).")
 @click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"]),
               default="auto", show_default=True,
               help="Inputs between samples. Point samples: zoh, linear or cubic; interval means (the trim "
@@ -97,9 +100,9 @@ def _check_output(output: str, inputs) -> None:
 @click.option("--fd-spacing", "fd_spacing", type=int, default=1, show_default=True,
               help="Frequency domain: use every Nth DFT bin k/T of each record (1: spacing 1/T).")
 def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_stepwise_structure, run_oe,
-        derivative, fourier_cutoff, ee_regressors, dt_s, max_gap, min_record, input_hold, segment_s, max_segment,
-        start_segment, iv_lags, max_growth, max_iterations, noise, horizon, method="time", fd_fmin=0.1, fd_fmax=None,
-        fd_spacing=1):
+        derivative, fourier_cutoff, ee_regressors, dt_s, max_gap, min_record, time_range, input_hold, segment_s,
+        max_segment, start_segment, iv_lags, max_growth, max_iterations, noise, horizon, method="time", fd_fmin=0.1,
+        fd_fmax=None, fd_spacing=1):
     from samara_cli.commands._common import warn
     from samara_cli.steps import sysid_step, write_model
     from samara_cli.sysid import SysidParameters, load_model
@@ -112,7 +115,8 @@ def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_st
                                  use_stepwise_structure=use_stepwise_structure, derivative=derivative,
                                  ee_regressors=ee_regressors,
                                  fourier_cutoff_hz=fourier_cutoff, dt_s=dt_s, max_gap=max_gap,
-                                 min_record_samples=min_record, output_error=run_oe, input_hold=input_hold,
+                                 min_record_samples=min_record, time_range_s=time_range or None,
+                                 output_error=run_oe, input_hold=input_hold,
                                  segment_s=segment_s, max_segment_samples=max_segment,
                                  start_segment_samples=start_segment, iv_lags=iv_lags,
                                  max_growth=max_growth, max_iterations=max_iterations, noise_covariance=noise,

@@ -1,5 +1,6 @@
-"""Where a record's inputs vary: the excited span, and the warning for a long record that is
-mostly unexcited trim.
+"""Where a record's inputs vary: the excited span, the warning for a long record that is
+mostly unexcited trim, and the cut of the tables to a time range (``samara sysid
+--time-range``).
 
 Output error on a record whose manoeuvre is a small part of it (a one-hour log with a 6 s
 manoeuvre) is biased when the noise of the differenced outputs has even a small
@@ -22,9 +23,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from samara_cli.errors import InputError
+
 if TYPE_CHECKING:
     from samara_cli.sysid.model_types import Model
     from samara_cli.sysid.prepare import Record
+    from samara_cli.table import Table
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -36,6 +40,11 @@ SPAN_SHARE = 0.99
 #: 30-120 s with manoeuvres of 5-20 s are 10 % or more excited and never this long)
 QUIET_SHARE = 0.05
 QUIET_MIN_S = 300.0
+#: the time range the warning suggests: the excited span from this long before it to this long
+#: after it (the one-minute flights of the measurement, 3 s of trim, 6 s of manoeuvre and 51 s of
+#: settling, were unbiased)
+SUGGEST_BEFORE_S = 5.0
+SUGGEST_AFTER_S = 30.0
 
 
 def excited_span(t: npt.ArrayLike, inputs: npt.ArrayLike, share: float = SPAN_SHARE) -> tuple[float, float] | None:
@@ -90,6 +99,7 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model) -> list[str]:
     if not model.inputs:
         return []
     found = []
+    suggest: tuple[float, float] | None = None
     for r in records:  # over records
         if r.n < 2:
             continue
@@ -100,11 +110,43 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model) -> list[str]:
         excited = span[1] - span[0]
         if excited < QUIET_SHARE * length and length - excited >= QUIET_MIN_S:
             found.append(f"{r.name} {excited:.0f} s of {length:.0f} s (t = {span[0]:.1f}–{span[1]:.1f} s)")
-    if not found:
+            if suggest is None:
+                suggest = (max(float(r.t[0]), span[0] - SUGGEST_BEFORE_S), span[1] + SUGGEST_AFTER_S)
+    if not found or suggest is None:
         return []
     return [f"the inputs vary over a small part of the record ({'; '.join(found)}, {SPAN_SHARE:.0%} of their "
             "variation): the unexcited rest adds no information, and on long records it biases the estimates "
             "when the measurement noise drifts slowly in a way the noise model does not describe (measured: RMS "
             "standardised error up to 7 on one-hour simulated flights, against about 1 for the same flights "
             "cut to ten minutes; README, 'How far to trust the identified model'); identify the excited part "
-            "with some trim on either side (filter the trim table on t)"]
+            f"with some trim on either side and the settling after it (--time-range START END, s; for the first: "
+            f"--time-range {suggest[0]:.0f} {suggest[1]:.0f})"]
+
+
+def in_time_range(tables: Sequence[Table], time_range: tuple[float, float],
+                  names: Sequence[str] | None = None) -> list[Table]:
+    """Every table cut to its rows with ``t`` in [start, end], s.
+
+    Raises
+    ------
+    InputError
+        A table without a ``t`` column, or with no row in the range (naming the table, and the
+        times it covers).
+    """
+    lo, hi = time_range
+    out = []
+    for k, tab in enumerate(tables):  # over tables
+        name = names[k] if names is not None and k < len(names) else None
+
+        def bad(what: str, name: str | None = name, k: int = k) -> InputError:
+            return InputError(what, name) if name is not None else InputError(f"table {k + 1}: {what}")
+
+        if "t" not in tab:
+            raise bad(f"no 't' column to cut to --time-range {lo:g} {hi:g}")
+        t = np.asarray(tab["t"], dtype=float)
+        keep = np.flatnonzero((t >= lo) & (t <= hi))
+        if not len(keep):
+            span = f"{np.nanmin(t):g}–{np.nanmax(t):g} s" if np.any(np.isfinite(t)) else "no finite time"
+            raise bad(f"no row with t in --time-range {lo:g} {hi:g} s (the table has {span})")
+        out.append(tab.take(keep))
+    return out

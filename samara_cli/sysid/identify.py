@@ -42,7 +42,7 @@ from samara_cli.sysid.assemble import (
 )
 from samara_cli.sysid.ee_step import EquationErrorStep
 from samara_cli.sysid.ee_step import finite_or_none as _opt
-from samara_cli.sysid.excitation import quiet_tail_warnings
+from samara_cli.sysid.excitation import in_time_range, quiet_tail_warnings
 from samara_cli.sysid.forked import FORK_SAMPLES, both, will_fork
 from samara_cli.sysid.heap import kept_heap
 from samara_cli.sysid.model_types import Model
@@ -399,6 +399,8 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
 
     model = model or default_model()
     params = params or SysidParameters()
+    if params.time_range_s is not None:
+        tables = in_time_range(tables, params.time_range_s, names)
     prep = prepare_records(tables, model, params.dt_s, params.max_gap, params.min_record_samples,
                            params.derivative, params.fourier_cutoff_hz, names, bridge=params.bridge_revolutions)
     # freed memory kept in the process unless the identification forks (see .heap): only the

@@ -5,6 +5,7 @@ one :func:`samara_cli.sysid.output_error.output_error` call).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 #: longest default step/impulse response, s
@@ -45,6 +46,10 @@ class SysidParameters:
         0 splits at every missing revolution, as before).
     min_record_samples : int
         Shorter records are not used.
+    time_range_s : (float, float) or None
+        Use only the rows of every table with ``t`` in [start, end], s (a long log's excited
+        part: the unexcited rest biases the estimates, :mod:`samara_cli.sysid.excitation`);
+        None uses every row.
     output_error : bool
         Run output error (state models only).
     input_hold : {"auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre", "rk2"}
@@ -121,6 +126,7 @@ class SysidParameters:
     max_gap: float = 1.5
     bridge_revolutions: int = 3
     min_record_samples: int = 10
+    time_range_s: tuple[float, float] | None = None
     output_error: bool = True
     input_hold: str = "auto"
     segment_s: float | None = None
@@ -165,6 +171,11 @@ class SysidParameters:
             raise ValueError("need 0 <= fd_f_min_hz < fd_f_max_hz")
         if self.fd_spacing < 1:
             raise ValueError("fd_spacing must be >= 1")
+        if self.time_range_s is not None:
+            r = tuple(self.time_range_s)
+            if len(r) != 2 or not all(math.isfinite(v) for v in r) or not r[0] < r[1]:
+                raise ValueError(f"the time range needs a finite start before its end, s (got {r!r})")
+            object.__setattr__(self, "time_range_s", (float(r[0]), float(r[1])))
 
 
 @dataclass(frozen=True)
