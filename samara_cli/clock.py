@@ -345,7 +345,7 @@ def repair_clock(stamps: np.ndarray, frame: np.ndarray | None, rate_hz: float | 
     frame : ndarray of int64, shape (n,), or None
         A genuine frame counter, or None when the file has none.
     rate_hz : float or None
-        The rate the file states.
+        The rate the file states (one that is not finite and positive is taken as none).
     duplicates : ndarray of bool, shape (n,), optional
         Exact duplicate samples (:func:`duplicate_rows` of the data); dropped by every clock.
     options : ClockOptions
@@ -366,6 +366,8 @@ def repair_clock(stamps: np.ndarray, frame: np.ndarray | None, rate_hz: float | 
     """
     if options.clock not in CLOCKS:
         raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, not {options.clock!r}", path)
+    if rate_hz is not None and not (np.isfinite(rate_hz) and rate_hz > 0):
+        rate_hz = None                     # (a stated rate of 0 or -500 is none: the readers warn of it)
     s_all = np.asarray(stamps, dtype=np.float64)
     n_all = s_all.shape[0]
     dup = np.zeros(n_all, dtype=bool) if duplicates is None else np.asarray(duplicates, dtype=bool)

@@ -142,25 +142,56 @@ def test_valid_sources(name, tmp_path):
     assert outcome(str(p)) == "table"
 
 
-@pytest.mark.parametrize("rate", ["-500", "0", "nan"])
-def test_a_header_rate_that_is_no_rate_is_ignored(rate, tmp_path):
-    """A TRC header's DataRate (and CameraRate) of -500, 0 or NaN: the clock comes from the
-    time column (time increasing, 500 Hz), and the summary says a stated rate of -500 or 0 was
-    ignored (found by the fuzzer: -500 made the frame clock run backwards)."""
+@pytest.mark.parametrize(("data_rate", "camera_rate", "used"),
+                         [("-500", "-500", None), ("0", "0", None), ("nan", "nan", None), ("-500", "500", 500.0)])
+def test_a_header_rate_that_is_no_rate_is_ignored(data_rate, camera_rate, used, tmp_path):
+    """A TRC header's DataRate and CameraRate of -500, 0 or NaN: each is said to be no rate and
+    ignored, the next one that is a rate is used, and without one the clock comes from the time
+    column (time increasing at 500 Hz) (found by the fuzzer: -500 made the frame clock run
+    backwards)."""
     lines = SOURCES["trc"].decode().split("\n")
     head = lines[2].split("\t")
-    head[0] = head[1] = rate
+    head[0], head[1] = data_rate, camera_rate
     lines[2] = "\t".join(head)
     p = tmp_path / "x.trc"
     p.write_text("\n".join(lines))
     log = read_marker_log(str(p))
-    assert log.stated_rate_hz is None
+    assert log.rate_hz == used
     table = ingest(log)
     check_table(table)
     assert np.allclose(np.diff(table["t"]), 0.002)
     said = table.summary["warnings"]
-    # (NaN is read as no statement at all: nothing to say)
-    assert any("which is not a rate: ignored" in w for w in said) == (rate != "nan")
+    assert any(f"DataRate '{data_rate}' is not a frame rate: ignored" in w for w in said)
+    assert any("CameraRate" in w for w in said) == (used is None)
+
+
+def test_a_stated_rate_that_is_no_rate_is_not_used_by_the_clock():
+    """A reader that hands ingest a rate of -500 (none of ours does any more): the clock ignores
+    it and the summary says so."""
+    import dataclasses
+
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "x.trc")
+        with open(p, "wb") as f:
+            f.write(SOURCES["trc"])
+        log = dataclasses.replace(read_marker_log(p), rate_hz=-500.0)
+    assert log.stated_rate_hz is None
+    table = ingest(log)
+    check_table(table)
+    assert any("states a rate of -500 Hz, which is not a rate: ignored" in w for w in table.summary["warnings"])
+
+
+def test_a_c3d_rate_of_infinity_is_refused(tmp_path):
+    """POINT:RATE = inf would make every frame's time 0: a one-line format error."""
+    n = 20
+    rng = np.random.default_rng(3)
+    log = MarkerLog(t_s=np.arange(n) / 500.0, frame=np.arange(n), names=("root", "tip_le", "tip_te"),
+                    xyz_m=rng.uniform(-1.5, 1.5, (n, 3, 3)), rate_hz=float("inf"))
+    p = tmp_path / "inf.c3d"
+    writers.write_c3d(log, p)
+    with pytest.raises(SamaraError, match="POINT:RATE is not a positive number") as e:
+        read_marker_log(str(p))
+    assert "\n" not in e.value.one_line()
 
 
 def _fuzz(name: str, data: bytes) -> None:

@@ -241,3 +241,30 @@ def test_consistency_checks_catch_a_mirrored_log(tmp_path: Path, fault: str) -> 
     assert any("beta1s" in ln and "threshold ±3 deg" in ln for ln in failed), p.stderr
     assert any("disagree in handedness" in ln for ln in failed), p.stderr
     assert pose["spin_sense_check"]["agrees"] is False
+
+
+def test_a_header_rate_that_is_no_rate_is_ignored(logs: dict[str, dict[str, object]], tmp_path: Path) -> None:
+    """A Motive rigid-body export whose header states -500 Hz (capture and export): the clock
+    comes from the time column, increasing at the true rate, and the summary says why (the
+    marker readers' fix, found by the TRC fuzzer, applied to rigid-body logs too)."""
+    import re
+
+    from samara_cli.formats.rigidbody import read_rigid_body_log
+    from samara_cli.rigidingest import ingest_rigid_body
+
+    d: Path = logs["motive"]["dir"]  # type: ignore[assignment]
+    m: mc.Monocopter = logs["motive"]["m"]  # type: ignore[assignment]
+    lines = (d / "take.csv").read_text().split("\n")
+    lines[0] = re.sub(r"(Frame Rate,)[0-9.]+", r"\g<1>-500", lines[0])
+    src = tmp_path / "take.csv"
+    src.write_text("\n".join(lines))
+    rb = read_rigid_body_log(str(src), "motive", "Monocopter")
+    assert rb.rate_hz is None
+    said = rb.meta["warnings"]
+    assert any("Export Frame Rate '-500' is not a frame rate: ignored" in w for w in said)
+    table = ingest_rigid_body(rb)
+    t, seg = table["t"], table["segment"]
+    same = seg[1:] == seg[:-1]
+    assert (np.diff(t)[same] > 0).all()
+    assert abs(np.median(np.diff(t)) * m.rate_hz - 1) < 1e-3
+    assert abs(table.summary["rate_hz"] / m.rate_hz - 1) < 1e-3

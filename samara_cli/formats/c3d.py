@@ -15,6 +15,7 @@ mismatch with the header is a warning. Frame numbers are the file's (1-based), t
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 
@@ -310,7 +311,7 @@ def _read(path: str, info: dict, source: str) -> MarkerLog:
     units = _first(_param(params, "POINT", "UNITS"))
     scale, unit = length_scale(str(units) if units is not None else None, source, "key POINT:UNITS", "POINT:UNITS")
     rate = float(_first(_param(params, "POINT", "RATE"), header["points"]["frame_rate"]) or 0.0)
-    if not rate > 0:
+    if not (math.isfinite(rate) and rate > 0):
         raise FormatError("POINT:RATE is not a positive number", source, "key POINT:RATE")
     y_screen = str(_first(_param(params, "POINT", "Y_SCREEN"), "+Z") or "+Z").strip().upper()
     up = y_screen[-1:].lower() if y_screen[-1:] in ("X", "Y", "Z") else "z"

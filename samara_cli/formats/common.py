@@ -18,7 +18,7 @@ from __future__ import annotations
 import csv
 import os
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -83,6 +83,23 @@ def parse_number(text: str | None) -> float | None:
     except (TypeError, ValueError):
         return None
     return v if v == v and abs(v) != float("inf") else None
+
+
+def header_rate(stated: Sequence[tuple[str, str | None]]) -> tuple[float | None, list[str]]:
+    """The first of a header's stated frame rates, as (key, text) pairs in order of preference,
+    that is a rate (a finite positive number), Hz, or None; and a warning for every one stated
+    that is not (a DataRate of -500 or 0 is no rate: the clock then comes from the time column)."""
+    rate: float | None = None
+    said: list[str] = []
+    for key, text in stated:
+        if text is None or not str(text).strip().strip('"'):
+            continue
+        v = parse_number(text)
+        if v is None or not v > 0:
+            said.append(f"the header's {key} {str(text).strip()!r} is not a frame rate: ignored")
+        elif rate is None:
+            rate = v
+    return rate, said
 
 
 # -- text files: header lines and typed data blocks -----------------------------

@@ -29,6 +29,7 @@ from samara_cli.formats.common import (
     check_file,
     count_fields,
     frames_from,
+    header_rate,
     length_scale,
     parse_number,
     positions_from,
@@ -153,7 +154,8 @@ def _read(tf: TextFile, path: str) -> MarkerLog:
 
     units_text = kv.get("Length Units")
     scale, unit = length_scale(units_text, path, "line 1", "'Length Units'")
-    rate = parse_number(kv.get("Export Frame Rate")) or parse_number(kv.get("Capture Frame Rate"))
+    rate, rate_said = header_rate([("Export Frame Rate", kv.get("Export Frame Rate")),
+                                   ("Capture Frame Rate", kv.get("Capture Frame Rate"))])
     up = (kv.get("Up Axis") or "y").strip().lower()[:1]
     if up not in ("x", "y", "z"):
         up = "y"
@@ -177,7 +179,7 @@ def _read(tf: TextFile, path: str) -> MarkerLog:
     mnames = [name for name, _ in groups]
     xyz = positions_from(cols, [(g["X"], g["Y"], g["Z"]) for _, g in groups], n, [scale] * len(groups),
                          path, first_line, mnames)
-    warnings = []
+    warnings = list(rate_said)
     stated = parse_number(kv.get("Total Exported Frames"))
     if stated is not None and int(stated) != n:
         warnings.append(f"header says {int(stated)} exported frames, the file has {n}")

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from samara_cli.errors import FormatError, InputError
+from samara_cli.formats.common import header_rate
 
 ROS_POSE_SCHEMAS = ("geometry_msgs/msg/PoseStamped", "tf2_msgs/msg/TFMessage", "mocap4r2_msgs/msg/RigidBodies")
 _QUAT = ("qw", "qx", "qy", "qz")
@@ -277,11 +278,13 @@ def read_motive_rigid_body(path: str, body: str | None = None) -> RigidBodyLog:
     pos = np.stack([col(g["px"]), col(g["py"]), col(g["pz"])], axis=1) * scale
     q = np.stack([col(g["qw"]), col(g["qx"]), col(g["qy"]), col(g["qz"])], axis=1)
     err = col(g["error"]) * scale if "error" in g else None
-    rate = kv.get("Export Frame Rate") or kv.get("Capture Frame Rate")
+    rate, rate_said = header_rate([("Export Frame Rate", kv.get("Export Frame Rate")),
+                                   ("Capture Frame Rate", kv.get("Capture Frame Rate"))])
     up = kv.get("Up Axis", "Y").strip().lower()[:1] or "y"
-    return RigidBodyLog(t, frame, chosen, pos, q, err, float(rate) if rate else None, up, True, tuple(bodies),
+    return RigidBodyLog(t, frame, chosen, pos, q, err, rate, up, True, tuple(bodies),
                         {"format": "motive-rigid-body", "format_version": kv.get("Format Version", ""),
-                         "length_unit": unit_word, "axes": f"{up}-up", "warnings": [], "up_stated": "Up Axis" in kv,
+                         "length_unit": unit_word, "axes": f"{up}-up", "warnings": rate_said,
+                         "up_stated": "Up Axis" in kv,
                          "first_data_line": hdr + 2})
 
 

@@ -24,6 +24,7 @@ from samara_cli.formats.common import (
     check_file,
     count_fields,
     frames_from,
+    header_rate,
     length_scale,
     parse_number,
     positions_from,
@@ -103,7 +104,7 @@ def _read(tf: TextFile, path: str) -> MarkerLog:
                 raise FormatError(f"marker {name!r} has no {a} column", path, "line 5")
 
     scale, unit = length_scale(kv.get("Units"), path, "line 3", "'Units'")
-    rate = parse_number(kv.get("DataRate")) or parse_number(kv.get("CameraRate"))
+    rate, rate_said = header_rate([("DataRate", kv.get("DataRate")), ("CameraRate", kv.get("CameraRate"))])
 
     data_i = 5
     while data_i < len(lines) and not lines[data_i][1].strip(" \t,"):
@@ -126,7 +127,7 @@ def _read(tf: TextFile, path: str) -> MarkerLog:
     mnames = [nm for nm, _ in groups]
     xyz = positions_from(cols, [(g["X"], g["Y"], g["Z"]) for _, g in groups], n, [scale] * len(groups),
                          path, first_line, mnames)
-    warnings = []
+    warnings = list(rate_said)
     nf, nm = parse_number(kv.get("NumFrames")), parse_number(kv.get("NumMarkers"))
     if nf is not None and int(nf) != n:
         warnings.append(f"header says NumFrames {int(nf)}, the file has {n}")
