@@ -15,7 +15,7 @@ from samara_cli.sysid.excitation import QUIET_MIN_S, excited_span, quiet_tail_wa
 from samara_cli.sysid.model_file import default_model
 from samara_cli.sysid.prepare import prepare_records
 
-from support.sysid_cases import quiet_tail_log
+from support.sysid_cases import assert_replay_matches_state_fits, quiet_tail_log
 
 DT = 0.125
 
@@ -125,8 +125,8 @@ def test_the_suggested_time_range_clears_the_warning():
     tab = quiet_tail_log(900.0)
     params = SysidParameters(output_error=False, stepwise=False)
     (w,) = [w for w in identify([tab], params=params).warnings if "inputs vary over a small part" in w]
-    lo, hi = map(float, re.search(r"for the first: --time-range (\S+) (\S+)\)", w).groups())
-    assert lo == 0.0 and 30.0 <= hi <= 45.0                     # the 6 s multistep from t = 0, plus 30 s
+    lo, hi = map(float, re.search(r"here --time-range (\S+) (\S+)\)", w).groups())
+    assert lo == 0.0 and 36.0 <= hi <= 37.0                     # the 6 s multistep from t = 0, plus 30 s
     again = identify([tab], params=replace_params(params, time_range_s=(lo, hi)))
     assert not any("inputs vary over a small part" in w for w in again.warnings)
 
@@ -143,9 +143,11 @@ def test_time_range_without_rows_names_the_table():
 
     tab = quiet_tail_log(60.0)
     with pytest.raises(InputError, match=r"no row with t in --time-range 100 200 s \(the table has 0\.0\d+–59\.9\d+ s\)"):
-        in_time_range([tab], (100.0, 200.0), ["flight.parquet"])
+        in_time_range([tab], (100.0, 200.0), names=["flight.parquet"])
     with pytest.raises(InputError, match="table 2: no row"):
         in_time_range([tab, tab.take(np.arange(10))], (30.0, 50.0))     # (the second ends at 1.2 s)
+    with pytest.raises(InputError, match="no 'time_s' column"):
+        in_time_range([tab], (0.0, 10.0), "time_s")
 
 
 def test_time_range_on_the_command_line(tmp_path):
@@ -165,7 +167,7 @@ def test_time_range_on_the_command_line(tmp_path):
     assert "inputs vary over a small part" not in err
     # the whole log is warned about; a range outside it is one line naming the file, no output
     code, _, err = run_cli(["sysid", src, "-o", tmp_path / "all.json", "--no-output-error"])
-    assert code == 0 and "--time-range 0 36" in err
+    assert code == 0 and "here --time-range 0 3" in err
     code, _, err = run_cli(["sysid", src, "-o", tmp_path / "none.json", "--time-range", "500", "600"])
     assert code == 1 and err.count("\n") == 1 and f"{src}: no row with t in --time-range 500 600 s" in err
     assert not (tmp_path / "none.json").exists()
@@ -181,6 +183,93 @@ def test_time_range_survives_model_json():
     back = IdentificationResult.from_json(res.to_json())
     assert back.options.time_range_s == (1.0, 50.0)
     assert back.to_json() == res.to_json()
+
+
+def test_quiet_tail_is_warned_despite_input_jitter():
+    """θ0 with 1e-4 rad of white jitter over the hour (a measured input): the manoeuvre still
+    stands out (the squared differences count above 50 times their median only)."""
+    from samara_cli.table import Table
+
+    tab = quiet_tail_log(900.0)
+    rng = np.random.default_rng(11)
+    cols = dict(tab.columns)
+    cols["d_theta0"] = cols["d_theta0"] + 1e-4 * rng.normal(size=len(cols["t"]))
+    model = default_model()
+    prep = prepare_records([Table(cols)], model)
+    (w,) = quiet_tail_warnings(prep.records, model)
+    assert "(t = 0." in w and "–6." in w
+    # and an input varying a billionth of a radian is none (no warning, no span)
+    cols["d_theta0"] = np.where(cols["t"] > 600, 1e-12 * rng.normal(size=len(cols["t"])), tab["d_theta0"])
+    span = excited_span(cols["t"], cols["d_theta0"])
+    assert span is not None and span[1] < 10.0
+
+
+def test_two_tables_are_told_to_be_cut_each():
+    model = default_model()
+    prep = prepare_records([quiet_tail_log(900.0), quiet_tail_log(900.0, seed=8)], model, names=["a.parquet", "b.parquet"])
+    (w,) = quiet_tail_warnings(prep.records, model, ["a.parquet", "b.parquet"])
+    assert "a.parquet: 6 s of 900 s" in w and "b.parquet: " in w
+    assert "cut each table to its manoeuvre" in w and "here --time-range" not in w
+
+
+def test_a_table_split_by_gaps_is_counted_whole():
+    """An hour of quiet trim split into records by missing revolutions (each record's rest
+    under 300 s) is still one long quiet table."""
+    tab = quiet_tail_log(900.0)
+    keep = np.ones(len(tab["t"]), bool)
+    keep[np.arange(1, 9) * 800] = False                # a revolution missing every 100 s
+    drop = tab.take(np.flatnonzero(keep))
+    model = default_model()
+    prep = prepare_records([drop], model, max_gap=1.5, bridge=0)
+    assert len(prep.records) >= 8 and max(r.t[-1] - r.t[0] for r in prep.records) < QUIET_MIN_S
+    (w,) = quiet_tail_warnings(prep.records, model)
+    assert "of 900 s" in w or "of 899 s" in w
+
+
+def test_time_range_keeps_a_row_of_missing_time_inside_it():
+    """A row with NaN t inside the range stays (the records are split at it as without the
+    range), rather than being dropped and joining its two sides."""
+    from samara_cli.sysid.excitation import in_time_range
+
+    tab = quiet_tail_log(120.0)
+    cols = dict(tab.columns)
+    cols["t"] = cols["t"].copy()
+    cols["t"][400] = np.nan
+    from samara_cli.table import Table
+
+    t2 = Table(cols)
+    (cut,) = in_time_range([t2], (0.0, 200.0))
+    assert cut.n_rows == t2.n_rows
+    model = default_model()
+    assert [r.n for r in prepare_records([cut], model).records] == [r.n for r in prepare_records([t2], model).records]
+
+
+def test_time_range_on_the_model_time_column():
+    import tomllib
+
+    from samara_cli.sysid.model_file import DEFAULT_MODEL_PATH, parse_model
+    from samara_cli.table import Table
+
+    text = DEFAULT_MODEL_PATH.read_text().replace('time = "t"', 'time = "time_s"', 1)
+    model = parse_model(tomllib.loads(text))
+    assert model.time == "time_s"
+    tab = quiet_tail_log(120.0)
+    cols = dict(tab.columns)
+    cols["time_s"] = cols.pop("t")
+    res = identify([Table(cols)], model, SysidParameters(output_error=False, stepwise=False, time_range_s=(10, 40)))
+    assert res.summary.samples <= 30 / 0.125 + 2 and res.data.records[0].t_start_s >= 10.0
+
+
+def test_a_ranged_model_replays_on_its_rows():
+    """The report's and export's replay of a model identified on a time range (through
+    model.json) uses the same rows: the state fits it recomputes are the stage's."""
+    from samara_cli.sysid.result import IdentificationResult
+
+    tab = quiet_tail_log(120.0)
+    res = identify([tab], params=SysidParameters(time_range_s=(0.0, 40.0)), names=["trim.parquet"])
+    assert res.oe is not None
+    back = IdentificationResult.from_json(res.to_json())
+    assert assert_replay_matches_state_fits([tab], back) == 10
 
 
 def replace_params(params: SysidParameters, **changes) -> SysidParameters:

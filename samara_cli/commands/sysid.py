@@ -66,8 +66,8 @@ def _check_output(output: str, inputs) -> None:
                    "revolution; larger values bridge gaps with interpolated inputs).")
 @click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
 @click.option("--time-range", "time_range", type=float, nargs=2, default=None, metavar="START END",
-              help="Use only the rows of every table with t in [START, END], s (a long log's manoeuvre: "
-                   "minutes of unexcited trim bias the estimates).")
+              help="Identify on the rows of every table with t in [START, END] only, s (a long log's "
+                   "manoeuvre: minutes of unexcited trim bias the estimates). The same range on every table.")
 @click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"]),
               default="auto", show_default=True,
               help="Inputs between samples. Point samples: zoh, linear or cubic; interval means (the trim "

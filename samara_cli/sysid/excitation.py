@@ -17,6 +17,7 @@ is told (:func:`quiet_tail_warnings`) and can identify the excited part.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -45,10 +46,18 @@ QUIET_MIN_S = 300.0
 #: settling, were unbiased)
 SUGGEST_BEFORE_S = 5.0
 SUGGEST_AFTER_S = 30.0
+#: an input's squared first differences count as excitation only above this many times their
+#: median (the input's own noise or jitter: with 1e-5 rad of jitter on θ0 over a quiet hour, 99 %
+#: of the raw squared differences spread over 2 650 s; a Gaussian difference passes 50 times
+#: its median square with probability ~2e-6) and above :data:`STILL`²
+NOISE_FACTOR = 50.0
+#: an input change below this is none (the threshold of an input "without excitation" in
+#: :mod:`samara_cli.sysid.prepare`)
+STILL = 1e-9
 
 
 def excited_span(t: npt.ArrayLike, inputs: npt.ArrayLike, share: float = SPAN_SHARE) -> tuple[float, float] | None:
-    """The shortest central time interval holding ``share`` of the inputs' variation.
+    """The central time interval holding ``share`` of the inputs' variation.
 
     Parameters
     ----------
@@ -62,16 +71,19 @@ def excited_span(t: npt.ArrayLike, inputs: npt.ArrayLike, share: float = SPAN_SH
     Returns
     -------
     (t_start, t_end) : tuple of float, s, or None
-        The interval from the sample where the cumulative variation first exceeds
-        (1 − share)/2 of its total to the one where it reaches (1 + share)/2 of it; the
-        variation is Σ of the squared first differences of each input, each input weighted by
-        its own total (an input's scale and constant offset do not matter). None when no input
-        varies.
+        From the sample where the cumulative variation first exceeds (1 − share)/2 of its
+        total to the one where it reaches (1 + share)/2 of it. The variation is the sum over
+        the inputs of their squared first differences, each input's counted only above its
+        noise (:data:`NOISE_FACTOR` times its median, and :data:`STILL`²) and weighted by its
+        own total (an input's scale and constant offset do not matter). None when no input
+        varies beyond its noise.
 
     Notes
     -----
     First differences make the span of a step manoeuvre (doublet, 3-2-1-1) its steps and that
-    of a multisine its duration; an input held at any constant (trim) adds nothing.
+    of a multisine its duration; an input held at any constant (trim), or jittering about it,
+    adds nothing. An input that varies throughout (a loop feeding noisy measurements back, a
+    multisine over the whole record) gives the whole record.
     """
     tt = np.asarray(t, dtype=float)
     U = np.asarray(inputs, dtype=float).reshape(len(tt), -1)
@@ -79,6 +91,8 @@ def excited_span(t: npt.ArrayLike, inputs: npt.ArrayLike, share: float = SPAN_SH
         return None
     d2 = np.diff(U, axis=0) ** 2
     d2 = np.where(np.isfinite(d2), d2, 0.0)
+    floor = np.maximum(NOISE_FACTOR * np.median(d2, axis=0), STILL ** 2)
+    d2 = np.where(d2 > floor, d2, 0.0)
     tot = d2.sum(axis=0)
     live = tot > 0
     if not np.any(live):
@@ -92,45 +106,58 @@ def excited_span(t: npt.ArrayLike, inputs: npt.ArrayLike, share: float = SPAN_SH
     return float(tt[lo]), float(tt[hi + 1])
 
 
-def quiet_tail_warnings(records: Sequence[Record], model: Model) -> list[str]:
-    """One warning for the records whose inputs vary over less than :data:`QUIET_SHARE` of
-    their length with at least :data:`QUIET_MIN_S` of unexcited rest (the module docstring);
-    empty when there is none or the model has no inputs."""
+def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence[str] | None = None) -> list[str]:
+    """One warning for the tables whose records' inputs vary over less than
+    :data:`QUIET_SHARE` of their length, with at least :data:`QUIET_MIN_S` of unexcited rest
+    (the module docstring; the records of one table, split at its gaps, counted together);
+    empty when there is none or the model has no inputs. With one table, the warning
+    suggests a ``--time-range``."""
     if not model.inputs:
         return []
-    found = []
-    suggest: tuple[float, float] | None = None
+    tables: dict[int, list[tuple[float, tuple[float, float] | None, str]]] = {}
     for r in records:  # over records
         if r.n < 2:
             continue
         span = excited_span(r.t, np.column_stack([r.values[u] for u in model.inputs]))
-        if span is None:
+        tables.setdefault(r.source, []).append((float(r.t[-1] - r.t[0]) + r.dt, span, r.name))
+    found, spans = [], []
+    for source, recs in tables.items():  # over tables
+        got = [sp for _, sp, _ in recs if sp is not None]
+        if not got:
             continue
-        length = float(r.t[-1] - r.t[0]) + r.dt
-        excited = span[1] - span[0]
+        length = sum(n for n, _, _ in recs)
+        excited = sum(b - a for a, b in got)
         if excited < QUIET_SHARE * length and length - excited >= QUIET_MIN_S:
-            found.append(f"{r.name} {excited:.0f} s of {length:.0f} s (t = {span[0]:.1f}–{span[1]:.1f} s)")
-            if suggest is None:
-                suggest = (max(float(r.t[0]), span[0] - SUGGEST_BEFORE_S), span[1] + SUGGEST_AFTER_S)
-    if not found or suggest is None:
+            name = names[source] if names is not None and source < len(names) else recs[0][2]
+            a, b = min(a for a, _ in got), max(b for _, b in got)
+            found.append(f"{name}: {excited:.0f} s of {length:.0f} s (t = {a:.1f}–{b:.1f} s)")
+            spans.append((a, b, min(float(r.t[0]) for r in records if r.source == source)))
+    if not found:
         return []
-    return [f"the inputs vary over a small part of the record ({'; '.join(found)}, {SPAN_SHARE:.0%} of their "
+    if len(tables) == 1:
+        a, b, t0 = spans[0]
+        lo, hi = math.floor(max(t0, a - SUGGEST_BEFORE_S)), math.ceil(b + SUGGEST_AFTER_S)
+        how = f"--time-range START END, s: here --time-range {lo} {hi}"
+    else:
+        how = "cut each table to its manoeuvre (--time-range cuts every table to the same range of t)"
+    return [f"the inputs vary over a small part of the records ({'; '.join(found)}, {SPAN_SHARE:.0%} of their "
             "variation): the unexcited rest adds no information, and on long records it biases the estimates "
             "when the measurement noise drifts slowly in a way the noise model does not describe (measured: RMS "
             "standardised error up to 7 on one-hour simulated flights, against about 1 for the same flights "
             "cut to ten minutes; README, 'How far to trust the identified model'); identify the excited part "
-            f"with some trim on either side and the settling after it (--time-range START END, s; for the first: "
-            f"--time-range {suggest[0]:.0f} {suggest[1]:.0f})"]
+            f"with some trim on either side and the settling after it ({how})"]
 
 
-def in_time_range(tables: Sequence[Table], time_range: tuple[float, float],
+def in_time_range(tables: Sequence[Table], time_range: tuple[float, float], column: str = "t",
                   names: Sequence[str] | None = None) -> list[Table]:
-    """Every table cut to its rows with ``t`` in [start, end], s.
+    """Every table cut to its rows from the first to the last with ``column`` (the model's time
+    column) in [start, end], s (a row of missing time inside stays: the records are split at it
+    as without the range).
 
     Raises
     ------
     InputError
-        A table without a ``t`` column, or with no row in the range (naming the table, and the
+        A table without the column, or with no row in the range (naming the table, and the
         times it covers).
     """
     lo, hi = time_range
@@ -141,12 +168,12 @@ def in_time_range(tables: Sequence[Table], time_range: tuple[float, float],
         def bad(what: str, name: str | None = name, k: int = k) -> InputError:
             return InputError(what, name) if name is not None else InputError(f"table {k + 1}: {what}")
 
-        if "t" not in tab:
-            raise bad(f"no 't' column to cut to --time-range {lo:g} {hi:g}")
-        t = np.asarray(tab["t"], dtype=float)
-        keep = np.flatnonzero((t >= lo) & (t <= hi))
-        if not len(keep):
+        if column not in tab:
+            raise bad(f"no {column!r} column to cut to --time-range {lo:g} {hi:g}")
+        t = np.asarray(tab[column], dtype=float)
+        inside = np.flatnonzero((t >= lo) & (t <= hi))
+        if not len(inside):
             span = f"{np.nanmin(t):g}–{np.nanmax(t):g} s" if np.any(np.isfinite(t)) else "no finite time"
-            raise bad(f"no row with t in --time-range {lo:g} {hi:g} s (the table has {span})")
-        out.append(tab.take(keep))
+            raise bad(f"no row with {column} in --time-range {lo:g} {hi:g} s (the table has {span})")
+        out.append(tab.take(np.arange(inside[0], inside[-1] + 1)))
     return out

@@ -400,7 +400,7 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
     model = model or default_model()
     params = params or SysidParameters()
     if params.time_range_s is not None:
-        tables = in_time_range(tables, params.time_range_s, names)
+        tables = in_time_range(tables, params.time_range_s, model.time, names)
     prep = prepare_records(tables, model, params.dt_s, params.max_gap, params.min_record_samples,
                            params.derivative, params.fourier_cutoff_hz, names, bridge=params.bridge_revolutions)
     # freed memory kept in the process unless the identification forks (see .heap): only the
@@ -413,7 +413,7 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
 def _identify_prepared(prep: Prepared, model: Model, params: SysidParameters) -> IdentificationResult:
     """:func:`_identify` from the prepared records."""
     records = prep.records
-    warnings = list(prep.warnings) + quiet_tail_warnings(records, model)
+    warnings = list(prep.warnings) + quiet_tail_warnings(records, model, prep.info.tables)
     dt = prep.info.dt_s
     model = prep.model or model          # the model file's constants evaluated over the records
     if model.initial_state != "estimate" and (params.segment_s != 0 or params.start_segment_samples):

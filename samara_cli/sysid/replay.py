@@ -70,6 +70,7 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
         the result lists.
     """
     from samara_cli.sysid.equation_error import regressor_values
+    from samara_cli.sysid.excitation import in_time_range
     from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import predict
     from samara_cli.sysid.prepare import fixed_initial_states, input_matrix, prepare_records
@@ -79,8 +80,11 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     if sim is None:
         raise IdentificationError("the model has no states: there are no time histories to simulate")
     model, p = result.model, result.options
+    tnames = list(names) if names is not None else list(result.data.tables)
+    if p.time_range_s is not None:      # (the rows the stage identified on)
+        tables = in_time_range(tables, p.time_range_s, model.time, tnames)
     prep = prepare_records(list(tables), model, p.dt_s, p.max_gap, p.min_record_samples, p.derivative,
-                           p.fourier_cutoff_hz, list(names) if names is not None else list(result.data.tables), bridge=p.bridge_revolutions)
+                           p.fourier_cutoff_hz, tnames, bridge=p.bridge_revolutions)
     records = prep.records
     rnames = tuple(r.name for r in records)
     if rnames != result.record_names:
