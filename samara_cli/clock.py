@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from samara_cli.errors import FormatError, InputError
+from samara_cli.formats.common import usable_rate
 
 CLOCKS = ("auto", "frames", "fitted", "stamps")
 #: rounding slack of the exact assignment, in periods (a sample is one frame later only if its
@@ -366,8 +367,7 @@ def repair_clock(stamps: np.ndarray, frame: np.ndarray | None, rate_hz: float | 
     """
     if options.clock not in CLOCKS:
         raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, not {options.clock!r}", path)
-    if rate_hz is not None and not (np.isfinite(rate_hz) and rate_hz > 0):
-        rate_hz = None                     # (a stated rate of 0 or -500 is none: the readers warn of it)
+    rate_hz = usable_rate(rate_hz)          # (a stated rate of 0 or -500 is none: the readers warn of it)
     s_all = np.asarray(stamps, dtype=np.float64)
     n_all = s_all.shape[0]
     dup = np.zeros(n_all, dtype=bool) if duplicates is None else np.asarray(duplicates, dtype=bool)

@@ -19,6 +19,7 @@ import numpy as np
 
 from samara_cli.clock import ClockOptions, duplicate_rows, repair_clock
 from samara_cli.errors import FormatError
+from samara_cli.formats.common import usable_rate
 from samara_cli.formats.rigidbody import RigidBodyLog
 from samara_cli.ingest import X_UP_ROTATION, Y_UP_ROTATION, IngestParameters, to_z_up, up_axis_source
 from samara_cli.ingest_inputs import attach_inputs
@@ -102,8 +103,7 @@ def ingest_rigid_body(rb: RigidBodyLog, params: IngestParameters = IngestParamet
         "source_units": rb.meta.get("length_unit"), "source_axes": rb.meta.get("axes", f"{rb.up_axis}-up"),
         "up_axis": up, "up_axis_source": up_axis_source(rb.meta, params.up), "rotation": {"z": "none", "y": Y_UP_ROTATION, "x": X_UP_ROTATION}[up] + " (world side only)",
         "frames": int(t.size), "duration_s": float(t[-1]),
-        "rate_hz": (float(rb.rate_hz) if rb.rate_hz and rb.rate_hz > 0 else
-                    (1.0 / clock.period_s if clock.period_s else None)),
+        "rate_hz": usable_rate(rb.rate_hz) or (1.0 / clock.period_s if clock.period_s else None),
         "rigid_body": rb.name, "rigid_bodies_found": list(rb.names_found),
         "missing": float(missing.mean()), "n_markers": 0, "markers": {},
         "segments": int(clock.segment[-1]) + 1, "breaks": clock.breaks, "clock": clock.summary,

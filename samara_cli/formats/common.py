@@ -85,6 +85,16 @@ def parse_number(text: str | None) -> float | None:
     return v if v == v and abs(v) != float("inf") else None
 
 
+def usable_rate(value: float | None) -> float | None:
+    """``value`` as a frame rate, Hz, when it is one (finite and positive), else None: a stated
+    rate of 0, -500 or NaN is no rate (the clock then comes from the time column or the frame
+    counter)."""
+    if value is None:
+        return None
+    v = float(value)
+    return v if v == v and abs(v) != float("inf") and v > 0 else None
+
+
 def header_rate(stated: Sequence[tuple[str, str | None]]) -> tuple[float | None, list[str]]:
     """The first of a header's stated frame rates, as (key, text) pairs in order of preference,
     that is a rate (a finite positive number), Hz, or None; and a warning for every one stated
@@ -94,8 +104,8 @@ def header_rate(stated: Sequence[tuple[str, str | None]]) -> tuple[float | None,
     for key, text in stated:
         if text is None or not str(text).strip().strip('"'):
             continue
-        v = parse_number(text)
-        if v is None or not v > 0:
+        v = usable_rate(parse_number(text))
+        if v is None:
             said.append(f"the header's {key} {str(text).strip()!r} is not a frame rate: ignored")
         elif rate is None:
             rate = v

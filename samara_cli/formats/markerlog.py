@@ -9,11 +9,12 @@ z-up (``up_axis == "z"``) and convert to what the format wants (mm, y-up...).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from samara_cli.formats.common import usable_rate
 
 
 @dataclass(frozen=True)
@@ -71,8 +72,7 @@ class MarkerLog:
         """``rate_hz`` when it is a rate (finite and positive), else None: a header's zero,
         negative or non-numeric rate is no statement of one (the clock then comes from the
         time column or the frame counter)."""
-        r = self.rate_hz
-        return float(r) if r is not None and math.isfinite(r) and r > 0 else None
+        return usable_rate(self.rate_hz)
 
     @property
     def n_markers(self) -> int:
