@@ -22,9 +22,8 @@ from samara_cli.sysid import parse_model
 from samara_cli.sysid.output_error import OEOptions, output_error
 from samara_cli.sysid.statespace import structure
 
-#: x' = b u, y = x: the position p = ∫x is linear in (x0, b) for a known input
-INTEGRATOR = {"model": {"time": "t", "states": ["x"], "inputs": ["u"]},
-              "equations": {"x": {"bias": False, "terms": {"b": "u"}}}}
+from support.integrator import INTEGRATOR, integrator_flight
+
 DT = 0.1
 N = 60
 X0, B = 0.3, 2.0
@@ -34,15 +33,7 @@ SIGMA_P = 2e-3
 def _flight(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Input u (N,), crossing times t (N+1,), the first and second integrals I1, I2 of u at the
     crossings, and measured positions p (N+1,) = x0 t + b I2 + white error."""
-    rng = np.random.default_rng(seed)
-    u = rng.choice([-1.0, 1.0], size=N)
-    t = DT * np.arange(N + 1)
-    I1, I2 = np.zeros(N + 1), np.zeros(N + 1)
-    for j in range(N):        # exact: u constant over each interval
-        I1[j + 1] = I1[j] + u[j] * DT
-        I2[j + 1] = I2[j] + I1[j] * DT + u[j] * DT ** 2 / 2
-    p = X0 * t + B * I2 + SIGMA_P * rng.normal(size=N + 1)
-    return u, t, I1, I2, p
+    return integrator_flight(seed, N, DT, X0, B, SIGMA_P)[:5]
 
 
 def _closed_form(t: np.ndarray, I1: np.ndarray, I2: np.ndarray, p: np.ndarray, observed: np.ndarray,

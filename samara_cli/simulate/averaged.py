@@ -84,12 +84,20 @@ def averaged_record(A: npt.ArrayLike, B: npt.ArrayLike, levels: npt.ArrayLike, *
 
 
 def averaged_table(u: FloatArray, means: FloatArray, rng: np.random.Generator, dt: float = DT_S,
-                   scale: float = 1.0) -> Table:
+                   scale: float = 1.0, turn_angle: float = 0.0) -> Table:
     """A trim-like table of revolution means with the pipeline's noise.
 
     Differenced noise (half the variance from each end of the revolution) on u, w, Ω; white
     noise on β0, β1c; standard deviations ``NOISE_LEVELS * scale``. Columns ``t``, ``t_start``,
-    ``t_end`` (s), ``d_theta0`` (rad) and ``d_<state>`` for the five states of :data:`STATES`.
+    ``t_end``, ``period`` (s), ``psi_cg_dot`` (rad/s), ``d_theta0`` (rad) and ``d_<state>`` for
+    the five states of :data:`STATES`.
+
+    ``turn_angle`` α (rad per revolution, the chord's heading change): u is then measured as
+    a chord speed in a turn, its error ``ê_i·(e(i+1) − e(i))`` with the end-point error e
+    isotropic in the horizontal plane and ê_i turning by α per revolution, i.e.
+    ``cos α a(i+1) − a(i) + sin α c(i+1)`` from along- and cross-track parts a, c (written here
+    directly, not through :mod:`samara_cli.sysid.noise_model`'s moving average); the
+    cross-track draws come after every other draw, so α = 0 gives the same table as before.
     """
     from samara_cli.table import Table
 
@@ -97,8 +105,13 @@ def averaged_table(u: FloatArray, means: FloatArray, rng: np.random.Generator, d
     sig = NOISE_LEVELS * scale
     e = rng.normal(size=(N + 1, 5)) * sig / np.sqrt(2.0)
     z = means + np.where(DIFFERENCED, np.diff(e, axis=0), rng.normal(size=(N, 5)) * sig)
+    if turn_angle:
+        a = e[:, 0]
+        c = rng.normal(size=N + 1) * sig[0] / np.sqrt(2.0)
+        z[:, 0] = means[:, 0] + np.cos(turn_angle) * a[1:] - a[:-1] + np.sin(turn_angle) * c[1:]
     cols: dict[str, np.ndarray] = {"t": (np.arange(N) + 0.5) * dt, "t_start": np.arange(N) * dt,
-                                   "t_end": np.arange(1, N + 1) * dt, "d_theta0": u}
+                                   "t_end": np.arange(1, N + 1) * dt, "period": np.full(N, dt),
+                                   "psi_cg_dot": np.full(N, turn_angle / dt), "d_theta0": u}
     for i, s in enumerate(STATES):
         cols[f"d_{s}"] = z[:, i]
     return Table(cols)

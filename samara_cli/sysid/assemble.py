@@ -14,6 +14,7 @@ import numpy.typing as npt
 from samara_cli.sysid.analysis import fit_metrics, modes, responses, unavailable_fit, zeros_per_output
 from samara_cli.sysid.equation_error import regressor_values
 from samara_cli.sysid.model_types import Model, Term
+from samara_cli.sysid.noise_model import record_ma_roots
 from samara_cli.sysid.output_error import OEResult
 from samara_cli.sysid.prepare import Record
 from samara_cli.sysid.result import (
@@ -73,6 +74,22 @@ class Measurement:
     hold: str
     average: bool
     differenced: tuple[bool, ...]
+    #: per record, each output's white share of its differenced noise
+    #: (:func:`samara_cli.sysid.noise_model.record_white_shares`; empty: none)
+    white_share: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def ma_root(self) -> tuple[tuple[float, ...], ...] | None:
+        """Per record, each output's moving-average coefficient (None: no white share anywhere)."""
+        if not any(r > 0 for row in self.white_share for r in row):
+            return None
+        return record_ma_roots(self.white_share)
+
+    def shares_by_output(self, names: Sequence[str]) -> dict[str, tuple[float, ...]] | None:
+        """The outputs with a white share: name -> its share in each record (None: none)."""
+        out = {n: tuple(float(row[j]) for row in self.white_share) for j, n in enumerate(names)
+               if any(row[j] > 0 for row in self.white_share)}
+        return out or None
 
 
 @dataclass(frozen=True)
@@ -157,11 +174,14 @@ def fits_xdot(records: Sequence[Record], model: Model, A: FloatArray, B: FloatAr
 
 def oe_method_text(model: Model, meas: Measurement) -> str:
     diff = [o.name for o, d in zip(model.outputs, meas.differenced, strict=True) if d]
+    shared = sorted(meas.shares_by_output([o.name for o in model.outputs]) or ())
     return ("maximum likelihood output error, residual covariance re-estimated each iteration; "
             "Levenberg-Marquardt with analytic sensitivities; exact discretisation; "
             + HOLD_TEXT[(meas.average, meas.hold)]
             + ("; differenced measurement noise of " + ", ".join(diff) + " whitened by running sums, each run after a "
-               "missing revolution with its own free offset" if diff else ""))
+               "missing revolution with its own free offset" if diff else "")
+            + ("; with a white share in " + ", ".join(shared) + " (leaky running sums of the first-order moving "
+               "average)" if shared else ""))
 
 
 def output_error_result(oe: OEResult, st: Structure, model: Model, records: Sequence[Record], dt: float,
@@ -193,6 +213,7 @@ def output_error_result(oe: OEResult, st: Structure, model: Model, records: Sequ
         converged=bool(oe.converged), reason=oe.reason, noise_covariance=noise_form, input_hold=meas.hold,
         sampling="average" if meas.average else "sample",
         differenced_outputs=tuple(o.name for o, d in zip(model.outputs, meas.differenced, strict=True) if d),
+        white_share=meas.shares_by_output([o.name for o in model.outputs]),
         shooting=("whole records, one initial state each" if len(oe.segments) == len(records) else
                   f"multiple shooting without continuity constraints: records cut into segments of "
                   f"at most {seg} samples ({seg * dt:.3g} s), each with its own initial state"),

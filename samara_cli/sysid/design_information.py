@@ -75,6 +75,10 @@ class ModelView:
         Outputs with differenced noise.
     initial_state : str
         ``"estimate"``, ``"zero"`` or ``"first"``.
+    ma_root : tuple of float or None
+        Each output's moving-average coefficient of its differenced noise in the planned flight:
+        from the white share of today's records, their mean (None: none;
+        :mod:`samara_cli.sysid.noise_model`).
     se_today, se_today_raw : dict
         Today's corrected and conventional standard errors per parameter.
     duration_today_s : float
@@ -100,6 +104,7 @@ class ModelView:
     se_today_raw: dict[str, float]
     duration_today_s: float
     ratio_colored: dict[str, float]
+    ma_root: tuple[float, ...] | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -144,7 +149,18 @@ def model_view(result: IdentificationResult) -> ModelView:
                      hold=hold, average=result.model.sampling == "average",
                      differenced=tuple(o.noise == "differenced" for o in result.model.outputs),
                      initial_state=result.model.initial_state, se_today=se, se_today_raw=se_raw,
-                     duration_today_s=dur, ratio_colored=ratio)
+                     duration_today_s=dur, ratio_colored=ratio, ma_root=_planned_roots(result))
+
+
+def _planned_roots(result: IdentificationResult) -> tuple[float, ...] | None:
+    """The moving-average coefficients of the planned flight's outputs: each output's mean white
+    share over today's records (:attr:`ModelView.ma_root`)."""
+    from samara_cli.sysid.noise_model import ma_root
+
+    shares = result.oe.solver.white_share if result.oe is not None else None
+    if not shares:
+        return None
+    return tuple(ma_root(float(np.mean(shares[o.name]))) if o.name in shares else 1.0 for o in result.model.outputs)
 
 
 # -- 1. the flight ------------------------------------------------------------------------------
@@ -310,14 +326,16 @@ def predicted_bounds(view: ModelView, u_rev: npt.ArrayLike, segment_samples: int
     nb, nc = len(st.bias_states), len(st.bias_outputs)
     g = np.concatenate([view.theta, np.zeros(nb + nc)])
     # the flight's states at every revolution start (one segment from rest)
+    roots = None if view.ma_root is None else (view.ma_root,)
     P1 = SegmentProblem(st, view.dt_s, [U], [Z], [(0, 0, N)], view.hold, None, view.average, view.differenced, dur,
-                        initial)
+                        initial, ma_root=roots)
     X1 = (P1.simulate(g, np.zeros((1, P1.nl)), boundary=True)[0][0] if states is None    # (N, n)
           else np.asarray(states, dtype=np.float64).reshape(N, n))
     if not np.all(np.isfinite(X1)):
         raise IdentificationError("input design: the model's response to the planned input overflows")
     segs = split_segments([N], L)
-    P = SegmentProblem(st, view.dt_s, [U], [Z], segs, view.hold, None, view.average, view.differenced, dur, initial)
+    P = SegmentProblem(st, view.dt_s, [U], [Z], segs, view.hold, None, view.average, view.differenced, dur, initial,
+                       ma_root=roots)
     loc = np.zeros((P.S, P.nl))
     loc[:, :n] = X1[[a for _, a, _ in segs]]
     _, _, V, sens = P.simulate(g, loc, jac=True)

@@ -225,7 +225,8 @@ class SolverDiagnostics:
     ``shooting_reason`` why: whole records when the equation-error model's free simulation
     stays bounded over the records, else segments set by its unstable mode's doubling time
     (:func:`samara_cli.sysid.identify.shooting_plan`), and any change the solver made as the
-    estimate moved.
+    estimate moved. ``white_share``: the differenced outputs whose noise has a white share, and
+    its value in each record (:mod:`samara_cli.sysid.noise_model`; absent: none).
     """
 
     iterations: int
@@ -243,6 +244,7 @@ class SolverDiagnostics:
     stages: tuple[SolverStage, ...]
     residual_model: ResidualModelInfo
     shooting_reason: str | None = None
+    white_share: dict[str, tuple[float, ...]] | None = None
 
 
 @dataclass(frozen=True)

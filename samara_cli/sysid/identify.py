@@ -46,6 +46,7 @@ from samara_cli.sysid.excitation import in_time_range, quiet_tail_warnings
 from samara_cli.sysid.forked import FORK_SAMPLES, both, will_fork
 from samara_cli.sysid.heap import kept_heap
 from samara_cli.sysid.model_types import Model
+from samara_cli.sysid.noise_model import turn_share_warnings
 from samara_cli.sysid.options import MAX_HORIZON_S, OEOptions, SysidParameters
 from samara_cli.sysid.prepare import Prepared, Record
 from samara_cli.sysid.result import (
@@ -292,6 +293,7 @@ class SimulationSetup:
 
 def simulation_setup(records: list[Record], model: Model, params: SysidParameters, dt: float,
                      ee: EquationErrorStep) -> SimulationSetup:
+    from samara_cli.sysid.noise_model import record_white_shares
     from samara_cli.sysid.prepare import input_matrix
     from samara_cli.sysid.statespace import structure as ss_structure
 
@@ -306,7 +308,8 @@ def simulation_setup(records: list[Record], model: Model, params: SysidParameter
     horizon = params.response_horizon_s or min(max(r.t[-1] - r.t[0] for r in records), MAX_HORIZON_S)
     hold = resolve_input_hold(model, params, records)
     average = model.sampling == "average"
-    meas = Measurement(hold, average, tuple(o.noise == "differenced" for o in model.outputs))
+    meas = Measurement(hold, average, tuple(o.noise == "differenced" for o in model.outputs),
+                       record_white_shares(records, model))
     plan = shooting_plan(A, dt, params, len(model.states), max(r.n for r in records))
     return SimulationSetup(
         st=st, theta_ee=th_ee, meas=meas, inputs=[input_matrix(r, model, hold) for r in records],
@@ -324,7 +327,8 @@ def equation_error_analysis(records: list[Record], model: Model, params: SysidPa
     from samara_cli.sysid.prepare import fixed_initial_states
 
     opts = OEOptions(segment_samples=sim.segment_ee, hold=sim.meas.hold, average=sim.meas.average,
-                     differenced=sim.meas.differenced, initial_state=fixed_initial_states(records, model))
+                     differenced=sim.meas.differenced, ma_root=sim.meas.ma_root,
+                     initial_state=fixed_initial_states(records, model))
     pred = predict(sim.st, dt, sim.inputs, sim.outputs, sim.theta_ee, opts, bias=ee.bias, durations=sim.durations)
     fits = Fits(x=fits_x(records, model, pred.outputs),
                 xdot=fits_xdot(records, model, A, B, ee.bias, params.ee_regressors == "matched"),
@@ -365,7 +369,7 @@ def output_error_step(records: list[Record], model: Model, params: SysidParamete
         segment_samples=(None if seg is None else params.max_segment_samples) if auto else seg,
         max_iterations=params.max_iterations,
         tol=params.tolerance, noise=params.noise_covariance, hold=sim.meas.hold, average=sim.meas.average,
-        differenced=sim.meas.differenced, max_growth=params.max_growth if auto else None,
+        differenced=sim.meas.differenced, ma_root=sim.meas.ma_root, max_growth=params.max_growth if auto else None,
         start_segment_samples=params.start_segment_samples if seg is None or
         (params.start_segment_samples or 0) < seg else None,
         min_segment_samples=max(10, 2 * n), initial_state=fixed_initial_states(records, model))
@@ -413,7 +417,8 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
 def _identify_prepared(prep: Prepared, model: Model, params: SysidParameters) -> IdentificationResult:
     """:func:`_identify` from the prepared records."""
     records = prep.records
-    warnings = list(prep.warnings) + quiet_tail_warnings(records, model, prep.info.tables)
+    warnings = (list(prep.warnings) + quiet_tail_warnings(records, model, prep.info.tables)
+                + turn_share_warnings(records, model, prep.info.tables))
     dt = prep.info.dt_s
     model = prep.model or model          # the model file's constants evaluated over the records
     if model.initial_state != "estimate" and (params.segment_s != 0 or params.start_segment_samples):

@@ -17,7 +17,10 @@ zero (stepwise regression never considers them); ``candidates`` is the stepwise 
 every state and input not fixed to zero, plus the term regressors). Outputs y = Cx + Du are
 written the same way (default: every state measured, y_i = x_i), each with its measurement
 ``noise``: ``"white"`` (default) or ``"differenced"`` (the error of a mean over an interval
-computed from the two ends of the interval: lag-1 correlation −½). ``[model] sampling``
+computed from the two ends of the interval: lag-1 correlation −½), the latter with an
+optional ``white_share`` (a number, an expression over ``[constants]``, or ``"turn"``: a white
+part of the error of this many times the end values' standard deviation, see
+:class:`~samara_cli.sysid.model_types.Output`). ``[model] sampling``
 says what a row holds: ``"sample"`` (the value at its time, default) or ``"average"`` (the
 mean over the interval it covers, e.g. one revolution; optional ``interval = [start, end]``
 columns give each interval's exact length; ``[moments]`` names, per input, the columns of its
@@ -25,7 +28,7 @@ first and second shifted-Legendre coefficients over each interval, for the ``"le
 input hold). ``[columns]`` maps a variable to its data column
 (default: the variable's own name). The shipped default (``default_model.toml`` beside this
 module) is the note's Eq. 25 with Table 2's structure, read as per-revolution means with
-differenced noise on u, w and Ω.
+differenced noise on u, w and Ω, u's with the white share of a chord speed in a turn.
 
 Example (the Twin Otter regressions of Klein & Morelli, Example 6.3)::
 
@@ -46,6 +49,7 @@ validated model (:class:`Model`, :class:`Equation`, :class:`Term`, :class:`Outpu
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Iterable
@@ -62,6 +66,7 @@ from samara_cli.sysid.model_types import (
     NOISES,
     PERTURBATIONS,
     SAMPLINGS,
+    TURN,
     Equation,
     Model,
     Output,
@@ -79,7 +84,7 @@ _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
 _MODEL_KEYS = {"name", "description", "states", "inputs", "time", "record", "sampling", "interval", "perturbation",
                "absolute", "initial_state", "discretization"}
 _EQ_KEYS = {"derivative", "response", "bias", "terms", "entries", "candidates", "fixed_zero"}
-_OUT_KEYS = {"column", "state", "terms", "entries", "bias", "noise"}
+_OUT_KEYS = {"column", "state", "terms", "entries", "bias", "noise", "white_share"}
 _TERM_KEYS = {"regressor", "scale", "value", "start"}
 _TOP_KEYS = {"model", "columns", "moments", "constants", "equations", "outputs"}
 
@@ -421,7 +426,16 @@ def parse_model(data: dict[str, Any], path: str = "model.toml") -> Model:
             noise = os_.string("noise", "white")
             if noise not in NOISES:
                 raise os_.fail("noise", f"must be one of {', '.join(NOISES)}, got {noise!r}")
-            outputs.append(Output(oname, column, terms, bias, noise))
+            share: float | None
+            if os_.has("white_share") and os_.raw("white_share") == TURN:
+                share, share_expr = 0.0, TURN
+            else:
+                share, share_expr = _expr_or_number(os_, "white_share", constants, 0.0)
+            if os_.has("white_share") and noise != "differenced":
+                raise os_.fail("white_share", 'only for noise = "differenced" (a white share of a differenced error)')
+            if share is None or not math.isfinite(share) or share < 0:
+                raise os_.fail("white_share", f"must be a number >= 0 or an expression over [constants], got {share}")
+            outputs.append(Output(oname, column, terms, bias, noise, 0.0 if share_expr else float(share), share_expr))
     elif states:
         outputs = [Output(s, columns.get(s, s), (Term(f"C_{s}", s, 1.0, 1.0),), False) for s in states]
 

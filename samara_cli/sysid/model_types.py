@@ -12,6 +12,9 @@ from typing import Any
 
 SAMPLINGS = ("sample", "average")
 NOISES = ("white", "differenced")
+#: ``white_share = "turn"``: the white share of a chord speed in a turn, sin of the table's turn
+#: angle per revolution (:mod:`samara_cli.sysid.noise_model`)
+TURN = "turn"
 #: ``[model] perturbation``: variables as given, or minus their first sample / their mean per record
 PERTURBATIONS = ("none", "first", "mean")
 #: ``[model] initial_state``: output error estimates each segment's initial state, or fixes each
@@ -110,6 +113,16 @@ class Output:
     as the mean velocity from two positions or Ω = 2π/period from two crossing times
     (lag-1 correlation −½). Output error whitens it exactly by summing the residuals
     (:mod:`samara_cli.sysid.oe_problem`).
+
+    ``white_share`` (differenced noise only): the error is e(i+1) − e(i) + w(i) with w white of
+    ``white_share`` times the standard deviation of e, a number, or in ``white_share_expr``
+    an expression over the model's constants (per record) or :data:`TURN`. A speed measured
+    as the length of each revolution's chord in a turn has one: the chord turns by the turn
+    angle α per revolution, so the shared end point's error enters its two revolutions along
+    directions α apart, and its cross-track part, sin α of it, does not cancel (lag-1
+    correlation −cos α / 2 instead of −½); ``"turn"`` takes α from the trim table
+    (:func:`samara_cli.sysid.prepare.table_turn_angle`). Output error then whitens by a leaky
+    running sum (:func:`samara_cli.sysid.noise_model.ma_root`).
     """
 
     name: str
@@ -117,6 +130,8 @@ class Output:
     terms: tuple[Term, ...]
     bias: bool
     noise: str = "white"
+    white_share: float = 0.0
+    white_share_expr: str = ""
 
 
 @dataclass(frozen=True)
@@ -312,7 +327,10 @@ class Model:
                            "terms": terms(e.terms), "candidates": list(e.candidates),
                            "fixed_zero": list(e.fixed_zero)} for e in self.equations],
             "outputs": [{"name": o.name, "column": o.column, "bias": o.bias, "noise": o.noise,
-                         "terms": terms(o.terms)} for o in self.outputs],
+                         "terms": terms(o.terms),
+                         **({"white_share": o.white_share} if o.white_share else {}),
+                         **({"white_share_expr": o.white_share_expr} if o.white_share_expr else {})}
+                        for o in self.outputs],
             **extra,
         }
 
@@ -326,7 +344,8 @@ def model_from_dict(d: dict[str, Any]) -> Model:
 
     eqs = tuple(Equation(e["name"], e["lhs"], e["kind"], terms(e["terms"]), bool(e["bias"]),
                          tuple(e.get("candidates", ())), tuple(e.get("fixed_zero", ()))) for e in d["equations"])
-    outs = tuple(Output(o["name"], o["column"], terms(o["terms"]), bool(o["bias"]), o.get("noise", "white"))
+    outs = tuple(Output(o["name"], o["column"], terms(o["terms"]), bool(o["bias"]), o.get("noise", "white"),
+                        float(o.get("white_share", 0.0)), str(o.get("white_share_expr", "")))
                  for o in d.get("outputs", ()))
     interval = d.get("interval")
     return Model(d.get("name", ""), d.get("description", ""), tuple(d["states"]), tuple(d["inputs"]),

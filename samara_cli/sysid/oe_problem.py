@@ -82,9 +82,10 @@ class SegmentProblem(SegmentData):
                  segments: Sequence[SegmentSpan], hold: str = "zoh", observed: Sequence[BoolArray] | None = None,
                  average: bool = False, differenced: Sequence[bool] | BoolArray | None = None,
                  durations: Sequence[FloatArray | None] | None = None,
-                 initial: Sequence[Sequence[float]] | None = None, positions: int = 0) -> None:
+                 initial: Sequence[Sequence[float]] | None = None, positions: int = 0,
+                 ma_root: Sequence[Sequence[float]] | None = None) -> None:
         super().__init__(st, dt, inputs, outputs, segments, hold, observed, average, differenced, durations, initial,
-                         positions)
+                         positions, ma_root)
         #: totals over the parts when this problem is one part of a split one (:meth:`part`)
         self.parts: PartSum = WHOLE
         self._steps_cache: tuple[bytes, StepMatrices] | None = None
@@ -115,7 +116,7 @@ class SegmentProblem(SegmentData):
             raise ValueError("a problem with fixed initial states is not split")
         inputs, outputs, observed, differenced, durations = self._records
         out = SegmentProblem(self.st, self.dt, inputs, outputs, self.segments[index], self.hold, observed,
-                             self.average, differenced, durations, positions=self.L)
+                             self.average, differenced, durations, positions=self.L, ma_root=self.ma_root)
         out.N, out.parts = self.N, parts
         return out
 
@@ -139,6 +140,12 @@ class SegmentProblem(SegmentData):
         loc[:, :self.st.n] = x0 if self.x0_fixed is None else self.x0_fixed[self.rec]
         if self.nd:
             V = self.simulate(g, loc)[2][..., self.idiff]                # (S, L, nd)
+            if self.leaky:     # (least squares on the first run's offset column, :meth:`_decays`)
+                col = np.swapaxes(self.offset_column * (self.m & (self.run == 0))[..., None], 0, 1)
+                with np.errstate(invalid="ignore", over="ignore"):
+                    loc[:, self.st.n:] = np.nan_to_num((col * V).sum(axis=1) / np.maximum((col * col).sum(axis=1),
+                                                                                        1e-300))
+                return loc
             cnt = np.maximum((self.m & (self.run == 0)).sum(axis=0), 1)[:, None]   # (the first run's offset)
             with np.errstate(invalid="ignore", over="ignore"):
                 loc[:, self.st.n:] = np.nan_to_num(V.sum(axis=1) / cnt)
@@ -232,7 +239,8 @@ class SegmentProblem(SegmentData):
             Y += c[self.rec][None]
             Yt = self._running(Y)
             if self.nd:
-                Yt[:, :, self.idiff] += loc[None, :, n:] * (self.run == 0)[..., None]   # (the first run's)
+                first = (self.run == 0)[..., None]                                   # (the first run's)
+                Yt[:, :, self.idiff] += loc[None, :, n:] * (self.offset_column * first if self.leaky else first)
             V = np.where(self.m[..., None], self.Zt - Yt, 0.0)
         out = (np.swapaxes(X if boundary else Xm, 0, 1), np.swapaxes(Y, 0, 1), np.swapaxes(V, 0, 1))
         if not jac:

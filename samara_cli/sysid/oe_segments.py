@@ -19,6 +19,13 @@ by a projection of the residuals and sensitivities (:meth:`SegmentData.restart_r
 Parameter vector g = [structural θ (K) | equation biases (R·n_b) | output biases (R·n_c)]
 (:meth:`SegmentData.unpack`); the local parameters of each segment, its initial state x0 and
 the offsets of its differenced outputs, (S, n + n_d), are kept separately.
+
+Differenced noise with a white share (``ma_root`` c < 1 for an output of a record,
+:mod:`samara_cli.sysid.noise_model`): the first-order moving average ε(i) − c ε(i−1), whitened by
+the leaky running sum ε(i) = v(i) + c ε(i−1) (:meth:`SegmentData.leaky_sum`); the free
+offset's column is cⁱ from the segment's start (after a gap, c to the power of the position in
+the run), so every offset and projection below is by that column instead of a constant. With c
+= 1 everywhere the arithmetic is that of plain running sums.
 """
 
 from __future__ import annotations
@@ -72,6 +79,9 @@ class SegmentData:
     durations : list of ndarray (N_r,), optional
         Averaged data: every interval's true length, s (see :meth:`SegmentProblem.simulate
         <samara_cli.sysid.oe_problem.SegmentProblem.simulate>`).
+    ma_root : sequence of (q,) per record, optional
+        Moving-average coefficient c of each output's differenced noise per record (1: purely
+        differenced, the default; :func:`samara_cli.sysid.noise_model.ma_root`).
     initial : sequence of (n,) per record, optional
         Fixed initial states (model ``initial_state = "zero"`` or ``"first"``): each record is
         one segment started from its own, not estimated (the initial-state sensitivities are
@@ -86,10 +96,12 @@ class SegmentData:
                  segments: Sequence[SegmentSpan], hold: str = "zoh", observed: Sequence[BoolArray] | None = None,
                  average: bool = False, differenced: Sequence[bool] | BoolArray | None = None,
                  durations: Sequence[FloatArray | None] | None = None,
-                 initial: Sequence[Sequence[float]] | None = None, positions: int = 0) -> None:
+                 initial: Sequence[Sequence[float]] | None = None, positions: int = 0,
+                 ma_root: Sequence[Sequence[float]] | None = None) -> None:
         self.st, self.dt, self.hold, self.average = st, float(dt), hold, bool(average)
         #: the records and measurement model (:meth:`SegmentProblem.part <samara_cli.sysid.oe_problem.SegmentProblem.part>`)
         self._records = (inputs, outputs, observed, differenced, durations)
+        self.ma_root = ma_root
         #: fixed initial states per record (R, n), or None (estimated per segment)
         self.x0_fixed: FloatArray | None = None
         if initial is not None:
@@ -148,9 +160,10 @@ class SegmentData:
         self.length = np.array([b - a for _, a, b in self.segments])
         self.v = np.arange(L)[:, None] < self.length[None, :]           # (L, S) inside the segment
         self.mf = self.m.astype(float)
-        self._gap_runs()
-        self.Zt = self._running(self.Z)                                   # measurements, whitened form
         self.rec = np.array([r for r, _, _ in self.segments], dtype=int)
+        self._gap_runs()
+        self._decays(ma_root)
+        self.Zt = self._running(self.Z)                                   # measurements, whitened form
         self.K = len(st.names)
         self.nb, self.nc = len(st.bias_states), len(st.bias_outputs)
         self.Kg = self.K + self.nrec * (self.nb + self.nc)
@@ -190,17 +203,57 @@ class SegmentData:
         c[:, list(st.bias_outputs)] = g[o:o + self.nrec * self.nc].reshape(self.nrec, self.nc)
         return g[:self.K], b, c
 
+    def _decays(self, ma_root: Sequence[Sequence[float]] | None) -> None:
+        """The moving-average coefficient of every segment's differenced outputs, ``c`` (S, n_d),
+        and the free offsets' columns: ``offset_column`` (L, S, n_d), cⁱ from the segment's
+        start, and ``decay`` (L, S, n_d), c to the power of each position within its run of
+        observed samples (:meth:`restart_runs`). ``leaky`` is False (and these unused) when every
+        c is 1."""
+        self.c = np.ones((self.S, self.nd))
+        if ma_root is not None and self.nd:
+            roots = np.asarray(ma_root, dtype=float).reshape(self.nrec, self.st.q)
+            if np.any(~np.isfinite(roots)) or np.any(roots <= 0) or np.any(roots > 1):
+                raise ValueError("moving-average coefficients of differenced noise must be in (0, 1]")
+            self.c = roots[self.rec][:, self.idiff]
+        self.leaky = bool(self.nd and np.any(self.c < 1.0))
+        if not self.leaky:
+            return
+        pos = np.arange(self.L)[:, None]
+        # each position's distance from the start of its run (run 0 starts at the segment's start)
+        start = np.zeros((self.L, self.S), dtype=np.intp)
+        first = np.zeros_like(self.m)
+        first[1:] = self.run[1:] != self.run[:-1]
+        start[first] = np.broadcast_to(pos, first.shape)[first]
+        start = np.maximum.accumulate(start, axis=0)
+        with np.errstate(under="ignore"):
+            self.offset_column = self.c[None] ** pos[..., None]
+            self.decay = self.c[None] ** (pos - start)[..., None]
+
+    def leaky_sum(self, A: npt.NDArray[F], c: FloatArray | None = None) -> npt.NDArray[F]:
+        """In place, A(i) += c A(i−1) along the positions of a position-major array (L, S, n_d,
+        ...) with c (S, n_d) (default :attr:`c`): the leaky running sum of the noise model
+        (module docstring), one multiply-add per position. Returns A."""
+        cc = self.c if c is None else c
+        cb = cc.reshape(cc.shape + (1,) * (A.ndim - 3)).astype(A.dtype)
+        for i in range(1, A.shape[0]):     # over positions within a segment
+            A[i] += cb * A[i - 1]
+        return A
+
     def _running(self, Y: npt.NDArray[F]) -> npt.NDArray[F]:
         """Whitened form of position-major outputs (L, S, q, ...): the differenced outputs
         replaced by dt × their running sum over each segment's observed samples (padding and
         unobserved samples excluded: a missing revolution's output is not data, so it adds no
-        term), with a free offset per run of observed samples after a gap (:meth:`restart_runs`)."""
+        term), leaky with a white share (:meth:`leaky_sum`), with a free offset per run of
+        observed samples after a gap (:meth:`restart_runs`)."""
         if not self.nd:
             return Y
         out = Y.copy()
         m = self.m.reshape(self.m.shape + (1,) * (Y.ndim - 2))     # (unobserved samples: no term)
         with np.errstate(over="ignore", invalid="ignore"):
-            out[:, :, self.idiff] = self.dt * np.cumsum(np.where(m, Y[:, :, self.idiff], 0.0), axis=0)
+            if self.leaky:
+                out[:, :, self.idiff] = self.dt * self.leaky_sum(np.where(m, Y[:, :, self.idiff], 0.0))
+            else:
+                out[:, :, self.idiff] = self.dt * np.cumsum(np.where(m, Y[:, :, self.idiff], 0.0), axis=0)
         return self.restart_runs(out)
 
     def _gap_runs(self) -> None:
@@ -236,6 +289,12 @@ class SegmentData:
             return A
         idx = (self._gap_pos[:, None], self._gap_seg[:, None], self.idiff[None, :])
         vals = A[idx]                                                     # (n_sel, nd, ...)
+        if self.leaky:    # (the projection on each run's offset column c^(position in the run))
+            d = self.decay[self._gap_pos, self._gap_seg].astype(vals.dtype)
+            d = d.reshape(d.shape + (1,) * (vals.ndim - 2))
+            coef = np.add.reduceat(d * vals, self._gap_starts, axis=0) / np.add.reduceat(d * d, self._gap_starts, axis=0)
+            A[idx] = vals - d * np.repeat(coef, self._gap_count, axis=0)
+            return A
         cnt = self._gap_count.reshape((-1,) + (1,) * (vals.ndim - 1))
         mean = np.add.reduceat(vals, self._gap_starts, axis=0) / cnt.astype(vals.dtype)
         A[idx] = vals - np.repeat(mean, self._gap_count, axis=0)

@@ -129,8 +129,8 @@ def local_jacobian(P: SegmentProblem, d: Discrete, C: FloatArray, steps: StepMat
     if P.nd:
         # running sums over each segment's observed samples (:meth:`_running`)
         blk = out[:, :, P.idiff, :n] * P.m[:, :, None, None]
-        out[:, :, P.idiff, :n] = P.dt * np.cumsum(blk, axis=0)
-        out[:, :, P.idiff, n + np.arange(P.nd)] = 1.0
+        out[:, :, P.idiff, :n] = P.dt * (P.leaky_sum(blk) if P.leaky else np.cumsum(blk, axis=0))
+        out[:, :, P.idiff, n + np.arange(P.nd)] = P.offset_column if P.leaky else 1.0
         P.restart_runs(out)            # (the first run's offset: zero after a gap)
     return out
 
@@ -234,10 +234,14 @@ def global_jacobian(P: SegmentProblem, d: Discrete, X: FloatArray, Xm: FloatArra
     Jg[P._unobserved] = 0.0          # (before the running sums: no term, :meth:`_running`)
     for a0, a1 in P._diff_runs:
         blk = Jg[:, :, a0:a1]
-        # (the running sum as one add per position: the same sequential sums as np.cumsum,
-        # which over this strided slice is ~3x slower, 10 ms on the one-hour log)
-        for i in range(1, L):      # over positions within a segment
-            blk[i] += blk[i - 1]
+        if P.leaky:                # (the leaky sum of a white share, :meth:`SegmentData.leaky_sum`)
+            j0 = int(np.searchsorted(P.idiff, a0))
+            P.leaky_sum(blk, P.c[:, j0:j0 + a1 - a0])
+        else:
+            # (the running sum as one add per position: the same sequential sums as np.cumsum,
+            # which over this strided slice is ~3x slower, 10 ms on the one-hour log)
+            for i in range(1, L):      # over positions within a segment
+                blk[i] += blk[i - 1]
         blk *= P.dt
     Jg[P._unobserved] = 0.0
     P.restart_runs(Jg)

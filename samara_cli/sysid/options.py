@@ -199,6 +199,10 @@ class OEOptions:
         Samples are interval means (:mod:`samara_cli.sysid.oe_problem`).
     differenced : tuple of bool or None
         Outputs whose noise is differenced (whitened by running sums); None: none.
+    ma_root : tuple of (tuple of float) or None
+        Per record, each output's moving-average coefficient of its differenced noise (1: purely
+        differenced; below 1 with a white share, whitened by a leaky running sum,
+        :mod:`samara_cli.sysid.noise_model`); None: 1 everywhere.
     max_growth : float or None
         Segments follow the estimate: at most ``segment_length(A(θ̂), dt, max_growth)`` samples.
     start_segment_samples : int or None
@@ -217,6 +221,7 @@ class OEOptions:
     hold: str = "zoh"
     average: bool = False
     differenced: tuple[bool, ...] | None = None
+    ma_root: tuple[tuple[float, ...], ...] | None = None
     max_growth: float | None = None
     start_segment_samples: int | None = None
     min_segment_samples: int = 10

@@ -253,7 +253,7 @@ def _problem(st: Structure, dt: float, inputs: list[FloatArray], outputs: list[F
              durations: Sequence[FloatArray | None] | None) -> SegmentProblem:
     segs = split_segments([len(z) for z in outputs], L)
     return SegmentProblem(st, dt, inputs, outputs, segs, opts.hold, observed, opts.average, opts.differenced,
-                          durations, opts.initial_state)
+                          durations, opts.initial_state, ma_root=opts.ma_root)
 
 
 def _carry_states(P_old: SegmentProblem, X_old: FloatArray, P_new: SegmentProblem, g: FloatArray) -> FloatArray:

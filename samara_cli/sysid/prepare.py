@@ -69,7 +69,7 @@ import numpy.typing as npt
 
 from samara_cli.errors import IdentificationError
 from samara_cli.sysid.derivative import DERIVATIVE_METHODS, matched_values, smoothed_derivative
-from samara_cli.sysid.model_types import Model
+from samara_cli.sysid.model_types import TURN, Model
 from samara_cli.sysid.prepare_cells import (
     BRIDGE_INTERVALS,
     CELL_RTOL,
@@ -142,6 +142,9 @@ class Record:
     durations: FloatArray | None = None
     moments: FloatArray | None = None
     constants: dict[str, float] = field(default_factory=dict)
+    #: the chord's mean heading change over one revolution in the record's table, rad
+    #: (:func:`table_turn_angle`), or None without its columns
+    turn_angle: float | None = None
 
     @property
     def n(self) -> int:
@@ -161,6 +164,17 @@ class Prepared:
     warnings: tuple[str, ...]
     #: the model with every term's scale and value evaluated (mean over the records)
     model: Model | None = None
+
+
+def table_turn_angle(table: Table) -> float | None:
+    """The mean turn angle of a revolution's chord, |ψ̇_cg| 2π / |Ω| over the rows where both
+    are finite (rad; trim table columns ``psi_cg_dot`` and ``omega``), or None when the table
+    lacks either column or has no such row (:mod:`samara_cli.sysid.noise_model`)."""
+    if "psi_cg_dot" not in table or "omega" not in table:
+        return None
+    a = np.abs(np.asarray(table["psi_cg_dot"], dtype=float)) * 2.0 * np.pi / np.abs(np.asarray(table["omega"], dtype=float))
+    a = a[np.isfinite(a)]
+    return float(np.mean(a)) if len(a) else None
 
 
 def input_matrix(record: Record, model: Model, hold: str) -> FloatArray:
@@ -370,6 +384,7 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
             loud = loud_gaps(run, spans[0], input_idx) if spans is not None else np.zeros(0, dtype=int)
             pieces += split_run(run, loud) if len(loud) else [run]
         runs = pieces
+    turns = [table_turn_angle(t) if any(o.white_share_expr == TURN for o in model.outputs) else None for t in tables]
     for run in runs:
         g = _to_grid(run, dt, cells, input_idx)
         n_cells_inserted += g.inserted
@@ -401,7 +416,7 @@ def prepare_records(tables: Sequence[Table], model: Model, dt_s: float | None = 
             resampled=g.resampled, n_raw=len(run.t) if run.measured is None else int(np.count_nonzero(run.measured)),
             observed=g.observed, durations=g.durations,
             moments=g.moments, smoothed={v: Vm[:, j] for j, v in enumerate(variables)} if Vm is not None else None,
-            constants=consts))
+            constants=consts, turn_angle=turns[run.table]))
     if input_idx and records:
         _check_lost_excitation(records, model, lost_excitation, min_samples, warnings)
     # a table that gave a single record: name it without the #0 suffix

@@ -71,6 +71,7 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     """
     from samara_cli.sysid.equation_error import regressor_values
     from samara_cli.sysid.excitation import in_time_range
+    from samara_cli.sysid.noise_model import model_ma_roots
     from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import predict
     from samara_cli.sysid.prepare import fixed_initial_states, input_matrix, prepare_records
@@ -108,8 +109,9 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     # a model whose initial state is fixed (initial_state "zero" or "first") is simulated from
     # it, as the stage did, not from a least-squares fit to the first sample
     initial = fixed_initial_states(records, model)
+    roots = model_ma_roots(records, model)
     opts = OEOptions(segment_samples=sim.equation_error_segment_samples, hold=sim.input_hold, average=average,
-                     differenced=differenced, initial_state=initial)
+                     differenced=differenced, ma_root=roots, initial_state=initial)
     y_ee = predict(st, dt, ins, outs, th_ee, opts, bias=b_ee, durations=durations).outputs
     # output error: the final segments from their estimated initial states
     y_oe: list[FloatArray | None] = [None] * len(records)
@@ -122,7 +124,7 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
         x0 = np.array([[(s.x0_interval_start if average and s.x0_interval_start is not None else s.x0)[v]
                         for v in model.states] for s in segs])
         oe_opts = OEOptions(segment_samples=oe.solver.segment_samples, hold=sim.input_hold, average=average,
-                            differenced=differenced, initial_state=initial)
+                            differenced=differenced, ma_root=roots, initial_state=initial)
         y_oe = list(predict(st, dt, ins, outs, th, oe_opts, bias=b_oe, out_bias=c_oe, x0=x0,
                             durations=durations).outputs)
     out = []

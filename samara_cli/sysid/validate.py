@@ -225,6 +225,7 @@ def _predict_record(rec: Record, s: _Setup, o: ValidateOptions,
                     warnings: list[str]) -> tuple[RecordValidation, RecordSeries]:
     """One record: the model's response, the sensitivities to the biases (and initial state),
     their fit, the metrics."""
+    from samara_cli.sysid.noise_model import model_ma_roots
     from samara_cli.sysid.oe_problem import split_segments
     from samara_cli.sysid.options import OEOptions
     from samara_cli.sysid.output_error import predict
@@ -242,7 +243,7 @@ def _predict_record(rec: Record, s: _Setup, o: ValidateOptions,
     Z = np.column_stack([rec.outputs[k] for k in s.outputs])
     segs = split_segments([rec.n], s.seg_len)
     opts = OEOptions(segment_samples=s.seg_len, hold=s.hold, average=s.average, differenced=s.differenced,
-                     initial_state=fixed_initial_states([rec], bound))
+                     ma_root=model_ma_roots([rec], bound), initial_state=fixed_initial_states([rec], bound))
     dur = [rec.durations] if s.average else None
     S, n, q = len(segs), st.n, st.q
 
