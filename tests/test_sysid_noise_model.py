@@ -12,6 +12,7 @@ independently of the engine's recursions, offset columns and projections.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -215,3 +216,26 @@ def test_pipeline_chord_speed_has_the_turn_share(r_turn):
     # d_w's 0-0.27 of it)
     assert share("d_u") == pytest.approx(math.sin(alpha), rel=0.3)
     assert share("d_w") < 0.35 * math.sin(alpha)
+
+
+def test_frequency_domain_whitening_is_the_spectral_factor():
+    """The frequency-domain method whitens a differenced output with a white share by
+    1/(1 − c z⁻¹): the noise's spectrum |1 − z⁻¹|² + r² (in units of σ_e²) is |1 − c z⁻¹|²/c
+    exactly (the moving average's spectral factorisation), at every bin."""
+    from samara_cli.sysid.fd_data import FDOptions, fd_records
+    from samara_cli.sysid.model_types import Output, Term
+    from samara_cli.sysid.prepare import prepare_records
+    from samara_cli.table import Table
+
+    r = 0.3
+    base = parse_model(INTEGRATOR)
+    m = dataclasses.replace(base, outputs=(Output("x", "x", (Term("C_x_x", "x", 1.0, 1.0),), False, "differenced", r),))
+    rng = np.random.default_rng(2)
+    n = 400
+    tab = Table({"t": np.arange(n) * DT, "x": rng.normal(size=n), "u": rng.choice([-1.0, 1.0], size=n)})
+    recs = prepare_records([tab], m).records
+    c = ma_root(r)
+    (fd,) = fd_records(recs, m, FDOptions(f_min_hz=0.05, differenced=(True,), ma_root=((c,),)))
+    z = fd.z
+    spectrum = np.abs(1 - 1 / z) ** 2 + r * r
+    assert np.allclose(1.0 / (np.abs(fd.whiten[:, 0]) ** 2 * c), spectrum, rtol=1e-12)

@@ -78,6 +78,9 @@ class FDOptions:
         Samples are interval means.
     differenced : tuple of bool
         Outputs whose measurement noise is differenced (whitened by 1/(1 − z⁻¹)).
+    ma_root : tuple of (tuple of float) or None
+        Per record, each output's moving-average coefficient c of its differenced noise (with a
+        white share, whitened by 1/(1 − c z⁻¹): :mod:`samara_cli.sysid.noise_model`); None: 1.
     noise : {"diagonal", "full"}
         Form of the residual spectral covariance.
     max_iterations : int
@@ -92,6 +95,7 @@ class FDOptions:
     hold: str = "zoh"
     average: bool = False
     differenced: tuple[bool, ...] = ()
+    ma_root: tuple[tuple[float, ...], ...] | None = None
     noise: str = "diagonal"
     max_iterations: int = 50
     tol: float = 1e-2
@@ -129,7 +133,8 @@ class FDRecord:
     U : ndarray complex (n_f, m)
         Transform of the inputs (interval means for averaged data), input units × s.
     whiten : ndarray complex (n_f, q)
-        Factor applied to each output's residual (1/(1 − z⁻¹) for differenced noise, else 1).
+        Factor applied to each output's residual (1/(1 − c z⁻¹) for differenced noise, c its
+        moving-average coefficient, 1 without a white share; else 1).
     Xc, dXc, Uc : ndarray complex (n_f, n), (n_f, n), (n_f, m)
         Continuous-time transforms over the record's times for equation error: the measured
         states, their derivative (end-point corrected), the inputs.
@@ -260,8 +265,9 @@ def fd_records(records: Sequence[Record], model: Model, opts: FDOptions,
         diff = opts.differenced or tuple(False for _ in model.outputs)
         whiten = np.ones((f.size, len(model.outputs)), dtype=np.complex128)
         for j, d in enumerate(diff):
-            if d:
-                whiten[:, j] = 1.0 / (1.0 - 1.0 / z)
+            if d:      # (the noise's spectrum |1 − c z⁻¹|², c = 1 without a white share)
+                c = 1.0 if opts.ma_root is None else float(opts.ma_root[k][j])
+                whiten[:, j] = 1.0 / (1.0 - c / z)
         tr = r.t
         wr = r.durations if r.durations is not None else sample_widths(tr)
         n = len(model.states)

@@ -43,7 +43,7 @@ def fd_options(params: SysidParameters, meas: Measurement) -> FDOptions:
     """The frequency-domain options of the stage's parameters and measurement model."""
     return FDOptions(f_min_hz=params.fd_f_min_hz, f_max_hz=params.fd_f_max_hz, spacing=params.fd_spacing,
                      hold=meas.hold, average=meas.average, differenced=tuple(meas.differenced),
-                     noise=params.noise_covariance, max_iterations=params.max_iterations, tol=params.tolerance)
+                     ma_root=meas.ma_root, noise=params.noise_covariance, max_iterations=params.max_iterations, tol=params.tolerance)
 
 
 def _terms(model: Model) -> dict[str, tuple[str, Term]]:
@@ -116,12 +116,15 @@ def _oe_block(st: Structure, model: Model, params: SysidParameters, horizon: flo
         yh = np.concatenate([f[:, j] for f in fit.fitted])
         x[o.name] = _complex_fit(y, yh, "frequency domain: transforms of the outputs over the band")
     diff = [o.name for o, d in zip(model.outputs, opts.differenced, strict=False) if d]
+    shared = [o.name for j, o in enumerate(model.outputs) if opts.ma_root and any(row[j] < 1 for row in opts.ma_root)]
     method = ("frequency-domain output error (Morelli; SIDPAC fdoe): maximum likelihood on the transformed outputs "
               "at each record's DFT bins in the band, residual spectral covariance re-estimated each iteration, "
               "Levenberg-Marquardt with analytic sensitivities; model transfer function of the exact discretisation "
               f"with the input hold '{opts.hold}'" + (" (interval means)" if opts.average else "")
               + " plus one transient x(0) − x(T) per record"
-              + ("; differenced noise of " + ", ".join(diff) + " whitened by 1/(1 − z⁻¹)" if diff else ""))
+              + ("; differenced noise of " + ", ".join(diff) + " whitened by 1/(1 − z⁻¹)" if diff else "")
+              + ("; with a white share in " + ", ".join(shared) + " (whitened by 1/(1 − c z⁻¹), c its moving-average "
+                 "coefficient)" if shared else ""))
     trans = {rec.name: {s: float(v) for s, v in zip(model.states, fit.transients[k], strict=True)}
              for k, rec in enumerate(recs)}
     blk = _block(st, model, params, horizon, fit.theta, fit.cov, fit.cov_corrected, fit.estimated, method,
