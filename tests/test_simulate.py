@@ -366,3 +366,41 @@ def test_body_rotation_is_a_rotation_with_the_requested_span(psi, beta, feather,
     assert R[0][2, 1] == pytest.approx(math.sin(feather) * math.cos(beta), abs=1e-12)
     q = quaternion_from_matrix(R)
     assert quat_to_matrix(q)[0] == pytest.approx(R[0], abs=1e-12)
+
+
+def _multisine_by_hand(tau: np.ndarray, length_s: float, f_min: float, f_max: float, grid: int) -> np.ndarray:
+    """The Schroeder-phased multisine summed term by term, over its peak on ``grid`` points."""
+    f = multisine_frequencies(length_s, f_min, f_max)
+    h = np.arange(1, f.size + 1)
+    ph = -np.pi * h * (h - 1) / f.size
+    tg = np.arange(grid) * length_s / grid
+    peak = np.max(np.abs(np.cos(2 * np.pi * f[None] * tg[:, None] + ph).sum(axis=1)))
+    inside = (tau >= -1e-9) & (tau < length_s - 1e-9)
+    out = np.zeros_like(tau)
+    out[inside] = np.cos(2 * np.pi * f[None] * np.clip(tau[inside], 0, None)[:, None] + ph).sum(axis=1) / peak
+    return out
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.003])
+def test_long_multisine_is_the_sum_of_its_harmonics(offset):
+    """A multisine too long to sum in one array (2.5 minutes, 406 harmonics, 15 000 samples) is
+    computed by inverse FFT on the controller's grid, or in chunks off it: the same values as
+    the term-by-term sum (its peak on the 64 k_max grid)."""
+    t = np.arange(0, 200.0, 0.01) + offset
+    got = input_shape(t, "multisine", 1.0, 3.0, length_s=150.0, f_min_hz=0.3, f_max_hz=3.0)
+    want = _multisine_by_hand(t - 3.0, 150.0, 0.3, 3.0, 64 * 450)
+    assert np.max(np.abs(got - want)) < 1e-11
+
+
+def test_hour_long_multisine_fits_in_memory():
+    """An hour-long multisine (10 770 harmonics at 100 Hz: 3.9e9 terms, which one array cannot
+    hold) takes a fraction of a second, reaches the amplitude (between samples the peak may
+    lie 0.4 % higher) and is zero outside the manoeuvre."""
+    import time
+
+    t = np.arange(0, 3600.0, 0.01)
+    t0 = time.perf_counter()
+    x = input_shape(t, "multisine", 0.5, 3.0, length_s=3590.0, f_min_hz=0.3, f_max_hz=3.0)
+    assert time.perf_counter() - t0 < 5.0
+    assert 0.495 < np.max(np.abs(x)) <= 0.5 * (1 + 1e-4)
+    assert np.all(x[t < 3.0] == 0) and np.all(x[t >= 3593.0 - 1e-9] == 0)

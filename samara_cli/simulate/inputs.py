@@ -102,17 +102,50 @@ def input_shape(t_s: np.ndarray, shape: str, amplitude_rad: float, start_s: floa
         for k, s in enumerate(signs):
             out[(tau >= edges[k] - eps) & (tau < edges[k + 1] - eps)] = s * a
     elif shape == "multisine":
-        f = multisine_frequencies(length_s, f_min_hz, f_max_hz)
-        K = f.size
-        harm = np.arange(1, K + 1)
-        phase = -np.pi * harm * (harm - 1) / K
         inside = (tau >= -eps) & (tau < length_s - eps)
+        out[inside] = a * _multisine(np.clip(tau[inside], 0.0, None), length_s, f_min_hz, f_max_hz)
+    return out
+
+
+#: a multisine is summed directly (times × harmonics in one array) up to this many terms; a
+#: longer one (a manoeuvre of many minutes has thousands of harmonics) by inverse FFT
+_DIRECT_TERMS = 4_000_000
+
+
+def _multisine(ti: np.ndarray, length_s: float, f_min_hz: float, f_max_hz: float) -> np.ndarray:
+    """Schroeder-phased sum of the harmonics k/T in the band at times ``ti`` (in [0, T)), divided
+    by its peak over one period (found on a grid of max(4096, 64 k_max) points per period)."""
+    f = multisine_frequencies(length_s, f_min_hz, f_max_hz)
+    K = f.size
+    harm = np.arange(1, K + 1)
+    phase = -np.pi * harm * (harm - 1) / K
+    if 4096 * K <= _DIRECT_TERMS and ti.size * K <= _DIRECT_TERMS:
         # peak normalisation on a fine grid of one period (independent of the sample grid)
         tg = np.linspace(0.0, length_s, 4096, endpoint=False)
         peak = np.max(np.abs(np.cos(2 * np.pi * f[None] * tg[:, None] + phase).sum(axis=1)))
-        ti = np.clip(tau[inside], 0.0, None)
-        out[inside] = a * np.cos(2 * np.pi * f[None] * ti[:, None] + phase).sum(axis=1) / peak
-    return out
+        return np.asarray(np.cos(2 * np.pi * f[None] * ti[:, None] + phase).sum(axis=1) / peak)
+    k = np.rint(f * length_s).astype(np.int64)          # harmonic numbers
+
+    def period(M: int) -> np.ndarray:
+        """The sum at the M points n T / M of one period (exact: an inverse real FFT)."""
+        X = np.zeros(M // 2 + 1, dtype=np.complex128)
+        X[k] = 0.5 * M * np.exp(1j * phase)
+        return np.fft.irfft(X, M)
+
+    M = max(4096, 64 * int(k[-1]))
+    peak = float(np.max(np.abs(period(M))))
+    if ti.size > 1:
+        step = float(np.median(np.diff(ti)))
+        m0 = length_s / step if step > 0 else 0.0
+        pos = ti / step if step > 0 else ti
+        if m0 > 2 * k[-1] and abs(m0 - round(m0)) < 1e-6 and np.all(np.abs(pos - np.rint(pos)) < 1e-6):
+            # times on a grid that divides the period (the controller's): its own exact period
+            return period(int(round(m0)))[np.rint(pos).astype(np.int64) % int(round(m0))] / peak
+    out = np.empty(ti.size)
+    rows = max(1, _DIRECT_TERMS // K)
+    for a in range(0, ti.size, rows):       # over chunks of times: bounded memory
+        out[a:a + rows] = np.cos(2 * np.pi * f[None] * ti[a:a + rows, None] + phase).sum(axis=1)
+    return out / peak
 
 
 def shape_duration_s(shape: str, pulse_s: float | None, length_s: float,
