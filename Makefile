@@ -51,7 +51,7 @@ CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard
 FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/parallel.py samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/input_delay.py samara_cli/vehicle.py
 SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
 
-.PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer bench-check
+.PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer bench-turn bench-check
 help:
 	@sed -n '1,8p' Makefile
 
@@ -170,12 +170,15 @@ DESIGN_FLIGHTS ?= 100
 # with the whole bench, or one alone with `make bench-steer`, `make bench-validate`, `make bench-frequency`
 FREQUENCY_FLIGHTS ?= 100
 VALIDATE_CAMPAIGNS ?= 40
+TURN_FLIGHTS ?= 40
+TURN_PIPELINE_FLIGHTS ?= 30
 bench: $(INSTALLED)
 	SAMARA_E2E_FLIGHTS=$(E2E_FLIGHTS) $(PY) benchmarks/bench.py $(BENCH_ARGS)
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_design.py --flights $(DESIGN_FLIGHTS))
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_frequency.py --flights $(FREQUENCY_FLIGHTS))
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_validate.py --campaigns $(VALIDATE_CAMPAIGNS))
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_steer.py)
+	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS))
 
 bench-design: $(INSTALLED)
 	$(PY) benchmarks/bench_design.py --flights $(DESIGN_FLIGHTS)
@@ -188,6 +191,10 @@ bench-validate: $(INSTALLED)
 
 bench-steer: $(INSTALLED)
 	$(PY) benchmarks/bench_steer.py
+
+# long quiet records, u a chord speed in a turn: coverage with and without its white share
+bench-turn: $(INSTALLED)
+	$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS)
 
 # which benchmarks/results_*.json were measured on another samara_cli source (exit 1 if any)
 bench-check: $(INSTALLED)

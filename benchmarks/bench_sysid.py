@@ -205,10 +205,11 @@ def _bench_timing(results: dict, repeats: int = 5) -> None:
     results["timing"] = out
 
 
-def long_log_table(seconds: float, dt: float = 0.125, seed: int = 7):
+def long_log_table(seconds: float, dt: float = 0.125, seed: int = 7, turn_angle: float = 0.0):
     """A trim table as the stages give it for a long flight: Table 2's unstable model under a
     stabilising loop, a 6 s random multistep, then quiet trim; revolution means at 8 rev/s,
-    the sample logs' noise (differenced on u, w, Ω)."""
+    the sample logs' noise (differenced on u, w, Ω; u's as a chord speed turning by
+    ``turn_angle`` per revolution, :func:`samara_cli.simulate.averaged.averaged_table`)."""
     from samara_cli.sysid.statespace import structure
 
     st = structure(point_model())
@@ -219,7 +220,7 @@ def long_log_table(seconds: float, dt: float = 0.125, seed: int = 7):
     lev = np.zeros(N)
     lev[:n_exc] = np.repeat(rng.choice([-1.0, 1.0], size=n_exc) * 0.0035, rng.integers(2, 6, size=n_exc))[:n_exc]
     u, means = averaged_record(A, B[:, 0], lev, feedback=stabilising_gain(A, B[:, 0], dt), dt=dt)
-    return averaged_table(u, means, rng, dt)
+    return averaged_table(u, means, rng, dt, turn_angle=turn_angle)
 
 
 def bench_long_logs(repeats: int = 2) -> dict:

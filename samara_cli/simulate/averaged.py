@@ -89,8 +89,9 @@ def averaged_table(u: FloatArray, means: FloatArray, rng: np.random.Generator, d
 
     Differenced noise (half the variance from each end of the revolution) on u, w, Ω; white
     noise on β0, β1c; standard deviations ``NOISE_LEVELS * scale``. Columns ``t``, ``t_start``,
-    ``t_end``, ``period`` (s), ``psi_cg_dot`` (rad/s), ``d_theta0`` (rad) and ``d_<state>`` for
-    the five states of :data:`STATES`.
+    ``t_end``, ``period`` (s), ``psi_cg_dot``, ``omega`` (the turn and spin rates, rad/s: the
+    chord's turn per revolution is |psi_cg_dot| 2π/omega), ``d_theta0`` (rad) and ``d_<state>``
+    for the five states of :data:`STATES`.
 
     ``turn_angle`` α (rad per revolution, the chord's heading change): u is then measured as
     a chord speed in a turn, its error ``ê_i·(e(i+1) − e(i))`` with the end-point error e
@@ -111,7 +112,8 @@ def averaged_table(u: FloatArray, means: FloatArray, rng: np.random.Generator, d
         z[:, 0] = means[:, 0] + np.cos(turn_angle) * a[1:] - a[:-1] + np.sin(turn_angle) * c[1:]
     cols: dict[str, np.ndarray] = {"t": (np.arange(N) + 0.5) * dt, "t_start": np.arange(N) * dt,
                                    "t_end": np.arange(1, N + 1) * dt, "period": np.full(N, dt),
-                                   "psi_cg_dot": np.full(N, turn_angle / dt), "d_theta0": u}
+                                   "psi_cg_dot": np.full(N, turn_angle / dt), "omega": np.full(N, 2.0 * np.pi / dt),
+                                   "d_theta0": u}
     for i, s in enumerate(STATES):
         cols[f"d_{s}"] = z[:, i]
     return Table(cols)
