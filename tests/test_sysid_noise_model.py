@@ -45,10 +45,14 @@ def test_ma_root_is_the_moving_average_of_the_covariance(r):
 def test_ma_root_of_sin_alpha_is_the_turning_chord(alpha):
     """The chord's own covariance, γ(1)/γ(0) = −cos α / 2, gives c = (1 − sin α)/cos α: the
     white share sin α has the same lag-1 correlation up to O(α⁴), and so the same c up to
-    O(α³) (dc/dρ grows as 1/α near ρ = ½): 3e-4 at α = 0.1."""
+    O(α³) (dc/dρ grows as 1/α near ρ = ½): 3e-4 at α = 0.1; ``turn_share`` gives it exactly."""
+    from samara_cli.sysid.noise_model import turn_share
+
     exact = (1 - math.sin(alpha)) / math.cos(alpha)
     assert abs(1 / (2 + math.sin(alpha) ** 2) - math.cos(alpha) / 2) < alpha ** 4
     assert abs(ma_root(math.sin(alpha)) - exact) < alpha ** 3 / 2
+    # what white_share = "turn" uses: that moving average itself
+    assert ma_root(turn_share(alpha)) == pytest.approx(exact, rel=1e-12)
 
 
 @pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
@@ -66,30 +70,34 @@ def _flight(seed: int, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     return u, I1, I2, z
 
 
-def _gls(I1, I2, z, r, observed, segments):
-    """b̂ and its standard error (RSS/(n − p) of the whitened fit) by generalised least squares:
-    per segment its own initial state, per run of observed samples the covariance
-    tridiag(−1, 2 + r², −1) and a free nuisance at its first sample."""
-    blocks = []          # (rows, segment)
-    for s, (a, c) in enumerate(segments):
-        run: list[int] = []
-        for i in range(a, c):
-            if observed[i]:
-                run.append(i)
-            elif run:
-                blocks.append((run, s))
-                run = []
-        if run:
-            blocks.append((run, s))
-    ncol = 1 + len(segments) + len(blocks)
+def _gls_records(recs):
+    """b̂ and its standard error (RSS/(n − p) of the whitened fit) by generalised least squares
+    over records (I1, I2, z, r, observed, segments) with one end-point error σ_e: per segment
+    its own initial state, per run of observed samples the covariance tridiag(−1, 2 + r², −1)
+    (times σ_e²) and a free nuisance at its first sample."""
+    blocks = []          # (record, rows, segment column)
+    nseg = 0
+    for ri, (_, _, _, _, observed, segments) in enumerate(recs):
+        for a, c in segments:
+            run: list[int] = []
+            for i in range(a, c):
+                if observed[i]:
+                    run.append(i)
+                elif run:
+                    blocks.append((ri, run, nseg, a))
+                    run = []
+            if run:
+                blocks.append((ri, run, nseg, a))
+            nseg += 1
+    ncol = 1 + nseg + len(blocks)
     Xw, yw = [], []
-    for k, (rows, s) in enumerate(blocks):
+    for k, (ri, rows, sc, a) in enumerate(blocks):
+        I1, I2, z, r, _, _ = recs[ri]
         n = len(rows)
         X = np.zeros((n, ncol))
-        a = segments[s][0]
         X[:, 0] = [(I2[i + 1] - I2[i]) / DT - I1[a] for i in rows]
-        X[:, 1 + s] = 1.0
-        X[0, 1 + len(segments) + k] = 1.0
+        X[:, 1 + sc] = 1.0
+        X[0, 1 + nseg + k] = 1.0
         S = (2 + r * r) * np.eye(n) - np.eye(n, k=1) - np.eye(n, k=-1)
         Lc = np.linalg.cholesky(S)
         Xw.append(np.linalg.solve(Lc, X))
@@ -99,6 +107,11 @@ def _gls(I1, I2, z, r, observed, segments):
     rss = float(np.sum((ya - Xa @ beta) ** 2))
     cov = rss / (len(ya) - ncol) * np.linalg.inv(Xa.T @ Xa)
     return float(beta[0]), float(np.sqrt(cov[0, 0]))
+
+
+def _gls(I1, I2, z, r, observed, segments):
+    """:func:`_gls_records` of one record."""
+    return _gls_records([(I1, I2, z, r, observed, segments)])
 
 
 @pytest.mark.parametrize(("r", "segment", "gaps"), [(0.1, None, ()), (0.3, None, (50, 133)), (0.2, 70, (90,))])
@@ -125,6 +138,50 @@ def test_white_share_fit_is_the_generalised_least_squares(r, segment, gaps):
     b0, _ = _gls(I1, I2, z, 0.0, observed, [(a, c) for _, a, c in plain.segments])
     assert abs(plain.theta[0] - b0) < 0.02 * se
     assert abs(plain.theta[0] - b) > 0.05 * se
+
+
+def test_records_of_different_shares_are_weighed_as_generalised_least_squares():
+    """Two records whose outputs carry different white shares (0 and 0.5: two tables, one with a
+    tight turn) and one end-point error: the fit of both is the dense GLS of both, estimate and
+    bound (the leaky sums are scaled by √c, so one residual covariance serves both)."""
+    st = structure(parse_model(INTEGRATOR))
+    recs, us, zs = [], [], []
+    for seed, r in ((21, 0.0), (22, 0.5)):
+        u, I1, I2, z = _flight(seed, r)
+        recs.append((I1, I2, z, r, np.ones(N, bool), None))
+        us.append(u[:, None])
+        zs.append(z[:, None])
+    res = output_error(st, DT, us, zs, np.array([1.5]),
+                       OEOptions(hold="zoh", average=True, differenced=(True,), segment_samples=80,
+                                 ma_root=((1.0,), (ma_root(0.5),))))
+    segs = [[(a, c) for rr, a, c in res.segments if rr == k] for k in range(2)]
+    b, se = _gls_records([(*rec[:5], segs[k]) for k, rec in enumerate(recs)])
+    assert abs(res.theta[0] - b) < 0.02 * se
+    assert np.sqrt(res.cov[0, 0]) == pytest.approx(se, rel=1e-4)
+
+
+def test_turn_angle_of_a_table():
+    """The chord's turn per revolution: the median |ψ̇_cg| T, T the period (else 2π/|Ω|), over
+    the finite rows; None without the columns or a finite row; a right angle or more refused."""
+    from samara_cli.errors import IdentificationError
+    from samara_cli.sysid.noise_model import turn_share
+    from samara_cli.sysid.prepare import table_turn_angle
+    from samara_cli.table import Table
+
+    n = 9
+    rate = np.full(n, -0.8)
+    rate[3] = np.nan
+    omega = np.full(n, 2 * np.pi * 8)
+    omega[5] = 0.0                                          # (a bad row: infinite period)
+    assert table_turn_angle(Table({"t": np.arange(n), "psi_cg_dot": rate, "omega": omega})) == pytest.approx(0.1)
+    period = np.full(n, 0.125)
+    period[0] = 3.0                                         # (one odd row does not move a median)
+    assert table_turn_angle(Table({"t": np.arange(n), "psi_cg_dot": rate, "period": period,
+                                   "omega": omega})) == pytest.approx(0.1)
+    assert table_turn_angle(Table({"t": np.arange(n), "psi_cg_dot": rate})) is None
+    assert table_turn_angle(Table({"t": np.arange(n), "psi_cg_dot": np.full(n, np.nan), "omega": omega})) is None
+    with pytest.raises(IdentificationError, match="90"):
+        turn_share(math.pi / 2)
 
 
 def test_model_file_white_share():
@@ -161,8 +218,8 @@ def test_model_file_white_share():
 
 
 def test_default_model_declares_the_chord_share_of_u():
-    """The shipped model: u's white share is the sine of the chord's turn per revolution, from
-    the trim table's psi_cg_dot and omega (|ψ̇_cg| 2π/Ω); w and Ω have none; a table without
+    """The shipped model: u's white share is that of the chord turning by |ψ̇_cg| 2π/Ω per
+    revolution (the trim table's psi_cg_dot and omega); w and Ω have none; a table without
     those columns is fitted as purely differenced, with a warning that says so."""
     from samara_cli.sysid import default_model
     from samara_cli.sysid.noise_model import turn_share_warnings
@@ -178,7 +235,7 @@ def test_default_model_declares_the_chord_share_of_u():
             **{f"d_{s}": rng.normal(size=n) * 1e-3 for s in ("u", "w", "omega", "beta0", "beta1c")}}
     turning = Table({**cols, "psi_cg_dot": np.full(n, -0.8), "omega": np.full(n, 2 * np.pi * 8)})
     rec = prepare_records([turning], m).records
-    assert record_white_shares(rec, m)[0][0] == pytest.approx(math.sin(0.8 / 8), rel=1e-12)
+    assert record_white_shares(rec, m)[0][0] == pytest.approx(math.sqrt(2 * (1 / math.cos(0.1) - 1)), rel=1e-12)
     assert record_white_shares(rec, m)[0][1:] == (0.0, 0.0, 0.0, 0.0)
     assert not turn_share_warnings(rec, m, ["turning"])
     plain = prepare_records([Table(cols)], m).records
@@ -220,8 +277,9 @@ def test_pipeline_chord_speed_has_the_turn_share(r_turn):
 
 def test_frequency_domain_whitening_is_the_spectral_factor():
     """The frequency-domain method whitens a differenced output with a white share by
-    1/(1 − c z⁻¹): the noise's spectrum |1 − z⁻¹|² + r² (in units of σ_e²) is |1 − c z⁻¹|²/c
-    exactly (the moving average's spectral factorisation), at every bin."""
+    √c/(1 − c z⁻¹): the noise's spectrum |1 − z⁻¹|² + r² (in units of σ_e²) is |1 − c z⁻¹|²/c
+    exactly (the moving average's spectral factorisation), so the whitened one is 1 at every
+    bin, as for purely differenced noise (one residual covariance for records of any share)."""
     from samara_cli.sysid.fd_data import FDOptions, fd_records
     from samara_cli.sysid.model_types import Output, Term
     from samara_cli.sysid.prepare import prepare_records
@@ -238,4 +296,4 @@ def test_frequency_domain_whitening_is_the_spectral_factor():
     (fd,) = fd_records(recs, m, FDOptions(f_min_hz=0.05, differenced=(True,), ma_root=((c,),)))
     z = fd.z
     spectrum = np.abs(1 - 1 / z) ** 2 + r * r
-    assert np.allclose(1.0 / (np.abs(fd.whiten[:, 0]) ** 2 * c), spectrum, rtol=1e-12)
+    assert np.allclose(np.abs(fd.whiten[:, 0]) ** 2 * spectrum, 1.0, rtol=1e-12)

@@ -133,7 +133,7 @@ class FDRecord:
     U : ndarray complex (n_f, m)
         Transform of the inputs (interval means for averaged data), input units × s.
     whiten : ndarray complex (n_f, q)
-        Factor applied to each output's residual (1/(1 − c z⁻¹) for differenced noise, c its
+        Factor applied to each output's residual (√c/(1 − c z⁻¹) for differenced noise, c its
         moving-average coefficient, 1 without a white share; else 1).
     Xc, dXc, Uc : ndarray complex (n_f, n), (n_f, n), (n_f, m)
         Continuous-time transforms over the record's times for equation error: the measured
@@ -267,7 +267,7 @@ def fd_records(records: Sequence[Record], model: Model, opts: FDOptions,
         for j, d in enumerate(diff):
             if d:      # (the noise's spectrum |1 − c z⁻¹|², c = 1 without a white share)
                 c = 1.0 if opts.ma_root is None else float(opts.ma_root[k][j])
-                whiten[:, j] = 1.0 / (1.0 - c / z)
+                whiten[:, j] = np.sqrt(c) / (1.0 - c / z)     # (√c: as the time domain's, SegmentData.leaky_sum)
         tr = r.t
         wr = r.durations if r.durations is not None else sample_widths(tr)
         n = len(model.states)

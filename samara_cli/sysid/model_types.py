@@ -121,7 +121,8 @@ class Output:
     angle α per revolution, so the shared end point's error enters its two revolutions along
     directions α apart, and its cross-track part, sin α of it, does not cancel (lag-1
     correlation −cos α / 2 instead of −½); ``"turn"`` takes α from the trim table
-    (:func:`samara_cli.sysid.prepare.table_turn_angle`). Output error then whitens by a leaky
+    (:func:`samara_cli.sysid.prepare.table_turn_angle`) and that exact moving average
+    (:func:`samara_cli.sysid.noise_model.turn_share`). Output error then whitens by a leaky
     running sum (:func:`samara_cli.sysid.noise_model.ma_root`).
     """
 

@@ -9,8 +9,9 @@ a first-order moving average ``v(i) = ε(i) − c ε(i−1)`` with ``c / (1 + c�
 
     c = 1 + r²/2 − r √(1 + r²/4)        (c = 1 at r = 0; c ≈ 1 − r for small r),
 
-whose whitening is the leaky running sum ``ε(i) = v(i) + c ε(i−1)``, with the unknown ε
-before a segment's first sample a free offset whose column decays as cⁱ
+whose whitening is the leaky running sum ``ε(i) = v(i) + c ε(i−1)`` (scaled by √c, so that
+its innovations have the variance σ_e² whatever c), with the unknown ε before a segment's
+first sample a free offset whose column decays as cⁱ
 (:meth:`samara_cli.sysid.oe_segments.SegmentData.leaky_sum`). The running sum of r > 0 noise
 is a random walk of the white part: fitted as differenced, long records of little excitation
 get incidental initial states that follow it, a bias that grows with the record's length.
@@ -22,8 +23,9 @@ apart: ``v(i) = ê_i·(e(i+1) − e(i))`` with ê_i the chord direction of revol
 γ(1) = −cos α σ² against γ(0) = 2σ² for isotropic horizontal errors: the lag-1 correlation
 of r = sin α up to O(α⁴), c up to O(α³) (3e-4 at α = 0.1) (measured on the one-hour pipeline log's quiet 55 minutes, from the variance of the
 running sum of d_u against its lag: r = 0.096 against sin α = 0.0998; w and Ω: 0.007 and 0).
-The default model declares it for u (``white_share = "turn"``: r = sin α with α the trim
-table's mean |ψ̇_cg| 2π/Ω, :func:`samara_cli.sysid.prepare.table_turn_angle`).
+The default model declares it for u (``white_share = "turn"``: α the trim table's median
+|ψ̇_cg| T, :func:`samara_cli.sysid.prepare.table_turn_angle`, and the chord's exact moving
+average, c = (1 − sin α)/cos α, i.e. r = √(2 (sec α − 1)), :func:`turn_share`).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from samara_cli.sysid.prepare_constants import term_value
 if TYPE_CHECKING:
     from samara_cli.sysid.prepare import Record
 
-__all__ = ["ma_root", "model_ma_roots", "record_white_shares", "record_ma_roots", "turn_share_warnings"]
+__all__ = ["ma_root", "model_ma_roots", "record_white_shares", "record_ma_roots", "turn_share", "turn_share_warnings"]
 
 
 def ma_root(white_share: float) -> float:
@@ -49,6 +51,26 @@ def ma_root(white_share: float) -> float:
         raise ValueError(f"white share must be a finite number >= 0, got {white_share!r}")
     # (the root of c² − (2 + r²) c + 1 inside the unit circle, in a form without cancellation)
     return 1.0 / (1.0 + 0.5 * r * r + r * math.sqrt(1.0 + 0.25 * r * r))
+
+
+def turn_share(alpha: float) -> float:
+    """The white share whose moving average is that of a chord speed turning by ``alpha`` rad per
+    sample: γ(1)/γ(0) = −cos α / 2, i.e. r = √(2 (sec α − 1)) (≈ sin α; c = (1 − sin α)/cos α).
+
+    Raises
+    ------
+    IdentificationError
+        α of a right angle or more (the lag-1 correlation is then not negative: no moving
+        average of this form).
+    """
+    from samara_cli.errors import IdentificationError
+
+    a = abs(float(alpha))
+    if not a < math.pi / 2:
+        raise IdentificationError(f"the chord turns by {math.degrees(a):.0f}° per revolution (psi_cg_dot × period): "
+                                  "white_share = \"turn\" needs less than 90°; give white_share as a number "
+                                  "in a model file")
+    return math.sqrt(2.0 * (1.0 / math.cos(a) - 1.0))
 
 
 def record_white_shares(records: Sequence[Record], model: Model) -> tuple[tuple[float, ...], ...]:
@@ -68,7 +90,7 @@ def record_white_shares(records: Sequence[Record], model: Model) -> tuple[tuple[
         for o in model.outputs:
             r = o.white_share
             if o.white_share_expr == TURN:
-                r = math.sin(min(rec.turn_angle, math.pi / 2)) if rec.turn_angle is not None else 0.0
+                r = turn_share(rec.turn_angle) if rec.turn_angle is not None else 0.0
             elif o.white_share_expr:
                 r = term_value(o.white_share_expr, rec.constants, f"white_share of output {o.name}")
             if not math.isfinite(r) or r < 0:
@@ -102,6 +124,6 @@ def turn_share_warnings(records: Sequence[Record], model: Model, names: Sequence
                       for r in records if r.turn_angle is None})
     if not missing:
         return []
-    return [f"{', '.join(missing)}: no psi_cg_dot and omega columns to take the turn angle from: the noise of "
+    return [f"{', '.join(missing)}: no finite psi_cg_dot and period (or omega) to take the turn angle from: the noise of "
             f"{', '.join(turned)} taken as purely differenced (no white share of a chord turning in a helical "
             "turn); give the trim table's columns, or white_share as a number in a model file"]

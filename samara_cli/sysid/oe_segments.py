@@ -22,10 +22,12 @@ the offsets of its differenced outputs, (S, n + n_d), are kept separately.
 
 Differenced noise with a white share (``ma_root`` c < 1 for an output of a record,
 :mod:`samara_cli.sysid.noise_model`): the first-order moving average ε(i) − c ε(i−1), whitened by
-the leaky running sum ε(i) = v(i) + c ε(i−1) (:meth:`SegmentData.leaky_sum`); the free
-offset's column is cⁱ from the segment's start (after a gap, c to the power of the position in
-the run), so every offset and projection below is by that column instead of a constant. With c
-= 1 everywhere the arithmetic is that of plain running sums.
+the leaky running sum ε(i) = v(i) + c ε(i−1) scaled by √c (:meth:`SegmentData.leaky_sum`); the
+free offset's column is cⁱ from the segment's start (after a gap, c to the power of the position
+in the run), so every offset and projection below is by that column instead of a constant. With
+c = 1 everywhere the arithmetic is that of plain running sums. (With ``noise = "full"`` and
+outputs of different c, the offsets after a gap are projected out output by output, not in the
+metric of the full R⁻¹: exact only for a diagonal R, the default.)
 """
 
 from __future__ import annotations
@@ -230,13 +232,22 @@ class SegmentData:
             self.decay = self.c[None] ** (pos - start)[..., None]
 
     def leaky_sum(self, A: npt.NDArray[F], c: FloatArray | None = None) -> npt.NDArray[F]:
-        """In place, A(i) += c A(i−1) along the positions of a position-major array (L, S, n_d,
-        ...) with c (S, n_d) (default :attr:`c`): the leaky running sum of the noise model
-        (module docstring), one multiply-add per position. Returns A."""
+        """In place, along the positions of a position-major array (L, S, n_d, ...) with c (S,
+        n_d) (default :attr:`c`): the leaky running sum A(i) += c A(i−1) of the noise model
+        (module docstring), scaled by √c, so that its innovations have the end-point error's
+        variance whatever c (records of different shares then share one residual covariance R:
+        ε(i) − c ε(i−1) has variance σ_e² (2 + r²) = σ_ε² (1 + c²), σ_ε² = σ_e² / c). One
+        ``scipy.signal.lfilter`` per distinct c. Returns A."""
+        from scipy.signal import lfilter
+
         cc = self.c if c is None else c
-        cb = cc.reshape(cc.shape + (1,) * (A.ndim - 3)).astype(A.dtype)
-        for i in range(1, A.shape[0]):     # over positions within a segment
-            A[i] += cb * A[i - 1]
+        for cv in np.unique(cc):
+            sel = cc == cv
+            scale = np.sqrt(cv).astype(A.dtype)
+            if sel.all():
+                A[...] = lfilter([scale], [1.0, -cv], A, axis=0)
+            else:
+                A[:, sel] = lfilter([scale], [1.0, -cv], A[:, sel], axis=0)
         return A
 
     def _running(self, Y: npt.NDArray[F]) -> npt.NDArray[F]:

@@ -167,14 +167,19 @@ class Prepared:
 
 
 def table_turn_angle(table: Table) -> float | None:
-    """The mean turn angle of a revolution's chord, |ψ̇_cg| 2π / |Ω| over the rows where both
-    are finite (rad; trim table columns ``psi_cg_dot`` and ``omega``), or None when the table
-    lacks either column or has no such row (:mod:`samara_cli.sysid.noise_model`)."""
-    if "psi_cg_dot" not in table or "omega" not in table:
+    """The median turn angle of a revolution's chord, rad: |ψ̇_cg| T over the rows where it is
+    finite, T the ``period`` column, else 2π/|Ω| from ``omega`` (trim table columns), or None
+    when the table lacks ``psi_cg_dot`` and both of the others, or has no finite row
+    (:mod:`samara_cli.sysid.noise_model`)."""
+    if "psi_cg_dot" not in table or ("period" not in table and "omega" not in table):
         return None
-    a = np.abs(np.asarray(table["psi_cg_dot"], dtype=float)) * 2.0 * np.pi / np.abs(np.asarray(table["omega"], dtype=float))
+    rate = np.abs(np.asarray(table["psi_cg_dot"], dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        T = (np.asarray(table["period"], dtype=float) if "period" in table
+             else 2.0 * np.pi / np.abs(np.asarray(table["omega"], dtype=float)))
+        a = rate * T
     a = a[np.isfinite(a)]
-    return float(np.mean(a)) if len(a) else None
+    return float(np.median(a)) if len(a) else None
 
 
 def input_matrix(record: Record, model: Model, hold: str) -> FloatArray:
