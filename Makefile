@@ -178,7 +178,7 @@ bench: $(INSTALLED)
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_frequency.py --flights $(FREQUENCY_FLIGHTS))
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_validate.py --campaigns $(VALIDATE_CAMPAIGNS))
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_steer.py)
-	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS))
+	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS) --pipeline-cuts 60 600 1800)
 
 bench-design: $(INSTALLED)
 	$(PY) benchmarks/bench_design.py --flights $(DESIGN_FLIGHTS)
@@ -194,7 +194,7 @@ bench-steer: $(INSTALLED)
 
 # long quiet records, u a chord speed in a turn: coverage with and without its white share
 bench-turn: $(INSTALLED)
-	$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS)
+	$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS) --pipeline-cuts 60 600 1800
 
 # which benchmarks/results_*.json were measured on another samara_cli source (exit 1 if any)
 bench-check: $(INSTALLED)

@@ -17,7 +17,8 @@ error, and per parameter the mean standardised error (bias in s.e.) with its 95 
 Writes ``benchmarks/results_turn_share.json`` (stamped with the package source hash: ``make
 bench-check``). Run: ``python benchmarks/bench_turn_share.py [--flights 40] [--seconds 600 3600]``
 (two processes; about 3 minutes for 40 flights of each length on this machine), ``--pipeline-flights
-N``: also N simulated one-hour logs through every stage (about a minute each).
+N``: also N simulated one-hour logs through every stage (about a minute each), ``--pipeline-cuts
+60 600 1800``: those also identified on their first 60, 600, 1800 s (``--time-range``).
 """
 
 from __future__ import annotations
@@ -76,16 +77,23 @@ def one_flight(job: tuple[float, int]) -> dict:
     return out
 
 
-def pipeline_flight(seed: int) -> dict:
+#: with ``--pipeline-cuts``: the pipeline flights also identified on their first this many
+#: seconds (``samara sysid --time-range 0 CUT``), with the turn's share
+PIPELINE_CUTS: tuple[float, ...] = ()
+
+
+def pipeline_flight(job: tuple[int, tuple[float, ...]]) -> dict:
     """One simulated one-hour log through every stage (``samara simulate --duration 3600 --loop
     stabilised --input multisine --manoeuvre 6``, then ``samara run``, in a temporary folder),
-    its trim table identified with both models: the standardised errors against the truth file."""
+    its trim table identified with both models, and on each cut of ``job[1]`` with the turn's
+    share: the standardised errors against the truth file."""
     import subprocess
     import tempfile
 
     from samara_cli.artifacts import read_table
     from samara_cli.sysid import SysidParameters, identify
 
+    seed, cuts = job
     samara = [sys.executable, "-m", "samara_cli"]
     with tempfile.TemporaryDirectory(prefix="samara-turn-") as d:
         log = Path(d) / "hour.csv"
@@ -105,6 +113,12 @@ def pipeline_flight(seed: int) -> dict:
             continue
         out[name] = {"z": {k: (v.estimate - truth[k]) / v.se_corrected for k, v in doc.oe.parameters.items()},
                      "converged": bool(doc.oe.solver.converged), "wall_s": 0.0}
+    for cut in cuts:
+        doc = identify([tab], _models()["turn_share"], SysidParameters(time_range_s=(0.0, float(cut))))
+        key = f"turn_share_first_{cut:.0f}_s"
+        out[key] = ({"skipped": str(doc.oe_skipped)} if doc.oe is None else
+                    {"z": {k: (v.estimate - truth[k]) / v.se_corrected for k, v in doc.oe.parameters.items()},
+                     "converged": bool(doc.oe.solver.converged), "wall_s": 0.0})
     return out
 
 
@@ -119,8 +133,8 @@ def wilson(k: int, n: int, z: float = 1.96) -> list[float]:
     return [round(c - h, 4), round(c + h, 4)]
 
 
-def summarise(rows: list[dict], seconds: float, name: str) -> dict:
-    fits = [r[name] for r in rows if r["seconds"] == seconds and "z" in r[name]]
+def summarise(rows: list[dict], seconds: float | str, name: str) -> dict:
+    fits = [r[name] for r in rows if r["seconds"] == seconds and name in r and "z" in r[name]]
     if not fits:
         return {"flights": 0}
     names = list(fits[0]["z"])
@@ -144,13 +158,16 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--pipeline-flights", type=int, default=0,
                     help="also this many one-hour logs simulated and run through every stage (about 1 min each)")
+    ap.add_argument("--pipeline-cuts", type=float, nargs="*", default=[],
+                    help="the pipeline flights also identified on their first CUT seconds (turn share)")
     ap.add_argument("-o", "--output", type=Path, default=OUT)
     a = ap.parse_args()
     jobs = [(s, SEED_BASE + k) for s in a.seconds for k in range(a.flights)]
     t0 = time.perf_counter()
     with get_context("spawn").Pool(a.processes) as pool:
         rows = list(pool.imap_unordered(one_flight, sorted(jobs, key=lambda j: -j[0])))
-        rows += list(pool.imap_unordered(pipeline_flight, [SEED_BASE + k for k in range(a.pipeline_flights)]))
+        rows += list(pool.imap_unordered(pipeline_flight, [(SEED_BASE + k, tuple(a.pipeline_cuts))
+                                                           for k in range(a.pipeline_flights)]))
     res = {"code": code_state(), "turn_angle_rad": TURN_ANGLE, "flights_per_length": a.flights,
            "seed_base": SEED_BASE, "wall_s": round(time.perf_counter() - t0, 1),
            "flight": "bench_sysid.long_log_table: Table 2 (X_u unstable) under a stabilising loop, 6 s multistep, "
@@ -161,10 +178,13 @@ def main() -> None:
         res["pipeline_flights"] = a.pipeline_flights
         res["results"]["pipeline_3600_s"] = {name: summarise(rows, "pipeline_3600", name)
                                              for name in ("turn_share", "differenced")}
+        for cut in a.pipeline_cuts:
+            key = f"turn_share_first_{cut:.0f}_s"
+            res["results"][f"pipeline_first_{cut:.0f}_s"] = {"turn_share": summarise(rows, "pipeline_3600", key)}
     a.output.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
     for length, by in res["results"].items():
         for name, r in by.items():
-            if r.get("flights"):
+            if r.get("flights"):  # (the pipeline cuts: the turn share only)
                 print(f"{length:>7} {name:>11}: coverage {r['coverage_2se']:.3f} {r['coverage_ci95']}, "
                       f"RMS z {r['rms_z']:.2f}, converged {r['converged']}/{r['flights']}", flush=True)
 
