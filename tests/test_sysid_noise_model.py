@@ -244,6 +244,18 @@ def test_default_model_declares_the_chord_share_of_u():
     assert "plain.parquet" in w and "purely differenced" in w and "white_share" in w
 
 
+def _white_share(table, col: str, max_lag: int = 60) -> float:
+    """σ_w/σ_e of a column's noise from the running sum's variance against the lag,
+    2σ_e² + L σ_w² (least squares over lags 1..max_lag)."""
+    v = np.asarray(table[col], dtype=float)
+    v = v[np.isfinite(v)] - np.nanmean(v)
+    S = np.cumsum(v)
+    lags = np.arange(1, max_lag + 1)
+    g = np.array([np.mean((S[k:] - S[:-k]) ** 2) for k in lags])
+    (two_se2, sw2), *_ = np.linalg.lstsq(np.column_stack([np.ones(len(lags)), lags]), g, rcond=None)
+    return float(np.sqrt(max(sw2, 0.0) / (two_se2 / 2)))
+
+
 @pytest.mark.parametrize("r_turn", [0.5, 1.5])
 def test_pipeline_chord_speed_has_the_turn_share(r_turn):
     """The measurement chain itself (the simulator's markers with 0.2 mm noise through pose,
@@ -259,20 +271,11 @@ def test_pipeline_chord_speed_has_the_turn_share(r_turn):
     tr = stage_tables(truth_mod.simulate_flight(spec))["trim"]
     alpha = table_turn_angle(tr)
     assert alpha == pytest.approx(1.2 / r_turn * 0.125, rel=0.02)
-    lags = np.arange(1, 61)
-
-    def share(col: str) -> float:
-        v = np.asarray(tr[col], dtype=float)
-        v = v[np.isfinite(v)] - np.nanmean(v)
-        S = np.cumsum(v)
-        g = np.array([np.mean((S[k:] - S[:-k]) ** 2) for k in lags])
-        (two_se2, sw2), *_ = np.linalg.lstsq(np.column_stack([np.ones(len(lags)), lags]), g, rcond=None)
-        return float(np.sqrt(max(sw2, 0.0) / (two_se2 / 2)))
 
     # (over seeds 1-6 of 240 s flights the ratio to sin α was 0.84-1.27, mean 1.03 and 1.02;
     # d_w's 0-0.27 of it)
-    assert share("d_u") == pytest.approx(math.sin(alpha), rel=0.3)
-    assert share("d_w") < 0.35 * math.sin(alpha)
+    assert _white_share(tr, "d_u") == pytest.approx(math.sin(alpha), rel=0.3)
+    assert _white_share(tr, "d_w") < 0.35 * math.sin(alpha)
 
 
 def test_frequency_domain_whitening_is_the_spectral_factor():
@@ -297,3 +300,33 @@ def test_frequency_domain_whitening_is_the_spectral_factor():
     z = fd.z
     spectrum = np.abs(1 - 1 / z) ** 2 + r * r
     assert np.allclose(np.abs(fd.whiten[:, 0]) ** 2 * spectrum, 1.0, rtol=1e-12)
+
+
+def test_independent_monocopter_log_has_the_turn_share(tmp_path):
+    """A log written by the second, independent generator (tests/support/monocopter.py: a
+    monocopter at 6.5 Hz in a 1.1 m turn, host-stamped plain pose CSV with clock drift, position
+    and attitude noise) through ``samara run``: d_u's white share is the chord's, sin α with
+    α = 0.16 rad (0.158 against 0.160 when written), and d_w has none."""
+    import subprocess
+    import sys
+
+    from samara_cli.artifacts import read_table
+    from samara_cli.sysid.prepare import table_turn_angle
+
+    from support import monocopter as mc
+
+    m = mc.Monocopter(spin=-1, turn=-1, seed=4, noise_pos_m=5e-5, noise_att_rad=3e-4, duration_s=240.0)
+    tr = mc.fly(m)
+    st, idx = mc.host_stamps(tr.t.size, m.rate_hz, 7, drift_ppm=15)
+    p, R = mc.plain_world(tr.origin, tr.R_wt, -65.0, (0.4, 2.2, 0.0))
+    mc.write_plain_csv(str(tmp_path / "flight.csv"), st, p[idx], mc.wxyz(R)[idx])
+    (tmp_path / "v.toml").write_text(mc.vehicle_toml(m))
+    r = subprocess.run([sys.executable, "-m", "samara_cli", "run", "flight.csv", "--vehicle", "v.toml", "-o", "b",
+                        "--quiet"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    trim = read_table(tmp_path / "b" / "trim.parquet")
+    alpha = table_turn_angle(trim)
+    assert alpha == pytest.approx(m.u / m.R / m.spin_hz, rel=0.01)
+
+    assert _white_share(trim, "d_u") == pytest.approx(math.sin(alpha), rel=0.3)
+    assert _white_share(trim, "d_w") < 0.35 * math.sin(alpha)
