@@ -60,26 +60,28 @@ def _models():
 
 def one_flight(job: tuple[float, int]) -> dict:
     """Both fits of one flight: the standardised errors of the 13 parameters per model."""
-    from samara_cli.sysid import SysidParameters, identify
+    from samara_cli.sysid import SysidParameters
 
     seconds, seed = job
     tab = bench_sysid.long_log_table(seconds, seed=seed, turn_angle=TURN_ANGLE)
     truth = dict(bench_sysid.TRUTH, X_u=0.8978)
     out: dict = {"seconds": seconds, "seed": seed}
     for name, model in _models().items():
-        t0 = time.perf_counter()
-        doc = identify([tab], model, SysidParameters(input_hold="zoh"))
-        if doc.oe is None:
-            out[name] = {"skipped": str(doc.oe_skipped)}
-            continue
-        out[name] = {"z": {k: (v.estimate - truth[k]) / v.se_corrected for k, v in doc.oe.parameters.items()},
-                     "converged": bool(doc.oe.solver.converged), "wall_s": round(time.perf_counter() - t0, 2)}
+        out[name] = _fit(tab, model, SysidParameters(input_hold="zoh"), truth)
     return out
 
 
-#: with ``--pipeline-cuts``: the pipeline flights also identified on their first this many
-#: seconds (``samara sysid --time-range 0 CUT``), with the turn's share
-PIPELINE_CUTS: tuple[float, ...] = ()
+def _fit(tab, model, params, truth: dict) -> dict:
+    """One identification: the standardised errors (estimate − truth)/corrected s.e. of output
+    error, whether it converged and its wall time (or why output error was skipped)."""
+    from samara_cli.sysid import identify
+
+    t0 = time.perf_counter()
+    doc = identify([tab], model, params)
+    if doc.oe is None:
+        return {"skipped": str(doc.oe_skipped)}
+    return {"z": {k: (v.estimate - truth[k]) / v.se_corrected for k, v in doc.oe.parameters.items()},
+            "converged": bool(doc.oe.solver.converged), "wall_s": round(time.perf_counter() - t0, 2)}
 
 
 def pipeline_flight(job: tuple[int, tuple[float, ...]]) -> dict:
@@ -91,7 +93,7 @@ def pipeline_flight(job: tuple[int, tuple[float, ...]]) -> dict:
     import tempfile
 
     from samara_cli.artifacts import read_table
-    from samara_cli.sysid import SysidParameters, identify
+    from samara_cli.sysid import SysidParameters
 
     seed, cuts = job
     samara = [sys.executable, "-m", "samara_cli"]
@@ -106,19 +108,12 @@ def pipeline_flight(job: tuple[int, tuple[float, ...]]) -> dict:
         truth = json.loads(log.with_suffix(".truth.json").read_text())["model"]["parameters"]
         tab = read_table(Path(d) / "run" / "trim.parquet")
     out: dict = {"seconds": "pipeline_3600", "seed": seed}
-    for name, model in _models().items():
-        doc = identify([tab], model, SysidParameters())
-        if doc.oe is None:
-            out[name] = {"skipped": str(doc.oe_skipped)}
-            continue
-        out[name] = {"z": {k: (v.estimate - truth[k]) / v.se_corrected for k, v in doc.oe.parameters.items()},
-                     "converged": bool(doc.oe.solver.converged), "wall_s": 0.0}
+    models = _models()
+    for name, model in models.items():
+        out[name] = _fit(tab, model, SysidParameters(), truth)
     for cut in cuts:
-        doc = identify([tab], _models()["turn_share"], SysidParameters(time_range_s=(0.0, float(cut))))
-        key = f"turn_share_first_{cut:.0f}_s"
-        out[key] = ({"skipped": str(doc.oe_skipped)} if doc.oe is None else
-                    {"z": {k: (v.estimate - truth[k]) / v.se_corrected for k, v in doc.oe.parameters.items()},
-                     "converged": bool(doc.oe.solver.converged), "wall_s": 0.0})
+        out[f"turn_share_first_{cut:.0f}_s"] = _fit(tab, models["turn_share"],
+                                                   SysidParameters(time_range_s=(0.0, float(cut))), truth)
     return out
 
 
