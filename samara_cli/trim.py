@@ -47,7 +47,15 @@ import numpy as np
 
 from samara_cli.consistency import trim_warnings
 from samara_cli.errors import InputError, StageError
-from samara_cli.trim_steady import estimate_se, linear_fit, noise_scale, segment_index, steady_segments, window_steady
+from samara_cli.trim_steady import (
+    estimate_se,
+    linear_fit,
+    noise_scale,
+    segment_index,
+    steady_segments,
+    unsteady_reason,
+    window_tests,
+)
 from samara_cli.turn import (
     central_difference,
     circle_fit_kasa,
@@ -285,6 +293,7 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
 
     # steady segments
     sigma: dict[str, float] = {}
+    why = ""                                   # why no window is steady, for the warning
     if params.trim_t_start_s is not None:
         inside = np.flatnonzero((t >= params.trim_t_start_s) & (t <= params.trim_t_end_s))
         segments = [(int(inside[0]), int(inside[-1]))] if inside.size >= 2 else []
@@ -299,8 +308,12 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
                   "beta1c": (c["beta1c"], fl.floor_beta_rad), "u": (c["u"], fl.floor_speed_m_s),
                   "w": (c["w"], fl.floor_speed_m_s)}
         rates = {"psi_cg": (psi, fl.floor_turn_rate_rad_s, fl.floor_turn_rate_rad_s * med_period)}
-        steady, sigma = window_steady(t, run, levels, rates, params.min_revs, params.n_sigma, params.scatter_sigma)
+        in_run, passed, sigma = window_tests(t, run, levels, rates, params.min_revs, params.n_sigma,
+                                             params.scatter_sigma)
+        steady = np.logical_and.reduce([in_run, *passed.values()])
         segments = steady_segments(steady, n, params.min_revs, run)
+        if not segments and n >= params.min_revs:
+            why = f": {unsteady_reason(in_run, passed, params.min_revs)};"
         how = "automatic"
 
     # trim per segment, perturbations
@@ -363,8 +376,9 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
         out[f"d_{name}"] = np.where(prev >= 0, val - ref[prev], np.nan)
 
     if not segments:
-        warnings.append(f"no steady segment of at least {params.min_revs} revolutions: the d_* perturbation "
-                        "columns are NaN (give --trim-from/--trim-to, or lower --min-revs)")
+        warnings.append(f"no steady segment of at least {params.min_revs} revolutions{why or ':'} the d_* "
+                        "perturbation columns are NaN (give --trim-from/--trim-to, lower --min-revs, or widen the thresholds "
+                        "with --n-sigma/--scatter-sigma)")
     else:
         first = seg_list[0]
         if first["t_start"] > c["t_start"][0] + 0.5 * (c["t_end"][-1] - c["t_start"][0]):

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-__all__ = ["noise_scale", "window_steady", "steady_segments", "newey_west_se", "estimate_se", "linear_fit",
+__all__ = ["noise_scale", "window_tests", "window_steady", "unsteady_reason", "steady_segments", "newey_west_se", "estimate_se", "linear_fit",
            "segment_index"]
 
 
@@ -135,6 +135,56 @@ def _rate_stats(tw: np.ndarray, yw: np.ndarray,
     return change, rms, sd_unit
 
 
+def window_tests(
+    t: np.ndarray,
+    run: np.ndarray,
+    levels: dict[str, tuple[np.ndarray, float]],
+    rates: dict[str, tuple[np.ndarray, float, float]],
+    n_revs: int,
+    n_sigma: float,
+    scatter_sigma: float,
+) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, float]]:
+    """Each variable's steadiness test over the windows of ``n_revs`` consecutive revolutions.
+
+    Parameters are those of :func:`window_steady`.
+
+    Returns
+    -------
+    in_run : ndarray of bool, shape (n - n_revs + 1,)
+        Windows that lie inside one run (by first revolution).
+    passed : dict name -> ndarray of bool, shape (n - n_revs + 1,)
+        Per tested variable, the windows where it alone is steady (trend and scatter), whatever
+        the run; a variable with no finite value is not tested and absent.
+    sigma : dict
+        The noise scale used per variable.
+    """
+    n = len(t)
+    nw = n - n_revs + 1
+    if nw <= 0:
+        return np.zeros(0, bool), {}, {}
+    tw = sliding_window_view(t, n_revs)
+    in_run = run[: nw] == run[n_revs - 1:]
+    sigma: dict[str, float] = {}
+    passed: dict[str, np.ndarray] = {}
+    line_times: dict = {}                     # the time terms of the line fits, formed once
+    tests = [(name, y, _line_stats, floor, floor) for name, (y, floor) in levels.items()]
+    if n_revs >= 4:
+        tests += [(name, y, _rate_stats, rf, sf) for name, (y, rf, sf) in rates.items()]
+    for name, y, stats, change_floor, scatter_floor in tests:
+        y = np.asarray(y, float)
+        if not np.isfinite(y).any():
+            continue
+        sig = noise_scale(y, run)
+        sigma[name] = sig
+        yw = sliding_window_view(y, n_revs)
+        fin = np.isfinite(yw).all(1)
+        yz = np.where(np.isfinite(yw), yw, 0.0)
+        d, rms, sd = stats(tw, yz, line_times)
+        passed[name] = fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, change_floor)) \
+            & (rms <= max(scatter_sigma * sig, scatter_floor))
+    return in_run, passed, sigma
+
+
 def window_steady(
     t: np.ndarray,
     run: np.ndarray,
@@ -166,30 +216,33 @@ def window_steady(
     sigma : dict
         The noise scale used per variable.
     """
-    n = len(t)
-    nw = n - n_revs + 1
-    if nw <= 0:
-        return np.zeros(0, bool), {}
-    tw = sliding_window_view(t, n_revs)
-    ok = run[: nw] == run[n_revs - 1:]
-    sigma: dict[str, float] = {}
-    line_times: dict = {}                     # the time terms of the line fits, formed once
-    tests = [(name, y, _line_stats, floor, floor) for name, (y, floor) in levels.items()]
-    if n_revs >= 4:
-        tests += [(name, y, _rate_stats, rf, sf) for name, (y, rf, sf) in rates.items()]
-    for name, y, stats, change_floor, scatter_floor in tests:
-        y = np.asarray(y, float)
-        if not np.isfinite(y).any():
-            continue
-        sig = noise_scale(y, run)
-        sigma[name] = sig
-        yw = sliding_window_view(y, n_revs)
-        fin = np.isfinite(yw).all(1)
-        yz = np.where(np.isfinite(yw), yw, 0.0)
-        d, rms, sd = stats(tw, yz, line_times)
-        ok &= fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, change_floor)) \
-            & (rms <= max(scatter_sigma * sig, scatter_floor))
-    return ok, sigma
+    in_run, passed, sigma = window_tests(t, run, levels, rates, n_revs, n_sigma, scatter_sigma)
+    return np.logical_and.reduce([in_run, *passed.values()]), sigma
+
+
+def unsteady_reason(in_run: np.ndarray, passed: dict[str, np.ndarray], n_revs: int) -> str:
+    """Why no window is steady, in a few words for a warning: the variable steady alone in the
+    fewest windows inside a run, with its share, then the others' (``window_tests``' output).
+
+    Examples: ``"omega is steady in 0 % of the 10-revolution windows (beta1s in 31 %, the other
+    variables in at least 94 %)"``; when every variable is often steady alone but never all
+    together, ``"... , but never all at once"`` follows."""
+    if not in_run.any():
+        return f"no {n_revs} revolutions in a row without a gap"
+    share = {k: float(np.mean(v[in_run])) for k, v in passed.items()}
+    if not share:
+        return "no variable to test"
+    order = sorted(share, key=lambda k: share[k])
+    low = [k for k in order[1:] if share[k] < 0.5]
+    rest = [k for k in order[1:] if k not in low]
+    more = [f"{k} in {100 * share[k]:.0f} %" for k in low]
+    if rest:
+        more.append(f"the other variable{'s' if len(rest) > 1 else ''} in at least "
+                    f"{100 * min(share[k] for k in rest):.0f} %")
+    text = f"{order[0]} is steady in {100 * share[order[0]]:.0f} % of the {n_revs}-revolution windows"
+    if more:
+        text += f" ({', '.join(more)})"
+    return text + (", but never all at once" if share[order[0]] > 0 else "")
 
 
 def steady_segments(steady: np.ndarray, n: int, n_revs: int, run: np.ndarray) -> list[tuple[int, int]]:

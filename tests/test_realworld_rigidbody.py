@@ -268,3 +268,64 @@ def test_a_header_rate_that_is_no_rate_is_ignored(logs: dict[str, dict[str, obje
     assert (np.diff(t)[same] > 0).all()
     assert abs(np.median(np.diff(t)) * m.rate_hz - 1) < 1e-3
     assert abs(table.summary["rate_hz"] / m.rate_hz - 1) < 1e-3
+
+
+def _turn_in_the_frame_of_the_heading(m: mc.Monocopter) -> np.ndarray:
+    """The body's rotation over one sample seen in the frame that turns with the heading:
+    ``Q_{k+1} Q_kᵀ`` with ``Q = Rz(−ψ̇ t) R_wb`` (one matrix for every k in a steady turn)."""
+    tr = mc.fly(m)
+    q = Rotation.from_euler("z", -m.psi_dot * tr.t[:, None]).as_matrix() @ tr.R_wb
+    return np.einsum("nij,nkj->nik", q[1:], q[:-1])
+
+
+def test_generator_spin_references() -> None:
+    """``spin_reference="heading"`` is a steady helical turn (the body's motion, seen from the frame
+    that turns with the heading, is one rotation repeated); the default "world" reference wobbles
+    about the tip-path-plane normal at the turn frequency by O(bank²)."""
+    m = mc.Monocopter(spin=-1, turn=-1, R=0.5, duration_s=6.0, spin_reference="heading")
+    a = _turn_in_the_frame_of_the_heading(m)
+    np.testing.assert_allclose(a, np.broadcast_to(a[0], a.shape), atol=1e-12)
+    psi = mc.span_azimuth(mc.fly(m).R_wb)
+    assert abs((psi[-1] - psi[0]) / (m.duration_s - 1 / m.rate_hz) / (m.spin * m.omega) - 1) < 2e-3
+    w = _turn_in_the_frame_of_the_heading(mc.Monocopter(spin=-1, turn=-1, R=0.5, duration_s=6.0))
+    assert np.abs(w - w[0]).max() > 1e-5
+    with pytest.raises(ValueError, match="spin_reference"):
+        mc.fly(mc.Monocopter(spin_reference="body"))
+
+
+@pytest.mark.parametrize("reference", ["world", "heading"])
+def test_a_tight_turn_steady_or_not(tmp_path: Path, reference: str) -> None:
+    """A 0.5 m turn at 6.5 Hz (0.35 rad of heading a revolution, 15° of bank), a host-stamped pose
+    CSV, through ``samara run``.
+
+    - The "world" reference's spin rate wobbles by 0.3 % at the turn frequency: not a steady
+      turn, and trim's warning names Ω as the variable that never settles, and what to change.
+    - The steady helical turn ("heading") gives steady segments whose turn rate, radius and
+      chord speed are the generator's. Their Ω is within 0.2 % of the spin: samara's per-revolution
+      Ω = 2π/period carries a turn-periodic error in a banked turn (the span's azimuth is not
+      uniform on a tilted cone, and the crossings move around the cone as the heading turns) of
+      about (tan β0 · bank + bank²/2) · (turn angle)/2π ≈ 0.2 % here; the segments are where it
+      is flat (notes/tight_turn_omega.md).
+    """
+    m = mc.Monocopter(spin=-1, turn=-1, seed=4, noise_pos_m=5e-5, noise_att_rad=3e-4, duration_s=60.0, R=0.5,
+                      spin_reference=reference)
+    tr = mc.fly(m)
+    st, idx = mc.host_stamps(tr.t.size, m.rate_hz, 7, drift_ppm=DRIFT_PPM)
+    pos, rot = mc.plain_world(tr.origin, tr.R_wt, -65.0, (0.4, 2.2, 0.0))
+    mc.write_plain_csv(str(tmp_path / "log.csv"), st, pos[idx], mc.wxyz(rot)[idx])
+    (tmp_path / "v.toml").write_text(mc.vehicle_toml(m))
+    p = samara("run", "log.csv", "--vehicle", "v.toml", "-o", "build", "--quiet", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(pq.read_schema(tmp_path / "build" / "trim.parquet").metadata[b"samara"])["summary"]
+    said = [ln for ln in p.stderr.splitlines() if "no steady segment" in ln]
+    if reference == "world":
+        assert summary["n_segments"] == 0
+        assert len(said) == 1 and "omega is steady in 0 % of the 10-revolution windows" in said[0], p.stderr
+        assert "--trim-from/--trim-to" in said[0]
+        return
+    assert said == [] and summary["n_segments"] >= 1
+    trim = summary["segments"][0]["trim"]
+    assert trim["psi_cg_dot"]["value"] == pytest.approx(m.psi_dot, rel=1e-3)
+    assert trim["r_turn"]["value"] == pytest.approx(m.R, rel=1e-3)
+    assert trim["u"]["value"] == pytest.approx(mc.chord_speed(m), rel=1e-3)
+    assert trim["omega"]["value"] == pytest.approx(m.omega, rel=2e-3)

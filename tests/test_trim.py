@@ -12,7 +12,7 @@ from samara_cli.errors import InputError, StageError
 from samara_cli.flap import compute_revolutions
 from samara_cli.table import Table
 from samara_cli.trim import TrimParams, compute_trim, trim_table
-from samara_cli.trim_steady import linear_fit, newey_west_se, noise_scale, window_steady
+from samara_cli.trim_steady import linear_fit, newey_west_se, noise_scale, unsteady_reason, window_steady, window_tests
 
 from support.helix import G, Helix, helix_kinematics, match
 
@@ -126,10 +126,58 @@ def test_no_steady_segment_is_a_warning_and_nan_perturbations():
     c["beta0"] = c["beta0"] + ramp
     out, summ = compute_trim(c)
     assert summ["n_segments"] == 0 and summ["segments"] == []
-    assert any("no steady segment" in w for w in summ["warnings"])
+    warn = [w for w in summ["warnings"] if "no steady segment" in w]
+    # the warning says which variable never settles (the ramp in beta0) and what to change
+    assert len(warn) == 1 and "beta0 is steady in 0 % of the 10-revolution windows" in warn[0]
+    assert "--trim-from/--trim-to" in warn[0] and "--n-sigma" in warn[0]
     assert np.all(out["segment"] == -1)
     for k in ("d_u", "d_w", "d_omega", "d_beta0", "d_beta1c", "d_theta0"):
         assert np.all(np.isnan(out[k]))
+
+
+def _white_levels(n, seed):
+    rng = np.random.default_rng(seed)
+    return {k: (rng.normal(0, 1.0, n), 1e-9) for k in ("u", "w", "beta0")}
+
+
+def test_window_tests_are_the_steady_windows_one_variable_at_a_time():
+    n = 400
+    t = np.arange(n) * 0.1
+    run = np.where(np.arange(n) < 150, 0, 1)
+    levels = _white_levels(n, 3)
+    # a periodic wobble of 8 noise standard deviations, period 9 revolutions (a turn harmonic):
+    # its second differences are part of the noise scale, yet no 10-revolution window passes
+    levels["omega"] = (levels["u"][0][::-1] + 8.0 * np.sin(2 * np.pi * np.arange(n) / 9.0), 1e-9)
+    in_run, passed, sigma = window_tests(t, run, levels, {}, 10, 4.0, 2.5)
+    ok, sigma2 = window_steady(t, run, levels, {}, 10, 4.0, 2.5)
+    assert sigma == sigma2 and set(passed) == set(levels)
+    assert np.array_equal(ok, in_run & passed["u"] & passed["w"] & passed["beta0"] & passed["omega"])
+    assert in_run.sum() == (150 - 9) + (250 - 9)           # no window across the run change
+    assert not passed["omega"].any()
+    for k in ("u", "w", "beta0"):                          # white noise: ~1e-4 of windows fail
+        assert passed[k][in_run].mean() > 0.99
+    reason = unsteady_reason(in_run, passed, 10)
+    assert reason.startswith("omega is steady in 0 % of the 10-revolution windows (the other variables in at least")
+    assert "never all at once" not in reason
+
+
+def test_unsteady_reason_names_each_slow_variable_and_a_joint_failure():
+    m = 100
+    in_run = np.ones(m, bool)
+    half = np.arange(m) < 50
+    # a and b each steady in half of the windows, never together; c in 30 %
+    passed = {"a": half, "b": ~half, "c": np.arange(m) < 30, "d": np.ones(m, bool)}
+    assert unsteady_reason(in_run, passed, 12) == ("c is steady in 30 % of the 12-revolution windows "
+                                                   "(the other variables in at least 50 %), but never all at once")
+    passed["b"] = np.arange(m) < 20
+    assert unsteady_reason(in_run, passed, 12) == ("b is steady in 20 % of the 12-revolution windows "
+                                                   "(c in 30 %, the other variables in at least 50 %), but never all at once")
+    assert unsteady_reason(in_run, {"x": np.zeros(m, bool)}, 10) == "x is steady in 0 % of the 10-revolution windows"
+    assert unsteady_reason(np.zeros(m, bool), passed, 10) == "no 10 revolutions in a row without a gap"
+    # the windows outside a run do not count
+    in_run[60:] = False
+    assert unsteady_reason(in_run, {"x": np.arange(m) >= 60, "y": np.ones(m, bool)}, 10).startswith(
+        "x is steady in 0 % of the 10-revolution windows (the other variable in at least 100 %)")
 
 
 def test_perturbations_before_first_segment_are_nan():

@@ -13,7 +13,14 @@ The flight (all in a z-up inertial frame)
   about the tip-path-plane normal ``n``, tilted from the vertical toward the turn centre by
   ``bank = atan(u² / (g R))`` (a coordinated turn) plus ``tilt_fwd`` about the radial direction.
 - Span ``x_b = cos β0 (cos α e1 + sin α e2) + sin β0 n`` with ``α = α0 + spin Ω t``, ``e1`` the
-  world x axis projected on the plane normal to ``n``, ``e2 = n × e1``; leading edge
+  world x axis projected on the plane normal to ``n``, ``e2 = n × e1`` (``spin_reference =
+  "world"``, the default). As ``n`` turns with the heading, that ``e1`` wobbles about ``n`` by
+  O(bank²) at twice the turn frequency, so the spin rate about ``n`` does too: a flight periodic
+  at the turn frequency, not a steady turn. ``spin_reference = "heading"`` makes the steady
+  helical turn instead: ``e1`` the radial direction projected on that plane and
+  ``α = α0 + (spin Ω − ψ̇) t``, so the whole configuration is fixed in the frame that turns with
+  the heading, the body's rate about ``n`` is constant, and the span's mean inertial azimuth rate
+  is still ``spin Ω``; leading edge
   ``y_b = spin (−sin α e1 + cos α e2)`` (the direction the span moves), turned by the feathering
   angle about the span; ``z_b = x_b × y_b``. The inertial azimuth of the span then advances by
   2π per 2π of ``α``: its mean rate is exactly ``spin Ω``.
@@ -71,6 +78,9 @@ class Monocopter:
     noise_pos_m: float = 0.0
     noise_att_rad: float = 0.0
     seed: int = 1
+    #: "world" (the spin phase from world x projected on the tip-path plane) or "heading" (from
+    #: the radial direction: a steady helical turn); module docstring
+    spin_reference: str = "world"
 
     @property
     def omega(self) -> float:
@@ -115,11 +125,17 @@ def fly(m: Monocopter, t: np.ndarray | None = None) -> Track:
     n = (math.cos(m.bank) * math.cos(m.tilt_fwd) * zhat - math.sin(m.bank) * radial
          + math.sin(m.tilt_fwd) * fwd)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    xhat = np.array([1.0, 0.0, 0.0])
-    e1 = xhat - (n @ xhat)[:, None] * n
+    if m.spin_reference == "world":
+        ref = np.broadcast_to(np.array([1.0, 0.0, 0.0]), n.shape)
+        alpha = m.alpha0 + m.spin * m.omega * t
+    elif m.spin_reference == "heading":
+        ref = radial
+        alpha = m.alpha0 + (m.spin * m.omega - m.psi_dot) * t
+    else:
+        raise ValueError(f"spin_reference {m.spin_reference!r}: 'world' or 'heading'")
+    e1 = ref - np.sum(n * ref, axis=1)[:, None] * n
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(n, e1)
-    alpha = m.alpha0 + m.spin * m.omega * t
     ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
     xb = math.cos(m.beta0) * (ca * e1 + sa * e2) + math.sin(m.beta0) * n
     y0 = m.spin * (-sa * e1 + ca * e2)
