@@ -121,3 +121,8 @@ def test_a_bad_flight_fails_alone_and_bad_args_are_one_line(campaign, tmp_path):
     code, _, err = run_cli(["campaign", str(bad), "-o", str(tmp_path / "build")])
     assert code == 1
     one_error_line(err, bad / "step_right_cw.args")
+    # options that parse but do not go together (checked by samara run's own rules) name the file too
+    (bad / "step_right_cw.args").write_text("--trim-from 2.0  # no --trim-to\n")
+    code, _, err = run_cli(["campaign", str(bad), "-o", str(tmp_path / "build")])
+    assert code == 1
+    assert "give both --trim-from and --trim-to" in one_error_line(err, bad / "step_right_cw.args")

@@ -168,6 +168,35 @@ def test_stage_options_reach_the_artifacts(flight, tmp_path):
     assert (tmp_path / "b" / "trim.parquet").read_bytes() == (tmp_path / "a" / "trim.parquet").read_bytes()
 
 
+@pytest.mark.parametrize("options", [["--n-sigma", "5", "--scatter-sigma", "3"],
+                                     ["--trim-from", "0.3", "--trim-to", "1.5", "--n-sigma", "6"]])
+def test_run_takes_trims_steady_options(flight, run_dir, tmp_path, options):
+    """``samara run``'s --n-sigma, --scatter-sigma and --trim-from/--trim-to are ``samara trim``'s:
+    the same trim.parquet as the stage command with them on the run's own revolutions table."""
+    code, _, err = run_cli(["trim", str(run_dir / "revolutions.parquet"), *options, "-o", str(tmp_path / "t.parquet")])
+    assert code == 0, err
+    code, _, err = run_cli(["run", str(flight / LOG.name), "--inputs", str(flight / (LOG.stem + ".inputs.csv")),
+                            "--vehicle", str(flight / "vehicle.toml"), "-o", str(tmp_path / "r"), *options, "--quiet"])
+    assert code == 0, err
+    assert (tmp_path / "r" / "trim.parquet").read_bytes() == (tmp_path / "t.parquet").read_bytes()
+    assert (tmp_path / "r" / "trim.parquet").read_bytes() != (run_dir / "trim.parquet").read_bytes()
+
+
+@pytest.mark.parametrize("options,said", [(["--trim-from", "1"], "give both --trim-from and --trim-to"),
+                                          (["--trim-to", "1"], "give both --trim-from and --trim-to"),
+                                          (["--trim-from", "2", "--trim-to", "1"], "after --trim-from"),
+                                          (["--trim-from", "nan", "--trim-to", "1"], "after --trim-from")])
+def test_run_refuses_a_half_or_reversed_trim_interval(flight, tmp_path, options, said):
+    from support.clihelp import one_error_line
+
+    out = tmp_path / "r"
+    code, _, err = run_cli(["run", str(flight / LOG.name), "--vehicle", str(flight / "vehicle.toml"), "-o", str(out),
+                            *options])
+    assert code == 1
+    assert said in one_error_line(err, "--trim-")
+    assert not out.exists()
+
+
 def test_run_json(flight, tmp_path):
     import json
 
@@ -182,7 +211,7 @@ def test_run_json(flight, tmp_path):
     assert doc["check"]["ok"] is True and doc["check"]["rows"]
 
 
-def test_run_refuses_to_overwrite_its_input(flight, tmp_path):
+def test_run_refuses_to_overwrite_its_input(flight, run_dir, tmp_path):
     """`samara run build/x/markers.parquet -o build/x` would replace its own source: one line, exit 1,
     nothing written."""
     from support.clihelp import one_error_line
@@ -190,7 +219,7 @@ def test_run_refuses_to_overwrite_its_input(flight, tmp_path):
     d = tmp_path / "x"
     d.mkdir()
     src = d / "markers.parquet"
-    shutil.copy(flight / "run" / "markers.parquet", src)
+    shutil.copy(run_dir / "markers.parquet", src)
     before = src.read_bytes()
     code, _, err = run_cli(["run", str(src), "--vehicle", str(flight / "vehicle.toml"), "-o", str(d)])
     assert code == 1

@@ -322,6 +322,13 @@ def test_a_tight_turn_steady_or_not(tmp_path: Path, reference: str) -> None:
         assert summary["n_segments"] == 0
         assert len(said) == 1 and "omega is steady in 0 % of the 10-revolution windows" in said[0], p.stderr
         assert "--trim-from/--trim-to" in said[0]
+        # what the warning says to do works in the same command: the interval named, one segment
+        p = samara("run", "log.csv", "--vehicle", "v.toml", "-o", "named", "--quiet", "--trim-from", "5",
+                   "--trim-to", "55", cwd=tmp_path)
+        assert p.returncode == 0 and "no steady segment" not in p.stderr, p.stderr
+        named = json.loads(pq.read_schema(tmp_path / "named" / "trim.parquet").metadata[b"samara"])["summary"]
+        assert named["segment_detection"] == "given interval" and named["n_segments"] == 1
+        assert named["segments"][0]["trim"]["omega"]["value"] == pytest.approx(m.omega, rel=1e-3)
         return
     assert said == [] and summary["n_segments"] >= 1
     trim = summary["segments"][0]["trim"]

@@ -36,10 +36,12 @@ def cmd(logdir: str, build: str, jobs: int | None, force: bool, check: bool, as_
     for f in flights:                    # <flight>.args: samara run's own options, parsed by samara run
         try:
             ctx = run_cmd.make_context("samara run", [f.log, "--vehicle", f.vehicle, "-o", build, *f.args])
-        except click.ClickException as e:
-            raise InputError(f"bad options in {os.path.basename(f.log)}'s .args: {e.format_message()}",
+            options = flight_options(**ctx.params)
+        except (click.ClickException, InputError) as e:
+            said = e.format_message() if isinstance(e, click.ClickException) else e.message
+            raise InputError(f"bad options in {os.path.basename(f.log)}'s .args: {said}",
                              os.path.splitext(f.log)[0] + ".args") from None
-        jobs_list.append((f, flight_options(**ctx.params)))
+        jobs_list.append((f, options))
 
     def progress(o: FlightOutcome) -> None:
         if o.status == "failed":

@@ -40,7 +40,8 @@ def headline(stage: str, summary: Any) -> str:
 def flight_options(*, input_channel: str | None = None, input_delay: float | None = None, fmt: str | None = None,
                    up: str | None = None, clock: str | None = None, max_gap_factor: float | None = None,
                    markers: str | None = None, rigid_body: str | None = None, model: str | None = None,
-                   min_revs: int | None = None, **_: Any) -> FlightOptions:
+                   min_revs: int | None = None, n_sigma: float | None = None, scatter_sigma: float | None = None,
+                   trim_from: float | None = None, trim_to: float | None = None, **_: Any) -> FlightOptions:
     """The :class:`~samara_cli.pipeline.FlightOptions` of ``samara run``'s options (the stage
     commands' defaults for every option not given). Extra keywords (the other options) are ignored."""
     import dataclasses
@@ -53,7 +54,15 @@ def flight_options(*, input_channel: str | None = None, input_delay: float | Non
         raise InputError("--input-delay must be a finite number of seconds")
     if max_gap_factor is not None and not (math.isfinite(max_gap_factor) and max_gap_factor > 1.0):
         raise InputError("--max-gap-factor must be a number above 1")
+    if (trim_from is None) != (trim_to is None):
+        raise InputError("give both --trim-from and --trim-to, or neither")
+    if trim_from is not None and trim_to is not None and not (
+            math.isfinite(trim_from) and math.isfinite(trim_to) and trim_to > trim_from):
+        raise InputError("--trim-to must be a finite time after --trim-from")
     base = FlightOptions()
+    trim_changes: dict[str, Any] = {"min_revs": min_revs, "n_sigma": n_sigma, "scatter_sigma": scatter_sigma,
+                                    "trim_t_start_s": trim_from, "trim_t_end_s": trim_to}
+    trim_changes = {k: v for k, v in trim_changes.items() if v is not None}
     ingest_changes: dict[str, Any] = {"format": fmt, "up": up, "input_channel": input_channel}
     if input_delay is not None:
         ingest_changes["input_delay_s"] = float(input_delay)
@@ -68,7 +77,7 @@ def flight_options(*, input_channel: str | None = None, input_delay: float | Non
     return dataclasses.replace(
         base,
         ingest=dataclasses.replace(base.ingest, **ingest_changes),
-        trim=dataclasses.replace(base.trim, min_revs=min_revs) if min_revs is not None else base.trim,
+        trim=dataclasses.replace(base.trim, **trim_changes) if trim_changes else base.trim,
         model=model)
 
 
@@ -92,6 +101,15 @@ def flight_options(*, input_channel: str | None = None, input_delay: float | Non
 @click.option("--model", type=click.Path(dir_okay=False), help="model.toml for sysid (default: Eq. 25).")
 @click.option("--min-revs", type=click.IntRange(4), default=None,
               help="Shortest steady segment, revolutions (as `samara trim --min-revs`) [default 10].")
+@click.option("--n-sigma", type=click.FloatRange(0, min_open=True), default=None,
+              help="Steady: largest trend across a window, in multiples of what noise gives (as `samara trim "
+                   "--n-sigma`) [default 4].")
+@click.option("--scatter-sigma", type=click.FloatRange(0, min_open=True), default=None,
+              help="Steady: largest scatter about the trend, in noise standard deviations (as `samara trim "
+                   "--scatter-sigma`) [default 2.5].")
+@click.option("--trim-from", "trim_from", type=float, default=None,
+              help="Use this steady segment instead of finding one: start, s (with --trim-to; as `samara trim`).")
+@click.option("--trim-to", "trim_to", type=float, default=None, help="Use this steady segment: end, s.")
 @click.option("--check", "truth", type=click.Path(dir_okay=False),
               help="Compare the results with a simulator truth file; exit 1 on a regression.")
 @click.option("--check-model/--no-check-model", default=True, show_default=True,
@@ -102,6 +120,7 @@ def flight_options(*, input_channel: str | None = None, input_delay: float | Non
 def cmd(src: str, out_dir: str, vehicle: str, inputs: str | None, input_channel: str | None,
         input_delay: float | None, fmt: str | None, up: str | None, clock: str | None, max_gap_factor: float | None,
         markers: str | None, rigid_body: str | None, model: str | None, min_revs: int | None,
+        n_sigma: float | None, scatter_sigma: float | None, trim_from: float | None, trim_to: float | None,
         truth: str | None, check_model: bool, quiet: bool, as_json: bool) -> None:
     """Run every stage on the raw log SRC into the folder given by -o."""
     import dataclasses
@@ -117,7 +136,8 @@ def cmd(src: str, out_dir: str, vehicle: str, inputs: str | None, input_channel:
         raise InputError("not a folder (the run folder -o must be a folder)", out_dir)
     opts = flight_options(input_channel=input_channel, input_delay=input_delay, fmt=fmt, up=up, clock=clock,
                           max_gap_factor=max_gap_factor, markers=markers, rigid_body=rigid_body, model=model,
-                          min_revs=min_revs)
+                          min_revs=min_revs, n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_from=trim_from,
+                          trim_to=trim_to)
     tty = stderr_is_tty()
     stages = PIPELINE_STAGES
 
