@@ -51,7 +51,7 @@ CORE := samara_cli/table.py samara_cli/errors.py samara_cli/atomic.py $(wildcard
 FORMATS_SRC := $(wildcard samara_cli/formats/*.py) samara_cli/parallel.py samara_cli/ingest.py samara_cli/ingest_clock.py samara_cli/clock.py samara_cli/rigidingest.py samara_cli/input_delay.py samara_cli/vehicle.py
 SYSID_SRC := $(wildcard samara_cli/sysid/*.py samara_cli/sysid/*.toml)
 
-.PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer bench-turn bench-check
+.PHONY: help install demo test smoke all campaign bench lint clean sample-logs bench-design bench-frequency bench-validate bench-steer bench-turn bench-cone bench-check
 help:
 	@sed -n '1,8p' Makefile
 
@@ -179,6 +179,7 @@ bench: $(INSTALLED)
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_validate.py --campaigns $(VALIDATE_CAMPAIGNS))
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_steer.py)
 	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS) --pipeline-cuts 60 600 1800)
+	$(if $(BENCH_ARGS),,$(PY) benchmarks/bench_cone_omega.py)
 
 bench-design: $(INSTALLED)
 	$(PY) benchmarks/bench_design.py --flights $(DESIGN_FLIGHTS)
@@ -195,6 +196,10 @@ bench-steer: $(INSTALLED)
 # long quiet records, u a chord speed in a turn: coverage with and without its white share
 bench-turn: $(INSTALLED)
 	$(PY) benchmarks/bench_turn_share.py --flights $(TURN_FLIGHTS) --pipeline-flights $(TURN_PIPELINE_FLIGHTS) --pipeline-cuts 60 600 1800
+
+# the per-revolution Omega of a wing on a tilted cone in a turn (deterministic, no Monte Carlo; ~10 s)
+bench-cone: $(INSTALLED)
+	$(PY) benchmarks/bench_cone_omega.py
 
 # which benchmarks/results_*.json were measured on another samara_cli source (exit 1 if any)
 bench-check: $(INSTALLED)

@@ -298,8 +298,9 @@ def test_a_tight_turn_steady_or_not(tmp_path: Path, reference: str) -> None:
     """A 0.5 m turn at 6.5 Hz (0.35 rad of heading a revolution, 15° of bank), a host-stamped pose
     CSV, through ``samara run``.
 
-    - The "world" reference's spin rate wobbles by 0.3 % at the turn frequency: not a steady
-      turn, and trim's warning names Ω as the variable that never settles, and what to change.
+    - The "world" reference's spin rate wobbles by 0.4 % peak to peak at the turn harmonics: not a
+      steady turn, and trim's warning names Ω as the variable that never settles, and what to
+      change (which then works: the interval named in the same command).
     - The steady helical turn ("heading") gives steady segments whose turn rate, radius and
       chord speed are the generator's. Their Ω is within 0.2 % of the spin: samara's per-revolution
       Ω = 2π/period carries a turn-periodic error in a banked turn (the span's azimuth is not
