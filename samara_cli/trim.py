@@ -299,7 +299,8 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
         segments = [(int(inside[0]), int(inside[-1]))] if inside.size >= 2 else []
         if not segments:
             warnings.append(f"fewer than 2 revolutions in the requested trim interval "
-                            f"[{params.trim_t_start_s}, {params.trim_t_end_s}] s")
+                            f"[{params.trim_t_start_s}, {params.trim_t_end_s}] s: no trim, the d_* perturbation "
+                            "columns are NaN (give an interval that holds the steady revolutions)")
         how = "given interval"
     else:
         fl = params
@@ -312,8 +313,11 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
                                              params.scatter_sigma)
         steady = np.logical_and.reduce([in_run, *passed.values()])
         segments = steady_segments(steady, n, params.min_revs, run)
-        if not segments and n >= params.min_revs:
-            why = f": {unsteady_reason(in_run, passed, params.min_revs)};"
+        if not segments:
+            # the heading is tested for a constant rate: name it by what must be constant
+            named = {("psi_cg_dot" if k == "psi_cg" else k): v for k, v in passed.items()}
+            why = (f": only {n} revolutions, fewer than --min-revs {params.min_revs};" if n < params.min_revs
+                   else f": {unsteady_reason(in_run, named, params.min_revs)};")
         how = "automatic"
 
     # trim per segment, perturbations
@@ -376,9 +380,10 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
         out[f"d_{name}"] = np.where(prev >= 0, val - ref[prev], np.nan)
 
     if not segments:
-        warnings.append(f"no steady segment of at least {params.min_revs} revolutions{why or ':'} the d_* "
-                        "perturbation columns are NaN (give --trim-from/--trim-to, lower --min-revs, or widen the thresholds "
-                        "with --n-sigma/--scatter-sigma)")
+        if how == "automatic":            # (a given interval without revolutions was said above)
+            warnings.append(f"no steady segment of at least {params.min_revs} revolutions{why or ':'} the d_* "
+                            "perturbation columns are NaN (give --trim-from/--trim-to, lower --min-revs, or widen the "
+                            "thresholds with --n-sigma/--scatter-sigma)")
     else:
         first = seg_list[0]
         if first["t_start"] > c["t_start"][0] + 0.5 * (c["t_end"][-1] - c["t_start"][0]):

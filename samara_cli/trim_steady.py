@@ -220,13 +220,22 @@ def window_steady(
     return np.logical_and.reduce([in_run, *passed.values()]), sigma
 
 
+def _percent(share: float) -> str:
+    """A share of windows in whole percent, never rounded to 0 or 100 unless it is exactly that."""
+    if 0.0 < share < 0.01:
+        return "under 1 %"
+    if 0.99 < share < 1.0:
+        return "over 99 %"
+    return f"{100 * share:.0f} %"
+
+
 def unsteady_reason(in_run: np.ndarray, passed: dict[str, np.ndarray], n_revs: int) -> str:
     """Why no window is steady, in a few words for a warning: the variable steady alone in the
     fewest windows inside a run, with its share, then the others' (``window_tests``' output).
 
     Examples: ``"omega is steady in 0 % of the 10-revolution windows (beta1s in 31 %, the other
-    variables in at least 94 %)"``; when every variable is often steady alone but never all
-    together, ``"... , but never all at once"`` follows."""
+    variables in at least 94 %)"``; when that variable is steady alone in some windows but no
+    window is steady in every variable, ``", but never all at once"`` follows."""
     if not in_run.any():
         return f"no {n_revs} revolutions in a row without a gap"
     share = {k: float(np.mean(v[in_run])) for k, v in passed.items()}
@@ -235,11 +244,12 @@ def unsteady_reason(in_run: np.ndarray, passed: dict[str, np.ndarray], n_revs: i
     order = sorted(share, key=lambda k: share[k])
     low = [k for k in order[1:] if share[k] < 0.5]
     rest = [k for k in order[1:] if k not in low]
-    more = [f"{k} in {100 * share[k]:.0f} %" for k in low]
-    if rest:
-        more.append(f"the other variable{'s' if len(rest) > 1 else ''} in at least "
-                    f"{100 * min(share[k] for k in rest):.0f} %")
-    text = f"{order[0]} is steady in {100 * share[order[0]]:.0f} % of the {n_revs}-revolution windows"
+    more = [f"{k} in {_percent(share[k])}" for k in low]
+    if len(rest) == 1:
+        more.append(f"the other variable in {_percent(share[rest[0]])}")
+    elif rest:
+        more.append(f"the other variables in at least {_percent(min(share[k] for k in rest))}")
+    text = f"{order[0]} is steady in {_percent(share[order[0]])} of the {n_revs}-revolution windows"
     if more:
         text += f" ({', '.join(more)})"
     return text + (", but never all at once" if share[order[0]] > 0 else "")

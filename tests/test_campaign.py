@@ -126,3 +126,7 @@ def test_a_bad_flight_fails_alone_and_bad_args_are_one_line(campaign, tmp_path):
     code, _, err = run_cli(["campaign", str(bad), "-o", str(tmp_path / "build")])
     assert code == 1
     assert "give both --trim-from and --trim-to" in one_error_line(err, bad / "step_right_cw.args")
+    (bad / "step_right_cw.args").write_text("--n-sigma nan\n")
+    code, _, err = run_cli(["campaign", str(bad), "-o", str(tmp_path / "build")])
+    assert code == 1
+    assert "--n-sigma must be a finite number above 0" in one_error_line(err, bad / "step_right_cw.args")

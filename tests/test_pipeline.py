@@ -185,7 +185,9 @@ def test_run_takes_trims_steady_options(flight, run_dir, tmp_path, options):
 @pytest.mark.parametrize("options,said", [(["--trim-from", "1"], "give both --trim-from and --trim-to"),
                                           (["--trim-to", "1"], "give both --trim-from and --trim-to"),
                                           (["--trim-from", "2", "--trim-to", "1"], "after --trim-from"),
-                                          (["--trim-from", "nan", "--trim-to", "1"], "after --trim-from")])
+                                          (["--trim-from", "nan", "--trim-to", "1"], "after --trim-from"),
+                                          (["--n-sigma", "nan"], "--n-sigma must be a finite number above 0"),
+                                          (["--scatter-sigma", "inf"], "--scatter-sigma must be a finite")])
 def test_run_refuses_a_half_or_reversed_trim_interval(flight, tmp_path, options, said):
     from support.clihelp import one_error_line
 
@@ -193,8 +195,11 @@ def test_run_refuses_a_half_or_reversed_trim_interval(flight, tmp_path, options,
     code, _, err = run_cli(["run", str(flight / LOG.name), "--vehicle", str(flight / "vehicle.toml"), "-o", str(out),
                             *options])
     assert code == 1
-    assert said in one_error_line(err, "--trim-")
+    assert said in one_error_line(err, "--")
     assert not out.exists()
+    # samara trim refuses the same values (a usage error there)
+    code, _, err = run_cli(["trim", str(flight / LOG.name), "-o", str(tmp_path / "t.parquet"), *options])
+    assert code == 2 and said.split(" must")[0].split(",")[0] in err and not (tmp_path / "t.parquet").exists()
 
 
 def test_run_json(flight, tmp_path):

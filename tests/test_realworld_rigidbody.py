@@ -281,7 +281,7 @@ def _turn_in_the_frame_of_the_heading(m: mc.Monocopter) -> np.ndarray:
 def test_generator_spin_references() -> None:
     """``spin_reference="heading"`` is a steady helical turn (the body's motion, seen from the frame
     that turns with the heading, is one rotation repeated); the default "world" reference wobbles
-    about the tip-path-plane normal at the turn frequency by O(bank²)."""
+    about the tip-path-plane normal at twice the turn frequency by O(bank²)."""
     m = mc.Monocopter(spin=-1, turn=-1, R=0.5, duration_s=6.0, spin_reference="heading")
     a = _turn_in_the_frame_of_the_heading(m)
     np.testing.assert_allclose(a, np.broadcast_to(a[0], a.shape), atol=1e-12)
@@ -305,7 +305,8 @@ def test_a_tight_turn_steady_or_not(tmp_path: Path, reference: str) -> None:
       chord speed are the generator's. Their Ω is within 0.2 % of the spin: samara's per-revolution
       Ω = 2π/period carries a turn-periodic error in a banked turn (the span's azimuth is not
       uniform on a tilted cone, and the crossings move around the cone as the heading turns) of
-      about (tan β0 · bank + bank²/2) · (turn angle)/2π ≈ 0.2 % here; the segments are where it
+      at most about (tan β0 · bank + bank²/2) · (turn angle)/2π ≈ 0.4 % here (sd 0.17 %,
+      measured); the segments are where it
       is flat (notes/tight_turn_omega.md).
     """
     m = mc.Monocopter(spin=-1, turn=-1, seed=4, noise_pos_m=5e-5, noise_att_rad=3e-4, duration_s=60.0, R=0.5,

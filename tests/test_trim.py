@@ -176,8 +176,75 @@ def test_unsteady_reason_names_each_slow_variable_and_a_joint_failure():
     assert unsteady_reason(np.zeros(m, bool), passed, 10) == "no 10 revolutions in a row without a gap"
     # the windows outside a run do not count
     in_run[60:] = False
-    assert unsteady_reason(in_run, {"x": np.arange(m) >= 60, "y": np.ones(m, bool)}, 10).startswith(
-        "x is steady in 0 % of the 10-revolution windows (the other variable in at least 100 %)")
+    assert unsteady_reason(in_run, {"x": np.arange(m) >= 60, "y": np.ones(m, bool)}, 10) == (
+        "x is steady in 0 % of the 10-revolution windows (the other variable in 100 %)")
+    # shares are never rounded to 0 or 100 % unless they are: 3 windows in 1000, 996 in 1000
+    in_run = np.ones(1000, bool)
+    assert unsteady_reason(in_run, {"omega": np.arange(1000) < 3, "u": np.arange(1000) >= 3}, 10) == (
+        "omega is steady in under 1 % of the 10-revolution windows (the other variable in over 99 %), "
+        "but never all at once")
+
+
+def _naive_steady(t, run, levels, rates, n_revs, n_sigma, scatter_sigma):
+    """The steady windows of DESIGN.md §4 one window at a time, by numpy.polyfit (the line for
+    the levels, the quadratic in scaled time for the rates): a second implementation."""
+    nw = len(t) - n_revs + 1
+    ok = np.array([run[i] == run[i + n_revs - 1] for i in range(nw)])
+    for name, (y, rf, sf) in [(k, (v, f, f)) for k, (v, f) in levels.items()] + list(rates.items()):
+        sig = noise_scale(y, run)
+        for i in range(nw):
+            tw, yw = t[i:i + n_revs], y[i:i + n_revs]
+            if not np.isfinite(yw).all():
+                ok[i] = False
+                continue
+            span = tw[-1] - tw[0]
+            if name in levels:
+                coef, res, *_ = np.polyfit(tw, yw, 1, full=True)
+                change = coef[0] * span
+                sd = sig * span / np.sqrt(((tw - tw.mean()) ** 2).sum())
+                dof = n_revs - 2
+            else:
+                tc = tw - tw.mean()
+                h = np.abs(tc).max()
+                x = tc / h
+                coef, res, *_ = np.polyfit(x, yw, 2, full=True)
+                change = 2 * coef[0] * (x[-1] - x[0]) / h
+                vand = np.vander(x, 3)
+                sd = sig * 2 * np.sqrt(np.linalg.inv(vand.T @ vand)[0, 0]) * (x[-1] - x[0]) / h
+                dof = n_revs - 3
+            rms = np.sqrt((res[0] if res.size else 0.0) / dof)
+            ok[i] &= abs(change) <= max(n_sigma * sd, rf) and rms <= max(scatter_sigma * sig, sf)
+    return ok
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_window_steady_against_a_window_by_window_implementation(seed):
+    rng = np.random.default_rng(seed)
+    n = 120
+    t = np.cumsum(rng.uniform(0.09, 0.11, n))
+    run = (np.arange(n) >= 70).astype(np.int64)
+    bump = np.where((t > 3) & (t < 5), np.sin(np.pi * (t - 3) / 2) ** 2, 0.0)
+    levels = {"u": (1.0 + 0.002 * bump + rng.normal(0, 1e-4, n), 1e-9),
+              "omega": (60.0 - 0.5 * bump + rng.normal(0, 0.01, n), 1e-9)}
+    levels["u"][0][17] = np.nan
+    psi = np.cumsum(0.8 * (1 + 0.05 * bump) * np.diff(t, prepend=0.0)) + rng.normal(0, 1e-3, n)
+    rates = {"psi_cg": (psi, 1e-9, 1e-9)}
+    ok, _ = window_steady(t, run, levels, rates, 10, 4.0, 2.5)
+    naive = _naive_steady(t, run, levels, rates, 10, 4.0, 2.5)
+    assert ok.any() and not ok.all()
+    np.testing.assert_array_equal(ok, naive)
+
+
+def test_a_given_interval_without_revolutions_and_a_short_log_say_so():
+    c = _series()
+    _, summ = compute_trim(c, TrimParams(trim_t_start_s=100.0, trim_t_end_s=101.0))
+    (w,) = [w for w in summ["warnings"] if "revolutions" in w and "interval" in w]
+    assert "no trim, the d_* perturbation columns are NaN" in w
+    assert not any("no steady segment" in w for w in summ["warnings"])   # the interval was given
+    short = {k: np.asarray(v)[:8] for k, v in c.items()}
+    _, summ = compute_trim(short)
+    assert any("no steady segment of at least 10 revolutions: only 8 revolutions, fewer than --min-revs 10"
+               in w for w in summ["warnings"])
 
 
 def test_perturbations_before_first_segment_are_nan():

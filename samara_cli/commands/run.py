@@ -54,6 +54,9 @@ def flight_options(*, input_channel: str | None = None, input_delay: float | Non
         raise InputError("--input-delay must be a finite number of seconds")
     if max_gap_factor is not None and not (math.isfinite(max_gap_factor) and max_gap_factor > 1.0):
         raise InputError("--max-gap-factor must be a number above 1")
+    for flag, v in (("--n-sigma", n_sigma), ("--scatter-sigma", scatter_sigma)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} must be a finite number above 0")
     if (trim_from is None) != (trim_to is None):
         raise InputError("give both --trim-from and --trim-to, or neither")
     if trim_from is not None and trim_to is not None and not (
