@@ -309,15 +309,14 @@ def compute_trim(cols: Mapping[str, Any], params: TrimParams = TrimParams(),
                   "beta1c": (c["beta1c"], fl.floor_beta_rad), "u": (c["u"], fl.floor_speed_m_s),
                   "w": (c["w"], fl.floor_speed_m_s)}
         rates = {"psi_cg": (psi, fl.floor_turn_rate_rad_s, fl.floor_turn_rate_rad_s * med_period)}
-        in_run, passed, sigma = window_tests(t, run, levels, rates, params.min_revs, params.n_sigma,
-                                             params.scatter_sigma)
-        steady = np.logical_and.reduce([in_run, *passed.values()])
-        segments = steady_segments(steady, n, params.min_revs, run)
+        tested = window_tests(t, run, levels, rates, params.min_revs, params.n_sigma, params.scatter_sigma)
+        sigma = tested.sigma
+        segments = steady_segments(tested.steady, n, params.min_revs, run)
         if not segments:
             # the heading is tested for a constant rate: name it by what must be constant
-            named = {("psi_cg_dot" if k == "psi_cg" else k): v for k, v in passed.items()}
+            named = {("psi_cg_dot" if k == "psi_cg" else k): v for k, v in tested.passed.items()}
             why = (f": only {n} revolutions, fewer than --min-revs {params.min_revs};" if n < params.min_revs
-                   else f": {unsteady_reason(in_run, named, params.min_revs)};")
+                   else f": {unsteady_reason(tested.in_run, named, params.min_revs)};")
         how = "automatic"
 
     # trim per segment, perturbations

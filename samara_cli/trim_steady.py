@@ -32,10 +32,12 @@ V. Klein and E. A. Morelli, "Aircraft System Identification", AIAA 2006, §5.2 (
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-__all__ = ["noise_scale", "window_tests", "window_steady", "unsteady_reason", "steady_segments", "newey_west_se", "estimate_se", "linear_fit",
+__all__ = ["noise_scale", "WindowTests", "window_tests", "unsteady_reason", "steady_segments", "newey_west_se", "estimate_se", "linear_fit",
            "segment_index"]
 
 
@@ -135,6 +137,32 @@ def _rate_stats(tw: np.ndarray, yw: np.ndarray,
     return change, rms, sd_unit
 
 
+@dataclass(frozen=True)
+class WindowTests:
+    """The steadiness tests of every window of ``n_revs`` consecutive revolutions
+    (:func:`window_tests`), one array per tested variable.
+
+    Attributes
+    ----------
+    in_run : ndarray of bool, shape (n - n_revs + 1,)
+        Windows (by first revolution) that lie inside one run.
+    passed : dict name -> ndarray of bool, shape (n - n_revs + 1,)
+        Per tested variable, the windows where it alone is steady (trend and scatter), whatever
+        the run; a variable with no finite value is not tested and absent.
+    sigma : dict name -> float
+        The noise scale used per variable.
+    """
+
+    in_run: np.ndarray
+    passed: dict[str, np.ndarray]
+    sigma: dict[str, float]
+
+    @property
+    def steady(self) -> np.ndarray:
+        """The steady windows: inside a run and steady in every tested variable."""
+        return np.logical_and.reduce([self.in_run, *self.passed.values()])
+
+
 def window_tests(
     t: np.ndarray,
     run: np.ndarray,
@@ -143,25 +171,31 @@ def window_tests(
     n_revs: int,
     n_sigma: float,
     scatter_sigma: float,
-) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, float]]:
-    """Each variable's steadiness test over the windows of ``n_revs`` consecutive revolutions.
+) -> WindowTests:
+    """Which windows of ``n_revs`` consecutive revolutions are steady, variable by variable.
 
-    Parameters are those of :func:`window_steady`.
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Revolution mid-times, s.
+    run : ndarray of int, shape (n,)
+        Run index (windows never cross a run change).
+    levels : dict name -> (values, floor)
+        Variables that must stay constant; ``floor`` in the variable's unit.
+    rates : dict name -> (values, rate_floor, scatter_floor)
+        Variables whose *rate* must stay constant (the heading).
+    n_revs : int
+    n_sigma, scatter_sigma : float
 
     Returns
     -------
-    in_run : ndarray of bool, shape (n - n_revs + 1,)
-        Windows that lie inside one run (by first revolution).
-    passed : dict name -> ndarray of bool, shape (n - n_revs + 1,)
-        Per tested variable, the windows where it alone is steady (trend and scatter), whatever
-        the run; a variable with no finite value is not tested and absent.
-    sigma : dict
-        The noise scale used per variable.
+    WindowTests
+        Its ``steady`` are the steady windows by first revolution (empty if n < n_revs).
     """
     n = len(t)
     nw = n - n_revs + 1
     if nw <= 0:
-        return np.zeros(0, bool), {}, {}
+        return WindowTests(np.zeros(0, bool), {}, {})
     tw = sliding_window_view(t, n_revs)
     in_run = run[: nw] == run[n_revs - 1:]
     sigma: dict[str, float] = {}
@@ -182,42 +216,7 @@ def window_tests(
         d, rms, sd = stats(tw, yz, line_times)
         passed[name] = fin & (np.abs(d) <= np.maximum(n_sigma * sig * sd, change_floor)) \
             & (rms <= max(scatter_sigma * sig, scatter_floor))
-    return in_run, passed, sigma
-
-
-def window_steady(
-    t: np.ndarray,
-    run: np.ndarray,
-    levels: dict[str, tuple[np.ndarray, float]],
-    rates: dict[str, tuple[np.ndarray, float, float]],
-    n_revs: int,
-    n_sigma: float,
-    scatter_sigma: float,
-) -> tuple[np.ndarray, dict[str, float]]:
-    """Which windows of ``n_revs`` consecutive revolutions are steady.
-
-    Parameters
-    ----------
-    t : ndarray, shape (n,)
-        Revolution mid-times, s.
-    run : ndarray of int, shape (n,)
-        Run index (windows never cross a run change).
-    levels : dict name -> (values, floor)
-        Variables that must stay constant; ``floor`` in the variable's unit.
-    rates : dict name -> (values, rate_floor, scatter_floor)
-        Variables whose *rate* must stay constant (the heading).
-    n_revs : int
-    n_sigma, scatter_sigma : float
-
-    Returns
-    -------
-    steady : ndarray of bool, shape (n - n_revs + 1,)
-        Steady windows by first revolution (empty if n < n_revs).
-    sigma : dict
-        The noise scale used per variable.
-    """
-    in_run, passed, sigma = window_tests(t, run, levels, rates, n_revs, n_sigma, scatter_sigma)
-    return np.logical_and.reduce([in_run, *passed.values()]), sigma
+    return WindowTests(in_run, passed, sigma)
 
 
 def _percent(share: float) -> str:
@@ -231,7 +230,8 @@ def _percent(share: float) -> str:
 
 def unsteady_reason(in_run: np.ndarray, passed: dict[str, np.ndarray], n_revs: int) -> str:
     """Why no window is steady, in a few words for a warning: the variable steady alone in the
-    fewest windows inside a run, with its share, then the others' (``window_tests``' output).
+    fewest windows inside a run, with its share, then the others' (a :class:`WindowTests`' ``in_run``
+    and ``passed``).
 
     Examples: ``"omega is steady in 0 % of the 10-revolution windows (beta1s in 31 %, the other
     variables in at least 94 %)"``; when that variable is steady alone in some windows but no

@@ -12,7 +12,7 @@ from samara_cli.errors import InputError, StageError
 from samara_cli.flap import compute_revolutions
 from samara_cli.table import Table
 from samara_cli.trim import TrimParams, compute_trim, trim_table
-from samara_cli.trim_steady import linear_fit, newey_west_se, noise_scale, unsteady_reason, window_steady, window_tests
+from samara_cli.trim_steady import linear_fit, newey_west_se, noise_scale, unsteady_reason, window_tests
 
 from support.helix import G, Helix, helix_kinematics, match
 
@@ -148,10 +148,10 @@ def test_window_tests_are_the_steady_windows_one_variable_at_a_time():
     # a periodic wobble of 8 noise standard deviations, period 9 revolutions (a turn harmonic):
     # its second differences are part of the noise scale, yet no 10-revolution window passes
     levels["omega"] = (levels["u"][0][::-1] + 8.0 * np.sin(2 * np.pi * np.arange(n) / 9.0), 1e-9)
-    in_run, passed, sigma = window_tests(t, run, levels, {}, 10, 4.0, 2.5)
-    ok, sigma2 = window_steady(t, run, levels, {}, 10, 4.0, 2.5)
-    assert sigma == sigma2 and set(passed) == set(levels)
-    assert np.array_equal(ok, in_run & passed["u"] & passed["w"] & passed["beta0"] & passed["omega"])
+    tested = window_tests(t, run, levels, {}, 10, 4.0, 2.5)
+    in_run, passed = tested.in_run, tested.passed
+    assert set(passed) == set(levels) == set(tested.sigma)
+    assert np.array_equal(tested.steady, in_run & passed["u"] & passed["w"] & passed["beta0"] & passed["omega"])
     assert in_run.sum() == (150 - 9) + (250 - 9)           # no window across the run change
     assert not passed["omega"].any()
     for k in ("u", "w", "beta0"):                          # white noise: ~1e-4 of windows fail
@@ -218,7 +218,7 @@ def _naive_steady(t, run, levels, rates, n_revs, n_sigma, scatter_sigma):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_window_steady_against_a_window_by_window_implementation(seed):
+def test_steady_windows_against_a_window_by_window_implementation(seed):
     rng = np.random.default_rng(seed)
     n = 120
     t = np.cumsum(rng.uniform(0.09, 0.11, n))
@@ -229,7 +229,7 @@ def test_window_steady_against_a_window_by_window_implementation(seed):
     levels["u"][0][17] = np.nan
     psi = np.cumsum(0.8 * (1 + 0.05 * bump) * np.diff(t, prepend=0.0)) + rng.normal(0, 1e-3, n)
     rates = {"psi_cg": (psi, 1e-9, 1e-9)}
-    ok, _ = window_steady(t, run, levels, rates, 10, 4.0, 2.5)
+    ok = window_tests(t, run, levels, rates, 10, 4.0, 2.5).steady
     naive = _naive_steady(t, run, levels, rates, 10, 4.0, 2.5)
     assert ok.any() and not ok.all()
     np.testing.assert_array_equal(ok, naive)
@@ -314,7 +314,7 @@ def test_noise_scale_and_false_alarm_rate_on_white_noise():
     # P(|N(0,1)| > 4) + P(chi2_8/8 > 2.5²) ≈ 6.3e-5 + 4e-8; seven variables
     t = np.arange(n) * 0.1
     levels = {f"v{k}": (rng.normal(0, 1.0, n), 1e-9) for k in range(7)}
-    ok, sigma = window_steady(t, run, levels, {}, 10, 4.0, 2.5)
+    ok = window_tests(t, run, levels, {}, 10, 4.0, 2.5).steady
     p_fail = 1 - (1 - 6.4e-5) ** 7
     assert 1 - ok.mean() < p_fail + 5 * math.sqrt(p_fail * 10 / len(ok))  # windows overlap: ~10x fewer independent
 

@@ -158,11 +158,11 @@ def test_linear_range_warning_states_its_measure() -> None:
 def test_touching_steady_windows_at_two_levels_are_two_segments() -> None:
     """θ0 held at 0.14 for 40 revolutions, at 0.15 for the next 40: two steady segments that
     touch at revolution 40 (one used to be reported, containing the step)."""
-    from samara_cli.trim_steady import steady_segments, window_steady
+    from samara_cli.trim_steady import steady_segments, window_tests
 
     n = 80
     th = np.where(np.arange(n) < 40, 0.14, 0.15)
     t = np.arange(n) * 0.1
     run = np.zeros(n, np.int64)
-    ok, _ = window_steady(t, run, {"theta0": (th, 1e-6)}, {}, 10, 4.0, 2.5)
+    ok = window_tests(t, run, {"theta0": (th, 1e-6)}, {}, 10, 4.0, 2.5).steady
     assert steady_segments(ok, n, 10, run) == [(0, 39), (40, 79)]
