@@ -131,10 +131,18 @@ def test_the_suggested_time_range_clears_the_warning():
     assert not any("inputs vary over a small part" in w for w in again.warnings)
 
 
-@pytest.mark.parametrize("bad", [(5.0, 1.0), (2.0, 2.0), (float("nan"), 1.0), (0.0, float("inf")), (1.0,)])
+@pytest.mark.parametrize("bad", [(5.0, 1.0), (2.0, 2.0), (float("nan"), 1.0), (0.0, float("inf")), (1.0,), (),
+                                 (0.0, 1.0, 2.0), ((0.0, 1.0), (3.0, 2.0))])
 def test_time_range_needs_a_start_before_its_end(bad):
     with pytest.raises(ValueError, match="time range"):
         SysidParameters(time_range_s=bad)
+
+
+def test_time_ranges_as_pairs_or_flat():
+    p = SysidParameters(time_range_s=((0, 40), (100, 160.5)))
+    assert p.time_range_s == (0.0, 40.0, 100.0, 160.5) and p.time_ranges == ((0.0, 40.0), (100.0, 160.5))
+    assert SysidParameters(time_range_s=(0, 40, 100, 160.5)) == p
+    assert SysidParameters(time_range_s=(1, 2)).time_ranges == ((1.0, 2.0),) and SysidParameters().time_ranges is None
 
 
 def test_time_range_without_rows_names_the_table():
@@ -143,11 +151,15 @@ def test_time_range_without_rows_names_the_table():
 
     tab = quiet_tail_log(60.0)
     with pytest.raises(InputError, match=r"no row with t in --time-range 100 200 s \(the table has 0\.0\d+–59\.9\d+ s\)"):
-        in_time_range([tab], (100.0, 200.0), names=["flight.parquet"])
+        in_time_range([tab], [(100.0, 200.0)], names=["flight.parquet"])
     with pytest.raises(InputError, match="table 2: no row"):
-        in_time_range([tab, tab.take(np.arange(10))], (30.0, 50.0))     # (the second ends at 1.2 s)
+        in_time_range([tab, tab.take(np.arange(10))], [(30.0, 50.0)])     # (the second ends at 1.2 s)
+    with pytest.raises(InputError, match="table 2: no row with t in --time-range 5 6 s"):
+        in_time_range([tab, tab.take(np.arange(10))], [(30.0, 50.0), (5.0, 6.0)])   # each its own range
+    with pytest.raises(InputError, match="2 time ranges for 3 tables: give one --time-range for every table, or one"):
+        in_time_range([tab, tab, tab], [(0.0, 1.0), (0.0, 2.0)])
     with pytest.raises(InputError, match="no 'time_s' column"):
-        in_time_range([tab], (0.0, 10.0), "time_s")
+        in_time_range([tab], [(0.0, 10.0)], "time_s")
 
 
 def test_time_range_on_the_command_line(tmp_path):
@@ -173,6 +185,18 @@ def test_time_range_on_the_command_line(tmp_path):
     assert not (tmp_path / "none.json").exists()
     code, _, err = run_cli(["sysid", src, "-o", tmp_path / "none.json", "--time-range", "9", "3"])
     assert code == 2 and "start before its end" in err
+    # one range per table, in their order: the same rows as each table cut by itself
+    src2 = tmp_path / "later.parquet"
+    write_table(_shifted(quiet_tail_log(400.0, seed=8), 100.0), src2)
+    code, _, err = run_cli(["sysid", src, src2, "-o", out, "--no-output-error", "--time-range", "0", "40",
+                            "--time-range", "95", "140"])
+    assert code == 0 and "inputs vary over a small part" not in err, err
+    doc = json.loads(out.read_text())
+    assert doc["parameters"]["time_range_s"] == [0.0, 40.0, 95.0, 140.0]
+    code, _, err = run_cli(["sysid", src, src2, src, "-o", tmp_path / "none.json", "--time-range", "0", "40",
+                            "--time-range", "95", "140"])
+    assert code == 1 and err.count("\n") == 1 and "2 time ranges for 3 tables" in err
+    assert not (tmp_path / "none.json").exists()
 
 
 def test_time_range_survives_model_json():
@@ -183,6 +207,10 @@ def test_time_range_survives_model_json():
     back = IdentificationResult.from_json(res.to_json())
     assert back.options.time_range_s == (1.0, 50.0)
     assert back.to_json() == res.to_json()
+    two = identify([quiet_tail_log(60.0), quiet_tail_log(60.0, seed=8)],
+                   params=SysidParameters(output_error=False, stepwise=False, time_range_s=((1, 50), (2, 40))))
+    back = IdentificationResult.from_json(two.to_json())
+    assert back.options.time_ranges == ((1.0, 50.0), (2.0, 40.0)) and back.to_json() == two.to_json()
 
 
 def test_quiet_tail_is_warned_despite_input_jitter():
@@ -204,12 +232,50 @@ def test_quiet_tail_is_warned_despite_input_jitter():
     assert span is not None and span[1] < 10.0
 
 
-def test_two_tables_are_told_to_be_cut_each():
+def _shifted(tab, dt: float):
+    from samara_cli.table import Table
+
+    return Table({k: (v + dt if k == "t" else v) for k, v in tab.columns.items()})
+
+
+def test_two_tables_are_told_their_own_ranges_and_those_clear_the_warning():
+    """Two long quiet tables, the second's manoeuvre 100 s later, and a short one that is not
+    flagged: one range per table in their order, the short table whole; identified with them,
+    no warning, and the rows are those of each table cut by hand."""
+    import re
+
+    from samara_cli.table import Table
+
+    tabs = [quiet_tail_log(900.0), _shifted(quiet_tail_log(900.0, seed=8), 100.0), quiet_tail_log(60.0, seed=9)]
+    names = ["a.parquet", "b.parquet", "c.parquet"]
     model = default_model()
-    prep = prepare_records([quiet_tail_log(900.0), quiet_tail_log(900.0, seed=8)], model, names=["a.parquet", "b.parquet"])
-    (w,) = quiet_tail_warnings(prep.records, model, ["a.parquet", "b.parquet"])
-    assert "a.parquet: 6 s of 900 s" in w and "b.parquet: " in w
-    assert "cut each table to its manoeuvre" in w and "here --time-range" not in w
+    prep = prepare_records(tabs, model, names=names)
+    (w,) = quiet_tail_warnings(prep.records, model, names)
+    assert "a.parquet: 6 s of 900 s" in w and "b.parquet: " in w and "c.parquet" not in w.split("(")[1]
+    got = [tuple(map(float, m)) for m in re.findall(r"--time-range (\S+) (\S+)", w.split("here ")[1].rstrip(")"))]
+    assert len(got) == 3
+    assert got[0][0] == 0.0 and 36.0 <= got[0][1] <= 37.0          # 6 s of multistep from t = 0, plus 30 s
+    assert 95.0 <= got[1][0] <= 100.0 and 136.0 <= got[1][1] <= 137.0
+    assert got[2][0] == 0.0 and got[2][1] == 60.0                  # the short table whole
+    params = SysidParameters(output_error=False, stepwise=False)
+    ranged = identify(tabs, params=replace_params(params, time_range_s=got), names=names)
+    assert not any("inputs vary over a small part" in x for x in ranged.warnings)
+    assert ranged.options.time_ranges == tuple(got)
+    by_hand = [Table({k: v[(t["t"] >= a) & (t["t"] <= b)] for k, v in t.columns.items()})
+               for t, (a, b) in zip(tabs, got, strict=True)]
+    ref = identify(by_hand, params=params, names=names)
+    assert ranged.summary.samples == ref.summary.samples
+    for k, v in ref.ee.parameters.items():
+        assert ranged.ee.parameters[k].estimate == v.estimate
+
+
+def test_a_table_without_records_is_told_to_be_cut_generically():
+    model = default_model()
+    tabs = [quiet_tail_log(900.0), quiet_tail_log(900.0, seed=8)]
+    prep = prepare_records(tabs, model, names=["a.parquet", "b.parquet"])
+    only_a = [r for r in prep.records if r.source == 0]
+    (w,) = quiet_tail_warnings(only_a, model, ["a.parquet", "b.parquet"])
+    assert "cut each table to its manoeuvre: --time-range START END once per table" in w and "here" not in w
 
 
 def test_a_table_split_by_gaps_is_counted_whole():
@@ -238,7 +304,7 @@ def test_time_range_keeps_a_row_of_missing_time_inside_it():
     from samara_cli.table import Table
 
     t2 = Table(cols)
-    (cut,) = in_time_range([t2], (0.0, 200.0))
+    (cut,) = in_time_range([t2], [(0.0, 200.0)])
     assert cut.n_rows == t2.n_rows
     model = default_model()
     assert [r.n for r in prepare_records([cut], model).records] == [r.n for r in prepare_records([t2], model).records]
@@ -270,9 +336,21 @@ def test_a_ranged_model_replays_on_its_rows():
     assert res.oe is not None
     back = IdentificationResult.from_json(res.to_json())
     assert assert_replay_matches_state_fits([tab], back) == 10
+    # one range per table: the replay cuts each table to its own
+    tabs = [tab, _shifted(quiet_tail_log(120.0, seed=8), 50.0)]
+    res = identify(tabs, params=SysidParameters(time_range_s=((0.0, 40.0), (50.0, 95.0))),
+                   names=["a.parquet", "b.parquet"])
+    back = IdentificationResult.from_json(res.to_json())
+    assert assert_replay_matches_state_fits(tabs, back) == 10
+    wrong = replace_params(back, options=replace_params(back.options, time_range_s=(0.0, 40.0, 50.0, 115.0)))
+    from samara_cli.errors import IdentificationError
+
+    with pytest.raises(IdentificationError, match=r"record b\.parquet: the tables give \d+ samples over t = 50"):
+        assert_replay_matches_state_fits(tabs, wrong)   # other rows of b than the model's: said, not simulated
 
 
-def replace_params(params: SysidParameters, **changes) -> SysidParameters:
+def replace_params(params, **changes):
+    """``dataclasses.replace`` (of the parameters, or of a result)."""
     import dataclasses
 
     return dataclasses.replace(params, **changes)

@@ -65,9 +65,10 @@ def _check_output(output: str, inputs) -> None:
               help="Split a record at a time step above this many median steps (1.5: at every missing "
                    "revolution; larger values bridge gaps with interpolated inputs).")
 @click.option("--min-record", type=int, default=10, show_default=True, help="Drop records shorter than this (samples).")
-@click.option("--time-range", "time_range", type=float, nargs=2, default=None, metavar="START END",
-              help="Identify on the rows of every table with t in [START, END] only, s (a long log's "
-                   "manoeuvre: minutes of unexcited trim bias the estimates). The same range on every table.")
+@click.option("--time-range", "time_range", type=float, nargs=2, multiple=True, metavar="START END",
+              help="Identify on the rows with t in [START, END] only, s (a long log's manoeuvre: minutes of "
+                   "unexcited trim bias the estimates). Once: the same range on every table; or once per "
+                   "table, in the order of the tables.")
 @click.option("--input-hold", type=click.Choice(["auto", "zoh", "linear", "cubic", "parabolic", "quartic", "legendre"]),
               default="auto", show_default=True,
               help="Inputs between samples. Point samples: zoh, linear or cubic; interval means (the trim "
@@ -115,7 +116,8 @@ def cmd(inputs, model_path, output, as_json, stepwise, f_enter, f_remove, use_st
                                  use_stepwise_structure=use_stepwise_structure, derivative=derivative,
                                  ee_regressors=ee_regressors,
                                  fourier_cutoff_hz=fourier_cutoff, dt_s=dt_s, max_gap=max_gap,
-                                 min_record_samples=min_record, time_range_s=time_range or None,
+                                 min_record_samples=min_record,
+                                 time_range_s=tuple(v for pair in time_range for v in pair) or None,
                                  output_error=run_oe, input_hold=input_hold,
                                  segment_s=segment_s, max_segment_samples=max_segment,
                                  start_segment_samples=start_segment, iv_lags=iv_lags,

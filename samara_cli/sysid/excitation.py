@@ -110,8 +110,9 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence
     """One warning for the tables whose records' inputs vary over less than
     :data:`QUIET_SHARE` of their length, with at least :data:`QUIET_MIN_S` of unexcited rest
     (the module docstring; the records of one table, split at its gaps, counted together);
-    empty when there is none or the model has no inputs. With one table, the warning
-    suggests a ``--time-range``."""
+    empty when there is none or the model has no inputs. The warning suggests the
+    ``--time-range`` to give: one range with one table, else one per table (the unflagged ones
+    whole)."""
     if not model.inputs:
         return []
     tables: dict[int, list[tuple[float, tuple[float, float] | None, str]]] = {}
@@ -120,7 +121,7 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence
             continue
         span = excited_span(r.t, np.column_stack([r.values[u] for u in model.inputs]))
         tables.setdefault(r.source, []).append((float(r.t[-1] - r.t[0]) + r.dt, span, r.name))
-    found, spans = [], []
+    found, spans, flagged = [], [], []
     for source, recs in tables.items():  # over tables
         got = [sp for _, sp, _ in recs if sp is not None]
         if not got:
@@ -132,14 +133,29 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence
             a, b = min(a for a, _ in got), max(b for _, b in got)
             found.append(f"{name}: {excited:.0f} s of {length:.0f} s (t = {a:.1f}–{b:.1f} s)")
             spans.append((a, b, min(float(r.t[0]) for r in records if r.source == source)))
+            flagged.append(source)
     if not found:
         return []
-    if len(tables) == 1:
+    n_tables = len(names) if names is not None else max(r.source for r in records) + 1
+    if len(tables) == 1 and n_tables == 1:
         a, b, t0 = spans[0]
         lo, hi = math.floor(max(t0, a - SUGGEST_BEFORE_S)), math.ceil(b + SUGGEST_AFTER_S)
         how = f"--time-range START END, s: here --time-range {lo} {hi}"
+    elif set(tables) == set(range(n_tables)):
+        # one range per table, in their order: the flagged ones cut to their manoeuvre, the others whole
+        cut = {src: (a, b, t0) for src, (a, b, t0) in zip(flagged, spans, strict=True)}
+        ranges = []
+        for src in range(n_tables):  # over tables
+            if src in cut:
+                a, b, t0 = cut[src]
+                ranges.append((math.floor(max(t0, a - SUGGEST_BEFORE_S)), math.ceil(b + SUGGEST_AFTER_S)))
+            else:
+                ts = [r.t for r in records if r.source == src]
+                ranges.append((math.floor(min(float(t[0]) for t in ts)), math.ceil(max(float(t[-1]) for t in ts))))
+        how = ("--time-range START END once per table, in their order, s: here "
+               + " ".join(f"--time-range {lo} {hi}" for lo, hi in ranges))
     else:
-        how = "cut each table to its manoeuvre (--time-range cuts every table to the same range of t)"
+        how = "cut each table to its manoeuvre: --time-range START END once per table, in their order, s"
     return [f"the inputs vary over a small part of the records ({'; '.join(found)}, {SPAN_SHARE:.0%} of their "
             "variation): the unexcited rest adds no information, and on long records it biases the estimates "
             "when the measurement noise drifts slowly in a way the noise model does not describe (measured: RMS "
@@ -148,22 +164,36 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence
             f"with some trim on either side and the settling after it ({how})"]
 
 
-def in_time_range(tables: Sequence[Table], time_range: tuple[float, float], column: str = "t",
+def in_time_range(tables: Sequence[Table], time_ranges: Sequence[tuple[float, float]], column: str = "t",
                   names: Sequence[str] | None = None) -> list[Table]:
     """Every table cut to its rows from the first to the last with ``column`` (the model's time
     column) in [start, end], s (a row of missing time inside stays: the records are split at it
     as without the range).
 
+    Parameters
+    ----------
+    tables : sequence of Table
+    time_ranges : sequence of (start, end)
+        One range for every table, or one per table in their order, s
+        (:attr:`~samara_cli.sysid.options.SysidParameters.time_ranges`).
+    column : str
+    names : sequence of str, optional
+        The tables' names for the errors.
+
     Raises
     ------
     InputError
-        A table without the column, or with no row in the range (naming the table, and the
-        times it covers).
+        A number of ranges that is neither one nor one per table; a table without the column, or
+        with no row in its range (naming the table, and the times it covers).
     """
-    lo, hi = time_range
+    if len(time_ranges) not in (1, len(tables)):
+        k, n = len(time_ranges), len(tables)
+        raise InputError(f"{k} time range{'s' if k != 1 else ''} for {n} table{'s' if n != 1 else ''}: give one "
+                         "--time-range for every table, or one per table in their order")
     out = []
     for k, tab in enumerate(tables):  # over tables
         name = names[k] if names is not None and k < len(names) else None
+        lo, hi = time_ranges[k if len(time_ranges) > 1 else 0]
 
         def bad(what: str, name: str | None = name, k: int = k) -> InputError:
             return InputError(what, name) if name is not None else InputError(f"table {k + 1}: {what}")

@@ -403,8 +403,8 @@ def _identify(tables: list[Table], model: Model | None, params: SysidParameters 
 
     model = model or default_model()
     params = params or SysidParameters()
-    if params.time_range_s is not None:
-        tables = in_time_range(tables, params.time_range_s, model.time, names)
+    if params.time_ranges is not None:
+        tables = in_time_range(tables, params.time_ranges, model.time, names)
     prep = prepare_records(tables, model, params.dt_s, params.max_gap, params.min_record_samples,
                            params.derivative, params.fourier_cutoff_hz, names, bridge=params.bridge_revolutions)
     # freed memory kept in the process unless the identification forks (see .heap): only the

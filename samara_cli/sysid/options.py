@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 #: longest default step/impulse response, s
 MAX_HORIZON_S = 20.0
@@ -46,9 +47,11 @@ class SysidParameters:
         0 splits at every missing revolution, as before).
     min_record_samples : int
         Shorter records are not used.
-    time_range_s : (float, float) or None
-        Use only the rows of every table with ``t`` in [start, end], s (a long log's excited
-        part: the unexcited rest biases the estimates, :mod:`samara_cli.sysid.excitation`);
+    time_range_s : tuple of float or None
+        Use only the rows with ``t`` in [start, end], s (a long log's excited part: the unexcited
+        rest biases the estimates, :mod:`samara_cli.sysid.excitation`): ``(start, end)`` for
+        every table, or ``(start1, end1, start2, end2, ...)``, one pair per table in their order
+        (given as a flat tuple or as pairs; kept flat, :attr:`time_ranges` gives the pairs).
         None uses every row.
     output_error : bool
         Run output error (state models only).
@@ -126,7 +129,7 @@ class SysidParameters:
     max_gap: float = 1.5
     bridge_revolutions: int = 3
     min_record_samples: int = 10
-    time_range_s: tuple[float, float] | None = None
+    time_range_s: tuple[float, ...] | None = None
     output_error: bool = True
     input_hold: str = "auto"
     segment_s: float | None = None
@@ -172,10 +175,21 @@ class SysidParameters:
         if self.fd_spacing < 1:
             raise ValueError("fd_spacing must be >= 1")
         if self.time_range_s is not None:
-            r = tuple(self.time_range_s)
-            if len(r) != 2 or not all(math.isfinite(v) for v in r) or not r[0] < r[1]:
-                raise ValueError(f"the time range needs a finite start before its end, s (got {r!r})")
-            object.__setattr__(self, "time_range_s", (float(r[0]), float(r[1])))
+            given: tuple[Any, ...] = tuple(self.time_range_s)   # flat, or (start, end) pairs
+            flat = tuple(v for pair in given for v in pair) if given and all(
+                isinstance(pair, (tuple, list)) for pair in given) else given
+            if not flat or len(flat) % 2:
+                raise ValueError(f"the time range needs a start and an end, s: pairs of them (got {given!r})")
+            for a, b in zip(flat[::2], flat[1::2], strict=True):
+                if not (math.isfinite(a) and math.isfinite(b) and a < b):
+                    raise ValueError(f"the time range needs a finite start before its end, s (got {(a, b)!r})")
+            object.__setattr__(self, "time_range_s", tuple(float(v) for v in flat))
+
+    @property
+    def time_ranges(self) -> tuple[tuple[float, float], ...] | None:
+        """``time_range_s`` as (start, end) pairs, s: one for every table, or one per table."""
+        r = self.time_range_s
+        return None if r is None else tuple((r[i], r[i + 1]) for i in range(0, len(r), 2))
 
 
 @dataclass(frozen=True)

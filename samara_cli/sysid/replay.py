@@ -82,8 +82,8 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
         raise IdentificationError("the model has no states: there are no time histories to simulate")
     model, p = result.model, result.options
     tnames = list(names) if names is not None else list(result.data.tables)
-    if p.time_range_s is not None:      # (the rows the stage identified on)
-        tables = in_time_range(tables, p.time_range_s, model.time, tnames)
+    if p.time_ranges is not None:       # (the rows the stage identified on)
+        tables = in_time_range(tables, p.time_ranges, model.time, tnames)
     prep = prepare_records(list(tables), model, p.dt_s, p.max_gap, p.min_record_samples, p.derivative,
                            p.fourier_cutoff_hz, tnames, bridge=p.bridge_revolutions)
     records = prep.records
@@ -91,6 +91,12 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     if rnames != result.record_names:
         raise IdentificationError(f"the tables give records {', '.join(rnames)}, the model was identified on "
                                   f"{', '.join(result.record_names)}")
+    for r, info in zip(records, result.data.records, strict=True):  # over records: the same rows?
+        if r.n != info.n or float(r.t[0]) != info.t_start_s or float(r.t[-1]) != info.t_end_s:
+            raise IdentificationError(
+                f"record {r.name}: the tables give {r.n} samples over t = {float(r.t[0]):g}–{float(r.t[-1]):g} s, "
+                f"the model was identified on {info.n} over {info.t_start_s:g}–{info.t_end_s:g} s (tables or "
+                "a trim stage changed since?)")
     dt = prep.info.dt_s
     st = structure(model)
     matched = p.ee_regressors == "matched"
