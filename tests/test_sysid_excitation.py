@@ -129,6 +129,9 @@ def test_the_suggested_time_range_clears_the_warning():
     assert lo == 0.0 and 36.0 <= hi <= 37.0                     # the 6 s multistep from t = 0, plus 30 s
     again = identify([tab], params=replace_params(params, time_range_s=(lo, hi)))
     assert not any("inputs vary over a small part" in w for w in again.warnings)
+    model = default_model()
+    cut = tab.take(np.flatnonzero((tab["t"] >= lo) & (tab["t"] <= hi)))
+    assert quiet_tail_warnings(prepare_records([cut], model).records, model) == []
 
 
 @pytest.mark.parametrize("bad", [(5.0, 1.0), (2.0, 2.0), (float("nan"), 1.0), (0.0, float("inf")), (1.0,), (),
@@ -193,6 +196,8 @@ def test_time_range_on_the_command_line(tmp_path):
     assert code == 0 and "inputs vary over a small part" not in err, err
     doc = json.loads(out.read_text())
     assert doc["parameters"]["time_range_s"] == [0.0, 40.0, 95.0, 140.0]
+    (ra, rb) = doc["data"]["records"]
+    assert ra["t_end_s"] <= 40.0 and 95.0 <= rb["t_start_s"] and rb["t_end_s"] <= 140.0
     code, _, err = run_cli(["sysid", src, src2, src, "-o", tmp_path / "none.json", "--time-range", "0", "40",
                             "--time-range", "95", "140"])
     assert code == 1 and err.count("\n") == 1 and "2 time ranges for 3 tables" in err
@@ -251,7 +256,7 @@ def test_two_tables_are_told_their_own_ranges_and_those_clear_the_warning():
     model = default_model()
     prep = prepare_records(tabs, model, names=names)
     (w,) = quiet_tail_warnings(prep.records, model, names)
-    assert "a.parquet: 6 s of 900 s" in w and "b.parquet: " in w and "c.parquet" not in w.split("(")[1]
+    assert "a.parquet: 6 s of 900 s" in w and "b.parquet: " in w and "c.parquet:" not in w
     got = [tuple(map(float, m)) for m in re.findall(r"--time-range (\S+) (\S+)", w.split("here ")[1].rstrip(")"))]
     assert len(got) == 3
     assert got[0][0] == 0.0 and 36.0 <= got[0][1] <= 37.0          # 6 s of multistep from t = 0, plus 30 s
@@ -259,14 +264,36 @@ def test_two_tables_are_told_their_own_ranges_and_those_clear_the_warning():
     assert got[2][0] == 0.0 and got[2][1] == 60.0                  # the short table whole
     params = SysidParameters(output_error=False, stepwise=False)
     ranged = identify(tabs, params=replace_params(params, time_range_s=got), names=names)
-    assert not any("inputs vary over a small part" in x for x in ranged.warnings)
+    cut = [Table({k: v[(t["t"] >= a) & (t["t"] <= b)] for k, v in t.columns.items()})
+           for t, (a, b) in zip(tabs, got, strict=True)]
+    assert quiet_tail_warnings(prepare_records(cut, model, names=names).records, model, names) == []
     assert ranged.options.time_ranges == tuple(got)
-    by_hand = [Table({k: v[(t["t"] >= a) & (t["t"] <= b)] for k, v in t.columns.items()})
-               for t, (a, b) in zip(tabs, got, strict=True)]
-    ref = identify(by_hand, params=params, names=names)
+    ref = identify(cut, params=params, names=names)
     assert ranged.summary.samples == ref.summary.samples
     for k, v in ref.ee.parameters.items():
         assert ranged.ee.parameters[k].estimate == v.estimate
+
+
+def test_manoeuvres_minutes_apart_in_one_table_are_told_to_give_it_once_each():
+    """One table of two records (a gap of 50 s), a manoeuvre at the start of each, 950 s apart: one
+    range round both would stay quiet, so no numbers are suggested; the table given twice, each
+    time cut to one manoeuvre, is not warned about."""
+    from samara_cli.table import Table
+
+    a, b = quiet_tail_log(900.0), _shifted(quiet_tail_log(900.0, seed=8), 950.0)
+    both = Table({k: np.concatenate([a[k], b[k]]) for k in a.columns})
+    model = default_model()
+    (w,) = quiet_tail_warnings(prepare_records([both], model, names=["t.parquet"]).records, model, ["t.parquet"])
+    assert "t.parquet: 12 s of 1800 s" in w and "here --time-range" not in w
+    assert "given once per manoeuvre, each with its own range" in w
+    cut = [Table({k: v[(both["t"] >= lo) & (both["t"] <= hi)] for k, v in both.columns.items()})
+           for lo, hi in ((0.0, 37.0), (945.0, 987.0))]
+    assert quiet_tail_warnings(prepare_records(cut, model, names=["t.parquet", "t.parquet"]).records, model,
+                               ["t.parquet", "t.parquet"]) == []
+    res = identify([both, both], params=SysidParameters(output_error=False, stepwise=False,
+                                                        time_range_s=((0.0, 37.0), (945.0, 987.0))),
+                   names=["t.parquet", "t.parquet"])
+    assert [r.t_start_s for r in res.data.records][1] >= 945.0
 
 
 def test_a_table_without_records_is_told_to_be_cut_generically():
@@ -347,6 +374,8 @@ def test_a_ranged_model_replays_on_its_rows():
 
     with pytest.raises(IdentificationError, match=r"record b\.parquet: the tables give \d+ samples over t = 50"):
         assert_replay_matches_state_fits(tabs, wrong)   # other rows of b than the model's: said, not simulated
+    with pytest.raises(IdentificationError, match=r"one time range per table on 2 tables \(a\.parquet, b\.parquet\); 1 given"):
+        assert_replay_matches_state_fits(tabs[:1], back)
 
 
 def replace_params(params, **changes):

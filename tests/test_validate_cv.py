@@ -118,6 +118,29 @@ def test_leave_one_out_is_the_brute_force_loop(campaign):
     assert r.band == pytest.approx(ratio_band(4))
 
 
+def test_leave_one_out_keeps_each_tables_own_time_range(campaign):
+    """A model identified with one time range per table: each fold is identified on the other
+    tables cut to their own ranges (the brute-force call written out); a campaign of another
+    size is refused in one line."""
+    from samara_cli.errors import IdentificationError
+
+    tabs, names, _, _ = campaign
+    ranges = ((0.0, 20.0), (2.0, 25.0), (0.0, 30.0), (5.0, 31.0))
+    res = identify(tabs, _point(), replace(ZOH, time_range_s=ranges), names=names)
+    r = leave_one_out(res, tabs, names).result
+    params = replace(res.options, stepwise=False, use_stepwise_structure=False)
+    for i in (0, 3):
+        kept = tuple(v for j, pair in enumerate(ranges) if j != i for v in pair)
+        fold = identify([t for j, t in enumerate(tabs) if j != i], res.model, replace(params, time_range_s=kept),
+                        [x for j, x in enumerate(names) if j != i])
+        assert r.folds[i].error is None
+        for k, v in r.folds[i].estimates.items():
+            assert v == pytest.approx(fold.oe.parameters[k].estimate, rel=1e-12)
+        assert fold.summary.samples < sum(len(t["t"]) for j, t in enumerate(tabs) if j != i)   # cut
+    with pytest.raises(IdentificationError, match="one time range per table on 4 tables: leave-one-out needs those"):
+        leave_one_out(res, tabs[:3], names[:3])
+
+
 def test_correct_model_bounds_are_honest_across_flights(campaign):
     _, _, _, cv = campaign
     r = cv.result

@@ -121,7 +121,10 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence
             continue
         span = excited_span(r.t, np.column_stack([r.values[u] for u in model.inputs]))
         tables.setdefault(r.source, []).append((float(r.t[-1] - r.t[0]) + r.dt, span, r.name))
-    found, spans, flagged = [], [], []
+    found: list[str] = []
+    spans: list[tuple[int, int]] = []
+    flagged: list[int] = []
+    apart: list[bool] = []
     for source, recs in tables.items():  # over tables
         got = [sp for _, sp, _ in recs if sp is not None]
         if not got:
@@ -132,23 +135,28 @@ def quiet_tail_warnings(records: Sequence[Record], model: Model, names: Sequence
             name = names[source] if names is not None and source < len(names) else recs[0][2]
             a, b = min(a for a, _ in got), max(b for _, b in got)
             found.append(f"{name}: {excited:.0f} s of {length:.0f} s (t = {a:.1f}–{b:.1f} s)")
-            spans.append((a, b, min(float(r.t[0]) for r in records if r.source == source)))
+            t0 = min(float(r.t[0]) for r in records if r.source == source)
+            lo, hi = math.floor(max(t0, a - SUGGEST_BEFORE_S)), math.ceil(b + SUGGEST_AFTER_S)
+            spans.append((lo, hi))
+            # one range round all the table's manoeuvres still leaves a long quiet stretch between them
+            apart.append(hi - lo - excited >= QUIET_MIN_S and excited < QUIET_SHARE * (hi - lo))
             flagged.append(source)
     if not found:
         return []
     n_tables = len(names) if names is not None else max(r.source for r in records) + 1
-    if len(tables) == 1 and n_tables == 1:
-        a, b, t0 = spans[0]
-        lo, hi = math.floor(max(t0, a - SUGGEST_BEFORE_S)), math.ceil(b + SUGGEST_AFTER_S)
+    if any(apart):
+        how = ("cut each table to its manoeuvre: --time-range START END once per table, in their order, s; a table "
+               "whose manoeuvres lie minutes apart can be given once per manoeuvre, each with its own range")
+    elif len(tables) == 1 and n_tables == 1:
+        lo, hi = spans[0]
         how = f"--time-range START END, s: here --time-range {lo} {hi}"
     elif set(tables) == set(range(n_tables)):
         # one range per table, in their order: the flagged ones cut to their manoeuvre, the others whole
-        cut = {src: (a, b, t0) for src, (a, b, t0) in zip(flagged, spans, strict=True)}
+        cut = dict(zip(flagged, spans, strict=True))
         ranges = []
         for src in range(n_tables):  # over tables
             if src in cut:
-                a, b, t0 = cut[src]
-                ranges.append((math.floor(max(t0, a - SUGGEST_BEFORE_S)), math.ceil(b + SUGGEST_AFTER_S)))
+                ranges.append(cut[src])
             else:
                 ts = [r.t for r in records if r.source == src]
                 ranges.append((math.floor(min(float(t[0]) for t in ts)), math.ceil(max(float(t[-1]) for t in ts))))

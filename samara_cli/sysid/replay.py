@@ -83,6 +83,10 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     model, p = result.model, result.options
     tnames = list(names) if names is not None else list(result.data.tables)
     if p.time_ranges is not None:       # (the rows the stage identified on)
+        if len(p.time_ranges) not in (1, len(tables)):
+            raise IdentificationError(f"the model was identified with one time range per table on "
+                                      f"{len(p.time_ranges)} tables ({', '.join(result.data.tables)}); "
+                                      f"{len(tables)} given")
         tables = in_time_range(tables, p.time_ranges, model.time, tnames)
     prep = prepare_records(list(tables), model, p.dt_s, p.max_gap, p.min_record_samples, p.derivative,
                            p.fourier_cutoff_hz, tnames, bridge=p.bridge_revolutions)
@@ -91,8 +95,9 @@ def model_time_histories(tables: Sequence[Table], result: IdentificationResult,
     if rnames != result.record_names:
         raise IdentificationError(f"the tables give records {', '.join(rnames)}, the model was identified on "
                                   f"{', '.join(result.record_names)}")
+    tol = 1e-6 * prep.info.dt_s                                     # (times rebuilt the same way)
     for r, info in zip(records, result.data.records, strict=True):  # over records: the same rows?
-        if r.n != info.n or float(r.t[0]) != info.t_start_s or float(r.t[-1]) != info.t_end_s:
+        if r.n != info.n or abs(float(r.t[0]) - info.t_start_s) > tol or abs(float(r.t[-1]) - info.t_end_s) > tol:
             raise IdentificationError(
                 f"record {r.name}: the tables give {r.n} samples over t = {float(r.t[0]):g}–{float(r.t[-1]):g} s, "
                 f"the model was identified on {info.n} over {info.t_start_s:g}–{info.t_end_s:g} s (tables or "

@@ -192,6 +192,11 @@ def leave_one_out(result: IdentificationResult, tables: Sequence[Table], names: 
         raise ValueError("confidence must be in (0, 1)")
     o = options or ValidateOptions()
     params = replace(result.options, stepwise=False, use_stepwise_structure=False)
+    ranges = params.time_ranges
+    per_table = ranges is not None and len(ranges) > 1
+    if per_table and len(ranges or ()) != n:
+        raise IdentificationError(f"the model was identified with one time range per table on {len(ranges or ())} "
+                                  f"tables: leave-one-out needs those tables, in their order (got {n})")
     pooled = identify(tabs, result.model, params, labels)
     method = "output error" if pooled.oe is not None else "equation error"
     pm = _method(pooled, method)
@@ -203,8 +208,11 @@ def leave_one_out(result: IdentificationResult, tables: Sequence[Table], names: 
     for i in range(n):
         rest = [t for j, t in enumerate(tabs) if j != i]
         on = tuple(x for j, x in enumerate(labels) if j != i)
+        # each fold keeps the time ranges of the tables it is identified on
+        fold = replace(params, time_range_s=tuple(v for j, r in enumerate(ranges or ()) if j != i for v in r)) \
+            if per_table else params
         try:
-            res = identify(rest, result.model, params, list(on))
+            res = identify(rest, result.model, fold, list(on))
             m = _method(res, method)
             if m is None:
                 raise IdentificationError(f"{method} did not run ({res.oe_skipped})")
