@@ -120,3 +120,20 @@ def check_output_path(output: str, inputs: Iterable[str] = ()) -> None:
         anc = os.path.dirname(anc)
     if not os.path.isdir(anc):
         raise InputError(f"cannot create the output folder: {anc} is a file", output)
+
+
+def trim_option_problem(n_sigma: float | None, scatter_sigma: float | None, trim_from: float | None,
+                        trim_to: float | None) -> str | None:
+    """What is wrong with trim's steadiness options as given on a command line (``samara trim``,
+    ``samara run``, a campaign's ``.args``), in one line, or None (None for an option not given)."""
+    import math
+
+    for flag, v in (("--n-sigma", n_sigma), ("--scatter-sigma", scatter_sigma)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            return f"{flag} must be a finite number above 0"
+    if (trim_from is None) != (trim_to is None):
+        return "give both --trim-from and --trim-to, or neither"
+    if trim_from is not None and trim_to is not None and not (
+            math.isfinite(trim_from) and math.isfinite(trim_to) and trim_to > trim_from):
+        return "--trim-to must be a finite time after --trim-from"
+    return None

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from samara_cli.commands._common import json_option, stderr_is_tty
+from samara_cli.commands._common import json_option, stderr_is_tty, trim_option_problem
 
 if TYPE_CHECKING:  # pragma: no cover
     from samara_cli.pipeline import FlightOptions
@@ -54,14 +54,9 @@ def flight_options(*, input_channel: str | None = None, input_delay: float | Non
         raise InputError("--input-delay must be a finite number of seconds")
     if max_gap_factor is not None and not (math.isfinite(max_gap_factor) and max_gap_factor > 1.0):
         raise InputError("--max-gap-factor must be a number above 1")
-    for flag, v in (("--n-sigma", n_sigma), ("--scatter-sigma", scatter_sigma)):
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise InputError(f"{flag} must be a finite number above 0")
-    if (trim_from is None) != (trim_to is None):
-        raise InputError("give both --trim-from and --trim-to, or neither")
-    if trim_from is not None and trim_to is not None and not (
-            math.isfinite(trim_from) and math.isfinite(trim_to) and trim_to > trim_from):
-        raise InputError("--trim-to must be a finite time after --trim-from")
+    problem = trim_option_problem(n_sigma, scatter_sigma, trim_from, trim_to)
+    if problem:
+        raise InputError(problem)
     base = FlightOptions()
     trim_changes: dict[str, Any] = {"min_revs": min_revs, "n_sigma": n_sigma, "scatter_sigma": scatter_sigma,
                                     "trim_t_start_s": trim_from, "trim_t_end_s": trim_to}

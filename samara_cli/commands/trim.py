@@ -31,20 +31,20 @@ def cmd(revolutions, output, as_json, min_revs, turn_window, rate_window, n_sigm
     """From the revolutions table REVOLUTIONS: virtual-body u, w, V, γ (Eq. 1), turn radius and
     rate, body rates p, q, r (Eqs. 14-16), specific forces X, Y, Z (Eqs. 17-19), the steady
     segments with their trim (± standard errors) and the perturbations d_* for sysid."""
-    import math
-
-    from samara_cli.commands._common import check_output_path, emit_warnings, load_table, print_summary
+    from samara_cli.commands._common import (
+        check_output_path,
+        emit_warnings,
+        load_table,
+        print_summary,
+        trim_option_problem,
+    )
     from samara_cli.steps import trim_step, write_artifact
     from samara_cli.trim import TrimParams
 
     check_output_path(output, [revolutions])
-    for flag, v in (("--n-sigma", n_sigma), ("--scatter-sigma", scatter_sigma)):
-        if not math.isfinite(v):
-            raise click.BadParameter(f"{flag} must be a finite number above 0")
-    if (trim_from is None) != (trim_to is None):
-        raise click.UsageError("give both --trim-from and --trim-to, or neither")
-    if trim_from is not None and not (math.isfinite(trim_from) and math.isfinite(trim_to) and trim_to > trim_from):
-        raise click.BadParameter("--trim-to must be a finite time after --trim-from")
+    problem = trim_option_problem(n_sigma, scatter_sigma, trim_from, trim_to)
+    if problem:
+        raise click.UsageError(problem)
     params = TrimParams(min_revs=min_revs, turn_window_revs=turn_window, rate_window_revs=rate_window,
                         n_sigma=n_sigma, scatter_sigma=scatter_sigma, trim_t_start_s=trim_from, trim_t_end_s=trim_to,
                         reference=reference)
